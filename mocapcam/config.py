@@ -1,0 +1,124 @@
+"""Configuration: TOML files in `configs/`, read with tomllib into frozen dataclasses.
+
+Every section is a frozen dataclass owned by the module that uses it; this module only
+knows how to build them from a mapping, rejecting unknown keys and bad values with an error
+that names the key (``"[tracker] n_particles: must be >= 1, got 0"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+from .errors import ConfigError
+
+T = TypeVar("T")
+
+#: Folder holding default.toml and bodies/*.toml (the repository's top-level configs/).
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+def check(cond: bool, key: str, msg: str, value: Any) -> None:
+    """Raise ConfigError("key: msg, got value") unless cond."""
+    if not cond:
+        raise ConfigError(f"{key}: {msg}, got {value!r}")
+
+
+def _coerce(tp: Any, value: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: expected a table, got {value!r}")
+        return build(tp, value, key)
+    if origin in (tuple,):
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(f"{key}: expected {len(args)} values, got {value!r}")
+        return tuple(_coerce(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        errors = []
+        for a in args:
+            try:
+                return _coerce(a, value, key)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(errors[0])
+    if origin is typing.Literal:
+        allowed = typing.get_args(tp)
+        if value not in allowed:
+            raise ConfigError(f"{key}: must be one of {list(allowed)}, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def build(cls: type[T], mapping: dict[str, Any], where: str = "") -> T:
+    """Build dataclass `cls` from `mapping`; unknown keys and bad values raise ConfigError.
+
+    The dataclass's own ``__post_init__`` validates ranges and may raise ConfigError or
+    ValueError; a ValueError is re-raised as ConfigError prefixed with the section name.
+    """
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    prefix = f"{where}." if where else ""
+    unknown = sorted(set(mapping) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"{prefix}{unknown[0]}: unknown key (known: {', '.join(sorted(fields))})"
+        )
+    kwargs = {k: _coerce(hints[k], v, f"{prefix}{k}") for k, v in mapping.items()}
+    try:
+        return cls(**kwargs)
+    except ConfigError as e:
+        raise ConfigError(f"{prefix}{e}" if where and not str(e).startswith(prefix) else str(e))
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"{prefix}{e}") from None
+
+
+def replace(obj: T, where: str = "", **changes: Any) -> T:
+    """dataclasses.replace with the same validation and key naming as `build`."""
+    mapping = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}  # type: ignore[arg-type]
+    mapping.update({k: v for k, v in changes.items() if v is not None})
+    return build(type(obj), mapping, where)
+
+
+def to_dict(obj: Any) -> dict[str, Any]:
+    """A dataclass config as plain JSON/TOML-able data."""
+    return dataclasses.asdict(obj)
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: config file not found")
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML ({e})") from None

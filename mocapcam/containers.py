@@ -1,0 +1,155 @@
+"""Small typed containers that travel between pipeline stages.
+
+source -> Frame -> background -> Silhouette -> descriptor -> (100,) histogram
+-> model -> PoseEstimate -> tracker -> TrackState -> sinks (FrameResult).
+Each validates itself in __post_init__ with a message naming the field and shapes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ShapeError
+
+
+def _shape(name: str, arr: np.ndarray, ndim: int, last: int | None = None) -> None:
+    if not isinstance(arr, np.ndarray) or arr.ndim != ndim or (last is not None and arr.shape[-1] != last):
+        want = "(" + ", ".join(["_"] * (ndim - (last is not None)) + ([str(last)] if last is not None else [])) + ")"
+        got = getattr(arr, "shape", type(arr).__name__)
+        raise ShapeError(f"{name} must be an array of shape {want}, got {got}")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera frame.
+
+    index: 0-based frame number in the source. time_ns: presentation / log time in ns.
+    image: BGR uint8 array of shape (H, W, 3).
+    """
+
+    index: int
+    time_ns: int
+    image: NDArray[np.uint8]
+
+    def __post_init__(self) -> None:
+        _shape("Frame.image", self.image, 3, 3)
+        if self.image.dtype != np.uint8:
+            raise ShapeError(f"Frame.image must be uint8, got {self.image.dtype}")
+
+
+@dataclass(frozen=True)
+class Silhouette:
+    """The person's silhouette in one frame.
+
+    mask: uint8 (h, w), person = 255, at the background stage's processing scale.
+    scale: mask pixels per full-frame pixel (mask = frame resized by `scale`).
+    contour: float32 (N, 2) outer contour in full-frame pixel coordinates (x, y); (0, 2) if none.
+    bbox: (x, y, w, h) in full-frame pixels; (0, 0, 0, 0) if none.
+    present: a person-sized foreground blob was found.
+    """
+
+    mask: NDArray[np.uint8]
+    scale: float
+    contour: NDArray[np.float32]
+    bbox: tuple[int, int, int, int]
+    present: bool
+
+    def __post_init__(self) -> None:
+        _shape("Silhouette.mask", self.mask, 2)
+        _shape("Silhouette.contour", self.contour, 2, 2)
+
+
+@dataclass(frozen=True)
+class PoseDensity:
+    """p(x | z) as a mixture of Gaussians with diagonal covariances (paper eq. 2).
+
+    weights: (K,) summing to 1, sorted descending. means: (K, P). variances: (K, P).
+    """
+
+    weights: NDArray[np.float64]
+    means: NDArray[np.float64]
+    variances: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        _shape("PoseDensity.weights", self.weights, 1)
+        _shape("PoseDensity.means", self.means, 2)
+        _shape("PoseDensity.variances", self.variances, 2)
+        k = self.weights.shape[0]
+        if self.means.shape[0] != k or self.variances.shape != self.means.shape:
+            raise ShapeError(
+                f"PoseDensity: weights {self.weights.shape}, means {self.means.shape} and "
+                f"variances {self.variances.shape} disagree"
+            )
+
+    def log_pdf(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """log p(x) for x of shape (N, P); returns (N,)."""
+        x = np.atleast_2d(x)
+        d = x[:, None, :] - self.means[None]
+        ll = -0.5 * np.sum(d * d / self.variances[None] + np.log(2 * np.pi * self.variances)[None], axis=2)
+        ll += np.log(np.maximum(self.weights, 1e-300))[None]
+        m = ll.max(axis=1, keepdims=True)
+        return (m + np.log(np.exp(ll - m).sum(axis=1, keepdims=True)))[:, 0]
+
+    def sample(self, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
+        """n draws, shape (n, P)."""
+        comp = rng.choice(len(self.weights), size=n, p=self.weights / self.weights.sum())
+        return self.means[comp] + rng.standard_normal((n, self.means.shape[1])) * np.sqrt(self.variances[comp])
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """The model's answer for one silhouette.
+
+    density: p(x | z) over pose vectors in the learning representation.
+    presence: probability in [0, 1] that the descriptor is a human silhouette at all.
+    phi: (d,) the KPCA feature of the descriptor.
+    """
+
+    density: PoseDensity
+    presence: float
+    phi: NDArray[np.float64]
+
+    def solutions(self, min_probability: float = 0.1) -> int:
+        """Number of modes with probability above `min_probability` (paper Fig. 4)."""
+        return int(np.sum(self.density.weights > min_probability))
+
+
+@dataclass(frozen=True)
+class TrackState:
+    """The tracker after one frame.
+
+    tracked: the tracker is on. reinitialised: particles were drawn afresh this frame.
+    pose: (P,) best estimate (most likely particle); NaN when not tracked.
+    modes: (M, P) weighted modes of the particle set, with mode_weights (M,) summing to 1.
+    log_likelihood: log of the particles' mean observation likelihood.
+    """
+
+    tracked: bool
+    reinitialised: bool
+    pose: NDArray[np.float64]
+    modes: NDArray[np.float64]
+    mode_weights: NDArray[np.float64]
+    log_likelihood: float
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """Everything the sinks need about one processed frame.
+
+    hypotheses_joints: (K, J, 3) 3D joints (mm, camera frame, pelvis-relative) of the top-K
+    modes, with probabilities (K,). track_joints: (J, 3) of the tracker's pose, or None.
+    truth_error_deg: RMS joint-angle error against ground truth when it is known.
+    """
+
+    frame: Frame
+    silhouette: Silhouette
+    estimate: PoseEstimate | None
+    track: TrackState | None
+    hypotheses_joints: NDArray[np.float64] | None = None
+    probabilities: NDArray[np.float64] | None = None
+    track_joints: NDArray[np.float64] | None = None
+    truth_error_deg: float | None = None
+    extras: dict = field(default_factory=dict)
