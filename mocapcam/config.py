@@ -122,3 +122,74 @@ def read_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML ({e})") from None
+
+
+# ------------------------------------------------------------------------ the whole config
+#: section name -> (module, class). Each section's dataclass lives with the stage using it.
+SECTIONS: dict[str, tuple[str, str]] = {
+    "background": ("mocapcam.background", "BackgroundConfig"),
+    "descriptor": ("mocapcam.descriptor", "DescriptorConfig"),
+    "kpca": ("mocapcam.kpca", "KPCAConfig"),
+    "mixture": ("mocapcam.mixture", "MixtureConfig"),
+    "dynamics": ("mocapcam.dynamics", "DynamicsConfig"),
+    "tracker": ("mocapcam.tracker", "TrackerConfig"),
+    "synth": ("mocapcam.synth", "SynthConfig"),
+    "synth_video": ("mocapcam.synth", "SynthVideoConfig"),
+    "train": ("mocapcam.train", "TrainConfig"),
+    "run": ("mocapcam.pipeline", "RunConfig"),
+}
+
+
+def section_class(name: str) -> type:
+    import importlib
+
+    module, cls = SECTIONS[name]
+    return getattr(importlib.import_module(module), cls)
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The whole pipeline/training configuration: one frozen dataclass per section."""
+
+    background: Any
+    descriptor: Any
+    kpca: Any
+    mixture: Any
+    dynamics: Any
+    tracker: Any
+    synth: Any
+    synth_video: Any
+    train: Any
+    run: Any
+
+    def to_dict(self) -> dict[str, Any]:
+        return {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}
+
+    def with_section(self, name: str, **changes: Any) -> Config:
+        return dataclasses.replace(self, **{name: replace(getattr(self, name), name, **changes)})
+
+
+def config_from_dict(mapping: dict[str, Any], source: str = "config") -> Config:
+    unknown = sorted(set(mapping) - set(SECTIONS))
+    if unknown:
+        raise ConfigError(f"{source}: [{unknown[0]}]: unknown section (known: {', '.join(SECTIONS)})")
+    sections = {}
+    for name in SECTIONS:
+        table = mapping.get(name, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{source}: {name}: expected a table, got {table!r}")
+        try:
+            sections[name] = build(section_class(name), table, name)
+        except ConfigError as e:
+            raise ConfigError(f"{source}: {e}") from None
+    return Config(**sections)
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Read a config TOML (default: configs/default.toml, or the built-in defaults)."""
+    if path is None:
+        default = CONFIG_DIR / "default.toml"
+        if not default.is_file():
+            return config_from_dict({}, "defaults")
+        path = default
+    return config_from_dict(read_toml(path), str(path))

@@ -1,0 +1,458 @@
+"""Background subtraction: BGR frames (in order) -> the person's `Silhouette`.
+
+The paper (Agarwal & Triggs 2005, §1) assumes "a single person, segmentable from the
+background"; this stage does that segmentation with OpenCV's adaptive background models
+(MOG2, Zivkovic 2004; or KNN, Zivkovic & van der Heijden 2006), at a reduced processing
+resolution for speed:
+
+1. resize the frame to `process_width` pixels wide (aspect kept);
+2. foreground = background model's verdict, shadows (value 127) removed;
+3. morphological opening (speckle noise) then closing (re-join limbs);
+4. connected components; keep the largest *plausible* blob (area, height, aspect limits);
+5. fill its holes (small ones, or all), take its outer contour in full-frame coordinates;
+6. update the background model *selectively*: pixels under the (dilated) person mask
+   learn `person_learning_factor` times slower, so a person standing still is not absorbed
+   into the background, while the rest of the scene keeps adapting (light changes).
+
+Empty scene -> ``present=False`` with an all-zero mask; a frame that is almost all
+foreground (a sudden light change, a camera knock) is not a person either.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import check
+from .containers import Silhouette
+from .errors import InputError, ShapeError
+
+__all__ = [
+    "BackgroundConfig",
+    "BackgroundSubtractor",
+    "mask_iou",
+    "silhouette_full_mask",
+    "evaluate_background",
+]
+
+
+@dataclass(frozen=True)
+class BackgroundConfig:
+    """Settings of the background stage (TOML section ``[background]``).
+
+    Sizes in pixels are at the processing scale (`process_width` wide); fractions are of
+    the processing frame's area or height.
+    """
+
+    method: Literal["mog2", "knn"] = "mog2"
+    #: Width of the processing image; the full frame is resized to it (0 = full size).
+    process_width: int = 320
+    #: "linear" (fast; at a 4x reduction it averages 2x2 of every 4x4 pixels) or "area"
+    #: (averages all pixels: less sensor noise, ~3x slower).
+    resize_interpolation: Literal["area", "linear"] = "linear"
+    #: Frames of history of the background model.
+    history: int = 500
+    #: MOG2: squared Mahalanobis distance threshold of a background match.
+    var_threshold: float = 16.0
+    #: KNN: squared distance threshold of a background match.
+    dist2_threshold: float = 400.0
+    #: Let the model mark shadows (127); they are then removed from the foreground.
+    detect_shadows: bool = True
+    #: A pixel darker than the background by at most this ratio (0..1) is a shadow.
+    shadow_threshold: float = 0.5
+    #: Background learning rate; negative = OpenCV's automatic 1 / min(frames, history).
+    learning_rate: float = -1.0
+    #: Learning-rate multiplier under the person's dilated mask (0 = frozen there).
+    person_learning_factor: float = 0.0
+    #: The selective update runs every `update_every` frames with the learning rate scaled
+    #: by the same factor (each update costs a second pass of the model). MOG2 only: KNN's
+    #: sample-replacement schedule breaks when updates are skipped, so KNN uses 1.
+    update_every: int = 2
+    #: Frames at the start during which the whole image learns at the full rate.
+    warmup_frames: int = 10
+    #: Dilation (pixels) of the person mask that is protected from learning.
+    protect_dilate: int = 5
+    #: Side of the square opening kernel (speckle removal); 0 or 1 = none.
+    open_kernel: int = 3
+    #: Side of the elliptical closing kernel (re-joins parts of a limb); 0 or 1 = none.
+    close_kernel: int = 7
+    #: Median blur of the raw foreground before morphology (odd, 0/1 = none).
+    median_blur: int = 0
+    #: A person blob has at least this fraction of the processing image's area ...
+    min_area_fraction: float = 0.002
+    #: ... and at most this fraction (larger = light change, not a person).
+    max_area_fraction: float = 0.6
+    #: Blob height at least this fraction of the image height.
+    min_height_fraction: float = 0.08
+    #: Blob height / width must lie in this range (people are taller than wide).
+    min_aspect: float = 0.6
+    max_aspect: float = 12.0
+    #: Also keep other blobs whose area is at least this fraction of the chosen one's and
+    #: whose bounding box touches the chosen one's box grown by `merge_margin` (limbs cut
+    #: off by the closing). 0 disables.
+    merge_min_fraction: float = 0.05
+    merge_margin: int = 6
+    #: Reject "ghosts" (blobs left where a still object was learned into the background
+    #: and then moved away): a blob whose boundary has weaker image gradients in the
+    #: frame than in the background image (ratio < ghost_ratio) is not the person, and
+    #: is not protected from learning, so it fades away. 0 disables.
+    ghost_ratio: float = 0.7
+    #: Fill holes: "all", "small" (area < max_hole_fraction of the blob) or "none".
+    fill_holes: Literal["all", "small", "none"] = "small"
+    max_hole_fraction: float = 0.05
+
+    def __post_init__(self) -> None:
+        check(self.method in ("mog2", "knn"), "method", "must be 'mog2' or 'knn'", self.method)
+        check(self.process_width == 0 or self.process_width >= 32, "process_width", "must be 0 or >= 32", self.process_width)
+        check(self.resize_interpolation in ("area", "linear"), "resize_interpolation", "must be 'area' or 'linear'", self.resize_interpolation)
+        check(self.history >= 1, "history", "must be >= 1", self.history)
+        check(self.var_threshold > 0, "var_threshold", "must be > 0", self.var_threshold)
+        check(self.dist2_threshold > 0, "dist2_threshold", "must be > 0", self.dist2_threshold)
+        check(0.0 < self.shadow_threshold < 1.0, "shadow_threshold", "must be in (0, 1)", self.shadow_threshold)
+        check(self.learning_rate < 0 or self.learning_rate <= 1.0, "learning_rate", "must be negative (auto) or in [0, 1]", self.learning_rate)
+        check(0.0 <= self.person_learning_factor <= 1.0, "person_learning_factor", "must be in [0, 1]", self.person_learning_factor)
+        check(self.update_every >= 1, "update_every", "must be >= 1", self.update_every)
+        check(self.warmup_frames >= 0, "warmup_frames", "must be >= 0", self.warmup_frames)
+        check(self.protect_dilate >= 0, "protect_dilate", "must be >= 0", self.protect_dilate)
+        check(self.open_kernel >= 0, "open_kernel", "must be >= 0", self.open_kernel)
+        check(self.close_kernel >= 0, "close_kernel", "must be >= 0", self.close_kernel)
+        check(self.median_blur in (0, 1) or (self.median_blur >= 3 and self.median_blur % 2 == 1), "median_blur", "must be 0, 1 or an odd number >= 3", self.median_blur)
+        check(0.0 <= self.min_area_fraction < 1.0, "min_area_fraction", "must be in [0, 1)", self.min_area_fraction)
+        check(self.min_area_fraction < self.max_area_fraction <= 1.0, "max_area_fraction", "must be in (min_area_fraction, 1]", self.max_area_fraction)
+        check(0.0 <= self.min_height_fraction <= 1.0, "min_height_fraction", "must be in [0, 1]", self.min_height_fraction)
+        check(self.min_aspect > 0, "min_aspect", "must be > 0", self.min_aspect)
+        check(self.max_aspect > self.min_aspect, "max_aspect", "must be > min_aspect", self.max_aspect)
+        check(0.0 <= self.merge_min_fraction <= 1.0, "merge_min_fraction", "must be in [0, 1]", self.merge_min_fraction)
+        check(self.merge_margin >= 0, "merge_margin", "must be >= 0", self.merge_margin)
+        check(self.ghost_ratio >= 0, "ghost_ratio", "must be >= 0", self.ghost_ratio)
+        check(self.fill_holes in ("all", "small", "none"), "fill_holes", "must be 'all', 'small' or 'none'", self.fill_holes)
+        check(0.0 <= self.max_hole_fraction <= 1.0, "max_hole_fraction", "must be in [0, 1]", self.max_hole_fraction)
+
+
+def _ellipse(k: int) -> NDArray[np.uint8] | None:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)) if k > 1 else None
+
+
+class BackgroundSubtractor:
+    """Stateful background stage: feed frames in order with `apply`.
+
+    All frames of one stream must have the same (H, W, 3) uint8 BGR shape; call `reset`
+    before a new stream. Not thread-safe (the OpenCV model is shared state).
+    """
+
+    def __init__(self, cfg: BackgroundConfig | None = None) -> None:
+        self.cfg = cfg or BackgroundConfig()
+        self._open = np.ones((self.cfg.open_kernel,) * 2, np.uint8) if self.cfg.open_kernel > 1 else None
+        self._close = _ellipse(self.cfg.close_kernel)
+        self._update_every = self.cfg.update_every if self.cfg.method == "mog2" else 1
+        self._protect = _ellipse(2 * self.cfg.protect_dilate + 1) if self.cfg.protect_dilate > 0 else None
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the background model and the stream's frame size."""
+        c = self.cfg
+        if c.method == "mog2":
+            m = cv2.createBackgroundSubtractorMOG2(c.history, c.var_threshold, c.detect_shadows)
+        else:
+            m = cv2.createBackgroundSubtractorKNN(c.history, c.dist2_threshold, c.detect_shadows)
+        m.setShadowThreshold(c.shadow_threshold)
+        self._model = m
+        self._shape: tuple[int, int] | None = None
+        self._small: tuple[int, int] = (0, 0)  # (w, h) at processing scale
+        self._scale = 1.0
+        self.frames_seen = 0
+        self._prev_person: NDArray[np.uint8] | None = None
+
+    @property
+    def model(self) -> cv2.BackgroundSubtractor:
+        """The underlying OpenCV background model (e.g. for `getBackgroundImage`)."""
+        return self._model
+
+    # ------------------------------------------------------------------ checks
+    def _check(self, image: np.ndarray) -> None:
+        if not isinstance(image, np.ndarray):
+            raise ShapeError(f"frame must be a numpy array of shape (H, W, 3), got {type(image).__name__}")
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise ShapeError(f"frame must be a BGR image of shape (H, W, 3), got {image.shape}")
+        if image.dtype != np.uint8:
+            raise ShapeError(f"frame must be uint8, got {image.dtype}")
+        if image.shape[0] < 16 or image.shape[1] < 16:
+            raise ShapeError(f"frame must be at least 16x16 pixels, got {image.shape}")
+        hw = (int(image.shape[0]), int(image.shape[1]))
+        if self._shape is None:
+            self._shape = hw
+            h, w = hw
+            if self.cfg.process_width == 0 or self.cfg.process_width >= w:
+                self._small, self._scale = (w, h), 1.0
+            else:
+                sw = self.cfg.process_width
+                sh = max(1, int(round(h * sw / w)))
+                self._small, self._scale = (sw, sh), sw / w
+        elif hw != self._shape:
+            raise InputError(
+                f"frame size changed mid-stream from {self._shape[1]}x{self._shape[0]} to "
+                f"{hw[1]}x{hw[0]} (call reset() for a new stream)"
+            )
+
+    # ------------------------------------------------------------------ main
+    def apply(self, image: NDArray[np.uint8]) -> Silhouette:
+        """Segment one BGR frame of shape (H, W, 3), uint8; returns its `Silhouette`.
+
+        The mask is (h, w) at the processing scale (`Silhouette.scale` = w / W); contour
+        (N, 2) float32 and bbox are in full-frame pixels.
+        """
+        self._check(image)
+        c = self.cfg
+        small = image
+        if self._scale != 1.0:
+            interp = cv2.INTER_AREA if c.resize_interpolation == "area" else cv2.INTER_LINEAR
+            small = cv2.resize(image, self._small, interpolation=interp)
+
+        lr = c.learning_rate
+        selective = self.frames_seen >= c.warmup_frames and c.person_learning_factor < 1.0
+        if selective:
+            # detection only (no learning), then a learning pass on a composite.
+            raw = self._model.apply(small, learningRate=0.0)
+        else:
+            raw = self._model.apply(small, learningRate=lr)
+        self._bg: NDArray[np.uint8] | None = None  # background image, computed once per frame if needed
+        person = self._segment(raw, small if selective else None)
+        if selective and (self.frames_seen - c.warmup_frames) % self._update_every == 0:
+            self._update(small, person)
+        self.frames_seen += 1
+        return self._silhouette(person)
+
+    __call__ = apply
+
+    def _update(self, small: NDArray[np.uint8], person: NDArray[np.uint8] | None) -> None:
+        """Selective update: learn everywhere except (slowly) under the person."""
+        c = self.cfg
+        lr = c.learning_rate if c.learning_rate >= 0 else 1.0 / min(self.frames_seen + 1, c.history)
+        lr = min(1.0, lr * self._update_every)
+        if person is None:
+            self._model.apply(small, learningRate=lr)
+            return
+        prot = cv2.dilate(person, self._protect) if self._protect is not None else person
+        bg = self._background()
+        if c.person_learning_factor > 0:
+            # the person's pixels still learn, at a reduced rate: blend toward the frame.
+            f = c.person_learning_factor
+            bg = cv2.addWeighted(small, f, bg, 1.0 - f, 0.0)
+        comp = cv2.copyTo(bg, prot, small.copy())
+        self._model.apply(comp, learningRate=lr)
+
+    def _background(self) -> NDArray[np.uint8]:
+        if self._bg is None:
+            self._bg = self._model.getBackgroundImage()
+        return self._bg
+
+    def _ghosts(
+        self, small: NDArray[np.uint8], fg: NDArray[np.uint8], labels: NDArray[np.int32], cand: NDArray[np.bool_]
+    ) -> NDArray[np.bool_]:
+        """(n_components,) True for candidate blobs whose boundary is a ghost's.
+
+        Mean gradient magnitude over each blob's boundary band, in the frame (E_f) and in
+        the background image (E_b); a ghost has E_f < ghost_ratio * E_b (the edges are
+        in the model, not in the scene).
+        """
+        bg = self._background()
+        band = cv2.morphologyEx(fg, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+        lab = labels[band]
+        keep = cand[lab]
+        lab = lab[keep]
+        n = cand.shape[0]
+        energies = []
+        for img in (small, bg):
+            g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            gx = cv2.Sobel(g, cv2.CV_16S, 1, 0)
+            gy = cv2.Sobel(g, cv2.CV_16S, 0, 1)
+            mag = cv2.add(cv2.convertScaleAbs(gx), cv2.convertScaleAbs(gy))
+            mag = cv2.dilate(mag, np.ones((3, 3), np.uint8))  # tolerate a pixel of misalignment
+            energies.append(np.bincount(lab, weights=mag[band][keep], minlength=n))
+        ef, eb = energies
+        return cand & (ef < self.cfg.ghost_ratio * eb)
+
+    def _segment(self, raw: NDArray[np.uint8], small: NDArray[np.uint8] | None = None) -> NDArray[np.uint8] | None:
+        """Raw model output (0/127/255) -> filled person mask (h, w) uint8 or None.
+
+        `small` (the processing-scale frame) enables the ghost check.
+        """
+        c = self.cfg
+        fg = cv2.threshold(raw, 200, 255, cv2.THRESH_BINARY)[1]  # shadows (127) -> 0
+        if c.median_blur > 1:
+            fg = cv2.medianBlur(fg, c.median_blur)
+        if self._open is not None:
+            fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, self._open)
+        if self._close is not None:
+            fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, self._close)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+        if n <= 1:
+            return None
+        h, w = fg.shape
+        st = stats[1:]
+        area = st[:, cv2.CC_STAT_AREA].astype(np.float64)
+        bw = st[:, cv2.CC_STAT_WIDTH].astype(np.float64)
+        bh = st[:, cv2.CC_STAT_HEIGHT].astype(np.float64)
+        aspect = bh / np.maximum(bw, 1.0)
+        ok = (
+            (area >= c.min_area_fraction * h * w)
+            & (area <= c.max_area_fraction * h * w)
+            & (bh >= c.min_height_fraction * h)
+            & (aspect >= c.min_aspect)
+            & (aspect <= c.max_aspect)
+        )
+        if small is not None and c.ghost_ratio > 0 and ok.any():
+            ok &= ~self._ghosts(small, fg, labels, np.concatenate([[False], ok]))[1:]
+        if not ok.any():
+            return None
+        best = int(np.argmax(np.where(ok, area, -1.0)))
+        keep = np.zeros(n, bool)
+        keep[best + 1] = True
+        if c.merge_min_fraction > 0:
+            x0, y0 = st[best, 0] - c.merge_margin, st[best, 1] - c.merge_margin
+            x1, y1 = st[best, 0] + st[best, 2] + c.merge_margin, st[best, 1] + st[best, 3] + c.merge_margin
+            near = (
+                (st[:, 0] < x1) & (st[:, 0] + st[:, 2] > x0) & (st[:, 1] < y1) & (st[:, 1] + st[:, 3] > y0)
+                & (area >= c.merge_min_fraction * area[best])
+            )
+            keep[1:] |= near
+        person = (keep[labels] * np.uint8(255)).astype(np.uint8)
+        if c.fill_holes != "none":
+            person = self._fill(person, area[best])
+        return person
+
+    def _fill(self, person: NDArray[np.uint8], blob_area: float) -> NDArray[np.uint8]:
+        c = self.cfg
+        contours, hier = cv2.findContours(person, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        if hier is None:
+            return person
+        hier = hier[0]
+        holes = [i for i in np.flatnonzero(hier[:, 3] >= 0)]
+        if c.fill_holes == "small":
+            holes = [i for i in holes if cv2.contourArea(contours[i]) < c.max_hole_fraction * blob_area]
+        if holes:
+            cv2.drawContours(person, [contours[i] for i in holes], -1, 255, thickness=cv2.FILLED)
+        return person
+
+    def _silhouette(self, person: NDArray[np.uint8] | None) -> Silhouette:
+        w, h = self._small
+        if person is None:
+            return Silhouette(
+                mask=np.zeros((h, w), np.uint8), scale=self._scale,
+                contour=np.zeros((0, 2), np.float32), bbox=(0, 0, 0, 0), present=False,
+            )
+        contours, _ = cv2.findContours(person, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        big = max(contours, key=cv2.contourArea)
+        inv = 1.0 / self._scale
+        # pixel centres: full = (small + 0.5) / scale - 0.5
+        contour = ((big[:, 0, :].astype(np.float32) + 0.5) * inv - 0.5).astype(np.float32)
+        ys, xs = np.nonzero(person.any(axis=1))[0], np.nonzero(person.any(axis=0))[0]
+        x0, x1 = xs[0] * inv, (xs[-1] + 1) * inv
+        y0, y1 = ys[0] * inv, (ys[-1] + 1) * inv
+        H, W = self._shape  # type: ignore[misc]
+        bx, by = int(np.floor(x0)), int(np.floor(y0))
+        bbox = (bx, by, min(int(np.ceil(x1)), W) - bx, min(int(np.ceil(y1)), H) - by)
+        return Silhouette(mask=person, scale=self._scale, contour=contour, bbox=bbox, present=True)
+
+
+# ---------------------------------------------------------------------- evaluation
+def silhouette_full_mask(sil: Silhouette, shape: tuple[int, int]) -> NDArray[np.bool_]:
+    """The silhouette's mask resampled to full-frame `shape` (H, W); returns bool (H, W)."""
+    H, W = shape
+    if not sil.present:
+        return np.zeros((H, W), bool)
+    if sil.mask.shape == (H, W):
+        return sil.mask > 127
+    return cv2.resize(sil.mask, (W, H), interpolation=cv2.INTER_LINEAR) > 127
+
+
+def mask_iou(a: NDArray, b: NDArray) -> float:
+    """Intersection over union of two boolean-like masks of the same shape (h, w).
+
+    Two empty masks give 1.0.
+    """
+    if a.shape != b.shape:
+        raise ShapeError(f"masks must have the same shape, got {a.shape} and {b.shape}")
+    a, b = a.astype(bool), b.astype(bool)
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else float(np.count_nonzero(a & b) / union)
+
+
+def _frames(video: str | Path | Iterable[np.ndarray]) -> Iterable[np.ndarray]:
+    if isinstance(video, (str, Path)):
+        p = Path(video)
+        if not p.is_file():
+            raise InputError(f"{p}: video file not found")
+        try:
+            from .sources import open_source  # the I/O module owns cv2.VideoCapture
+        except ImportError as e:
+            raise InputError(f"{p}: cannot read video files ({e})") from None
+        return (f.image for f in open_source(str(p)))
+    return (getattr(f, "image", f) for f in video)
+
+
+def evaluate_background(
+    video: str | Path | Iterable[np.ndarray],
+    truth_masks: NDArray,
+    presence: NDArray,
+    cfg: BackgroundConfig | None = None,
+) -> dict[str, float]:
+    """Score the background stage against ground truth.
+
+    video: a video path (read with `mocapcam.sources.open_source`) or an iterable of BGR
+    frames (H, W, 3) uint8 / `Frame`s. truth_masks: (T, H, W) person masks (bool or uint8,
+    nonzero = person) at full resolution or at any other (h, w) (predictions are resampled
+    to it). presence: (T,) bool, the person is in frame.
+
+    Returns mean_iou (over truth-present frames), min_iou, iou_p10 (10th percentile),
+    false_positive_rate (frames absent in truth but reported present), miss_rate (present
+    in truth, reported absent), n_present, n_absent, n_frames.
+    """
+    truth_masks = np.asarray(truth_masks)
+    presence = np.asarray(presence).astype(bool)
+    if truth_masks.ndim != 3:
+        raise ShapeError(f"truth_masks must have shape (T, H, W), got {truth_masks.shape}")
+    if presence.shape != (truth_masks.shape[0],):
+        raise ShapeError(f"presence must have shape ({truth_masks.shape[0]},), got {presence.shape}")
+    sub = BackgroundSubtractor(cfg)
+    ious: list[float] = []
+    fp = miss = 0
+    t = 0
+    for img in _frames(video):
+        if t >= len(presence):
+            break
+        sil = sub.apply(img)
+        if presence[t]:
+            ious.append(mask_iou(silhouette_full_mask(sil, truth_masks.shape[1:]), truth_masks[t] > 0))
+            miss += int(not sil.present)
+        else:
+            fp += int(sil.present)
+        t += 1
+    if t != len(presence):
+        raise InputError(f"video has {t} frames but the ground truth has {len(presence)}")
+    n_present, n_absent = int(presence.sum()), int((~presence).sum())
+    arr = np.asarray(ious) if ious else np.zeros(0)
+    return {
+        "mean_iou": float(arr.mean()) if arr.size else float("nan"),
+        "min_iou": float(arr.min()) if arr.size else float("nan"),
+        "iou_p10": float(np.percentile(arr, 10)) if arr.size else float("nan"),
+        "false_positive_rate": fp / n_absent if n_absent else float("nan"),
+        "miss_rate": miss / n_present if n_present else float("nan"),
+        "n_present": float(n_present),
+        "n_absent": float(n_absent),
+        "n_frames": float(t),
+    }
+
+
+def background_config_from(mapping: Mapping[str, object]) -> BackgroundConfig:
+    """Build a `BackgroundConfig` from a TOML table (unknown keys rejected)."""
+    from .config import build
+
+    return build(BackgroundConfig, dict(mapping), "background")

@@ -1,0 +1,124 @@
+"""`mocapcam bench`: decode-only, per-stage and end-to-end frames/s, in one run, on one core.
+
+The process pins itself to one CPU (os.sched_setaffinity) and OpenCV to one thread, so the
+figures are per core. The 480p input is the same video transcoded once into a temporary file,
+so its decode-only rate is a real decode.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from .config import Config
+from .model import PoseModel
+
+SHARED_VIDEO = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "video" / "walk-side-wall.mp4"
+
+
+def one_core() -> None:
+    import cv2
+
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    cv2.setNumThreads(1)
+    try:  # BLAS threads (numpy) -> 1
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except ImportError:
+        pass
+
+
+def transcode(src: Path, dst: Path, height: int) -> None:
+    import cv2
+
+    cap = cv2.VideoCapture(str(src))
+    fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
+    writer = None
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        h, w = img.shape[:2]
+        size = (int(round(w * height / h / 2) * 2), height)
+        if writer is None:
+            writer = cv2.VideoWriter(str(dst), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+        writer.write(cv2.resize(img, size, interpolation=cv2.INTER_AREA))
+    cap.release()
+    if writer is not None:
+        writer.release()
+
+
+def _decode_only(path: Path, frames: int) -> float:
+    from .sources import open_source
+
+    n = 0
+    t0 = time.perf_counter()
+    for _ in open_source("video", str(path)):
+        n += 1
+        if n >= frames:
+            break
+    return n / (time.perf_counter() - t0)
+
+
+def _pipeline(path: Path, model: PoseModel, cfg: Config, frames: int, rrd: Path | None):
+    from .pipeline import Pipeline
+    from .sources import open_source
+
+    source = open_source("video", str(path))
+    pipe = Pipeline(model, cfg, seed=0)
+    sink = None
+    if rrd is not None:
+        from .sinks.rerun_sink import RerunSink, open_recording
+
+        rec = open_recording("mocapcam-bench", out_path=rrd)
+        sp = model.pose_space
+        sink = RerunSink(rec, joint_names=tuple(sp.joint_names), parents=sp.parents,
+                         video_path=str(path), frame_size=getattr(source, "size", None))
+    n = 0
+    t_sink = 0.0
+    t0 = time.perf_counter()
+    for r in pipe.process(source):
+        if sink is not None:
+            ts = time.perf_counter()
+            sink.log(r)
+            t_sink += time.perf_counter() - ts
+        n += 1
+        if n >= frames:
+            break
+    if sink is not None:
+        ts = time.perf_counter()
+        sink.close()
+        t_sink += time.perf_counter() - ts
+    total = time.perf_counter() - t0
+    stages = pipe.times.ms_per_frame()
+    if sink is not None:
+        stages["rerun sink"] = 1000 * t_sink / max(n, 1)
+    return n / total, stages
+
+
+def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: int = 400) -> str:
+    one_core()
+    video = Path(video) if video is not None else SHARED_VIDEO
+    model = PoseModel.load(model_path)
+    lines = [f"mocapcam bench: {video.name}, {frames} frames max, 1 core (pid {os.getpid()})", ""]
+    hdr = f"{'input':<8} {'decode fps':>10} {'pipeline fps':>12} {'+rerun fps':>10} {'ratio':>6}  per-stage ms/frame"
+    lines.append(hdr)
+    lines.append("-" * len(hdr))
+    with tempfile.TemporaryDirectory() as tmp:
+        v480 = Path(tmp) / "480p.mp4"
+        transcode(video, v480, 480)
+        for label, path in (("720p", video), ("480p", v480)):
+            dec = _decode_only(path, frames)
+            fps, stages = _pipeline(path, model, cfg, frames, None)
+            fps_rr, stages_rr = _pipeline(path, model, cfg, frames, Path(tmp) / f"{label}.rrd")
+            size = (Path(tmp) / f"{label}.rrd").stat().st_size
+            st = ", ".join(f"{k} {v:.2f}" for k, v in stages_rr.items())
+            lines.append(f"{label:<8} {dec:>10.0f} {fps:>12.0f} {fps_rr:>10.0f} {fps / dec:>6.2f}  {st}")
+            lines.append(f"{'':<8} recording {size / 1024:.0f} KiB = {size / frames / 1024:.1f} KiB/frame")
+    lines.append("")
+    lines.append("ratio = pipeline fps (no sink) / decode-only fps; the goal is >= 0.5")
+    return "\n".join(lines)

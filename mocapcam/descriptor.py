@@ -1,0 +1,368 @@
+"""Silhouette -> the 100-D histogram of shape contexts (Agarwal & Triggs 2004/2006, ref. [1]).
+
+Following Agarwal & Triggs (CVPR 2004 §2; PAMI 2006 §3.1) and Belongie, Malik & Puzicha
+(PAMI 2002, shape contexts):
+
+1. sample `n_points` points uniformly by arc length along the silhouette's outer contour;
+2. at each point i, a log-polar histogram of the positions of all other points j:
+   `n_radial` (5) logarithmic radial bins over [r_inner, r_outer] x the mean pairwise point
+   distance (scale invariance), times `n_angular` (12) bins of the absolute image angle
+   atan2(dy, dx) (not rotation-normalised, so left-right mirrored silhouettes differ).
+   Each context is normalised by (n - 1) so that it does not depend on n: a 60-D vector;
+3. vector-quantise each context against a codebook of `n_centres` (100) centres learned by
+   k-means on contexts from training silhouettes, with a soft vote to the
+   `soft_neighbours` nearest centres, Gaussian-weighted by distance;
+4. the descriptor z = votes / n_points: a (100,) histogram summing to 1.
+
+Too few contour points (an empty or tiny mask) raise `ShapeError`: callers should only
+describe silhouettes with ``Silhouette.present``; use `describe_or_none` to get None instead.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import check
+from .errors import ModelError, NotFittedError, ShapeError
+
+__all__ = [
+    "DescriptorConfig",
+    "ShapeContextDescriptor",
+    "contour_from_mask",
+    "sample_contour",
+    "shape_contexts",
+    "kmeans",
+]
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class DescriptorConfig:
+    """Settings of the descriptor (TOML section ``[descriptor]``)."""
+
+    #: Points sampled uniformly along the contour (paper: 400-500 edge points).
+    n_points: int = 300
+    #: Log-polar bins: radial x angular (paper: 5 x 12 = 60-D contexts).
+    n_radial: int = 5
+    n_angular: int = 12
+    #: Radial range, relative to the mean pairwise distance of the sampled points
+    #: (Belongie et al.: 1/8 .. 2; Agarwal & Triggs: about 1/8 .. 3, so the outer ring
+    #: spans most of the silhouette). Points nearer than r_inner count in the first ring;
+    #: farther than r_outer are not counted.
+    r_inner: float = 0.125
+    r_outer: float = 3.0
+    #: Codebook size (the descriptor's dimension; paper: 100).
+    n_centres: int = 100
+    #: Each context votes to this many nearest centres (1 = hard vector quantisation).
+    soft_neighbours: int = 5
+    #: Gaussian vote kernel width, as a multiple of the codebook's median
+    #: context-to-nearest-centre distance (learned in fit).
+    soft_sigma: float = 1.0
+    #: Contexts drawn (at random, seeded) from the training silhouettes for k-means.
+    train_contexts: int = 30000
+    #: Lloyd iterations of k-means (after k-means++ seeding).
+    kmeans_iters: int = 25
+    #: Fewer contour points than this (before resampling) is an error.
+    min_contour_points: int = 16
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check(self.n_points >= 20, "n_points", "must be >= 20", self.n_points)
+        check(self.n_radial >= 1, "n_radial", "must be >= 1", self.n_radial)
+        check(self.n_angular >= 1, "n_angular", "must be >= 1", self.n_angular)
+        check(self.r_inner > 0, "r_inner", "must be > 0", self.r_inner)
+        check(self.r_outer > self.r_inner, "r_outer", "must be > r_inner", self.r_outer)
+        check(self.n_centres >= 2, "n_centres", "must be >= 2", self.n_centres)
+        check(1 <= self.soft_neighbours <= self.n_centres, "soft_neighbours", "must be in [1, n_centres]", self.soft_neighbours)
+        check(self.soft_sigma > 0, "soft_sigma", "must be > 0", self.soft_sigma)
+        check(self.train_contexts >= self.n_centres, "train_contexts", "must be >= n_centres", self.train_contexts)
+        check(self.kmeans_iters >= 1, "kmeans_iters", "must be >= 1", self.kmeans_iters)
+        check(self.min_contour_points >= 3, "min_contour_points", "must be >= 3", self.min_contour_points)
+
+    @property
+    def context_dim(self) -> int:
+        """Dimension of one shape context (n_radial * n_angular)."""
+        return self.n_radial * self.n_angular
+
+
+# ---------------------------------------------------------------------- geometry
+def contour_from_mask(mask: NDArray) -> NDArray[np.float32]:
+    """Largest outer contour of a binary mask (h, w) (nonzero = inside); float32 (N, 2) (x, y).
+
+    Every boundary pixel is kept (CHAIN_APPROX_NONE). An empty mask gives shape (0, 2).
+    """
+    if not isinstance(mask, np.ndarray) or mask.ndim != 2:
+        raise ShapeError(f"mask must be an array of shape (h, w), got {getattr(mask, 'shape', type(mask).__name__)}")
+    m = mask if mask.dtype == np.uint8 else (mask != 0).astype(np.uint8)
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.zeros((0, 2), np.float32)
+    big = max(contours, key=len)
+    return big[:, 0, :].astype(np.float32)
+
+
+def sample_contour(contour: NDArray, n: int) -> NDArray[np.float64]:
+    """n points at equal arc-length steps along the closed polygon `contour` (N, 2); (n, 2).
+
+    Starts at contour[0]; vectorised linear interpolation on the cumulative arc length.
+    """
+    c = np.asarray(contour, np.float64)
+    closed = np.vstack([c, c[:1]])
+    seg = np.sqrt(np.sum(np.diff(closed, axis=0) ** 2, axis=1))
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    if total <= 0:
+        raise ShapeError("contour has zero length (all points coincide)")
+    t = np.arange(n) * (total / n)
+    return np.column_stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])])
+
+
+@lru_cache(maxsize=8)
+def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Index pairs (i < j) of n points, cached per n."""
+    return np.triu_indices(n, 1)
+
+
+def shape_contexts(
+    points: NDArray, n_radial: int = 5, n_angular: int = 12, r_inner: float = 0.125, r_outer: float = 3.0
+) -> NDArray[np.float64]:
+    """Log-polar shape contexts of n points (n, 2) -> (n, n_radial * n_angular).
+
+    Belongie et al. 2002 eq. (1): h_i(k) = #{q != p_i : (q - p_i) in bin(k)}, with radii
+    normalised by the mean pairwise distance (Agarwal & Triggs 2006 §3.1) and counts
+    divided by (n - 1). Bin index k = radial * n_angular + angular. Radial bins are
+    logarithmic over [r_inner, r_outer] x mean distance (nearer points fall in the first,
+    farther ones are not counted); the angle is the absolute image angle atan2(dy, dx)
+    of q - p_i (image y down), bin 0 starting at -pi. Each unordered pair is computed once
+    (the reverse direction is the opposite angle).
+    """
+    p = np.asarray(points, np.float64)
+    n = p.shape[0]
+    i, j = _pairs(n)
+    dx = (p[j, 0] - p[i, 0]).astype(np.float32)
+    dy = (p[j, 1] - p[i, 1]).astype(np.float32)
+    r = np.hypot(dx, dy)
+    mean_r = 2.0 * float(r.sum(dtype=np.float64)) / (n * (n - 1))
+    if mean_r <= 0:
+        raise ShapeError("points have zero spread (all coincide)")
+    edges = mean_r * np.exp(np.linspace(np.log(r_inner), np.log(r_outer), n_radial + 1)[1:])
+    rb = np.searchsorted(edges.astype(np.float32), r, side="right")  # n_radial = out of range
+    scale = np.float32(n_angular / (2 * np.pi))
+    ab = np.floor((np.arctan2(dy, dx) + np.float32(np.pi)) * scale).astype(np.intp) % n_angular
+    if n_angular % 2 == 0:
+        ab_rev = (ab + n_angular // 2) % n_angular
+    else:
+        ab_rev = np.floor((np.arctan2(-dy, -dx) + np.float32(np.pi)) * scale).astype(np.intp) % n_angular
+    valid = rb < n_radial
+    dim = n_radial * n_angular
+    base = rb * n_angular
+    idx = np.concatenate([(i * dim + base + ab)[valid], (j * dim + base + ab_rev)[valid]])
+    h = np.bincount(idx, minlength=n * dim).reshape(n, dim).astype(np.float64)
+    return h / (n - 1)
+
+
+def _sqdist(a: NDArray[np.float64], b: NDArray[np.float64], b2: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """Squared Euclidean distances (len(a), len(b)), clipped at 0."""
+    if b2 is None:
+        b2 = np.einsum("ij,ij->i", b, b)
+    d = np.einsum("ij,ij->i", a, a)[:, None] + b2[None, :] - 2.0 * (a @ b.T)
+    return np.maximum(d, 0.0, out=d)
+
+
+def kmeans(
+    data: NDArray[np.float64], k: int, rng: np.random.Generator, n_iter: int = 25
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """k-means (k-means++ seeding, then Lloyd iterations) of data (n, d) -> (centres (k, d), labels (n,)).
+
+    Deterministic for a given `rng` state. Empty clusters are re-seeded at the points
+    farthest from their centres.
+    """
+    x = np.asarray(data, np.float64)
+    n = x.shape[0]
+    if n < k:
+        raise ShapeError(f"k-means needs at least k={k} samples, got {n}")
+    centres = np.empty((k, x.shape[1]))
+    centres[0] = x[rng.integers(n)]
+    closest = _sqdist(x, centres[:1])[:, 0]
+    for j in range(1, k):  # k-means++ (Arthur & Vassilvitskii 2007)
+        tot = closest.sum()
+        i = int(rng.choice(n, p=closest / tot)) if tot > 0 else int(rng.integers(n))
+        centres[j] = x[i]
+        np.minimum(closest, _sqdist(x, centres[j : j + 1])[:, 0], out=closest)
+    labels = np.zeros(n, np.int64)
+    for it in range(n_iter):
+        d = _sqdist(x, centres)
+        new = np.argmin(d, axis=1)
+        if it > 0 and np.array_equal(new, labels):
+            break
+        labels = new
+        counts = np.bincount(labels, minlength=k).astype(np.float64)
+        sums = np.zeros_like(centres)
+        np.add.at(sums, labels, x)
+        empty = counts == 0
+        centres[~empty] = sums[~empty] / counts[~empty, None]
+        if empty.any():
+            far = np.argsort(-d[np.arange(n), labels])[: int(empty.sum())]
+            centres[empty] = x[far]
+    return centres, labels
+
+
+# ---------------------------------------------------------------------- descriptor
+class ShapeContextDescriptor:
+    """Histogram of shape contexts (Agarwal & Triggs 2004): silhouette -> (n_centres,) summing to 1.
+
+    `fit` learns the codebook (`centres_`, (n_centres, n_radial * n_angular)) and the vote
+    kernel width (`sigma_`); the transforms need a fitted codebook.
+    """
+
+    def __init__(self, cfg: DescriptorConfig | None = None) -> None:
+        self.cfg = cfg or DescriptorConfig()
+        self.centres_: NDArray[np.float64] | None = None
+        self.sigma_: float | None = None
+        self._c2: NDArray[np.float64] | None = None
+
+    @property
+    def dim(self) -> int:
+        """Descriptor length (n_centres)."""
+        return self.cfg.n_centres
+
+    @property
+    def fitted(self) -> bool:
+        return self.centres_ is not None
+
+    # ------------------------------------------------------------------ contexts
+    def _points(self, contour: NDArray) -> NDArray[np.float64]:
+        c = np.asarray(contour)
+        if c.ndim != 2 or c.shape[1] != 2:
+            raise ShapeError(f"contour must be an array of shape (N, 2), got {c.shape}")
+        if c.shape[0] < self.cfg.min_contour_points:
+            raise ShapeError(
+                f"contour has {c.shape[0]} points, need at least {self.cfg.min_contour_points} "
+                "(empty or tiny silhouette)"
+            )
+        if not np.all(np.isfinite(c)):
+            raise ShapeError("contour has non-finite coordinates")
+        return sample_contour(c, self.cfg.n_points)
+
+    def contexts(self, contour: NDArray) -> NDArray[np.float64]:
+        """The (n_points, n_radial * n_angular) shape contexts of a contour (N, 2)."""
+        c = self.cfg
+        return shape_contexts(self._points(contour), c.n_radial, c.n_angular, c.r_inner, c.r_outer)
+
+    @staticmethod
+    def _as_contour(item: NDArray) -> NDArray:
+        a = np.asarray(item)
+        if a.ndim == 2 and a.shape[1] == 2 and np.issubdtype(a.dtype, np.floating):
+            return a
+        if a.ndim == 2:
+            return contour_from_mask(a)
+        raise ShapeError(f"expected a contour (N, 2) float or a mask (h, w), got shape {a.shape} {a.dtype}")
+
+    # ------------------------------------------------------------------ fitting
+    def fit(
+        self, contours_or_masks: Sequence[NDArray], rng: np.random.Generator | int | None = None
+    ) -> ShapeContextDescriptor:
+        """Learn the codebook by k-means on contexts of training silhouettes.
+
+        contours_or_masks: float contours (N, 2) and/or masks (h, w) (uint8/bool).
+        rng: Generator or seed (default: cfg.seed). Contexts are pooled, `train_contexts`
+        of them drawn without replacement, clustered into `n_centres` centres.
+        """
+        c = self.cfg
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(c.seed if rng is None else rng)
+        if len(contours_or_masks) == 0:
+            raise ShapeError("fit needs at least one silhouette, got none")
+        ctx = np.concatenate([self.contexts(self._as_contour(x)) for x in contours_or_masks])
+        if ctx.shape[0] < c.n_centres:
+            raise ShapeError(f"fit needs at least {c.n_centres} contexts, got {ctx.shape[0]}")
+        if ctx.shape[0] > c.train_contexts:
+            ctx = ctx[np.sort(gen.choice(ctx.shape[0], c.train_contexts, replace=False))]
+        centres, labels = kmeans(ctx, c.n_centres, gen, c.kmeans_iters)
+        nearest = np.sqrt(np.sum((ctx - centres[labels]) ** 2, axis=1))
+        sigma = float(np.median(nearest)) * c.soft_sigma
+        self._set(centres, max(sigma, 1e-6))
+        return self
+
+    def _set(self, centres: NDArray[np.float64], sigma: float) -> None:
+        c = self.cfg
+        if centres.shape != (c.n_centres, c.context_dim):
+            raise ModelError(f"codebook must have shape ({c.n_centres}, {c.context_dim}), got {centres.shape}")
+        self.centres_ = np.ascontiguousarray(centres, np.float64)
+        self.sigma_ = float(sigma)
+        self._c2 = np.einsum("ij,ij->i", self.centres_, self.centres_)
+
+    # ------------------------------------------------------------------ transforms
+    def _vote(self, ctx: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Soft vector quantisation of contexts (n, 60) -> histogram (n_centres,) summing to 1."""
+        if self.centres_ is None:
+            raise NotFittedError("ShapeContextDescriptor is not fitted: call fit() or from_arrays() first")
+        c = self.cfg
+        k = c.soft_neighbours
+        d2 = _sqdist(ctx, self.centres_, self._c2)  # (n, K)
+        n = ctx.shape[0]
+        if k == 1:
+            return np.bincount(np.argmin(d2, axis=1), minlength=c.n_centres).astype(np.float64) / n
+        nn = np.argpartition(d2, k - 1, axis=1)[:, :k]  # (n, k)
+        dk = np.take_along_axis(d2, nn, axis=1)
+        # Gaussian weights, shifted by the nearest distance for stability; each context votes 1
+        w = np.exp(-(dk - dk.min(axis=1, keepdims=True)) / (2.0 * self.sigma_**2))
+        w /= w.sum(axis=1, keepdims=True)
+        return np.bincount(nn.ravel(), weights=w.ravel(), minlength=c.n_centres) / n
+
+    def transform_contour(self, contour: NDArray) -> NDArray[np.float64]:
+        """Descriptor of a contour (N, 2) (any coordinates: full-frame or mask pixels); (n_centres,)."""
+        return self._vote(self.contexts(contour))
+
+    def transform_mask(self, mask: NDArray) -> NDArray[np.float64]:
+        """Descriptor of a binary mask (h, w), from its largest outer contour; (n_centres,)."""
+        return self.transform_contour(contour_from_mask(mask))
+
+    def transform_masks(self, masks: Sequence[NDArray]) -> NDArray[np.float64]:
+        """Descriptors of many masks (or float contours) -> (n, n_centres)."""
+        out = np.empty((len(masks), self.cfg.n_centres))
+        for i, m in enumerate(masks):
+            out[i] = self.transform_contour(self._as_contour(m))
+        return out
+
+    def describe_or_none(self, contour: NDArray) -> NDArray[np.float64] | None:
+        """Like `transform_contour`, but None for an empty or too-small contour."""
+        if np.asarray(contour).shape[0] < self.cfg.min_contour_points:
+            return None
+        return self.transform_contour(contour)
+
+    # ------------------------------------------------------------------ persistence
+    def to_arrays(self, prefix: str = "descriptor.") -> dict[str, np.ndarray]:
+        """Fitted state as plain arrays: centres (n_centres, 60), sigma (), config (JSON str)."""
+        if self.centres_ is None:
+            raise NotFittedError("ShapeContextDescriptor is not fitted: nothing to save")
+        meta = {"format_version": FORMAT_VERSION, "config": asdict(self.cfg)}
+        return {
+            f"{prefix}centres": self.centres_.copy(),
+            f"{prefix}sigma": np.asarray(self.sigma_, np.float64),
+            f"{prefix}metadata": np.asarray(json.dumps(meta)),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str = "descriptor.") -> ShapeContextDescriptor:
+        """Rebuild a fitted descriptor saved by `to_arrays` (config included)."""
+        keys = [f"{prefix}centres", f"{prefix}sigma", f"{prefix}metadata"]
+        missing = [k for k in keys if k not in arrays]
+        if missing:
+            raise ModelError(f"descriptor arrays missing: {', '.join(missing)}")
+        try:
+            meta = json.loads(str(np.asarray(arrays[keys[2]])[()]))
+        except json.JSONDecodeError as e:
+            raise ModelError(f"{keys[2]}: not valid JSON ({e})") from None
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise ModelError(f"{keys[2]}: format version {meta.get('format_version')!r}, expected {FORMAT_VERSION}")
+        obj = cls(DescriptorConfig(**meta["config"]))
+        obj._set(np.asarray(arrays[keys[0]], np.float64), float(np.asarray(arrays[keys[1]])))
+        return obj

@@ -1,0 +1,374 @@
+"""`mocapcam eval` (paper Fig. 4 + baselines + §3.1 ablations + calibration) and
+`mocapcam eval-track` (paper Fig. 8 analogue on a synth-video clip).
+
+Every method is reduced to per-frame hypotheses (N, K, P) with probabilities (N, K) in the
+model's pose space, then scored the same way:
+- solutions: % of frames with m = 1, 2, >= 3 modes of probability > 0.1 (probabilistic methods);
+- RMS joint-angle error (degrees, wrapped differences) of the top hypothesis and of the best
+  of the top 4 (closest to the truth), the mean per-joint geodesic rotation error and the
+  mean 3D joint error (mm, camera frame, pelvis-relative) of the same two hypotheses;
+- calibration: for every reported mode of probability p (p > 0.1), is it the best of the
+  top 4? Reliability in 5 bins and the expected calibration error (ECE).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import Config, replace
+from .errors import InputError
+from .model import PoseModel
+
+SPLIT_LABELS = {"test_a": "A", "test_b": "B", "c": "C"}
+PAPER = {"A": (62, 28, 10, 6.14, 4.84), "B": (65, 28, 6, 7.40, 5.37), "C": (72, 23, 5, 6.14, 4.55)}
+
+
+@dataclass
+class Scorer:
+    """Scores hypotheses against the truth in one pose space (None: raw-vector RMS)."""
+
+    space: Any
+
+    def angles(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.space.euler(x) if self.space is not None else x
+
+    def score(self, H: NDArray[np.float64], W: NDArray[np.float64], x_true: NDArray[np.float64],
+              j_true: NDArray[np.float64] | None, probabilistic: bool, best_of: int = 4) -> dict[str, Any]:
+        from .pose import geodesic_error_deg, joint_error_mm, rms_angle_error_deg
+
+        N, K, P = H.shape
+        k = min(best_of, K)
+        valid = np.isfinite(H[:, :k, 0])  # (N, k)
+        e_true = self.angles(x_true)
+        err = np.full((N, k), np.inf)
+        for i in range(k):
+            ok = valid[:, i]
+            if ok.any():
+                err[ok, i] = (
+                    rms_angle_error_deg(self.angles(H[ok, i]), e_true[ok]) if self.space is not None
+                    else np.sqrt(np.mean((H[ok, i] - x_true[ok]) ** 2, axis=1))
+                )
+        best = np.argmin(err, axis=1)
+        rows = np.arange(N)
+        x_top, x_best = H[:, 0], H[rows, best]
+        out: dict[str, Any] = {
+            "n": int(N),
+            "rms_top": float(np.mean(err[:, 0])),
+            "rms_best": float(np.mean(err[rows, best])),
+        }
+        if self.space is not None:
+            out["geo_top"] = float(np.mean(geodesic_error_deg(self.space, x_top, x_true)))
+            out["geo_best"] = float(np.mean(geodesic_error_deg(self.space, x_best, x_true)))
+            if j_true is not None:
+                out["mm_top"] = float(np.mean(joint_error_mm(self.space.joints_camera(x_top), j_true)))
+                out["mm_best"] = float(np.mean(joint_error_mm(self.space.joints_camera(x_best), j_true)))
+        if probabilistic:
+            m = np.sum(W > 0.1, axis=1)
+            out["m1"] = float(100 * np.mean(m <= 1))
+            out["m2"] = float(100 * np.mean(m == 2))
+            out["m3"] = float(100 * np.mean(m >= 3))
+            out["gate_picks_best"] = float(100 * np.mean(best == 0))
+            out.update(calibration(W[:, :k], best))
+        return out
+
+
+def calibration(W: NDArray[np.float64], best: NDArray[np.int64], bins: int = 5,
+                min_p: float = 0.1) -> dict[str, Any]:
+    """Reliability of reported mode probabilities: a mode of probability p should be the best
+    of the reported modes about p of the time. Returns ECE and the per-bin table."""
+    N, k = W.shape
+    p = W.ravel()
+    correct = (np.arange(k)[None, :] == best[:, None]).ravel()
+    keep = p > min_p
+    p, correct = p[keep], correct[keep]
+    edges = np.linspace(min_p, 1.0, bins + 1)
+    idx = np.clip(np.digitize(p, edges) - 1, 0, bins - 1)
+    table, ece = [], 0.0
+    for b in range(bins):
+        sel = idx == b
+        if sel.any():
+            conf, acc = float(p[sel].mean()), float(correct[sel].mean())
+            ece += sel.mean() * abs(acc - conf)
+            table.append({"bin": [float(edges[b]), float(edges[b + 1])], "n": int(sel.sum()),
+                          "mean_p": conf, "frac_correct": acc})
+    return {"ece": float(ece), "reliability": table}
+
+
+def _single(x: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    return x[:, None, :], np.ones((len(x), 1))
+
+
+def _mixture_hyps(mixture: Any, Phi: NDArray[np.float64], k: int = 4) -> tuple[NDArray, NDArray]:
+    w, means, _ = mixture.predict_arrays(Phi)
+    order = np.argsort(-w, axis=1)[:, :k]
+    Wk = np.take_along_axis(w, order, axis=1)
+    Hk = np.take_along_axis(means, order[:, :, None], axis=1)
+    if Hk.shape[1] < k:
+        pad = k - Hk.shape[1]
+        Hk = np.concatenate([Hk, np.full((len(Hk), pad, Hk.shape[2]), np.nan)], axis=1)
+        Wk = np.concatenate([Wk, np.zeros((len(Wk), pad))], axis=1)
+    return Hk, Wk
+
+
+def default_dataset(cfg: Config, seed: int, mocap_dir: Path, progress: bool = True) -> Path:
+    """The default dataset (same config and seed as the bundled model's training), rendered
+    once into .cache/ of the repository (git-ignored)."""
+    from .synth import build_dataset
+
+    import hashlib
+
+    key = hashlib.sha1(json.dumps({"synth": cfg.to_dict()["synth"], "seed": seed,
+                                   "mocap": str(Path(mocap_dir).resolve())},
+                                  sort_keys=True).encode()).hexdigest()[:10]
+    out = Path(__file__).resolve().parent.parent / ".cache" / f"dataset-{seed}-{key}"
+    if not (out / "train.npz").is_file():
+        build_dataset(mocap_dir, out, cfg=cfg.synth, seed=seed, progress=progress)
+    return out
+
+
+def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Config, seed: int = 0,
+                   mocap_dir: Path | None = None, ablations: bool = True,
+                   progress: bool = True) -> dict[str, Any]:
+    """The full evaluation report (a JSON-able dict); `format_table` prints it."""
+    from .baselines import KernelRidge, NearestNeighbour, RidgeRegressor
+    from .mixture import MixtureOfRegressors
+    from .synth import load_dataset
+    from .train import describe_dataset
+
+    model = PoseModel.load(model_path)
+    if model.descriptor is None or model.pose_space is None:
+        raise InputError("mocapcam eval needs a model trained on silhouettes (not --descriptors)")
+    if dataset_dir is None:
+        if mocap_dir is None:
+            raise InputError("give --dataset or --mocap")
+        dataset_dir = default_dataset(cfg, seed, Path(mocap_dir), progress)
+    dataset_dir = Path(dataset_dir)
+    splits = {s: load_dataset(dataset_dir / f"{s}.npz") for s in ("train", "test_a", "test_b", "c")}
+    t0 = time.perf_counter()
+    Z = {s: describe_dataset(model.descriptor, d.masks, len(d), progress=progress,
+                             desc=f"eval: descriptors {s}") for s, d in splits.items()}
+    t_desc = (time.perf_counter() - t0) / sum(len(d) for d in splits.values())
+    Phi = {s: model.kpca.transform(z) for s, z in Z.items()}
+    tr = splits["train"]
+    Xtr = tr.x.astype(np.float64)
+    scorer = Scorer(model.pose_space)
+    methods: dict[str, Any] = {}
+
+    def run(name: str, fn, probabilistic: bool) -> None:
+        methods[name] = {}
+        for s, lab in SPLIT_LABELS.items():
+            d = splits[s]
+            t = time.perf_counter()
+            H, W = fn(s)
+            dt = (time.perf_counter() - t) / max(len(d), 1)
+            r = scorer.score(H, W, d.x.astype(np.float64), d.joints_cam.astype(np.float64), probabilistic)
+            r["ms_per_frame"] = 1000 * dt
+            methods[name][lab] = r
+
+    run("mixture (model)", lambda s: _mixture_hyps(model.mixture, Phi[s]), True)
+    nn = NearestNeighbour(n_neighbors=4).fit(Z["train"], Xtr)
+    run("nearest neighbour", lambda s: _single(nn.predict(Z[s])), False)
+
+    def nn4(s):
+        poses = nn.kneighbors(Z[s], 4)[0]
+        return poses, np.full(poses.shape[:2], 0.25)
+
+    run("4 nearest neighbours", nn4, False)
+    ridge = RidgeRegressor(alpha=1.0).fit(Phi["train"], Xtr)
+    run("ridge on phi(z)", lambda s: _single(ridge.predict(Phi[s])), False)
+    kr = KernelRidge().fit(Z["train"], Xtr)
+    run("kernel ridge", lambda s: _single(kr.predict(Z[s])), False)
+    if ablations:
+        for init in ("kmeans_x", "kmeans_joint", "kmeans_phi"):
+            mix = MixtureOfRegressors(replace(cfg.mixture, "mixture", init=init, seed=seed)).fit(Phi["train"], Xtr)
+            run(f"ablation: init {init}", lambda s, mix=mix: _mixture_hyps(mix, Phi[s]), True)
+    return {
+        "dataset": str(dataset_dir),
+        "model": str(model_path or "bundled"),
+        "sizes": {SPLIT_LABELS.get(s, s): len(d) for s, d in splits.items()},
+        "kpca_dims": int(model.kpca.n_components_),
+        "mixture_classes": int(model.mixture.n_classes_),
+        "descriptor_ms": 1000 * t_desc,
+        "methods": methods,
+    }
+
+
+def format_table(report: dict[str, Any]) -> str:
+    lines = [
+        f"mocapcam eval — dataset {report['dataset']} (sizes {report['sizes']}), model {report['model']}",
+        f"KPCA dims {report['kpca_dims']}, mixture classes {report['mixture_classes']}, "
+        f"descriptor {report['descriptor_ms']:.2f} ms/silhouette",
+        "",
+        "RMS = RMS joint-angle error (deg); geo = mean per-joint geodesic error (deg); mm = mean 3D "
+        "joint error; top = most probable / first answer, best4 = best of the top 4.",
+        "",
+    ]
+    hdr = (f"{'method':<26}{'set':>4}{'m=1':>6}{'m=2':>6}{'m>=3':>6}{'RMS top':>9}{'RMS best4':>10}"
+           f"{'geo top':>8}{'geo b4':>8}{'mm top':>8}{'mm b4':>8}{'ECE':>6}{'ms':>7}")
+    lines += [hdr, "-" * len(hdr)]
+    for lab, row in PAPER.items():
+        lines.append(f"{'paper (its own data)':<26}{lab:>4}{row[0]:>6}{row[1]:>6}{row[2]:>6}"
+                     f"{row[3]:>9.2f}{row[4]:>10.2f}")
+    for name, per in report["methods"].items():
+        for lab, r in per.items():
+            def f(key, fmt="{:.1f}", w=8):
+                return (fmt.format(r[key]) if key in r else "-").rjust(w)
+            lines.append(
+                f"{name:<26}{lab:>4}{f('m1', '{:.0f}', 6)}{f('m2', '{:.0f}', 6)}{f('m3', '{:.0f}', 6)}"
+                f"{f('rms_top', '{:.2f}', 9)}{f('rms_best', '{:.2f}', 10)}{f('geo_top')}{f('geo_best')}"
+                f"{f('mm_top', '{:.0f}')}{f('mm_best', '{:.0f}')}{f('ece', '{:.2f}', 6)}"
+                f"{f('ms_per_frame', '{:.3f}', 7)}"
+            )
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ eval-track
+def evaluate_tracking(video: Path, truth_path: Path, model_path: Path | None, cfg: Config, seed: int = 0,
+                      out_prefix: Path = Path("recordings/eval-track"), threshold_deg: float = 15.0
+                      ) -> dict[str, Any]:
+    """Run the pipeline on a synth-video clip; per-frame errors of the tracker (-1 when off),
+    the per-frame top mode and the smoothed trajectory; CSV + PNG; summary figures."""
+    from .model import load_npz
+    from .pipeline import Pipeline
+    from .pose import rms_angle_error_deg
+    from .sources import open_source
+    from .synth import truth_pose_vectors
+    from .tracker import count_mode_flips
+
+    model = PoseModel.load(model_path)
+    sp = model.pose_space
+    if sp is None or model.dynamics is None:
+        raise InputError("eval-track needs a model with a skeleton and tracker dynamics")
+    truth = load_npz(truth_path, "ground-truth file")
+    x_true = truth_pose_vectors(truth, sp)
+    present = np.asarray(truth["presence"], bool)
+    pipe = Pipeline(model, cfg, seed=seed)
+    F = len(present)
+    track = np.full((F, sp.dim), np.nan)
+    top = np.full((F, sp.dim), np.nan)
+    tracked = np.zeros(F, bool)
+    reinit = np.zeros(F, bool)
+    t0 = time.perf_counter()
+    n = 0
+    for r in pipe.process(open_source("video", str(video))):
+        i = r.frame.index
+        if i >= F:
+            break
+        n += 1
+        if r.estimate is not None:
+            top[i] = r.estimate.density.means[0]
+        if r.track is not None and r.track.tracked:
+            tracked[i] = True
+            track[i] = r.track.pose
+        reinit[i] = bool(r.track is not None and r.track.reinitialised)
+    fps = n / (time.perf_counter() - t0)
+    smooth = np.asarray(pipe.tracker.smooth(), dtype=np.float64)[:F]
+    if len(smooth) < F:
+        smooth = np.concatenate([smooth, np.full((F - len(smooth), sp.dim), np.nan)])
+
+    def errors(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        e = np.full(F, -1.0)
+        ok = np.all(np.isfinite(x), axis=1) & present
+        if ok.any():
+            e[ok] = rms_angle_error_deg(sp.euler(x[ok]), sp.euler(x_true[ok]))
+        return e
+
+    e_track, e_top, e_smooth = errors(track), errors(top), errors(smooth)
+    # Recovery: frames from each re-appearance until the tracker's error is below threshold.
+    onsets = np.flatnonzero(present & ~np.r_[False, present[:-1]])
+    recover = []
+    for o in onsets:
+        seg_end = o
+        while seg_end < F and present[seg_end]:
+            seg_end += 1
+        good = np.flatnonzero((e_track[o:seg_end] >= 0) & (e_track[o:seg_end] < threshold_deg))
+        recover.append(int(good[0]) if len(good) else None)
+
+    def flips(x: NDArray[np.float64]) -> int:
+        total = 0
+        for seg in np.split(np.arange(F), np.flatnonzero(np.diff(np.all(np.isfinite(x), axis=1) & present)) + 1):
+            if len(seg) > 1 and np.all(np.isfinite(x[seg])) and present[seg].all():
+                total += count_mode_flips(x[seg], threshold=flip_threshold(sp))
+        return total
+
+    def summary(e: NDArray[np.float64], x: NDArray[np.float64]) -> dict[str, Any]:
+        on = e >= 0
+        return {"frames_with_estimate_while_present": int(np.sum(on)),
+                "mean_error_deg": float(e[on].mean()) if on.any() else None,
+                "median_error_deg": float(np.median(e[on])) if on.any() else None,
+                "mode_flips": flips(x)}
+
+    out_prefix = Path(out_prefix)
+    out_prefix.parent.mkdir(parents=True, exist_ok=True)
+    with open(out_prefix.with_suffix(".csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "present", "tracked", "reinitialised", "tracker_err_deg", "top_mode_err_deg",
+                    "smoothed_err_deg"])
+        for i in range(F):
+            w.writerow([i, int(present[i]), int(tracked[i]), int(reinit[i]), f"{e_track[i]:.3f}",
+                        f"{e_top[i]:.3f}", f"{e_smooth[i]:.3f}"])
+    _plot(out_prefix.with_suffix(".png"), present, e_track, e_top, e_smooth, reinit)
+    return {
+        "video": str(video), "frames": F, "present": int(present.sum()), "pipeline_fps": fps,
+        "tracked_while_present": int(np.sum(tracked & present)),
+        "false_detections_while_absent": int(np.sum(tracked & ~present)),
+        "reinitialisations": int(reinit.sum()),
+        "recovery_frames": recover, "recovery_threshold_deg": threshold_deg,
+        "tracker": summary(e_track, track), "top_mode": summary(e_top, top),
+        "smoothed": summary(e_smooth, smooth),
+        "csv": str(out_prefix.with_suffix(".csv")), "png": str(out_prefix.with_suffix(".png")),
+    }
+
+
+def flip_threshold(space: Any) -> float:
+    """A pose-vector jump between consecutive frames this large (Euclidean, 6-D rotation
+    units) is a mode flip: about a 60-degree change of the pelvis or of two limbs."""
+    return 1.2
+
+
+def _plot(path: Path, present, e_track, e_top, e_smooth, reinit) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.arange(len(present))
+    fig, ax = plt.subplots(figsize=(11, 4), dpi=100)
+    ax.plot(t, e_top, ".", ms=2, color="0.6", label="per-frame top mode")
+    ax.plot(t, e_track, "-", lw=1.2, color="tab:blue", label="tracker (-1 = off)")
+    ax.plot(t, e_smooth, "-", lw=1.0, color="tab:green", alpha=0.8, label="smoothed")
+    for i in np.flatnonzero(reinit):
+        ax.axvline(i, color="tab:red", lw=0.6, alpha=0.6)
+    ax.fill_between(t, -1, 0, where=~present, color="0.9", step="mid", label="person absent")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("RMS joint-angle error (deg)")
+    ax.set_title("mocapcam eval-track (red lines: re-initialisations)")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def format_tracking(r: dict[str, Any]) -> str:
+    rows = [f"mocapcam eval-track — {r['video']}: {r['frames']} frames, person present in {r['present']}, "
+            f"pipeline {r['pipeline_fps']:.0f} frames/s",
+            f"tracked while present: {r['tracked_while_present']}/{r['present']}; false detections while "
+            f"absent: {r['false_detections_while_absent']}; re-initialisations: {r['reinitialisations']}",
+            f"frames from each re-appearance to error < {r['recovery_threshold_deg']:.0f} deg: {r['recovery_frames']}",
+            "",
+            f"{'estimate':<12}{'frames':>8}{'mean err':>10}{'median':>8}{'flips':>7}"]
+    for k in ("tracker", "top_mode", "smoothed"):
+        s = r[k]
+        me = f"{s['mean_error_deg']:.2f}" if s["mean_error_deg"] is not None else "-"
+        md = f"{s['median_error_deg']:.2f}" if s["median_error_deg"] is not None else "-"
+        rows.append(f"{k:<12}{s['frames_with_estimate_while_present']:>8}{me:>10}{md:>8}{s['mode_flips']:>7}")
+    rows.append(f"\nper-frame CSV {r['csv']}, plot {r['png']}")
+    return "\n".join(rows)

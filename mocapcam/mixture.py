@@ -1,0 +1,716 @@
+"""Mixture of linear regressors phi(z) -> x, learned by EM on the joint density (paper §3).
+
+p(x | z) = sum_k p(l=k | z) N(x; A_k phi(z) + b_k, Lambda_k)                      (eq. 2)
+
+Training (``MixtureOfRegressors.fit``):
+- initialisation (§3.1): k-means in phi(z), then each cluster split into the connected
+  components of an epsilon-neighbourhood graph in pose space x; components smaller than
+  ``min_component_size`` are stray points and join the nearest kept component. The §3.1
+  ablations (k-means in x, jointly in (phi, x), in phi alone) are config switches.
+- EM (§3.2) on (phi, x) ~ sum_k pi_k N(mu_k, Gamma_k) with the constrained covariance of
+  eq. 5, i.e. the joint density factorises per class as
+  pi_k N(phi; mu_k, Sigma_k) N(x; A_k phi + b_k, Lambda_k), Sigma_k and Lambda_k diagonal.
+  The experts' weights A_k carry a ridge penalty, so the objective that EM increases
+  monotonically is the penalised log-likelihood (recorded in log_likelihood_history_).
+
+Inference: the gate p(l=k | z) from the input-space Gaussians (eq. 6), each mode's mean
+A_k phi + b_k and variance diag(Lambda_k); a human-presence probability from the
+input-space mixture density log p(phi), calibrated on the training data.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.special import expit
+
+from .config import check
+from .containers import PoseDensity, PoseEstimate
+from .errors import ModelError, NotFittedError, ShapeError
+
+__all__ = ["ConvergenceWarning", "MixtureConfig", "MixtureOfRegressors", "kmeans"]
+
+_LOG2PI = float(np.log(2.0 * np.pi))
+
+
+class ConvergenceWarning(UserWarning):
+    """EM stopped at max_iter before the objective converged."""
+
+
+@dataclass(frozen=True)
+class MixtureConfig:
+    """Mixture-of-regressors settings.
+
+    n_clusters: k of the initial k-means (paper: 12).
+    init: "connectivity" (paper §3.1: k-means in phi, split by connectivity in x),
+      "kmeans_x", "kmeans_joint", "kmeans_phi" (the §3.1 ablations, k = n_clusters).
+    neighbour_threshold: edge length of the pose-space neighbourhood graph (units of x), or
+      "auto" = neighbour_scale * the neighbour_quantile quantile of each training pose's
+      distance to its nearest neighbour within its phi cluster.
+    min_component_size: connected components with fewer points are stray points, merged
+      into the nearest kept component (nearest centroid in standardised (phi, x)).
+    max_iter, tol: EM stops when the penalised log-likelihood per training point rises by
+      less than tol.
+    ridge: ridge penalty on each A_k, in pseudo-observations on standardised phi:
+      0.5 * ridge * sum_j var(phi_j) A_kpj^2 / Lambda_kp.
+    lambda_floor, sigma_floor: variance floors, as fractions of the training variance of
+      each x / phi dimension.
+    min_class_weight: classes whose pi_k falls below this are removed ("die out").
+    gate_temperature: the gate's log-weights are divided by this at inference (1 = eq. 6).
+    presence_quantile, presence_at_median: calibration of the presence probability from the
+      training log p(phi): presence is 0.5 at the presence_quantile quantile and
+      presence_at_median at the median of the training values (logistic in log p(phi)).
+    seed: seed of the k-means initialisations.
+    """
+
+    n_clusters: int = 12
+    init: Literal["connectivity", "kmeans_x", "kmeans_joint", "kmeans_phi"] = "connectivity"
+    neighbour_threshold: float | str = "auto"
+    neighbour_quantile: float = 0.9
+    neighbour_scale: float = 2.0
+    min_component_size: int = 20
+    max_iter: int = 100
+    tol: float = 1e-4
+    ridge: float = 1.0
+    lambda_floor: float = 1e-4
+    sigma_floor: float = 1e-4
+    min_class_weight: float = 5e-3
+    gate_temperature: float = 1.0
+    presence_quantile: float = 0.01
+    presence_at_median: float = 0.99
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check(self.n_clusters >= 1, "n_clusters", "must be >= 1", self.n_clusters)
+        check(
+            self.init in ("connectivity", "kmeans_x", "kmeans_joint", "kmeans_phi"),
+            "init",
+            "must be one of connectivity, kmeans_x, kmeans_joint, kmeans_phi",
+            self.init,
+        )
+        t = self.neighbour_threshold
+        check(
+            t == "auto" or (isinstance(t, (int, float)) and not isinstance(t, bool) and t > 0),
+            "neighbour_threshold",
+            "must be a distance > 0 or 'auto'",
+            t,
+        )
+        check(
+            0 < self.neighbour_quantile <= 1,
+            "neighbour_quantile",
+            "must be in (0, 1]",
+            self.neighbour_quantile,
+        )
+        check(self.neighbour_scale > 0, "neighbour_scale", "must be > 0", self.neighbour_scale)
+        check(
+            self.min_component_size >= 1,
+            "min_component_size",
+            "must be >= 1",
+            self.min_component_size,
+        )
+        check(self.max_iter >= 1, "max_iter", "must be >= 1", self.max_iter)
+        check(self.tol > 0, "tol", "must be > 0", self.tol)
+        check(self.ridge >= 0, "ridge", "must be >= 0", self.ridge)
+        check(self.lambda_floor > 0, "lambda_floor", "must be > 0", self.lambda_floor)
+        check(self.sigma_floor > 0, "sigma_floor", "must be > 0", self.sigma_floor)
+        check(
+            0 <= self.min_class_weight < 1,
+            "min_class_weight",
+            "must be in [0, 1)",
+            self.min_class_weight,
+        )
+        check(self.gate_temperature > 0, "gate_temperature", "must be > 0", self.gate_temperature)
+        check(
+            0 < self.presence_quantile < 0.5,
+            "presence_quantile",
+            "must be in (0, 0.5)",
+            self.presence_quantile,
+        )
+        check(
+            0.5 < self.presence_at_median < 1,
+            "presence_at_median",
+            "must be in (0.5, 1)",
+            self.presence_at_median,
+        )
+
+
+# ----------------------------------------------------------------------------------------
+# small numeric kernels
+# ----------------------------------------------------------------------------------------
+def logsumexp(
+    a: NDArray[np.float64], axis: int = -1, keepdims: bool = False
+) -> NDArray[np.float64]:
+    """log sum exp along `axis` (scipy's is ~100 us slower per call on small arrays)."""
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    return out if keepdims else np.squeeze(out, axis=axis)
+
+
+def _sqdist(A: NDArray[np.float64], B: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Squared Euclidean distances between rows of A (n, D) and B (m, D): (n, m)."""
+    d = np.sum(A * A, axis=1)[:, None] + np.sum(B * B, axis=1)[None, :] - 2.0 * (A @ B.T)
+    return np.maximum(d, 0.0)
+
+
+def kmeans(
+    Y: NDArray[np.float64], k: int, rng: np.random.Generator, n_iter: int = 100, n_init: int = 3
+) -> NDArray[np.int64]:
+    """Lloyd's k-means with k-means++ seeding on Y (N, D); best of n_init runs.
+
+    Returns labels (N,) in 0..k'-1 (k' <= k: empty clusters are dropped, labels compacted).
+    """
+    n = Y.shape[0]
+    k = min(k, n)
+    best, best_cost = None, np.inf
+    for _ in range(n_init):
+        centres = np.empty((k, Y.shape[1]))
+        centres[0] = Y[rng.integers(n)]
+        d2 = _sqdist(Y, centres[:1])[:, 0]
+        for j in range(1, k):  # k-means++ (Arthur & Vassilvitskii 2007)
+            p = d2 / d2.sum() if d2.sum() > 0 else np.full(n, 1.0 / n)
+            centres[j] = Y[rng.choice(n, p=p)]
+            d2 = np.minimum(d2, _sqdist(Y, centres[j : j + 1])[:, 0])
+        labels = np.full(n, -1)
+        for _ in range(n_iter):
+            D = _sqdist(Y, centres)
+            new = np.argmin(D, axis=1)
+            if np.array_equal(new, labels):
+                break
+            labels = new
+            counts = np.bincount(labels, minlength=k)
+            sums = np.zeros_like(centres)
+            np.add.at(sums, labels, Y)
+            nz = counts > 0
+            centres[nz] = sums[nz] / counts[nz, None]
+        cost = float(np.sum(np.min(_sqdist(Y, centres), axis=1)))
+        if cost < best_cost:
+            best, best_cost = labels, cost
+    _, compact = np.unique(best, return_inverse=True)
+    return compact.astype(np.int64)
+
+
+def _nn_distances(X: NDArray[np.float64], chunk_elems: int = 4_000_000) -> NDArray[np.float64]:
+    """Distance of each row of X (n, P) to its nearest other row: (n,) (inf if n == 1)."""
+    n = X.shape[0]
+    out = np.full(n, np.inf)
+    step = max(1, chunk_elems // max(n, 1))
+    for s in range(0, n, step):
+        D = _sqdist(X[s : s + step], X)
+        D[np.arange(D.shape[0]), np.arange(s, s + D.shape[0])] = np.inf
+        out[s : s + step] = np.sqrt(D.min(axis=1))
+    return out
+
+
+def _radius_components(
+    X: NDArray[np.float64], radius: float, chunk_elems: int = 4_000_000
+) -> NDArray[np.int64]:
+    """Connected components of the graph on rows of X (n, P) with an edge between rows
+    closer than `radius` (paper §3.1 neighbourhood graph). Returns labels (n,).
+
+    Built in row chunks; after each chunk the components found so far are carried as
+    edges i -> representative(i), so memory stays O(chunk_elems + n).
+    """
+    n = X.shape[0]
+    labels = np.arange(n)
+    if n <= 1:
+        return labels.astype(np.int64)
+    step = max(1, chunk_elems // n)
+    r2 = radius * radius
+    sq = np.sum(X * X, axis=1)
+    for s in range(0, n, step):
+        blk = X[s : s + step]
+        D = sq[s : s + step, None] + sq[None, :] - 2.0 * (blk @ X.T)
+        i, j = np.nonzero(D <= r2)
+        i = i + s
+        # carry the current partition: link each node to a representative of its component
+        order = np.arange(n)
+        rep = np.zeros(labels.max() + 1, dtype=np.int64)
+        rep[labels] = order
+        first = rep[labels]
+        rows = np.concatenate([i, order])
+        cols = np.concatenate([j, first])
+        g = coo_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n)).tocsr()
+        _, labels = connected_components(g, directed=False)
+    return labels.astype(np.int64)
+
+
+def _diag_gauss_logpdf(
+    Y: NDArray[np.float64], mean: NDArray[np.float64], var: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """log N(y_n; mean_k, diag var_k) for Y (N, D), mean (K, D), var (K, D): (N, K)."""
+    iv = 1.0 / var
+    q = (Y * Y) @ iv.T - 2.0 * Y @ (mean * iv).T + np.sum(mean * mean * iv, axis=1)[None, :]
+    q = np.maximum(q, 0.0)
+    return -0.5 * (q + np.sum(np.log(var), axis=1)[None, :] + Y.shape[1] * _LOG2PI)
+
+
+def _regression_logpdf(
+    Phi1: NDArray[np.float64],
+    X: NDArray[np.float64],
+    W: NDArray[np.float64],
+    Lam: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """log N(x_n; W_k^T phi1_n, diag Lam_k) for all n, k (eq. 4): (N, K).
+
+    Phi1 (N, d+1) = [phi, 1]; X (N, P); W (K, d+1, P) = [A_k^T; b_k]; Lam (K, P).
+    The squared Mahalanobis residual is expanded so all classes are done by two GEMMs:
+    sum_p x^2/L - 2 sum_p x (W^T phi1)/L + phi1^T (W diag(1/L) W^T) phi1.
+    """
+    n, d1 = Phi1.shape
+    K = W.shape[0]
+    iv = 1.0 / Lam  # (K, P)
+    t1 = (X * X) @ iv.T  # (N, K)
+    V = (W * iv[:, None, :]).transpose(2, 0, 1).reshape(X.shape[1], K * d1)  # (P, K(d+1))
+    t2 = np.einsum("nki,ni->nk", (X @ V).reshape(n, K, d1), Phi1)
+    M = np.einsum("kip,kjp->kij", W * iv[:, None, :], W)  # (K, d+1, d+1)
+    U = (Phi1 @ M.transpose(1, 0, 2).reshape(d1, K * d1)).reshape(n, K, d1)
+    t3 = np.einsum("nki,ni->nk", U, Phi1)
+    q = np.maximum(t1 - 2.0 * t2 + t3, 0.0)
+    return -0.5 * (q + np.sum(np.log(Lam), axis=1)[None, :] + X.shape[1] * _LOG2PI)
+
+
+def _check_2d(name: str, a: object, width: int | None = None) -> NDArray[np.float64]:
+    arr = np.asarray(a, dtype=np.float64) if isinstance(a, (np.ndarray, list, tuple)) else None
+    if (
+        arr is None
+        or arr.ndim != 2
+        or arr.shape[0] == 0
+        or (width is not None and arr.shape[1] != width)
+    ):
+        want = f"(_, {width})" if width is not None else "(N, _)"
+        raise ShapeError(f"{name} must be an array of shape {want}, got {np.shape(a)}")
+    if not np.all(np.isfinite(arr)):
+        raise ShapeError(f"{name} {arr.shape} holds NaN or inf entries")
+    return arr
+
+
+class MixtureOfRegressors:
+    """Mixture of K linear regressors x = A_k phi + b_k + eps_k with generative gating.
+
+    Fitted state (K classes after dead-class removal, d input dims, P output dims):
+    weights_ (K,) pi_k; means_ (K, d) mu_k; covariances_ (K, d) diag Sigma_k;
+    coef_ (K, P, d) A_k; intercept_ (K, P) b_k; noise_ (K, P) diag Lambda_k;
+    log_likelihood_history_ (T,) penalised log-likelihood after each M-step;
+    n_classes_history_ (T,) K at each entry (monotone within runs of equal K);
+    converged_, n_iter_, init_labels_ (N,), labels_ (N,) argmax responsibility,
+    presence_loc_, presence_slope_ (logistic calibration of log p(phi)).
+    """
+
+    def __init__(self, cfg: MixtureConfig | None = None) -> None:
+        self.cfg = cfg if cfg is not None else MixtureConfig()
+        self.weights_: NDArray[np.float64] | None = None
+
+    # ------------------------------------------------------------------ initialisation
+    def initial_labels(self, Phi: NDArray[np.float64], X: NDArray[np.float64]) -> NDArray[np.int64]:
+        """Hard initial classes (N,) for Phi (N, d), X (N, P) by cfg.init (paper §3.1)."""
+        cfg = self.cfg
+        rng = np.random.default_rng(cfg.seed)
+        sp = np.sqrt(max(float(np.sum(Phi.var(axis=0))), 1e-300))
+        sx = np.sqrt(max(float(np.sum(X.var(axis=0))), 1e-300))
+        if cfg.init == "kmeans_x":
+            return kmeans(X / sx, cfg.n_clusters, rng)
+        if cfg.init == "kmeans_joint":
+            return kmeans(np.hstack([Phi / sp, X / sx]), cfg.n_clusters, rng)
+        base = kmeans(Phi, cfg.n_clusters, rng)
+        if cfg.init == "kmeans_phi":
+            return base
+        members = [np.flatnonzero(base == c) for c in range(base.max() + 1)]
+        if cfg.neighbour_threshold == "auto":
+            nn = np.concatenate([_nn_distances(X[m]) for m in members])
+            nn = nn[np.isfinite(nn)]
+            radius = (
+                cfg.neighbour_scale * float(np.quantile(nn, cfg.neighbour_quantile))
+                if nn.size
+                else 1.0
+            )
+            radius = max(radius, 1e-12)
+        else:
+            radius = float(cfg.neighbour_threshold)
+        self.neighbour_radius_ = radius
+        labels = np.empty(Phi.shape[0], dtype=np.int64)
+        cluster_of = []  # phi cluster of each component
+        nxt = 0
+        for c, m in enumerate(members):
+            comp = _radius_components(X[m], radius)
+            labels[m] = comp + nxt
+            cluster_of += [c] * (comp.max() + 1)
+            nxt += comp.max() + 1
+        return self._merge_strays(labels, np.asarray(cluster_of), np.hstack([Phi / sp, X / sx]))
+
+    def _merge_strays(
+        self, labels: NDArray[np.int64], cluster_of: NDArray[np.int64], Y: NDArray[np.float64]
+    ) -> NDArray[np.int64]:
+        """Merge components smaller than min_component_size (except the largest of each phi
+        cluster) into the nearest kept component (by centroid in Y (N, D)), preferring kept
+        components of the same phi cluster."""
+        counts = np.bincount(labels)
+        keep = counts >= self.cfg.min_component_size
+        # the largest component of each phi cluster is always kept
+        order = np.lexsort((-counts, cluster_of))
+        first = np.r_[True, cluster_of[order][1:] != cluster_of[order][:-1]]
+        keep[order[first]] = True
+        kept = np.flatnonzero(keep)
+        sums = np.zeros((counts.size, Y.shape[1]))
+        np.add.at(sums, labels, Y)
+        centroids = sums[kept] / counts[kept, None]
+        stray = ~keep[labels]
+        if stray.any():
+            D = _sqdist(Y[stray], centroids)
+            same = cluster_of[labels[stray]][:, None] == cluster_of[kept][None, :]
+            has_same = same.any(axis=1)
+            D = np.where(same | ~has_same[:, None], D, np.inf)
+            labels = labels.copy()
+            labels[stray] = kept[np.argmin(D, axis=1)]
+        _, compact = np.unique(labels, return_inverse=True)
+        return compact.astype(np.int64)
+
+    # ------------------------------------------------------------------ EM
+    def fit(
+        self,
+        Phi: NDArray[np.float64],
+        X: NDArray[np.float64],
+        Phi_negative: NDArray[np.float64] | None = None,
+    ) -> MixtureOfRegressors:
+        """Fit on KPCA features Phi (N, d) and poses X (N, P). Returns self.
+
+        Phi_negative (M, d), optional: features of non-human blobs, used to calibrate
+        presence() discriminatively instead of from the training quantiles alone.
+        """
+        Phi = _check_2d("Phi", Phi)
+        X = _check_2d("X", X)
+        if X.shape[0] != Phi.shape[0]:
+            raise ShapeError(f"Phi {Phi.shape} and X {X.shape} must have the same number of rows")
+        if Phi.shape[0] < 2:
+            raise ShapeError(f"Phi {Phi.shape}: need at least 2 training points")
+        cfg = self.cfg
+        n, d = Phi.shape
+        # Centre both spaces for conditioning; the fitted parameters are mapped back below.
+        self._phi_mean = Phi.mean(axis=0)
+        self._x_mean = X.mean(axis=0)
+        Pc = Phi - self._phi_mean
+        Xc = X - self._x_mean
+        phi_var = Pc.var(axis=0)
+        x_var = Xc.var(axis=0)
+        self._sigma_floor = np.maximum(cfg.sigma_floor * phi_var, 1e-12)
+        self._lambda_floor = np.maximum(cfg.lambda_floor * x_var, 1e-12)
+        self._pen = np.append(
+            max(cfg.ridge, 1e-8) * np.maximum(phi_var, 1e-12), 0.0
+        )  # (d+1,) no intercept penalty
+        Phi1 = np.hstack([Pc, np.ones((n, 1))])
+        XX = Xc * Xc
+
+        init = self.initial_labels(Phi, X)
+        self.init_labels_ = init
+        R = np.zeros((n, init.max() + 1))
+        R[np.arange(n), init] = 1.0
+
+        history: list[float] = []
+        ncls: list[int] = []
+        self.converged_ = False
+        it = 0
+        while True:
+            self._m_step(Pc, Phi1, Xc, XX, R)  # also removes dead classes
+            log_joint = self._log_joint(Pc, Phi1, Xc)
+            lse = logsumexp(log_joint, axis=1)
+            obj = float(np.sum(lse)) - self._penalty()
+            history.append(obj)
+            ncls.append(self._pi.size)
+            R = np.exp(log_joint - lse[:, None])  # E-step
+            it += 1
+            if (
+                len(history) >= 2
+                and ncls[-1] == ncls[-2]
+                and abs(history[-1] - history[-2]) < cfg.tol * n
+            ):
+                self.converged_ = True
+                break
+            if it >= cfg.max_iter:
+                break
+        if not self.converged_:
+            warnings.warn(
+                f"mixture EM did not converge in {cfg.max_iter} iterations "
+                f"(last change {history[-1] - history[-2] if len(history) > 1 else float('nan'):.3g}); "
+                "raise max_iter or tol",
+                ConvergenceWarning,
+                stacklevel=2,
+            )
+        self.n_iter_ = it
+        self.log_likelihood_history_ = np.asarray(history)
+        self.n_classes_history_ = np.asarray(ncls, dtype=np.int64)
+        self.labels_ = np.argmax(R, axis=1)
+        self.responsibilities_ = R
+        # Map centred parameters back: x = A (phi - m_phi) + b_c + m_x.
+        A = self._W[:, :d, :].transpose(0, 2, 1)  # (K, P, d)
+        self.coef_ = A
+        self.intercept_ = self._W[:, d, :] + self._x_mean[None, :] - A @ self._phi_mean
+        self.weights_ = self._pi
+        self.means_ = self._mu + self._phi_mean[None, :]
+        self.covariances_ = self._sigma
+        self.noise_ = self._lam
+        self._prepare()
+        self.calibrate_presence(Phi, Phi_negative)
+        return self
+
+    def _m_step(self, Pc, Phi1, Xc, XX, R) -> None:
+        """M-step (§3.2) from responsibilities R (N, K); drops classes with pi_k below
+        min_class_weight first. Weighted ridge least squares for W_k = [A_k^T; b_k] (eq. 4),
+        Lambda_k from the (penalised) residuals, then mu_k, Sigma_k, pi_k."""
+        n, d1 = Phi1.shape
+        nk = R.sum(axis=0)
+        alive = nk / n >= max(self.cfg.min_class_weight, 1e-12)
+        alive &= nk > 1e-9
+        if not alive.any():
+            alive[np.argmax(nk)] = True
+        R, nk = R[:, alive], nk[alive]
+        K = nk.size
+        self._pi = nk / nk.sum()
+        self._mu = (R.T @ Pc) / nk[:, None]
+        self._sigma = np.maximum(
+            (R.T @ (Pc * Pc)) / nk[:, None] - self._mu**2, self._sigma_floor[None, :]
+        )
+        RP = (R[:, :, None] * Phi1[:, None, :]).reshape(n, K * d1)  # (N, K(d+1))
+        G = (RP.T @ Phi1).reshape(K, d1, d1) + np.diag(self._pen)[None]
+        B = (RP.T @ Xc).reshape(K, d1, Xc.shape[1])
+        W = np.linalg.solve(G, B)  # (K, d+1, P)
+        # RSS + ridge term = Sxx - sum_i W_ip B_ip at the ridge solution (G W = B).
+        sxx = R.T @ XX  # (K, P)
+        lam = (sxx - np.einsum("kip,kip->kp", W, B)) / nk[:, None]
+        self._lam = np.maximum(lam, self._lambda_floor[None, :])
+        self._W = W
+
+    def _penalty(self) -> float:
+        """0.5 * sum_kp (a_kp^T D a_kp) / Lambda_kp: the ridge prior's negative log (up to a
+        constant); EM increases log-likelihood minus this."""
+        quad = np.einsum("kip,i,kip->kp", self._W, self._pen, self._W)
+        return float(0.5 * np.sum(quad / self._lam))
+
+    def _log_joint(self, Pc, Phi1, Xc) -> NDArray[np.float64]:
+        """log pi_k + log N(phi; mu_k, Sigma_k) + log N(x; A_k phi + b_k, Lambda_k): (N, K)."""
+        return (
+            np.log(self._pi)[None, :]
+            + _diag_gauss_logpdf(Pc, self._mu, self._sigma)
+            + _regression_logpdf(Phi1, Xc, self._W, self._lam)
+        )
+
+    # ------------------------------------------------------------------ inference
+    def _check_fitted(self) -> None:
+        if self.weights_ is None:
+            raise NotFittedError("MixtureOfRegressors is not fitted: call fit(Phi, X) first")
+
+    @property
+    def n_classes_(self) -> int:
+        self._check_fitted()
+        return int(self.weights_.size)
+
+    def _phi(self, Phi: object) -> NDArray[np.float64]:
+        self._check_fitted()
+        a = np.asarray(Phi, dtype=np.float64) if isinstance(Phi, (np.ndarray, list, tuple)) else Phi
+        if isinstance(a, np.ndarray) and a.ndim == 1:
+            a = a[None, :]
+        return _check_2d("Phi", a, self.means_.shape[1])
+
+    def _prepare(self) -> None:
+        """Precompute the inference constants (after fit / from_arrays)."""
+        iv = 1.0 / self.covariances_
+        self._iv = iv.T.copy()  # (d, K)
+        self._miv = (-2.0 * self.means_ * iv).T.copy()  # (d, K)
+        self._c = (
+            np.log(self.weights_)
+            - 0.5 * np.sum(self.means_**2 * iv, axis=1)
+            - 0.5 * np.sum(np.log(self.covariances_), axis=1)
+            - 0.5 * self.means_.shape[1] * _LOG2PI
+        )
+        K, P, d = self.coef_.shape
+        self._A2 = self.coef_.transpose(2, 0, 1).reshape(d, K * P).copy()
+
+    def _input_terms(self, Phi: NDArray[np.float64]) -> NDArray[np.float64]:
+        # log pi_k + log N(phi; mu_k, diag Sigma_k), expanded: (M, K)
+        return -0.5 * ((Phi * Phi) @ self._iv + Phi @ self._miv) + self._c
+
+    def _gate_logdens(
+        self, Phi: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        lg = self._input_terms(Phi)
+        ll = logsumexp(lg, axis=1, keepdims=True)
+        t = self.cfg.gate_temperature
+        if t == 1.0:
+            w = np.exp(lg - ll)
+        else:
+            lt = lg / t
+            w = np.exp(lt - logsumexp(lt, axis=1, keepdims=True))
+        return w, ll[:, 0]
+
+    def input_log_densities(self, Phi: NDArray[np.float64]) -> NDArray[np.float64]:
+        """log pi_k + log N(phi; mu_k, Sigma_k) for Phi (M, d): (M, K) (numerator of eq. 6)."""
+        return self._input_terms(self._phi(Phi))
+
+    def gate(self, Phi: NDArray[np.float64]) -> NDArray[np.float64]:
+        """p(l = k | z) for Phi (M, d): (M, K), rows sum to 1 (eq. 6, tempered by
+        gate_temperature)."""
+        return self._gate_logdens(self._phi(Phi))[0]
+
+    def _means(self, Phi: NDArray[np.float64]) -> NDArray[np.float64]:
+        K, P, _ = self.coef_.shape
+        return (Phi @ self._A2).reshape(-1, K, P) + self.intercept_[None]
+
+    def predict_arrays(
+        self, Phi: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Vectorised eq. 2 for Phi (M, d) (or one (d,)): returns weights (M, K) (gate,
+        rows sum to 1, class order), means (M, K, P) = A_k phi + b_k, variances (K, P)."""
+        Phi = self._phi(Phi)
+        return self._gate_logdens(Phi)[0], self._means(Phi), self.noise_
+
+    def _densities(
+        self, w: NDArray[np.float64], means: NDArray[np.float64], top_k: int | None
+    ) -> list[PoseDensity]:
+        order = np.argsort(-w, axis=1, kind="stable")
+        if top_k is not None:
+            if top_k < 1:
+                raise ShapeError(f"top_k must be >= 1, got {top_k}")
+            order = order[:, :top_k]
+        ws = np.take_along_axis(w, order, axis=1)
+        ws = ws / ws.sum(axis=1, keepdims=True)
+        return [
+            PoseDensity(weights=ws[i], means=means[i, order[i]], variances=self.noise_[order[i]])
+            for i in range(w.shape[0])
+        ]
+
+    def predict_density(
+        self, Phi: NDArray[np.float64], top_k: int | None = None
+    ) -> list[PoseDensity]:
+        """p(x | z) (eq. 2) for each row of Phi (M, d): M PoseDensity with modes sorted by
+        probability; with top_k, only the top_k most probable modes, weights renormalised."""
+        w, means, _ = self.predict_arrays(Phi)
+        return self._densities(w, means, top_k)
+
+    def predict(self, Phi: NDArray[np.float64], top_k: int | None = None) -> list[PoseEstimate]:
+        """PoseEstimate (density, presence, phi) for each row of Phi (M, d) (or one (d,))."""
+        Phi = self._phi(Phi)
+        w, ll = self._gate_logdens(Phi)
+        dens = self._densities(w, self._means(Phi), top_k)
+        pres = self._presence_from_logdens(ll)
+        return [
+            PoseEstimate(density=dd, presence=float(p), phi=Phi[i])
+            for i, (dd, p) in enumerate(zip(dens, pres))
+        ]
+
+    # ------------------------------------------------------------------ presence
+    def log_density(self, Phi: NDArray[np.float64]) -> NDArray[np.float64]:
+        """log p(phi) = logsumexp_k (log pi_k + log N(phi; mu_k, Sigma_k)) for Phi (M, d): (M,)."""
+        return logsumexp(self.input_log_densities(Phi), axis=1)
+
+    def calibrate_presence(
+        self, Phi: NDArray[np.float64], Phi_negative: NDArray[np.float64] | None = None
+    ) -> MixtureOfRegressors:
+        """Calibrate presence() as a logistic in log p(phi).
+
+        Without negatives: presence = 0.5 at the presence_quantile quantile of the training
+        log p(phi) of Phi (N, d) and presence_at_median at its median. With Phi_negative
+        (M, d) (features of non-human blobs): class-balanced 1-D logistic regression,
+        human = Phi vs non-human = Phi_negative, fitted by Newton's method.
+        """
+        ll = self.log_density(Phi)
+        self.train_log_density_quantiles_ = np.quantile(ll, np.linspace(0, 1, 101))
+        lo = float(np.quantile(ll, self.cfg.presence_quantile))
+        med = float(np.median(ll))
+        logit = float(np.log(self.cfg.presence_at_median / (1 - self.cfg.presence_at_median)))
+        slope = logit / max(med - lo, 1e-6)
+        loc = lo
+        if Phi_negative is not None:
+            ln = self.log_density(Phi_negative)
+            t = np.concatenate([ll, ln])
+            y = np.concatenate([np.ones(ll.size), np.zeros(ln.size)])
+            sw = np.concatenate([np.full(ll.size, 0.5 / ll.size), np.full(ln.size, 0.5 / ln.size)])
+            scale = max(float(np.std(t)), 1e-6)
+            u = (t - t.mean()) / scale
+            beta = np.array([0.0, 1.0])
+            for _ in range(50):
+                p = expit(beta[0] + beta[1] * u)
+                g = np.array([np.sum(sw * (p - y)), np.sum(sw * (p - y) * u)])
+                h = sw * p * (1 - p)
+                H = np.array(
+                    [[h.sum(), (h * u).sum()], [(h * u).sum(), (h * u * u).sum()]]
+                ) + 1e-6 * np.eye(2)
+                step = np.linalg.solve(H, g)
+                beta = beta - step
+                if np.max(np.abs(step)) < 1e-10:
+                    break
+            slope = float(beta[1] / scale)
+            loc = float(t.mean() - beta[0] * scale / beta[1]) if abs(beta[1]) > 1e-12 else med
+        self.presence_loc_ = loc
+        self.presence_slope_ = slope
+        return self
+
+    def presence(self, Phi: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Probability in [0, 1] that each row of Phi (M, d) is a human descriptor: (M,).
+
+        sigmoid(slope * (log p(phi) - loc)) with the calibration of calibrate_presence().
+        """
+        return self._presence_from_logdens(self.log_density(Phi))
+
+    def _presence_from_logdens(self, ll: NDArray[np.float64]) -> NDArray[np.float64]:
+        return expit(self.presence_slope_ * (ll - self.presence_loc_))
+
+    # ------------------------------------------------------------------ persistence
+    _ARRAYS = (
+        "weights_",
+        "means_",
+        "covariances_",
+        "coef_",
+        "intercept_",
+        "noise_",
+        "log_likelihood_history_",
+        "n_classes_history_",
+        "train_log_density_quantiles_",
+    )
+    _SCALARS = ("presence_loc_", "presence_slope_", "n_iter_", "converged_")
+
+    def to_arrays(self, prefix: str = "mixture.") -> dict[str, np.ndarray]:
+        """Fitted state as plain arrays, keys `prefix + name` (config as a JSON string)."""
+        self._check_fitted()
+        out = {
+            prefix + k.rstrip("_"): np.asarray(getattr(self, k))
+            for k in self._ARRAYS + self._SCALARS
+        }
+        out[prefix + "config"] = np.asarray(json.dumps(asdict(self.cfg)))
+        return out
+
+    @classmethod
+    def from_arrays(
+        cls, arrays: Mapping[str, np.ndarray], prefix: str = "mixture."
+    ) -> MixtureOfRegressors:
+        """Inverse of to_arrays. Missing or inconsistent arrays raise ModelError."""
+        for k in (*cls._ARRAYS, *cls._SCALARS, "config"):
+            if prefix + k.rstrip("_") not in arrays:
+                raise ModelError(f"mixture state: missing array '{prefix + k.rstrip('_')}'")
+        self = cls(MixtureConfig(**json.loads(str(arrays[prefix + "config"]))))
+        for k in cls._ARRAYS:
+            setattr(self, k, np.asarray(arrays[prefix + k.rstrip("_")]))
+        self.presence_loc_ = float(arrays[prefix + "presence_loc"])
+        self.presence_slope_ = float(arrays[prefix + "presence_slope"])
+        self.n_iter_ = int(arrays[prefix + "n_iter"])
+        self.converged_ = bool(arrays[prefix + "converged"])
+        K, P, d = self.coef_.shape
+        if (
+            self.weights_.shape != (K,)
+            or self.means_.shape != (K, d)
+            or self.covariances_.shape != (K, d)
+            or self.intercept_.shape != (K, P)
+            or self.noise_.shape != (K, P)
+        ):
+            raise ModelError(
+                f"mixture state: shapes disagree (weights {self.weights_.shape}, means {self.means_.shape}, "
+                f"coef {self.coef_.shape}, noise {self.noise_.shape})"
+            )
+        self._prepare()
+        return self

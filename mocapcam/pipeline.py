@@ -1,0 +1,119 @@
+"""The frame pipeline: source -> background -> descriptor -> model -> tracker -> sinks.
+
+A stream: `Pipeline.process(frames)` is a generator of `FrameResult`, one per frame, holding
+no more than the current frame (the tracker's smoothing history is bounded per frame).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import Config, check
+from .containers import Frame, FrameResult
+from .model import PoseModel
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """[run]: what `mocapcam run` computes and logs.
+
+    top_k: hypotheses per frame kept in results (paper: best of the top 4).
+    solution_probability: modes above this count as 'solutions' (paper Fig. 4: 0.1).
+    track: run the Condensation tracker (needs a model with dynamics).
+    recordings_dir: where recordings go by default.
+    """
+
+    top_k: int = 4
+    solution_probability: float = 0.1
+    track: bool = True
+    recordings_dir: str = "recordings"
+
+    def __post_init__(self) -> None:
+        check(1 <= self.top_k <= 32, "top_k", "must be in 1..32", self.top_k)
+        check(0.0 < self.solution_probability < 1.0, "solution_probability", "must be in (0, 1)",
+              self.solution_probability)
+
+
+@dataclass
+class StageTimes:
+    """Accumulated seconds per stage (for `mocapcam bench` and the progress bar)."""
+
+    seconds: dict[str, float] = field(default_factory=dict)
+    frames: int = 0
+
+    def add(self, stage: str, dt: float) -> None:
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + dt
+
+    def ms_per_frame(self) -> dict[str, float]:
+        n = max(self.frames, 1)
+        return {k: 1000.0 * v / n for k, v in self.seconds.items()}
+
+
+class Pipeline:
+    """Stateful per-stream pipeline. One `process` call per stream."""
+
+    def __init__(self, model: PoseModel, cfg: Config, seed: int = 0) -> None:
+        from .background import BackgroundSubtractor
+        from .tracker import CondensationTracker
+
+        if model.descriptor is None:
+            from .errors import ModelError
+
+            raise ModelError("this model was trained from precomputed descriptors and has no "
+                             "shape-context codebook: it cannot run on images")
+        self.model = model
+        self.cfg = cfg
+        self.background = BackgroundSubtractor(cfg.background)
+        self.tracker = (
+            CondensationTracker(model.dynamics, cfg.tracker, seed=seed)
+            if cfg.run.track and model.dynamics is not None else None
+        )
+        self.times = StageTimes()
+        self.space = model.pose_space
+
+    def joints(self, x: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """(..., P) pose vectors -> (..., J, 3) camera-frame mm joints (NaN rows stay NaN)."""
+        if self.space is None:
+            return None
+        flat = x.reshape(-1, x.shape[-1])
+        ok = np.all(np.isfinite(flat), axis=1)
+        out = np.full((flat.shape[0], len(self.space.joint_names), 3), np.nan)
+        if ok.any():
+            out[ok] = self.space.joints_camera(flat[ok])
+        return out.reshape(*x.shape[:-1], len(self.space.joint_names), 3)
+
+    def step(self, frame: Frame) -> FrameResult:
+        t0 = time.perf_counter()
+        sil = self.background.apply(frame.image)
+        t1 = time.perf_counter()
+        self.times.add("background", t1 - t0)
+        estimate = None
+        if sil.present:
+            z = self.model.descriptor.transform_contour(sil.contour)
+            t2 = time.perf_counter()
+            self.times.add("descriptor", t2 - t1)
+            estimate = self.model.estimate_descriptors(z[None])[0]
+            t1 = time.perf_counter()
+            self.times.add("model", t1 - t2)
+        track = self.tracker.update(estimate) if self.tracker is not None else None
+        t3 = time.perf_counter()
+        self.times.add("tracker", t3 - t1)
+        hyp_j = probs = track_j = None
+        if estimate is not None:
+            k = min(self.cfg.run.top_k, len(estimate.density.weights))
+            probs = estimate.density.weights[:k]
+            hyp_j = self.joints(estimate.density.means[:k])
+        if track is not None and track.tracked:
+            track_j = self.joints(track.pose[None])[0] if self.space is not None else None
+        self.times.add("joints", time.perf_counter() - t3)
+        self.times.frames += 1
+        return FrameResult(frame, sil, estimate, track, hyp_j, probs, track_j)
+
+    def process(self, frames: Iterable[Frame]) -> Iterator[FrameResult]:
+        for frame in frames:
+            yield self.step(frame)

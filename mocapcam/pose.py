@@ -1,0 +1,387 @@
+"""The pose vector: what the regressors learn and what mocapcam outputs.
+
+A `PoseSpace` is fitted once to the training motions of one skeleton. It chooses the
+*body joints* — the pelvis plus every joint below it whose rotation actually moves in the
+data and moves something visible (fingers, toes, hands and end joints are left out, as
+are joints whose rotation never changes) — and fixes every other joint at its mean
+rotation.
+
+Learning representation (x, shape (N, P), P = 6 * n_body_joints)
+    * pelvis: its GLOBAL orientation expressed in the camera frame,
+      ``R_cam = R_cw @ R_world_pelvis`` (joints above the pelvis, e.g. Bandai's
+      ``joint_Root``, are folded into it). The camera frame is OpenCV's: x right, y down,
+      z forward. This is the "body orientation relative to the camera" that a silhouette
+      can reveal (paper §4: the pose includes the overall body rotation).
+    * every other body joint: its local rotation (parent <- child).
+    * each rotation as the continuous 6-D representation of Zhou et al. (CVPR 2019):
+      the first two columns of its rotation matrix.
+
+Why not Euler angles (the paper's own choice)? Paper §5 reports that the Euler-angle
+representation of its training data suffers "gimbal lock" singularities and had to be
+patched by re-ordering component rotations, assuming full 360-degree turns happen about
+one axis only, which "would prevent smooth tracking" in unusual cases; the authors
+propose quaternions or 3D joint positions instead. Euler angles also wrap at +-180 deg,
+so a body turning round jumps by 360 deg in the regression target and in the tracker's
+dynamics. Quaternions remove gimbal lock but keep a sign ambiguity (q and -q), a
+discontinuity for any regressor. The 6-D representation is continuous, has neither
+problem, and a linear regressor's output (any vector in R^6) maps back to a valid
+rotation by Gram-Schmidt. Output is converted back to the skeleton's own Euler channels
+(degrees, ``Joint.Zrotation`` names) with `PoseSpace.euler`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError, ModelError, ShapeError
+from .motion import Motion, Skeleton, euler_to_matrix, matrix_to_euler, project_to_rotation
+
+#: Joints never used as body joints (fingers, toes, hands), matched case-insensitively.
+DEFAULT_EXCLUDE = r"(toe|finger|thumb|hand|index\d|middle\d|ring\d|pinky|little)"
+
+FORMAT_VERSION = 1
+
+
+def rotation_to_6d(rot: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(..., 3, 3) rotations -> (..., 6): first column then second column (Zhou et al. 2019)."""
+    rot = np.asarray(rot, dtype=np.float64)
+    return np.concatenate([rot[..., :, 0], rot[..., :, 1]], axis=-1)
+
+
+def rotation_from_6d(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(..., 6) -> (..., 3, 3) by Gram-Schmidt (Zhou et al. 2019, eq. 16); any input gives
+    a valid rotation (degenerate columns fall back to the coordinate axes)."""
+    v = np.asarray(v, dtype=np.float64)
+    a1, a2 = v[..., 0:3], v[..., 3:6]
+    n1 = np.linalg.norm(a1, axis=-1, keepdims=True)
+    b1 = np.where(n1 > 1e-12, a1 / np.maximum(n1, 1e-12), np.array([1.0, 0.0, 0.0]))
+    a2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
+    n2 = np.linalg.norm(a2, axis=-1, keepdims=True)
+    # fallback second axis: any unit vector orthogonal to b1
+    alt = np.cross(
+        b1,
+        np.where(np.abs(b1[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])),
+    )
+    alt = alt / np.linalg.norm(alt, axis=-1, keepdims=True)
+    b2 = np.where(n2 > 1e-12, a2 / np.maximum(n2, 1e-12), alt)
+    b3 = np.cross(b1, b2)
+    return np.stack([b1, b2, b3], axis=-1)
+
+
+def rotation_angle_deg(ra: NDArray[np.float64], rb: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Geodesic angle between rotations (..., 3, 3) -> (...) degrees."""
+    tr = np.einsum("...ij,...ij->...", ra, rb)  # trace(ra^T rb)
+    return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def _default_pelvis(skeleton: Skeleton) -> int:
+    """Walk down from the root while joints have a single child; the first branching joint."""
+    j = 0
+    while len(skeleton.children[j]) == 1:
+        j = skeleton.children[j][0]
+    return j
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSpace:
+    """The pose vector of one skeleton (see module docstring).
+
+    skeleton: the Skeleton. pelvis: name of the pelvis joint. body_joints: names of the
+    body joints, pelvis first, then skeleton order. rest_rot: (J, 3, 3) mean local rotation
+    of every joint over the training data (used for non-body joints). translations: (J, 3)
+    mm mean translation of every joint from its parent (offsets, or position channels).
+    """
+
+    skeleton: Skeleton
+    pelvis: str
+    body_joints: tuple[str, ...]
+    rest_rot: NDArray[np.float64]
+    translations: NDArray[np.float64]
+    _body_idx: NDArray[np.int64] = field(init=False, repr=False)
+    _joint_idx: NDArray[np.int64] = field(init=False, repr=False)
+    _parents: NDArray[np.int64] = field(init=False, repr=False)
+    _above: tuple[int, ...] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        s = self.skeleton
+        j = s.n_joints
+        rest = np.asarray(self.rest_rot, dtype=np.float64)
+        tr = np.asarray(self.translations, dtype=np.float64)
+        if rest.shape != (j, 3, 3) or tr.shape != (j, 3):
+            raise ShapeError(
+                f"PoseSpace: rest_rot must be ({j}, 3, 3) and translations ({j}, 3), got {rest.shape}, {tr.shape}"
+            )
+        object.__setattr__(self, "rest_rot", rest)
+        object.__setattr__(self, "translations", tr)
+        p = s.index(self.pelvis)
+        body = np.array([s.index(n) for n in self.body_joints], dtype=np.int64)
+        if len(body) == 0 or body[0] != p:
+            raise ShapeError(
+                f"PoseSpace.body_joints must start with the pelvis {self.pelvis!r}, got {self.body_joints}"
+            )
+        joints = np.array([k for k in range(j) if s.is_descendant(k, p)], dtype=np.int64)
+        bad = [s.names[b] for b in body if b not in joints]
+        if bad:
+            raise ShapeError(
+                f"PoseSpace: body joint {bad[0]!r} is not below the pelvis {self.pelvis!r}"
+            )
+        pos = {int(k): n for n, k in enumerate(joints)}
+        parents = np.array(
+            [-1 if k == p else pos[int(s.parents[k])] for k in joints], dtype=np.int64
+        )
+        object.__setattr__(self, "_body_idx", body)
+        object.__setattr__(self, "_joint_idx", joints)
+        object.__setattr__(self, "_parents", parents)
+        object.__setattr__(self, "_above", tuple(reversed(s.ancestors(p))))
+
+    # -- fitting ------------------------------------------------------------------------
+    @classmethod
+    def fit(
+        cls,
+        motions: Sequence[Motion],
+        min_std_deg: float = 1.0,
+        pelvis: str | None = None,
+        exclude: str = DEFAULT_EXCLUDE,
+    ) -> PoseSpace:
+        """Choose the body joints from training motions of one skeleton.
+
+        The motions must share joint names and hierarchy (e.g. several CMU subjects); the
+        first motion's skeleton (bone lengths) is kept.
+
+        A joint below the pelvis is a body joint when its name does not match `exclude`,
+        its rotation moves something (it has a child or end site at a non-zero offset) and
+        its RMS geodesic deviation from its mean rotation exceeds `min_std_deg`.
+        pelvis: joint name; default the first branching joint from the root (Bandai
+        "Hips", CMU "root").
+        """
+        if not motions:
+            raise InputError("PoseSpace.fit: no motions given")
+        s = motions[0].skeleton
+        for m in motions[1:]:
+            if m.skeleton.names != s.names or not np.array_equal(m.skeleton.parents, s.parents):
+                raise InputError(
+                    f"PoseSpace.fit: motion {m.name} has another skeleton than {motions[0].name}"
+                )
+        rot = np.concatenate([m.local_rotations() for m in motions], axis=0)  # (F, J, 3, 3)
+        tr = np.concatenate([m.translations() for m in motions], axis=0)
+        mean = project_to_rotation(rot.mean(axis=0))
+        dev = np.sqrt(np.mean(rotation_angle_deg(rot, mean[None]) ** 2, axis=0))  # (J,)
+        p = s.index(pelvis) if pelvis is not None else _default_pelvis(s)
+        pat = re.compile(exclude, re.IGNORECASE)
+        mean_tr = tr.mean(axis=0)
+        body = [p]
+        for k in range(s.n_joints):
+            if k == p or not s.is_descendant(k, p) or pat.search(s.names[k]):
+                continue
+            moves_something = np.linalg.norm(s.end_offsets[k]) > 1e-6 or any(
+                np.linalg.norm(mean_tr[c]) > 1e-6 for c in s.children[k]
+            )
+            if moves_something and dev[k] > min_std_deg and s.rotation_channels(k):
+                body.append(k)
+        return cls(s, s.names[p], tuple(s.names[k] for k in body), mean, mean_tr)
+
+    # -- sizes and names ------------------------------------------------------------------
+    @property
+    def dim(self) -> int:
+        """P, the length of the learning vector."""
+        return 6 * len(self._body_idx)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Joints of `joints_camera`: the pelvis and every joint below it, skeleton order."""
+        return tuple(self.skeleton.names[k] for k in self._joint_idx)
+
+    @property
+    def parents(self) -> NDArray[np.int64]:
+        """(J',) parent of each of `joint_names` as an index into it, -1 for the pelvis."""
+        return self._parents.copy()
+
+    @property
+    def euler_names(self) -> tuple[str, ...]:
+        """Names of `euler` columns: "Joint.Zrotation" per body joint, in channel order."""
+        s = self.skeleton
+        return tuple(
+            f"{s.names[k]}.{c}" for k in self._body_idx for c in s.rotation_channels(int(k))
+        )
+
+    # -- encode / decode ----------------------------------------------------------------
+    def _check_x(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim == 1:
+            x = x[None]
+        if x.ndim != 2 or x.shape[1] != self.dim:
+            raise ShapeError(f"pose vectors must be of shape (N, {self.dim}), got {x.shape}")
+        return x
+
+    def encode_rotations(
+        self, local_rot: NDArray[np.float64], R_cw: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Local rotations (N, J, 3, 3) + world->camera rotation (N, 3, 3) or (3, 3) -> x (N, P)."""
+        local_rot = np.asarray(local_rot, dtype=np.float64)
+        s = self.skeleton
+        if local_rot.ndim != 4 or local_rot.shape[1:] != (s.n_joints, 3, 3):
+            raise ShapeError(f"local_rot must be (N, {s.n_joints}, 3, 3), got {local_rot.shape}")
+        n = local_rot.shape[0]
+        r_cw = np.asarray(R_cw, dtype=np.float64)
+        if r_cw.shape not in ((3, 3), (n, 3, 3)):
+            raise ShapeError(f"R_cw must be (3, 3) or ({n}, 3, 3), got {r_cw.shape}")
+        p = int(self._body_idx[0])
+        g = np.broadcast_to(np.eye(3), (n, 3, 3))
+        for a in self._above:
+            g = g @ local_rot[:, a]
+        rots = local_rot[:, self._body_idx].copy()
+        rots[:, 0] = r_cw @ (g @ local_rot[:, p])
+        return rotation_to_6d(rots).reshape(n, self.dim)
+
+    def encode(self, motion: Motion, R_cw: NDArray[np.float64]) -> NDArray[np.float64]:
+        """All frames of `motion` seen by a camera with world->camera rotation R_cw -> (F, P)."""
+        if motion.skeleton.names != self.skeleton.names:
+            raise InputError(f"motion {motion.name} has another skeleton than this pose space")
+        return self.encode_rotations(motion.local_rotations(), R_cw)
+
+    def body_rotations(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """x (N, P) -> (N, Jb, 3, 3): pelvis camera-frame orientation, then local rotations."""
+        x = self._check_x(x)
+        return rotation_from_6d(x.reshape(x.shape[0], -1, 6))
+
+    def decode(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """x (N, P) -> (local_rot (N, J, 3, 3), pelvis_cam (N, 3, 3)).
+
+        local_rot covers the full skeleton: body joints from x, others at their mean
+        rotation, joints above the pelvis at identity and the pelvis at its camera-frame
+        orientation — so forward kinematics with it gives the pose in camera axes.
+        """
+        rb = self.body_rotations(x)
+        n = rb.shape[0]
+        local = np.broadcast_to(self.rest_rot, (n,) + self.rest_rot.shape).copy()
+        local[:, list(self._above)] = np.eye(3)
+        local[:, self._body_idx] = rb
+        return local, rb[:, 0].copy()
+
+    def euler(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """x (N, P) -> (N, A) degrees, each body joint's rotation channels in file order
+        (pelvis: its camera-frame orientation); columns named by `euler_names`."""
+        rb = self.body_rotations(x)
+        s = self.skeleton
+        out = []
+        for n, k in enumerate(self._body_idx):
+            r = rb[:, n]
+            order = "".join(c[0] for c in s.rotation_channels(int(k)))
+            if s.source_format == "asf":
+                c = s.axis[k]  # type: ignore[index]
+                out.append(matrix_to_euler(order[::-1], c.T @ r @ c)[:, ::-1])
+            else:
+                out.append(matrix_to_euler(order, r))
+        return np.concatenate(out, axis=1)
+
+    def from_euler(self, angles: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Inverse of `euler`: (N, A) degrees -> x (N, P)."""
+        angles = np.atleast_2d(np.asarray(angles, dtype=np.float64))
+        s = self.skeleton
+        if angles.ndim != 2 or angles.shape[1] != len(self.euler_names):
+            raise ShapeError(f"angles must be (N, {len(self.euler_names)}), got {angles.shape}")
+        rots, col = [], 0
+        for k in self._body_idx:
+            order = "".join(c[0] for c in s.rotation_channels(int(k)))
+            a = angles[:, col : col + len(order)]
+            col += len(order)
+            if s.source_format == "asf":
+                c = s.axis[k]  # type: ignore[index]
+                rots.append(c @ euler_to_matrix(order[::-1], a[:, ::-1]) @ c.T)
+            else:
+                rots.append(euler_to_matrix(order, a))
+        return rotation_to_6d(np.stack(rots, axis=1)).reshape(angles.shape[0], self.dim)
+
+    def joints_camera(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """x (N, P) -> (N, J', 3) mm: `joint_names` in camera axes relative to the pelvis
+        (forward kinematics from the camera-frame pelvis orientation)."""
+        local, pelvis_cam = self.decode(x)
+        n = local.shape[0]
+        idx = self._joint_idx
+        pos = np.zeros((n, len(idx), 3))
+        glob = np.empty((n, len(idx), 3, 3))
+        glob[:, 0] = pelvis_cam
+        for m in range(1, len(idx)):
+            pm = self._parents[m]
+            glob[:, m] = glob[:, pm] @ local[:, idx[m]]
+            pos[:, m] = pos[:, pm] + glob[:, pm] @ self.translations[idx[m]]
+        return pos
+
+    # -- persistence ----------------------------------------------------------------------
+    def to_json(self) -> str:
+        return json.dumps(
+            {
+                "format_version": FORMAT_VERSION,
+                "skeleton": json.loads(self.skeleton.to_json()),
+                "pelvis": self.pelvis,
+                "body_joints": list(self.body_joints),
+                "rest_rot": self.rest_rot.tolist(),
+                "translations": self.translations.tolist(),
+            }
+        )
+
+    @classmethod
+    def from_json(cls, s: str) -> PoseSpace:
+        try:
+            d = json.loads(s)
+            if d.get("format_version") != FORMAT_VERSION:
+                raise ModelError(
+                    f"pose space format version {d.get('format_version')}, expected {FORMAT_VERSION}"
+                )
+            return cls(
+                Skeleton.from_json(json.dumps(d["skeleton"])),
+                d["pelvis"],
+                tuple(d["body_joints"]),
+                np.asarray(d["rest_rot"], dtype=np.float64),
+                np.asarray(d["translations"], dtype=np.float64),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise ModelError(f"pose space JSON is not valid ({type(e).__name__}: {e})") from None
+
+    def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
+        """{prefix + "pose_space": unicode array holding the JSON}."""
+        return {f"{prefix}pose_space": np.array(self.to_json())}
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str) -> PoseSpace:
+        key = f"{prefix}pose_space"
+        if key not in arrays:
+            raise ModelError(f"model file lacks array {key!r}")
+        return cls.from_json(str(np.asarray(arrays[key])[()]))
+
+
+# ---------------------------------------------------------------------------------------
+# Error metrics
+# ---------------------------------------------------------------------------------------
+
+
+def rms_angle_error_deg(
+    euler_pred: NDArray[np.float64], euler_true: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """RMS over angles of the wrapped differences (in [-180, 180)) per frame: (N, A) -> (N,)."""
+    a, b = np.atleast_2d(euler_pred), np.atleast_2d(euler_true)
+    if a.shape != b.shape:
+        raise ShapeError(f"euler_pred {a.shape} and euler_true {b.shape} must have the same shape")
+    d = (a - b + 180.0) % 360.0 - 180.0
+    return np.sqrt(np.mean(d * d, axis=1))
+
+
+def geodesic_error_deg(
+    space: PoseSpace, x_pred: NDArray[np.float64], x_true: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Per body joint rotation angle between predicted and true poses: (N, P) x2 -> (N, Jb) degrees."""
+    return rotation_angle_deg(space.body_rotations(x_pred), space.body_rotations(x_true))
+
+
+def joint_error_mm(j_pred: NDArray[np.float64], j_true: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Mean per-joint Euclidean distance: (N, J, 3) x2 -> (N,) mm."""
+    a, b = np.asarray(j_pred, dtype=np.float64), np.asarray(j_true, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 3 or a.shape[-1] != 3:
+        raise ShapeError(f"j_pred {a.shape} and j_true {b.shape} must both be (N, J, 3)")
+    return np.linalg.norm(a - b, axis=-1).mean(axis=1)

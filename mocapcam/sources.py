@@ -1,0 +1,626 @@
+"""Frame sources: video files, cameras, image folders and MCAP logs -> `Frame` iterators.
+
+Every source is an iterable of `mocapcam.containers.Frame` (index, time_ns, BGR uint8 image
+of shape (H, W, 3)) and streams: memory stays bounded whatever the input's length.
+
+- `VideoSource(path)`: any file OpenCV's FFmpeg backend reads. Time from the decoder's
+  presentation time (CAP_PROP_POS_MSEC), or index / fps when the container gives none.
+- `CameraSource(index)`: a live camera; time is monotonic time since opening.
+- `ImageFolderSource(folder)`: the folder's image files in sorted name order, at `fps`.
+- `McapSource(path, topic=None)`: camera images from an MCAP file or a rosbag2 MCAP folder:
+  foxglove.CompressedImage / foxglove.RawImage (protobuf or JSON encoding) and ROS 2
+  sensor_msgs/msg/CompressedImage / sensor_msgs/msg/Image (CDR). The clock is each
+  message's log time.
+
+Robustness policy (all sources):
+- a missing or unreadable input raises `InputError` (one line) when the source is made;
+- a frame that cannot be decoded in the middle of a stream is skipped and counted in
+  `skipped` (frame indices keep counting, so `Frame.index` is the position in the source);
+- a frame whose size differs from the first frame's raises `InputError`;
+- a truncated or corrupt MCAP file: every frame read before the damage is yielded first,
+  then `InputError("corrupt MCAP file PATH: ... after N frames")` is raised, so a caller
+  that streams results keeps what was processed and still exits with a clear error.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .containers import Frame
+from .errors import InputError
+
+#: File name suffixes ImageFolderSource picks up (case-insensitive).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
+
+#: Consecutive undecodable frames after which a video is considered finished.
+MAX_CONSECUTIVE_BAD = 25
+
+
+class _SizeGuard:
+    """Raises InputError when a stream's frame size changes (shape (H, W) of the first frame)."""
+
+    def __init__(self, what: str) -> None:
+        self.what = what
+        self.size: tuple[int, int] | None = None
+
+    def check(self, image: NDArray[np.uint8], index: int) -> None:
+        h, w = image.shape[:2]
+        if self.size is None:
+            self.size = (w, h)
+        elif self.size != (w, h):
+            raise InputError(
+                f"{self.what}: frame {index} is {w}x{h}, but the stream started at "
+                f"{self.size[0]}x{self.size[1]} (frames must not change size mid-stream)"
+            )
+
+
+# --------------------------------------------------------------------------- video / camera
+
+
+class VideoSource:
+    """Frames of a video file, decoded by OpenCV (cv2.VideoCapture, FFmpeg backend).
+
+    Attributes: fps (float), frame_count (int, as the container states it; may be 0),
+    size ((width, height)), skipped (frames that could not be decoded, counted while
+    iterating). `max_frames` stops after that many frames. Iterating twice re-opens the file.
+    """
+
+    def __init__(self, path: str | Path, *, max_frames: int | None = None) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InputError(f"video file not found: {self.path}")
+        if max_frames is not None and max_frames < 0:
+            raise InputError(f"max_frames must be >= 0, got {max_frames}")
+        self.max_frames = max_frames
+        cap = self._open()
+        ok, first = cap.read()
+        if not ok or first is None or first.ndim != 3:
+            cap.release()
+            raise InputError(f"not a readable video: {self.path}")
+        self.fps = float(cap.get(cv2.CAP_PROP_FPS)) or 30.0
+        self.frame_count = max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
+        self.size = (int(first.shape[1]), int(first.shape[0]))
+        self.skipped = 0
+        cap.release()
+
+    def _open(self) -> cv2.VideoCapture:
+        cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
+        if not cap.isOpened():
+            cap.release()
+            raise InputError(f"not a readable video: {self.path}")
+        return cap
+
+    def __iter__(self) -> Iterator[Frame]:
+        cap = self._open()
+        guard = _SizeGuard(f"video {self.path}")
+        self.skipped = 0
+        index, bad, last_ns = 0, 0, -1
+        try:
+            while self.max_frames is None or index - self.skipped - bad < self.max_frames:
+                ok, image = cap.read()
+                if not ok or image is None:
+                    # A failed read before the end is a corrupt frame; it only counts as
+                    # skipped once a later frame decodes (trailing failures are the end).
+                    bad += 1
+                    index += 1
+                    if bad >= MAX_CONSECUTIVE_BAD or (
+                        self.frame_count and index >= self.frame_count
+                    ):
+                        break
+                    continue
+                self.skipped += bad
+                bad = 0
+                guard.check(image, index)
+                t_ms = cap.get(cv2.CAP_PROP_POS_MSEC)
+                t_ns = int(round(t_ms * 1e6)) if t_ms > 0 or index == 0 else -1
+                if t_ns <= last_ns:  # no usable presentation time: index / fps
+                    t_ns = max(int(round(index / self.fps * 1e9)), last_ns + 1)
+                last_ns = t_ns
+                yield Frame(index=index, time_ns=t_ns, image=image)
+                index += 1
+        finally:
+            cap.release()
+
+
+class CameraSource:
+    """Frames of a live camera (cv2.VideoCapture(index)); time_ns is monotonic time since opening.
+
+    Iterates until the camera stops delivering frames or `max_frames` is reached.
+    """
+
+    def __init__(self, index: int = 0, *, max_frames: int | None = None) -> None:
+        self.index = int(index)
+        self.max_frames = max_frames
+        self.skipped = 0
+        self._cap = cv2.VideoCapture(self.index)
+        if not self._cap.isOpened():
+            self._cap.release()
+            raise InputError(f"camera {self.index} cannot be opened (no such device or it is busy)")
+        self.fps = float(self._cap.get(cv2.CAP_PROP_FPS)) or 30.0
+        self.size = (
+            int(self._cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
+            int(self._cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+        )
+        self.frame_count = 0
+
+    def __iter__(self) -> Iterator[Frame]:
+        guard = _SizeGuard(f"camera {self.index}")
+        t0 = time.monotonic_ns()
+        index, bad = 0, 0
+        try:
+            while self.max_frames is None or index - self.skipped < self.max_frames:
+                ok, image = self._cap.read()
+                if not ok or image is None:
+                    bad += 1
+                    if bad >= MAX_CONSECUTIVE_BAD:
+                        break
+                    self.skipped += 1
+                    index += 1
+                    continue
+                bad = 0
+                guard.check(image, index)
+                yield Frame(index=index, time_ns=time.monotonic_ns() - t0, image=image)
+                index += 1
+        finally:
+            self._cap.release()
+
+
+class ImageFolderSource:
+    """The image files of a folder (suffixes in IMAGE_SUFFIXES) in sorted name order.
+
+    time_ns = index / fps. Unreadable image files are skipped and counted in `skipped`.
+    """
+
+    def __init__(
+        self, folder: str | Path, *, fps: float = 30.0, max_frames: int | None = None
+    ) -> None:
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise InputError(f"image folder not found: {self.folder}")
+        if fps <= 0:
+            raise InputError(f"fps must be > 0, got {fps}")
+        self.files = sorted(
+            p for p in self.folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()
+        )
+        if not self.files:
+            raise InputError(
+                f"no image files ({', '.join(IMAGE_SUFFIXES)}) in folder {self.folder}"
+            )
+        self.fps = float(fps)
+        self.max_frames = max_frames
+        self.frame_count = len(self.files)
+        self.skipped = 0
+        first = cv2.imread(str(self.files[0]), cv2.IMREAD_COLOR)
+        self.size = (int(first.shape[1]), int(first.shape[0])) if first is not None else (0, 0)
+
+    def __iter__(self) -> Iterator[Frame]:
+        guard = _SizeGuard(f"image folder {self.folder}")
+        self.skipped = 0
+        n = 0
+        for index, p in enumerate(self.files):
+            if self.max_frames is not None and n >= self.max_frames:
+                break
+            image = cv2.imread(str(p), cv2.IMREAD_COLOR)
+            if image is None:
+                self.skipped += 1
+                continue
+            guard.check(image, index)
+            yield Frame(index=index, time_ns=int(round(index / self.fps * 1e9)), image=image)
+            n += 1
+
+
+# --------------------------------------------------------------------------- image decoding
+
+#: Raw encodings -> (bytes per channel, channels, numpy dtype char).
+_RAW_LAYOUTS: dict[str, tuple[int, int]] = {
+    "rgb8": (1, 3),
+    "bgr8": (1, 3),
+    "rgba8": (1, 4),
+    "bgra8": (1, 4),
+    "mono8": (1, 1),
+    "8uc1": (1, 1),
+    "8uc3": (1, 3),
+    "8uc4": (1, 4),
+    "mono16": (2, 1),
+    "16uc1": (2, 1),
+    "32fc1": (4, 1),
+    "uyvy": (1, 2),
+    "yuv422": (1, 2),
+    "yuyv": (1, 2),
+    "yuv422_yuy2": (1, 2),
+    "bayer_rggb8": (1, 1),
+    "bayer_bggr8": (1, 1),
+    "bayer_gbrg8": (1, 1),
+    "bayer_grbg8": (1, 1),
+}
+_BAYER = {
+    "bayer_rggb8": cv2.COLOR_BayerRGGB2BGR,
+    "bayer_bggr8": cv2.COLOR_BayerBGGR2BGR,
+    "bayer_gbrg8": cv2.COLOR_BayerGBRG2BGR,
+    "bayer_grbg8": cv2.COLOR_BayerGRBG2BGR,
+}
+
+
+class _BadFrame(Exception):
+    """One message's image could not be decoded (skipped and counted)."""
+
+
+def decode_raw_image(
+    data: bytes,
+    width: int,
+    height: int,
+    encoding: str,
+    step: int,
+    *,
+    big_endian: bool = False,
+    topic: str = "?",
+) -> NDArray[np.uint8]:
+    """Raw pixel buffer -> BGR uint8 (height, width, 3).
+
+    16-bit images keep their high byte (as cv_bridge), float images are scaled by their maximum. An unknown
+    encoding raises InputError; a buffer too short for height x step raises _BadFrame.
+    """
+    enc = encoding.lower()
+    if enc not in _RAW_LAYOUTS:
+        raise InputError(
+            f"unknown image encoding {encoding!r} on topic {topic} (expected one of {', '.join(_RAW_LAYOUTS)})"
+        )
+    bpc, ch = _RAW_LAYOUTS[enc]
+    row = width * bpc * ch
+    step = step or row
+    if width <= 0 or height <= 0 or step < row or len(data) < step * (height - 1) + row:
+        raise _BadFrame(
+            f"{width}x{height} {encoding} image with step {step} needs more than {len(data)} bytes"
+        )
+    buf = np.frombuffer(data, np.uint8, count=min(len(data), step * height))
+    if len(buf) < step * height:  # last row may be unpadded
+        buf = np.concatenate([buf, np.zeros(step * height - len(buf), np.uint8)])
+    px = buf.reshape(height, step)[:, :row]
+    if bpc == 1:
+        img = np.ascontiguousarray(px).reshape(height, width, ch)
+    else:
+        dt = np.dtype(np.float32 if enc == "32fc1" else np.uint16).newbyteorder(
+            ">" if big_endian else "<"
+        )
+        vals = np.ascontiguousarray(px).view(dt).reshape(height, width)
+        if enc == "32fc1":  # e.g. depth in metres: scale by the maximum for display
+            v = np.nan_to_num(vals.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+            top = float(v.max()) if v.size else 0.0
+            img = (v * (255.0 / top) if top > 0 else v).clip(0, 255).astype(np.uint8)[..., None]
+        else:  # 16-bit: the high byte, as cv_bridge's mono16 -> mono8
+            img = (vals >> 8).astype(np.uint8)[..., None]
+    if enc in ("rgb8",):
+        return cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    if enc in ("rgba8",):
+        return cv2.cvtColor(img, cv2.COLOR_RGBA2BGR)
+    if enc in ("bgra8", "8uc4"):
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    if enc in ("uyvy", "yuv422"):
+        return cv2.cvtColor(img, cv2.COLOR_YUV2BGR_UYVY)
+    if enc in ("yuyv", "yuv422_yuy2"):
+        return cv2.cvtColor(img, cv2.COLOR_YUV2BGR_YUY2)
+    if enc in _BAYER:
+        return cv2.cvtColor(img[..., 0], _BAYER[enc])
+    if ch == 1:
+        return cv2.cvtColor(img[..., 0], cv2.COLOR_GRAY2BGR)
+    return img  # bgr8, 8uc3
+
+
+def decode_compressed_image(data: bytes) -> NDArray[np.uint8]:
+    """JPEG / PNG / WebP bytes -> BGR uint8 (H, W, 3); undecodable bytes raise _BadFrame."""
+    buf = np.frombuffer(data, np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    if img is None:
+        raise _BadFrame("compressed image data cannot be decoded")
+    return img
+
+
+# --------------------------------------------------------------------------- MCAP
+
+#: Schema names of camera images -> kind ("compressed" or "raw").
+IMAGE_SCHEMAS = {
+    "foxglove.CompressedImage": "compressed",
+    "foxglove.RawImage": "raw",
+    "sensor_msgs/msg/CompressedImage": "compressed",
+    "sensor_msgs/msg/Image": "raw",
+}
+
+
+@dataclass(frozen=True)
+class ImageTopic:
+    """One image topic of an MCAP log: topic, schema name, message encoding, kind."""
+
+    topic: str
+    schema: str
+    encoding: str
+    kind: str
+
+
+def _field(msg: Any, name: str, default: Any = None) -> Any:
+    if isinstance(msg, dict):
+        return msg.get(name, default)
+    return getattr(msg, name, default)
+
+
+def _mcap_files(path: Path) -> list[Path]:
+    """An .mcap file, or a rosbag2 folder (metadata.yaml + *.mcap) -> its MCAP files in order."""
+    if path.is_file():
+        return [path]
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        files: list[Path] = []
+        if meta.is_file():
+            # rosbag2 lists its split files under relative_file_paths; keep that order.
+            text = meta.read_text(errors="replace")
+            block = text.split("relative_file_paths:", 1)
+            if len(block) == 2:
+                for line in block[1].splitlines()[1:]:
+                    s = line.strip()
+                    if not s.startswith("- "):
+                        break
+                    f = path / s[2:].strip().strip("'\"")
+                    if f.suffix == ".mcap" and f.is_file():
+                        files.append(f)
+        if not files:
+            files = sorted(path.glob("*.mcap"))
+        if not files:
+            raise InputError(f"no .mcap files in folder {path} (expected a rosbag2 MCAP folder)")
+        return files
+    raise InputError(f"MCAP file not found: {path}")
+
+
+class McapSource:
+    """Camera frames from an MCAP file or a rosbag2 MCAP folder.
+
+    topic: the image topic; None picks the only image topic (InputError when there are none
+    or several, listing them). Reads indexed files chunk by chunk in log-time order, and
+    files without a summary or chunk index by a linear scan in file order; either way the
+    file is streamed, never loaded whole. Attributes: topic, topics (all ImageTopic found),
+    skipped (undecodable images), frame_count (messages on the topic when the summary says,
+    else 0), fps (estimated from the summary's time span, else 30), size ((w, h) once known).
+    """
+
+    def __init__(
+        self, path: str | Path, topic: str | None = None, *, max_frames: int | None = None
+    ) -> None:
+        self.path = Path(path)
+        self.files = _mcap_files(self.path)
+        self.max_frames = max_frames
+        self.skipped = 0
+        self.size: tuple[int, int] | None = None
+        counts: dict[str, int] = {}
+        span: list[int] = []
+        topics: dict[str, ImageTopic] = {}
+        for f in self.files:
+            found, c, s = self._scan_channels(f)
+            for t in found:
+                topics.setdefault(t.topic, t)
+            for k, v in c.items():
+                counts[k] = counts.get(k, 0) + v
+            span += s
+        self.topics = sorted(topics.values(), key=lambda t: t.topic)
+        if not self.topics:
+            raise InputError(
+                f"no image topic in {self.path} (expected messages of schema {', '.join(IMAGE_SCHEMAS)})"
+            )
+        if topic is None:
+            if len(self.topics) > 1:
+                names = ", ".join(t.topic for t in self.topics)
+                raise InputError(
+                    f"several image topics in {self.path}: {names}; choose one with --topic"
+                )
+            topic = self.topics[0].topic
+        if topic not in topics:
+            names = ", ".join(t.topic for t in self.topics)
+            raise InputError(f"no image topic {topic!r} in {self.path} (image topics: {names})")
+        self.topic = topic
+        self.image_topic = topics[topic]
+        self.frame_count = counts.get(topic, 0)
+        self.fps = 30.0
+        if self.frame_count > 1 and len(span) >= 2 and max(span) > min(span):
+            self.fps = (self.frame_count - 1) / ((max(span) - min(span)) * 1e-9)
+
+    # -- discovery
+    def _scan_channels(self, f: Path) -> tuple[list[ImageTopic], dict[str, int], list[int]]:
+        """Image topics of one file: from its summary when readable, else a linear scan."""
+        from mcap.reader import SeekingReader
+        from mcap.stream_reader import StreamReader
+
+        try:
+            with f.open("rb") as fh:
+                reader = SeekingReader(fh)
+                summary = reader.get_summary()
+        except Exception:  # noqa: BLE001 - any damage means: no usable summary
+            summary = None
+        if summary is not None and summary.channels:
+            chans = [(c, summary.schemas.get(c.schema_id)) for c in summary.channels.values()]
+            counts: dict[str, int] = {}
+            span: list[int] = []
+            if summary.statistics is not None:
+                for cid, n in summary.statistics.channel_message_counts.items():
+                    c = summary.channels.get(cid)
+                    if c is not None:
+                        counts[c.topic] = counts.get(c.topic, 0) + n
+                span = [summary.statistics.message_start_time, summary.statistics.message_end_time]
+            return self._image_topics(chans), counts, span
+        schemas: dict[int, Any] = {}
+        chans = []
+        try:
+            with f.open("rb") as fh:
+                for rec in StreamReader(fh, record_size_limit=1 << 31).records:
+                    name = type(rec).__name__
+                    if name == "Schema":
+                        schemas[rec.id] = rec
+                    elif name == "Channel":
+                        chans.append((rec, schemas.get(rec.schema_id)))
+        except Exception as e:  # noqa: BLE001
+            if not chans:
+                raise InputError(f"corrupt MCAP file {f}: {_describe(e)}") from None
+        return self._image_topics(chans), {}, []
+
+    @staticmethod
+    def _image_topics(chans: list[tuple[Any, Any]]) -> list[ImageTopic]:
+        out = []
+        for c, s in chans:
+            if s is not None and s.name in IMAGE_SCHEMAS:
+                out.append(ImageTopic(c.topic, s.name, c.message_encoding, IMAGE_SCHEMAS[s.name]))
+        return out
+
+    # -- reading
+    def _iter_file(self, f: Path) -> Iterator[tuple[Any, Any, Any]]:
+        """(schema, channel, message) on self.topic, streamed from the open file."""
+        from mcap.reader import NonSeekingReader, SeekingReader
+
+        with f.open("rb") as fh:
+            try:
+                reader = SeekingReader(fh, validate_crcs=True)
+                summary = reader.get_summary()
+            except Exception:  # noqa: BLE001
+                summary = None
+            if summary is not None and summary.chunk_indexes:
+                yield from reader.iter_messages(topics=[self.topic], log_time_order=True)
+            else:
+                fh.seek(0)
+                yield from NonSeekingReader(fh, validate_crcs=True).iter_messages(
+                    topics=[self.topic], log_time_order=False
+                )
+
+    def _decoder(self, schema: Any, channel: Any, factories: list[Any]) -> Any:
+        enc = channel.message_encoding
+        if enc == "json":
+            return lambda data: json.loads(data)
+        for fac in factories:
+            dec = fac.decoder_for(enc, schema)
+            if dec is not None:
+                return dec
+        raise InputError(
+            f"cannot decode topic {self.topic}: message encoding {enc!r} with schema "
+            f"{getattr(schema, 'name', None)!r} (expected protobuf, cdr or json)"
+        )
+
+    def _image(self, msg: Any) -> NDArray[np.uint8]:
+        kind = self.image_topic.kind
+        data = _field(msg, "data", b"")
+        if isinstance(data, str):  # JSON encoding: base64
+            try:
+                data = base64.b64decode(data, validate=False)
+            except (binascii.Error, ValueError) as e:
+                raise _BadFrame(f"bad base64 image data ({e})") from None
+        elif isinstance(data, (list, np.ndarray)):
+            data = np.asarray(data, np.uint8).tobytes()
+        else:
+            data = bytes(data)
+        if kind == "compressed":
+            return decode_compressed_image(data)
+        return decode_raw_image(
+            data,
+            int(_field(msg, "width", 0)),
+            int(_field(msg, "height", 0)),
+            str(_field(msg, "encoding", "")),
+            int(_field(msg, "step", 0)),
+            big_endian=bool(_field(msg, "is_bigendian", False)),
+            topic=self.topic,
+        )
+
+    def __iter__(self) -> Iterator[Frame]:
+        from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
+        from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
+
+        guard = _SizeGuard(f"topic {self.topic} of {self.path}")
+        self.skipped = 0
+        index = n = 0
+        for f in self.files:
+            factories = [ProtobufDecoders(), Ros2Decoders()]
+            decoders: dict[int, Any] = {}
+            it = self._iter_file(f)
+            while True:
+                if self.max_frames is not None and n >= self.max_frames:
+                    it.close()
+                    return
+                try:
+                    item = next(it)
+                except StopIteration:
+                    break
+                except InputError:
+                    raise
+                except Exception as e:  # noqa: BLE001 - damage of any kind in the file
+                    raise InputError(
+                        f"corrupt MCAP file {f}: {_describe(e)} after {n} frames"
+                    ) from None
+                schema, channel, message = item
+                dec = decoders.get(channel.id)
+                if dec is None:
+                    try:
+                        dec = decoders[channel.id] = self._decoder(schema, channel, factories)
+                    except InputError:
+                        raise
+                    except Exception as e:  # noqa: BLE001 - a damaged schema record
+                        raise InputError(
+                            f"corrupt MCAP file {f}: {_describe(e)} in schema of {self.topic}"
+                        ) from None
+                try:
+                    image = self._image(dec(message.data))
+                except InputError:
+                    raise
+                except (_BadFrame, Exception):  # noqa: BLE001 - one bad message: skip, count
+                    self.skipped += 1
+                    index += 1
+                    continue
+                guard.check(image, index)
+                if self.size is None:
+                    self.size = (int(image.shape[1]), int(image.shape[0]))
+                yield Frame(index=index, time_ns=int(message.log_time), image=image)
+                index += 1
+                n += 1
+
+
+def _describe(e: BaseException) -> str:
+    if type(e).__name__ in ("EndOfFile", "EOFError"):
+        return "the file ends early (truncated)"
+    msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+    return f"{type(e).__name__}: {msg}" if msg else type(e).__name__
+
+
+# --------------------------------------------------------------------------- factory
+
+SOURCE_KINDS = ("video", "camera", "images", "mcap")
+
+
+def open_source(
+    kind: str,
+    path_or_index: str | Path | int | None,
+    topic: str | None = None,
+    *,
+    max_frames: int | None = None,
+) -> VideoSource | CameraSource | ImageFolderSource | McapSource:
+    """Make a source: kind "video" (path), "camera" (index, default 0), "images" (folder), "mcap" (path)."""
+    if kind == "video":
+        if path_or_index is None:
+            raise InputError("video: a file path is required")
+        return VideoSource(path_or_index, max_frames=max_frames)  # type: ignore[arg-type]
+    if kind == "camera":
+        try:
+            idx = int(path_or_index) if path_or_index is not None else 0  # type: ignore[arg-type]
+        except ValueError:
+            raise InputError(f"camera: index must be an integer, got {path_or_index!r}") from None
+        return CameraSource(idx, max_frames=max_frames)
+    if kind in ("images", "folder"):
+        if path_or_index is None:
+            raise InputError("images: a folder path is required")
+        return ImageFolderSource(path_or_index, max_frames=max_frames)  # type: ignore[arg-type]
+    if kind == "mcap":
+        if path_or_index is None:
+            raise InputError("mcap: a file or rosbag2 folder path is required")
+        return McapSource(path_or_index, topic, max_frames=max_frames)  # type: ignore[arg-type]
+    raise InputError(f"unknown source kind {kind!r} (expected one of {', '.join(SOURCE_KINDS)})")

@@ -1,0 +1,405 @@
+"""Self-(re)initialising Condensation tracker over the multimodal pose density (paper §5).
+
+Each frame: the particles (poses in the learning representation) are propagated with the
+learned AR dynamics (:mod:`mocapcam.dynamics`), weighted by the mixture-of-regressors
+observation density p(x | z) evaluated at each particle (paper eq. 2, treated as the
+observation likelihood as in §5), summarised (best pose, weighted modes) and resampled
+(systematic, :mod:`mocapcam.resampling`). Isard & Blake 1998 (Condensation).
+
+Self-(re)initialisation:
+- presence: a two-state (person absent / present) HMM filters the model's presence
+  probability with a per-frame switching probability, and the tracker switches on when the
+  posterior rises above ``presence_on`` and off when it falls below ``presence_off``
+  (hysteresis on a filtered quantity, so single-frame glitches neither start nor stop it).
+- lost track: the particles' mean likelihood is compared with what the density's own
+  samples give, E_p[p(x)] = integral p(x)^2 dx (closed form for a Gaussian mixture); when
+  the per-dimension log ratio stays below ``-lost_log_ratio`` for ``lost_frames`` frames,
+  the particles are drawn afresh from the current mixture.
+- probabilistic re-initialisation: every frame a fraction ``reinit_fraction`` of the
+  particles is replaced by fresh draws from the current mixture.
+
+:meth:`CondensationTracker.smooth` runs Viterbi over a stored subset of the particles
+(Godsill, Doucet & West 2001, "Maximum a posteriori sequence estimation using Monte Carlo
+particle filters"), per tracked segment.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import check
+from .containers import PoseDensity, PoseEstimate, TrackState
+from .dynamics import Dynamics
+from .errors import ShapeError
+from .resampling import resample, systematic_resample
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Condensation tracker settings.
+
+    n_particles: particle count. presence_on / presence_off: hysteresis thresholds on the
+    HMM-filtered presence probability (on > off). presence_switch: the HMM's per-frame
+    probability that the person appears / leaves. lost_log_ratio: lost track when
+    (log mean particle likelihood - log E_p[p]) / P < -lost_log_ratio for lost_frames
+    consecutive frames. reinit_fraction: fraction of particles drawn afresh from the
+    density each frame (the proposal). jump_probability: the model's per-frame probability
+    that the pose jumps anywhere (a draw from the training pose prior); fresh particles are
+    importance weighted accordingly, so they take over only when the track is poor. likelihood_power: exponent on p(x | z) in the weights (1 = plain
+    Condensation; < 1 tempers a very peaked density). n_modes: modes reported per frame.
+    pose_from: "mode" (weighted mean of the top mode) or "particle" (most likely
+    particle). history_particles / history_frames: particles stored per frame for smooth()
+    and how many recent frames keep them. smooth_noise_scale: standard-deviation multiplier
+    of Q in the smoother's transition (the stored subset is sparser than the filter's
+    particle cloud). resampler: resampling scheme. seed: default seed.
+    """
+
+    n_particles: int = 500
+    presence_on: float = 0.6
+    presence_off: float = 0.4
+    presence_switch: float = 0.1
+    lost_log_ratio: float = 2.0
+    lost_frames: int = 2
+    reinit_fraction: float = 0.05
+    jump_probability: float = 1e-3
+    likelihood_power: float = 1.0
+    n_modes: int = 4
+    pose_from: Literal["mode", "particle"] = "mode"
+    history_particles: int = 64
+    history_frames: int = 3000
+    smooth_noise_scale: float = 3.0
+    resampler: Literal["systematic", "stratified", "residual", "multinomial"] = "systematic"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check(self.n_particles >= 2, "n_particles", "must be >= 2", self.n_particles)
+        check(0 < self.presence_off < self.presence_on < 1, "presence_on",
+              "must satisfy 0 < presence_off < presence_on < 1", (self.presence_off, self.presence_on))
+        check(0 < self.presence_switch < 0.5, "presence_switch", "must be in (0, 0.5)", self.presence_switch)
+        check(self.lost_log_ratio > 0, "lost_log_ratio", "must be > 0", self.lost_log_ratio)
+        check(self.lost_frames >= 1, "lost_frames", "must be >= 1", self.lost_frames)
+        check(0 <= self.reinit_fraction < 1, "reinit_fraction", "must be in [0, 1)", self.reinit_fraction)
+        check(0 < self.jump_probability < 1, "jump_probability", "must be in (0, 1)", self.jump_probability)
+        check(0 < self.likelihood_power <= 1, "likelihood_power", "must be in (0, 1]", self.likelihood_power)
+        check(self.n_modes >= 1, "n_modes", "must be >= 1", self.n_modes)
+        check(self.pose_from in ("mode", "particle"), "pose_from", "must be 'mode' or 'particle'", self.pose_from)
+        check(1 <= self.history_particles <= self.n_particles, "history_particles",
+              "must be in [1, n_particles]", self.history_particles)
+        check(self.history_frames >= 0, "history_frames", "must be >= 0", self.history_frames)
+        check(self.smooth_noise_scale > 0, "smooth_noise_scale", "must be > 0", self.smooth_noise_scale)
+        check(self.resampler in ("systematic", "stratified", "residual", "multinomial"), "resampler",
+              "must be systematic, stratified, residual or multinomial", self.resampler)
+
+
+# --------------------------------------------------------------------- kernels
+def component_log_likelihoods(density: PoseDensity, x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """log(w_k N(x_i; mu_k, diag(v_k))) for particles x (N, P) -> (N, K) (paper eq. 2).
+
+    Expanded into matrix products: sum_p (x - mu)^2 / v = x^2 @ (1/v)^T - 2 x @ (mu/v)^T
+    + sum mu^2 / v, O(N K P) flops in BLAS instead of an (N, K, P) temporary.
+    """
+    iv = 1.0 / density.variances  # (K, P)
+    m_iv = density.means * iv
+    const = (
+        np.log(np.maximum(density.weights, 1e-300))
+        - 0.5 * np.sum(np.log(2 * np.pi * density.variances), axis=1)
+        - 0.5 * np.sum(density.means * m_iv, axis=1)
+    )
+    quad = (x * x) @ iv.T - 2.0 * (x @ m_iv.T)
+    return const[None, :] - 0.5 * quad
+
+
+def _logsumexp(a: NDArray[np.float64], axis: int) -> NDArray[np.float64]:
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    return np.squeeze(m, axis) + np.log(np.sum(np.exp(a - m), axis=axis))
+
+
+def log_expected_density(density: PoseDensity) -> float:
+    """log E_{x~p}[p(x)] = log integral p(x)^2 dx for the diagonal Gaussian mixture:
+    sum_jk w_j w_k N(mu_j; mu_k, V_j + V_k). The typical mean likelihood of particles that
+    are distributed like the density itself."""
+    v = density.variances[:, None, :] + density.variances[None, :, :]  # (K, K, P)
+    d = density.means[:, None, :] - density.means[None, :, :]
+    lg = -0.5 * np.sum(d * d / v + np.log(2 * np.pi * v), axis=2)
+    lw = np.log(np.maximum(density.weights, 1e-300))
+    return float(_logsumexp((lg + lw[:, None] + lw[None, :]).ravel(), axis=0))
+
+
+def count_mode_flips(poses: NDArray[np.float64], threshold: float) -> int:
+    """Number of large jumps ||x_t - x_{t-1}|| > threshold between consecutive frames of
+    poses (T, P); pairs involving a NaN row (tracker off) are not counted. Left/right and
+    front/back swaps show up as such jumps in the pose vector."""
+    return int(np.count_nonzero(mode_flip_frames(poses, threshold)))
+
+
+def mode_flip_frames(poses: NDArray[np.float64], threshold: float) -> NDArray[np.bool_]:
+    """(T,) boolean: frame t jumps by more than `threshold` from frame t-1 (see count_mode_flips)."""
+    x = np.asarray(poses, dtype=np.float64)
+    if x.ndim != 2:
+        raise ShapeError(f"poses must have shape (T, P), got {x.shape}")
+    out = np.zeros(x.shape[0], dtype=bool)
+    if x.shape[0] > 1:
+        jump = np.linalg.norm(x[1:] - x[:-1], axis=1)
+        out[1:] = np.isfinite(jump) & (jump > threshold)
+    return out
+
+
+@dataclass(frozen=True)
+class _Record:
+    """One frame of history. states (M, order, P) float32 and emission (M,) float32 are
+    None for frames whose particles fell out of the history window or were not tracked."""
+
+    tracked: bool
+    new_segment: bool
+    pose: NDArray[np.float64]
+    states: NDArray[np.float32] | None
+    emission: NDArray[np.float32] | None
+
+
+class CondensationTracker:
+    """Self-(re)initialising Condensation tracker (one verb: :meth:`update`).
+
+    dynamics: a fitted :class:`Dynamics` over pose vectors of dimension P.
+    cfg: :class:`TrackerConfig`. seed: overrides cfg.seed (same seed -> same output).
+    """
+
+    def __init__(self, dynamics: Dynamics, cfg: TrackerConfig | None = None, seed: int | None = None) -> None:
+        self.dynamics = dynamics
+        self.cfg = cfg if cfg is not None else TrackerConfig()
+        self.seed = self.cfg.seed if seed is None else int(seed)
+        self.rng = np.random.default_rng(self.seed)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget particles and history; keep the random stream."""
+        self.particles: NDArray[np.float64] | None = None  # (N, order, P)
+        self.presence_posterior = 0.0
+        self.tracking = False
+        self._lost_count = 0
+        self._records: list[_Record] = []
+        self._stored: deque[int] = deque()  # frame numbers whose records hold particles
+
+    # ----------------------------------------------------------------- update
+    def _presence_step(self, presence: float) -> float:
+        """Two-state HMM forward step; returns the posterior probability of 'present'."""
+        s = self.cfg.presence_switch
+        b = self.presence_posterior
+        prior = b * (1 - s) + (1 - b) * s
+        p = float(np.clip(presence, 1e-3, 1 - 1e-3))
+        post = prior * p / (prior * p + (1 - prior) * (1 - p))
+        self.presence_posterior = post
+        return post
+
+    def _fresh(self, density: PoseDensity, n: int) -> NDArray[np.float64]:
+        return self.dynamics.init_states(density.sample(n, self.rng), self.rng)
+
+    def update(self, estimate: PoseEstimate | None) -> TrackState:
+        """Advance one frame with the model's estimate (None: no silhouette found)."""
+        cfg, dyn = self.cfg, self.dynamics
+        p_dim = dyn.dim
+        if estimate is not None and estimate.density.means.shape[1] != p_dim:
+            raise ShapeError(
+                f"estimate density must have P={p_dim} like the dynamics, got {estimate.density.means.shape[1]}"
+            )
+        post = self._presence_step(estimate.presence if estimate is not None else 0.0)
+        was_on = self.tracking
+        if estimate is None:
+            self.tracking = False
+        elif self.tracking and post < cfg.presence_off:
+            self.tracking = False
+        elif not self.tracking and post >= cfg.presence_on:
+            self.tracking = True
+
+        if not self.tracking:
+            self.particles = None
+            self._lost_count = 0
+            nan = np.full(p_dim, np.nan)
+            self._append(_Record(False, False, nan, None, None))
+            return TrackState(False, False, nan, np.zeros((0, p_dim)), np.zeros(0), float("nan"))
+
+        density = estimate.density  # type: ignore[union-attr]
+        n = cfg.n_particles
+        reinit = not was_on or self.particles is None
+        m = 0
+        if reinit:
+            states = self._fresh(density, n)
+        else:
+            states = dyn.predict(self.particles, self.rng)
+            m = int(round(cfg.reinit_fraction * n))
+            if m:
+                where = self.rng.choice(n, size=m, replace=False)
+                states[where] = self._fresh(density, m)
+
+        comp = component_log_likelihoods(density, states[:, 0])
+        lpdf = _logsumexp(comp, axis=1)
+        log_lik = float(_logsumexp(lpdf, axis=0) - np.log(n))
+        log_corr = np.zeros(n)
+        if not reinit and m:
+            log_corr[where] = self._fresh_correction(states[where, 0], lpdf[where])
+        if not reinit:
+            ratio = (log_lik - log_expected_density(density)) / p_dim
+            self._lost_count = self._lost_count + 1 if ratio < -cfg.lost_log_ratio else 0
+            if self._lost_count >= cfg.lost_frames:
+                reinit = True
+                states = self._fresh(density, n)
+                comp = component_log_likelihoods(density, states[:, 0])
+                lpdf = _logsumexp(comp, axis=1)
+                log_lik = float(_logsumexp(lpdf, axis=0) - np.log(n))
+        if reinit:
+            self._lost_count = 0
+
+        logw = cfg.likelihood_power * lpdf + log_corr
+        w = np.exp(logw - logw.max())
+        w /= w.sum()
+        modes, mode_w = self._modes(states[:, 0], w, comp)
+        pose = modes[0].copy() if cfg.pose_from == "mode" else states[int(np.argmax(w)), 0].copy()
+
+        # history: a systematic subset of the weighted particles (equally weighted posterior draws)
+        if cfg.history_frames > 0:
+            sub = systematic_resample(w, self.rng, n=cfg.history_particles)
+            rec = _Record(True, reinit, pose, states[sub].astype(np.float32), lpdf[sub].astype(np.float32))
+        else:
+            rec = _Record(True, reinit, pose, None, None)
+        self._append(rec)
+
+        self.particles = states[resample(w, self.rng, cfg.resampler)]
+        return TrackState(True, reinit, pose, modes, mode_w, log_lik)
+
+    def _fresh_correction(self, x: NDArray[np.float64], log_q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Defensive-mixture importance correction for fresh particles x (m, P).
+
+        Model prior: pi'(x) = (1 - eps) pi(x) + eps J(x): with probability eps =
+        jump_probability the pose jumps to a draw from J, the broad data-independent pose
+        prior of the training set (Dynamics.log_pose_prior). Proposal q(x) = (1 - f) pi(x)
+        + f p(x | z) (f = reinit_fraction). Tracked particles get the constant
+        (1 - eps) / (1 - f) (dropped); fresh ones get pi'(x) / q(x) relative to it, with
+        pi(x) = mean_i N(x; mean(state_i), Q) over the previous particles. Fresh draws land
+        on the density's peaks, so without the J / p(x | z) factor they would beat tracked
+        particles by ~exp(P / 2) whenever the observation jitters. log_q: (m,) log p(x | z).
+        """
+        eps, f = self.cfg.jump_probability, self.cfg.reinit_fraction
+        lt = self.dynamics.log_transition(self.particles, x)  # (N, m)
+        log_pi = _logsumexp(lt, axis=0) - np.log(lt.shape[0])
+        num = np.logaddexp(np.log1p(-eps) + log_pi, np.log(eps) + self.dynamics.log_pose_prior(x))
+        den = np.logaddexp(np.log1p(-f) + log_pi, np.log(f) + log_q)
+        return num - den - (np.log1p(-eps) - np.log1p(-f))
+
+    def _modes(
+        self, x: NDArray[np.float64], w: NDArray[np.float64], comp: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Cluster particles x (N, P) with weights w (N,) by their most responsible density
+        component (argmax of comp (N, K)); weighted mean per cluster; top n_modes by weight,
+        renormalised. Returns modes (M, P), weights (M,)."""
+        k = comp.shape[1]
+        lab = np.argmax(comp, axis=1)
+        mass = np.bincount(lab, weights=w, minlength=k)
+        sums = np.zeros((k, x.shape[1]))
+        np.add.at(sums, lab, w[:, None] * x)
+        order = np.argsort(-mass, kind="stable")
+        order = order[mass[order] > 0][: self.cfg.n_modes]
+        mw = mass[order]
+        return sums[order] / mw[:, None], mw / mw.sum()
+
+    def _append(self, rec: _Record) -> None:
+        self._records.append(rec)
+        if rec.states is not None:
+            t = len(self._records) - 1
+            self._stored.append(t)
+            while len(self._stored) > self.cfg.history_frames:
+                old = self._stored.popleft()
+                r = self._records[old]
+                self._records[old] = _Record(r.tracked, r.new_segment, r.pose, None, None)
+
+    # ------------------------------------------------------------------ output
+    @property
+    def n_frames(self) -> int:
+        return len(self._records)
+
+    @property
+    def history(self) -> list[_Record]:
+        """Per-frame records (tracked, new_segment, pose (P,), states (M, order, P) float32
+        or None, emission (M,) or None). Particle subsets are kept for the last
+        history_frames tracked frames only."""
+        return list(self._records)
+
+    def filtered(self) -> NDArray[np.float64]:
+        """(T, P) per-frame poses as returned by update (NaN rows where off)."""
+        if not self._records:
+            return np.zeros((0, self.dynamics.dim))
+        return np.stack([r.pose for r in self._records])
+
+    def smooth(self) -> NDArray[np.float64]:
+        """(T, P) smoothed trajectory over all frames so far: per tracked segment (split at
+        re-initialisations), Viterbi over the stored particle subsets with transition
+        N(x_t; mean(x_{t-1}, x_{t-2}), (smooth_noise_scale^2) Q) and emission
+        likelihood_power * log p(x_t | z_t). NaN rows where the tracker was off; frames
+        whose particles left the history window keep their filtered pose."""
+        out = self.filtered().copy()
+        seg: list[int] = []
+        for t, r in enumerate(self._records):
+            if r.tracked and r.states is not None and not r.new_segment and seg:
+                seg.append(t)
+                continue
+            if seg:
+                self._viterbi(seg, out)
+            seg = [t] if (r.tracked and r.states is not None) else []
+        if seg:
+            self._viterbi(seg, out)
+        return out
+
+    def _viterbi(self, frames: list[int], out: NDArray[np.float64]) -> None:
+        """Max-product over the stored subsets of consecutive frames; writes rows of out."""
+        dyn, power, scale = self.dynamics, self.cfg.likelihood_power, self.cfg.smooth_noise_scale
+        recs = [self._records[t] for t in frames]
+        delta = power * recs[0].emission.astype(np.float64)  # type: ignore[union-attr]
+        back = []
+        for prev, cur in zip(recs[:-1], recs[1:]):
+            trans = dyn.log_transition(prev.states.astype(np.float64), cur.states[:, 0].astype(np.float64), scale)  # type: ignore[union-attr]
+            score = delta[:, None] + trans
+            arg = np.argmax(score, axis=0)
+            back.append(arg)
+            delta = score[arg, np.arange(score.shape[1])] + power * cur.emission  # type: ignore[operator]
+        j = int(np.argmax(delta))
+        for i in range(len(frames) - 1, -1, -1):
+            out[frames[i]] = recs[i].states[j, 0]  # type: ignore[index]
+            if i:
+                j = int(back[i - 1][j])
+
+
+def bench_step(
+    dynamics: Dynamics | None = None,
+    n_particles: int = 500,
+    dim: int = 100,
+    n_components: int = 10,
+    n_steps: int = 200,
+    seed: int = 0,
+) -> float:
+    """Milliseconds per tracker step (median over n_steps) for n_particles, pose dimension
+    `dim` and a density with n_components components; a random stable AR(1) when no
+    dynamics is given."""
+    rng = np.random.default_rng(seed)
+    if dynamics is None:
+        walk = np.cumsum(rng.normal(0, 0.02, (4000, dim)), axis=0)
+        dynamics = Dynamics.fit([walk], order=1)
+    dim = dynamics.dim
+    tracker = CondensationTracker(dynamics, TrackerConfig(n_particles=n_particles), seed=seed)
+    w = rng.random(n_components) + 0.1
+    w = np.sort(w / w.sum())[::-1]
+    estimates = []
+    for _ in range(16):
+        dens = PoseDensity(w, rng.normal(0, 0.3, (n_components, dim)), np.full((n_components, dim), 0.01))
+        estimates.append(PoseEstimate(dens, 0.95, np.zeros(3)))
+    tracker.update(estimates[0])
+    times = []
+    for i in range(n_steps):
+        t0 = time.perf_counter()
+        tracker.update(estimates[i % len(estimates)])
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)

@@ -1,0 +1,202 @@
+"""Fitting: descriptors -> KPCA -> mixture of regressors (+ codebook and dynamics from mocap).
+
+Three entry points, one per `mocapcam train` input:
+- `train_from_mocap`: mocap folder -> synthetic dataset (synth.py) -> `train_from_dataset`;
+- `train_from_dataset`: a `mocapcam synth` folder -> codebook, descriptors, model, dynamics;
+- `train_from_descriptors`: precomputed (descriptors, poses) arrays of any kind.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import Config, check
+from .errors import InputError, ShapeError
+from .model import PoseModel, load_npz
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """[train]: end-to-end training.
+
+    codebook_silhouettes: training silhouettes whose shape contexts feed the k-means codebook.
+    dynamics_fps: frame rate the tracker dynamics are learned at (the video's usual rate).
+    dynamics_views: random camera azimuths per mocap clip when encoding dynamics sequences.
+    dataset_dir: where `train` (from mocap) renders its dataset ("" = a temporary folder).
+    seed: default seed of synth, training and the tracker (CLI --seed overrides).
+    """
+
+    codebook_silhouettes: int = 1500
+    dynamics_fps: float = 30.0
+    dynamics_views: int = 4
+    dataset_dir: str = ""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check(self.codebook_silhouettes >= 10, "codebook_silhouettes", "must be >= 10",
+              self.codebook_silhouettes)
+        check(self.dynamics_fps > 0, "dynamics_fps", "must be > 0", self.dynamics_fps)
+        check(self.dynamics_views >= 1, "dynamics_views", "must be >= 1", self.dynamics_views)
+
+
+def check_training_arrays(Z: Any, X: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    Z = np.asarray(Z, dtype=np.float64)
+    X = np.asarray(X, dtype=np.float64)
+    if Z.ndim != 2:
+        raise ShapeError(f"descriptors must be an array of shape (N, D), got {Z.shape}")
+    if X.ndim != 2 or X.shape[0] != Z.shape[0]:
+        raise ShapeError(f"poses must be an array of shape ({Z.shape[0]}, P), got {X.shape}")
+    if not np.all(np.isfinite(Z)) or np.any(Z < 0):
+        raise ShapeError("descriptors must be finite non-negative histograms")
+    if not np.all(np.isfinite(X)):
+        raise ShapeError("poses must be finite")
+    return Z, X
+
+
+def fit_regressor(Z: NDArray[Any], X: NDArray[Any], cfg: Config, seed: int) -> tuple[Any, Any, dict]:
+    """KPCA on Z then the mixture of regressors on (phi(Z), X). Returns (kpca, mixture, timings)."""
+    from .kpca import KernelPCA
+    from .mixture import MixtureOfRegressors
+    from .config import replace
+
+    Z, X = check_training_arrays(Z, X)
+    t0 = time.perf_counter()
+    kpca = KernelPCA(replace(cfg.kpca, "kpca", seed=seed) if hasattr(cfg.kpca, "seed") else cfg.kpca).fit(Z)
+    Phi = kpca.transform(Z)
+    t1 = time.perf_counter()
+    mcfg = replace(cfg.mixture, "mixture", seed=seed) if hasattr(cfg.mixture, "seed") else cfg.mixture
+    mixture = MixtureOfRegressors(mcfg).fit(Phi, X)
+    t2 = time.perf_counter()
+    return kpca, mixture, {"kpca_s": t1 - t0, "mixture_s": t2 - t1}
+
+
+def train_from_descriptors(path: str | Path, cfg: Config, seed: int = 0) -> PoseModel:
+    """`mocapcam train --descriptors FILE.npz`: FILE holds `descriptors` (N, D), `poses` (N, P),
+    optionally `pose_names` (P,)."""
+    arrays = load_npz(path, "descriptor file")
+    for key in ("descriptors", "poses"):
+        if key not in arrays:
+            raise InputError(f"{path}: missing array '{key}' (expected 'descriptors' (N, D) and 'poses' (N, P))")
+    Z, X = check_training_arrays(arrays["descriptors"], arrays["poses"])
+    names = (
+        tuple(str(s) for s in arrays["pose_names"]) if "pose_names" in arrays
+        else tuple(f"pose[{i}]" for i in range(X.shape[1]))
+    )
+    if len(names) != X.shape[1]:
+        raise ShapeError(f"pose_names must have {X.shape[1]} entries, got {len(names)}")
+    kpca, mixture, timing = fit_regressor(Z, X, cfg, seed)
+    return PoseModel(
+        kpca=kpca, mixture=mixture, pose_names=names,
+        metadata={"config": cfg.to_dict(), "seed": seed,
+                  "training_data": {"source": str(path), "n": int(Z.shape[0]),
+                                    "descriptor_dim": int(Z.shape[1]), "pose_dim": int(X.shape[1])},
+                  "timing": timing},
+    )
+
+
+def describe_dataset(descriptor: Any, masks_of: Any, n: int, chunk: int = 2000,
+                     progress: bool = False, desc: str = "descriptors") -> NDArray[np.float64]:
+    """Descriptors (n, D) of a dataset split, unpacking masks `chunk` at a time."""
+    from tqdm import tqdm
+
+    Z = np.empty((n, descriptor.dim))
+    with tqdm(total=n, desc=desc, unit="sil", disable=not progress) as bar:
+        for s in range(0, n, chunk):
+            m = masks_of(slice(s, min(n, s + chunk)))
+            Z[s : s + len(m)] = descriptor.transform_masks(m)
+            bar.update(len(m))
+    return Z
+
+
+def fit_dynamics(space: Any, clips: list[Path], cfg: Config, seed: int) -> Any:
+    """Tracker dynamics from mocap: each clip resampled to the video rate and encoded as seen
+    by `dynamics_views` cameras at random azimuths (the state holds the camera-frame pelvis
+    orientation, so turning about the vertical is part of the learned motion)."""
+    from .camera import camera_from_view
+    from .dynamics import Dynamics
+    from .motion import load_motion, resample
+
+    rng = np.random.default_rng(seed + 7)
+    seqs = []
+    for path in clips:
+        m = resample(load_motion(path), cfg.train.dynamics_fps)
+        if m.n_frames < 4:
+            continue
+        for _ in range(cfg.train.dynamics_views):
+            cam = camera_from_view(float(rng.uniform(0, 360)), float(rng.uniform(-5, 25)), 4000.0,
+                                   50.0, 640, 480, np.zeros(3))
+            seqs.append(space.encode(m, cam.R_cw))
+    if not seqs:
+        raise InputError("no mocap clip long enough to learn the tracker dynamics")
+    return Dynamics.fit(seqs, fps=cfg.train.dynamics_fps, cfg=cfg.dynamics)
+
+
+def train_from_dataset(dataset_dir: str | Path, cfg: Config, seed: int = 0, progress: bool = True) -> PoseModel:
+    """A `mocapcam synth` folder -> codebook, descriptors, KPCA, mixture, dynamics."""
+    from .descriptor import ShapeContextDescriptor
+    from .synth import load_dataset
+
+    t0 = time.perf_counter()
+    ds = load_dataset(Path(dataset_dir) / "train.npz")
+    rng = np.random.default_rng(seed)
+    n = len(ds)
+    pick = np.sort(rng.choice(n, size=min(n, cfg.train.codebook_silhouettes), replace=False))
+    descriptor = ShapeContextDescriptor(cfg.descriptor).fit(list(ds.masks(pick)), rng)
+    t1 = time.perf_counter()
+    Z = describe_dataset(descriptor, ds.masks, n, progress=progress, desc="train: descriptors")
+    t2 = time.perf_counter()
+    kpca, mixture, timing = fit_regressor(Z, ds.x.astype(np.float64), cfg, seed)
+    t3 = time.perf_counter()
+    mocap_dir = Path(ds.metadata.get("mocap_dir", ""))
+    clips = [mocap_dir / c for c in ds.metadata.get("clips", [])]
+    clips = [c if c.suffix else _find_clip(mocap_dir, c.name) for c in clips]
+    dynamics = fit_dynamics(ds.pose_space, [c for c in clips if c is not None], cfg, seed)
+    t4 = time.perf_counter()
+    timing.update(codebook_s=t1 - t0, descriptors_s=t2 - t1, dynamics_s=t4 - t3)
+    return PoseModel(
+        kpca=kpca, mixture=mixture, pose_names=pose_vector_names(ds.pose_space),
+        descriptor=descriptor, pose_space=ds.pose_space, dynamics=dynamics,
+        metadata={"config": cfg.to_dict(), "seed": seed,
+                  "training_data": {"dataset": str(dataset_dir), "n": int(n),
+                                    "characters": ds.metadata.get("characters"),
+                                    "clips": len(ds.metadata.get("clips", [])),
+                                    "mocap_dir": str(mocap_dir),
+                                    "licence": ds.metadata.get("licence")},
+                  "timing": timing},
+    )
+
+
+def pose_vector_names(space: Any) -> tuple[str, ...]:
+    """Names of the learning-representation dimensions: "<joint>.rot6d[i]"."""
+    names = [space.skeleton.names[j] if isinstance(j, (int, np.integer)) else str(j)
+             for j in space.body_joints]
+    return tuple(f"{n}.rot6d[{i}]" for n in names for i in range(6))
+
+
+def _find_clip(folder: Path, stem: str) -> Path | None:
+    for suffix in (".bvh", ".amc"):
+        if (folder / f"{stem}{suffix}").is_file():
+            return folder / f"{stem}{suffix}"
+    return None
+
+
+def train_from_mocap(mocap_dir: str | Path, cfg: Config, seed: int = 0, progress: bool = True) -> PoseModel:
+    """Mocap folder -> synthetic dataset (rendered into cfg.train.dataset_dir or a temporary
+    folder) -> `train_from_dataset`."""
+    import tempfile
+
+    from .synth import build_dataset
+
+    if cfg.train.dataset_dir:
+        out = Path(cfg.train.dataset_dir)
+        build_dataset(mocap_dir, out, cfg=cfg.synth, seed=seed, progress=progress)
+        return train_from_dataset(out, cfg, seed, progress)
+    with tempfile.TemporaryDirectory(prefix="mocapcam-train-") as tmp:
+        build_dataset(mocap_dir, tmp, cfg=cfg.synth, seed=seed, progress=progress)
+        return train_from_dataset(tmp, cfg, seed, progress)

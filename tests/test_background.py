@@ -1,0 +1,243 @@
+"""Tests of mocapcam.background on synthetic frames with known masks (and the real clip)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from mocapcam.background import (
+    BackgroundConfig,
+    BackgroundSubtractor,
+    evaluate_background,
+    mask_iou,
+    silhouette_full_mask,
+)
+from mocapcam.config import build
+from mocapcam.errors import ConfigError, InputError, ShapeError
+
+from conftest import VIDEO
+
+H, W = 240, 426
+
+
+def _background(rng: np.random.Generator, h: int = H, w: int = W) -> np.ndarray:
+    """A textured static scene: smooth colour blobs + a gradient + fine texture, BGR uint8."""
+    low = rng.uniform(60, 200, (h // 16 + 1, w // 16 + 1, 3)).astype(np.float32)
+    img = cv2.resize(low, (w, h), interpolation=cv2.INTER_CUBIC)
+    img += np.linspace(-20, 20, w, dtype=np.float32)[None, :, None]
+    img += rng.normal(0, 6, (h, w, 3)).astype(np.float32)
+    img[int(h * 0.7):] *= 0.6  # a darker floor
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _person_mask(cx: float, phase: float, h: int = H, w: int = W) -> np.ndarray:
+    """A person-shaped union of ellipses (head, torso, swinging legs and arms); bool (h, w)."""
+    m = np.zeros((h, w), np.uint8)
+    s = h / 240.0
+    top = 40 * s
+
+    def ell(x: float, y: float, a: float, b: float, ang: float = 0.0) -> None:
+        cv2.ellipse(m, (int(round(x)), int(round(y))), (max(1, int(a)), max(1, int(b))), ang, 0, 360, 1, -1)
+
+    ell(cx, top + 12 * s, 9 * s, 11 * s)  # head
+    ell(cx, top + 55 * s, 15 * s, 32 * s)  # torso
+    swing = 18 * np.sin(phase)
+    for sign in (1, -1):
+        ell(cx + sign * np.sin(np.radians(swing)) * 30 * s, top + 118 * s, 7 * s, 36 * s, -sign * swing)  # leg
+        ell(cx + sign * np.sin(np.radians(swing)) * 16 * s, top + 55 * s, 5 * s, 26 * s, sign * swing)  # arm
+    return m.astype(bool)
+
+
+def synth_sequence(seed: int = 0, h: int = H, w: int = W):
+    """(frames list of (h, w, 3) uint8, truth (T, h, w) bool, presence (T,) bool).
+
+    30 empty frames, walk in from the left (60), stand still (60), walk on and out (70),
+    30 empty frames; a person with mildly textured clothes, sensor noise sigma 3.
+    """
+    rng = np.random.default_rng(seed)
+    bg = _background(rng, h, w)
+    cloth = np.clip(rng.normal([40, 60, 150], 8, (h, w, 3)), 0, 255).astype(np.uint8)
+    xs = np.concatenate([
+        np.full(30, -100.0),
+        np.linspace(-20, w * 0.45, 60),
+        np.full(60, w * 0.45),
+        np.linspace(w * 0.45, w + 60, 70),
+        np.full(30, -100.0),
+    ])
+    frames, truth = [], []
+    for t, x in enumerate(xs):
+        m = _person_mask(x, 0.35 * t, h, w) if x > -90 else np.zeros((h, w), bool)
+        img = np.where(m[:, :, None], cloth, bg).astype(np.float32)
+        img += rng.normal(0, 3, img.shape).astype(np.float32)
+        frames.append(np.clip(img, 0, 255).astype(np.uint8))
+        truth.append(m)
+    truth = np.stack(truth)
+    presence = truth.reshape(len(truth), -1).sum(1) > 0.002 * h * w
+    return frames, truth, presence
+
+
+@pytest.fixture(scope="module")
+def seq():
+    return synth_sequence(0)
+
+
+def test_synthetic_iou_and_false_positives(seq) -> None:
+    frames, truth, presence = seq
+    for method in ("mog2", "knn"):
+        r = evaluate_background(frames, truth, presence, BackgroundConfig(method=method))
+        assert r["mean_iou"] >= 0.9, (method, r)
+        assert r["false_positive_rate"] == 0.0, (method, r)
+        assert r["miss_rate"] <= 0.05, (method, r)
+
+
+def test_still_person_not_absorbed(seq) -> None:
+    """During the 60 still frames the silhouette must stay (selective update)."""
+    frames, truth, _ = seq
+    sub = BackgroundSubtractor(BackgroundConfig(history=100))  # fast learning elsewhere
+    ious = []
+    for t, f in enumerate(frames):
+        sil = sub.apply(f)
+        if 90 <= t < 150:
+            ious.append(mask_iou(silhouette_full_mask(sil, truth.shape[1:]), truth[t]))
+    assert min(ious) > 0.85, min(ious)
+    # without the selective update (factor 1) the still person fades into the background
+    sub = BackgroundSubtractor(BackgroundConfig(history=100, person_learning_factor=1.0))
+    late = []
+    for t, f in enumerate(frames[:150]):
+        sil = sub.apply(f)
+        if t >= 140:
+            late.append(mask_iou(silhouette_full_mask(sil, truth.shape[1:]), truth[t]))
+    assert np.mean(late) < min(ious) - 0.1
+
+
+def test_silhouette_fields(seq) -> None:
+    frames, truth, _ = seq
+    sub = BackgroundSubtractor(BackgroundConfig(process_width=213))
+    for f in frames[:120]:
+        sil = sub.apply(f)
+    assert sil.present
+    assert sil.mask.shape == (120, 213) and sil.mask.dtype == np.uint8
+    assert set(np.unique(sil.mask)) <= {0, 255}
+    assert sil.scale == pytest.approx(213 / W)
+    assert sil.contour.dtype == np.float32 and sil.contour.shape[1] == 2
+    ys, xs = np.nonzero(truth[119])
+    x, y, bw, bh = sil.bbox
+    # bbox and contour in full-frame coordinates, close to the truth's
+    assert abs(x - xs.min()) <= 4 and abs(y - ys.min()) <= 4
+    assert abs(x + bw - xs.max() - 1) <= 4 and abs(y + bh - ys.max() - 1) <= 4
+    assert sil.contour[:, 0].min() >= x - 1 and sil.contour[:, 0].max() <= x + bw
+    assert sil.contour[:, 1].min() >= y - 1 and sil.contour[:, 1].max() <= y + bh
+
+
+def test_empty_frames_absent(seq) -> None:
+    frames, _, _ = seq
+    sub = BackgroundSubtractor()
+    sils = [sub.apply(f) for f in frames[:30]]
+    assert not any(s.present for s in sils)
+    s = sils[-1]
+    assert s.contour.shape == (0, 2) and s.bbox == (0, 0, 0, 0) and not s.mask.any()
+
+
+def test_all_foreground_frame_is_not_a_person(seq) -> None:
+    frames, _, _ = seq
+    sub = BackgroundSubtractor()
+    for f in frames[:30]:
+        sub.apply(f)
+    flash = np.full_like(frames[0], 255)  # a light change: everything differs
+    assert not sub.apply(flash).present
+    inv = 255 - frames[0]
+    assert not sub.apply(inv).present
+
+
+@pytest.mark.parametrize(
+    "bad, err",
+    [
+        (np.zeros((H, W), np.uint8), ShapeError),  # grayscale
+        (np.zeros((H, W, 4), np.uint8), ShapeError),  # BGRA
+        (np.zeros((H, W, 3), np.float32), ShapeError),  # float
+        ([[0, 0, 0]], ShapeError),  # not an array
+        (np.zeros((H + 2, W, 3), np.uint8), InputError),  # size change mid-stream
+    ],
+)
+def test_wrong_frames(bad, err) -> None:
+    sub = BackgroundSubtractor()
+    sub.apply(np.zeros((H, W, 3), np.uint8))
+    with pytest.raises(err) as e:
+        sub.apply(bad)
+    assert "\n" not in str(e.value)
+
+
+def test_reset_allows_new_size() -> None:
+    sub = BackgroundSubtractor()
+    sub.apply(np.zeros((H, W, 3), np.uint8))
+    sub.reset()
+    assert not sub.apply(np.zeros((100, 200, 3), np.uint8)).present
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ConfigError, match="process_width"):
+        BackgroundConfig(process_width=8)
+    with pytest.raises(ConfigError, match="max_area_fraction"):
+        BackgroundConfig(min_area_fraction=0.5, max_area_fraction=0.4)
+    with pytest.raises(ConfigError, match="method"):
+        build(BackgroundConfig, {"method": "median"}, "background")
+    with pytest.raises(ConfigError, match="unknown key"):
+        build(BackgroundConfig, {"lr": 0.1}, "background")
+
+
+def test_evaluate_checks_shapes(seq) -> None:
+    frames, truth, presence = seq
+    with pytest.raises(ShapeError, match="presence"):
+        evaluate_background(frames, truth, presence[:-1])
+    with pytest.raises(InputError, match="frames"):
+        evaluate_background(frames[:10], truth, presence)
+
+
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_real_video_finds_the_walker() -> None:
+    """The real clip: empty first frames, then a person-sized silhouette most of the time."""
+    cap = cv2.VideoCapture(str(VIDEO))
+    sub = BackgroundSubtractor()
+    present, heights = [], []
+    for t in range(160):
+        ok, f = cap.read()
+        if not ok:
+            break
+        sil = sub.apply(f)
+        present.append(sil.present)
+        heights.append(sil.bbox[3])
+    cap.release()
+    assert not any(present[:5])
+    # she is fully in view from about frame 60 on, roughly 240 px tall at 720p
+    assert np.mean(present[60:160]) > 0.9
+    assert np.median(np.asarray(heights[60:160])) > 180
+
+
+def _ghost_run(cfg: BackgroundConfig) -> tuple[list[float], list[bool]]:
+    rng = np.random.default_rng(3)
+    bg = _background(rng)
+    cloth = np.clip(rng.normal([40, 60, 150], 8, (H, W, 3)), 0, 255).astype(np.uint8)
+    xs = np.concatenate([np.full(40, W * 0.3), np.linspace(W * 0.3, W + 60, 60), np.full(80, -100.0)])
+    sub = BackgroundSubtractor(cfg)
+    walking, late = [], []
+    for t, x in enumerate(xs):
+        m = _person_mask(x, 0.35 * t) if x > -90 else np.zeros((H, W), bool)
+        img = np.where(m[:, :, None], cloth, bg).astype(np.float32) + rng.normal(0, 3, (H, W, 3))
+        sil = sub.apply(np.clip(img, 0, 255).astype(np.uint8))
+        if 55 <= t < 85:
+            walking.append(mask_iou(silhouette_full_mask(sil, (H, W)), m))
+        if t >= 130:
+            late.append(sil.present)
+    return walking, late
+
+
+def test_person_in_first_frame_leaves_no_ghost() -> None:
+    """A person in view from frame 0 is learned as background; when they walk away the
+    'ghost' they leave must not be taken for the person (nor frozen into the scene)."""
+    walking, late = _ghost_run(BackgroundConfig(learning_rate=0.002))
+    assert np.mean(walking) > 0.8, np.round(walking, 2)
+    assert not any(late)
+    # without the ghost check the frozen ghost is still "a person" long after she left
+    _, late = _ghost_run(BackgroundConfig(learning_rate=0.002, ghost_ratio=0.0))
+    assert all(late)

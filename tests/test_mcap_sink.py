@@ -1,0 +1,117 @@
+"""McapSink: write hand-built FrameResults, read back with mcap's reader + the protobuf decoder."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+from test_rerun_sink import JOINTS, PARENTS, synthetic_frames, synthetic_results
+
+from mocapcam.errors import InputError
+from mocapcam.sinks.mcap_sink import (
+    TOPIC_CONTOUR,
+    TOPIC_MASK,
+    TOPIC_SKELETONS,
+    TOPIC_STATUS,
+    McapSink,
+)
+from mocapcam.sources import McapSource
+
+
+def _read(path: Path) -> list:
+    with path.open("rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        out = []
+        for schema, channel, message in r.iter_messages(log_time_order=True):
+            if channel.message_encoding == "json":
+                out.append((channel.topic, schema.name, message.log_time, json.loads(message.data)))
+            else:
+                dec = DecoderFactory().decoder_for(channel.message_encoding, schema)
+                out.append((channel.topic, schema.name, message.log_time, dec(message.data)))
+        return out
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    n = 6
+    results = synthetic_results(synthetic_frames(n, t0=5_000_000_000))
+    out = tmp_path / "res.mcap"
+    with McapSink(out, joint_names=JOINTS, parents=PARENTS) as sink:
+        for r in results:
+            sink.log(r)
+        assert not out.exists() and sink.part.exists()  # nothing half-written looks complete
+    assert out.exists() and not sink.part.exists()
+    msgs = _read(out)
+    assert Counter(m[0] for m in msgs) == {
+        TOPIC_SKELETONS: n,
+        TOPIC_MASK: n,
+        TOPIC_CONTOUR: n,
+        TOPIC_STATUS: n,
+    }
+    schemas = {m[0]: m[1] for m in msgs}
+    assert (
+        schemas[TOPIC_SKELETONS] == "foxglove.SceneUpdate"
+        and schemas[TOPIC_MASK] == "foxglove.RawImage"
+    )
+    assert schemas[TOPIC_CONTOUR] == "foxglove.ImageAnnotations"
+    assert sorted({m[2] for m in msgs}) == [r.frame.time_ns for r in results]  # the source's clock
+    scenes = [m[3] for m in msgs if m[0] == TOPIC_SKELETONS]
+    for r, sc in zip(results, scenes):
+        ids = sorted(e.id for e in sc.entities)
+        k = r.hypotheses_joints.shape[0]
+        assert ids == sorted(
+            [f"hypothesis_{i}" for i in range(k)] + (["track"] if r.track.tracked else [])
+        )
+        for e in sc.entities:
+            assert len(e.spheres) == len(JOINTS) and len(e.lines[0].points) == 2 * (len(JOINTS) - 1)
+        hyp0 = next(e for e in sc.entities if e.id == "hypothesis_0")
+        pos = np.array(
+            [[s.pose.position.x, s.pose.position.y, s.pose.position.z] for s in hyp0.spheres]
+        )
+        assert np.allclose(pos, r.hypotheses_joints[0] * 1e-3 + [0.9, 0, 0])  # mm -> m, shifted
+        right = hyp0.spheres[JOINTS.index("Hand_R")].color
+        left = hyp0.spheres[JOINTS.index("Hand_L")].color
+        assert right.r > right.b and left.b > left.r
+    # entities that disappear are deleted (k cycles 1, 2, 3, 1, ...)
+    assert [d.id for d in scenes[3].deletions] == ["hypothesis_1", "hypothesis_2"]
+    masks = [m[3] for m in msgs if m[0] == TOPIC_MASK]
+    m0 = np.frombuffer(masks[0].data, np.uint8).reshape(masks[0].height, masks[0].width)
+    assert masks[0].encoding == "mono8" and np.array_equal(m0 > 0, results[0].silhouette.mask > 0)
+    status = [m[3] for m in msgs if m[0] == TOPIC_STATUS]
+    assert [s["frame"] for s in status] == list(range(n)) and status[0]["tracked"] is False
+    assert status[3]["solutions"] == results[3].estimate.solutions(0.1)
+    assert status[2]["truth_error_deg"] == pytest.approx(results[2].truth_error_deg)
+    # the mask topic is itself a readable image topic for McapSource
+    src = McapSource(out)
+    assert src.topic == TOPIC_MASK and len(list(src)) == n
+
+
+def test_exception_leaves_only_a_part_file(tmp_path: Path) -> None:
+    out = tmp_path / "res.mcap"
+    results = synthetic_results(synthetic_frames(3))
+    with pytest.raises(KeyboardInterrupt):
+        with McapSink(out, joint_names=JOINTS, parents=PARENTS) as sink:
+            sink.log(results[0])
+            sink.log(results[1])
+            raise KeyboardInterrupt
+    assert not out.exists()
+    part = tmp_path / "res.mcap.part"
+    assert Counter(m[0] for m in _read(part))[TOPIC_STATUS] == 2  # a valid MCAP, clearly partial
+
+
+def test_without_skeleton_and_bad_args(tmp_path: Path) -> None:
+    r = synthetic_results(synthetic_frames(1))[0]
+    with McapSink(tmp_path / "a.mcap") as sink:
+        sink.log(r)
+    scene = next(m[3] for m in _read(tmp_path / "a.mcap") if m[0] == TOPIC_SKELETONS)
+    assert all(not e.lines for e in scene.entities) and scene.entities
+    with pytest.raises(InputError, match="parents must have shape"):
+        McapSink(tmp_path / "b.mcap", joint_names=JOINTS, parents=PARENTS[:3])
+    with pytest.raises(InputError, match="is a folder"):
+        McapSink(tmp_path)
+    with pytest.raises(InputError, match="is closed"):
+        sink.log(r)

@@ -1,0 +1,324 @@
+"""RerunSink: write recordings from hand-built FrameResults, verify with `rerun rrd verify`, read back."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import ROOT, VIDEO
+
+from mocapcam.containers import (
+    Frame,
+    FrameResult,
+    PoseDensity,
+    PoseEstimate,
+    Silhouette,
+    TrackState,
+)
+from mocapcam.errors import InputError
+from mocapcam.sinks.rerun_sink import RerunSink, joint_sides, open_recording
+
+JOINTS = [
+    "joint_Root",
+    "Hips",
+    "Spine",
+    "Chest",
+    "Neck",
+    "Head",
+    "Shoulder_L",
+    "UpperArm_L",
+    "LowerArm_L",
+    "Hand_L",
+    "Shoulder_R",
+    "UpperArm_R",
+    "LowerArm_R",
+    "Hand_R",
+    "UpperLeg_L",
+    "LowerLeg_L",
+    "Foot_L",
+    "Toes_L",
+    "UpperLeg_R",
+    "LowerLeg_R",
+    "Foot_R",
+    "Toes_R",
+]
+PARENTS = np.array([-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 1, 14, 15, 16, 1, 18, 19, 20])
+RERUN = Path(sys.executable).with_name("rerun")
+
+
+def _rerun_cmd() -> list[str]:
+    return [str(RERUN)] if RERUN.exists() else [sys.executable, "-m", "rerun"]
+
+
+def stick_figure(t: float) -> np.ndarray:
+    """(22, 3) joints in mm, camera frame (y down), walking-ish arms and legs at phase t."""
+    s = np.sin(t)
+    j = np.zeros((22, 3))
+    j[1] = (0, 0, 0)
+    j[2], j[3], j[4], j[5] = (0, -150, 0), (0, -300, 0), (0, -450, 0), (0, -580, 0)
+    for side, x in ((0, 180.0), (1, -180.0)):  # left at +x (the subject faces the camera)
+        sh, sg = 6 + 4 * side, 1 if side == 0 else -1
+        j[sh] = (x * 0.6, -420, 0)
+        j[sh + 1] = (x, -400, 0)
+        j[sh + 2] = (x * 1.1, -150, 150 * s * sg)
+        j[sh + 3] = (x * 1.15, 50, 250 * s * sg)
+        lg = 14 + 4 * side
+        j[lg] = (x * 0.5, 50, 0)
+        j[lg + 1] = (x * 0.5, 480, -200 * s * sg)
+        j[lg + 2] = (x * 0.5, 900, -100 * s * sg)
+        j[lg + 3] = (x * 0.5, 920, 100)
+    return j
+
+
+def synthetic_results(
+    frames: list[Frame], *, seed: int = 0, truth: bool = True
+) -> list[FrameResult]:
+    """FrameResults built by hand: an ellipse silhouette, 1-3 modes, tracker on after frame 2."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for f in frames:
+        h, w = f.image.shape[:2]
+        scale = 0.25
+        mask = np.zeros((int(h * scale), int(w * scale)), np.uint8)
+        cx, cy = int(mask.shape[1] * (0.3 + 0.01 * (f.index % 40))), mask.shape[0] // 2
+        cv2.ellipse(mask, (cx, cy), (mask.shape[1] // 16, mask.shape[0] // 3), 0, 0, 360, 255, -1)
+        cs, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        contour = (
+            (cs[0][:, 0, :].astype(np.float32) / scale) if cs else np.zeros((0, 2), np.float32)
+        )
+        x, y, bw, bh = cv2.boundingRect(mask)
+        sil = Silhouette(
+            mask=mask,
+            scale=scale,
+            contour=contour,
+            bbox=(int(x / scale), int(y / scale), int(bw / scale), int(bh / scale)),
+            present=True,
+        )
+        k = 1 + f.index % 3
+        wts = np.sort(rng.dirichlet(np.ones(k)))[::-1]
+        dens = PoseDensity(weights=wts, means=rng.normal(size=(k, 12)), variances=np.ones((k, 12)))
+        est = PoseEstimate(
+            density=dens, presence=float(0.5 + 0.5 * np.sin(f.index / 5)), phi=np.zeros(23)
+        )
+        tracked = f.index >= 2
+        track = TrackState(
+            tracked=tracked,
+            reinitialised=f.index == 2,
+            pose=np.zeros(12),
+            modes=np.zeros((1, 12)),
+            mode_weights=np.ones(1),
+            log_likelihood=-1.0,
+        )
+        hyp = np.stack([stick_figure(f.index / 4 + i) for i in range(k)])
+        out.append(
+            FrameResult(
+                frame=f,
+                silhouette=sil,
+                estimate=est,
+                track=track,
+                hypotheses_joints=hyp,
+                probabilities=wts,
+                track_joints=stick_figure(f.index / 4) if tracked else None,
+                truth_error_deg=float(5 + f.index % 7) if truth else None,
+            )
+        )
+    return out
+
+
+def synthetic_frames(n: int, w: int = 160, h: int = 120, t0: int = 0) -> list[Frame]:
+    rng = np.random.default_rng(1)
+    return [
+        Frame(
+            index=i,
+            time_ns=t0 + i * 33_333_333,
+            image=rng.integers(0, 255, (h, w, 3), dtype=np.uint8),
+        )
+        for i in range(n)
+    ]
+
+
+def rrd_verify(path: Path, check_footers: bool = True) -> subprocess.CompletedProcess:
+    cmd = [
+        *_rerun_cmd(),
+        "rrd",
+        "verify",
+        f"--check-footers={str(check_footers).lower()}",
+        str(path),
+    ]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+
+
+def entity_rows(path: Path) -> tuple[Counter, dict[str, set[str]]]:
+    """Temporal rows per entity path and the timelines each entity uses, read back with rerun.chunk."""
+    from rerun.chunk import RrdReader
+
+    rows: Counter = Counter()
+    timelines: dict[str, set[str]] = {}
+    static: Counter = Counter()
+    for chunk in RrdReader(path).stream():
+        if chunk.is_static:
+            static[chunk.entity_path] += chunk.num_rows
+        else:
+            rows[chunk.entity_path] += chunk.num_rows
+            timelines.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
+    rows["__static__"] = sum(static.values())
+    return rows, timelines, static
+
+
+def _write(path: Path, results: list[FrameResult], **kw) -> RerunSink:
+    rec = open_recording("mocapcam_test", out_path=path)
+    h, w = results[0].frame.image.shape[:2]
+    sink = RerunSink(rec, joint_names=JOINTS, parents=PARENTS, frame_size=(w, h), **kw)
+    for r in results:
+        sink.log(r)
+    sink.close()
+    return sink
+
+
+def test_joint_sides() -> None:
+    sides = joint_sides(
+        JOINTS + ["rfemur", "lhand", "RightArm", "LeftFoot", "root", "lowerback", "rtibia"]
+    )
+    assert list(sides[:6]) == [0] * 6
+    assert sides[JOINTS.index("Hand_R")] == 1 and sides[JOINTS.index("Hand_L")] == 2
+    assert list(sides[22:]) == [1, 2, 1, 2, 0, 0, 1]
+
+
+def test_recording_jpeg_images(tmp_path: Path) -> None:
+    n = 8
+    results = synthetic_results(synthetic_frames(n))
+    out = tmp_path / "rec.rrd"
+    sink = _write(out, results)
+    assert not sink.uses_video_asset
+    v = rrd_verify(out)
+    assert v.returncode == 0, v.stderr
+    rows, timelines, static = entity_rows(out)
+    assert rows["/camera/image"] == n and rows["/camera/mask"] == n + 1  # + the transform
+    assert rows["/camera/contour"] == n
+    assert rows["/skeleton/track"] == n - 2  # on from frame 2
+    assert (
+        rows["/series/presence"] == n
+        and rows["/series/tracked"] == n
+        and rows["/series/error_deg"] == n
+    )
+    ks = [1 + i % 3 for i in range(n)]
+    assert rows["/series/probability/0"] == n and rows["/series/probability/2"] == sum(
+        k >= 3 for k in ks
+    )
+    # hypothesis 2 exists in frames with k == 3 and is cleared in the frames after them
+    cleared = sum(1 for i in range(1, n) if ks[i - 1] >= 3 and ks[i] < 3)
+    assert rows["/skeleton/hypotheses/2"] == sum(k >= 3 for k in ks) + cleared
+    assert {"frame", "time"} <= timelines["/camera/image"]
+    assert (
+        static["/skeleton"] >= 1 and static["/camera/mask"] >= 1
+    )  # view coordinates / annotation contexts
+
+
+def test_recording_without_estimate_or_truth(tmp_path: Path) -> None:
+    frames = synthetic_frames(3)
+    results = [
+        FrameResult(frame=r.frame, silhouette=r.silhouette, estimate=None, track=None)
+        for r in synthetic_results(frames, truth=False)
+    ]
+    out = tmp_path / "bare.rrd"
+    _write(out, results)
+    assert rrd_verify(out).returncode == 0
+    rows, _, _ = entity_rows(out)
+    assert (
+        rows["/series/tracked"] == 3
+        and "/series/presence" not in rows
+        and "/skeleton/track" not in rows
+    )
+
+
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_recording_video_asset_and_timestamps(tmp_path: Path) -> None:
+    from mocapcam.sources import VideoSource
+
+    frames = list(VideoSource(VIDEO, max_frames=10))
+    out = tmp_path / "video.rrd"
+    sink = _write(out, synthetic_results(frames), video_path=VIDEO)
+    assert sink.uses_video_asset
+    assert rrd_verify(out).returncode == 0
+    rows, _, static = entity_rows(out)
+    assert (
+        rows["/camera/image"] == 10 and static["/camera/image"] >= 1
+    )  # asset once, references per frame
+    size = out.stat().st_size
+    assert size < VIDEO.stat().st_size + 10 * 60_000  # the video once, not JPEGs per frame
+
+
+def test_epoch_times_use_a_timestamp_timeline(tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    out = tmp_path / "epoch.rrd"
+    _write(out, synthetic_results(synthetic_frames(3, t0=1_700_000_000_000_000_000)))
+    assert rrd_verify(out).returncode == 0
+    kinds = set()
+    for chunk in RrdReader(out).stream():
+        if not chunk.is_static and chunk.entity_path == "/series/tracked":
+            rb = chunk.to_record_batch()
+            kinds.add(str(rb.schema.field("time").type))
+    assert any("timestamp" in k for k in kinds), kinds
+
+
+def test_blueprint_is_in_the_file(tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    out = tmp_path / "bp.rrd"
+    _write(out, synthetic_results(synthetic_frames(2)))
+    assert len(RrdReader(out).blueprints()) == 1
+
+
+def test_bad_parents() -> None:
+    with pytest.raises(InputError, match="parents must be"):
+        RerunSink(None, joint_names=JOINTS, parents=PARENTS[:-1], frame_size=(10, 10))  # type: ignore[arg-type]
+
+
+WRITER = textwrap.dedent("""
+    import sys, time
+    sys.path[:0] = [{root!r}, {tests!r}]
+    from test_rerun_sink import JOINTS, PARENTS, synthetic_frames, synthetic_results
+    from mocapcam.sinks.rerun_sink import RerunSink, open_recording
+    rec = open_recording("mocapcam_crash", out_path=sys.argv[1])
+    sink = RerunSink(rec, joint_names=JOINTS, parents=PARENTS, frame_size=(160, 120), flush_every=5)
+    for r in synthetic_results(synthetic_frames(400)):
+        sink.log(r)
+        if r.frame.index == 40:
+            print("ready", flush=True)
+        time.sleep(0.01)
+""")
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "kill-9"])
+def test_killed_writer_leaves_a_recording_that_opens(tmp_path: Path, sig: int) -> None:
+    out = tmp_path / "killed.rrd"
+    script = tmp_path / "writer.py"
+    script.write_text(WRITER.format(root=str(ROOT), tests=str(ROOT / "tests")))
+    p = subprocess.Popen(
+        [sys.executable, str(script), str(out)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+    time.sleep(0.3)
+    p.send_signal(sig)
+    p.wait(timeout=30)
+    assert out.exists() and out.stat().st_size > 0
+    # Ctrl-C runs the normal shutdown (footer written); kill -9 cannot write the footer (an
+    # index), but every chunk written so far loads and is interpreted correctly.
+    v = rrd_verify(out, check_footers=sig != signal.SIGKILL)
+    assert v.returncode == 0, v.stderr
+    rows, _, _ = entity_rows(out)
+    assert 30 <= rows["/camera/image"] < 400

@@ -1,0 +1,121 @@
+"""Video, camera and image-folder sources: frames, clocks, bad input (MCAP: test_mcap_sources.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import VIDEO
+from fixtures_mcap import make_images
+
+from mocapcam.errors import InputError
+from mocapcam.sources import CameraSource, ImageFolderSource, VideoSource, open_source
+
+
+def _mjpeg_avi(path: Path, n: int = 20, corrupt: tuple[int, ...] = ()) -> Path:
+    """An MJPEG AVI written by OpenCV; frames in `corrupt` have their JPEG bytes zeroed."""
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 25, (160, 120))
+    for im in make_images(n, 160, 120):
+        w.write(im)
+    w.release()
+    data = bytearray(path.read_bytes())
+    arr = np.frombuffer(bytes(data), np.uint8)
+    soi = np.flatnonzero((arr[:-1] == 0xFF) & (arr[1:] == 0xD8))
+    eoi = np.flatnonzero((arr[:-1] == 0xFF) & (arr[1:] == 0xD9))
+    assert len(soi) == n
+    for k in corrupt:
+        a = int(soi[k])
+        b = int(eoi[eoi > a][0]) + 2
+        data[a:b] = bytes(b - a)
+    path.write_bytes(bytes(data))
+    return path
+
+
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_video_source_real_clip() -> None:
+    src = VideoSource(VIDEO, max_frames=12)
+    assert src.size == (1280, 720) and src.frame_count == 401 and src.fps == pytest.approx(30.0)
+    frames = list(src)
+    assert len(frames) == 12 and src.skipped == 0
+    assert [f.index for f in frames] == list(range(12))
+    assert frames[0].image.shape == (720, 1280, 3) and frames[0].image.dtype == np.uint8
+    dt = np.diff([f.time_ns for f in frames])
+    assert np.allclose(dt, 1e9 / 30, atol=2e6)  # presentation time, 30 fps
+    assert len(list(src)) == 12  # iterating again re-opens
+
+
+def test_video_source_mjpeg_and_corrupt_frames(tmp_path: Path) -> None:
+    good = VideoSource(_mjpeg_avi(tmp_path / "ok.avi"))
+    assert good.size == (160, 120) and len(list(good)) == 20 and good.skipped == 0
+    bad = VideoSource(_mjpeg_avi(tmp_path / "bad.avi", corrupt=(5, 12)))
+    frames = list(bad)
+    assert bad.skipped == 2
+    assert [f.index for f in frames] == [i for i in range(20) if i not in (5, 12)]
+    assert all(np.diff([f.time_ns for f in frames]) > 0)
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda d: d / "missing.mp4", "video file not found"),
+        (
+            lambda d: (d / "text.mp4").write_text("not a video") and d / "text.mp4",
+            "not a readable video",
+        ),
+        (
+            lambda d: (d / "cut.mp4").write_bytes(VIDEO.read_bytes()[:200_000]) and d / "cut.mp4",
+            "not a readable video",
+        ),
+    ],
+    ids=["missing", "text", "truncated-mp4"],
+)
+def test_video_source_bad_input(tmp_path: Path, make, message: str) -> None:
+    with pytest.raises(InputError, match=message) as e:
+        VideoSource(make(tmp_path))
+    assert "\n" not in str(e.value)
+
+
+def test_image_folder_source(tmp_path: Path) -> None:
+    ims = make_images(5, 40, 30)
+    for i, im in enumerate(ims):
+        cv2.imwrite(str(tmp_path / f"f{i:03d}.png"), im)
+    (tmp_path / "notes.txt").write_text("ignored")
+    (tmp_path / "f002b.png").write_bytes(b"broken png")  # sorts between f002 and f003
+    src = ImageFolderSource(tmp_path, fps=10)
+    frames = list(src)
+    assert len(frames) == 5 and src.skipped == 1
+    assert np.array_equal(frames[4].image, ims[4])
+    assert frames[1].time_ns == 100_000_000
+
+
+def test_image_folder_size_change_is_an_error(tmp_path: Path) -> None:
+    cv2.imwrite(str(tmp_path / "a.png"), make_images(1, 40, 30)[0])
+    cv2.imwrite(str(tmp_path / "b.png"), make_images(1, 50, 30)[0])
+    with pytest.raises(InputError, match=r"frame 1 is 50x30, but the stream started at 40x30"):
+        list(ImageFolderSource(tmp_path))
+
+
+def test_image_folder_bad_input(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="image folder not found"):
+        ImageFolderSource(tmp_path / "nope")
+    with pytest.raises(InputError, match="no image files"):
+        ImageFolderSource(tmp_path)
+
+
+def test_camera_missing_device() -> None:
+    with pytest.raises(InputError, match="camera 97 cannot be opened"):
+        CameraSource(97)
+
+
+def test_open_source_factory(tmp_path: Path) -> None:
+    cv2.imwrite(str(tmp_path / "a.png"), make_images(1)[0])
+    assert isinstance(open_source("images", tmp_path), ImageFolderSource)
+    assert isinstance(open_source("video", _mjpeg_avi(tmp_path / "v.avi")), VideoSource)
+    with pytest.raises(InputError, match="MCAP file not found"):
+        open_source("mcap", tmp_path / "x.mcap")
+    with pytest.raises(InputError, match="unknown source kind 'dvd'"):
+        open_source("dvd", "x")
+    with pytest.raises(InputError, match="index must be an integer"):
+        open_source("camera", "front")
