@@ -36,9 +36,9 @@ from .errors import InputError, ShapeError
 __all__ = [
     "BackgroundConfig",
     "BackgroundSubtractor",
+    "evaluate_background",
     "mask_iou",
     "silhouette_full_mask",
-    "evaluate_background",
 ]
 
 
@@ -78,9 +78,11 @@ class BackgroundConfig:
     warmup_frames: int = 10
     #: Dilation (pixels) of the person mask that is protected from learning.
     protect_dilate: int = 5
-    #: Side of the square opening kernel (speckle removal); 0 or 1 = none.
+    #: Side of the square opening kernel (speckle removal; odd); 0 or 1 = none.
     open_kernel: int = 3
-    #: Side of the elliptical closing kernel (re-joins parts of a limb); 0 or 1 = none.
+    #: Side of the elliptical closing kernel (re-joins parts of a limb; odd); 0 or 1 = none.
+    #: 7 bridges the real clip's dark-trousers-on-dark-floor gaps; 3-5 is more accurate on
+    #: clean synthetic video (less filling between the legs).
     close_kernel: int = 7
     #: Median blur of the raw foreground before morphology (odd, 0/1 = none).
     median_blur: int = 0
@@ -109,34 +111,117 @@ class BackgroundConfig:
 
     def __post_init__(self) -> None:
         check(self.method in ("mog2", "knn"), "method", "must be 'mog2' or 'knn'", self.method)
-        check(self.process_width == 0 or self.process_width >= 32, "process_width", "must be 0 or >= 32", self.process_width)
-        check(self.resize_interpolation in ("area", "linear"), "resize_interpolation", "must be 'area' or 'linear'", self.resize_interpolation)
+        check(
+            self.process_width == 0 or self.process_width >= 32,
+            "process_width",
+            "must be 0 or >= 32",
+            self.process_width,
+        )
+        check(
+            self.resize_interpolation in ("area", "linear"),
+            "resize_interpolation",
+            "must be 'area' or 'linear'",
+            self.resize_interpolation,
+        )
         check(self.history >= 1, "history", "must be >= 1", self.history)
         check(self.var_threshold > 0, "var_threshold", "must be > 0", self.var_threshold)
         check(self.dist2_threshold > 0, "dist2_threshold", "must be > 0", self.dist2_threshold)
-        check(0.0 < self.shadow_threshold < 1.0, "shadow_threshold", "must be in (0, 1)", self.shadow_threshold)
-        check(self.learning_rate < 0 or self.learning_rate <= 1.0, "learning_rate", "must be negative (auto) or in [0, 1]", self.learning_rate)
-        check(0.0 <= self.person_learning_factor <= 1.0, "person_learning_factor", "must be in [0, 1]", self.person_learning_factor)
+        check(
+            0.0 < self.shadow_threshold < 1.0,
+            "shadow_threshold",
+            "must be in (0, 1)",
+            self.shadow_threshold,
+        )
+        check(
+            self.learning_rate < 0 or self.learning_rate <= 1.0,
+            "learning_rate",
+            "must be negative (auto) or in [0, 1]",
+            self.learning_rate,
+        )
+        check(
+            0.0 <= self.person_learning_factor <= 1.0,
+            "person_learning_factor",
+            "must be in [0, 1]",
+            self.person_learning_factor,
+        )
         check(self.update_every >= 1, "update_every", "must be >= 1", self.update_every)
         check(self.warmup_frames >= 0, "warmup_frames", "must be >= 0", self.warmup_frames)
         check(self.protect_dilate >= 0, "protect_dilate", "must be >= 0", self.protect_dilate)
-        check(self.open_kernel >= 0, "open_kernel", "must be >= 0", self.open_kernel)
-        check(self.close_kernel >= 0, "close_kernel", "must be >= 0", self.close_kernel)
-        check(self.median_blur in (0, 1) or (self.median_blur >= 3 and self.median_blur % 2 == 1), "median_blur", "must be 0, 1 or an odd number >= 3", self.median_blur)
-        check(0.0 <= self.min_area_fraction < 1.0, "min_area_fraction", "must be in [0, 1)", self.min_area_fraction)
-        check(self.min_area_fraction < self.max_area_fraction <= 1.0, "max_area_fraction", "must be in (min_area_fraction, 1]", self.max_area_fraction)
-        check(0.0 <= self.min_height_fraction <= 1.0, "min_height_fraction", "must be in [0, 1]", self.min_height_fraction)
+        # even kernels have an off-centre anchor and shift the mask by half a pixel
+        check(
+            self.open_kernel <= 1 or self.open_kernel % 2 == 1,
+            "open_kernel",
+            "must be 0, 1 or odd",
+            self.open_kernel,
+        )
+        check(
+            self.close_kernel <= 1 or self.close_kernel % 2 == 1,
+            "close_kernel",
+            "must be 0, 1 or odd",
+            self.close_kernel,
+        )
+        check(
+            self.median_blur in (0, 1) or (self.median_blur >= 3 and self.median_blur % 2 == 1),
+            "median_blur",
+            "must be 0, 1 or an odd number >= 3",
+            self.median_blur,
+        )
+        check(
+            0.0 <= self.min_area_fraction < 1.0,
+            "min_area_fraction",
+            "must be in [0, 1)",
+            self.min_area_fraction,
+        )
+        check(
+            self.min_area_fraction < self.max_area_fraction <= 1.0,
+            "max_area_fraction",
+            "must be in (min_area_fraction, 1]",
+            self.max_area_fraction,
+        )
+        check(
+            0.0 <= self.min_height_fraction <= 1.0,
+            "min_height_fraction",
+            "must be in [0, 1]",
+            self.min_height_fraction,
+        )
         check(self.min_aspect > 0, "min_aspect", "must be > 0", self.min_aspect)
-        check(self.max_aspect > self.min_aspect, "max_aspect", "must be > min_aspect", self.max_aspect)
-        check(0.0 <= self.merge_min_fraction <= 1.0, "merge_min_fraction", "must be in [0, 1]", self.merge_min_fraction)
+        check(
+            self.max_aspect > self.min_aspect, "max_aspect", "must be > min_aspect", self.max_aspect
+        )
+        check(
+            0.0 <= self.merge_min_fraction <= 1.0,
+            "merge_min_fraction",
+            "must be in [0, 1]",
+            self.merge_min_fraction,
+        )
         check(self.merge_margin >= 0, "merge_margin", "must be >= 0", self.merge_margin)
         check(self.ghost_ratio >= 0, "ghost_ratio", "must be >= 0", self.ghost_ratio)
-        check(self.fill_holes in ("all", "small", "none"), "fill_holes", "must be 'all', 'small' or 'none'", self.fill_holes)
-        check(0.0 <= self.max_hole_fraction <= 1.0, "max_hole_fraction", "must be in [0, 1]", self.max_hole_fraction)
+        check(
+            self.fill_holes in ("all", "small", "none"),
+            "fill_holes",
+            "must be 'all', 'small' or 'none'",
+            self.fill_holes,
+        )
+        check(
+            0.0 <= self.max_hole_fraction <= 1.0,
+            "max_hole_fraction",
+            "must be in [0, 1]",
+            self.max_hole_fraction,
+        )
 
 
 def _ellipse(k: int) -> NDArray[np.uint8] | None:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)) if k > 1 else None
+
+
+def _gradient(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """|d/dx| + |d/dy| (Sobel) of the grey image, dilated 3x3 to tolerate a pixel of offset."""
+    g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    mag = cv2.add(
+        cv2.convertScaleAbs(cv2.Sobel(g, cv2.CV_16S, 1, 0)),
+        cv2.convertScaleAbs(cv2.Sobel(g, cv2.CV_16S, 0, 1)),
+    )
+    return cv2.dilate(mag, np.ones((3, 3), np.uint8))
 
 
 class BackgroundSubtractor:
@@ -148,10 +233,14 @@ class BackgroundSubtractor:
 
     def __init__(self, cfg: BackgroundConfig | None = None) -> None:
         self.cfg = cfg or BackgroundConfig()
-        self._open = np.ones((self.cfg.open_kernel,) * 2, np.uint8) if self.cfg.open_kernel > 1 else None
+        self._open = (
+            np.ones((self.cfg.open_kernel,) * 2, np.uint8) if self.cfg.open_kernel > 1 else None
+        )
         self._close = _ellipse(self.cfg.close_kernel)
         self._update_every = self.cfg.update_every if self.cfg.method == "mog2" else 1
-        self._protect = _ellipse(2 * self.cfg.protect_dilate + 1) if self.cfg.protect_dilate > 0 else None
+        self._protect = (
+            _ellipse(2 * self.cfg.protect_dilate + 1) if self.cfg.protect_dilate > 0 else None
+        )
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -168,7 +257,8 @@ class BackgroundSubtractor:
         self._small: tuple[int, int] = (0, 0)  # (w, h) at processing scale
         self._scale = 1.0
         self.frames_seen = 0
-        self._prev_person: NDArray[np.uint8] | None = None
+        self._bg: NDArray[np.uint8] | None = None
+        self._bg_grad: NDArray[np.uint8] | None = None
 
     @property
     def model(self) -> cv2.BackgroundSubtractor:
@@ -178,7 +268,9 @@ class BackgroundSubtractor:
     # ------------------------------------------------------------------ checks
     def _check(self, image: np.ndarray) -> None:
         if not isinstance(image, np.ndarray):
-            raise ShapeError(f"frame must be a numpy array of shape (H, W, 3), got {type(image).__name__}")
+            raise ShapeError(
+                f"frame must be a numpy array of shape (H, W, 3), got {type(image).__name__}"
+            )
         if image.ndim != 3 or image.shape[2] != 3:
             raise ShapeError(f"frame must be a BGR image of shape (H, W, 3), got {image.shape}")
         if image.dtype != np.uint8:
@@ -193,7 +285,7 @@ class BackgroundSubtractor:
                 self._small, self._scale = (w, h), 1.0
             else:
                 sw = self.cfg.process_width
-                sh = max(1, int(round(h * sw / w)))
+                sh = max(1, round(h * sw / w))
                 self._small, self._scale = (sw, sh), sw / w
         elif hw != self._shape:
             raise InputError(
@@ -222,7 +314,7 @@ class BackgroundSubtractor:
             raw = self._model.apply(small, learningRate=0.0)
         else:
             raw = self._model.apply(small, learningRate=lr)
-        self._bg: NDArray[np.uint8] | None = None  # background image, computed once per frame if needed
+            self._learned()
         person = self._segment(raw, small if selective else None)
         if selective and (self.frames_seen - c.warmup_frames) % self._update_every == 0:
             self._update(small, person)
@@ -238,6 +330,7 @@ class BackgroundSubtractor:
         lr = min(1.0, lr * self._update_every)
         if person is None:
             self._model.apply(small, learningRate=lr)
+            self._learned()
             return
         prot = cv2.dilate(person, self._protect) if self._protect is not None else person
         bg = self._background()
@@ -247,14 +340,25 @@ class BackgroundSubtractor:
             bg = cv2.addWeighted(small, f, bg, 1.0 - f, 0.0)
         comp = cv2.copyTo(bg, prot, small.copy())
         self._model.apply(comp, learningRate=lr)
+        self._learned()
 
     def _background(self) -> NDArray[np.uint8]:
+        """The model's background image (h, w, 3), cached until the model next learns."""
         if self._bg is None:
             self._bg = self._model.getBackgroundImage()
         return self._bg
 
+    def _learned(self) -> None:
+        """The model changed: drop the cached background image and its gradients."""
+        self._bg = None
+        self._bg_grad = None
+
     def _ghosts(
-        self, small: NDArray[np.uint8], fg: NDArray[np.uint8], labels: NDArray[np.int32], cand: NDArray[np.bool_]
+        self,
+        small: NDArray[np.uint8],
+        fg: NDArray[np.uint8],
+        labels: NDArray[np.int32],
+        cand: NDArray[np.bool_],
     ) -> NDArray[np.bool_]:
         """(n_components,) True for candidate blobs whose boundary is a ghost's.
 
@@ -262,24 +366,22 @@ class BackgroundSubtractor:
         the background image (E_b); a ghost has E_f < ghost_ratio * E_b (the edges are
         in the model, not in the scene).
         """
-        bg = self._background()
         band = cv2.morphologyEx(fg, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
         lab = labels[band]
         keep = cand[lab]
         lab = lab[keep]
         n = cand.shape[0]
-        energies = []
-        for img in (small, bg):
-            g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-            gx = cv2.Sobel(g, cv2.CV_16S, 1, 0)
-            gy = cv2.Sobel(g, cv2.CV_16S, 0, 1)
-            mag = cv2.add(cv2.convertScaleAbs(gx), cv2.convertScaleAbs(gy))
-            mag = cv2.dilate(mag, np.ones((3, 3), np.uint8))  # tolerate a pixel of misalignment
-            energies.append(np.bincount(lab, weights=mag[band][keep], minlength=n))
-        ef, eb = energies
+        if self._bg_grad is None:
+            self._bg_grad = _gradient(self._background())
+        ef, eb = (
+            np.bincount(lab, weights=mag[band][keep], minlength=n)
+            for mag in (_gradient(small), self._bg_grad)
+        )
         return cand & (ef < self.cfg.ghost_ratio * eb)
 
-    def _segment(self, raw: NDArray[np.uint8], small: NDArray[np.uint8] | None = None) -> NDArray[np.uint8] | None:
+    def _segment(
+        self, raw: NDArray[np.uint8], small: NDArray[np.uint8] | None = None
+    ) -> NDArray[np.uint8] | None:
         """Raw model output (0/127/255) -> filled person mask (h, w) uint8 or None.
 
         `small` (the processing-scale frame) enables the ghost check.
@@ -317,9 +419,15 @@ class BackgroundSubtractor:
         keep[best + 1] = True
         if c.merge_min_fraction > 0:
             x0, y0 = st[best, 0] - c.merge_margin, st[best, 1] - c.merge_margin
-            x1, y1 = st[best, 0] + st[best, 2] + c.merge_margin, st[best, 1] + st[best, 3] + c.merge_margin
+            x1, y1 = (
+                st[best, 0] + st[best, 2] + c.merge_margin,
+                st[best, 1] + st[best, 3] + c.merge_margin,
+            )
             near = (
-                (st[:, 0] < x1) & (st[:, 0] + st[:, 2] > x0) & (st[:, 1] < y1) & (st[:, 1] + st[:, 3] > y0)
+                (st[:, 0] < x1)
+                & (st[:, 0] + st[:, 2] > x0)
+                & (st[:, 1] < y1)
+                & (st[:, 1] + st[:, 3] > y0)
                 & (area >= c.merge_min_fraction * area[best])
             )
             keep[1:] |= near
@@ -336,7 +444,9 @@ class BackgroundSubtractor:
         hier = hier[0]
         holes = [i for i in np.flatnonzero(hier[:, 3] >= 0)]
         if c.fill_holes == "small":
-            holes = [i for i in holes if cv2.contourArea(contours[i]) < c.max_hole_fraction * blob_area]
+            holes = [
+                i for i in holes if cv2.contourArea(contours[i]) < c.max_hole_fraction * blob_area
+            ]
         if holes:
             cv2.drawContours(person, [contours[i] for i in holes], -1, 255, thickness=cv2.FILLED)
         return person
@@ -345,8 +455,11 @@ class BackgroundSubtractor:
         w, h = self._small
         if person is None:
             return Silhouette(
-                mask=np.zeros((h, w), np.uint8), scale=self._scale,
-                contour=np.zeros((0, 2), np.float32), bbox=(0, 0, 0, 0), present=False,
+                mask=np.zeros((h, w), np.uint8),
+                scale=self._scale,
+                contour=np.zeros((0, 2), np.float32),
+                bbox=(0, 0, 0, 0),
+                present=False,
             )
         contours, _ = cv2.findContours(person, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         big = max(contours, key=cv2.contourArea)
@@ -394,7 +507,7 @@ def _frames(video: str | Path | Iterable[np.ndarray]) -> Iterable[np.ndarray]:
             from .sources import open_source  # the I/O module owns cv2.VideoCapture
         except ImportError as e:
             raise InputError(f"{p}: cannot read video files ({e})") from None
-        return (f.image for f in open_source(str(p)))
+        return (f.image for f in open_source("video", p))
     return (getattr(f, "image", f) for f in video)
 
 
@@ -403,26 +516,48 @@ def evaluate_background(
     truth_masks: NDArray,
     presence: NDArray,
     cfg: BackgroundConfig | None = None,
+    mask_shape: tuple[int, int] | None = None,
+    visible_fraction: NDArray | None = None,
+    full_view: float = 0.95,
 ) -> dict[str, float]:
     """Score the background stage against ground truth.
 
     video: a video path (read with `mocapcam.sources.open_source`) or an iterable of BGR
     frames (H, W, 3) uint8 / `Frame`s. truth_masks: (T, H, W) person masks (bool or uint8,
     nonzero = person) at full resolution or at any other (h, w) (predictions are resampled
-    to it). presence: (T,) bool, the person is in frame.
+    to it), or (T, ceil(h*w/8)) `np.packbits` rows with `mask_shape` = (h, w) (the layout
+    of `mocapcam synth-video` truth files). presence: (T,) bool, the person is in frame.
 
-    Returns mean_iou (over truth-present frames), min_iou, iou_p10 (10th percentile),
+    visible_fraction: optional (T,) fraction of the person inside the frame; frames with at
+    least `full_view` give `mean_iou_full_view` (frames where only a sliver of the person is
+    in view at an image border are legitimately hard and are usually reported absent).
+
+    Returns mean_iou (over truth-present frames), mean_iou_full_view, min_iou, iou_p10 (10th percentile),
     false_positive_rate (frames absent in truth but reported present), miss_rate (present
     in truth, reported absent), n_present, n_absent, n_frames.
     """
     truth_masks = np.asarray(truth_masks)
     presence = np.asarray(presence).astype(bool)
+    if truth_masks.ndim == 2 and mask_shape is not None:  # np.packbits rows (synth truth files)
+        h, w = int(mask_shape[0]), int(mask_shape[1])
+        bits = np.unpackbits(truth_masks.astype(np.uint8), axis=1, count=h * w)
+        truth_masks = bits.reshape(-1, h, w)
     if truth_masks.ndim != 3:
         raise ShapeError(f"truth_masks must have shape (T, H, W), got {truth_masks.shape}")
     if presence.shape != (truth_masks.shape[0],):
-        raise ShapeError(f"presence must have shape ({truth_masks.shape[0]},), got {presence.shape}")
+        raise ShapeError(
+            f"presence must have shape ({truth_masks.shape[0]},), got {presence.shape}"
+        )
+    full = (
+        np.ones_like(presence)
+        if visible_fraction is None
+        else np.asarray(visible_fraction) >= full_view
+    )
+    if full.shape != presence.shape:
+        raise ShapeError(f"visible_fraction must have shape {presence.shape}, got {full.shape}")
     sub = BackgroundSubtractor(cfg)
     ious: list[float] = []
+    full_ious: list[float] = []
     fp = miss = 0
     t = 0
     for img in _frames(video):
@@ -430,7 +565,10 @@ def evaluate_background(
             break
         sil = sub.apply(img)
         if presence[t]:
-            ious.append(mask_iou(silhouette_full_mask(sil, truth_masks.shape[1:]), truth_masks[t] > 0))
+            iou = mask_iou(silhouette_full_mask(sil, truth_masks.shape[1:]), truth_masks[t] > 0)
+            ious.append(iou)
+            if full[t]:
+                full_ious.append(iou)
             miss += int(not sil.present)
         else:
             fp += int(sil.present)
@@ -441,6 +579,7 @@ def evaluate_background(
     arr = np.asarray(ious) if ious else np.zeros(0)
     return {
         "mean_iou": float(arr.mean()) if arr.size else float("nan"),
+        "mean_iou_full_view": float(np.mean(full_ious)) if full_ious else float("nan"),
         "min_iou": float(arr.min()) if arr.size else float("nan"),
         "iou_p10": float(np.percentile(arr, 10)) if arr.size else float("nan"),
         "false_positive_rate": fp / n_absent if n_absent else float("nan"),

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from .config import check
 from .errors import ModelError, NotFittedError, ShapeError
-from .kpca import bhattacharyya_kernel, check_histograms, sqrt_histograms
+from .kpca import bhattacharyya_kernel, check_histograms, config_from_json, sqrt_histograms
 
 __all__ = ["KernelRidge", "KernelRidgeConfig", "NearestNeighbour", "RidgeRegressor"]
 
@@ -224,7 +224,7 @@ class KernelRidge:
         for k in ("basis", "dual_coef", "x_mean", "config"):
             if prefix + k not in arrays:
                 raise ModelError(f"kernel ridge state: missing array '{prefix + k}'")
-        self = cls(KernelRidgeConfig(**json.loads(str(arrays[prefix + "config"]))))
+        self = cls(config_from_json(KernelRidgeConfig, arrays[prefix + "config"], "kernel ridge"))
         self.basis_ = np.asarray(arrays[prefix + "basis"])
         self.dual_coef_ = np.asarray(arrays[prefix + "dual_coef"])
         self.x_mean_ = np.asarray(arrays[prefix + "x_mean"])

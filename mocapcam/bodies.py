@@ -81,36 +81,87 @@ class BodyModel:
     hair_colour: tuple[int, int, int] = (30, 40, 60)
 
     def __post_init__(self) -> None:
-        check(bool(re.fullmatch(r"[A-Za-z0-9_-]+", self.name)), "name",
-              "must be a non-empty word (letters, digits, _ or -)", self.name)
+        check(
+            bool(re.fullmatch(r"[A-Za-z0-9_-]+", self.name)),
+            "name",
+            "must be a non-empty word (letters, digits, _ or -)",
+            self.name,
+        )
         check(self.split in ("train", "test"), "split", "must be 'train' or 'test'", self.split)
-        check(0.5 <= self.height_scale <= 1.5, "height_scale", "must be in [0.5, 1.5]",
-              self.height_scale)
+        check(
+            0.5 <= self.height_scale <= 1.5,
+            "height_scale",
+            "must be in [0.5, 1.5]",
+            self.height_scale,
+        )
         check(self.build in BUILD_SCALE, "build", f"must be one of {list(BUILD_SCALE)}", self.build)
-        for key in ("pelvis_width", "pelvis_depth", "waist_width", "waist_depth", "chest_width",
-                    "chest_depth", "shoulder_width", "neck", "head_radius", "upper_arm",
-                    "forearm", "hand", "thigh", "shin", "foot"):
+        for key in (
+            "pelvis_width",
+            "pelvis_depth",
+            "waist_width",
+            "waist_depth",
+            "chest_width",
+            "chest_depth",
+            "shoulder_width",
+            "neck",
+            "head_radius",
+            "upper_arm",
+            "forearm",
+            "hand",
+            "thigh",
+            "shin",
+            "foot",
+        ):
             v = getattr(self, key)
             check(10.0 <= v <= 400.0, key, "must be a radius in mm within [10, 400]", v)
-        check(0.0 <= self.trousers_loose <= 150.0, "trousers_loose", "must be in [0, 150] mm",
-              self.trousers_loose)
-        check(self.skirt_length == 0.0 or 0.15 <= self.skirt_length <= 1.0, "skirt_length",
-              "must be 0 (no skirt) or a fraction of hip-to-ankle length in [0.15, 1]",
-              self.skirt_length)
-        check(self.coat_length == 0.0 or 0.15 <= self.coat_length <= 1.0, "coat_length",
-              "must be 0 (no coat) or a fraction of hip-to-ankle length in [0.15, 1]",
-              self.coat_length)
-        check(not (self.skirt_length > 0 and self.coat_length > 0), "coat_length",
-              "a character wears a skirt or a long coat, not both (skirt_length is set)",
-              self.coat_length)
-        check(0.0 <= self.skirt_flare <= 400.0, "skirt_flare", "must be in [0, 400] mm",
-              self.skirt_flare)
-        check(0.0 <= self.coat_thickness <= 150.0, "coat_thickness", "must be in [0, 150] mm",
-              self.coat_thickness)
-        check(0.0 <= self.hair_length <= 600.0, "hair_length", "must be in [0, 600] mm",
-              self.hair_length)
-        check(0.0 <= self.hair_volume <= 100.0, "hair_volume", "must be in [0, 100] mm",
-              self.hair_volume)
+        check(
+            0.0 <= self.trousers_loose <= 150.0,
+            "trousers_loose",
+            "must be in [0, 150] mm",
+            self.trousers_loose,
+        )
+        check(
+            self.skirt_length == 0.0 or 0.15 <= self.skirt_length <= 1.0,
+            "skirt_length",
+            "must be 0 (no skirt) or a fraction of hip-to-ankle length in [0.15, 1]",
+            self.skirt_length,
+        )
+        check(
+            self.coat_length == 0.0 or 0.15 <= self.coat_length <= 1.0,
+            "coat_length",
+            "must be 0 (no coat) or a fraction of hip-to-ankle length in [0.15, 1]",
+            self.coat_length,
+        )
+        check(
+            not (self.skirt_length > 0 and self.coat_length > 0),
+            "coat_length",
+            "a character wears a skirt or a long coat, not both (skirt_length is set)",
+            self.coat_length,
+        )
+        check(
+            0.0 <= self.skirt_flare <= 400.0,
+            "skirt_flare",
+            "must be in [0, 400] mm",
+            self.skirt_flare,
+        )
+        check(
+            0.0 <= self.coat_thickness <= 150.0,
+            "coat_thickness",
+            "must be in [0, 150] mm",
+            self.coat_thickness,
+        )
+        check(
+            0.0 <= self.hair_length <= 600.0,
+            "hair_length",
+            "must be in [0, 600] mm",
+            self.hair_length,
+        )
+        check(
+            0.0 <= self.hair_volume <= 100.0,
+            "hair_volume",
+            "must be in [0, 100] mm",
+            self.hair_volume,
+        )
         for key in ("skin_colour", "top_colour", "bottom_colour", "shoe_colour", "hair_colour"):
             _colour(key, getattr(self, key))
 
@@ -142,16 +193,18 @@ def load_bodies(folder: str | Path = CONFIG_DIR / "bodies") -> list[BodyModel]:
     return sorted(bodies, key=lambda b: b.name)
 
 
-def select_bodies(bodies: Sequence[BodyModel], split: str | None = None,
-                  names: Sequence[str] | None = None) -> list[BodyModel]:
+def select_bodies(
+    bodies: Sequence[BodyModel], split: str | None = None, names: Sequence[str] | None = None
+) -> list[BodyModel]:
     """Bodies of one split and/or with the given names (unknown names are an error)."""
     out = list(bodies)
     if names:
         known = {b.name for b in bodies}
         missing = [n for n in names if n not in known]
         if missing:
-            raise ConfigError(f"characters: unknown body model {missing[0]!r} "
-                              f"(known: {', '.join(sorted(known))})")
+            raise ConfigError(
+                f"characters: unknown body model {missing[0]!r} (known: {', '.join(sorted(known))})"
+            )
         out = [b for b in out if b.name in names]
     if split is not None:
         out = [b for b in out if b.split == split]
@@ -251,8 +304,10 @@ def body_layout(names: Sequence[str], parents: Sequence[int] | NDArray[np.int_])
     for side, d in limbs.items():
         for key, j in d.items():
             if j < 0 and key not in ("clavicle", "toe"):
-                raise InputError(f"skeleton: no joint looks like the {key} on side {side} "
-                                 f"(names: {', '.join(names)})")
+                raise InputError(
+                    f"skeleton: no joint looks like the {key} on side {side} "
+                    f"(names: {', '.join(names)})"
+                )
     # spine: tree path pelvis -> neck
     path = [found["neck"]]
     while path[-1] != found["pelvis"] and parents[path[-1]] >= 0:
@@ -261,5 +316,6 @@ def body_layout(names: Sequence[str], parents: Sequence[int] | NDArray[np.int_])
         # pelvis is not an ancestor of the neck (e.g. CMU root): climb from the neck to the root
         path.append(found["pelvis"])
     spine = tuple(dict.fromkeys(reversed(path)))
-    return BodyLayout(pelvis=found["pelvis"], neck=found["neck"], head=found["head"],
-                      spine=spine, limbs=limbs)
+    return BodyLayout(
+        pelvis=found["pelvis"], neck=found["neck"], head=found["head"], spine=spine, limbs=limbs
+    )

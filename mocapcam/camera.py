@@ -39,8 +39,12 @@ class Camera:
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
             raise ShapeError("Camera.R_cw must be a rotation matrix (orthonormal, det +1)")
         check(self.fx > 0 and self.fy > 0, "fx", "focal lengths must be > 0", (self.fx, self.fy))
-        check(self.width > 0 and self.height > 0, "width", "image size must be > 0",
-              (self.width, self.height))
+        check(
+            self.width > 0 and self.height > 0,
+            "width",
+            "image size must be > 0",
+            (self.width, self.height),
+        )
         object.__setattr__(self, "R_cw", R)
         object.__setattr__(self, "t", t)
 
@@ -73,26 +77,41 @@ class Camera:
 
     def to_arrays(self, prefix: str) -> dict[str, NDArray]:
         """Plain arrays: {prefix}K (3,3), {prefix}R_cw (3,3), {prefix}t (3,), {prefix}size (2,)."""
-        return {f"{prefix}K": self.K, f"{prefix}R_cw": self.R_cw, f"{prefix}t": self.t,
-                f"{prefix}size": np.array([self.width, self.height], dtype=np.int64)}
+        return {
+            f"{prefix}K": self.K,
+            f"{prefix}R_cw": self.R_cw,
+            f"{prefix}t": self.t,
+            f"{prefix}size": np.array([self.width, self.height], dtype=np.int64),
+        }
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, NDArray], prefix: str) -> Camera:
         K = np.asarray(arrays[f"{prefix}K"], dtype=float)
         w, h = (int(v) for v in arrays[f"{prefix}size"])
-        return cls(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h,
-                   np.asarray(arrays[f"{prefix}R_cw"], float), np.asarray(arrays[f"{prefix}t"], float))
+        return cls(
+            K[0, 0],
+            K[1, 1],
+            K[0, 2],
+            K[1, 2],
+            w,
+            h,
+            np.asarray(arrays[f"{prefix}R_cw"], float),
+            np.asarray(arrays[f"{prefix}t"], float),
+        )
 
 
-def look_at(eye: NDArray[np.float64], target: NDArray[np.float64],
-            up: NDArray[np.float64] = np.array([0.0, 1.0, 0.0])) -> NDArray[np.float64]:
+def look_at(
+    eye: NDArray[np.float64], target: NDArray[np.float64], up: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
     """World->camera rotation (3, 3) of a camera at `eye` looking at `target`, world `up` up.
 
-    Camera rows: x right, y down (image), z forward (towards the target).
+    Camera rows: x right, y down (image), z forward (towards the target). up: (3,),
+    default world +Y.
     """
+    up = np.array([0.0, 1.0, 0.0]) if up is None else np.asarray(up, float)
     z = np.asarray(target, float) - np.asarray(eye, float)
     z /= np.linalg.norm(z)
-    x = np.cross(z, up)  # right = forward x up (y is down, so x = y_down x z ... = z x up)
+    x = np.cross(z, up)  # right = forward x up (x = y x z with y = -up)
     n = np.linalg.norm(x)
     if n < 1e-9:
         raise ShapeError("look_at: the viewing direction is parallel to the up vector")
@@ -125,24 +144,48 @@ class CameraConfig:
     margin: float = 0.03
 
     def __post_init__(self) -> None:
-        check(self.azimuth_min <= self.azimuth_max, "azimuth_max", "must be >= azimuth_min",
-              self.azimuth_max)
-        check(-60.0 <= self.elevation_min <= self.elevation_max <= 80.0, "elevation_max",
-              "must satisfy -60 <= elevation_min <= elevation_max <= 80",
-              (self.elevation_min, self.elevation_max))
-        check(500.0 <= self.distance_min <= self.distance_max, "distance_max",
-              "must satisfy 500 <= distance_min <= distance_max (mm)",
-              (self.distance_min, self.distance_max))
-        check(5.0 <= self.fov_min <= self.fov_max <= 120.0, "fov_max",
-              "must satisfy 5 <= fov_min <= fov_max <= 120 (degrees)", (self.fov_min, self.fov_max))
-        check(self.width >= 16 and self.height >= 16, "width", "image size must be >= 16 px",
-              (self.width, self.height))
+        check(
+            self.azimuth_min <= self.azimuth_max,
+            "azimuth_max",
+            "must be >= azimuth_min",
+            self.azimuth_max,
+        )
+        check(
+            -60.0 <= self.elevation_min <= self.elevation_max <= 80.0,
+            "elevation_max",
+            "must satisfy -60 <= elevation_min <= elevation_max <= 80",
+            (self.elevation_min, self.elevation_max),
+        )
+        check(
+            500.0 <= self.distance_min <= self.distance_max,
+            "distance_max",
+            "must satisfy 500 <= distance_min <= distance_max (mm)",
+            (self.distance_min, self.distance_max),
+        )
+        check(
+            5.0 <= self.fov_min <= self.fov_max <= 120.0,
+            "fov_max",
+            "must satisfy 5 <= fov_min <= fov_max <= 120 (degrees)",
+            (self.fov_min, self.fov_max),
+        )
+        check(
+            self.width >= 16 and self.height >= 16,
+            "width",
+            "image size must be >= 16 px",
+            (self.width, self.height),
+        )
         check(0.0 <= self.margin < 0.4, "margin", "must be in [0, 0.4)", self.margin)
 
 
-def camera_from_view(azimuth_deg: float, elevation_deg: float, distance_mm: float,
-                     fov_deg: float, width: int, height: int,
-                     target_world: NDArray[np.float64]) -> Camera:
+def camera_from_view(
+    azimuth_deg: float,
+    elevation_deg: float,
+    distance_mm: float,
+    fov_deg: float,
+    width: int,
+    height: int,
+    target_world: NDArray[np.float64],
+) -> Camera:
     """A camera on a sphere around `target_world` (3,), looking at it.
 
     Azimuth 0 puts the camera on the world +Z side of the target (seeing a person who faces
@@ -169,8 +212,12 @@ def body_box(target_world: NDArray[np.float64], person_height_mm: float) -> NDAr
     return c + s * np.array([0.3 * h, 0.56 * h, 0.3 * h])
 
 
-def sample_camera(rng: np.random.Generator, cfg: CameraConfig, target_world: NDArray[np.float64],
-                  person_height_mm: float) -> Camera:
+def sample_camera(
+    rng: np.random.Generator,
+    cfg: CameraConfig,
+    target_world: NDArray[np.float64],
+    person_height_mm: float,
+) -> Camera:
     """A random camera (see CameraConfig) looking at `target_world` (3,) with the body in view.
 
     The box of :func:`body_box` must project inside the image shrunk by `cfg.margin`;
@@ -186,8 +233,13 @@ def sample_camera(rng: np.random.Generator, cfg: CameraConfig, target_world: NDA
         cam = camera_from_view(az, el, d, fov, cfg.width, cfg.height, target_world)
         zc = cam.to_camera(box)[:, 2]
         uv = cam.project(box)
-        if (zc.min() > 100.0 and uv[:, 0].min() >= mx and uv[:, 0].max() <= cfg.width - mx
-                and uv[:, 1].min() >= my and uv[:, 1].max() <= cfg.height - my):
+        if (
+            zc.min() > 100.0
+            and uv[:, 0].min() >= mx
+            and uv[:, 0].max() <= cfg.width - mx
+            and uv[:, 1].min() >= my
+            and uv[:, 1].max() <= cfg.height - my
+        ):
             return cam
         d *= 1.08
     return cam

@@ -7,6 +7,7 @@ nothing half-written is left behind (writers go through a temporary file and ren
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -159,6 +160,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         ap.print_help()
         return 2
+    if args.command in ("run", "bench", "eval-track", "predict"):
+        # Per-frame work is many small matrix products: BLAS threads only add contention
+        # (set before NumPy is first imported; an explicit user setting wins).
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
     try:
         from . import commands
 

@@ -55,27 +55,31 @@ def cmd_run(args: argparse.Namespace) -> int:
     truth_data = _load_truth(truth, model) if truth else None
 
     stem = Path(str(spec)).stem if args.source != "camera" else f"camera{spec}"
+    rrd_out = None
     sinks: list[Any] = []
+    poses = None
+    ok = False
+    _sigterm_as_interrupt()
     try:
         if not args.no_rerun:
             from .sinks.rerun_sink import RerunSink, open_recording
 
-            out = args.out
-            if out is None and not (args.connect or args.spawn or args.serve):
-                out = Path(cfg.run.recordings_dir) / f"{stem}.rrd"
-            rec = open_recording("mocapcam", out_path=out, connect=args.connect, spawn=args.spawn,
+            rrd_out = args.out
+            if rrd_out is None and not (args.connect or args.spawn or args.serve):
+                rrd_out = Path(cfg.run.recordings_dir) / f"{stem}.rrd"
+            rec = open_recording("mocapcam", out_path=rrd_out, connect=args.connect, spawn=args.spawn,
                                  serve=args.serve)
             sinks.append(RerunSink(
                 rec, joint_names=_joint_names(model), parents=_parents(model),
-                video_path=spec if args.source == "video" else None,
+                video_path=str(spec) if args.source == "video" else None,
                 frame_size=getattr(source, "size", None),
             ))
         if args.mcap_out:
             from .sinks.mcap_sink import McapSink
 
             sinks.append(McapSink(args.mcap_out, joint_names=_joint_names(model), parents=_parents(model)))
-        poses = PosesWriter(args.poses_out, model) if args.poses_out else None
-        total = getattr(source, "frame_count", None)
+        poses = PosesWriter(args.poses_out, model, cfg.run.top_k) if args.poses_out else None
+        total = getattr(source, "frame_count", None) or None
         if args.max_frames:
             total = min(total or args.max_frames, args.max_frames)
         with _progress(total, f"mocapcam {stem}", args.quiet) as bar:
@@ -91,18 +95,41 @@ def cmd_run(args: argparse.Namespace) -> int:
                     break
         if poses is not None:
             poses.close(pipeline.tracker)
+        ok = True
     finally:
+        # The Rerun file is always closed (it stays a valid recording of the frames so far);
+        # an MCAP output is only renamed into place after a complete run.
         for s in sinks:
-            s.close()
-    skipped = getattr(source, "skipped", 0)
+            if not ok and hasattr(s, "abort"):
+                s.abort()
+            else:
+                s.close()
     n = pipeline.times.frames
     msg = f"mocapcam: {n} frames"
+    skipped = getattr(source, "skipped", 0)
     if skipped:
         msg += f", {skipped} corrupt frames skipped"
-    if sinks and not args.no_rerun and args.out is not None or (not args.no_rerun and not (args.connect or args.spawn or args.serve)):
-        msg += f"; recording {args.out or Path(cfg.run.recordings_dir) / f'{stem}.rrd'}"
+    if rrd_out is not None:
+        msg += f"; recording {rrd_out}"
+    if args.mcap_out:
+        msg += f"; MCAP {args.mcap_out}"
+    if args.poses_out:
+        msg += f"; poses {args.poses_out}"
     print(msg, file=sys.stderr)
     return 0
+
+
+def _sigterm_as_interrupt() -> None:
+    """`kill` ends a run like Ctrl-C, so the recording gets its footer."""
+    import signal
+
+    def handler(signum, frame):  # noqa: ARG001
+        raise KeyboardInterrupt
+
+    try:
+        signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not in the main thread
+        pass
 
 
 def _joint_names(model: PoseModel) -> tuple[str, ...]:

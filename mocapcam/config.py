@@ -31,6 +31,8 @@ def check(cond: bool, key: str, msg: str, value: Any) -> None:
 def _coerce(tp: Any, value: Any, key: str) -> Any:
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
         if not isinstance(value, dict):
             raise ConfigError(f"{key}: expected a table, got {value!r}")
         return build(tp, value, key)
@@ -193,3 +195,55 @@ def load_config(path: str | Path | None = None) -> Config:
             return config_from_dict({}, "defaults")
         path = default
     return config_from_dict(read_toml(path), str(path))
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def dump_toml(mapping: dict[str, Any], comments: dict[str, str] | None = None) -> str:
+    """Nested dict of tables -> TOML text (what `mocapcam` writes as configs/default.toml)."""
+    out: list[str] = []
+
+    def table(name: str, d: dict[str, Any]) -> None:
+        out.append(f"[{name}]")
+        if comments and name in comments:
+            out.extend(f"# {line}" for line in comments[name].splitlines())
+        subs = {}
+        for k, v in d.items():
+            if isinstance(v, dict):
+                subs[k] = v
+            elif v is not None:
+                out.append(f"{k} = {_toml_value(v)}")
+        out.append("")
+        for k, v in subs.items():
+            table(f"{name}.{k}", v)
+
+    for name, d in mapping.items():
+        table(name, d)
+    return "\n".join(out)
+
+
+def write_default_config(path: str | Path | None = None) -> Path:
+    """Write the built-in defaults as configs/default.toml (keeps file and code in step)."""
+    cfg = config_from_dict({}, "defaults")
+    doc = {name: (section_class(name).__doc__ or name).strip().splitlines()[0] for name in SECTIONS}
+    text = (
+        "# mocapcam default pipeline / training configuration.\n"
+        "# Every key is optional: a missing key takes the built-in default; an unknown key or a\n"
+        "# bad value is an error naming the key. Each [table] is the config dataclass of one\n"
+        "# stage (its docstring documents every field). Regenerate with\n"
+        "#   python -c 'from mocapcam.config import write_default_config; write_default_config()'\n\n"
+        + dump_toml(cfg.to_dict(), doc)
+    )
+    p = Path(path) if path is not None else CONFIG_DIR / "default.toml"
+    p.write_text(text)
+    return p

@@ -36,9 +36,9 @@ __all__ = [
     "DescriptorConfig",
     "ShapeContextDescriptor",
     "contour_from_mask",
+    "kmeans",
     "sample_contour",
     "shape_contexts",
-    "kmeans",
 ]
 
 FORMAT_VERSION = 1
@@ -81,11 +81,26 @@ class DescriptorConfig:
         check(self.r_inner > 0, "r_inner", "must be > 0", self.r_inner)
         check(self.r_outer > self.r_inner, "r_outer", "must be > r_inner", self.r_outer)
         check(self.n_centres >= 2, "n_centres", "must be >= 2", self.n_centres)
-        check(1 <= self.soft_neighbours <= self.n_centres, "soft_neighbours", "must be in [1, n_centres]", self.soft_neighbours)
+        check(
+            1 <= self.soft_neighbours <= self.n_centres,
+            "soft_neighbours",
+            "must be in [1, n_centres]",
+            self.soft_neighbours,
+        )
         check(self.soft_sigma > 0, "soft_sigma", "must be > 0", self.soft_sigma)
-        check(self.train_contexts >= self.n_centres, "train_contexts", "must be >= n_centres", self.train_contexts)
+        check(
+            self.train_contexts >= self.n_centres,
+            "train_contexts",
+            "must be >= n_centres",
+            self.train_contexts,
+        )
         check(self.kmeans_iters >= 1, "kmeans_iters", "must be >= 1", self.kmeans_iters)
-        check(self.min_contour_points >= 3, "min_contour_points", "must be >= 3", self.min_contour_points)
+        check(
+            self.min_contour_points >= 3,
+            "min_contour_points",
+            "must be >= 3",
+            self.min_contour_points,
+        )
 
     @property
     def context_dim(self) -> int:
@@ -100,7 +115,9 @@ def contour_from_mask(mask: NDArray) -> NDArray[np.float32]:
     Every boundary pixel is kept (CHAIN_APPROX_NONE). An empty mask gives shape (0, 2).
     """
     if not isinstance(mask, np.ndarray) or mask.ndim != 2:
-        raise ShapeError(f"mask must be an array of shape (h, w), got {getattr(mask, 'shape', type(mask).__name__)}")
+        raise ShapeError(
+            f"mask must be an array of shape (h, w), got {getattr(mask, 'shape', type(mask).__name__)}"
+        )
     m = mask if mask.dtype == np.uint8 else (mask != 0).astype(np.uint8)
     contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
@@ -132,7 +149,11 @@ def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
 
 
 def shape_contexts(
-    points: NDArray, n_radial: int = 5, n_angular: int = 12, r_inner: float = 0.125, r_outer: float = 3.0
+    points: NDArray,
+    n_radial: int = 5,
+    n_angular: int = 12,
+    r_inner: float = 0.125,
+    r_outer: float = 3.0,
 ) -> NDArray[np.float64]:
     """Log-polar shape contexts of n points (n, 2) -> (n, n_radial * n_angular).
 
@@ -160,7 +181,9 @@ def shape_contexts(
     if n_angular % 2 == 0:
         ab_rev = (ab + n_angular // 2) % n_angular
     else:
-        ab_rev = np.floor((np.arctan2(-dy, -dx) + np.float32(np.pi)) * scale).astype(np.intp) % n_angular
+        ab_rev = (
+            np.floor((np.arctan2(-dy, -dx) + np.float32(np.pi)) * scale).astype(np.intp) % n_angular
+        )
     valid = rb < n_radial
     dim = n_radial * n_angular
     base = rb * n_angular
@@ -169,11 +192,21 @@ def shape_contexts(
     return h / (n - 1)
 
 
-def _sqdist(a: NDArray[np.float64], b: NDArray[np.float64], b2: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-    """Squared Euclidean distances (len(a), len(b)), clipped at 0."""
+def _sqdist(
+    a: NDArray[np.floating], b: NDArray[np.floating], b2: NDArray[np.floating] | None = None
+) -> NDArray[np.floating]:
+    """Squared Euclidean distances (len(a), len(b)), clipped at 0.
+
+    float32 inputs use OpenCV's gemm: NumPy's OpenBLAS wakes its thread pool even for
+    this small product, which costs several ms on a busy machine.
+    """
     if b2 is None:
         b2 = np.einsum("ij,ij->i", b, b)
-    d = np.einsum("ij,ij->i", a, a)[:, None] + b2[None, :] - 2.0 * (a @ b.T)
+    if a.dtype == np.float32 and b.dtype == np.float32:
+        ab = cv2.gemm(a, b, 1.0, None, 0.0, flags=cv2.GEMM_2_T)
+    else:
+        ab = a @ b.T
+    d = np.einsum("ij,ij->i", a, a)[:, None] + b2[None, :] - 2.0 * ab
     return np.maximum(d, 0.0, out=d)
 
 
@@ -227,7 +260,8 @@ class ShapeContextDescriptor:
         self.cfg = cfg or DescriptorConfig()
         self.centres_: NDArray[np.float64] | None = None
         self.sigma_: float | None = None
-        self._c2: NDArray[np.float64] | None = None
+        self._c2: NDArray[np.float32] | None = None
+        self._centres32: NDArray[np.float32] | None = None
 
     @property
     def dim(self) -> int:
@@ -264,7 +298,9 @@ class ShapeContextDescriptor:
             return a
         if a.ndim == 2:
             return contour_from_mask(a)
-        raise ShapeError(f"expected a contour (N, 2) float or a mask (h, w), got shape {a.shape} {a.dtype}")
+        raise ShapeError(
+            f"expected a contour (N, 2) float or a mask (h, w), got shape {a.shape} {a.dtype}"
+        )
 
     # ------------------------------------------------------------------ fitting
     def fit(
@@ -277,7 +313,11 @@ class ShapeContextDescriptor:
         of them drawn without replacement, clustered into `n_centres` centres.
         """
         c = self.cfg
-        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(c.seed if rng is None else rng)
+        gen = (
+            rng
+            if isinstance(rng, np.random.Generator)
+            else np.random.default_rng(c.seed if rng is None else rng)
+        )
         if len(contours_or_masks) == 0:
             raise ShapeError("fit needs at least one silhouette, got none")
         ctx = np.concatenate([self.contexts(self._as_contour(x)) for x in contours_or_masks])
@@ -294,19 +334,26 @@ class ShapeContextDescriptor:
     def _set(self, centres: NDArray[np.float64], sigma: float) -> None:
         c = self.cfg
         if centres.shape != (c.n_centres, c.context_dim):
-            raise ModelError(f"codebook must have shape ({c.n_centres}, {c.context_dim}), got {centres.shape}")
+            raise ModelError(
+                f"codebook must have shape ({c.n_centres}, {c.context_dim}), got {centres.shape}"
+            )
         self.centres_ = np.ascontiguousarray(centres, np.float64)
         self.sigma_ = float(sigma)
-        self._c2 = np.einsum("ij,ij->i", self.centres_, self.centres_)
+        self._centres32 = self.centres_.astype(np.float32)
+        self._c2 = np.einsum("ij,ij->i", self._centres32, self._centres32)
 
     # ------------------------------------------------------------------ transforms
     def _vote(self, ctx: NDArray[np.float64]) -> NDArray[np.float64]:
         """Soft vector quantisation of contexts (n, 60) -> histogram (n_centres,) summing to 1."""
         if self.centres_ is None:
-            raise NotFittedError("ShapeContextDescriptor is not fitted: call fit() or from_arrays() first")
+            raise NotFittedError(
+                "ShapeContextDescriptor is not fitted: call fit() or from_arrays() first"
+            )
         c = self.cfg
         k = c.soft_neighbours
-        d2 = _sqdist(ctx, self.centres_, self._c2)  # (n, K)
+        # float32 keeps the (n, 60) x (60, K) product small enough that OpenBLAS stays on
+        # one thread (its threaded path costs ~4x more on a busy machine)
+        d2 = _sqdist(ctx.astype(np.float32), self._centres32, self._c2)  # (n, K)
         n = ctx.shape[0]
         if k == 1:
             return np.bincount(np.argmin(d2, axis=1), minlength=c.n_centres).astype(np.float64) / n
@@ -351,7 +398,9 @@ class ShapeContextDescriptor:
         }
 
     @classmethod
-    def from_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str = "descriptor.") -> ShapeContextDescriptor:
+    def from_arrays(
+        cls, arrays: Mapping[str, np.ndarray], prefix: str = "descriptor."
+    ) -> ShapeContextDescriptor:
         """Rebuild a fitted descriptor saved by `to_arrays` (config included)."""
         keys = [f"{prefix}centres", f"{prefix}sigma", f"{prefix}metadata"]
         missing = [k for k in keys if k not in arrays]
@@ -362,7 +411,9 @@ class ShapeContextDescriptor:
         except json.JSONDecodeError as e:
             raise ModelError(f"{keys[2]}: not valid JSON ({e})") from None
         if meta.get("format_version") != FORMAT_VERSION:
-            raise ModelError(f"{keys[2]}: format version {meta.get('format_version')!r}, expected {FORMAT_VERSION}")
+            raise ModelError(
+                f"{keys[2]}: format version {meta.get('format_version')!r}, expected {FORMAT_VERSION}"
+            )
         obj = cls(DescriptorConfig(**meta["config"]))
         obj._set(np.asarray(arrays[keys[0]], np.float64), float(np.asarray(arrays[keys[1]])))
         return obj

@@ -105,13 +105,17 @@ class Dynamics:
     ) -> None:
         coefs = np.asarray(coefs, dtype=np.float64)
         if coefs.ndim != 3 or coefs.shape[1] != coefs.shape[2] or coefs.shape[0] not in (1, 2):
-            raise ShapeError(f"coefs must have shape (order, P, P), order 1 or 2, got {coefs.shape}")
+            raise ShapeError(
+                f"coefs must have shape (order, P, P), order 1 or 2, got {coefs.shape}"
+            )
         p = coefs.shape[1]
         offset = np.asarray(offset, dtype=np.float64)
         noise_factor = np.asarray(noise_factor, dtype=np.float64)
         noise_diag = np.asarray(noise_diag, dtype=np.float64)
         if offset.shape != (p,) or noise_diag.shape != (p,):
-            raise ShapeError(f"offset and noise_diag must have shape ({p},), got {offset.shape}, {noise_diag.shape}")
+            raise ShapeError(
+                f"offset and noise_diag must have shape ({p},), got {offset.shape}, {noise_diag.shape}"
+            )
         if noise_factor.ndim != 2 or noise_factor.shape[0] != p:
             raise ShapeError(f"noise_factor must have shape ({p}, r), got {noise_factor.shape}")
         if np.any(noise_diag <= 0):
@@ -127,10 +131,18 @@ class Dynamics:
         if vv.shape != (p,) or np.any(vv < 0):
             raise ShapeError(f"velocity_var must have shape ({p},) and be >= 0, got {vv.shape}")
         self.velocity_var_ = vv
-        self.pose_mean_ = np.zeros(p) if pose_mean is None else np.asarray(pose_mean, dtype=np.float64)
-        self.pose_var_ = np.ones(p) if pose_var is None else np.maximum(np.asarray(pose_var, dtype=np.float64), 1e-12)
+        self.pose_mean_ = (
+            np.zeros(p) if pose_mean is None else np.asarray(pose_mean, dtype=np.float64)
+        )
+        self.pose_var_ = (
+            np.ones(p)
+            if pose_var is None
+            else np.maximum(np.asarray(pose_var, dtype=np.float64), 1e-12)
+        )
         if self.pose_mean_.shape != (p,) or self.pose_var_.shape != (p,):
-            raise ShapeError(f"pose_mean and pose_var must have shape ({p},), got {self.pose_mean_.shape}, {self.pose_var_.shape}")
+            raise ShapeError(
+                f"pose_mean and pose_var must have shape ({p},), got {self.pose_mean_.shape}, {self.pose_var_.shape}"
+            )
         self._prepare()
 
     # ------------------------------------------------------------------ fitting
@@ -176,8 +188,18 @@ class Dynamics:
         s2 = cfg.noise_scale**2
         vel = np.concatenate([np.diff(q, axis=0) for q in seqs])
         allx = np.concatenate(seqs)
-        return cls(coefs, offset, factor * cfg.noise_scale, diag * s2, fps, cfg, n_train=n,
-                   velocity_var=np.var(vel, axis=0), pose_mean=allx.mean(0), pose_var=allx.var(0))
+        return cls(
+            coefs,
+            offset,
+            factor * cfg.noise_scale,
+            diag * s2,
+            fps,
+            cfg,
+            n_train=n,
+            velocity_var=np.var(vel, axis=0),
+            pose_mean=allx.mean(0),
+            pose_var=allx.var(0),
+        )
 
     def _prepare(self) -> None:
         """Cache Woodbury pieces for log_transition: Q^-1 = D^-1 - U U^T, log det Q."""
@@ -204,6 +226,11 @@ class Dynamics:
     @property
     def dim(self) -> int:
         return int(self.coefs_.shape[1])
+
+    @property
+    def noise_var(self) -> NDArray[np.float64]:
+        """diag(Q), shape (P,): the marginal noise variances."""
+        return np.sum(self.noise_factor_**2, axis=1) + self.noise_diag_
 
     @property
     def noise_cov(self) -> NDArray[np.float64]:
@@ -237,12 +264,23 @@ class Dynamics:
         """Propagate states (N, order, P) one frame; returns the new states (N, order, P)
         with [:, 0] = x_t = mean + w and [:, 1] = the old x_{t-1} (order 2)."""
         s = self._check_states(states)
-        x = self.mean(s) + self.sample_noise(s.shape[0], rng)
+        return self.step_from_mean(s, self.mean(s), rng)
+
+    def step_from_mean(
+        self, states: NDArray[np.float64], mu: NDArray[np.float64], rng: np.random.Generator
+    ) -> NDArray[np.float64]:
+        """New states (N, order, P) from states (N, order, P) and their means mu (N, P)."""
+        return self.advance(states, mu + self.sample_noise(states.shape[0], rng))
+
+    def advance(self, states: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """New states (N, order, P) with x_t = x (N, P) after states (N, order, P)."""
         if self.order == 1:
             return x[:, None, :]
-        return np.stack([x, s[:, 0]], axis=1)
+        return np.stack([x, states[:, 0]], axis=1)
 
-    def init_states(self, x: NDArray[np.float64], rng: np.random.Generator | None = None) -> NDArray[np.float64]:
+    def init_states(
+        self, x: NDArray[np.float64], rng: np.random.Generator | None = None
+    ) -> NDArray[np.float64]:
         """States (N, order, P) for poses x (N, P). Order 2: x_{t-2} = x_{t-1} - v with
         v ~ N(0, diag(velocity_var_)) (the training data's frame-to-frame velocity spread)
         when rng is given, so that the particles explore velocities; zero velocity without."""
@@ -259,7 +297,12 @@ class Dynamics:
     ) -> NDArray[np.float64]:
         """log N(x_next_j; mean(prev_i), scale^2 Q) for all pairs: prev (M, order, P),
         x_next (N, P) -> (M, N). Woodbury form, O((M + N) P r + M N P)."""
-        mu = self.mean(prev_states)
+        return self.log_transition_from_mean(self.mean(prev_states), x_next, scale)
+
+    def log_transition_from_mean(
+        self, mu: NDArray[np.float64], x_next: NDArray[np.float64], scale: float = 1.0
+    ) -> NDArray[np.float64]:
+        """As :meth:`log_transition` with the predicted means mu (M, P) given -> (M, N)."""
         x = np.asarray(x_next, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.dim:
             raise ShapeError(f"x_next must have shape (N, {self.dim}), got {x.shape}")
@@ -284,7 +327,9 @@ class Dynamics:
     def log_pose_prior(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """log N(x; pose_mean_, diag(pose_var_)) for x (N, P) -> (N,): the broad pose prior."""
         d = np.atleast_2d(x) - self.pose_mean_
-        return -0.5 * (np.sum(d * d / self.pose_var_, axis=1) + np.sum(np.log(2 * np.pi * self.pose_var_)))
+        return -0.5 * (
+            np.sum(d * d / self.pose_var_, axis=1) + np.sum(np.log(2 * np.pi * self.pose_var_))
+        )
 
     def spectral_radius(self) -> float:
         """Spectral radius of the companion matrix of the fitted process."""
@@ -293,7 +338,12 @@ class Dynamics:
     # ------------------------------------------------------------- persistence
     def to_arrays(self, prefix: str = "dynamics/") -> dict[str, np.ndarray]:
         """Plain arrays (no pickle); the metadata is a JSON unicode array."""
-        meta = {"format_version": FORMAT_VERSION, "fps": self.fps, "n_train": self.n_train, "config": asdict(self.cfg)}
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "fps": self.fps,
+            "n_train": self.n_train,
+            "config": asdict(self.cfg),
+        }
         return {
             f"{prefix}coefs": self.coefs_,
             f"{prefix}offset": self.offset_,
@@ -307,7 +357,16 @@ class Dynamics:
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str = "dynamics/") -> Dynamics:
-        keys = ["coefs", "offset", "noise_factor", "noise_diag", "velocity_var", "pose_mean", "pose_var", "metadata"]
+        keys = [
+            "coefs",
+            "offset",
+            "noise_factor",
+            "noise_diag",
+            "velocity_var",
+            "pose_mean",
+            "pose_var",
+            "metadata",
+        ]
         missing = [k for k in keys if f"{prefix}{k}" not in arrays]
         if missing:
             raise ModelError(f"dynamics arrays missing {', '.join(prefix + k for k in missing)}")

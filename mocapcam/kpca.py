@@ -14,20 +14,24 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .config import check
-from .errors import ModelError, NotFittedError, ShapeError
+from .errors import ConfigError, ModelError, NotFittedError, ShapeError
 
 __all__ = [
     "KPCAConfig",
     "KernelPCA",
     "bhattacharyya_kernel",
     "check_histograms",
+    "config_from_json",
     "sqrt_histograms",
 ]
+
+T = TypeVar("T")
 
 
 def check_histograms(Z: object, name: str = "Z", width: int | None = None) -> NDArray[np.float64]:
@@ -88,6 +92,14 @@ def _ipow(G: NDArray[np.float64], p: int) -> NDArray[np.float64]:
         if not p:
             return out
         base = base * base
+
+
+def config_from_json(cls: type[T], value: np.ndarray, what: str) -> T:
+    """Rebuild a stored config; unknown or invalid keys are a ModelError."""
+    try:
+        return cls(**json.loads(str(value)))
+    except (TypeError, ValueError, ConfigError) as e:
+        raise ModelError(f"{what} state: stored config does not fit this version ({e})") from None
 
 
 @dataclass(frozen=True)
@@ -276,7 +288,7 @@ class KernelPCA:
         for name in names:
             if prefix + name.rstrip("_") not in arrays:
                 raise ModelError(f"kernel PCA state: missing array '{prefix + name.rstrip('_')}'")
-        cfg = KPCAConfig(**json.loads(str(arrays[prefix + "config"])))
+        cfg = config_from_json(KPCAConfig, arrays[prefix + "config"], "kernel PCA")
         self = cls(cfg)
         for name in cls._ARRAYS:
             setattr(self, name, np.asarray(arrays[prefix + name.rstrip("_")]))

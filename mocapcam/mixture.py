@@ -35,6 +35,7 @@ from scipy.special import expit
 from .config import check
 from .containers import PoseDensity, PoseEstimate
 from .errors import ModelError, NotFittedError, ShapeError
+from .kpca import config_from_json
 
 __all__ = ["ConvergenceWarning", "MixtureConfig", "MixtureOfRegressors", "kmeans"]
 
@@ -64,6 +65,12 @@ class MixtureConfig:
     lambda_floor, sigma_floor: variance floors, as fractions of the training variance of
       each x / phi dimension.
     min_class_weight: classes whose pi_k falls below this are removed ("die out").
+    gate: "generative" = the paper's gate p(l=k | z) from the input-space Gaussians (eq. 6);
+      "logistic" = a discriminative gate, multinomial logistic regression on phi fitted
+      after EM to gate_target (beyond the paper, issue 7).
+    gate_target: "responsibilities" (the EM posteriors p(l=k | phi, x)) or "best_expert"
+      (one-hot: the expert whose mean is nearest x in the Lambda_k metric).
+    gate_l2: L2 penalty of the logistic gate on standardised phi (per training point).
     gate_temperature: the gate's log-weights are divided by this at inference (1 = eq. 6).
     presence_quantile, presence_at_median: calibration of the presence probability from the
       training log p(phi): presence is 0.5 at the presence_quantile quantile and
@@ -78,11 +85,14 @@ class MixtureConfig:
     neighbour_scale: float = 2.0
     min_component_size: int = 20
     max_iter: int = 100
-    tol: float = 1e-4
+    tol: float = 1e-3
     ridge: float = 1.0
     lambda_floor: float = 1e-4
     sigma_floor: float = 1e-4
     min_class_weight: float = 5e-3
+    gate: Literal["generative", "logistic"] = "generative"
+    gate_target: Literal["responsibilities", "best_expert"] = "responsibilities"
+    gate_l2: float = 1e-4
     gate_temperature: float = 1.0
     presence_quantile: float = 0.01
     presence_at_median: float = 0.99
@@ -127,6 +137,19 @@ class MixtureConfig:
             "must be in [0, 1)",
             self.min_class_weight,
         )
+        check(
+            self.gate in ("generative", "logistic"),
+            "gate",
+            "must be generative or logistic",
+            self.gate,
+        )
+        check(
+            self.gate_target in ("responsibilities", "best_expert"),
+            "gate_target",
+            "must be responsibilities or best_expert",
+            self.gate_target,
+        )
+        check(self.gate_l2 > 0, "gate_l2", "must be > 0", self.gate_l2)
         check(self.gate_temperature > 0, "gate_temperature", "must be > 0", self.gate_temperature)
         check(
             0 < self.presence_quantile < 0.5,
@@ -278,6 +301,80 @@ def _regression_logpdf(
     return -0.5 * (q + np.sum(np.log(Lam), axis=1)[None, :] + X.shape[1] * _LOG2PI)
 
 
+def _residual_score(r: object, name: str, n: int | None) -> NDArray[np.float64]:
+    """-log(residual + tiny) for KPCA residuals r (n,): higher = more human-like."""
+    a = np.asarray(r, dtype=np.float64).reshape(-1)
+    if (n is not None and a.size != n) or not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise ShapeError(
+            f"{name} must be {n if n is not None else 'M'} finite values >= 0, got shape {np.shape(r)}"
+        )
+    return -np.log(a + 1e-12)
+
+
+def _calibrate_1d(
+    pos: NDArray[np.float64], neg: NDArray[np.float64] | None, quantile: float, at_median: float
+) -> tuple[float, float]:
+    """(loc, slope) of presence = sigmoid(slope * (t - loc)) for a score t, higher = human.
+
+    Without negatives: 0.5 at the `quantile` quantile of the positives' scores and
+    `at_median` at their median. With negatives: class-balanced logistic regression of
+    human (pos) vs non-human (neg) by Newton's method.
+    """
+    lo, med = float(np.quantile(pos, quantile)), float(np.median(pos))
+    slope = float(np.log(at_median / (1 - at_median))) / max(med - lo, 1e-6)
+    if neg is None or neg.size == 0:
+        return lo, slope
+    t = np.concatenate([pos, neg])
+    y = np.concatenate([np.ones(pos.size), np.zeros(neg.size)])
+    sw = np.concatenate([np.full(pos.size, 0.5 / pos.size), np.full(neg.size, 0.5 / neg.size)])
+    scale = max(float(np.std(t)), 1e-6)
+    u = (t - t.mean()) / scale
+    beta = np.array([0.0, 1.0])
+    for _ in range(100):
+        p = expit(beta[0] + beta[1] * u)
+        # a small L2 penalty on the slope keeps separable data from a step function
+        g = np.array([np.sum(sw * (p - y)), np.sum(sw * (p - y) * u) + 1e-3 * beta[1]])
+        h = sw * p * (1 - p)
+        H = np.array([[h.sum(), (h * u).sum()], [(h * u).sum(), (h * u * u).sum() + 1e-3]])
+        step = np.linalg.solve(H + 1e-9 * np.eye(2), g)
+        beta = beta - step
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    if abs(beta[1]) < 1e-12:
+        return med, 0.0
+    return float(t.mean() - beta[0] * scale / beta[1]), float(beta[1] / scale)
+
+
+def _fit_softmax(
+    Phi: NDArray[np.float64], T: NDArray[np.float64], l2: float
+) -> NDArray[np.float64]:
+    """Multinomial logistic regression of soft targets T (N, K) on Phi (N, d), L2-penalised
+    on standardised inputs (intercepts free); L-BFGS on the mean cross-entropy.
+
+    Returns coefficients (K, d+1) in the original phi units, last column the intercepts.
+    """
+    from scipy.optimize import minimize
+
+    n, d = Phi.shape
+    K = T.shape[1]
+    m, sd = Phi.mean(axis=0), np.maximum(Phi.std(axis=0), 1e-12)
+    U = np.hstack([(Phi - m) / sd, np.ones((n, 1))])
+    pen = np.append(np.full(d, l2), 0.0)[:, None]
+
+    def f(w: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+        Wm = w.reshape(d + 1, K)
+        z = U @ Wm
+        lz = logsumexp(z, axis=1, keepdims=True)
+        loss = -np.sum(T * (z - lz)) / n + 0.5 * np.sum(pen * Wm * Wm)
+        g = U.T @ (np.exp(z - lz) - T) / n + pen * Wm
+        return float(loss), g.ravel()
+
+    res = minimize(f, np.zeros((d + 1) * K), jac=True, method="L-BFGS-B", options={"maxiter": 500})
+    Wm = res.x.reshape(d + 1, K)
+    coef = Wm[:d] / sd[:, None]
+    return np.vstack([coef, (Wm[d] - m @ coef)[None]]).T.copy()
+
+
 def _check_2d(name: str, a: object, width: int | None = None) -> NDArray[np.float64]:
     arr = np.asarray(a, dtype=np.float64) if isinstance(a, (np.ndarray, list, tuple)) else None
     if (
@@ -379,11 +476,14 @@ class MixtureOfRegressors:
         Phi: NDArray[np.float64],
         X: NDArray[np.float64],
         Phi_negative: NDArray[np.float64] | None = None,
+        residual: NDArray[np.float64] | None = None,
+        residual_negative: NDArray[np.float64] | None = None,
     ) -> MixtureOfRegressors:
         """Fit on KPCA features Phi (N, d) and poses X (N, P). Returns self.
 
-        Phi_negative (M, d), optional: features of non-human blobs, used to calibrate
-        presence() discriminatively instead of from the training quantiles alone.
+        Optional presence calibration (see calibrate_presence): Phi_negative (M, d) features
+        of non-human blobs; residual (N,) / residual_negative (M,) the KPCA reconstruction
+        errors of the training / non-human descriptors.
         """
         Phi = _check_2d("Phi", Phi)
         X = _check_2d("X", X)
@@ -456,8 +556,18 @@ class MixtureOfRegressors:
         self.means_ = self._mu + self._phi_mean[None, :]
         self.covariances_ = self._sigma
         self.noise_ = self._lam
+        self.gate_coef_ = np.zeros((0, d + 1))
         self._prepare()
-        self.calibrate_presence(Phi, Phi_negative)
+        if cfg.gate == "logistic":
+            if cfg.gate_target == "best_expert":
+                _, means, _ = self.predict_arrays(Phi)
+                dist = np.sum((means - X[:, None, :]) ** 2 / self.noise_[None], axis=2)
+                T = np.zeros_like(R)
+                T[np.arange(n), np.argmin(dist, axis=1)] = 1.0
+            else:
+                T = R
+            self.gate_coef_ = _fit_softmax(Phi, T, cfg.gate_l2)
+        self.calibrate_presence(Phi, Phi_negative, residual, residual_negative)
         return self
 
     def _m_step(self, Pc, Phi1, Xc, XX, R) -> None:
@@ -541,9 +651,14 @@ class MixtureOfRegressors:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         lg = self._input_terms(Phi)
         ll = logsumexp(lg, axis=1, keepdims=True)
+        if self.gate_coef_.shape[0]:  # discriminative gate (cfg.gate == "logistic")
+            lg = Phi @ self.gate_coef_[:, :-1].T + self.gate_coef_[:, -1]
+            ll_gate = logsumexp(lg, axis=1, keepdims=True)
+        else:
+            ll_gate = ll
         t = self.cfg.gate_temperature
         if t == 1.0:
-            w = np.exp(lg - ll)
+            w = np.exp(lg - ll_gate)
         else:
             lt = lg / t
             w = np.exp(lt - logsumexp(lt, axis=1, keepdims=True))
@@ -593,12 +708,18 @@ class MixtureOfRegressors:
         w, means, _ = self.predict_arrays(Phi)
         return self._densities(w, means, top_k)
 
-    def predict(self, Phi: NDArray[np.float64], top_k: int | None = None) -> list[PoseEstimate]:
-        """PoseEstimate (density, presence, phi) for each row of Phi (M, d) (or one (d,))."""
+    def predict(
+        self,
+        Phi: NDArray[np.float64],
+        top_k: int | None = None,
+        residual: NDArray[np.float64] | None = None,
+    ) -> list[PoseEstimate]:
+        """PoseEstimate (density, presence, phi) for each row of Phi (M, d) (or one (d,));
+        residual (M,): KPCA reconstruction errors for presence (see presence())."""
         Phi = self._phi(Phi)
         w, ll = self._gate_logdens(Phi)
         dens = self._densities(w, self._means(Phi), top_k)
-        pres = self._presence_from_logdens(ll)
+        pres = self._presence_from_logdens(ll, residual)
         return [
             PoseEstimate(density=dd, presence=float(p), phi=Phi[i])
             for i, (dd, p) in enumerate(zip(dens, pres))
@@ -610,56 +731,57 @@ class MixtureOfRegressors:
         return logsumexp(self.input_log_densities(Phi), axis=1)
 
     def calibrate_presence(
-        self, Phi: NDArray[np.float64], Phi_negative: NDArray[np.float64] | None = None
+        self,
+        Phi: NDArray[np.float64],
+        Phi_negative: NDArray[np.float64] | None = None,
+        residual: NDArray[np.float64] | None = None,
+        residual_negative: NDArray[np.float64] | None = None,
     ) -> MixtureOfRegressors:
-        """Calibrate presence() as a logistic in log p(phi).
+        """Calibrate presence() as a logistic in log p(phi), optionally times a logistic in
+        -log(KPCA residual).
 
-        Without negatives: presence = 0.5 at the presence_quantile quantile of the training
-        log p(phi) of Phi (N, d) and presence_at_median at its median. With Phi_negative
-        (M, d) (features of non-human blobs): class-balanced 1-D logistic regression,
-        human = Phi vs non-human = Phi_negative, fitted by Newton's method.
+        Phi (N, d): human (training) features. Without negatives, presence is 0.5 at the
+        presence_quantile quantile of the training log p(phi) and presence_at_median at its
+        median. With Phi_negative (M, d) (features of non-human blobs): class-balanced 1-D
+        logistic regression, human vs non-human. residual (N,) (KernelPCA.
+        reconstruction_error of the same descriptors) adds a second factor calibrated the
+        same way on -log(residual), with residual_negative (M,) as its negatives. This
+        catches descriptors whose projection phi falls inside the training cloud although
+        the descriptor itself is unlike any training one.
         """
+        q, at = self.cfg.presence_quantile, self.cfg.presence_at_median
         ll = self.log_density(Phi)
         self.train_log_density_quantiles_ = np.quantile(ll, np.linspace(0, 1, 101))
-        lo = float(np.quantile(ll, self.cfg.presence_quantile))
-        med = float(np.median(ll))
-        logit = float(np.log(self.cfg.presence_at_median / (1 - self.cfg.presence_at_median)))
-        slope = logit / max(med - lo, 1e-6)
-        loc = lo
-        if Phi_negative is not None:
-            ln = self.log_density(Phi_negative)
-            t = np.concatenate([ll, ln])
-            y = np.concatenate([np.ones(ll.size), np.zeros(ln.size)])
-            sw = np.concatenate([np.full(ll.size, 0.5 / ll.size), np.full(ln.size, 0.5 / ln.size)])
-            scale = max(float(np.std(t)), 1e-6)
-            u = (t - t.mean()) / scale
-            beta = np.array([0.0, 1.0])
-            for _ in range(50):
-                p = expit(beta[0] + beta[1] * u)
-                g = np.array([np.sum(sw * (p - y)), np.sum(sw * (p - y) * u)])
-                h = sw * p * (1 - p)
-                H = np.array(
-                    [[h.sum(), (h * u).sum()], [(h * u).sum(), (h * u * u).sum()]]
-                ) + 1e-6 * np.eye(2)
-                step = np.linalg.solve(H, g)
-                beta = beta - step
-                if np.max(np.abs(step)) < 1e-10:
-                    break
-            slope = float(beta[1] / scale)
-            loc = float(t.mean() - beta[0] * scale / beta[1]) if abs(beta[1]) > 1e-12 else med
-        self.presence_loc_ = loc
-        self.presence_slope_ = slope
+        neg = None if Phi_negative is None else self.log_density(Phi_negative)
+        self.presence_loc_, self.presence_slope_ = _calibrate_1d(ll, neg, q, at)
+        self.residual_loc_, self.residual_slope_ = np.nan, np.nan
+        if residual is not None:
+            r = _residual_score(residual, "residual", ll.size)
+            rn = None
+            if residual_negative is not None:
+                rn = _residual_score(residual_negative, "residual_negative", None)
+            self.residual_loc_, self.residual_slope_ = _calibrate_1d(r, rn, q, at)
         return self
 
-    def presence(self, Phi: NDArray[np.float64]) -> NDArray[np.float64]:
+    def presence(
+        self, Phi: NDArray[np.float64], residual: NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
         """Probability in [0, 1] that each row of Phi (M, d) is a human descriptor: (M,).
 
-        sigmoid(slope * (log p(phi) - loc)) with the calibration of calibrate_presence().
+        sigmoid(slope * (log p(phi) - loc)), times sigmoid(slope_r * (-log residual - loc_r))
+        when the model was calibrated with residuals and `residual` (M,) is given.
         """
-        return self._presence_from_logdens(self.log_density(Phi))
+        Phi = self._phi(Phi)
+        return self._presence_from_logdens(self.log_density(Phi), residual)
 
-    def _presence_from_logdens(self, ll: NDArray[np.float64]) -> NDArray[np.float64]:
-        return expit(self.presence_slope_ * (ll - self.presence_loc_))
+    def _presence_from_logdens(
+        self, ll: NDArray[np.float64], residual: NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
+        p = expit(self.presence_slope_ * (ll - self.presence_loc_))
+        if residual is not None and np.isfinite(self.residual_slope_):
+            r = _residual_score(residual, "residual", ll.size)
+            p = p * expit(self.residual_slope_ * (r - self.residual_loc_))
+        return p
 
     # ------------------------------------------------------------------ persistence
     _ARRAYS = (
@@ -672,8 +794,16 @@ class MixtureOfRegressors:
         "log_likelihood_history_",
         "n_classes_history_",
         "train_log_density_quantiles_",
+        "gate_coef_",
     )
-    _SCALARS = ("presence_loc_", "presence_slope_", "n_iter_", "converged_")
+    _SCALARS = (
+        "presence_loc_",
+        "presence_slope_",
+        "residual_loc_",
+        "residual_slope_",
+        "n_iter_",
+        "converged_",
+    )
 
     def to_arrays(self, prefix: str = "mixture.") -> dict[str, np.ndarray]:
         """Fitted state as plain arrays, keys `prefix + name` (config as a JSON string)."""
@@ -693,11 +823,13 @@ class MixtureOfRegressors:
         for k in (*cls._ARRAYS, *cls._SCALARS, "config"):
             if prefix + k.rstrip("_") not in arrays:
                 raise ModelError(f"mixture state: missing array '{prefix + k.rstrip('_')}'")
-        self = cls(MixtureConfig(**json.loads(str(arrays[prefix + "config"]))))
+        self = cls(config_from_json(MixtureConfig, arrays[prefix + "config"], "mixture"))
         for k in cls._ARRAYS:
             setattr(self, k, np.asarray(arrays[prefix + k.rstrip("_")]))
         self.presence_loc_ = float(arrays[prefix + "presence_loc"])
         self.presence_slope_ = float(arrays[prefix + "presence_slope"])
+        self.residual_loc_ = float(arrays[prefix + "residual_loc"])
+        self.residual_slope_ = float(arrays[prefix + "residual_slope"])
         self.n_iter_ = int(arrays[prefix + "n_iter"])
         self.converged_ = bool(arrays[prefix + "converged"])
         K, P, d = self.coef_.shape
@@ -707,6 +839,7 @@ class MixtureOfRegressors:
             or self.covariances_.shape != (K, d)
             or self.intercept_.shape != (K, P)
             or self.noise_.shape != (K, P)
+            or self.gate_coef_.shape not in ((0, d + 1), (K, d + 1))
         ):
             raise ModelError(
                 f"mixture state: shapes disagree (weights {self.weights_.shape}, means {self.means_.shape}, "

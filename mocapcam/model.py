@@ -94,7 +94,7 @@ class PoseModel:
         Z = self.check_descriptors(Z)
         Phi = self.kpca.transform(Z)
         dens = self.mixture.predict_density(Phi, top_k=top_k)
-        pres = self.mixture.presence(Phi)
+        pres = self.mixture.presence(Phi, residual=self.kpca.reconstruction_error(Z))
         return [PoseEstimate(d, float(p), phi) for d, p, phi in zip(dens, pres, Phi)]
 
     def estimate(self, silhouette: Silhouette, top_k: int | None = None) -> PoseEstimate | None:

@@ -17,6 +17,7 @@ So each primitive is projected as a handful of points and filled with one
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -44,9 +45,13 @@ class RenderConfig:
     subpixel_bits: int = 3
 
     def __post_init__(self) -> None:
-        check(6 <= self.circle_points <= 64, "circle_points", "must be in [6, 64]", self.circle_points)
+        check(
+            6 <= self.circle_points <= 64, "circle_points", "must be in [6, 64]", self.circle_points
+        )
         check(6 <= self.ring_points <= 64, "ring_points", "must be in [6, 64]", self.ring_points)
-        check(0 <= self.subpixel_bits <= 8, "subpixel_bits", "must be in [0, 8]", self.subpixel_bits)
+        check(
+            0 <= self.subpixel_bits <= 8, "subpixel_bits", "must be in [0, 8]", self.subpixel_bits
+        )
 
 
 @lru_cache(maxsize=64)
@@ -67,12 +72,19 @@ def _dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     a, b = np.broadcast_arrays(a, b)
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], -1)
+    return np.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        -1,
+    )
 
 
-def _unit(v: NDArray[np.float64], fallback: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+def _unit(
+    v: NDArray[np.float64], fallback: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
     """v / |v| over the last axis; where |v| ~ 0, `fallback` (same shape) or +z."""
     n = np.sqrt(_dot(v, v))
     fb = np.broadcast_to([0.0, 0.0, 1.0], v.shape) if fallback is None else fallback
@@ -81,7 +93,9 @@ def _unit(v: NDArray[np.float64], fallback: NDArray[np.float64] | None = None) -
 
 def _ortho(v: NDArray[np.float64], up: NDArray[np.float64]) -> NDArray[np.float64]:
     """Unit part of v orthogonal to the unit vector up (..., 3)."""
-    return _unit(v - up * _dot(v, up), _unit(_cross(up, np.broadcast_to([0.0, 0.0, 1.0], up.shape))))
+    return _unit(
+        v - up * _dot(v, up), _unit(_cross(up, np.broadcast_to([0.0, 0.0, 1.0], up.shape)))
+    )
 
 
 @dataclass(frozen=True)
@@ -90,7 +104,8 @@ class Primitives:
 
     cap_a, cap_b: (N, S, 3) capsule end centres; cap_ra, cap_rb: (S,) radii in mm;
     cap_part: (S,) labels. hulls: list of H arrays (N, M_i, 3), each a convex solid given by
-    points; hull_part: (H,) labels.
+    points; hull_part: (H,) labels; hull_cover: (H,) True for garments that cover other
+    parts (skirt, coat): painted in the order of their nearest point, not their mean depth.
     """
 
     cap_a: NDArray[np.float64]
@@ -100,6 +115,7 @@ class Primitives:
     cap_part: NDArray[np.int64]
     hulls: list[NDArray[np.float64]]
     hull_part: NDArray[np.int64]
+    hull_cover: NDArray[np.bool_]
 
 
 _SPHERE_CACHE: dict[int, NDArray[np.float64]] = {}
@@ -111,7 +127,9 @@ def _sphere_dirs(n: int = 26) -> NDArray[np.float64]:
         i = np.arange(n) + 0.5
         phi = np.arccos(1 - 2 * i / n)
         th = np.pi * (1 + 5**0.5) * i
-        _SPHERE_CACHE[n] = np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], 1)
+        _SPHERE_CACHE[n] = np.stack(
+            [np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], 1
+        )
     return _SPHERE_CACHE[n]
 
 
@@ -120,18 +138,23 @@ def _ring(c: NDArray, lat: NDArray, fwd: NDArray, a: Any, b: Any, k: int) -> NDA
     th = np.linspace(0, 2 * np.pi, k, endpoint=False)
     a = np.reshape(np.asarray(a, float), (-1, 1, 1))
     b = np.reshape(np.asarray(b, float), (-1, 1, 1))
-    return (c[:, None] + a * np.cos(th)[None, :, None] * lat[:, None]
-            + b * np.sin(th)[None, :, None] * fwd[:, None])
+    return (
+        c[:, None]
+        + a * np.cos(th)[None, :, None] * lat[:, None]
+        + b * np.sin(th)[None, :, None] * fwd[:, None]
+    )
 
 
-def _ellipsoid(c: NDArray, axes: tuple[NDArray, NDArray, NDArray], semi: Any) -> NDArray[np.float64]:
+def _ellipsoid(
+    c: NDArray, axes: tuple[NDArray, NDArray, NDArray], semi: Any
+) -> NDArray[np.float64]:
     """(N, 26, 3) points on ellipsoids centred c (N, 3) with unit axes (3 x (N, 3)) and
     semi-axes (3 scalars or (N,) arrays)."""
     d = _sphere_dirs()
     out = c[:, None].copy()
     for i in range(3):
         s = np.reshape(np.asarray(semi[i], float), (-1, 1, 1))
-        out = out + s * d[None, :, i:i + 1] * axes[i][:, None]
+        out = out + s * d[None, :, i : i + 1] * axes[i][:, None]
     return out
 
 
@@ -146,8 +169,9 @@ def _along(pts: list[NDArray[np.float64]], frac: float) -> NDArray[np.float64]:
     return p[:, 0] + np.einsum("nv,nvi->ni", t, np.diff(p, axis=1))
 
 
-def body_primitives(joints: NDArray[np.float64], layout: BodyLayout, body: BodyModel,
-                    ring_points: int = 12) -> Primitives:
+def body_primitives(
+    joints: NDArray[np.float64], layout: BodyLayout, body: BodyModel, ring_points: int = 12
+) -> Primitives:
     """Dress poses: joints (N, J, 3) or (J, 3) mm in any right-handed frame -> Primitives.
 
     Joints are scaled by body.height_scale about the pelvis; radii by body.radius_scale.
@@ -157,7 +181,7 @@ def body_primitives(joints: NDArray[np.float64], layout: BodyLayout, body: BodyM
         P = P[None]
     if P.ndim != 3 or P.shape[2] != 3:
         raise ShapeError(f"joints must be an array of shape (N, J, 3) or (J, 3), got {P.shape}")
-    N = P.shape[0]
+    P.shape[0]
     pelvis = P[:, layout.pelvis]
     if body.height_scale != 1.0:
         P = pelvis[:, None] + (P - pelvis[:, None]) * body.height_scale
@@ -191,7 +215,11 @@ def body_primitives(joints: NDArray[np.float64], layout: BodyLayout, body: BodyM
         RB.append(rb)
         PART.append(part)
 
-    r_hip, r_knee, r_ank = b.thigh * rs + 0.4 * tl, b.shin * 1.12 * rs + 0.7 * tl, b.shin * 0.62 * rs + tl
+    r_hip, r_knee, r_ank = (
+        b.thigh * rs + 0.4 * tl,
+        b.shin * 1.12 * rs + 0.7 * tl,
+        b.shin * 0.62 * rs + tl,
+    )
     for S in (L, R):
         hip, knee, ankle = P[:, S["hip"]], P[:, S["knee"]], P[:, S["ankle"]]
         toe = P[:, S["toe"]] if S["toe"] >= 0 else ankle + 130.0 * fwd_low - 60.0 * up_low
@@ -223,31 +251,68 @@ def body_primitives(joints: NDArray[np.float64], layout: BodyLayout, body: BodyM
     hulls.append(_ellipsoid(hc, axes_head, (0.82 * hr, 1.05 * hr, 0.95 * hr)))
     hpart.append(SKIN)
     hv = b.hair_volume * b.height_scale
-    hulls.append(_ellipsoid(hc + up_head * 0.12 * hr - fwd_head * 0.12 * hr, axes_head,
-                            (0.84 * hr + hv, 0.95 * hr + hv, 0.9 * hr + hv)))
+    hulls.append(
+        _ellipsoid(
+            hc + up_head * 0.12 * hr - fwd_head * 0.12 * hr,
+            axes_head,
+            (0.84 * hr + hv, 0.95 * hr + hv, 0.9 * hr + hv),
+        )
+    )
     hpart.append(HAIR)
     if b.hair_length > 0:
         hl = b.hair_length * b.height_scale
         top_h, bottom_h = 0.9 * hr + hv, 0.6 * hr + hl
-        c = hc + up_head * 0.5 * (top_h - bottom_h) - fwd_head * 0.35 * hr
-        hulls.append(_ellipsoid(c, axes_head, (0.85 * hr + hv, 0.5 * (top_h + bottom_h), 0.55 * hr + hv)))
+        c = hc + up_head * 0.5 * (top_h - bottom_h) - fwd_head * 0.6 * hr
+        hulls.append(
+            _ellipsoid(c, axes_head, (0.85 * hr + hv, 0.5 * (top_h + bottom_h), 0.45 * hr + hv))
+        )
         hpart.append(HAIR)
 
     # torso loft
     k = ring_points
     rings = [
-        _ring(hip_c - up_low * 0.45 * b.pelvis_width * rs, lat_hip, fwd_low,
-              0.92 * b.pelvis_width * rs + ct, 0.95 * b.pelvis_depth * rs + ct, k),
-        _ring(0.5 * (hip_c + pelvis), lat_hip, fwd_low, b.pelvis_width * rs + ct,
-              b.pelvis_depth * rs + ct, k),
-        _ring(_along(spine, 0.4), _ortho(0.6 * lat_hip + 0.4 * lat_sh, up_low), fwd_low,
-              b.waist_width * rs + ct, b.waist_depth * rs * belly + ct, k),
-        _ring(_along(spine, 0.75), _ortho(0.2 * lat_hip + 0.8 * lat_sh, up_high), fwd_high,
-              b.chest_width * rs + ct, b.chest_depth * rs + ct, k),
-        _ring(neck - up_high * 0.15 * b.chest_depth * rs, lat_sh, fwd_high,
-              b.shoulder_width * rs + ct, 0.75 * b.chest_depth * rs + ct, k),
+        _ring(
+            hip_c - up_low * 0.45 * b.pelvis_width * rs,
+            lat_hip,
+            fwd_low,
+            0.92 * b.pelvis_width * rs + ct,
+            0.95 * b.pelvis_depth * rs + ct,
+            k,
+        ),
+        _ring(
+            0.5 * (hip_c + pelvis),
+            lat_hip,
+            fwd_low,
+            b.pelvis_width * rs + ct,
+            b.pelvis_depth * rs + ct,
+            k,
+        ),
+        _ring(
+            _along(spine, 0.4),
+            _ortho(0.6 * lat_hip + 0.4 * lat_sh, up_low),
+            fwd_low,
+            b.waist_width * rs + ct,
+            b.waist_depth * rs * belly + ct,
+            k,
+        ),
+        _ring(
+            _along(spine, 0.75),
+            _ortho(0.2 * lat_hip + 0.8 * lat_sh, up_high),
+            fwd_high,
+            b.chest_width * rs + ct,
+            b.chest_depth * rs + ct,
+            k,
+        ),
+        _ring(
+            neck - up_high * 0.15 * b.chest_depth * rs,
+            lat_sh,
+            fwd_high,
+            b.shoulder_width * rs + ct,
+            0.75 * b.chest_depth * rs + ct,
+            k,
+        ),
     ]
-    for r0, r1 in zip(rings[:-1], rings[1:]):
+    for r0, r1 in itertools.pairwise(rings):
         hulls.append(np.concatenate([r0, r1], 1))
         hpart.append(TOP)
 
@@ -260,18 +325,33 @@ def body_primitives(joints: NDArray[np.float64], layout: BodyLayout, body: BodyM
         hem_c = 0.5 * (pts[0] + pts[1])
         axis = _unit(hip_c - hem_c, up_low)
         spread = pts[0] - pts[1]
-        lat = _ortho(np.where(np.linalg.norm(spread, axis=1, keepdims=True) > 1.0, spread, lat_hip), axis)
+        lat = _ortho(
+            np.where(np.linalg.norm(spread, axis=1, keepdims=True) > 1.0, spread, lat_hip), axis
+        )
         fwd = _cross(lat, axis)
         half_lat = 0.5 * np.abs(_dot(spread, lat)[:, 0]) + rad + flare
         half_fwd = 0.5 * np.abs(_dot(spread, fwd)[:, 0]) + 1.3 * rad + 0.8 * flare
         hulls.append(np.concatenate([rings[1], _ring(hem_c, lat, fwd, half_lat, half_fwd, k)], 1))
         hpart.append(TOP if coat else BOTTOM)
+    cover = np.zeros(len(hulls), bool)
+    if hem > 0:
+        cover[-1] = True
 
-    return Primitives(np.stack(A, 1), np.stack(B, 1), np.array(RA), np.array(RB),
-                      np.array(PART, dtype=np.int64), hulls, np.array(hpart, dtype=np.int64))
+    return Primitives(
+        np.stack(A, 1),
+        np.stack(B, 1),
+        np.array(RA),
+        np.array(RB),
+        np.array(PART, dtype=np.int64),
+        hulls,
+        np.array(hpart, dtype=np.int64),
+        cover,
+    )
 
 
-def _capsule_outline(c1: NDArray, r1: NDArray, c2: NDArray, r2: NDArray, k: int) -> NDArray[np.float64]:
+def _capsule_outline(
+    c1: NDArray, r1: NDArray, c2: NDArray, r2: NDArray, k: int
+) -> NDArray[np.float64]:
     """Convex outline of the hull of two circles, vectorised: (..., 2k, 2) vertices in order.
 
     c1, c2: (..., 2) centres; r1, r2: (...,) radii. The outer tangents touch circle 1 at
@@ -294,8 +374,9 @@ def _capsule_outline(c1: NDArray, r1: NDArray, c2: NDArray, r2: NDArray, k: int)
     return np.concatenate([p1, p2], -2)
 
 
-def project_primitives(prims: Primitives, camera: Camera, *, world: bool,
-                       circle_points: int = 12) -> tuple[list[list[NDArray[np.float32]]], NDArray[np.int64], NDArray[np.float64]]:
+def project_primitives(
+    prims: Primitives, camera: Camera, *, world: bool, circle_points: int = 12
+) -> tuple[list[list[NDArray[np.float32]]], NDArray[np.int64], NDArray[np.float64]]:
     """Image-plane convex polygons of all primitives of N bodies.
 
     Returns (polygons: N lists of (n_i, 2) float32 pixel vertices in outline order,
@@ -316,14 +397,22 @@ def project_primitives(prims: Primitives, camera: Camera, *, world: bool,
         puv = camera.project_camera(pc).astype(np.float32)
         offs = np.cumsum([0] + sizes)
         for n in range(N):
-            polys[n] += [cv2.convexHull(puv[n, s:e])[:, 0, :] for s, e in zip(offs[:-1], offs[1:])]
-        depth.append(np.add.reduceat(pc[..., 2], offs[:-1], axis=1) / np.array(sizes))
+            polys[n] += [cv2.convexHull(puv[n, s:e])[:, 0, :] for s, e in itertools.pairwise(offs)]
+        mean = np.add.reduceat(pc[..., 2], offs[:-1], axis=1) / np.array(sizes)
+        near = np.minimum.reduceat(pc[..., 2], offs[:-1], axis=1)
+        depth.append(np.where(prims.hull_cover, near, mean))
     parts = np.concatenate([prims.cap_part, prims.hull_part])
     return polys, parts, np.concatenate(depth, 1)
 
 
-def _fill(img: NDArray[np.uint8], polys: list[NDArray[np.float32]], value: Any, bits: int,
-          scale: float = 1.0, offset: tuple[float, float] = (0.0, 0.0)) -> None:
+def _fill(
+    img: NDArray[np.uint8],
+    polys: list[NDArray[np.float32]],
+    value: Any,
+    bits: int,
+    scale: float = 1.0,
+    offset: tuple[float, float] = (0.0, 0.0),
+) -> None:
     """Fill convex polygons (float pixel vertices) with `value`, sub-pixel vertices."""
     sizes = [len(p) for p in polys]
     q = np.concatenate(polys).astype(np.float64)
@@ -333,8 +422,15 @@ def _fill(img: NDArray[np.uint8], polys: list[NDArray[np.float32]], value: Any, 
         cv2.fillConvexPoly(img, p, value, cv2.LINE_8, bits)
 
 
-def render_silhouette(joints: NDArray[np.float64], skeleton: Any, body: BodyModel, camera: Camera,
-                      *, world: bool = True, cfg: RenderConfig = RenderConfig()) -> NDArray[np.uint8]:
+def render_silhouette(
+    joints: NDArray[np.float64],
+    skeleton: Any,
+    body: BodyModel,
+    camera: Camera,
+    *,
+    world: bool = True,
+    cfg: RenderConfig = RenderConfig(),
+) -> NDArray[np.uint8]:
     """Binary mask (camera.height, camera.width) uint8, person = 255.
 
     joints: (J, 3) mm, world frame (world=True) or camera frame (world=False).
@@ -347,10 +443,17 @@ def render_silhouette(joints: NDArray[np.float64], skeleton: Any, body: BodyMode
     return mask
 
 
-def render_silhouettes_canvas(joints: NDArray[np.float64], skeleton: Any, body: BodyModel,
-                              camera: Camera, canvas: tuple[int, int] = (128, 96), *,
-                              world: bool = True, fill: float = 0.94,
-                              cfg: RenderConfig = RenderConfig()) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
+def render_silhouettes_canvas(
+    joints: NDArray[np.float64],
+    skeleton: Any,
+    body: BodyModel,
+    camera: Camera,
+    canvas: tuple[int, int] = (128, 96),
+    *,
+    world: bool = True,
+    fill: float = 0.94,
+    cfg: RenderConfig = RenderConfig(),
+) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
     """N silhouettes as they appear in `camera`, each scaled and centred into a fixed canvas.
 
     joints: (N, J, 3) mm (world or camera frame, see `world`). canvas: (height, width) px.
@@ -380,13 +483,28 @@ def render_silhouettes_canvas(joints: NDArray[np.float64], skeleton: Any, body: 
     return masks, boxes
 
 
-def render_silhouette_canvas(joints: NDArray[np.float64], skeleton: Any, body: BodyModel,
-                             camera: Camera, canvas: tuple[int, int] = (128, 96), *,
-                             world: bool = True, fill: float = 0.94,
-                             cfg: RenderConfig = RenderConfig()) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
+def render_silhouette_canvas(
+    joints: NDArray[np.float64],
+    skeleton: Any,
+    body: BodyModel,
+    camera: Camera,
+    canvas: tuple[int, int] = (128, 96),
+    *,
+    world: bool = True,
+    fill: float = 0.94,
+    cfg: RenderConfig = RenderConfig(),
+) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
     """One pose (J, 3): (mask (h, w), bbox (4,)); see :func:`render_silhouettes_canvas`."""
-    m, b = render_silhouettes_canvas(np.asarray(joints, float)[None], skeleton, body, camera,
-                                     canvas, world=world, fill=fill, cfg=cfg)
+    m, b = render_silhouettes_canvas(
+        np.asarray(joints, float)[None],
+        skeleton,
+        body,
+        camera,
+        canvas,
+        world=world,
+        fill=fill,
+        cfg=cfg,
+    )
     return m[0], b[0]
 
 
@@ -394,9 +512,16 @@ def _shade(colour: tuple[int, int, int], f: float) -> tuple[int, int, int]:
     return tuple(int(np.clip(c * f, 0, 255)) for c in colour)  # type: ignore[return-value]
 
 
-def render_person(joints: NDArray[np.float64], skeleton: Any, body: BodyModel, camera: Camera,
-                  *, world: bool = True, light: tuple[float, float] = (-0.3, -0.5),
-                  cfg: RenderConfig = RenderConfig()) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+def render_person(
+    joints: NDArray[np.float64],
+    skeleton: Any,
+    body: BodyModel,
+    camera: Camera,
+    *,
+    world: bool = True,
+    light: tuple[float, float] = (-0.3, -0.5),
+    cfg: RenderConfig = RenderConfig(),
+) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
     """A shaded colour image of the person (J, 3) joints and its mask, for synthetic videos.
 
     Primitives are painted far to near (painter's algorithm) in the body's clothing colours,
@@ -405,10 +530,17 @@ def render_person(joints: NDArray[np.float64], skeleton: Any, body: BodyModel, c
     mask (H, W) uint8 person = 255).
     """
     prims = body_primitives(joints, as_layout(skeleton), body, cfg.ring_points)
-    polys, parts, depth = project_primitives(prims, camera, world=world, circle_points=cfg.circle_points)
+    polys, parts, depth = project_primitives(
+        prims, camera, world=world, circle_points=cfg.circle_points
+    )
     polys, depth = polys[0], depth[0]
-    colours = {SKIN: body.skin_colour, TOP: body.top_colour, BOTTOM: body.bottom_colour,
-               SHOES: body.shoe_colour, HAIR: body.hair_colour}
+    colours = {
+        SKIN: body.skin_colour,
+        TOP: body.top_colour,
+        BOTTOM: body.bottom_colour,
+        SHOES: body.shoe_colour,
+        HAIR: body.hair_colour,
+    }
     img = np.zeros((camera.height, camera.width, 3), np.uint8)
     mask = np.zeros((camera.height, camera.width), np.uint8)
     _fill(mask, polys, 255, cfg.subpixel_bits)

@@ -50,7 +50,9 @@ def _uniforms(
     rng: np.random.Generator | None, u: ArrayLike | None, n: int, name: str
 ) -> NDArray[np.float64]:
     if (rng is None) == (u is None):
-        raise ShapeError(f"{name}: pass exactly one of rng (a numpy Generator) or u (uniform draws)")
+        raise ShapeError(
+            f"{name}: pass exactly one of rng (a numpy Generator) or u (uniform draws)"
+        )
     if u is None:
         return rng.random(n)  # type: ignore[union-attr]
     arr = np.atleast_1d(np.asarray(u, dtype=np.float64))
@@ -152,7 +154,9 @@ _METHODS = {
 }
 
 
-def resample(weights: ArrayLike, rng: np.random.Generator, method: Method = "systematic") -> NDArray[np.intp]:
+def resample(
+    weights: ArrayLike, rng: np.random.Generator, method: Method = "systematic"
+) -> NDArray[np.intp]:
     """Dispatch to one of the resamplers by name; weights (N,), returns indices (N,)."""
     try:
         fn = _METHODS[method]

@@ -123,9 +123,9 @@ class VideoSource:
                 bad = 0
                 guard.check(image, index)
                 t_ms = cap.get(cv2.CAP_PROP_POS_MSEC)
-                t_ns = int(round(t_ms * 1e6)) if t_ms > 0 or index == 0 else -1
+                t_ns = round(t_ms * 1e6) if t_ms > 0 or index == 0 else -1
                 if t_ns <= last_ns:  # no usable presentation time: index / fps
-                    t_ns = max(int(round(index / self.fps * 1e9)), last_ns + 1)
+                    t_ns = max(round(index / self.fps * 1e9), last_ns + 1)
                 last_ns = t_ns
                 yield Frame(index=index, time_ns=t_ns, image=image)
                 index += 1
@@ -216,7 +216,7 @@ class ImageFolderSource:
                 self.skipped += 1
                 continue
             guard.check(image, index)
-            yield Frame(index=index, time_ns=int(round(index / self.fps * 1e9)), image=image)
+            yield Frame(index=index, time_ns=round(index / self.fps * 1e9), image=image)
             n += 1
 
 

@@ -42,8 +42,10 @@ VIDEO_TRUTH_FORMAT = 1
 SPLITS = ("train", "test_a", "test_b", "c")
 #: Nominal standing height (mm) of a height_scale = 1 character, for framing cameras.
 NOMINAL_HEIGHT_MM = 1750.0
-LICENCE_NOTE = ("Poses from the mocap files given; Bandai-Namco-Research-Motiondataset-1 is "
-                "CC BY-NC 4.0 (non-commercial), and so is anything trained on it.")
+LICENCE_NOTE = (
+    "Poses from the mocap files given; Bandai-Namco-Research-Motiondataset-1 is "
+    "CC BY-NC 4.0 (non-commercial), and so is anything trained on it."
+)
 
 
 @dataclass(frozen=True)
@@ -74,18 +76,27 @@ class SynthConfig:
     def __post_init__(self) -> None:
         check(1.0 <= self.fps <= 240.0, "fps", "must be in [1, 240]", self.fps)
         check(self.frame_step >= 1, "frame_step", "must be >= 1", self.frame_step)
-        check(1 <= self.views_per_frame <= 64, "views_per_frame", "must be in [1, 64]",
-              self.views_per_frame)
+        check(
+            1 <= self.views_per_frame <= 64,
+            "views_per_frame",
+            "must be in [1, 64]",
+            self.views_per_frame,
+        )
         check(0.0 <= self.c_fraction <= 1.0, "c_fraction", "must be in [0, 1]", self.c_fraction)
         for key in ("max_train", "max_test_a", "max_test_b"):
             check(getattr(self, key) >= 0, key, "must be >= 0", getattr(self, key))
-        check(len(self.canvas) == 2 and min(self.canvas) >= 16, "canvas",
-              "must be (height, width) with both >= 16", self.canvas)
+        check(
+            len(self.canvas) == 2 and min(self.canvas) >= 16,
+            "canvas",
+            "must be (height, width) with both >= 16",
+            self.canvas,
+        )
 
 
 # --------------------------------------------------------------------------------------
 # mask packing and the dataset container
 # --------------------------------------------------------------------------------------
+
 
 def pack_masks(masks: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """(N, h, w) masks (nonzero = person) -> (N, ceil(h*w/8)) uint8 np.packbits rows."""
@@ -138,13 +149,37 @@ class SynthDataset:
     def camera(self, i: int) -> Camera:
         """The camera of row i."""
         K = self.K[i].astype(float)
-        return Camera(K[0, 0], K[1, 1], K[0, 2], K[1, 2], int(self.image_size[0]),
-                      int(self.image_size[1]), self.R_cw[i].astype(float), self.t[i].astype(float))
+        return Camera(
+            K[0, 0],
+            K[1, 1],
+            K[0, 2],
+            K[1, 2],
+            int(self.image_size[0]),
+            int(self.image_size[1]),
+            self.R_cw[i].astype(float),
+            self.t[i].astype(float),
+        )
 
 
-_DATASET_KEYS = ("masks", "canvas", "x", "euler", "joints_cam", "character", "clip", "frame",
-                 "bbox", "K", "R_cw", "t", "image_size", "pose_space", "joint_names", "parents",
-                 "metadata")
+_DATASET_KEYS = (
+    "masks",
+    "canvas",
+    "x",
+    "euler",
+    "joints_cam",
+    "character",
+    "clip",
+    "frame",
+    "bbox",
+    "K",
+    "R_cw",
+    "t",
+    "image_size",
+    "pose_space",
+    "joint_names",
+    "parents",
+    "metadata",
+)
 
 
 def save_dataset(path: str | Path, arrays: Mapping[str, NDArray]) -> Path:
@@ -169,19 +204,34 @@ def load_dataset(path: str | Path) -> SynthDataset:
             raise ModelError(f"{p}: not a mocapcam dataset (missing array {missing[0]!r})")
         meta = json.loads(str(z["metadata"][()]))
         if meta.get("format_version") != DATASET_FORMAT:
-            raise ModelError(f"{p}: dataset format version {meta.get('format_version')}, "
-                             f"expected {DATASET_FORMAT}")
+            raise ModelError(
+                f"{p}: dataset format version {meta.get('format_version')}, "
+                f"expected {DATASET_FORMAT}"
+            )
         return SynthDataset(
-            split=meta.get("split", p.stem), masks_packed=z["masks"],
-            canvas=tuple(int(v) for v in z["canvas"]), x=z["x"], euler=z["euler"],
-            joints_cam=z["joints_cam"], character=z["character"], clip=z["clip"],
-            frame=z["frame"], bbox=z["bbox"], K=z["K"], R_cw=z["R_cw"], t=z["t"],
-            image_size=z["image_size"], pose_space=PoseSpace.from_arrays(z, ""), metadata=meta)
+            split=meta.get("split", p.stem),
+            masks_packed=z["masks"],
+            canvas=tuple(int(v) for v in z["canvas"]),
+            x=z["x"],
+            euler=z["euler"],
+            joints_cam=z["joints_cam"],
+            character=z["character"],
+            clip=z["clip"],
+            frame=z["frame"],
+            bbox=z["bbox"],
+            K=z["K"],
+            R_cw=z["R_cw"],
+            t=z["t"],
+            image_size=z["image_size"],
+            pose_space=PoseSpace.from_arrays(z, ""),
+            metadata=meta,
+        )
 
 
 # --------------------------------------------------------------------------------------
 # building datasets
 # --------------------------------------------------------------------------------------
+
 
 def _load_common(path: Path, fps: float) -> Motion:
     m = load_motion(path)
@@ -200,9 +250,15 @@ def _even_subset(n: int, k: int) -> NDArray[np.int64]:
     return np.unique(np.linspace(0, n - 1, k).round().astype(np.int64))
 
 
-def render_views(motion: Motion, frames: NDArray[np.int64], bodies: Sequence[BodyModel],
-                 space: PoseSpace, cfg: SynthConfig, rng: np.random.Generator,
-                 render_cfg: RenderConfig = RenderConfig()) -> dict[str, NDArray]:
+def render_views(
+    motion: Motion,
+    frames: NDArray[np.int64],
+    bodies: Sequence[BodyModel],
+    space: PoseSpace,
+    cfg: SynthConfig,
+    rng: np.random.Generator,
+    render_cfg: RenderConfig | None = None,
+) -> dict[str, NDArray]:
     """Render `views_per_frame` random views of each of `frames` of `motion`.
 
     Each view: a camera from sample_camera around the frame's pelvis and a character drawn
@@ -220,19 +276,30 @@ def render_views(motion: Motion, frames: NDArray[np.int64], bodies: Sequence[Bod
     n = len(frames) * V
     row_f = np.repeat(np.arange(len(frames)), V)
     body_i = rng.integers(0, len(bodies), size=n)
-    cams = [sample_camera(rng, cfg.camera, pos[f, pel], NOMINAL_HEIGHT_MM * bodies[b].height_scale)
-            for f, b in zip(row_f, body_i)]
+    cams = [
+        sample_camera(rng, cfg.camera, pos[f, pel], NOMINAL_HEIGHT_MM * bodies[b].height_scale)
+        for f, b in zip(row_f, body_i)
+    ]
     R = np.stack([c.R_cw for c in cams])
     t = np.stack([c.t for c in cams])
     Xc = np.einsum("nij,nkj->nki", R, pos[row_f]) + t[:, None]  # (N, J, 3) camera frame
     f_ref = 1000.0
-    ref = Camera(f_ref, f_ref, 0.0, 0.0, cfg.camera.width, cfg.camera.height, np.eye(3), np.zeros(3))
+    ref = Camera(
+        f_ref, f_ref, 0.0, 0.0, cfg.camera.width, cfg.camera.height, np.eye(3), np.zeros(3)
+    )
     masks = np.zeros((n,) + tuple(cfg.canvas), np.uint8)
     bbox = np.zeros((n, 4))
     for b in np.unique(body_i):
         rows = np.flatnonzero(body_i == b)
-        masks[rows], bb = render_silhouettes_canvas(Xc[rows], layout, bodies[b], ref, cfg.canvas,
-                                                    world=False, cfg=render_cfg)
+        masks[rows], bb = render_silhouettes_canvas(
+            Xc[rows],
+            layout,
+            bodies[b],
+            ref,
+            cfg.canvas,
+            world=False,
+            cfg=render_cfg or RenderConfig(),
+        )
         bbox[rows] = bb
     fx = np.array([c.fx for c in cams])
     cxy = np.array([[c.cx, c.cy] for c in cams])
@@ -240,10 +307,15 @@ def render_views(motion: Motion, frames: NDArray[np.int64], bodies: Sequence[Bod
     bbox[:, 2:] *= (fx / f_ref)[:, None]
     x = space.encode_rotations(rots[row_f], R)
     return {
-        "masks": masks, "x": x, "joints_cam": Xc[:, jidx] - Xc[:, pel:pel + 1],
+        "masks": masks,
+        "x": x,
+        "joints_cam": Xc[:, jidx] - Xc[:, pel : pel + 1],
         "character": np.array([bodies[b].name for b in body_i]),
-        "frame": frames[row_f].astype(np.int32), "bbox": bbox,
-        "K": np.stack([c.K for c in cams]), "R_cw": R, "t": t,
+        "frame": frames[row_f].astype(np.int32),
+        "bbox": bbox,
+        "K": np.stack([c.K for c in cams]),
+        "R_cw": R,
+        "t": t,
     }
 
 
@@ -254,12 +326,18 @@ def _plan(motions: Sequence[Motion], cfg: SynthConfig, cap: int) -> list[NDArray
     if total <= cap:
         return frames
     keep = cap / total
-    return [f[_even_subset(len(f), int(math.floor(len(f) * keep)))] for f in frames]
+    return [f[_even_subset(len(f), math.floor(len(f) * keep))] for f in frames]
 
 
-def build_dataset(mocap_dir: str | Path, out_dir: str | Path, *, cfg: SynthConfig = SynthConfig(),
-                  seed: int = 0, progress: bool = True,
-                  bodies: Sequence[BodyModel] | None = None) -> dict[str, Path]:
+def build_dataset(
+    mocap_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    cfg: SynthConfig = SynthConfig(),
+    seed: int = 0,
+    progress: bool = True,
+    bodies: Sequence[BodyModel] | None = None,
+) -> dict[str, Path]:
     """Render train / test_a / test_b / c splits from every mocap file in `mocap_dir`.
 
     Clips matching cfg.held_out_clips form test B (with training characters); the other
@@ -277,14 +355,17 @@ def build_dataset(mocap_dir: str | Path, out_dir: str | Path, *, cfg: SynthConfi
     train_bodies = select_bodies(all_bodies, "train")
     test_bodies = select_bodies(all_bodies, "test")
     if not train_bodies:
-        raise InputError("synth: no training characters (split = \"train\") selected")
+        raise InputError('synth: no training characters (split = "train") selected')
     train_files = [f for f in files if not is_held_out(f.stem, cfg.held_out_clips)]
     held_files = [f for f in files if is_held_out(f.stem, cfg.held_out_clips)]
     if not train_files:
-        raise InputError(f"synth: every clip in {mocap_dir} matches held_out_clips {cfg.held_out_clips}")
-    n_render = (len(train_files) * (1 + bool(test_bodies)) + len(held_files))
-    bar = tqdm(total=len(files) + n_render, desc="synth: loading mocap", disable=not progress,
-               unit="clip")
+        raise InputError(
+            f"synth: every clip in {mocap_dir} matches held_out_clips {cfg.held_out_clips}"
+        )
+    n_render = len(train_files) * (1 + bool(test_bodies)) + len(held_files)
+    bar = tqdm(
+        total=len(files) + n_render, desc="synth: loading mocap", disable=not progress, unit="clip"
+    )
     motions: dict[str, Motion] = {}
     for f in train_files + held_files:
         motions[f.stem] = _load_common(f, cfg.fps)
@@ -294,9 +375,11 @@ def build_dataset(mocap_dir: str | Path, out_dir: str | Path, *, cfg: SynthConfi
     space = PoseSpace.fit(train_m)
     rng = np.random.default_rng(seed)
     seeds = rng.integers(0, 2**63 - 1, size=3)
-    jobs = [("train", train_m, train_bodies, cfg.max_train, seeds[0]),
-            ("test_a", train_m, test_bodies, cfg.max_test_a, seeds[1]),
-            ("test_b", held_m, train_bodies, cfg.max_test_b, seeds[2])]
+    jobs = [
+        ("train", train_m, train_bodies, cfg.max_train, seeds[0]),
+        ("test_a", train_m, test_bodies, cfg.max_test_a, seeds[1]),
+        ("test_b", held_m, train_bodies, cfg.max_test_b, seeds[2]),
+    ]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Path] = {}
@@ -314,17 +397,24 @@ def build_dataset(mocap_dir: str | Path, out_dir: str | Path, *, cfg: SynthConfi
                 bar.update(1)
         per_split[split] = _concat(parts, clips, space, cfg)
     tr = per_split["train"]
-    c_rows = np.sort(np.random.default_rng(int(seeds[0]) + 1).choice(
-        len(tr["x"]), size=int(round(cfg.c_fraction * len(tr["x"]))), replace=False))
+    c_rows = np.sort(
+        np.random.default_rng(int(seeds[0]) + 1).choice(
+            len(tr["x"]), size=round(cfg.c_fraction * len(tr["x"])), replace=False
+        )
+    )
     per_split["c"] = {k: v[c_rows] for k, v in tr.items()}
     per_split["c"]["train_index"] = c_rows.astype(np.int64)
     bar.close()
     for split in SPLITS:
         arr = per_split[split]
         meta = {
-            "format_version": DATASET_FORMAT, "package_version": __version__, "split": split,
-            "seed": seed, "config": to_dict(cfg), "mocap_dir": str(mocap_dir),
-            "n": int(len(arr["x"])),
+            "format_version": DATASET_FORMAT,
+            "package_version": __version__,
+            "split": split,
+            "seed": seed,
+            "config": to_dict(cfg),
+            "mocap_dir": str(mocap_dir),
+            "n": len(arr["x"]),
             "characters": sorted(set(arr["character"].tolist())),
             "clips": sorted(set(arr["clip"].tolist())),
             "train_characters": [b.name for b in train_bodies],
@@ -333,37 +423,53 @@ def build_dataset(mocap_dir: str | Path, out_dir: str | Path, *, cfg: SynthConfi
             "licence": LICENCE_NOTE,
         }
         arrays = dict(arr)
-        arrays.update({
-            "metadata": np.array(json.dumps(meta)), "canvas": np.array(cfg.canvas, np.int64),
-            "image_size": np.array([cfg.camera.width, cfg.camera.height], np.int64),
-            "joint_names": np.array(space.joint_names), "parents": space.parents,
-            **space.to_arrays(""),
-        })
+        arrays.update(
+            {
+                "metadata": np.array(json.dumps(meta)),
+                "canvas": np.array(cfg.canvas, np.int64),
+                "image_size": np.array([cfg.camera.width, cfg.camera.height], np.int64),
+                "joint_names": np.array(space.joint_names),
+                "parents": space.parents,
+                **space.to_arrays(""),
+            }
+        )
         results[split] = save_dataset(out / f"{split}.npz", arrays)
     (out / "pose_space.json").write_text(space.to_json())
     return results
 
 
-def _concat(parts: list[dict[str, NDArray]], clips: list[NDArray], space: PoseSpace,
-            cfg: SynthConfig) -> dict[str, NDArray]:
+def _concat(
+    parts: list[dict[str, NDArray]], clips: list[NDArray], space: PoseSpace, cfg: SynthConfig
+) -> dict[str, NDArray]:
     """Concatenate render_views outputs into one split's stored arrays (compact dtypes)."""
     if not parts:
         nj = len(space.joint_names)
-        return {"masks": np.zeros((0, (cfg.canvas[0] * cfg.canvas[1] + 7) // 8), np.uint8),
-                "x": np.zeros((0, space.dim), np.float32),
-                "euler": np.zeros((0, len(space.euler_names)), np.float32),
-                "joints_cam": np.zeros((0, nj, 3), np.float32), "character": np.array([], "<U1"),
-                "clip": np.array([], "<U1"), "frame": np.zeros(0, np.int32),
-                "bbox": np.zeros((0, 4), np.float32), "K": np.zeros((0, 3, 3), np.float32),
-                "R_cw": np.zeros((0, 3, 3), np.float32), "t": np.zeros((0, 3), np.float32)}
+        return {
+            "masks": np.zeros((0, (cfg.canvas[0] * cfg.canvas[1] + 7) // 8), np.uint8),
+            "x": np.zeros((0, space.dim), np.float32),
+            "euler": np.zeros((0, len(space.euler_names)), np.float32),
+            "joints_cam": np.zeros((0, nj, 3), np.float32),
+            "character": np.array([], "<U1"),
+            "clip": np.array([], "<U1"),
+            "frame": np.zeros(0, np.int32),
+            "bbox": np.zeros((0, 4), np.float32),
+            "K": np.zeros((0, 3, 3), np.float32),
+            "R_cw": np.zeros((0, 3, 3), np.float32),
+            "t": np.zeros((0, 3), np.float32),
+        }
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     x = cat["x"]
     return {
-        "masks": pack_masks(cat["masks"]), "x": x.astype(np.float32),
+        "masks": pack_masks(cat["masks"]),
+        "x": x.astype(np.float32),
         "euler": space.euler(x).astype(np.float32),
-        "joints_cam": cat["joints_cam"].astype(np.float32), "character": cat["character"],
-        "clip": np.concatenate(clips), "frame": cat["frame"], "bbox": cat["bbox"].astype(np.float32),
-        "K": cat["K"].astype(np.float32), "R_cw": cat["R_cw"].astype(np.float32),
+        "joints_cam": cat["joints_cam"].astype(np.float32),
+        "character": cat["character"],
+        "clip": np.concatenate(clips),
+        "frame": cat["frame"],
+        "bbox": cat["bbox"].astype(np.float32),
+        "K": cat["K"].astype(np.float32),
+        "R_cw": cat["R_cw"].astype(np.float32),
         "t": cat["t"].astype(np.float32),
     }
 
@@ -371,6 +477,7 @@ def _concat(parts: list[dict[str, NDArray]], clips: list[NDArray], space: PoseSp
 # --------------------------------------------------------------------------------------
 # synthetic tracking videos
 # --------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class SynthVideoConfig:
@@ -405,26 +512,45 @@ class SynthVideoConfig:
     store_masks: bool = True
 
     def __post_init__(self) -> None:
-        check(self.width >= 64 and self.height >= 64, "width", "video size must be >= 64 px",
-              (self.width, self.height))
+        check(
+            self.width >= 64 and self.height >= 64,
+            "width",
+            "video size must be >= 64 px",
+            (self.width, self.height),
+        )
         check(1.0 <= self.fps <= 120.0, "fps", "must be in [1, 120]", self.fps)
         check(10.0 <= self.fov <= 100.0, "fov", "must be in [10, 100] degrees", self.fov)
-        check(1000.0 <= self.distance <= 20000.0, "distance", "must be in [1000, 20000] mm",
-              self.distance)
-        check(-30.0 <= self.elevation <= 60.0, "elevation", "must be in [-30, 60] degrees",
-              self.elevation)
+        check(
+            1000.0 <= self.distance <= 20000.0,
+            "distance",
+            "must be in [1000, 20000] mm",
+            self.distance,
+        )
+        check(
+            -30.0 <= self.elevation <= 60.0,
+            "elevation",
+            "must be in [-30, 60] degrees",
+            self.elevation,
+        )
         check(self.wall_distance >= 0.0, "wall_distance", "must be >= 0 mm", self.wall_distance)
         check(self.margin >= 0.0, "margin", "must be >= 0 mm", self.margin)
         check(self.gap_s >= 0.0, "gap_s", "must be >= 0 s", self.gap_s)
         check(self.duration_s >= 0.0, "duration_s", "must be >= 0 s (0 = no cap)", self.duration_s)
-        check(0.0 <= self.noise_sigma <= 50.0, "noise_sigma", "must be in [0, 50]", self.noise_sigma)
-        check(0.0 <= self.light_amplitude < 0.5, "light_amplitude", "must be in [0, 0.5)",
-              self.light_amplitude)
+        check(
+            0.0 <= self.noise_sigma <= 50.0, "noise_sigma", "must be in [0, 50]", self.noise_sigma
+        )
+        check(
+            0.0 <= self.light_amplitude < 0.5,
+            "light_amplitude",
+            "must be in [0, 0.5)",
+            self.light_amplitude,
+        )
         check(self.light_period_s > 0.0, "light_period_s", "must be > 0 s", self.light_period_s)
 
 
-def textured_background(width: int, height: int, rng: np.random.Generator,
-                        horizon: int | None = None) -> NDArray[np.uint8]:
+def textured_background(
+    width: int, height: int, rng: np.random.Generator, horizon: int | None = None
+) -> NDArray[np.uint8]:
     """A static indoor-like scene (H, W, 3) BGR: a brick wall meeting the floor at image row
     `horizon` (default about 2/3 down), boxes standing on the floor, multi-scale texture."""
     img = np.zeros((height, width, 3), np.float32)
@@ -441,7 +567,9 @@ def textured_background(width: int, height: int, rng: np.random.Generator,
         off = (r % 2) * bw // 2
         for x in range(-off, width, bw):
             shade = rng.uniform(0.85, 1.12)
-            cv2.rectangle(img, (x + 1, y + 1), (x + bw - 2, y + bh - 2), (wall * shade).tolist(), -1)
+            cv2.rectangle(
+                img, (x + 1, y + 1), (x + bw - 2, y + bh - 2), (wall * shade).tolist(), -1
+            )
     for _ in range(3):
         w, h = int(rng.uniform(0.08, 0.2) * width), int(rng.uniform(0.1, 0.3) * height)
         x0, y0 = int(rng.uniform(0, width - w)), int(horizon + rng.uniform(0, 0.04) * height - h)
@@ -450,7 +578,9 @@ def textured_background(width: int, height: int, rng: np.random.Generator,
     img *= ramp
     for s in (4, 16, 64):
         n = rng.standard_normal((height // s + 2, width // s + 2)).astype(np.float32)
-        img += cv2.resize(n, (width, height), interpolation=cv2.INTER_CUBIC)[..., None] * (6.0 / s**0.3)
+        img += cv2.resize(n, (width, height), interpolation=cv2.INTER_CUBIC)[..., None] * (
+            6.0 / s**0.3
+        )
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
@@ -468,10 +598,16 @@ def _open_writer(path: Path, fps: float, size: tuple[int, int]) -> cv2.VideoWrit
     raise InputError(f"{path}: no mp4 video encoder (tried mp4v, avc1) is available to OpenCV")
 
 
-def make_synth_video(mocap_paths: Sequence[str | Path], out_mp4: str | Path,
-                     out_truth_npz: str | Path, *, cfg: SynthVideoConfig = SynthVideoConfig(),
-                     seed: int = 0, pose_space: PoseSpace | None = None,
-                     bodies: Sequence[BodyModel] | None = None) -> dict[str, Any]:
+def make_synth_video(
+    mocap_paths: Sequence[str | Path],
+    out_mp4: str | Path,
+    out_truth_npz: str | Path,
+    *,
+    cfg: SynthVideoConfig = SynthVideoConfig(),
+    seed: int = 0,
+    pose_space: PoseSpace | None = None,
+    bodies: Sequence[BodyModel] | None = None,
+) -> dict[str, Any]:
     """Write a synthetic tracking clip and its per-frame ground truth.
 
     Each clip in `mocap_paths` becomes one pass of the character across the static camera
@@ -492,7 +628,9 @@ def make_synth_video(mocap_paths: Sequence[str | Path], out_mp4: str | Path,
     sk = motions[0].skeleton
     for m in motions[1:]:
         if m.skeleton.names != sk.names:
-            raise InputError(f"synth-video: clip {m.name} has another skeleton than {motions[0].name}")
+            raise InputError(
+                f"synth-video: clip {m.name} has another skeleton than {motions[0].name}"
+            )
     space = pose_space if pose_space is not None else PoseSpace.fit(motions)
     layout = as_layout(sk)
     pel = sk.names.index(space.pelvis)
@@ -502,8 +640,8 @@ def make_synth_video(mocap_paths: Sequence[str | Path], out_mp4: str | Path,
     right = cam.R_cw[0] * np.array([1.0, 0.0, 1.0])
     right /= np.linalg.norm(right)
     half_w = cfg.distance * (cfg.width / 2) / cam.fx
-    gap = int(round(cfg.gap_s * cfg.fps))
-    max_frames = int(round(cfg.duration_s * cfg.fps)) if cfg.duration_s > 0 else None
+    gap = round(cfg.gap_s * cfg.fps)
+    max_frames = round(cfg.duration_s * cfg.fps) if cfg.duration_s > 0 else None
 
     # plan: a list of (motion index or -1 for empty, frame, yaw, shift)
     seg_pos, seg_rot, seg_ch, seg_clip, seg_valid, seg_Reff = [], [], [], [], [], []
@@ -533,7 +671,7 @@ def make_synth_video(mocap_paths: Sequence[str | Path], out_mp4: str | Path,
         Ry = _yaw(yaw)
         mid = 0.5 * (root[0] + root[-1]) * np.array([1.0, 0.0, 1.0])
         world = (pos - mid) @ Ry.T
-        lateral = (world[:, pel] @ right)
+        lateral = world[:, pel] @ right
         keep = np.flatnonzero(np.abs(lateral) <= half_w + cfg.margin)
         if len(keep) == 0:
             continue
@@ -554,11 +692,12 @@ def make_synth_video(mocap_paths: Sequence[str | Path], out_mp4: str | Path,
     R_eff = np.concatenate(seg_Reff)
     if max_frames is not None:
         pos_all, rot_all, ch_all, clip_all, valid, R_eff = (
-            a[:max_frames] for a in (pos_all, rot_all, ch_all, clip_all, valid, R_eff))
+            a[:max_frames] for a in (pos_all, rot_all, ch_all, clip_all, valid, R_eff)
+        )
     F = len(valid)
 
     wall_base = cam.project(np.array([[0.0, 0.0, -cfg.wall_distance]]))[0, 1]
-    bg = textured_background(cfg.width, cfg.height, rng, int(round(wall_base))).astype(np.float32)
+    bg = textured_background(cfg.width, cfg.height, rng, round(wall_base)).astype(np.float32)
     out_mp4, out_truth_npz = Path(out_mp4), Path(out_truth_npz)
     out_mp4.parent.mkdir(parents=True, exist_ok=True)
     out_truth_npz.parent.mkdir(parents=True, exist_ok=True)
@@ -567,8 +706,16 @@ def make_synth_video(mocap_paths: Sequence[str | Path], out_mp4: str | Path,
     visible = np.zeros(F)
     times = np.arange(F) / cfg.fps
     light = 1.0 + cfg.light_amplitude * np.sin(2 * np.pi * times / cfg.light_period_s)
-    big = Camera(cam.fx, cam.fy, cam.cx + cfg.width, cam.cy + cfg.height, 3 * cfg.width,
-                 3 * cfg.height, cam.R_cw, cam.t)
+    big = Camera(
+        cam.fx,
+        cam.fy,
+        cam.cx + cfg.width,
+        cam.cy + cfg.height,
+        3 * cfg.width,
+        3 * cfg.height,
+        cam.R_cw,
+        cam.t,
+    )
     try:
         for f in range(F):
             frame = bg.copy()
@@ -579,7 +726,9 @@ def make_synth_video(mocap_paths: Sequence[str | Path], out_mp4: str | Path,
                 visible[f] = np.count_nonzero(mask) / full if full else 0.0
                 alpha = cv2.GaussianBlur(mask, (3, 3), 0).astype(np.float32)[..., None] / 255.0
                 frame = frame * (1.0 - alpha) + img.astype(np.float32) * alpha
-            frame = frame * light[f] + rng.normal(0.0, cfg.noise_sigma, frame.shape).astype(np.float32)
+            frame = frame * light[f] + rng.normal(0.0, cfg.noise_sigma, frame.shape).astype(
+                np.float32
+            )
             writer.write(np.clip(frame, 0, 255).astype(np.uint8))
     finally:
         writer.release()
@@ -593,25 +742,50 @@ def make_synth_video(mocap_paths: Sequence[str | Path], out_mp4: str | Path,
         eul[valid] = space.euler(x[valid])
     Xc = cam.to_camera(pos_all)
     truth = {
-        "x": x.astype(np.float32), "euler": eul.astype(np.float32),
-        "joints_cam": (Xc[:, jidx] - Xc[:, pel:pel + 1]).astype(np.float32),
-        "pelvis_cam": Xc[:, pel].astype(np.float32), "presence": present, "in_scene": valid,
-        "visible_fraction": visible.astype(np.float32), "times_s": times, "frame": np.arange(F),
-        "clip": clip_all, "channels": ch_all.astype(np.float32), "R_eff": R_eff.astype(np.float32),
-        "joint_names": np.array(space.joint_names), "parents": space.parents,
-        "skeleton": np.array(sk.to_json()), "character": np.array(body.name),
-        "fps": np.array(cfg.fps), **cam.to_arrays("camera_"), **space.to_arrays(""),
-        "metadata": np.array(json.dumps({
-            "format_version": VIDEO_TRUTH_FORMAT, "package_version": __version__, "seed": seed,
-            "config": to_dict(cfg), "mocap": [str(p) for p in mocap_paths],
-            "masks_stored": cfg.store_masks, "licence": LICENCE_NOTE})),
+        "x": x.astype(np.float32),
+        "euler": eul.astype(np.float32),
+        "joints_cam": (Xc[:, jidx] - Xc[:, pel : pel + 1]).astype(np.float32),
+        "pelvis_cam": Xc[:, pel].astype(np.float32),
+        "presence": present,
+        "in_scene": valid,
+        "visible_fraction": visible.astype(np.float32),
+        "times_s": times,
+        "frame": np.arange(F),
+        "clip": clip_all,
+        "channels": ch_all.astype(np.float32),
+        "R_eff": R_eff.astype(np.float32),
+        "joint_names": np.array(space.joint_names),
+        "parents": space.parents,
+        "skeleton": np.array(sk.to_json()),
+        "character": np.array(body.name),
+        "fps": np.array(cfg.fps),
+        **cam.to_arrays("camera_"),
+        **space.to_arrays(""),
+        "metadata": np.array(
+            json.dumps(
+                {
+                    "format_version": VIDEO_TRUTH_FORMAT,
+                    "package_version": __version__,
+                    "seed": seed,
+                    "config": to_dict(cfg),
+                    "mocap": [str(p) for p in mocap_paths],
+                    "masks_stored": cfg.store_masks,
+                    "licence": LICENCE_NOTE,
+                }
+            )
+        ),
     }
     if cfg.store_masks:
         truth["masks"] = pack_masks(masks)
         truth["mask_shape"] = np.array([cfg.height, cfg.width], np.int64)
     np.savez_compressed(out_truth_npz, **truth)
-    return {"frames": F, "present": int(present.sum()), "seconds": F / cfg.fps,
-            "mp4_bytes": out_mp4.stat().st_size, "truth_bytes": out_truth_npz.stat().st_size}
+    return {
+        "frames": F,
+        "present": int(present.sum()),
+        "seconds": F / cfg.fps,
+        "mp4_bytes": out_mp4.stat().st_size,
+        "truth_bytes": out_truth_npz.stat().st_size,
+    }
 
 
 def truth_pose_vectors(truth: Mapping[str, NDArray], space: PoseSpace) -> NDArray[np.float64]:
@@ -627,3 +801,65 @@ def truth_pose_vectors(truth: Mapping[str, NDArray], space: PoseSpace) -> NDArra
         local = sk.local_rotations_from_channels(ch[valid])
         x[valid] = space.encode_rotations(local, np.asarray(truth["R_eff"], float)[valid])
     return x
+
+
+def character_sheet(
+    motion: Motion,
+    bodies: Sequence[BodyModel],
+    frame: int = 40,
+    views: Sequence[float] = (0.0, 90.0, 45.0),
+    size: tuple[int, int] = (240, 300),
+    distance: float = 2700.0,
+) -> NDArray[np.uint8]:
+    """Contact sheet (BGR image) of every body in `bodies` in the same pose and cameras.
+
+    One row per azimuth in `views` (shaded person on light grey), plus, under the first
+    row, the binary silhouettes. size: (width, height) of each cell.
+    """
+    J = motion.joint_positions()[frame]
+    layout = as_layout(motion.skeleton)
+    pel = layout.pelvis
+    rows = []
+    for v, az in enumerate(views):
+        cam = camera_from_view(az, 8.0, distance, 50.0, size[0], size[1], J[pel])
+        cells, sils = [], []
+        for b in bodies:
+            img, mask = render_person(J, layout, b, cam)
+            img = img.copy()
+            img[mask == 0] = 235
+            cv2.putText(
+                img,
+                f"{b.name} ({b.split})",
+                (5, 18),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.5,
+                (0, 0, 0),
+                1,
+                cv2.LINE_AA,
+            )
+            cells.append(img)
+            sils.append(cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR))
+        rows.append(np.hstack(cells))
+        if v == 0:
+            rows.append(np.hstack(sils))
+    return np.vstack(rows)
+
+
+#: Clips of the embedded demo (held out of the default training set: unseen motion) and its
+#: settings (a test character: unseen body).
+DEMO_CLIPS = ("dataset-1_walk_proud_001.bvh", "dataset-1_walk_proud_002.bvh")
+DEMO_CONFIG = SynthVideoConfig(
+    character="hana", distance=3000.0, margin=300.0, duration_s=12.0, gap_s=0.7, start_empty=True
+)
+DEMO_DIR = Path(__file__).resolve().parent / "data"
+
+
+def make_demo(
+    mocap_dir: str | Path, out_dir: str | Path = DEMO_DIR, seed: int = 0
+) -> dict[str, Any]:
+    """Regenerate the embedded demo: out_dir/demo.mp4 + out_dir/demo_truth.npz."""
+    out = Path(out_dir)
+    paths = [Path(mocap_dir) / c for c in DEMO_CLIPS]
+    return make_synth_video(
+        paths, out / "demo.mp4", out / "demo_truth.npz", cfg=DEMO_CONFIG, seed=seed
+    )

@@ -16,7 +16,13 @@ Self-(re)initialisation:
   the per-dimension log ratio stays below ``-lost_log_ratio`` for ``lost_frames`` frames,
   the particles are drawn afresh from the current mixture.
 - probabilistic re-initialisation: every frame a fraction ``reinit_fraction`` of the
-  particles is replaced by fresh draws from the current mixture.
+  particles is replaced by fresh draws from the current mixture, importance weighted
+  against a small per-frame jump probability (so they take over only from a poor track).
+
+Proposal: plain Condensation ("prior": propagate, weight by p(z | x)) or, the default, the
+"optimal" proposal for a Gaussian-mixture observation (each particle drawn from its
+dynamics prior times the mixture, weighted by the predictive likelihood), which keeps 500
+particles accurate in ~100 dimensions where plain Condensation lags the observations.
 
 :meth:`CondensationTracker.smooth` runs Viterbi over a stored subset of the particles
 (Godsill, Doucet & West 2001, "Maximum a posteriori sequence estimation using Monte Carlo
@@ -25,8 +31,10 @@ particle filters"), per tracked segment.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -57,7 +65,13 @@ class TrackerConfig:
     particle). history_particles / history_frames: particles stored per frame for smooth()
     and how many recent frames keep them. smooth_noise_scale: standard-deviation multiplier
     of Q in the smoother's transition (the stored subset is sparser than the filter's
-    particle cloud). resampler: resampling scheme. seed: default seed.
+    particle cloud). resampler: resampling scheme. proposal: "prior" (plain Condensation:
+    propagate with the dynamics, weight by p(z | x)) or "optimal" (draw each particle from
+    its dynamics prior times the observation mixture, weight by the predictive likelihood;
+    far better in ~100 dimensions with 500 particles; the proposal uses diag(Q)).
+    smooth_output: what smooth() returns per frame: "particle" (the Viterbi particle) or
+    "mode" (mean of the stored particles in the Viterbi particle's density component).
+    seed: default seed.
     """
 
     n_particles: int = 500
@@ -75,26 +89,82 @@ class TrackerConfig:
     history_frames: int = 3000
     smooth_noise_scale: float = 3.0
     resampler: Literal["systematic", "stratified", "residual", "multinomial"] = "systematic"
+    proposal: Literal["prior", "optimal"] = "optimal"
+    smooth_output: Literal["mode", "particle"] = "mode"
     seed: int = 0
 
     def __post_init__(self) -> None:
         check(self.n_particles >= 2, "n_particles", "must be >= 2", self.n_particles)
-        check(0 < self.presence_off < self.presence_on < 1, "presence_on",
-              "must satisfy 0 < presence_off < presence_on < 1", (self.presence_off, self.presence_on))
-        check(0 < self.presence_switch < 0.5, "presence_switch", "must be in (0, 0.5)", self.presence_switch)
+        check(
+            0 < self.presence_off < self.presence_on < 1,
+            "presence_on",
+            "must satisfy 0 < presence_off < presence_on < 1",
+            (self.presence_off, self.presence_on),
+        )
+        check(
+            0 < self.presence_switch < 0.5,
+            "presence_switch",
+            "must be in (0, 0.5)",
+            self.presence_switch,
+        )
         check(self.lost_log_ratio > 0, "lost_log_ratio", "must be > 0", self.lost_log_ratio)
         check(self.lost_frames >= 1, "lost_frames", "must be >= 1", self.lost_frames)
-        check(0 <= self.reinit_fraction < 1, "reinit_fraction", "must be in [0, 1)", self.reinit_fraction)
-        check(0 < self.jump_probability < 1, "jump_probability", "must be in (0, 1)", self.jump_probability)
-        check(0 < self.likelihood_power <= 1, "likelihood_power", "must be in (0, 1]", self.likelihood_power)
+        check(
+            0 <= self.reinit_fraction < 1,
+            "reinit_fraction",
+            "must be in [0, 1)",
+            self.reinit_fraction,
+        )
+        check(
+            0 < self.jump_probability < 1,
+            "jump_probability",
+            "must be in (0, 1)",
+            self.jump_probability,
+        )
+        check(
+            0 < self.likelihood_power <= 1,
+            "likelihood_power",
+            "must be in (0, 1]",
+            self.likelihood_power,
+        )
         check(self.n_modes >= 1, "n_modes", "must be >= 1", self.n_modes)
-        check(self.pose_from in ("mode", "particle"), "pose_from", "must be 'mode' or 'particle'", self.pose_from)
-        check(1 <= self.history_particles <= self.n_particles, "history_particles",
-              "must be in [1, n_particles]", self.history_particles)
+        check(
+            self.pose_from in ("mode", "particle"),
+            "pose_from",
+            "must be 'mode' or 'particle'",
+            self.pose_from,
+        )
+        check(
+            1 <= self.history_particles <= self.n_particles,
+            "history_particles",
+            "must be in [1, n_particles]",
+            self.history_particles,
+        )
         check(self.history_frames >= 0, "history_frames", "must be >= 0", self.history_frames)
-        check(self.smooth_noise_scale > 0, "smooth_noise_scale", "must be > 0", self.smooth_noise_scale)
-        check(self.resampler in ("systematic", "stratified", "residual", "multinomial"), "resampler",
-              "must be systematic, stratified, residual or multinomial", self.resampler)
+        check(
+            self.smooth_noise_scale > 0,
+            "smooth_noise_scale",
+            "must be > 0",
+            self.smooth_noise_scale,
+        )
+        check(
+            self.smooth_output in ("mode", "particle"),
+            "smooth_output",
+            "must be 'mode' or 'particle'",
+            self.smooth_output,
+        )
+        check(
+            self.proposal in ("prior", "optimal"),
+            "proposal",
+            "must be 'prior' or 'optimal'",
+            self.proposal,
+        )
+        check(
+            self.resampler in ("systematic", "stratified", "residual", "multinomial"),
+            "resampler",
+            "must be systematic, stratified, residual or multinomial",
+            self.resampler,
+        )
 
 
 # --------------------------------------------------------------------- kernels
@@ -104,12 +174,22 @@ def component_log_likelihoods(density: PoseDensity, x: NDArray[np.float64]) -> N
     Expanded into matrix products: sum_p (x - mu)^2 / v = x^2 @ (1/v)^T - 2 x @ (mu/v)^T
     + sum mu^2 / v, O(N K P) flops in BLAS instead of an (N, K, P) temporary.
     """
-    iv = 1.0 / density.variances  # (K, P)
-    m_iv = density.means * iv
+    return _component_ll(density.weights, density.means, density.variances, x)
+
+
+def _component_ll(
+    weights: NDArray[np.float64],
+    means: NDArray[np.float64],
+    variances: NDArray[np.float64],
+    x: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """log(w_k N(x_i; means_k, diag(variances_k))) -> (N, K); see component_log_likelihoods."""
+    iv = 1.0 / variances  # (K, P)
+    m_iv = means * iv
     const = (
-        np.log(np.maximum(density.weights, 1e-300))
-        - 0.5 * np.sum(np.log(2 * np.pi * density.variances), axis=1)
-        - 0.5 * np.sum(density.means * m_iv, axis=1)
+        np.log(np.maximum(weights, 1e-300))
+        - 0.5 * np.sum(np.log(2 * np.pi * variances), axis=1)
+        - 0.5 * np.sum(means * m_iv, axis=1)
     )
     quad = (x * x) @ iv.T - 2.0 * (x @ m_iv.T)
     return const[None, :] - 0.5 * quad
@@ -119,6 +199,34 @@ def _logsumexp(a: NDArray[np.float64], axis: int) -> NDArray[np.float64]:
     m = np.max(a, axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
     return np.squeeze(m, axis) + np.log(np.sum(np.exp(a - m), axis=axis))
+
+
+def optimal_proposal(
+    prior_mean: NDArray[np.float64],
+    noise_var: NDArray[np.float64],
+    density: PoseDensity,
+    rng: np.random.Generator,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Draw x_i from p(x | x_{t-1}^i, z_t) and return the predictive log-likelihoods.
+
+    With a diagonal transition N(x; m_i, diag(q)) (q = noise_var (P,), prior means m_i
+    (N, P)) and the observation mixture sum_k w_k N(x; mu_k, diag(V_k)) (paper eq. 2), the
+    per-particle posterior is a mixture: component k with probability
+    proportional to w_k N(mu_k; m_i, diag(q + V_k)), then x ~ N((m_i / q + mu_k / V_k) s,
+    s) with s = 1 / (1 / q + 1 / V_k). The importance weight of such a draw is the
+    predictive likelihood log p(z | x_{t-1}^i) = log sum_k w_k N(mu_k; m_i, q + V_k)
+    (Doucet, Godsill & Andrieu 2000, "optimal" proposal). Returns x (N, P), log_pred (N,).
+    """
+    var_k = density.variances
+    pred = _component_ll(density.weights, density.means, noise_var[None, :] + var_k, prior_mean)
+    log_pred = _logsumexp(pred, axis=1)
+    cum = np.cumsum(np.exp(pred - log_pred[:, None]), axis=1)
+    u = rng.random(prior_mean.shape[0])
+    k = np.minimum(np.sum(cum < u[:, None] * cum[:, -1:], axis=1), var_k.shape[0] - 1)
+    s = 1.0 / (1.0 / noise_var[None, :] + 1.0 / var_k[k])
+    mean = s * (prior_mean / noise_var[None, :] + density.means[k] / var_k[k])
+    x = mean + np.sqrt(s) * rng.standard_normal(mean.shape)
+    return x, log_pred
 
 
 def log_expected_density(density: PoseDensity) -> float:
@@ -152,15 +260,17 @@ def mode_flip_frames(poses: NDArray[np.float64], threshold: float) -> NDArray[np
 
 
 @dataclass(frozen=True)
-class _Record:
-    """One frame of history. states (M, order, P) float32 and emission (M,) float32 are
-    None for frames whose particles fell out of the history window or were not tracked."""
+class TrackRecord:
+    """One frame of history. states (M, order, P) float32, emission (M,) float32 (log p(z | x))
+    and labels (M,) (each particle's most responsible density component) are None for
+    frames whose particles fell out of the history window or were not tracked."""
 
     tracked: bool
     new_segment: bool
     pose: NDArray[np.float64]
     states: NDArray[np.float32] | None
     emission: NDArray[np.float32] | None
+    labels: NDArray[np.int16] | None = None
 
 
 class CondensationTracker:
@@ -170,7 +280,9 @@ class CondensationTracker:
     cfg: :class:`TrackerConfig`. seed: overrides cfg.seed (same seed -> same output).
     """
 
-    def __init__(self, dynamics: Dynamics, cfg: TrackerConfig | None = None, seed: int | None = None) -> None:
+    def __init__(
+        self, dynamics: Dynamics, cfg: TrackerConfig | None = None, seed: int | None = None
+    ) -> None:
         self.dynamics = dynamics
         self.cfg = cfg if cfg is not None else TrackerConfig()
         self.seed = self.cfg.seed if seed is None else int(seed)
@@ -183,7 +295,7 @@ class CondensationTracker:
         self.presence_posterior = 0.0
         self.tracking = False
         self._lost_count = 0
-        self._records: list[_Record] = []
+        self._records: list[TrackRecord] = []
         self._stored: deque[int] = deque()  # frame numbers whose records hold particles
 
     # ----------------------------------------------------------------- update
@@ -210,10 +322,8 @@ class CondensationTracker:
             )
         post = self._presence_step(estimate.presence if estimate is not None else 0.0)
         was_on = self.tracking
-        if estimate is None:
-            self.tracking = False
-        elif self.tracking and post < cfg.presence_off:
-            self.tracking = False
+        if estimate is None or (self.tracking and post < cfg.presence_off):
+            self.tracking = False  # no silhouette at all: nothing to track or weight with
         elif not self.tracking and post >= cfg.presence_on:
             self.tracking = True
 
@@ -221,7 +331,7 @@ class CondensationTracker:
             self.particles = None
             self._lost_count = 0
             nan = np.full(p_dim, np.nan)
-            self._append(_Record(False, False, nan, None, None))
+            self._append(TrackRecord(False, False, nan, None, None))
             return TrackState(False, False, nan, np.zeros((0, p_dim)), np.zeros(0), float("nan"))
 
         density = estimate.density  # type: ignore[union-attr]
@@ -231,18 +341,27 @@ class CondensationTracker:
         if reinit:
             states = self._fresh(density, n)
         else:
-            states = dyn.predict(self.particles, self.rng)
-            m = int(round(cfg.reinit_fraction * n))
+            prior_mean = dyn.mean(self.particles)
+            if cfg.proposal == "optimal":
+                x, log_pred = optimal_proposal(prior_mean, dyn.noise_var, density, self.rng)
+                states = dyn.advance(self.particles, x)
+            else:
+                states = dyn.step_from_mean(self.particles, prior_mean, self.rng)
+            m = round(cfg.reinit_fraction * n)
             if m:
                 where = self.rng.choice(n, size=m, replace=False)
                 states[where] = self._fresh(density, m)
 
         comp = component_log_likelihoods(density, states[:, 0])
         lpdf = _logsumexp(comp, axis=1)
-        log_lik = float(_logsumexp(lpdf, axis=0) - np.log(n))
+        # per-particle observation term: p(z | x_i), or p(z | x_{t-1}^i) for optimal draws
+        lobs = lpdf if reinit or cfg.proposal == "prior" else log_pred
         log_corr = np.zeros(n)
         if not reinit and m:
-            log_corr[where] = self._fresh_correction(states[where, 0], lpdf[where])
+            lobs = lobs.copy()
+            lobs[where] = lpdf[where]
+            log_corr[where] = self._fresh_correction(prior_mean, states[where, 0], lpdf[where])
+        log_lik = float(_logsumexp(lobs, axis=0) - np.log(n))
         if not reinit:
             ratio = (log_lik - log_expected_density(density)) / p_dim
             self._lost_count = self._lost_count + 1 if ratio < -cfg.lost_log_ratio else 0
@@ -250,12 +369,13 @@ class CondensationTracker:
                 reinit = True
                 states = self._fresh(density, n)
                 comp = component_log_likelihoods(density, states[:, 0])
-                lpdf = _logsumexp(comp, axis=1)
+                lpdf = lobs = _logsumexp(comp, axis=1)
+                log_corr = np.zeros(n)
                 log_lik = float(_logsumexp(lpdf, axis=0) - np.log(n))
         if reinit:
             self._lost_count = 0
 
-        logw = cfg.likelihood_power * lpdf + log_corr
+        logw = cfg.likelihood_power * lobs + log_corr
         w = np.exp(logw - logw.max())
         w /= w.sum()
         modes, mode_w = self._modes(states[:, 0], w, comp)
@@ -264,15 +384,24 @@ class CondensationTracker:
         # history: a systematic subset of the weighted particles (equally weighted posterior draws)
         if cfg.history_frames > 0:
             sub = systematic_resample(w, self.rng, n=cfg.history_particles)
-            rec = _Record(True, reinit, pose, states[sub].astype(np.float32), lpdf[sub].astype(np.float32))
+            rec = TrackRecord(
+                True,
+                reinit,
+                pose,
+                states[sub].astype(np.float32),
+                lpdf[sub].astype(np.float32),
+                np.argmax(comp[sub], axis=1).astype(np.int16),
+            )
         else:
-            rec = _Record(True, reinit, pose, None, None)
+            rec = TrackRecord(True, reinit, pose, None, None)
         self._append(rec)
 
         self.particles = states[resample(w, self.rng, cfg.resampler)]
         return TrackState(True, reinit, pose, modes, mode_w, log_lik)
 
-    def _fresh_correction(self, x: NDArray[np.float64], log_q: NDArray[np.float64]) -> NDArray[np.float64]:
+    def _fresh_correction(
+        self, prior_mean: NDArray[np.float64], x: NDArray[np.float64], log_q: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         """Defensive-mixture importance correction for fresh particles x (m, P).
 
         Model prior: pi'(x) = (1 - eps) pi(x) + eps J(x): with probability eps =
@@ -280,12 +409,13 @@ class CondensationTracker:
         prior of the training set (Dynamics.log_pose_prior). Proposal q(x) = (1 - f) pi(x)
         + f p(x | z) (f = reinit_fraction). Tracked particles get the constant
         (1 - eps) / (1 - f) (dropped); fresh ones get pi'(x) / q(x) relative to it, with
-        pi(x) = mean_i N(x; mean(state_i), Q) over the previous particles. Fresh draws land
-        on the density's peaks, so without the J / p(x | z) factor they would beat tracked
-        particles by ~exp(P / 2) whenever the observation jitters. log_q: (m,) log p(x | z).
+        pi(x) = mean_i N(x; prior_mean_i, Q) over the previous particles (prior_mean (N, P)).
+        Fresh draws land on the density's peaks, so without the J / p(x | z) factor they
+        would beat tracked particles by ~exp(P / 2) whenever the observation jitters.
+        log_q: (m,) log p(x | z).
         """
         eps, f = self.cfg.jump_probability, self.cfg.reinit_fraction
-        lt = self.dynamics.log_transition(self.particles, x)  # (N, m)
+        lt = self.dynamics.log_transition_from_mean(prior_mean, x)  # (N, m)
         log_pi = _logsumexp(lt, axis=0) - np.log(lt.shape[0])
         num = np.logaddexp(np.log1p(-eps) + log_pi, np.log(eps) + self.dynamics.log_pose_prior(x))
         den = np.logaddexp(np.log1p(-f) + log_pi, np.log(f) + log_q)
@@ -300,14 +430,15 @@ class CondensationTracker:
         k = comp.shape[1]
         lab = np.argmax(comp, axis=1)
         mass = np.bincount(lab, weights=w, minlength=k)
-        sums = np.zeros((k, x.shape[1]))
-        np.add.at(sums, lab, w[:, None] * x)
+        onehot = np.zeros((x.shape[0], k))
+        onehot[np.arange(x.shape[0]), lab] = w
+        sums = onehot.T @ x
         order = np.argsort(-mass, kind="stable")
         order = order[mass[order] > 0][: self.cfg.n_modes]
         mw = mass[order]
         return sums[order] / mw[:, None], mw / mw.sum()
 
-    def _append(self, rec: _Record) -> None:
+    def _append(self, rec: TrackRecord) -> None:
         self._records.append(rec)
         if rec.states is not None:
             t = len(self._records) - 1
@@ -315,7 +446,7 @@ class CondensationTracker:
             while len(self._stored) > self.cfg.history_frames:
                 old = self._stored.popleft()
                 r = self._records[old]
-                self._records[old] = _Record(r.tracked, r.new_segment, r.pose, None, None)
+                self._records[old] = TrackRecord(r.tracked, r.new_segment, r.pose, None, None)
 
     # ------------------------------------------------------------------ output
     @property
@@ -323,10 +454,12 @@ class CondensationTracker:
         return len(self._records)
 
     @property
-    def history(self) -> list[_Record]:
-        """Per-frame records (tracked, new_segment, pose (P,), states (M, order, P) float32
-        or None, emission (M,) or None). Particle subsets are kept for the last
-        history_frames tracked frames only."""
+    def history(self) -> list[TrackRecord]:
+        """Per-frame TrackRecords (tracked, new_segment, pose (P,), states (M, order, P)
+        float32, emission (M,), labels (M,); the last three None when off or when the
+        frame's particles left the window). Particle subsets are kept for the last
+        history_frames tracked frames only (M = history_particles): about
+        M * order * P * 4 bytes per frame, 51 kB for 64 x 2 x 100."""
         return list(self._records)
 
     def filtered(self) -> NDArray[np.float64]:
@@ -360,17 +493,49 @@ class CondensationTracker:
         recs = [self._records[t] for t in frames]
         delta = power * recs[0].emission.astype(np.float64)  # type: ignore[union-attr]
         back = []
-        for prev, cur in zip(recs[:-1], recs[1:]):
-            trans = dyn.log_transition(prev.states.astype(np.float64), cur.states[:, 0].astype(np.float64), scale)  # type: ignore[union-attr]
+        for prev, cur in itertools.pairwise(recs):
+            trans = dyn.log_transition(
+                prev.states.astype(np.float64), cur.states[:, 0].astype(np.float64), scale
+            )  # type: ignore[union-attr]
             score = delta[:, None] + trans
             arg = np.argmax(score, axis=0)
             back.append(arg)
             delta = score[arg, np.arange(score.shape[1])] + power * cur.emission  # type: ignore[operator]
         j = int(np.argmax(delta))
         for i in range(len(frames) - 1, -1, -1):
-            out[frames[i]] = recs[i].states[j, 0]  # type: ignore[index]
+            st = recs[i].states
+            if self.cfg.smooth_output == "mode":
+                # the mean of the stored particles in the Viterbi particle's density component
+                same = recs[i].labels == recs[i].labels[j]  # type: ignore[index]
+                out[frames[i]] = st[same, 0].astype(np.float64).mean(axis=0)  # type: ignore[index]
+            else:
+                out[frames[i]] = st[j, 0]  # type: ignore[index]
             if i:
                 j = int(back[i - 1][j])
+
+
+def stack_states(states: Sequence[TrackState], n_modes: int) -> dict[str, NDArray]:
+    """Per-frame TrackStates -> arrays for writers: tracked (N,) bool, reinitialised (N,)
+    bool, pose (N, P) (NaN when off), modes (N, n_modes, P) NaN-padded, mode_weights
+    (N, n_modes) zero-padded, log_likelihood (N,) (NaN when off)."""
+    if not states:
+        raise ShapeError("states must hold at least one TrackState, got none")
+    p = states[0].pose.shape[0]
+    n = len(states)
+    modes = np.full((n, n_modes, p), np.nan)
+    mw = np.zeros((n, n_modes))
+    for i, s in enumerate(states):
+        m = min(len(s.mode_weights), n_modes)
+        modes[i, :m] = s.modes[:m]
+        mw[i, :m] = s.mode_weights[:m]
+    return {
+        "tracked": np.array([s.tracked for s in states], dtype=bool),
+        "reinitialised": np.array([s.reinitialised for s in states], dtype=bool),
+        "pose": np.stack([s.pose for s in states]),
+        "modes": modes,
+        "mode_weights": mw,
+        "log_likelihood": np.array([s.log_likelihood for s in states], dtype=np.float64),
+    }
 
 
 def bench_step(
@@ -380,21 +545,26 @@ def bench_step(
     n_components: int = 10,
     n_steps: int = 200,
     seed: int = 0,
+    cfg: TrackerConfig | None = None,
 ) -> float:
     """Milliseconds per tracker step (median over n_steps) for n_particles, pose dimension
     `dim` and a density with n_components components; a random stable AR(1) when no
-    dynamics is given."""
+    dynamics is given. cfg overrides TrackerConfig(n_particles=n_particles). Pin BLAS to
+    one thread (OPENBLAS_NUM_THREADS=1) for a one-core figure."""
     rng = np.random.default_rng(seed)
     if dynamics is None:
         walk = np.cumsum(rng.normal(0, 0.02, (4000, dim)), axis=0)
         dynamics = Dynamics.fit([walk], order=1)
     dim = dynamics.dim
-    tracker = CondensationTracker(dynamics, TrackerConfig(n_particles=n_particles), seed=seed)
+    cfg = TrackerConfig(n_particles=n_particles) if cfg is None else cfg
+    tracker = CondensationTracker(dynamics, cfg, seed=seed)
     w = rng.random(n_components) + 0.1
     w = np.sort(w / w.sum())[::-1]
     estimates = []
     for _ in range(16):
-        dens = PoseDensity(w, rng.normal(0, 0.3, (n_components, dim)), np.full((n_components, dim), 0.01))
+        dens = PoseDensity(
+            w, rng.normal(0, 0.3, (n_components, dim)), np.full((n_components, dim), 0.01)
+        )
         estimates.append(PoseEstimate(dens, 0.95, np.zeros(3)))
     tracker.update(estimates[0])
     times = []

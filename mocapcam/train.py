@@ -59,8 +59,48 @@ def check_training_arrays(Z: Any, X: Any) -> tuple[NDArray[np.float64], NDArray[
     return Z, X
 
 
-def fit_regressor(Z: NDArray[Any], X: NDArray[Any], cfg: Config, seed: int) -> tuple[Any, Any, dict]:
-    """KPCA on Z then the mixture of regressors on (phi(Z), X). Returns (kpca, mixture, timings)."""
+def negative_masks(rng: np.random.Generator, n: int, canvas: tuple[int, int] = (128, 96)) -> list[NDArray[np.uint8]]:
+    """Non-human foreground blobs for calibrating the presence probability: ellipses, boxes,
+    random polygons, unions of discs and wide 'vehicle'/'animal' shapes, at random aspect."""
+    import cv2
+
+    h, w = canvas
+    out = []
+    for i in range(n):
+        m = np.zeros((h, w), np.uint8)
+        kind = i % 5
+        c = (w / 2 + rng.uniform(-8, 8), h / 2 + rng.uniform(-8, 8))
+        if kind == 0:
+            axes = (int(rng.uniform(8, w * 0.45)), int(rng.uniform(8, h * 0.45)))
+            cv2.ellipse(m, (int(c[0]), int(c[1])), axes, float(rng.uniform(0, 180)), 0, 360, 255, -1)
+        elif kind == 1:
+            box = cv2.boxPoints(((c[0], c[1]), (rng.uniform(10, w * 0.9), rng.uniform(10, h * 0.9)),
+                                 float(rng.uniform(0, 90))))
+            cv2.fillConvexPoly(m, box.astype(np.int32), 255)
+        elif kind == 2:
+            k = int(rng.integers(5, 12))
+            ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+            r = rng.uniform(0.2, 0.45, k) * min(h, w)
+            pts = np.stack([c[0] + r * np.cos(ang), c[1] + r * np.sin(ang) * h / w], 1)
+            cv2.fillPoly(m, [pts.astype(np.int32)], 255)
+        elif kind == 3:
+            for _ in range(int(rng.integers(2, 6))):
+                cv2.circle(m, (int(rng.uniform(w * 0.2, w * 0.8)), int(rng.uniform(h * 0.2, h * 0.8))),
+                           int(rng.uniform(6, 22)), 255, -1)
+        else:  # wide body on legs / wheels
+            bw, bh = rng.uniform(0.5, 0.9) * w, rng.uniform(0.15, 0.35) * h
+            cv2.rectangle(m, (int(c[0] - bw / 2), int(c[1] - bh / 2)), (int(c[0] + bw / 2), int(c[1] + bh / 2)), 255, -1)
+            for x in np.linspace(c[0] - bw / 2.5, c[0] + bw / 2.5, int(rng.integers(2, 5))):
+                cv2.rectangle(m, (int(x - 3), int(c[1])), (int(x + 3), int(c[1] + rng.uniform(10, 35))), 255, -1)
+        out.append(m)
+    return out
+
+
+def fit_regressor(Z: NDArray[Any], X: NDArray[Any], cfg: Config, seed: int,
+                  Z_negative: NDArray[Any] | None = None) -> tuple[Any, Any, dict]:
+    """KPCA on Z then the mixture of regressors on (phi(Z), X), with the presence probability
+    calibrated against Z_negative (descriptors of non-human blobs) when given.
+    Returns (kpca, mixture, timings)."""
     from .kpca import KernelPCA
     from .mixture import MixtureOfRegressors
     from .config import replace
@@ -71,7 +111,11 @@ def fit_regressor(Z: NDArray[Any], X: NDArray[Any], cfg: Config, seed: int) -> t
     Phi = kpca.transform(Z)
     t1 = time.perf_counter()
     mcfg = replace(cfg.mixture, "mixture", seed=seed) if hasattr(cfg.mixture, "seed") else cfg.mixture
-    mixture = MixtureOfRegressors(mcfg).fit(Phi, X)
+    mixture = MixtureOfRegressors(mcfg).fit(
+        Phi, X, residual=kpca.reconstruction_error(Z),
+        Phi_negative=None if Z_negative is None else kpca.transform(Z_negative),
+        residual_negative=None if Z_negative is None else kpca.reconstruction_error(Z_negative),
+    )
     t2 = time.perf_counter()
     return kpca, mixture, {"kpca_s": t1 - t0, "mixture_s": t2 - t1}
 
@@ -151,7 +195,8 @@ def train_from_dataset(dataset_dir: str | Path, cfg: Config, seed: int = 0, prog
     t1 = time.perf_counter()
     Z = describe_dataset(descriptor, ds.masks, n, progress=progress, desc="train: descriptors")
     t2 = time.perf_counter()
-    kpca, mixture, timing = fit_regressor(Z, ds.x.astype(np.float64), cfg, seed)
+    Zneg = descriptor.transform_masks(negative_masks(rng, 500, ds.canvas))
+    kpca, mixture, timing = fit_regressor(Z, ds.x.astype(np.float64), cfg, seed, Zneg)
     t3 = time.perf_counter()
     mocap_dir = Path(ds.metadata.get("mocap_dir", ""))
     clips = [mocap_dir / c for c in ds.metadata.get("clips", [])]

@@ -187,7 +187,7 @@ def write_ros2(
                     "data": data,
                 }
             else:
-                ok, buf = cv2.imencode(".jpg", im, [cv2.IMWRITE_JPEG_QUALITY, 95])
+                _, buf = cv2.imencode(".jpg", im, [cv2.IMWRITE_JPEG_QUALITY, 95])
                 msg = {"header": header, "format": "jpeg", "data": buf.tobytes()}
             w.write_message(
                 topic, schema, msg, log_time=T0 + i * DT_NS, publish_time=T0 + i * DT_NS
@@ -281,13 +281,13 @@ def write_json_foxglove(
     opts = (
         {}
         if summary
-        else dict(
-            index_types=IndexType.NONE,
-            repeat_channels=False,
-            repeat_schemas=False,
-            use_statistics=False,
-            use_summary_offsets=False,
-        )
+        else {
+            "index_types": IndexType.NONE,
+            "repeat_channels": False,
+            "repeat_schemas": False,
+            "use_statistics": False,
+            "use_summary_offsets": False,
+        }
     )
     with path.open("wb") as f:
         w = Writer(f, use_chunking=chunked, **opts)

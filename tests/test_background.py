@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from conftest import ROOT, VIDEO
 
 from mocapcam.background import (
     BackgroundConfig,
@@ -16,8 +17,6 @@ from mocapcam.background import (
 from mocapcam.config import build
 from mocapcam.errors import ConfigError, InputError, ShapeError
 
-from conftest import VIDEO
-
 H, W = 240, 426
 
 
@@ -27,7 +26,7 @@ def _background(rng: np.random.Generator, h: int = H, w: int = W) -> np.ndarray:
     img = cv2.resize(low, (w, h), interpolation=cv2.INTER_CUBIC)
     img += np.linspace(-20, 20, w, dtype=np.float32)[None, :, None]
     img += rng.normal(0, 6, (h, w, 3)).astype(np.float32)
-    img[int(h * 0.7):] *= 0.6  # a darker floor
+    img[int(h * 0.7) :] *= 0.6  # a darker floor
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
@@ -38,14 +37,26 @@ def _person_mask(cx: float, phase: float, h: int = H, w: int = W) -> np.ndarray:
     top = 40 * s
 
     def ell(x: float, y: float, a: float, b: float, ang: float = 0.0) -> None:
-        cv2.ellipse(m, (int(round(x)), int(round(y))), (max(1, int(a)), max(1, int(b))), ang, 0, 360, 1, -1)
+        cv2.ellipse(m, (round(x), round(y)), (max(1, int(a)), max(1, int(b))), ang, 0, 360, 1, -1)
 
     ell(cx, top + 12 * s, 9 * s, 11 * s)  # head
     ell(cx, top + 55 * s, 15 * s, 32 * s)  # torso
     swing = 18 * np.sin(phase)
     for sign in (1, -1):
-        ell(cx + sign * np.sin(np.radians(swing)) * 30 * s, top + 118 * s, 7 * s, 36 * s, -sign * swing)  # leg
-        ell(cx + sign * np.sin(np.radians(swing)) * 16 * s, top + 55 * s, 5 * s, 26 * s, sign * swing)  # arm
+        ell(
+            cx + sign * np.sin(np.radians(swing)) * 30 * s,
+            top + 118 * s,
+            7 * s,
+            36 * s,
+            -sign * swing,
+        )  # leg
+        ell(
+            cx + sign * np.sin(np.radians(swing)) * 16 * s,
+            top + 55 * s,
+            5 * s,
+            26 * s,
+            sign * swing,
+        )  # arm
     return m.astype(bool)
 
 
@@ -58,13 +69,15 @@ def synth_sequence(seed: int = 0, h: int = H, w: int = W):
     rng = np.random.default_rng(seed)
     bg = _background(rng, h, w)
     cloth = np.clip(rng.normal([40, 60, 150], 8, (h, w, 3)), 0, 255).astype(np.uint8)
-    xs = np.concatenate([
-        np.full(30, -100.0),
-        np.linspace(-20, w * 0.45, 60),
-        np.full(60, w * 0.45),
-        np.linspace(w * 0.45, w + 60, 70),
-        np.full(30, -100.0),
-    ])
+    xs = np.concatenate(
+        [
+            np.full(30, -100.0),
+            np.linspace(-20, w * 0.45, 60),
+            np.full(60, w * 0.45),
+            np.linspace(w * 0.45, w + 60, 70),
+            np.full(30, -100.0),
+        ]
+    )
     frames, truth = [], []
     for t, x in enumerate(xs):
         m = _person_mask(x, 0.35 * t, h, w) if x > -90 else np.zeros((h, w), bool)
@@ -180,6 +193,8 @@ def test_config_validation() -> None:
         BackgroundConfig(process_width=8)
     with pytest.raises(ConfigError, match="max_area_fraction"):
         BackgroundConfig(min_area_fraction=0.5, max_area_fraction=0.4)
+    with pytest.raises(ConfigError, match="close_kernel"):
+        BackgroundConfig(close_kernel=4)  # even kernels shift the mask
     with pytest.raises(ConfigError, match="method"):
         build(BackgroundConfig, {"method": "median"}, "background")
     with pytest.raises(ConfigError, match="unknown key"):
@@ -218,7 +233,9 @@ def _ghost_run(cfg: BackgroundConfig) -> tuple[list[float], list[bool]]:
     rng = np.random.default_rng(3)
     bg = _background(rng)
     cloth = np.clip(rng.normal([40, 60, 150], 8, (H, W, 3)), 0, 255).astype(np.uint8)
-    xs = np.concatenate([np.full(40, W * 0.3), np.linspace(W * 0.3, W + 60, 60), np.full(80, -100.0)])
+    xs = np.concatenate(
+        [np.full(40, W * 0.3), np.linspace(W * 0.3, W + 60, 60), np.full(80, -100.0)]
+    )
     sub = BackgroundSubtractor(cfg)
     walking, late = [], []
     for t, x in enumerate(xs):
@@ -241,3 +258,26 @@ def test_person_in_first_frame_leaves_no_ghost() -> None:
     # without the ghost check the frozen ghost is still "a person" long after she left
     _, late = _ghost_run(BackgroundConfig(learning_rate=0.002, ghost_ratio=0.0))
     assert all(late)
+
+
+DEMO = ROOT / "mocapcam" / "data" / "demo.mp4"
+DEMO_TRUTH = ROOT / "mocapcam" / "data" / "demo_truth.npz"
+
+
+@pytest.mark.skipif(not (DEMO.exists() and DEMO_TRUTH.exists()), reason="no demo clip")
+def test_demo_clip_against_truth() -> None:
+    """The `mocapcam synth-video` demo clip (rendered person, known masks)."""
+    with np.load(DEMO_TRUTH, allow_pickle=False) as z:
+        if "masks" not in z.files:
+            pytest.skip("demo truth without masks")
+        r = evaluate_background(
+            DEMO,
+            z["masks"],
+            z["presence"],
+            BackgroundConfig(),
+            mask_shape=tuple(z["mask_shape"]),
+            visible_fraction=z["visible_fraction"],
+        )
+    assert r["false_positive_rate"] == 0.0, r
+    assert r["mean_iou_full_view"] >= 0.88, r
+    assert r["mean_iou"] >= 0.8, r

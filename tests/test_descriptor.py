@@ -19,7 +19,9 @@ from mocapcam.descriptor import (
 from mocapcam.errors import ConfigError, ModelError, NotFittedError, ShapeError
 
 
-def stick_mask(angles: np.ndarray, size: int = 240, scale: float = 1.0, shift=(0.0, 0.0)) -> np.ndarray:
+def stick_mask(
+    angles: np.ndarray, size: int = 240, scale: float = 1.0, shift=(0.0, 0.0)
+) -> np.ndarray:
     """A stick-figure person (head, torso, two 2-segment arms and legs) as uint8 (size, size).
 
     angles: (8,) limb angles in radians from straight down: upper/lower arm L, R, upper/lower
@@ -31,7 +33,7 @@ def stick_mask(angles: np.ndarray, size: int = 240, scale: float = 1.0, shift=(0
     cx, cy = size / 2 + shift[0], size / 2 + shift[1]
 
     def P(x: float, y: float) -> tuple[int, int]:
-        return int(round(cx + x * s)), int(round(cy + y * s))
+        return round(cx + x * s), round(cy + y * s)
 
     def limb(start, a1, a2, l1, l2, th):
         e = (start[0] + l1 * np.sin(a1), start[1] + l1 * np.cos(a1))
@@ -82,7 +84,12 @@ def test_translation_scale_invariance_and_mirror(fitted) -> None:
     between = [_l1(ref[i], ref[j]) for i in range(len(ref)) for j in range(i + 1, len(ref))]
     typical = float(np.median(between))
     for a, z in zip(poses, ref):
-        for k, shift in [(1.0, (170.0, -40.0)), (0.5, (-230.0, 120.0)), (2.0, (0.0, 0.0)), (0.7, (200.0, 190.0))]:
+        for k, shift in [
+            (1.0, (170.0, -40.0)),
+            (0.5, (-230.0, 120.0)),
+            (2.0, (0.0, 0.0)),
+            (0.7, (200.0, 190.0)),
+        ]:
             zt = fitted.transform_mask(stick_mask(a, 960, scale=0.5 * k, shift=shift))
             assert _l1(z, zt) < 0.35 * typical, (k, shift, _l1(z, zt), typical)
     za = fitted.transform_mask(stick_mask(asym, 480))
@@ -126,7 +133,9 @@ def test_codebook_deterministic(fitted) -> None:
     again = ShapeContextDescriptor(DescriptorConfig(train_contexts=8000)).fit(masks, rng)
     np.testing.assert_array_equal(again.centres_, fitted.centres_)
     assert again.sigma_ == fitted.sigma_
-    other = ShapeContextDescriptor(DescriptorConfig(train_contexts=8000)).fit(masks, np.random.default_rng(99))
+    other = ShapeContextDescriptor(DescriptorConfig(train_contexts=8000)).fit(
+        masks, np.random.default_rng(99)
+    )
     assert not np.array_equal(other.centres_, fitted.centres_)
 
 
@@ -149,7 +158,9 @@ def test_persistence_roundtrip(fitted, tmp_path) -> None:
     m = stick_mask(random_poses(1, np.random.default_rng(3))[0])
     np.testing.assert_array_equal(back.transform_mask(m), fitted.transform_mask(m))
     with pytest.raises(ModelError, match="missing"):
-        ShapeContextDescriptor.from_arrays({k: v for k, v in arr.items() if "sigma" not in k}, "m.desc.")
+        ShapeContextDescriptor.from_arrays(
+            {k: v for k, v in arr.items() if "sigma" not in k}, "m.desc."
+        )
 
 
 def test_errors(fitted) -> None:

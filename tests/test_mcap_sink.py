@@ -93,11 +93,13 @@ def test_round_trip(tmp_path: Path) -> None:
 def test_exception_leaves_only_a_part_file(tmp_path: Path) -> None:
     out = tmp_path / "res.mcap"
     results = synthetic_results(synthetic_frames(3))
-    with pytest.raises(KeyboardInterrupt):
-        with McapSink(out, joint_names=JOINTS, parents=PARENTS) as sink:
-            sink.log(results[0])
-            sink.log(results[1])
-            raise KeyboardInterrupt
+    with (
+        pytest.raises(KeyboardInterrupt),
+        McapSink(out, joint_names=JOINTS, parents=PARENTS) as sink,
+    ):
+        sink.log(results[0])
+        sink.log(results[1])
+        raise KeyboardInterrupt
     assert not out.exists()
     part = tmp_path / "res.mcap.part"
     assert Counter(m[0] for m in _read(part))[TOPIC_STATUS] == 2  # a valid MCAP, clearly partial

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -25,6 +26,10 @@ from mocapcam.sources import McapSource, open_source
 
 N = 6
 IMAGES = make_images(N)
+
+
+def _ros2_raw(d: Path, encoding: str) -> Path:
+    return write_ros2(d / "a.mcap", IMAGES, encoding=encoding)
 
 
 def _expected(encoding: str) -> list[np.ndarray]:
@@ -74,7 +79,7 @@ CASES = [
     *[
         (
             f"ros2 Image {e}",
-            (lambda e: lambda d: write_ros2(d / "a.mcap", IMAGES, encoding=e))(e),
+            partial(_ros2_raw, encoding=e),
             e,
             1,
         )
@@ -200,7 +205,7 @@ def test_damaged_file_yields_frames_before_the_damage(
         InputError, match=r"^corrupt MCAP file .*bad\.mcap: .* after \d+ frames$"
     ) as e:
         for f in McapSource(bad):
-            got.append(f)
+            got.append(f)  # noqa: PERF402 - keep what came before the error
     assert 3 <= len(got) <= 6 and f"after {len(got)} frames" in str(e.value)
     for f, im in zip(got, ims):
         assert np.array_equal(f.image, im)

@@ -243,3 +243,78 @@ def test_histogram_pipeline_two_valued() -> None:
     )
     both = np.array([np.sign(d.means[0, 0]) != np.sign(d.means[1, 0]) for d in dens])
     assert np.median(err) < 0.1 and both.mean() > 0.8
+
+
+@pytest.mark.parametrize("target", ["responsibilities", "best_expert"])
+def test_logistic_gate(target: str, tmp_path) -> None:
+    phi, x, _ = two_valued(1000, seed=10)
+    m = MixtureOfRegressors(MixtureConfig(gate="logistic", gate_target=target)).fit(phi, x)
+    assert m.gate_coef_.shape == (m.n_classes_, 3)
+    q = np.random.default_rng(11).uniform(-0.9, 0.9, (200, 2))
+    w, means, _ = m.predict_arrays(q)
+    np.testing.assert_allclose(w.sum(axis=1), 1.0)
+    truth = branch(q)
+    on_pos = np.linalg.norm(means - truth[:, None], axis=2) < np.linalg.norm(
+        means + truth[:, None], axis=2
+    )
+    # the two branches are equally likely given phi: the gate splits its mass about evenly
+    assert abs((w * on_pos).sum(axis=1).mean() - 0.5) < 0.1
+    # it differs from the generative gate, and survives a save/load round trip
+    gen = MixtureOfRegressors(MixtureConfig()).fit(phi, x)
+    assert gen.gate_coef_.shape == (0, 3)
+    np.savez(tmp_path / "g.npz", **m.to_arrays("m."))
+    with np.load(tmp_path / "g.npz", allow_pickle=False) as f:
+        back = MixtureOfRegressors.from_arrays(dict(f), "m.")
+    np.testing.assert_array_equal(back.gate(q), m.gate(q))
+    lg = m.input_log_densities(q)
+    generative = np.exp(lg - lg.max(axis=1, keepdims=True))
+    generative /= generative.sum(axis=1, keepdims=True)
+    assert np.abs(m.gate(q) - generative).max() > 0.05
+
+
+def test_presence_with_kpca_residual_rejects_in_cloud_blobs() -> None:
+    """The KPCA-residual factor of presence: ~1 on training-like descriptors, ~0 on
+    two-bump histograms unlike any training one; random histograms fail both ways."""
+    rng = np.random.default_rng(12)
+    bins = np.linspace(-1.5, 1.5, 100)
+
+    def bumps(c: np.ndarray) -> np.ndarray:
+        return np.exp(-0.5 * ((bins[None, :, None] - c[:, None, :]) / 0.3) ** 2).sum(2) + 1e-3
+
+    t = rng.uniform(-1, 1, (1000, 1))
+    Z = bumps(t)
+    x = np.column_stack([t[:, 0], t[:, 0] ** 2])
+    kp = KernelPCA(KPCAConfig(n_components=5, max_basis=400)).fit(Z)
+    m = MixtureOfRegressors(MixtureConfig(n_clusters=4)).fit(
+        kp.transform(Z), x, residual=kp.reconstruction_error(Z)
+    )
+    c = rng.uniform(-1, 1, (600, 2))
+    blobs = bumps(c[np.abs(c[:, 0] - c[:, 1]) > 0.8][:200])  # two well-separated bumps
+    rand = rng.dirichlet(np.ones(100), 200)
+    human = bumps(rng.uniform(-0.95, 0.95, (200, 1)))
+
+    def pres(Zq: np.ndarray, with_residual: bool) -> np.ndarray:
+        r = kp.reconstruction_error(Zq) if with_residual else None
+        return m.presence(kp.transform(Zq), residual=r)
+
+    assert np.median(pres(human, True)) > 0.9
+    assert np.median(pres(rand, False)) < 0.05 and np.median(pres(rand, True)) < 0.05
+    # the residual factor alone: ~1 for human-like descriptors, ~0 for the blobs
+    factor_h = pres(human, True) / pres(human, False)
+    factor_b = pres(blobs, True) / np.maximum(pres(blobs, False), 1e-300)
+    assert np.median(factor_h) > 0.95 and np.median(factor_b) < 0.05
+    assert np.all(pres(blobs, True) <= pres(blobs, False) + 1e-15)
+    est = m.predict(kp.transform(blobs[:3]), top_k=2, residual=kp.reconstruction_error(blobs[:3]))
+    np.testing.assert_allclose([e.presence for e in est], pres(blobs[:3], True))
+    with pytest.raises(ShapeError, match="residual"):
+        m.presence(kp.transform(human[:4]), residual=np.ones(3))
+
+
+def test_stored_config_of_another_version_rejected(fitted) -> None:
+    arrays = fitted[0].to_arrays("m.")
+    arrays["m.config"] = np.asarray('{"n_clusters": 12, "experts": "kernel"}')
+    with pytest.raises(ModelError, match="mixture state: stored config does not fit"):
+        MixtureOfRegressors.from_arrays(arrays, "m.")
+    arrays["m.config"] = np.asarray('{"n_clusters": 0}')
+    with pytest.raises(ModelError, match="n_clusters"):
+        MixtureOfRegressors.from_arrays(arrays, "m.")

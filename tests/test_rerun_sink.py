@@ -25,7 +25,8 @@ from mocapcam.containers import (
     TrackState,
 )
 from mocapcam.errors import InputError
-from mocapcam.sinks.rerun_sink import RerunSink, joint_sides, open_recording
+from mocapcam.sinks import joint_sides
+from mocapcam.sinks.rerun_sink import RerunSink, open_recording
 
 JOINTS = [
     "joint_Root",
@@ -154,7 +155,7 @@ def rrd_verify(path: Path, check_footers: bool = True) -> subprocess.CompletedPr
         f"--check-footers={str(check_footers).lower()}",
         str(path),
     ]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    return subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=120)
 
 
 def entity_rows(path: Path) -> tuple[Counter, dict[str, set[str]]]:
@@ -279,6 +280,21 @@ def test_blueprint_is_in_the_file(tmp_path: Path) -> None:
     assert len(RrdReader(out).blueprints()) == 1
 
 
+def test_wrong_joint_count_is_a_shape_error(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from mocapcam.errors import ShapeError
+
+    r = synthetic_results(synthetic_frames(1))[0]
+    rec = open_recording("mocapcam_test", out_path=tmp_path / "x.rrd")
+    sink = RerunSink(rec, joint_names=JOINTS, parents=PARENTS, frame_size=(160, 120))
+    with pytest.raises(
+        ShapeError, match=r"hypotheses_joints must be an array of shape \(_, 22, 3\)"
+    ):
+        sink.log(replace(r, hypotheses_joints=r.hypotheses_joints[:, :5]))
+    sink.close()
+
+
 def test_bad_parents() -> None:
     with pytest.raises(InputError, match="parents must be"):
         RerunSink(None, joint_names=JOINTS, parents=PARENTS[:-1], frame_size=(10, 10))  # type: ignore[arg-type]
@@ -322,3 +338,15 @@ def test_killed_writer_leaves_a_recording_that_opens(tmp_path: Path, sig: int) -
     assert v.returncode == 0, v.stderr
     rows, _, _ = entity_rows(out)
     assert 30 <= rows["/camera/image"] < 400
+
+
+def test_open_recording_default_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    results = synthetic_results(synthetic_frames(2))
+    rec = open_recording("mocapcam_default")
+    sink = RerunSink(rec, joint_names=JOINTS, parents=PARENTS, frame_size=(160, 120))
+    for r in results:
+        sink(r)
+    sink.close()
+    out = tmp_path / "recordings" / "mocapcam_default.rrd"
+    assert out.is_file() and rrd_verify(out).returncode == 0

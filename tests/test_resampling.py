@@ -77,7 +77,9 @@ def test_residual_matches_filterpy_deterministic_part_and_liu_chen_rest(monkeypa
     residual = n * w - np.floor(n * w)
     if n - k:
         monkeypatch.setattr(fp, "random", _Feed(draws))
-        np.testing.assert_array_equal(ours[k:], fp.multinomial_resample(residual / residual.sum())[: n - k])
+        np.testing.assert_array_equal(
+            ours[k:], fp.multinomial_resample(residual / residual.sum())[: n - k]
+        )
 
 
 @pytest.mark.parametrize("method", ["systematic", "stratified", "residual", "multinomial"])

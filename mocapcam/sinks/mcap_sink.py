@@ -25,6 +25,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
+from typing import Self
 
 import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
@@ -48,7 +49,7 @@ from mcap_protobuf.schema import register_schema
 
 from ..containers import FrameResult
 from ..errors import InputError
-from .rerun_sink import joint_sides
+from . import check_joints, joint_sides
 
 TOPIC_SKELETONS = "/mocapcam/skeletons"
 TOPIC_MASK = "/mocapcam/mask"
@@ -188,6 +189,8 @@ class McapSink:
         """Write one frame's messages at the frame's time."""
         if self._done:
             raise InputError(f"McapSink for {self.path} is closed")
+        if self._side is not None:
+            check_joints(result, len(self._side))
         fr, sil = result.frame, result.silhouette
         t, stamp = int(fr.time_ns), _stamp(fr.time_ns)
         # skeletons
@@ -289,7 +292,7 @@ class McapSink:
         """Finish the partial file as a valid MCAP but leave it at `<path>.part`."""
         self._finish()
 
-    def __enter__(self) -> McapSink:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(

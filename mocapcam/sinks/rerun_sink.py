@@ -51,6 +51,7 @@ from numpy.typing import NDArray
 
 from ..containers import FrameResult
 from ..errors import InputError
+from . import check_joints, joint_sides
 
 #: RGB colours of the body sides (paper Fig. 5: right limbs red, left blue).
 CENTRE_RGB, RIGHT_RGB, LEFT_RGB = (190, 190, 190), (230, 40, 40), (40, 90, 235)
@@ -59,49 +60,6 @@ MASK_RGBA = (255, 200, 0, 110)
 VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v")
 #: Time values above this many ns are Unix timestamps (MCAP log times), else durations.
 EPOCH_THRESHOLD_NS = 10**17
-
-
-def joint_sides(joint_names: Sequence[str]) -> NDArray[np.int64]:
-    """Side of each joint: 1 right, 2 left, 0 centre, shape (J,).
-
-    Right: names ending in "_R"/"_r"/"Right"/".R" or starting with "r"/"R" followed by an upper-case
-    letter or "_" (CMU "rfemur", "rhand"), or "right"; left likewise with "L"/"l"/"left".
-    """
-    out = np.zeros(len(joint_names), np.int64)
-    for i, n in enumerate(joint_names):
-        low = n.lower()
-        for side, ch, word in ((1, "r", "right"), (2, "l", "left")):
-            if (
-                low.endswith(("_" + ch, "." + ch, word))
-                or low.startswith((word, ch + "_"))
-                or (len(n) > 1 and n[0].lower() == ch and _cmu_limb(low[1:]))
-            ):
-                out[i] = side
-                break
-    return out
-
-
-def _cmu_limb(rest: str) -> bool:
-    """CMU ASF limb names after their r/l prefix."""
-    return rest in {
-        "hipjoint",
-        "femur",
-        "tibia",
-        "foot",
-        "toes",
-        "clavicle",
-        "humerus",
-        "radius",
-        "wrist",
-        "hand",
-        "fingers",
-        "thumb",
-        "shoulder",
-        "elbow",
-        "knee",
-        "ankle",
-        "hip",
-    }
 
 
 class _SkeletonLayout:
@@ -299,6 +257,7 @@ class RerunSink:
     def _log_hypotheses(self, result: FrameResult) -> None:
         rec, lay = self.rec, self.layout
         hj, probs = result.hypotheses_joints, result.probabilities
+        check_joints(result, len(self.joint_names))
         k = 0 if hj is None else int(hj.shape[0])
         if probs is None and k:
             probs = (

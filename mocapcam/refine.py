@@ -1,0 +1,510 @@
+"""Beyond the paper: a kernel regressor with neighbour-residual modes (issue 7).
+
+The paper-faithful mixture of regressors (mixture.py) loses accuracy to its 23-D KPCA, its
+linear experts and its generative gate. This model keeps what it gives -- several pose
+hypotheses with calibrated probabilities, a presence probability, sub-millisecond
+inference -- and is more accurate:
+
+1. A kernel ridge regressor r(z) on the full Bhattacharyya kernel (Nystroem / subset of
+   regressors basis, as baselines.KernelRidge) gives the conditional mean of x.
+2. Multimodality comes from the neighbours: for the k nearest training descriptors z_i
+   (Hellinger distance), the samples x_i' = r(z) + (x_i - r_oof(z_i)) carry the training
+   residuals (computed out of fold, so they are honest test-time errors) to the query. Where
+   the silhouette is ambiguous those residuals split into clusters (e.g. left/right or
+   front/back swaps), whose means are the modes.
+3. Modes are found by weighted mean-shift in pose space, greedily: the densest sample seeds
+   a mode, two mean-shift steps refine it, its members (within 2 radii) are removed, and so
+   on up to n_modes. A mode's probability is its members' share of the neighbour weights,
+   tempered by a temperature fitted on held-out training folds.
+4. The most probable mode is reported at the weighted geometric median of all samples
+   (the Bayes-optimal point under the per-frame RMS error), which hedges between the modes.
+5. Presence: a logistic in the Hellinger distance to the nearest training descriptor,
+   calibrated on held-out folds.
+
+Input: the raw descriptors Z (N, D) (non-negative histograms), not KPCA features: nearest
+neighbours in the full space are markedly better than in a truncated KPCA space.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import expit
+
+from .config import check
+from .containers import PoseDensity
+from .errors import ModelError, NotFittedError, ShapeError
+from .kpca import bhattacharyya_kernel, check_histograms, sqrt_histograms
+
+__all__ = ["RefineConfig", "RefinedMixture"]
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of the refined (kernel regressor + neighbour modes) model.
+
+    degree: Bhattacharyya polynomial kernel exponent (paper §3: 6).
+    max_basis: kernel ridge basis size (a seeded random subset of the training set).
+    alpha: kernel ridge weight, scale-free as baselines.KernelRidgeConfig.alpha.
+    n_neighbors: training neighbours that vote for the modes of one query.
+    weight_scale: neighbour weight exp(-d^2 / 2h^2) with h = weight_scale * the distance to
+      the 5th neighbour (adaptive bandwidth) for the mode probabilities.
+    median_scale: the same for the weights of the geometric median of the top mode.
+    mode_radius: pose-space mean-shift radius, as a fraction of the RMS norm of the training
+      residuals (so it is unit-free: angles, 6-D rotations or mm).
+    n_modes: modes returned per query (n_classes_).
+    n_folds: folds of the out-of-fold residuals and of the calibration.
+    max_calibration: held-out training points used to fit the temperature and presence.
+    max_memory: training examples kept for neighbour lookup (seeded random subset);
+      stored as float16, (max_memory, D + P) values.
+    presence_quantile, presence_at_median: presence is 0.5 at this quantile of the held-out
+      nearest-neighbour distances and presence_at_median at their median.
+    seed: seed of the basis, folds and memory subsets.
+    """
+
+    degree: int = 6
+    max_basis: int = 3000
+    alpha: float = 1e-3
+    n_neighbors: int = 40
+    weight_scale: float = 1.0
+    median_scale: float = 0.5
+    mode_radius: float = 0.36
+    n_modes: int = 4
+    n_folds: int = 4
+    max_calibration: int = 3000
+    max_memory: int = 20000
+    presence_quantile: float = 0.99
+    presence_at_median: float = 0.99
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check(self.degree >= 1, "degree", "must be an integer >= 1", self.degree)
+        check(self.max_basis >= 2, "max_basis", "must be >= 2", self.max_basis)
+        check(self.alpha > 0, "alpha", "must be > 0", self.alpha)
+        check(self.n_neighbors >= 5, "n_neighbors", "must be >= 5", self.n_neighbors)
+        check(self.weight_scale > 0, "weight_scale", "must be > 0", self.weight_scale)
+        check(self.median_scale > 0, "median_scale", "must be > 0", self.median_scale)
+        check(self.mode_radius > 0, "mode_radius", "must be > 0", self.mode_radius)
+        check(self.n_modes >= 1, "n_modes", "must be >= 1", self.n_modes)
+        check(self.n_folds >= 2, "n_folds", "must be >= 2", self.n_folds)
+        check(self.max_calibration >= 10, "max_calibration", "must be >= 10", self.max_calibration)
+        check(self.max_memory >= 10, "max_memory", "must be >= 10", self.max_memory)
+        check(
+            0.5 < self.presence_quantile < 1,
+            "presence_quantile",
+            "must be in (0.5, 1)",
+            self.presence_quantile,
+        )
+        check(
+            0.5 < self.presence_at_median < 1,
+            "presence_at_median",
+            "must be in (0.5, 1)",
+            self.presence_at_median,
+        )
+
+
+# ---------------------------------------------------------------------------- kernels
+def _fit_kernel_ridge(
+    S: NDArray[np.float64], X: NDArray[np.float64], basis: NDArray[np.int64], degree: int, alpha: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Subset-of-regressors kernel ridge on square-rooted histograms S (N, D), targets X (N, P).
+
+    c = (K_nb^T K_nb + lam N K_bb)^-1 K_nb^T (X - x_mean) (Rasmussen & Williams 2006, §8.3.1),
+    lam = alpha tr(K_nb^T K_nb) / (N tr(K_bb)). Returns basis rows (B, D), c (B, P), x_mean (P,).
+    """
+    n = S.shape[0]
+    B = S[basis]
+    Knb = bhattacharyya_kernel(S, B, degree)
+    Kbb = bhattacharyya_kernel(B, B, degree)
+    xm = X.mean(axis=0)
+    H = Knb.T @ Knb
+    tr = float(np.trace(H))
+    lam = alpha * tr / (n * max(float(np.trace(Kbb)), 1e-300))
+    A = H + lam * n * Kbb + 1e-10 * tr / B.shape[0] * np.eye(B.shape[0])
+    return B, np.linalg.solve(A, Knb.T @ (X - xm)), xm
+
+
+def _knn(
+    Q: NDArray[np.float64], S: NDArray[np.float64], s2: NDArray[np.float64], k: int,
+    exclude: NDArray[np.bool_] | None = None, chunk_elems: int = 4_000_000,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """k nearest rows of S (N, D) (squared norms s2 (N,)) for each row of Q (M, D), Euclidean
+    (= Hellinger on square-rooted histograms). exclude (M, N) bool masks candidates out
+    (only used in calibration, with small M). Returns distances (M, k), indices (M, k)."""
+    m, n = Q.shape[0], S.shape[0]
+    k = min(k, n)
+    dist = np.empty((m, k))
+    idx = np.empty((m, k), dtype=np.int64)
+    step = max(1, chunk_elems // max(n, 1))
+    for a in range(0, m, step):
+        q = Q[a : a + step]
+        D = np.sum(q * q, axis=1)[:, None] + s2[None, :] - 2.0 * (q @ S.T)
+        if exclude is not None:
+            D[exclude[a : a + step]] = np.inf
+        part = np.argpartition(D, k - 1, axis=1)[:, :k] if k < n else np.tile(np.arange(n), (len(q), 1))
+        dp = np.take_along_axis(D, part, axis=1)
+        o = np.argsort(dp, axis=1, kind="stable")
+        idx[a : a + step] = np.take_along_axis(part, o, axis=1)
+        dist[a : a + step] = np.sqrt(np.maximum(np.take_along_axis(dp, o, axis=1), 0.0))
+    return dist, idx
+
+
+def _adaptive_weights(d: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
+    """Gaussian neighbour weights (M, k) with bandwidth scale * (5th neighbour distance)."""
+    h = scale * d[:, [min(d.shape[1] - 1, 4)]] + 1e-12
+    return np.exp(-0.5 * (d / h) ** 2)
+
+
+def neighbour_modes(
+    samples: NDArray[np.float64], w: NDArray[np.float64], radius: float, n_modes: int,
+    iters: int = 2,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Greedy weighted mean-shift modes of per-query sample sets.
+
+    samples (M, k, P), weights w (M, k) >= 0. Mode q: the sample of highest kernel density
+    sum_j w_j exp(-|x_i - x_j|^2 / 2 r^2) among the unclaimed ones seeds it, `iters`
+    mean-shift steps move it, the unclaimed samples within 2 r are its members and are
+    removed. Returns means (M, n_modes, P), raw mass (M, n_modes) = members' weight sum
+    (0 for a mode that found no samples), found (M, n_modes).
+    """
+    M, k, P = samples.shape
+    sq = np.sum(samples * samples, axis=-1)  # (M, k)
+    D2 = np.maximum(sq[:, :, None] + sq[:, None, :] - 2.0 * (samples @ samples.transpose(0, 2, 1)), 0.0)
+    G = np.exp(-0.5 * D2 / radius**2)
+    alive = np.ones((M, k), dtype=bool)
+    means = np.zeros((M, n_modes, P))
+    mass = np.zeros((M, n_modes))
+    found = np.zeros((M, n_modes), dtype=bool)
+    rows = np.arange(M)
+    for q in range(n_modes):
+        ok = alive.any(axis=1)
+        if not ok.any():
+            break
+        wa = w * alive
+        dens = np.einsum("mij,mj->mi", G, wa)
+        dens[~alive] = -1.0
+        seed = np.argmax(dens, axis=1)
+        g = G[rows, seed] * wa
+        mu = np.einsum("mk,mkp->mp", g, samples) / np.maximum(g.sum(axis=1, keepdims=True), 1e-300)
+        for _ in range(iters):
+            gg = np.exp(-0.5 * np.sum((samples - mu[:, None]) ** 2, axis=-1) / radius**2) * wa
+            s = gg.sum(axis=1, keepdims=True)
+            mu = np.where(s > 1e-300, np.einsum("mk,mkp->mp", gg, samples) / np.maximum(s, 1e-300), mu)
+        member = (np.sum((samples - mu[:, None]) ** 2, axis=-1) < 4.0 * radius**2) & alive
+        member[rows, seed] |= alive[rows, seed]
+        means[:, q] = mu
+        mass[:, q] = np.where(ok, (w * member).sum(axis=1), 0.0)
+        found[:, q] = ok
+        alive &= ~member
+    return means, mass, found
+
+
+def geometric_median(
+    samples: NDArray[np.float64], w: NDArray[np.float64], start: NDArray[np.float64], iters: int = 10
+) -> NDArray[np.float64]:
+    """Weighted geometric median argmin_y sum_i w_i |y - x_i| of samples (M, k, P) by
+    Weiszfeld's iteration from start (M, P). Returns (M, P)."""
+    y = start.copy()
+    for _ in range(iters):
+        dist = np.sqrt(np.sum((samples - y[:, None]) ** 2, axis=-1)) + 1e-9
+        a = w / dist
+        y = np.einsum("mk,mkp->mp", a, samples) / a.sum(axis=1, keepdims=True)
+    return y
+
+
+def _temper(mass: NDArray[np.float64], T: float) -> NDArray[np.float64]:
+    """Normalised mass^(1/T), rows (M, K) summing to 1 (zero mass stays zero)."""
+    pos = mass > 0
+    L = np.where(pos, np.log(np.where(pos, mass, 1.0)) / T, -np.inf)
+    L = L - L.max(axis=1, keepdims=True)
+    E = np.exp(L)
+    return E / E.sum(axis=1, keepdims=True)
+
+
+# ---------------------------------------------------------------------------- the model
+class RefinedMixture:
+    """p(x | z) as a mixture of n_modes Gaussians from kernel ridge + neighbour residual modes.
+
+    Same inference interface as MixtureOfRegressors, but on raw descriptors Z (M, D):
+    fit(Z, X), predict_arrays(Z) -> weights (M, K), means (M, K, P), variances (K, P);
+    predict_density(Z, top_k); presence(Z); n_classes_; to_arrays / from_arrays.
+    Fitted state: basis_ (B, D), dual_coef_ (B, P), x_mean_ (P,), memory_ (N', D) float16
+    square-rooted descriptors, residuals_ (N', P) float16, temperature_, noise_ (K, P),
+    presence_loc_, presence_slope_, residual_scale_.
+    """
+
+    def __init__(self, cfg: RefineConfig | None = None) -> None:
+        self.cfg = cfg if cfg is not None else RefineConfig()
+        self.basis_: NDArray[np.float64] | None = None
+
+    # ------------------------------------------------------------------ fitting
+    def fit(
+        self, Z: NDArray[np.float64], X: NDArray[np.float64], groups: NDArray | None = None
+    ) -> RefinedMixture:
+        """Fit on histograms Z (N, D) and poses X (N, P). Returns self.
+
+        groups (N,), optional: e.g. the clip of each row; folds are then drawn by group, so
+        the calibration's held-out points have no near-duplicates (other views, adjacent
+        frames) among their neighbours and the probabilities are not over-confident.
+        """
+        cfg = self.cfg
+        Z = check_histograms(Z, "Z")
+        X = np.asarray(X, dtype=np.float64)
+        n = Z.shape[0]
+        if X.ndim != 2 or X.shape[0] != n:
+            raise ShapeError(f"X must be an array of shape ({n}, P), got {X.shape}")
+        if not np.all(np.isfinite(X)):
+            raise ShapeError(f"X {X.shape} holds NaN or inf entries")
+        if n < 4 * cfg.n_folds:
+            raise ShapeError(f"Z {Z.shape}: need at least {4 * cfg.n_folds} training rows")
+        rng = np.random.default_rng(cfg.seed)
+        S = sqrt_histograms(Z, True)
+        # Folds (by group when given) for out-of-fold residuals and calibration.
+        if groups is not None:
+            g = np.asarray(groups)
+            if g.shape != (n,):
+                raise ShapeError(f"groups must be an array of shape ({n},), got {g.shape}")
+            _, gid = np.unique(g, return_inverse=True)
+            n_groups = int(gid.max()) + 1
+            fold = rng.permutation(n_groups)[gid] % cfg.n_folds if n_groups >= cfg.n_folds else None
+        else:
+            fold = None
+        if fold is None:
+            fold = rng.permutation(n) % cfg.n_folds
+        nb = min(cfg.max_basis, n)
+
+        def basis_of(rows: NDArray[np.int64]) -> NDArray[np.int64]:
+            m = min(nb, rows.size)
+            return np.sort(rng.choice(rows.size, size=m, replace=False))
+
+        oof = np.empty_like(X)
+        for f in range(cfg.n_folds):
+            tr = np.flatnonzero(fold != f)
+            te = np.flatnonzero(fold == f)
+            if te.size == 0:
+                continue
+            B, c, xm = _fit_kernel_ridge(S[tr], X[tr], basis_of(tr), cfg.degree, cfg.alpha)
+            oof[te] = bhattacharyya_kernel(S[te], B, cfg.degree) @ c + xm
+        all_rows = np.arange(n)
+        self.basis_, self.dual_coef_, self.x_mean_ = _fit_kernel_ridge(
+            S, X, basis_of(all_rows), cfg.degree, cfg.alpha
+        )
+        resid = X - oof
+        self.residual_scale_ = float(np.sqrt(np.mean(np.sum(resid**2, axis=1))))
+        self.noise_ = np.tile(np.maximum(resid.var(axis=0), 1e-12), (cfg.n_modes, 1))
+
+        # Calibration: held-out points (one fold at a time) against the other folds.
+        cal = np.sort(rng.choice(n, size=min(cfg.max_calibration, n), replace=False))
+        keep = np.sort(rng.choice(n, size=min(cfg.max_memory, n), replace=False))
+        mem_S, mem_R = S[keep], resid[keep]
+        s2 = np.sum(mem_S * mem_S, axis=1)
+        exclude = fold[cal][:, None] == fold[keep][None, :]
+        d, idx = _knn(S[cal], mem_S, s2, cfg.n_neighbors, exclude)
+        Hc, mass, _, _ = self._modes(oof[cal], mem_R[idx], d)
+        best = np.argmin(np.sum((Hc - X[cal][:, None]) ** 2, axis=2), axis=1)
+        self.temperature_ = _fit_temperature(mass, best)
+        # Per-rank noise: the squared error of hypothesis q where it was the best one.
+        for q in range(cfg.n_modes):
+            sel = best == q
+            if sel.sum() >= 5:
+                self.noise_[q] = np.maximum(np.mean((Hc[sel, q] - X[cal][sel]) ** 2, axis=0), 1e-12)
+        d1 = d[:, 0]
+        lo = float(np.quantile(d1, cfg.presence_quantile))
+        med = float(np.median(d1))
+        logit = float(np.log(cfg.presence_at_median / (1.0 - cfg.presence_at_median)))
+        self.presence_loc_ = lo
+        self.presence_slope_ = logit / max(lo - med, 1e-9)
+        self.memory_ = mem_S.astype(np.float16)
+        self.residuals_ = mem_R.astype(np.float16)
+        self.calibration_ece_ = _ece(_temper(mass, self.temperature_), best)
+        self._prepare()
+        return self
+
+    def _prepare(self) -> None:
+        self._mem = self.memory_.astype(np.float64)
+        self._mem2 = np.sum(self._mem * self._mem, axis=1)
+        self._res = self.residuals_.astype(np.float64)
+
+    # ------------------------------------------------------------------ inference
+    def _check_fitted(self) -> None:
+        if self.basis_ is None:
+            raise NotFittedError("RefinedMixture is not fitted: call fit(Z, X) first")
+
+    @property
+    def n_classes_(self) -> int:
+        """Number of modes per query (K)."""
+        self._check_fitted()
+        return int(self.noise_.shape[0])
+
+    def _modes(
+        self, r: NDArray[np.float64], res: NDArray[np.float64], d: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+        """Modes from the regression r (M, P), neighbour residuals res (M, k, P), distances
+        d (M, k): means (M, K, P) (mode 0 at the geometric median), raw mass (M, K), found,
+        samples' geometric median (M, P)."""
+        cfg = self.cfg
+        samples = r[:, None, :] + res
+        w = _adaptive_weights(d, cfg.weight_scale)
+        means, mass, found = neighbour_modes(
+            samples, w, cfg.mode_radius * self.residual_scale_, cfg.n_modes
+        )
+        means = np.where(found[:, :, None], means, r[:, None, :])
+        order = np.argsort(-mass, axis=1, kind="stable")  # most massive mode first
+        means = np.take_along_axis(means, order[:, :, None], axis=1)
+        mass = np.take_along_axis(mass, order, axis=1)
+        found = np.take_along_axis(found, order, axis=1)
+        gm = geometric_median(samples, _adaptive_weights(d, cfg.median_scale), r)
+        means[:, 0] = gm
+        return means, mass, found, gm
+
+    def _features(self, Z: object) -> NDArray[np.float64]:
+        self._check_fitted()
+        Z = check_histograms(Z, "Z", self.basis_.shape[1])
+        return sqrt_histograms(Z, True)
+
+    def regress(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The kernel ridge conditional mean r(z) for Z (M, D): (M, P)."""
+        S = self._features(Z)
+        return bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.dual_coef_ + self.x_mean_
+
+    def _predict(self, Z: object):
+        S = self._features(Z)
+        r = bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.dual_coef_ + self.x_mean_
+        d, idx = _knn(S, self._mem, self._mem2, self.cfg.n_neighbors)
+        means, mass, _, _ = self._modes(r, self._res[idx], d)
+        return _temper(mass, self.temperature_), means, d[:, 0]
+
+    def predict_arrays(
+        self, Z: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """For descriptors Z (M, D) (or one (D,)): weights (M, K) (rows sum to 1, modes in
+        descending order of raw mass), means (M, K, P), variances (K, P)."""
+        w, means, _ = self._predict(Z)
+        return w, means, self.noise_
+
+    def predict_density(self, Z: NDArray[np.float64], top_k: int | None = None) -> list[PoseDensity]:
+        """p(x | z) for each row of Z (M, D): M PoseDensity with modes sorted by probability;
+        with top_k, only the top_k most probable modes, weights renormalised."""
+        w, means, var = self.predict_arrays(Z)
+        order = np.argsort(-w, axis=1, kind="stable")
+        if top_k is not None:
+            if top_k < 1:
+                raise ShapeError(f"top_k must be >= 1, got {top_k}")
+            order = order[:, :top_k]
+        ws = np.take_along_axis(w, order, axis=1)
+        ws = ws / ws.sum(axis=1, keepdims=True)
+        return [
+            PoseDensity(weights=ws[i], means=means[i, order[i]], variances=var[order[i]])
+            for i in range(w.shape[0])
+        ]
+
+    def presence(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Probability in [0, 1] that each row of Z (M, D) is a human descriptor: (M,).
+
+        sigmoid(slope * (loc - d1(z))) in the Hellinger distance d1 to the nearest stored
+        training descriptor (0.5 at the presence_quantile of held-out distances)."""
+        S = self._features(Z)
+        d, _ = _knn(S, self._mem, self._mem2, 1)
+        return expit(self.presence_slope_ * (self.presence_loc_ - d[:, 0]))
+
+    # ------------------------------------------------------------------ persistence
+    _ARRAYS = ("basis_", "dual_coef_", "x_mean_", "memory_", "residuals_", "noise_")
+    _SCALARS = ("temperature_", "presence_loc_", "presence_slope_", "residual_scale_")
+
+    def to_arrays(self, prefix: str = "refine.") -> dict[str, np.ndarray]:
+        """Fitted state as plain arrays, keys `prefix + name` (config as a JSON string).
+        The kernel basis and coefficients are stored as float32, the memory as float16."""
+        self._check_fitted()
+        out: dict[str, np.ndarray] = {}
+        for k in self._ARRAYS:
+            a = np.asarray(getattr(self, k))
+            out[prefix + k.rstrip("_")] = a.astype(np.float32) if a.dtype == np.float64 else a
+        for k in self._SCALARS:
+            out[prefix + k.rstrip("_")] = np.asarray(float(getattr(self, k)))
+        out[prefix + "config"] = np.asarray(json.dumps(asdict(self.cfg)))
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str = "refine.") -> RefinedMixture:
+        """Inverse of to_arrays. Missing or inconsistent arrays raise ModelError."""
+        for k in (*cls._ARRAYS, *cls._SCALARS, "config"):
+            if prefix + k.rstrip("_") not in arrays:
+                raise ModelError(f"refined model state: missing array '{prefix + k.rstrip('_')}'")
+        try:
+            cfg = RefineConfig(**json.loads(str(arrays[prefix + "config"])))
+        except (TypeError, ValueError) as e:
+            raise ModelError(f"refined model state: bad config ({e})") from None
+        self = cls(cfg)
+        for k in ("basis_", "dual_coef_", "x_mean_", "noise_"):
+            setattr(self, k, np.asarray(arrays[prefix + k.rstrip("_")], dtype=np.float64))
+        self.memory_ = np.asarray(arrays[prefix + "memory"], dtype=np.float16)
+        self.residuals_ = np.asarray(arrays[prefix + "residuals"], dtype=np.float16)
+        for k in cls._SCALARS:
+            setattr(self, k, float(arrays[prefix + k.rstrip("_")]))
+        B, D = self.basis_.shape
+        P = self.x_mean_.shape[0]
+        if (
+            self.dual_coef_.shape != (B, P)
+            or self.memory_.ndim != 2
+            or self.memory_.shape[1] != D
+            or self.residuals_.shape != (self.memory_.shape[0], P)
+            or self.noise_.ndim != 2
+            or self.noise_.shape[1] != P
+        ):
+            raise ModelError(
+                f"refined model state: shapes disagree (basis {self.basis_.shape}, dual_coef "
+                f"{self.dual_coef_.shape}, memory {self.memory_.shape}, residuals {self.residuals_.shape}, "
+                f"noise {self.noise_.shape})"
+            )
+        self._prepare()
+        return self
+
+
+# ---------------------------------------------------------------------------- calibration
+def _fit_temperature(mass: NDArray[np.float64], best: NDArray[np.int64]) -> float:
+    """Temperature T minimising the held-out negative log-likelihood of `best` (M,) under
+    the tempered mode probabilities mass^(1/T) (M, K) (Guo et al. 2017, temperature
+    scaling). Golden-section search on log T in [log 0.1, log 20]."""
+    rows = np.arange(mass.shape[0])
+
+    def nll(logt: float) -> float:
+        p = _temper(mass, float(np.exp(logt)))[rows, best]
+        return float(-np.mean(np.log(np.maximum(p, 1e-6))))
+
+    a, b = np.log(0.1), np.log(20.0)
+    gr = (np.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - gr * (b - a), a + gr * (b - a)
+    fc, fd = nll(c), nll(d)
+    for _ in range(40):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - gr * (b - a)
+            fc = nll(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + gr * (b - a)
+            fd = nll(d)
+    return float(np.exp(0.5 * (a + b)))
+
+
+def _ece(W: NDArray[np.float64], best: NDArray[np.int64], bins: int = 5, min_p: float = 0.1) -> float:
+    """Expected calibration error of the modes with probability > min_p in W (M, K): is a
+    mode of probability p the best one about p of the time? (as evaluate.calibration)."""
+    k = W.shape[1]
+    p = W.ravel()
+    correct = (np.arange(k)[None, :] == best[:, None]).ravel()
+    keep = p > min_p
+    p, correct = p[keep], correct[keep]
+    if p.size == 0:
+        return 0.0
+    idx = np.clip(np.digitize(p, np.linspace(min_p, 1.0, bins + 1)) - 1, 0, bins - 1)
+    ece = 0.0
+    for b in range(bins):
+        sel = idx == b
+        if sel.any():
+            ece += sel.mean() * abs(correct[sel].mean() - p[sel].mean())
+    return float(ece)

@@ -1,0 +1,105 @@
+"""The `mocapcam` command: help, version, and one clear line for every kind of bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mocapcam import __version__
+from mocapcam.cli import main
+
+COMMANDS = ["run", "synth", "synth-video", "train", "predict", "eval", "eval-track", "bench"]
+
+
+def run_cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mocapcam.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=600)
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert __version__ in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_subcommand_has_help(command, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([command, "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "usage:" in out and len(out.splitlines()) > 3
+
+
+def _one_error_line(capsys, code: int, *words: str) -> str:
+    err = capsys.readouterr().err.strip()
+    assert code != 0
+    assert err.startswith("mocapcam: error:"), err
+    assert len(err.splitlines()) == 1, err
+    for w in words:
+        assert w in err, err
+    return err
+
+
+def test_missing_video(tmp_path, capsys):
+    code = main(["run", "video", str(tmp_path / "nope.mp4"), "--out", str(tmp_path / "o.rrd")])
+    _one_error_line(capsys, code, "not found", "nope.mp4")
+    assert not (tmp_path / "o.rrd").exists()
+
+
+def test_not_a_video(tmp_path, capsys):
+    bad = tmp_path / "notes.mp4"
+    bad.write_text("this is not a video\n" * 100)
+    code = main(["run", "video", str(bad), "--out", str(tmp_path / "o.rrd")])
+    _one_error_line(capsys, code, "not a readable video")
+
+
+def test_model_of_another_version(tmp_path, capsys, small_model_path):
+    with np.load(small_model_path, allow_pickle=False) as f:
+        arrays = {k: f[k] for k in f.files}
+    meta = json.loads(str(arrays["metadata"]))
+    meta["format_version"] = 99
+    arrays["metadata"] = np.array(json.dumps(meta))
+    old = tmp_path / "old_model.npz"
+    np.savez(old, **arrays)
+    code = main(["predict", "--model", str(old), "--descriptors", str(old), "--out", str(tmp_path / "p.npz")])
+    _one_error_line(capsys, code, "format version 99")
+    assert not (tmp_path / "p.npz").exists()
+
+
+def test_model_file_that_is_not_a_model(tmp_path, capsys):
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"PK\x03\x04 definitely not a zip")
+    code = main(["predict", "--model", str(junk), "--descriptors", str(junk), "--out", str(tmp_path / "p.npz")])
+    _one_error_line(capsys, code, "junk.npz")
+
+
+def test_bad_config_key(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[tracker]\nparticles = 3\n")
+    code = main(["run", "video", "--config", str(cfg), "--no-rerun", "--max-frames", "1"])
+    _one_error_line(capsys, code, "tracker.particles", "unknown key")
+
+
+def test_predict_rejects_negative_descriptors(tmp_path, capsys, small_model_path):
+    d = tmp_path / "d.npz"
+    np.savez(d, descriptors=-np.ones((3, 100)))
+    code = main(["predict", "--model", str(small_model_path), "--descriptors", str(d), "--out", str(tmp_path / "p.npz")])
+    _one_error_line(capsys, code, "non-negative")
+
+
+def test_predict_wrong_width(tmp_path, capsys, small_model_path):
+    d = tmp_path / "d.npz"
+    np.savez(d, descriptors=np.ones((3, 7)))
+    code = main(["predict", "--model", str(small_model_path), "--descriptors", str(d), "--out", str(tmp_path / "p.npz")])
+    _one_error_line(capsys, code, "shape")
+
+
+def test_no_command_prints_help():
+    r = run_cli()
+    assert r.returncode != 0 and "usage" in r.stdout

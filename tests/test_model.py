@@ -1,0 +1,133 @@
+"""PoseModel: training from arrays, persistence, predict outputs."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from mocapcam.cli import main
+from mocapcam.config import load_config
+from mocapcam.errors import InputError, ModelError, ShapeError
+from mocapcam.model import PoseModel
+from mocapcam.synth import load_dataset
+from mocapcam.train import train_from_descriptors
+
+
+def _two_valued(n: int, rng: np.random.Generator):
+    """Histograms on a 1-D manifold t in [0,1]; poses x = +-(t, 2t) (a mirror ambiguity)."""
+    t = rng.uniform(0, 1, n)
+    centres = np.linspace(0, 1, 20)
+    Z = np.exp(-((t[:, None] - centres[None]) ** 2) / 0.01) + 1e-3
+    Z /= Z.sum(1, keepdims=True)
+    sign = rng.choice([-1.0, 1.0], n)
+    X = sign[:, None] * np.stack([1 + t, 2 + 2 * t], 1)
+    return Z, X, t
+
+
+@pytest.fixture(scope="module")
+def array_model(tmp_path_factory):
+    rng = np.random.default_rng(0)
+    Z, X, _ = _two_valued(1500, rng)
+    path = tmp_path_factory.mktemp("arr") / "train.npz"
+    np.savez(path, descriptors=Z, poses=X, pose_names=np.array(["a", "b"]))
+    cfg = load_config().with_section("kpca", n_components=6, max_basis=500).with_section(
+        "mixture", n_clusters=2, ridge=1e-3)
+    return train_from_descriptors(path, cfg, seed=0), path
+
+
+def test_array_model_finds_both_branches(array_model):
+    model, _ = array_model
+    Z, X, t = _two_valued(200, np.random.default_rng(1))
+    est = model.estimate_descriptors(Z)
+    both = 0
+    for e, ti in zip(est, t):
+        top2 = e.density.means[:2]
+        assert e.density.weights[:2].sum() > 0.8
+        # one mode on each branch, each near its true value
+        if np.sign(top2[0, 0]) != np.sign(top2[1, 0]) and np.abs(np.abs(top2[:, 0]) - (1 + ti)).max() < 0.25:
+            both += 1
+    assert both >= 0.8 * len(est)
+    assert model.pose_names == ("a", "b")
+
+
+def test_save_load_round_trip(array_model, tmp_path):
+    model, _ = array_model
+    model.save(tmp_path / "m.npz")
+    again = PoseModel.load(tmp_path / "m.npz")
+    Z, _, _ = _two_valued(20, np.random.default_rng(2))
+    a, b = model.estimate_descriptors(Z), again.estimate_descriptors(Z)
+    for ea, eb in zip(a, b):
+        np.testing.assert_allclose(ea.density.means, eb.density.means)
+        np.testing.assert_allclose(ea.density.weights, eb.density.weights)
+        assert ea.presence == pytest.approx(eb.presence)
+    assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_load_errors(tmp_path, array_model):
+    with pytest.raises(InputError, match="not found"):
+        PoseModel.load(tmp_path / "none.npz")
+    np.savez(tmp_path / "plain.npz", x=np.zeros(3))
+    with pytest.raises(ModelError, match="not a mocapcam model"):
+        PoseModel.load(tmp_path / "plain.npz")
+    model, _ = array_model
+    model.save(tmp_path / "m.npz")
+    with np.load(tmp_path / "m.npz") as f:
+        arrays = {k: f[k] for k in f.files if not k.startswith("mixture.")}
+    np.savez(tmp_path / "cut.npz", **arrays)
+    with pytest.raises(ModelError, match="missing array"):
+        PoseModel.load(tmp_path / "cut.npz")
+
+
+def test_bad_training_arrays(tmp_path):
+    cfg = load_config()
+    p = tmp_path / "t.npz"
+    np.savez(p, descriptors=-np.ones((10, 5)), poses=np.zeros((10, 2)))
+    with pytest.raises(ShapeError, match="non-negative"):
+        train_from_descriptors(p, cfg)
+    np.savez(p, descriptors=np.ones((10, 5)), poses=np.zeros((9, 2)))
+    with pytest.raises(ShapeError, match="poses"):
+        train_from_descriptors(p, cfg)
+    np.savez(p, descriptors=np.ones((10, 5)))
+    with pytest.raises(InputError, match="poses"):
+        train_from_descriptors(p, cfg)
+
+
+def test_predict_command_on_descriptors(array_model, tmp_path):
+    model, train_path = array_model
+    model.save(tmp_path / "m.npz")
+    Z, _, _ = _two_valued(7, np.random.default_rng(3))
+    np.savez(tmp_path / "q.npz", descriptors=Z)
+    assert main(["predict", "--model", str(tmp_path / "m.npz"), "--descriptors", str(tmp_path / "q.npz"),
+                 "--out", str(tmp_path / "pred.npz")]) == 0
+    with np.load(tmp_path / "pred.npz") as f:
+        assert f["hypotheses"].shape == (7, 4, 2)
+        assert f["probabilities"].shape == (7, 4)
+        assert np.all(np.diff(f["probabilities"], axis=1) <= 1e-12)  # sorted by probability
+        assert f["presence"].shape == (7,)
+        assert list(f["pose_names"]) == ["a", "b"]
+        assert "joints" not in f.files
+
+
+def test_predict_command_on_masks(small_model_path, small_dataset, tmp_path):
+    ds = load_dataset(small_dataset / "test_a.npz")
+    masks = ds.masks(slice(0, 5))
+    folder = tmp_path / "masks"
+    folder.mkdir()
+    for i, m in enumerate(masks):
+        big = cv2.resize(m, (m.shape[1] * 3, m.shape[0] * 3), interpolation=cv2.INTER_NEAREST)
+        cv2.imwrite(str(folder / f"{i:03d}.png"), big)
+    cv2.imwrite(str(folder / "999_empty.png"), np.zeros((50, 40), np.uint8))
+    out = tmp_path / "pred.npz"
+    assert main(["predict", "--model", str(small_model_path), "--input", str(folder), "--out", str(out),
+                 "-k", "3"]) == 0
+    model = PoseModel.load(small_model_path)
+    with np.load(out) as f:
+        assert list(f["names"]) == [f"{i:03d}.png" for i in range(5)] + ["999_empty.png"]
+        J = len(model.pose_space.joint_names)
+        assert f["joints"].shape == (6, 3, J, 3)
+        assert list(f["joint_names"]) == list(model.pose_space.joint_names)
+        assert f["presence"][-1] == 0 and np.all(np.isnan(f["hypotheses"][-1]))
+        assert f["presence"][:5].mean() > 0.6  # unseen character, small model
+        pel = list(f["joint_names"]).index(model.pose_space.pelvis)
+        np.testing.assert_allclose(f["joints"][:5, :, pel], 0, atol=1e-6)  # pelvis-relative

@@ -1,0 +1,190 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import BANDAI
+
+from mocapcam.camera import CameraConfig
+from mocapcam.errors import ConfigError
+from mocapcam.motion import load_motion
+from mocapcam.synth import (
+    DEMO_DIR,
+    SynthConfig,
+    SynthVideoConfig,
+    build_dataset,
+    load_dataset,
+    make_synth_video,
+    pack_masks,
+    truth_pose_vectors,
+    unpack_masks,
+)
+
+CLIPS = ("dataset-1_walk_normal_001", "dataset-1_bow_happy_001", "dataset-1_walk_proud_001")
+CFG = SynthConfig(
+    frame_step=15,
+    views_per_frame=2,
+    c_fraction=0.2,
+    canvas=(64, 48),
+    camera=CameraConfig(width=320, height=240),
+)
+
+
+@pytest.fixture(scope="module")
+def mocap_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("mocap")
+    for c in CLIPS:
+        (d / f"{c}.bvh").symlink_to(BANDAI / f"{c}.bvh")
+    return d
+
+
+@pytest.fixture(scope="module")
+def dataset(mocap_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return build_dataset(mocap_dir, tmp_path_factory.mktemp("ds"), cfg=CFG, seed=3, progress=False)
+
+
+def test_pack_round_trip() -> None:
+    rng = np.random.default_rng(0)
+    m = (rng.random((5, 13, 7)) > 0.5).astype(np.uint8) * 255
+    assert np.array_equal(unpack_masks(pack_masks(m), (13, 7)), m)
+
+
+def test_dataset_files_and_documented_keys(dataset: dict[str, Path]) -> None:
+    assert set(dataset) == {"train", "test_a", "test_b", "c"}
+    with np.load(dataset["train"], allow_pickle=False) as z:
+        for key in (
+            "masks",
+            "canvas",
+            "x",
+            "euler",
+            "joints_cam",
+            "character",
+            "clip",
+            "frame",
+            "bbox",
+            "K",
+            "R_cw",
+            "t",
+            "image_size",
+            "pose_space",
+            "joint_names",
+            "parents",
+            "metadata",
+        ):
+            assert key in z.files, key
+        meta = json.loads(str(z["metadata"][()]))
+    assert meta["format_version"] == 1 and meta["split"] == "train" and meta["seed"] == 3
+    tr = load_dataset(dataset["train"])
+    n = len(tr)
+    frames = [load_motion(BANDAI / f"{c}.bvh").n_frames for c in CLIPS[:2]]  # 30 fps files
+    assert n == 2 * sum(len(range(0, f, 15)) for f in frames)
+    assert set(tr.frame[tr.clip == CLIPS[0]]) == set(range(0, frames[0], 15))
+    assert tr.masks().shape == (n, 64, 48) and tr.x.shape == (n, tr.pose_space.dim)
+    assert tr.joints_cam.shape == (n, len(tr.pose_space.joint_names), 3)
+    assert np.allclose(tr.joints_cam[:, 0], 0)  # pelvis-relative
+    assert tr.euler.shape == (n, len(tr.pose_space.euler_names))
+    assert tr.masks().reshape(n, -1).any(1).all()
+    assert tr.camera(0).width == 320
+
+
+def test_splits_follow_the_paper(dataset: dict[str, Path]) -> None:
+    tr, a, b, c = (load_dataset(dataset[s]) for s in ("train", "test_a", "test_b", "c"))
+    assert set(tr.clip) == {CLIPS[0], CLIPS[1]} and set(b.clip) == {CLIPS[2]}
+    assert set(a.character) == {"gus", "hana"} and set(a.clip) <= set(tr.clip)
+    assert not set(tr.character) & {"gus", "hana"} and set(b.character) <= set(tr.character)
+    assert len(set(tr.character)) >= 4
+    idx = np.load(dataset["c"])["train_index"]
+    assert len(c) == round(0.2 * len(tr)) and np.array_equal(c.masks_packed, tr.masks_packed[idx])
+
+
+def test_pose_vectors_agree_with_the_joints(dataset: dict[str, Path]) -> None:
+    tr = load_dataset(dataset["train"])
+    j = tr.pose_space.joints_camera(tr.x.astype(float))
+    err = np.linalg.norm(j - tr.joints_cam, axis=2)
+    assert np.median(err) < 5.0  # same pose, same camera: only non-body joints (toes) differ
+
+
+def test_whole_silhouettes_inside_the_image(dataset: dict[str, Path]) -> None:
+    for split in ("train", "test_a", "test_b"):
+        d = load_dataset(dataset[split])
+        x, y, w, h = d.bbox.T
+        assert (x > 0).all() and (y > 0).all() and (x + w < 320).all() and (y + h < 240).all()
+        assert (h > 40).all()  # person height in the 320x240 image, px
+
+
+def test_same_seed_same_dataset(mocap_dir: Path, dataset: dict[str, Path], tmp_path: Path) -> None:
+    again = build_dataset(mocap_dir, tmp_path / "a", cfg=CFG, seed=3, progress=False)
+    other = build_dataset(mocap_dir, tmp_path / "b", cfg=CFG, seed=4, progress=False)
+    for split in ("train", "test_b"):
+        d0, d1, d2 = (load_dataset(x[split]) for x in (dataset, again, other))
+        assert np.array_equal(d0.masks_packed, d1.masks_packed) and np.array_equal(d0.x, d1.x)
+        assert np.array_equal(d0.character, d1.character) and np.array_equal(d0.K, d1.K)
+        assert not np.array_equal(d0.R_cw, d2.R_cw)
+
+
+def test_bad_synth_config_names_the_key() -> None:
+    with pytest.raises(ConfigError, match="frame_step"):
+        SynthConfig(frame_step=0)
+    with pytest.raises(ConfigError, match="noise_sigma"):
+        SynthVideoConfig(noise_sigma=-1.0)
+
+
+def test_synth_video_truth(tmp_path: Path) -> None:
+    paths = [BANDAI / f"{CLIPS[0]}.bvh", BANDAI / f"{CLIPS[2]}.bvh"]
+    cfg = SynthVideoConfig(
+        width=160,
+        height=96,
+        duration_s=6.0,
+        gap_s=0.5,
+        start_empty=True,
+        distance=2500.0,
+        margin=200.0,
+    )
+    info = make_synth_video(paths, tmp_path / "v.mp4", tmp_path / "t.npz", cfg=cfg, seed=1)
+    t = np.load(tmp_path / "t.npz", allow_pickle=False)
+    F = info["frames"]
+    assert F == 180 and len(t["presence"]) == F
+    masks = unpack_masks(t["masks"], t["mask_shape"])
+    assert np.array_equal(t["presence"], masks.reshape(F, -1).any(1))
+    pres = t["presence"]
+    assert not pres[:15].any() and pres.any()  # starts empty, then the person walks in
+    # leaves the picture and comes back at least once: absent -> present transitions
+    assert np.count_nonzero(np.diff(pres.astype(int)) == 1) >= 2
+    assert np.isnan(t["x"][~t["in_scene"]]).all() and np.isfinite(t["x"][t["in_scene"]]).all()
+    assert np.all(t["visible_fraction"][pres] > 0) and t["visible_fraction"].max() == pytest.approx(
+        1, abs=0.01
+    )
+    from mocapcam.pose import PoseSpace
+
+    space = PoseSpace.from_arrays(t, "")
+    assert np.allclose(
+        truth_pose_vectors(t, space)[t["in_scene"]], t["x"][t["in_scene"]], atol=1e-5
+    )
+    cap = cv2.VideoCapture(str(tmp_path / "v.mp4"))
+    n, frames = 0, []
+    while True:
+        ok, fr = cap.read()
+        if not ok:
+            break
+        frames.append(fr.astype(float))
+        n += 1
+    assert n == F and frames[0].shape == (96, 160, 3)
+    # the person is visible in the video where the truth says so (and the empty scene is static)
+    i = int(np.flatnonzero(pres)[len(np.flatnonzero(pres)) // 2])
+    diff = np.abs(frames[i] - frames[2]).mean(2)
+    m = masks[i] > 0
+    assert diff[m].mean() > 3 * diff[~m].mean()
+
+
+def test_embedded_demo_is_present_and_consistent() -> None:
+    mp4, truth = DEMO_DIR / "demo.mp4", DEMO_DIR / "demo_truth.npz"
+    assert mp4.stat().st_size < 1.5e6
+    t = np.load(truth, allow_pickle=False)
+    cap = cv2.VideoCapture(str(mp4))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == len(t["presence"])
+    assert 8 <= len(t["presence"]) / float(t["fps"]) <= 12.5
+    assert (~t["presence"]).sum() > 15 and t["presence"].sum() > 200
+    assert str(t["character"]) == "hana"

@@ -1,0 +1,291 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocapcam.config import build
+from mocapcam.containers import PoseDensity, PoseEstimate
+from mocapcam.dynamics import Dynamics
+from mocapcam.errors import ConfigError, ShapeError
+from mocapcam.tracker import (
+    CondensationTracker,
+    TrackerConfig,
+    component_log_likelihoods,
+    count_mode_flips,
+    log_expected_density,
+    mode_flip_frames,
+    stack_states,
+)
+
+P = 12
+FPS = 30.0
+T1, GAP, T2 = 80, 20, 80
+FLIP = 1.0  # pose-vector jump counted as a mode flip (truth and decoy are ~1.1 apart)
+
+
+def _path(t: np.ndarray, phase: float) -> np.ndarray:
+    """A smooth known path (T, P): one sinusoid per dimension, periods 1.1-2 s."""
+    k = np.arange(P)
+    return (0.6 + 0.03 * k) * np.sin(2 * np.pi * (0.5 + 0.05 * k) * t[:, None] / FPS + phase + k)
+
+
+@pytest.fixture(scope="module")
+def dynamics() -> Dynamics:
+    rng = np.random.default_rng(1)
+    seqs = [
+        _path(rng.uniform(0, 3000) + np.arange(300), rng.uniform(0, 2 * np.pi))
+        + rng.normal(0, 0.01, (300, P))
+        for _ in range(6)
+    ]
+    return Dynamics.fit(seqs, order=2, fps=FPS)
+
+
+def _scenario(seed: int, sigma: float = 0.05):
+    """Truth (T, P) with NaN rows in the gap, and one PoseEstimate (or None) per frame.
+
+    Present frames: 2 components, the truth (probability ~U(0.4, 0.9), so the per-frame top
+    mode is the decoy ~1/5 of the time) and a flipped decoy -x (jittering twice as much).
+    Gap: presence ~0.03 with a random density, every third frame no silhouette at all.
+    After the gap the path resumes elsewhere (a jump)."""
+    rng = np.random.default_rng(seed)
+    a = _path(np.arange(T1), 0.3)
+    b = _path(np.arange(T2) + 500, 2.0)
+    truth = np.concatenate([a, np.full((GAP, P), np.nan), b])
+    estimates: list[PoseEstimate | None] = []
+    for t in range(T1 + GAP + T2):
+        if T1 <= t < T1 + GAP:
+            if (t - T1) % 3 == 0:
+                estimates.append(None)
+            else:
+                dens = PoseDensity(np.array([1.0]), rng.normal(0, 1, (1, P)), np.full((1, P), 0.5))
+                estimates.append(PoseEstimate(dens, 0.03, np.zeros(2)))
+            continue
+        p_true = rng.uniform(0.4, 0.9)
+        means = np.stack(
+            [truth[t] + rng.normal(0, sigma, P), -truth[t] + rng.normal(0, 2 * sigma, P)]
+        )
+        w = np.array([p_true, 1 - p_true])
+        o = np.argsort(-w)
+        dens = PoseDensity(w[o], means[o], np.full((2, P), (2 * sigma) ** 2))
+        estimates.append(PoseEstimate(dens, rng.uniform(0.85, 0.99), np.zeros(2)))
+    return truth, estimates
+
+
+def _run(dyn, estimates, seed=0, **cfg):
+    tracker = CondensationTracker(dyn, TrackerConfig(**cfg), seed=seed)
+    states = [tracker.update(e) for e in estimates]
+    return tracker, states
+
+
+def _rms(x, truth):
+    return np.sqrt(np.mean((x - truth) ** 2, axis=1))
+
+
+@pytest.mark.parametrize("scenario_seed", [0, 2])
+def test_tracks_switches_off_in_gap_and_recovers(dynamics, scenario_seed):
+    truth, estimates = _scenario(scenario_seed)
+    tracker, states = _run(dynamics, estimates)
+    tracked = np.array([s.tracked for s in states])
+    reinit = np.array([s.reinitialised for s in states])
+    pose = np.stack([s.pose for s in states])
+    # on from (nearly) the first frame, off throughout the gap, on again within 3 frames
+    assert tracked[1:T1].all()
+    assert not tracked[T1 + 1 : T1 + GAP].any()
+    assert tracked[T1 + GAP + 3 :].all()
+    assert reinit[T1 + GAP : T1 + GAP + 3].any()
+    assert np.isnan(pose[~tracked]).all() and np.isfinite(pose[tracked]).all()
+    # error small a few frames after each (re)initialisation
+    err = _rms(pose, truth)
+    settled = np.r_[10:T1, T1 + GAP + 10 : T1 + GAP + T2]
+    assert np.median(err[settled]) < 0.15
+    # better than the per-frame top mode, on error and on mode flips
+    top = np.stack(
+        [
+            e.density.means[0] if e is not None and e.presence > 0.5 else np.full(P, np.nan)
+            for e in estimates
+        ]
+    )
+    present = np.isfinite(truth[:, 0]) & tracked
+    assert np.mean(err[present]) < 0.7 * np.mean(_rms(top, truth)[present])
+    assert count_mode_flips(pose, FLIP) < 0.3 * count_mode_flips(top, FLIP)
+    # smoothed trajectory: NaN where off, as good as the filter, few flips
+    sm = tracker.smooth()
+    assert sm.shape == (len(estimates), P)
+    assert np.isnan(sm[~tracked]).all() and np.isfinite(sm[tracked]).all()
+    assert np.mean(_rms(sm, truth)[present]) < 1.2 * np.mean(err[present]) + 0.02
+    assert count_mode_flips(sm, FLIP) <= max(count_mode_flips(pose, FLIP), 2)
+    # per-frame output contract
+    arrays = stack_states(states, 4)
+    assert arrays["modes"].shape == (len(states), 4, P) and arrays["mode_weights"].shape == (
+        len(states),
+        4,
+    )
+    np.testing.assert_array_equal(arrays["tracked"], tracked)
+    np.testing.assert_allclose(arrays["mode_weights"][tracked].sum(axis=1), 1.0)
+    for s in states:
+        if s.tracked:
+            assert s.modes.shape[1] == P and 1 <= len(s.mode_weights) <= 4
+            assert s.mode_weights.sum() == pytest.approx(1.0) and np.all(
+                np.diff(s.mode_weights) <= 1e-12
+            )
+            assert np.isfinite(s.log_likelihood)
+        else:
+            assert s.modes.shape == (0, P) and np.isnan(s.log_likelihood)
+
+
+def test_smoother_removes_flips_of_an_ambiguous_filter(dynamics):
+    """Two equally likely components, only one moving coherently (the decoy jitters): the
+    filter's top mode flips now and then; Viterbi over the particle history flips less."""
+    flips_f = flips_s = 0
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        truth = _path(np.arange(100), 1.0)
+        ests = []
+        for t in range(100):
+            p_true = 0.5 + rng.uniform(-0.1, 0.1)
+            means = np.stack(
+                [truth[t] + rng.normal(0, 0.03, P), -truth[t] + rng.normal(0, 0.12, P)]
+            )
+            w = np.array([p_true, 1 - p_true])
+            o = np.argsort(-w)
+            ests.append(
+                PoseEstimate(PoseDensity(w[o], means[o], np.full((2, P), 0.01)), 0.95, np.zeros(2))
+            )
+        # the plain Condensation proposal, whose top mode flips more than the optimal one
+        tracker, _ = _run(dynamics, ests, proposal="prior")
+        sm, filt = tracker.smooth(), tracker.filtered()
+        flips_f += count_mode_flips(filt, FLIP)
+        flips_s += count_mode_flips(sm, FLIP)
+        assert np.nanmean(_rms(sm, truth)) < np.nanmean(_rms(filt, truth)) + 0.03
+    assert flips_f >= 4, "scenario too easy: the filter never flips"
+    assert flips_s < 0.75 * flips_f, (flips_s, flips_f)
+
+
+def test_same_seed_same_output_different_seed_differs(dynamics):
+    _, estimates = _scenario(0)
+    estimates = estimates[:40]
+    t1, s1 = _run(dynamics, estimates, seed=3)
+    t2, s2 = _run(dynamics, estimates, seed=3)
+    t3, s3 = _run(dynamics, estimates, seed=4)
+    for a, b in zip(s1, s2):
+        np.testing.assert_array_equal(a.pose, b.pose)
+        np.testing.assert_array_equal(a.modes, b.modes)
+        assert a.log_likelihood == b.log_likelihood or (
+            np.isnan(a.log_likelihood) and np.isnan(b.log_likelihood)
+        )
+    np.testing.assert_array_equal(t1.particles, t2.particles)
+    np.testing.assert_array_equal(t1.smooth(), t2.smooth())
+    assert not np.array_equal(t1.particles, t3.particles)
+    assert not np.array_equal(
+        np.stack([s.pose for s in s1[5:]]), np.stack([s.pose for s in s3[5:]])
+    )
+
+
+def test_presence_hysteresis_ignores_single_frame_glitches(dynamics):
+    truth = _path(np.arange(60), 0.0)
+    rng = np.random.default_rng(0)
+    presence = np.full(60, 0.95)
+    presence[20] = 0.2  # one-frame dropout while tracking: stays on
+    presence[40:] = 0.05
+    presence[50] = 0.8  # one-frame false detection while absent: stays off
+    ests = [
+        PoseEstimate(
+            PoseDensity(
+                np.ones(1), truth[t : t + 1] + rng.normal(0, 0.02, (1, P)), np.full((1, P), 0.01)
+            ),
+            float(presence[t]),
+            np.zeros(2),
+        )
+        for t in range(60)
+    ]
+    _, states = _run(dynamics, ests)
+    tracked = np.array([s.tracked for s in states])
+    assert tracked[1:40].all()
+    assert not tracked[41:].any()
+
+
+def test_lost_track_reinitialises(dynamics):
+    """The observation jumps far away while presence stays high: the particles' likelihood
+    collapses and the tracker re-initialises from the density within lost_frames + 1."""
+    truth = np.concatenate([_path(np.arange(30), 0.0), -_path(np.arange(30) + 500, 2.5)])
+    ests = [
+        PoseEstimate(
+            PoseDensity(np.ones(1), truth[t : t + 1], np.full((1, P), 0.01)), 0.95, np.zeros(2)
+        )
+        for t in range(60)
+    ]
+    _, states = _run(dynamics, ests, reinit_fraction=0.0, lost_frames=2)
+    reinit = np.flatnonzero([s.reinitialised for s in states])
+    assert 30 in reinit or 31 in reinit
+    assert np.all(reinit[reinit > 1] >= 30)
+    err = _rms(np.stack([s.pose for s in states]), truth)
+    assert np.all(err[33:] < 0.2)
+
+
+def test_history_is_bounded(dynamics):
+    truth = _path(np.arange(50), 0.0)
+    ests = [
+        PoseEstimate(
+            PoseDensity(np.ones(1), truth[t : t + 1], np.full((1, P), 0.01)), 0.95, np.zeros(2)
+        )
+        for t in range(50)
+    ]
+    tracker, _ = _run(dynamics, ests, history_frames=10, history_particles=16)
+    hist = tracker.history
+    assert len(hist) == 50
+    stored = [h for h in hist if h.states is not None]
+    assert len(stored) == 10 and all(
+        h.states.shape == (16, 2, P) and h.states.dtype == np.float32 for h in stored
+    )
+    sm = tracker.smooth()
+    np.testing.assert_array_equal(sm[:40], tracker.filtered()[:40])
+    assert np.all(_rms(sm[1:], truth[1:]) < 0.3)
+
+
+def test_component_log_likelihoods_and_expected_density():
+    rng = np.random.default_rng(0)
+    dens = PoseDensity(np.array([0.7, 0.3]), rng.normal(size=(2, 5)), rng.uniform(0.1, 0.5, (2, 5)))
+    x = rng.normal(size=(7, 5))
+    comp = component_log_likelihoods(dens, x)
+    np.testing.assert_allclose(np.logaddexp(comp[:, 0], comp[:, 1]), dens.log_pdf(x), rtol=1e-10)
+    mc = np.log(np.mean(np.exp(dens.log_pdf(dens.sample(200000, rng)))))
+    assert log_expected_density(dens) == pytest.approx(mc, abs=0.02)
+
+
+def test_count_mode_flips():
+    x = np.zeros((6, 3))
+    x[2:] = 2.0
+    x[4] = np.nan
+    assert count_mode_flips(x, 1.0) == 1
+    np.testing.assert_array_equal(
+        mode_flip_frames(x, 1.0), [False, False, True, False, False, False]
+    )
+    assert count_mode_flips(x, 5.0) == 0
+    with pytest.raises(ShapeError):
+        count_mode_flips(np.zeros(3), 1.0)
+
+
+def test_rejects_wrong_dimension(dynamics):
+    tracker = CondensationTracker(dynamics)
+    est = PoseEstimate(
+        PoseDensity(np.ones(1), np.zeros((1, P + 1)), np.ones((1, P + 1))), 0.9, np.zeros(2)
+    )
+    with pytest.raises(ShapeError, match=f"P={P}"):
+        tracker.update(est)
+
+
+@pytest.mark.parametrize(
+    "mapping, match",
+    [
+        ({"n_particles": 1}, "n_particles"),
+        ({"presence_on": 0.3, "presence_off": 0.4}, "presence_on"),
+        ({"reinit_fraction": 1.0}, "reinit_fraction"),
+        ({"history_particles": 1000}, "history_particles"),
+        ({"pose_from": "best"}, "pose_from"),
+        ({"resampler": "fancy"}, "resampler"),
+        ({"nope": 1}, "unknown key"),
+    ],
+)
+def test_config_validation(mapping, match):
+    with pytest.raises(ConfigError, match=match):
+        build(TrackerConfig, mapping, "tracker")
