@@ -20,7 +20,7 @@ foreground (a sudden light change, a camera knock) is not a person either.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -103,7 +103,8 @@ class BackgroundConfig:
     #: Reject "ghosts" (blobs left where a still object was learned into the background
     #: and then moved away): a blob whose boundary has weaker image gradients in the
     #: frame than in the background image (ratio < ghost_ratio) is not the person, and
-    #: is not protected from learning, so it fades away. 0 disables.
+    #: is not protected from learning, so it fades away. 0 disables. Active only with the
+    #: selective update (after warm-up, person_learning_factor < 1).
     ghost_ratio: float = 0.7
     #: Fill holes: "all", "small" (area < max_hole_fraction of the blob) or "none".
     fill_holes: Literal["all", "small", "none"] = "small"
@@ -588,10 +589,3 @@ def evaluate_background(
         "n_absent": float(n_absent),
         "n_frames": float(t),
     }
-
-
-def background_config_from(mapping: Mapping[str, object]) -> BackgroundConfig:
-    """Build a `BackgroundConfig` from a TOML table (unknown keys rejected)."""
-    from .config import build
-
-    return build(BackgroundConfig, dict(mapping), "background")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -55,6 +56,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     truth_data = _load_truth(truth, model) if truth else None
 
     stem = Path(str(spec)).stem if args.source != "camera" else f"camera{spec}"
+    frames = iter(source)
+    first = next(frames, None)  # the first frame gives the image size for the sinks
+    if first is None:
+        raise InputError(f"no frames in {spec}")
+    frame_size = (first.image.shape[1], first.image.shape[0])
+    frames = itertools.chain([first], frames)
     rrd_out = None
     sinks: list[Any] = []
     poses = None
@@ -72,7 +79,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             sinks.append(RerunSink(
                 rec, joint_names=_joint_names(model), parents=_parents(model),
                 video_path=str(spec) if args.source == "video" else None,
-                frame_size=getattr(source, "size", None),
+                frame_size=frame_size,
             ))
         if args.mcap_out:
             from .sinks.mcap_sink import McapSink
@@ -83,7 +90,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.max_frames:
             total = min(total or args.max_frames, args.max_frames)
         with _progress(total, f"mocapcam {stem}", args.quiet) as bar:
-            for i, result in enumerate(pipeline.process(source)):
+            for i, result in enumerate(pipeline.process(frames)):
                 if truth_data is not None:
                     result = _with_truth(result, truth_data, model)
                 for s in sinks:

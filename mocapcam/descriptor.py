@@ -215,7 +215,7 @@ def kmeans(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """k-means (k-means++ seeding, then Lloyd iterations) of data (n, d) -> (centres (k, d), labels (n,)).
 
-    Deterministic for a given `rng` state. Empty clusters are re-seeded at the points
+    Deterministic for a given `rng` state (assignments use float32 distances). Empty clusters are re-seeded at the points
     farthest from their centres.
     """
     x = np.asarray(data, np.float64)
@@ -224,15 +224,16 @@ def kmeans(
         raise ShapeError(f"k-means needs at least k={k} samples, got {n}")
     centres = np.empty((k, x.shape[1]))
     centres[0] = x[rng.integers(n)]
-    closest = _sqdist(x, centres[:1])[:, 0]
+    closest = np.sum((x - centres[0]) ** 2, axis=1)
     for j in range(1, k):  # k-means++ (Arthur & Vassilvitskii 2007)
         tot = closest.sum()
         i = int(rng.choice(n, p=closest / tot)) if tot > 0 else int(rng.integers(n))
         centres[j] = x[i]
-        np.minimum(closest, _sqdist(x, centres[j : j + 1])[:, 0], out=closest)
+        np.minimum(closest, np.sum((x - centres[j]) ** 2, axis=1), out=closest)
     labels = np.zeros(n, np.int64)
+    x32 = x.astype(np.float32)  # assignment distances in float32 (OpenCV gemm, no BLAS pool)
     for it in range(n_iter):
-        d = _sqdist(x, centres)
+        d = _sqdist(x32, centres.astype(np.float32))
         new = np.argmin(d, axis=1)
         if it > 0 and np.array_equal(new, labels):
             break

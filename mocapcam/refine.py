@@ -15,9 +15,11 @@ inference -- and is more accurate:
 3. Modes are found by weighted mean-shift in pose space, greedily: the densest sample seeds
    a mode, two mean-shift steps refine it, its members (within 2 radii) are removed, and so
    on up to n_modes. A mode's probability is its members' share of the neighbour weights,
-   tempered by a temperature fitted on held-out training folds.
-4. The most probable mode is reported at the weighted geometric median of all samples
-   (the Bayes-optimal point under the per-frame RMS error), which hedges between the modes.
+   tempered by a temperature that grows with the distance to the nearest training
+   descriptor (log T = a + b log(d1 / d_ref)), fitted on held-out training folds.
+4. The most probable mode is moved toward the weighted geometric median of all samples
+   (the Bayes-optimal point under the per-frame RMS error), by at most median_step radii,
+   so it hedges toward the other modes but stays inside its own.
 5. Presence: a logistic in the Hellinger distance to the nearest training descriptor,
    calibrated on held-out folds.
 
@@ -28,8 +30,9 @@ neighbours in the full space are markedly better than in a truncated KPCA space.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,9 +57,17 @@ class RefineConfig:
     weight_scale: neighbour weight exp(-d^2 / 2h^2) with h = weight_scale * the distance to
       the 5th neighbour (adaptive bandwidth) for the mode probabilities.
     median_scale: the same for the weights of the geometric median of the top mode.
+    median_step: the top mode moves toward the samples' geometric median by at most this
+      many mode radii (0 = plain mode mean; large = the median itself, which hedges between
+      equally probable modes and may then lie on neither).
     mode_radius: pose-space mean-shift radius, as a fraction of the RMS norm of the training
       residuals (so it is unit-free: angles, 6-D rotations or mm).
     n_modes: modes returned per query (n_classes_).
+    residuals: "in_sample" (x_i - r(z_i) under the final regressor: the samples are the
+      neighbours' poses moved by r(z) - r(z_i), so the regressor's own estimation noise
+      cancels) or "out_of_fold" (x_i - r_oof(z_i), honest test-time errors).
+    correction: lambda of the samples x_i + lambda (r(z) - r(z_i)): 1 = full regression
+      correction of each neighbour's pose, 0 = the neighbours' raw poses.
     n_folds: folds of the out-of-fold residuals and of the calibration.
     max_calibration: held-out training points used to fit the temperature and presence.
     max_memory: training examples kept for neighbour lookup (seeded random subset);
@@ -73,7 +84,10 @@ class RefineConfig:
     weight_scale: float = 1.0
     median_scale: float = 0.5
     mode_radius: float = 0.36
+    median_step: float = 2.0
     n_modes: int = 4
+    residuals: Literal["in_sample", "out_of_fold"] = "in_sample"
+    correction: float = 0.5
     n_folds: int = 4
     max_calibration: int = 3000
     max_memory: int = 20000
@@ -89,7 +103,15 @@ class RefineConfig:
         check(self.weight_scale > 0, "weight_scale", "must be > 0", self.weight_scale)
         check(self.median_scale > 0, "median_scale", "must be > 0", self.median_scale)
         check(self.mode_radius > 0, "mode_radius", "must be > 0", self.mode_radius)
+        check(self.median_step >= 0, "median_step", "must be >= 0", self.median_step)
         check(self.n_modes >= 1, "n_modes", "must be >= 1", self.n_modes)
+        check(0 <= self.correction <= 1, "correction", "must be in [0, 1]", self.correction)
+        check(
+            self.residuals in ("in_sample", "out_of_fold"),
+            "residuals",
+            "must be 'in_sample' or 'out_of_fold'",
+            self.residuals,
+        )
         check(self.n_folds >= 2, "n_folds", "must be >= 2", self.n_folds)
         check(self.max_calibration >= 10, "max_calibration", "must be >= 10", self.max_calibration)
         check(self.max_memory >= 10, "max_memory", "must be >= 10", self.max_memory)
@@ -216,9 +238,11 @@ def geometric_median(
     return y
 
 
-def _temper(mass: NDArray[np.float64], T: float) -> NDArray[np.float64]:
-    """Normalised mass^(1/T), rows (M, K) summing to 1 (zero mass stays zero)."""
+def _temper(mass: NDArray[np.float64], T: float | NDArray[np.float64]) -> NDArray[np.float64]:
+    """Normalised mass^(1/T), rows (M, K) summing to 1 (zero mass stays zero); T a scalar or
+    one temperature per row (M,)."""
     pos = mass > 0
+    T = np.asarray(T, dtype=np.float64).reshape(-1, 1) if np.ndim(T) else float(T)
     L = np.where(pos, np.log(np.where(pos, mass, 1.0)) / T, -np.inf)
     L = L - L.max(axis=1, keepdims=True)
     E = np.exp(L)
@@ -243,13 +267,20 @@ class RefinedMixture:
 
     # ------------------------------------------------------------------ fitting
     def fit(
-        self, Z: NDArray[np.float64], X: NDArray[np.float64], groups: NDArray | None = None
+        self,
+        Z: NDArray[np.float64],
+        X: NDArray[np.float64],
+        groups: NDArray | None = None,
+        error_fn: Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]] | None = None,
     ) -> RefinedMixture:
         """Fit on histograms Z (N, D) and poses X (N, P). Returns self.
 
-        groups (N,), optional: e.g. the clip of each row; folds are then drawn by group, so
-        the calibration's held-out points have no near-duplicates (other views, adjacent
-        frames) among their neighbours and the probabilities are not over-confident.
+        groups (N,), optional: e.g. the clip of each row. Calibration queries then get no
+        neighbours from their own group, so near-duplicates (other views, adjacent frames)
+        do not make the fitted probabilities over-confident. Residuals use random folds.
+        error_fn(H (M, P), X (M, P)) -> (M,), optional: the error that decides which mode is
+        "the correct one" in calibration (e.g. RMS joint-angle error through the pose space,
+        as `mocapcam eval` scores); default Euclidean distance of the pose vectors.
         """
         cfg = self.cfg
         Z = check_histograms(Z, "Z")
@@ -263,50 +294,78 @@ class RefinedMixture:
             raise ShapeError(f"Z {Z.shape}: need at least {4 * cfg.n_folds} training rows")
         rng = np.random.default_rng(cfg.seed)
         S = sqrt_histograms(Z, True)
-        # Folds (by group when given) for out-of-fold residuals and calibration.
+        fold = rng.permutation(n) % cfg.n_folds  # random folds for the out-of-fold residuals
+        gid = None
         if groups is not None:
             g = np.asarray(groups)
             if g.shape != (n,):
                 raise ShapeError(f"groups must be an array of shape ({n},), got {g.shape}")
-            _, gid = np.unique(g, return_inverse=True)
-            n_groups = int(gid.max()) + 1
-            fold = rng.permutation(n_groups)[gid] % cfg.n_folds if n_groups >= cfg.n_folds else None
-        else:
-            fold = None
-        if fold is None:
-            fold = rng.permutation(n) % cfg.n_folds
+            gid = np.unique(g, return_inverse=True)[1].ravel()
         nb = min(cfg.max_basis, n)
 
         def basis_of(rows: NDArray[np.int64]) -> NDArray[np.int64]:
             m = min(nb, rows.size)
             return np.sort(rng.choice(rows.size, size=m, replace=False))
 
-        oof = np.empty_like(X)
-        for f in range(cfg.n_folds):
-            tr = np.flatnonzero(fold != f)
-            te = np.flatnonzero(fold == f)
-            if te.size == 0:
-                continue
-            B, c, xm = _fit_kernel_ridge(S[tr], X[tr], basis_of(tr), cfg.degree, cfg.alpha)
-            oof[te] = bhattacharyya_kernel(S[te], B, cfg.degree) @ c + xm
         all_rows = np.arange(n)
         self.basis_, self.dual_coef_, self.x_mean_ = _fit_kernel_ridge(
             S, X, basis_of(all_rows), cfg.degree, cfg.alpha
         )
-        resid = X - oof
-        self.residual_scale_ = float(np.sqrt(np.mean(np.sum(resid**2, axis=1))))
-        self.noise_ = np.tile(np.maximum(resid.var(axis=0), 1e-12), (cfg.n_modes, 1))
-
-        # Calibration: held-out points (one fold at a time) against the other folds.
         cal = np.sort(rng.choice(n, size=min(cfg.max_calibration, n), replace=False))
         keep = np.sort(rng.choice(n, size=min(cfg.max_memory, n), replace=False))
-        mem_S, mem_R = S[keep], resid[keep]
+        mem_S = S[keep]
         s2 = np.sum(mem_S * mem_S, axis=1)
+        # Fold models: r_f trained without fold f. r_cal: held-out predictions of the
+        # calibration rows; fold_res[f]: memory residuals under r_f (in-sample) or the
+        # memory's own out-of-fold residuals.
+        r_cal = np.empty((cal.size, X.shape[1]))
+        lam = cfg.correction
+        oof = np.empty_like(X) if cfg.residuals == "out_of_fold" else None
+        fold_res = []
+        for f in range(cfg.n_folds):
+            tr = np.flatnonzero(fold != f)
+            B, c, xm = _fit_kernel_ridge(S[tr], X[tr], basis_of(tr), cfg.degree, cfg.alpha)
+            qf = fold[cal] == f
+            r_cal[qf] = bhattacharyya_kernel(S[cal[qf]], B, cfg.degree) @ c + xm
+            if oof is not None:
+                te = np.flatnonzero(fold == f)
+                oof[te] = bhattacharyya_kernel(S[te], B, cfg.degree) @ c + xm
+            else:
+                fold_res.append(X[keep] - lam * (bhattacharyya_kernel(mem_S, B, cfg.degree) @ c + xm))
+        if oof is not None:
+            mem_R = X[keep] - lam * oof[keep]
+        else:
+            mem_R = X[keep] - lam * self.regress_rows(mem_S)
+        held = X[cal] - r_cal
+        self.residual_scale_ = float(np.sqrt(np.mean(np.sum(held**2, axis=1))))
+        self.noise_ = np.tile(np.maximum(held.var(axis=0), 1e-12), (cfg.n_modes, 1))
+
+        # Calibration: held-out rows (one fold at a time) against the memory of the others.
         exclude = fold[cal][:, None] == fold[keep][None, :]
+        if gid is not None:  # no neighbours from the query's own group (clip)
+            exclude |= gid[cal][:, None] == gid[keep][None, :]
         d, idx = _knn(S[cal], mem_S, s2, cfg.n_neighbors, exclude)
-        Hc, mass, _, _ = self._modes(oof[cal], mem_R[idx], d)
-        best = np.argmin(np.sum((Hc - X[cal][:, None]) ** 2, axis=2), axis=1)
-        self.temperature_ = _fit_temperature(mass, best)
+        if oof is not None:
+            res_nb = mem_R[idx]
+        else:
+            res_nb = np.empty((cal.size, idx.shape[1], X.shape[1]))
+            for f in range(cfg.n_folds):
+                qf = fold[cal] == f
+                res_nb[qf] = fold_res[f][idx[qf]]
+        Hc, mass, _, _ = self._modes(lam * r_cal, res_nb, d, r_cal)
+        if error_fn is None:
+            err = np.sum((Hc - X[cal][:, None]) ** 2, axis=2)
+        else:
+            err = np.stack([np.asarray(error_fn(Hc[:, q], X[cal]), float) for q in range(cfg.n_modes)], axis=1)
+            if err.shape != (cal.size, cfg.n_modes):
+                raise ShapeError(f"error_fn must return shape ({cal.size},), got {err.shape[:1]}")
+        best = np.argmin(err, axis=1)
+        self.distance_ref_ = float(max(np.median(d[:, 0]), 1e-12))
+        u = np.log(np.maximum(d[:, 0], 1e-12) / self.distance_ref_)
+        self.u_range_ = np.quantile(u, [0.01, 0.99])
+        self.temperature_, self.temperature_slope_ = _fit_temperature(
+            mass, best, np.clip(u, *self.u_range_)
+        )
         # Per-rank noise: the squared error of hypothesis q where it was the best one.
         for q in range(cfg.n_modes):
             sel = best == q
@@ -320,9 +379,14 @@ class RefinedMixture:
         self.presence_slope_ = logit / max(lo - med, 1e-9)
         self.memory_ = mem_S.astype(np.float16)
         self.residuals_ = mem_R.astype(np.float16)
-        self.calibration_ece_ = _ece(_temper(mass, self.temperature_), best)
+        self.calibration_ece_ = _ece(_temper(mass, self._temperature(d[:, 0])), best)
         self._prepare()
         return self
+
+    def _temperature(self, d1: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Per-query temperature (M,) from the nearest-neighbour distances d1 (M,)."""
+        u = np.clip(np.log(np.maximum(d1, 1e-12) / self.distance_ref_), *self.u_range_)
+        return np.exp(self.temperature_ + self.temperature_slope_ * u)
 
     def _prepare(self) -> None:
         self._mem = self.memory_.astype(np.float64)
@@ -341,24 +405,31 @@ class RefinedMixture:
         return int(self.noise_.shape[0])
 
     def _modes(
-        self, r: NDArray[np.float64], res: NDArray[np.float64], d: NDArray[np.float64]
+        self, r: NDArray[np.float64], res: NDArray[np.float64], d: NDArray[np.float64],
+        fallback: NDArray[np.float64],
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
-        """Modes from the regression r (M, P), neighbour residuals res (M, k, P), distances
-        d (M, k): means (M, K, P) (mode 0 at the geometric median), raw mass (M, K), found,
-        samples' geometric median (M, P)."""
+        """Modes of the samples r (M, P) + res (M, k, P) (r = correction * r(z), res =
+        x_i - correction * r(z_i)), neighbour distances d (M, k): means (M, K, P) (unfound
+        modes at `fallback` (M, P), the regression), raw mass (M, K), found, the samples'
+        geometric median (M, P)."""
         cfg = self.cfg
         samples = r[:, None, :] + res
         w = _adaptive_weights(d, cfg.weight_scale)
         means, mass, found = neighbour_modes(
             samples, w, cfg.mode_radius * self.residual_scale_, cfg.n_modes
         )
-        means = np.where(found[:, :, None], means, r[:, None, :])
+        means = np.where(found[:, :, None], means, fallback[:, None, :])
         order = np.argsort(-mass, axis=1, kind="stable")  # most massive mode first
         means = np.take_along_axis(means, order[:, :, None], axis=1)
         mass = np.take_along_axis(mass, order, axis=1)
         found = np.take_along_axis(found, order, axis=1)
-        gm = geometric_median(samples, _adaptive_weights(d, cfg.median_scale), r)
-        means[:, 0] = gm
+        gm = geometric_median(samples, _adaptive_weights(d, cfg.median_scale), means[:, 0])
+        # Mode 0 moves toward the geometric median by at most median_step radii, so it stays
+        # a point of the most probable mode when the modes are equally heavy.
+        step = gm - means[:, 0]
+        lim = cfg.median_step * cfg.mode_radius * self.residual_scale_
+        norm = np.sqrt(np.sum(step * step, axis=1, keepdims=True))
+        means[:, 0] += step * np.minimum(1.0, lim / np.maximum(norm, 1e-12))
         return means, mass, found, gm
 
     def _features(self, Z: object) -> NDArray[np.float64]:
@@ -368,15 +439,18 @@ class RefinedMixture:
 
     def regress(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
         """The kernel ridge conditional mean r(z) for Z (M, D): (M, P)."""
-        S = self._features(Z)
+        return self.regress_rows(self._features(Z))
+
+    def regress_rows(self, S: NDArray[np.float64]) -> NDArray[np.float64]:
+        """r(z) (M, P) for square-rooted unit-sum histograms S (M, D)."""
         return bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.dual_coef_ + self.x_mean_
 
     def _predict(self, Z: object):
         S = self._features(Z)
         r = bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.dual_coef_ + self.x_mean_
         d, idx = _knn(S, self._mem, self._mem2, self.cfg.n_neighbors)
-        means, mass, _, _ = self._modes(r, self._res[idx], d)
-        return _temper(mass, self.temperature_), means, d[:, 0]
+        means, mass, _, _ = self._modes(self.cfg.correction * r, self._res[idx], d, r)
+        return _temper(mass, self._temperature(d[:, 0])), means, d[:, 0]
 
     def predict_arrays(
         self, Z: NDArray[np.float64]
@@ -412,8 +486,15 @@ class RefinedMixture:
         return expit(self.presence_slope_ * (self.presence_loc_ - d[:, 0]))
 
     # ------------------------------------------------------------------ persistence
-    _ARRAYS = ("basis_", "dual_coef_", "x_mean_", "memory_", "residuals_", "noise_")
-    _SCALARS = ("temperature_", "presence_loc_", "presence_slope_", "residual_scale_")
+    _ARRAYS = ("basis_", "dual_coef_", "x_mean_", "memory_", "residuals_", "noise_", "u_range_")
+    _SCALARS = (
+        "temperature_",
+        "temperature_slope_",
+        "distance_ref_",
+        "presence_loc_",
+        "presence_slope_",
+        "residual_scale_",
+    )
 
     def to_arrays(self, prefix: str = "refine.") -> dict[str, np.ndarray]:
         """Fitted state as plain arrays, keys `prefix + name` (config as a JSON string).
@@ -439,7 +520,7 @@ class RefinedMixture:
         except (TypeError, ValueError) as e:
             raise ModelError(f"refined model state: bad config ({e})") from None
         self = cls(cfg)
-        for k in ("basis_", "dual_coef_", "x_mean_", "noise_"):
+        for k in ("basis_", "dual_coef_", "x_mean_", "noise_", "u_range_"):
             setattr(self, k, np.asarray(arrays[prefix + k.rstrip("_")], dtype=np.float64))
         self.memory_ = np.asarray(arrays[prefix + "memory"], dtype=np.float16)
         self.residuals_ = np.asarray(arrays[prefix + "residuals"], dtype=np.float16)
@@ -465,30 +546,22 @@ class RefinedMixture:
 
 
 # ---------------------------------------------------------------------------- calibration
-def _fit_temperature(mass: NDArray[np.float64], best: NDArray[np.int64]) -> float:
-    """Temperature T minimising the held-out negative log-likelihood of `best` (M,) under
-    the tempered mode probabilities mass^(1/T) (M, K) (Guo et al. 2017, temperature
-    scaling). Golden-section search on log T in [log 0.1, log 20]."""
+def _fit_temperature(
+    mass: NDArray[np.float64], best: NDArray[np.int64], u: NDArray[np.float64]
+) -> tuple[float, float]:
+    """Distance-dependent temperature scaling (Guo et al. 2017, extended): log T = a + b u
+    with u (M,) = log(d1 / median d1) of each held-out query, (a, b) minimising the negative
+    log-likelihood of `best` (M,) under mass^(1/T) (M, K). Grid search, a in
+    [log 0.2, log 10], b in [-1, 4]; returns (a, b)."""
     rows = np.arange(mass.shape[0])
-
-    def nll(logt: float) -> float:
-        p = _temper(mass, float(np.exp(logt)))[rows, best]
-        return float(-np.mean(np.log(np.maximum(p, 1e-6))))
-
-    a, b = np.log(0.1), np.log(20.0)
-    gr = (np.sqrt(5.0) - 1.0) / 2.0
-    c, d = b - gr * (b - a), a + gr * (b - a)
-    fc, fd = nll(c), nll(d)
-    for _ in range(40):
-        if fc < fd:
-            b, d, fd = d, c, fc
-            c = b - gr * (b - a)
-            fc = nll(c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + gr * (b - a)
-            fd = nll(d)
-    return float(np.exp(0.5 * (a + b)))
+    best_ab, best_nll = (0.0, 0.0), np.inf
+    for a in np.linspace(np.log(0.2), np.log(10.0), 33):
+        for b in np.linspace(-1.0, 4.0, 21):
+            p = _temper(mass, np.exp(a + b * u))[rows, best]
+            v = float(-np.mean(np.log(np.maximum(p, 1e-6))))
+            if v < best_nll:
+                best_nll, best_ab = v, (float(a), float(b))
+    return best_ab
 
 
 def _ece(W: NDArray[np.float64], best: NDArray[np.int64], bins: int = 5, min_p: float = 0.1) -> float:

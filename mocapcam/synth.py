@@ -589,13 +589,46 @@ def _yaw(angle: float) -> NDArray[np.float64]:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def _open_writer(path: Path, fps: float, size: tuple[int, int]) -> cv2.VideoWriter:
-    for code in ("mp4v", "avc1"):
+class _FfmpegH264Writer:
+    """Frames piped into imageio-ffmpeg's bundled ffmpeg as H.264 (yuv420p, faststart): an mp4
+    that browsers and the Rerun viewer play as a video asset (OpenCV's own 'mp4v' MPEG-4
+    Part 2 is not playable there)."""
+
+    def __init__(self, exe: str, path: Path, fps: float, size: tuple[int, int]) -> None:
+        import subprocess
+
+        w, h = size
+        self.proc = subprocess.Popen(
+            [exe, "-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24",
+             "-s", f"{w}x{h}", "-r", f"{fps}", "-i", "-", "-an", "-c:v", "libx264", "-preset", "medium",
+             "-crf", "23", "-pix_fmt", "yuv420p", "-movflags", "+faststart", str(path)],
+            stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+
+    def write(self, frame: NDArray[np.uint8]) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(np.ascontiguousarray(frame).tobytes())
+
+    def release(self) -> None:
+        if self.proc.stdin is not None and not self.proc.stdin.closed:
+            self.proc.stdin.close()
+        err = self.proc.stderr.read().decode(errors="replace") if self.proc.stderr else ""
+        if self.proc.wait() != 0:
+            raise InputError(f"ffmpeg could not encode the video: {err.strip().splitlines()[-1:]}")
+
+
+def _open_writer(path: Path, fps: float, size: tuple[int, int]) -> Any:
+    try:
+        import imageio_ffmpeg
+
+        return _FfmpegH264Writer(imageio_ffmpeg.get_ffmpeg_exe(), path, fps, size)
+    except (ImportError, RuntimeError, OSError):
+        pass
+    for code in ("avc1", "mp4v"):
         w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*code), fps, size)
         if w.isOpened():
             return w
         w.release()
-    raise InputError(f"{path}: no mp4 video encoder (tried mp4v, avc1) is available to OpenCV")
+    raise InputError(f"{path}: no mp4 video encoder (tried H.264 via ffmpeg, avc1, mp4v) is available")
 
 
 def make_synth_video(

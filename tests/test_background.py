@@ -264,7 +264,11 @@ DEMO = ROOT / "mocapcam" / "data" / "demo.mp4"
 DEMO_TRUTH = ROOT / "mocapcam" / "data" / "demo_truth.npz"
 
 
-@pytest.mark.skipif(not (DEMO.exists() and DEMO_TRUTH.exists()), reason="no demo clip")
+def _demo_ready() -> bool:
+    return DEMO.exists() and DEMO_TRUTH.exists() and DEMO.stat().st_size > 10_000
+
+
+@pytest.mark.skipif(not _demo_ready(), reason="no demo clip (or it is being regenerated)")
 def test_demo_clip_against_truth() -> None:
     """The `mocapcam synth-video` demo clip (rendered person, known masks)."""
     with np.load(DEMO_TRUTH, allow_pickle=False) as z:

@@ -109,7 +109,8 @@ def test_predict_command_on_descriptors(array_model, tmp_path):
         assert "joints" not in f.files
 
 
-def test_predict_command_on_masks(small_model_path, small_dataset, tmp_path):
+def test_predict_command_on_masks(small_dataset, tmp_path):
+    """The bundled model on silhouettes of the unseen test characters, saved as PNG files."""
     ds = load_dataset(small_dataset / "test_a.npz")
     masks = ds.masks(slice(0, 5))
     folder = tmp_path / "masks"
@@ -119,15 +120,14 @@ def test_predict_command_on_masks(small_model_path, small_dataset, tmp_path):
         cv2.imwrite(str(folder / f"{i:03d}.png"), big)
     cv2.imwrite(str(folder / "999_empty.png"), np.zeros((50, 40), np.uint8))
     out = tmp_path / "pred.npz"
-    assert main(["predict", "--model", str(small_model_path), "--input", str(folder), "--out", str(out),
-                 "-k", "3"]) == 0
-    model = PoseModel.load(small_model_path)
+    assert main(["predict", "--input", str(folder), "--out", str(out), "-k", "3"]) == 0
+    model = PoseModel.load()
     with np.load(out) as f:
         assert list(f["names"]) == [f"{i:03d}.png" for i in range(5)] + ["999_empty.png"]
         J = len(model.pose_space.joint_names)
         assert f["joints"].shape == (6, 3, J, 3)
         assert list(f["joint_names"]) == list(model.pose_space.joint_names)
         assert f["presence"][-1] == 0 and np.all(np.isnan(f["hypotheses"][-1]))
-        assert f["presence"][:5].mean() > 0.6  # unseen character, small model
+        assert f["presence"][:5].mean() > 0.6
         pel = list(f["joint_names"]).index(model.pose_space.pelvis)
         np.testing.assert_allclose(f["joints"][:5, :, pel], 0, atol=1e-6)  # pelvis-relative

@@ -1,0 +1,173 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocapcam.baselines import KernelRidge, KernelRidgeConfig
+from mocapcam.config import build
+from mocapcam.containers import PoseDensity
+from mocapcam.errors import ConfigError, ModelError, NotFittedError, ShapeError
+from mocapcam.kpca import KernelPCA, KPCAConfig
+from mocapcam.refine import RefineConfig, RefinedMixture, _ece
+
+V = np.array([1.0, 0.5, -0.3])
+GRID = np.stack(np.meshgrid(np.linspace(-1.2, 1.2, 6), np.linspace(-1.2, 1.2, 6)), -1).reshape(-1, 2)
+#: small and fast; a stronger ridge than the default, since the 300-function basis would
+#: otherwise fit the random branch signs of the toy problems
+SMALL = RefineConfig(max_basis=300, n_folds=3, max_calibration=600, n_neighbors=30, alpha=1e-2)
+#: the same with the top mode at its own mean (no hedging toward the geometric median)
+MODES = RefineConfig(
+    max_basis=300, n_folds=3, max_calibration=600, n_neighbors=30, alpha=1e-2, median_step=0.0
+)
+
+
+def histograms(t: np.ndarray, rng: np.random.Generator, noise: float = 0.02) -> np.ndarray:
+    """Descriptor-like histograms (n, 36) of a latent t (n, 2): soft votes into a 6x6 grid."""
+    z = np.exp(-np.sum((t[:, None, :] - GRID[None]) ** 2, axis=2) / (2 * 0.35**2))
+    z = z + noise * rng.random(z.shape)
+    return z / z.sum(axis=1, keepdims=True)
+
+
+def branch(t: np.ndarray) -> np.ndarray:
+    """Positive branch x+(t) (n, 3); the negative branch is -x+."""
+    return (1.5 + t[:, 0] + 0.5 * t[:, 1] ** 2)[:, None] * V[None, :]
+
+
+def two_valued(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(-1, 1, (n, 2))
+    s = rng.choice([-1.0, 1.0], n)
+    return histograms(t, rng), s[:, None] * branch(t) + 0.05 * rng.standard_normal((n, 3)), t
+
+
+@pytest.fixture(scope="module")
+def fitted() -> tuple[RefinedMixture, np.ndarray, np.ndarray]:
+    Z, X, _ = two_valued(1500, 0)
+    return RefinedMixture(SMALL).fit(Z, X), Z, X
+
+
+def test_two_valued_mapping_gives_both_modes_with_half_probability(fitted) -> None:
+    _, Z, X = fitted
+    m = RefinedMixture(MODES).fit(Z, X)
+    Zq, _, tq = two_valued(300, 1)
+    truth = branch(tq)
+    w, means, var = m.predict_arrays(Zq)
+    K = m.n_classes_
+    assert w.shape == (300, K) and means.shape == (300, K, 3) and var.shape == (K, 3)
+    np.testing.assert_allclose(w.sum(axis=1), 1.0)
+    top2 = np.argsort(-w, axis=1)[:, :2]
+    H = np.take_along_axis(means, top2[:, :, None], axis=1)  # (300, 2, 3)
+    d_pos = np.linalg.norm(H - truth[:, None], axis=2)
+    d_neg = np.linalg.norm(H + truth[:, None], axis=2)
+    # the two most probable modes are the two branches, one each ...
+    assert np.mean(d_pos.min(axis=1) < 0.3) > 0.9 and np.mean(d_neg.min(axis=1) < 0.3) > 0.9
+    # ... with about equal probability (truth: 0.5 each)
+    p2 = np.take_along_axis(w, top2, axis=1)
+    assert 0.35 < np.median(p2[:, 1] / p2.sum(axis=1)) <= 0.5
+    assert np.median(p2.sum(axis=1)) > 0.8
+    # a single kernel regressor averages the branches (its answer is near 0)
+    kr = KernelRidge(KernelRidgeConfig(max_basis=300)).fit(Z, X)
+    assert np.median(np.linalg.norm(kr.predict(Zq), axis=1)) < 0.5 * np.median(np.linalg.norm(truth, axis=1))
+    # the default hedges its top mode toward the geometric median, but it stays nearer its
+    # own branch than the other one, and the second mode is still the other branch
+    w, means, _ = fitted[0].predict_arrays(Zq)
+    top2 = np.argsort(-w, axis=1)[:, :2]
+    H = np.take_along_axis(means, top2[:, :, None], axis=1)
+    own = np.minimum(np.linalg.norm(H[:, 0] - truth, axis=1), np.linalg.norm(H[:, 0] + truth, axis=1))
+    other = np.maximum(np.linalg.norm(H[:, 0] - truth, axis=1), np.linalg.norm(H[:, 0] + truth, axis=1))
+    assert np.mean(own < other) > 0.9
+    d2 = np.minimum(np.linalg.norm(H[:, 1] - truth, axis=1), np.linalg.norm(H[:, 1] + truth, axis=1))
+    assert np.median(d2) < 0.3
+
+
+def test_probabilities_are_calibrated_on_held_out_data(fitted) -> None:
+    m, _, _ = fitted
+    Zq, Xq, _ = two_valued(400, 2)
+    w, means, _ = m.predict_arrays(Zq)
+    best = np.argmin(np.linalg.norm(means - Xq[:, None], axis=2), axis=1)
+    assert _ece(w, best) < 0.12
+
+
+def test_beats_plain_mixture_where_generative_gate_is_poor() -> None:
+    """Two branches whose probability changes with the input: branch + holds 90% of the
+    points on the outer stripes |t0| > 0.5 and 10% in the middle. The paper's gate can only
+    express this through the input-space Gaussians of its classes, and picks the likely
+    branch less often than the neighbour modes, whose top probability is about 0.9."""
+    from mocapcam.mixture import MixtureConfig, MixtureOfRegressors
+
+    def problem(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rng = np.random.default_rng(seed)
+        t = rng.uniform(-1, 1, (n, 2))
+        major = np.where(np.abs(t[:, 0]) > 0.5, 1.0, -1.0)
+        s = np.where(rng.random(n) < 0.9, major, -major)
+        x = s[:, None] * branch(t) + 0.05 * rng.standard_normal((n, 3))
+        return histograms(t, rng), x, major[:, None] * branch(t)
+
+    Z, X, _ = problem(2000, 3)
+    Zq, _, likely = problem(400, 4)
+    rows = np.arange(400)
+    ours = RefinedMixture(SMALL).fit(Z, X)
+    w, means, _ = ours.predict_arrays(Zq)
+    top = means[rows, np.argmax(w, axis=1)]
+    hit_ours = np.mean(np.linalg.norm(top - likely, axis=1) < 0.5)
+    kpca = KernelPCA(KPCAConfig(n_components=10, max_basis=500)).fit(Z)
+    mix = MixtureOfRegressors(MixtureConfig()).fit(kpca.transform(Z), X)
+    wm, mm, _ = mix.predict_arrays(kpca.transform(Zq))
+    hit_mix = np.mean(np.linalg.norm(mm[rows, np.argmax(wm, axis=1)] - likely, axis=1) < 0.5)
+    assert hit_ours > 0.93 and hit_ours > hit_mix + 0.04
+    assert 0.75 < np.median(w.max(axis=1)) < 0.98
+
+
+def test_round_trip_and_density(fitted, tmp_path) -> None:
+    m, Z, _ = fitted
+    arrays = m.to_arrays("refine.")
+    np.savez(tmp_path / "m.npz", **arrays)
+    with np.load(tmp_path / "m.npz", allow_pickle=False) as f:
+        m2 = RefinedMixture.from_arrays({k: f[k] for k in f.files}, "refine.")
+    q = Z[:50]
+    for a, b in zip(m.predict_arrays(q), m2.predict_arrays(q)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(m.presence(q), m2.presence(q), atol=1e-6)
+    dens = m2.predict_density(q, top_k=2)
+    assert len(dens) == 50 and all(isinstance(d, PoseDensity) for d in dens)
+    assert all(d.weights.shape == (2,) and np.all(np.diff(d.weights) <= 0) for d in dens)
+    np.testing.assert_allclose([d.weights.sum() for d in dens], 1.0)
+    # missing array / inconsistent shapes are clear errors
+    with pytest.raises(ModelError, match="refine.memory"):
+        RefinedMixture.from_arrays({k: v for k, v in arrays.items() if k != "refine.memory"}, "refine.")
+    bad = dict(arrays)
+    bad["refine.residuals"] = arrays["refine.residuals"][:, :2]
+    with pytest.raises(ModelError, match="disagree"):
+        RefinedMixture.from_arrays(bad, "refine.")
+
+
+def test_presence_high_on_humans_low_on_other_blobs(fitted) -> None:
+    m, _, _ = fitted
+    Zq, _, _ = two_valued(200, 5)
+    p_in = m.presence(Zq)
+    rng = np.random.default_rng(6)
+    junk = rng.dirichlet(np.full(Zq.shape[1], 0.3), 200)  # histograms unlike any training one
+    p_out = m.presence(junk)
+    assert p_in.shape == (200,) and np.all((p_in >= 0) & (p_in <= 1))
+    assert np.median(p_in) > 0.9 and np.median(p_out) < 0.1
+
+
+def test_errors() -> None:
+    m = RefinedMixture(SMALL)
+    with pytest.raises(NotFittedError):
+        m.predict_arrays(np.ones((1, 36)))
+    Z, X, _ = two_valued(100, 7)
+    with pytest.raises(ShapeError, match="X must"):
+        m.fit(Z, X[:50])
+    with pytest.raises(ShapeError, match="non-negative"):
+        m.fit(-Z, X)
+    with pytest.raises(ConfigError, match="n_modes"):
+        build(RefineConfig, {"n_modes": 0}, "refine")
+    with pytest.raises(ConfigError, match="unknown key"):
+        build(RefineConfig, {"neighbours": 3}, "refine")
+
+
+def test_wrong_width_rejected(fitted) -> None:
+    m, _, _ = fitted
+    with pytest.raises(ShapeError, match=r"\(_, 36\)"):
+        m.predict_arrays(np.ones((2, 35)))
