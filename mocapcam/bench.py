@@ -33,7 +33,10 @@ def one_core() -> None:
 
 
 def transcode(src: Path, dst: Path, height: int) -> None:
+    """`src` scaled to `height` lines, re-encoded as H.264 (as the source is) when ffmpeg is there."""
     import cv2
+
+    from .synth import _open_writer
 
     cap = cv2.VideoCapture(str(src))
     fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
@@ -45,7 +48,7 @@ def transcode(src: Path, dst: Path, height: int) -> None:
         h, w = img.shape[:2]
         size = (int(round(w * height / h / 2) * 2), height)
         if writer is None:
-            writer = cv2.VideoWriter(str(dst), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+            writer = _open_writer(dst, fps, size)
         writer.write(cv2.resize(img, size, interpolation=cv2.INTER_AREA))
     cap.release()
     if writer is not None:

@@ -131,7 +131,11 @@ class RefineConfig:
 
 # ---------------------------------------------------------------------------- kernels
 def _fit_kernel_ridge(
-    S: NDArray[np.float64], X: NDArray[np.float64], basis: NDArray[np.int64], degree: int, alpha: float
+    S: NDArray[np.float64],
+    X: NDArray[np.float64],
+    basis: NDArray[np.int64],
+    degree: int,
+    alpha: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Subset-of-regressors kernel ridge on square-rooted histograms S (N, D), targets X (N, P).
 
@@ -151,8 +155,12 @@ def _fit_kernel_ridge(
 
 
 def _knn(
-    Q: NDArray[np.float64], S: NDArray[np.float64], s2: NDArray[np.float64], k: int,
-    exclude: NDArray[np.bool_] | None = None, chunk_elems: int = 4_000_000,
+    Q: NDArray[np.float64],
+    S: NDArray[np.float64],
+    s2: NDArray[np.float64],
+    k: int,
+    exclude: NDArray[np.bool_] | None = None,
+    chunk_elems: int = 4_000_000,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """k nearest rows of S (N, D) (squared norms s2 (N,)) for each row of Q (M, D), Euclidean
     (= Hellinger on square-rooted histograms). exclude (M, N) bool masks candidates out
@@ -167,11 +175,17 @@ def _knn(
         D = np.sum(q * q, axis=1)[:, None] + s2[None, :] - 2.0 * (q @ S.T)
         if exclude is not None:
             D[exclude[a : a + step]] = np.inf
-        part = np.argpartition(D, k - 1, axis=1)[:, :k] if k < n else np.tile(np.arange(n), (len(q), 1))
+        part = (
+            np.argpartition(D, k - 1, axis=1)[:, :k]
+            if k < n
+            else np.tile(np.arange(n), (len(q), 1))
+        )
         dp = np.take_along_axis(D, part, axis=1)
         o = np.argsort(dp, axis=1, kind="stable")
         idx[a : a + step] = np.take_along_axis(part, o, axis=1)
         dist[a : a + step] = np.sqrt(np.maximum(np.take_along_axis(dp, o, axis=1), 0.0))
+    if exclude is not None:  # fewer candidates than k: park the rest far away
+        dist = np.where(np.isfinite(dist), dist, 10.0)
     return dist, idx
 
 
@@ -182,7 +196,10 @@ def _adaptive_weights(d: NDArray[np.float64], scale: float) -> NDArray[np.float6
 
 
 def neighbour_modes(
-    samples: NDArray[np.float64], w: NDArray[np.float64], radius: float, n_modes: int,
+    samples: NDArray[np.float64],
+    w: NDArray[np.float64],
+    radius: float,
+    n_modes: int,
     iters: int = 2,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     """Greedy weighted mean-shift modes of per-query sample sets.
@@ -195,7 +212,9 @@ def neighbour_modes(
     """
     M, k, P = samples.shape
     sq = np.sum(samples * samples, axis=-1)  # (M, k)
-    D2 = np.maximum(sq[:, :, None] + sq[:, None, :] - 2.0 * (samples @ samples.transpose(0, 2, 1)), 0.0)
+    D2 = np.maximum(
+        sq[:, :, None] + sq[:, None, :] - 2.0 * (samples @ samples.transpose(0, 2, 1)), 0.0
+    )
     G = np.exp(-0.5 * D2 / radius**2)
     alive = np.ones((M, k), dtype=bool)
     means = np.zeros((M, n_modes, P))
@@ -215,7 +234,9 @@ def neighbour_modes(
         for _ in range(iters):
             gg = np.exp(-0.5 * np.sum((samples - mu[:, None]) ** 2, axis=-1) / radius**2) * wa
             s = gg.sum(axis=1, keepdims=True)
-            mu = np.where(s > 1e-300, np.einsum("mk,mkp->mp", gg, samples) / np.maximum(s, 1e-300), mu)
+            mu = np.where(
+                s > 1e-300, np.einsum("mk,mkp->mp", gg, samples) / np.maximum(s, 1e-300), mu
+            )
         member = (np.sum((samples - mu[:, None]) ** 2, axis=-1) < 4.0 * radius**2) & alive
         member[rows, seed] |= alive[rows, seed]
         means[:, q] = mu
@@ -226,7 +247,10 @@ def neighbour_modes(
 
 
 def geometric_median(
-    samples: NDArray[np.float64], w: NDArray[np.float64], start: NDArray[np.float64], iters: int = 10
+    samples: NDArray[np.float64],
+    w: NDArray[np.float64],
+    start: NDArray[np.float64],
+    iters: int = 10,
 ) -> NDArray[np.float64]:
     """Weighted geometric median argmin_y sum_i w_i |y - x_i| of samples (M, k, P) by
     Weiszfeld's iteration from start (M, P). Returns (M, P)."""
@@ -271,7 +295,8 @@ class RefinedMixture:
         Z: NDArray[np.float64],
         X: NDArray[np.float64],
         groups: NDArray | None = None,
-        error_fn: Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]] | None = None,
+        error_fn: Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
+        | None = None,
     ) -> RefinedMixture:
         """Fit on histograms Z (N, D) and poses X (N, P). Returns self.
 
@@ -331,7 +356,9 @@ class RefinedMixture:
                 te = np.flatnonzero(fold == f)
                 oof[te] = bhattacharyya_kernel(S[te], B, cfg.degree) @ c + xm
             else:
-                fold_res.append(X[keep] - lam * (bhattacharyya_kernel(mem_S, B, cfg.degree) @ c + xm))
+                fold_res.append(
+                    X[keep] - lam * (bhattacharyya_kernel(mem_S, B, cfg.degree) @ c + xm)
+                )
         if oof is not None:
             mem_R = X[keep] - lam * oof[keep]
         else:
@@ -356,7 +383,9 @@ class RefinedMixture:
         if error_fn is None:
             err = np.sum((Hc - X[cal][:, None]) ** 2, axis=2)
         else:
-            err = np.stack([np.asarray(error_fn(Hc[:, q], X[cal]), float) for q in range(cfg.n_modes)], axis=1)
+            err = np.stack(
+                [np.asarray(error_fn(Hc[:, q], X[cal]), float) for q in range(cfg.n_modes)], axis=1
+            )
             if err.shape != (cal.size, cfg.n_modes):
                 raise ShapeError(f"error_fn must return shape ({cal.size},), got {err.shape[:1]}")
         best = np.argmin(err, axis=1)
@@ -405,7 +434,10 @@ class RefinedMixture:
         return int(self.noise_.shape[0])
 
     def _modes(
-        self, r: NDArray[np.float64], res: NDArray[np.float64], d: NDArray[np.float64],
+        self,
+        r: NDArray[np.float64],
+        res: NDArray[np.float64],
+        d: NDArray[np.float64],
         fallback: NDArray[np.float64],
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
         """Modes of the samples r (M, P) + res (M, k, P) (r = correction * r(z), res =
@@ -443,7 +475,9 @@ class RefinedMixture:
 
     def regress_rows(self, S: NDArray[np.float64]) -> NDArray[np.float64]:
         """r(z) (M, P) for square-rooted unit-sum histograms S (M, D)."""
-        return bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.dual_coef_ + self.x_mean_
+        return (
+            bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.dual_coef_ + self.x_mean_
+        )
 
     def _predict(self, Z: object):
         S = self._features(Z)
@@ -460,7 +494,9 @@ class RefinedMixture:
         w, means, _ = self._predict(Z)
         return w, means, self.noise_
 
-    def predict_density(self, Z: NDArray[np.float64], top_k: int | None = None) -> list[PoseDensity]:
+    def predict_density(
+        self, Z: NDArray[np.float64], top_k: int | None = None
+    ) -> list[PoseDensity]:
         """p(x | z) for each row of Z (M, D): M PoseDensity with modes sorted by probability;
         with top_k, only the top_k most probable modes, weights renormalised."""
         w, means, var = self.predict_arrays(Z)
@@ -510,7 +546,9 @@ class RefinedMixture:
         return out
 
     @classmethod
-    def from_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str = "refine.") -> RefinedMixture:
+    def from_arrays(
+        cls, arrays: Mapping[str, np.ndarray], prefix: str = "refine."
+    ) -> RefinedMixture:
         """Inverse of to_arrays. Missing or inconsistent arrays raise ModelError."""
         for k in (*cls._ARRAYS, *cls._SCALARS, "config"):
             if prefix + k.rstrip("_") not in arrays:
@@ -564,7 +602,9 @@ def _fit_temperature(
     return best_ab
 
 
-def _ece(W: NDArray[np.float64], best: NDArray[np.int64], bins: int = 5, min_p: float = 0.1) -> float:
+def _ece(
+    W: NDArray[np.float64], best: NDArray[np.int64], bins: int = 5, min_p: float = 0.1
+) -> float:
     """Expected calibration error of the modes with probability > min_p in W (M, K): is a
     mode of probability p the best one about p of the time? (as evaluate.calibration)."""
     k = W.shape[1]

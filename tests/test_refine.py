@@ -11,7 +11,9 @@ from mocapcam.kpca import KernelPCA, KPCAConfig
 from mocapcam.refine import RefineConfig, RefinedMixture, _ece
 
 V = np.array([1.0, 0.5, -0.3])
-GRID = np.stack(np.meshgrid(np.linspace(-1.2, 1.2, 6), np.linspace(-1.2, 1.2, 6)), -1).reshape(-1, 2)
+GRID = np.stack(np.meshgrid(np.linspace(-1.2, 1.2, 6), np.linspace(-1.2, 1.2, 6)), -1).reshape(
+    -1, 2
+)
 #: small and fast; a stronger ridge than the default, since the 300-function basis would
 #: otherwise fit the random branch signs of the toy problems
 SMALL = RefineConfig(max_basis=300, n_folds=3, max_calibration=600, n_neighbors=30, alpha=1e-2)
@@ -67,16 +69,24 @@ def test_two_valued_mapping_gives_both_modes_with_half_probability(fitted) -> No
     assert np.median(p2.sum(axis=1)) > 0.8
     # a single kernel regressor averages the branches (its answer is near 0)
     kr = KernelRidge(KernelRidgeConfig(max_basis=300)).fit(Z, X)
-    assert np.median(np.linalg.norm(kr.predict(Zq), axis=1)) < 0.5 * np.median(np.linalg.norm(truth, axis=1))
+    assert np.median(np.linalg.norm(kr.predict(Zq), axis=1)) < 0.5 * np.median(
+        np.linalg.norm(truth, axis=1)
+    )
     # the default hedges its top mode toward the geometric median, but it stays nearer its
     # own branch than the other one, and the second mode is still the other branch
     w, means, _ = fitted[0].predict_arrays(Zq)
     top2 = np.argsort(-w, axis=1)[:, :2]
     H = np.take_along_axis(means, top2[:, :, None], axis=1)
-    own = np.minimum(np.linalg.norm(H[:, 0] - truth, axis=1), np.linalg.norm(H[:, 0] + truth, axis=1))
-    other = np.maximum(np.linalg.norm(H[:, 0] - truth, axis=1), np.linalg.norm(H[:, 0] + truth, axis=1))
+    own = np.minimum(
+        np.linalg.norm(H[:, 0] - truth, axis=1), np.linalg.norm(H[:, 0] + truth, axis=1)
+    )
+    other = np.maximum(
+        np.linalg.norm(H[:, 0] - truth, axis=1), np.linalg.norm(H[:, 0] + truth, axis=1)
+    )
     assert np.mean(own < other) > 0.9
-    d2 = np.minimum(np.linalg.norm(H[:, 1] - truth, axis=1), np.linalg.norm(H[:, 1] + truth, axis=1))
+    d2 = np.minimum(
+        np.linalg.norm(H[:, 1] - truth, axis=1), np.linalg.norm(H[:, 1] + truth, axis=1)
+    )
     assert np.median(d2) < 0.3
 
 
@@ -134,7 +144,9 @@ def test_round_trip_and_density(fitted, tmp_path) -> None:
     np.testing.assert_allclose([d.weights.sum() for d in dens], 1.0)
     # missing array / inconsistent shapes are clear errors
     with pytest.raises(ModelError, match="refine.memory"):
-        RefinedMixture.from_arrays({k: v for k, v in arrays.items() if k != "refine.memory"}, "refine.")
+        RefinedMixture.from_arrays(
+            {k: v for k, v in arrays.items() if k != "refine.memory"}, "refine."
+        )
     bad = dict(arrays)
     bad["refine.residuals"] = arrays["refine.residuals"][:, :2]
     with pytest.raises(ModelError, match="disagree"):
