@@ -215,6 +215,13 @@ def _ellipse(k: int) -> NDArray[np.uint8] | None:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)) if k > 1 else None
 
 
+#: Margin (pixels) of the crop that `_segment` works on around the foreground: the ghost
+#: check's boundary band reaches 1 pixel outside a blob and its gradients (Sobel 3x3, then a
+#: 3x3 dilation) need 2 more to match the full-image values exactly.
+_PAD = 3
+_SQUARE3 = np.ones((3, 3), np.uint8)
+
+
 def _gradient(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """|d/dx| + |d/dy| (Sobel) of the grey image, dilated 3x3 to tolerate a pixel of offset."""
     g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -259,7 +266,6 @@ class BackgroundSubtractor:
         self._scale = 1.0
         self.frames_seen = 0
         self._bg: NDArray[np.uint8] | None = None
-        self._bg_grad: NDArray[np.uint8] | None = None
 
     @property
     def model(self) -> cv2.BackgroundSubtractor:
@@ -316,30 +322,46 @@ class BackgroundSubtractor:
         else:
             raw = self._model.apply(small, learningRate=lr)
             self._learned()
-        person = self._segment(raw, small if selective else None)
+        blob = self._segment(raw, small if selective else None)
         if selective and (self.frames_seen - c.warmup_frames) % self._update_every == 0:
-            self._update(small, person)
+            self._update(small, blob)
         self.frames_seen += 1
-        return self._silhouette(person)
+        return self._silhouette(blob)
 
     __call__ = apply
 
-    def _update(self, small: NDArray[np.uint8], person: NDArray[np.uint8] | None) -> None:
-        """Selective update: learn everywhere except (slowly) under the person."""
+    def _update(
+        self, small: NDArray[np.uint8], blob: tuple[NDArray[np.uint8], int, int] | None
+    ) -> None:
+        """Selective update: learn everywhere except (slowly) under the person.
+
+        blob: the `_segment` result (person crop and its corner) or None. The composite
+        (background image under the dilated person, the frame elsewhere) is built on the
+        crop grown by the dilation radius only.
+        """
         c = self.cfg
         lr = c.learning_rate if c.learning_rate >= 0 else 1.0 / min(self.frames_seen + 1, c.history)
         lr = min(1.0, lr * self._update_every)
-        if person is None:
+        if blob is None:
             self._model.apply(small, learningRate=lr)
             self._learned()
             return
+        crop, x0, y0 = blob
+        h, w = small.shape[:2]
+        r = c.protect_dilate if self._protect is not None else 0
+        ys = slice(max(y0 - r, 0), min(y0 + crop.shape[0] + r, h))
+        xs = slice(max(x0 - r, 0), min(x0 + crop.shape[1] + r, w))
+        person = np.zeros((ys.stop - ys.start, xs.stop - xs.start), np.uint8)
+        cy, cx = y0 - ys.start, x0 - xs.start
+        person[cy : cy + crop.shape[0], cx : cx + crop.shape[1]] = crop
         prot = cv2.dilate(person, self._protect) if self._protect is not None else person
-        bg = self._background()
+        bg = self._background()[ys, xs]
+        comp = small.copy()
         if c.person_learning_factor > 0:
             # the person's pixels still learn, at a reduced rate: blend toward the frame.
             f = c.person_learning_factor
-            bg = cv2.addWeighted(small, f, bg, 1.0 - f, 0.0)
-        comp = cv2.copyTo(bg, prot, small.copy())
+            bg = cv2.addWeighted(comp[ys, xs], f, bg, 1.0 - f, 0.0)
+        np.copyto(comp[ys, xs], bg, where=prot[:, :, None] > 0)
         self._model.apply(comp, learningRate=lr)
         self._learned()
 
@@ -350,42 +372,47 @@ class BackgroundSubtractor:
         return self._bg
 
     def _learned(self) -> None:
-        """The model changed: drop the cached background image and its gradients."""
+        """The model changed: drop the cached background image."""
         self._bg = None
-        self._bg_grad = None
 
     def _ghosts(
         self,
         small: NDArray[np.uint8],
         fg: NDArray[np.uint8],
-        labels: NDArray[np.int32],
+        labels: NDArray[np.integer],
         cand: NDArray[np.bool_],
+        roi: tuple[slice, slice],
     ) -> NDArray[np.bool_]:
         """(n_components,) True for candidate blobs whose boundary is a ghost's.
 
         Mean gradient magnitude over each blob's boundary band, in the frame (E_f) and in
         the background image (E_b); a ghost has E_f < ghost_ratio * E_b (the edges are
-        in the model, not in the scene).
+        in the model, not in the scene). fg and labels are the `roi` crop (at least
+        `_PAD` pixels around every foreground pixel) of the processing-scale image `small`;
+        the gradients are computed on that crop only (exact: the band lies at least 2
+        pixels inside it, beyond the reach of the Sobel and dilation borders).
         """
-        band = cv2.morphologyEx(fg, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+        band = cv2.morphologyEx(fg, cv2.MORPH_GRADIENT, _SQUARE3) > 0
         lab = labels[band]
         keep = cand[lab]
         lab = lab[keep]
         n = cand.shape[0]
-        if self._bg_grad is None:
-            self._bg_grad = _gradient(self._background())
         ef, eb = (
-            np.bincount(lab, weights=mag[band][keep], minlength=n)
-            for mag in (_gradient(small), self._bg_grad)
+            np.bincount(lab, weights=_gradient(img[roi])[band][keep], minlength=n)
+            for img in (small, self._background())
         )
         return cand & (ef < self.cfg.ghost_ratio * eb)
 
     def _segment(
         self, raw: NDArray[np.uint8], small: NDArray[np.uint8] | None = None
-    ) -> NDArray[np.uint8] | None:
-        """Raw model output (0/127/255) -> filled person mask (h, w) uint8 or None.
+    ) -> tuple[NDArray[np.uint8], int, int] | None:
+        """Raw model output (0/127/255) -> the filled person mask or None.
 
-        `small` (the processing-scale frame) enables the ghost check.
+        Returns (crop, x0, y0): the mask (uint8, 0/255) cropped to the foreground's bounding
+        box plus a `_PAD`-pixel margin, with its top-left corner (x0, y0) in the (h, w)
+        processing image; everything outside the crop is background. Connected components,
+        the ghost check and hole filling run on that crop only. `small` (the
+        processing-scale frame) enables the ghost check.
         """
         c = self.cfg
         fg = cv2.threshold(raw, 200, 255, cv2.THRESH_BINARY)[1]  # shadows (127) -> 0
@@ -395,10 +422,19 @@ class BackgroundSubtractor:
             fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, self._open)
         if self._close is not None:
             fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, self._close)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+        bx, by, bw_, bh_ = cv2.boundingRect(fg)  # of the nonzero pixels
+        if bw_ == 0:
+            return None  # no foreground at all
+        h, w = fg.shape
+        x0, y0 = max(bx - _PAD, 0), max(by - _PAD, 0)
+        roi = (slice(y0, min(by + bh_ + _PAD, h)), slice(x0, min(bx + bw_ + _PAD, w)))
+        fg = fg[roi]
+        ltype = cv2.CV_16U if fg.size < 4 * 65535 else cv2.CV_32S  # <= size / 4 blobs
+        n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+            fg, 8, ltype, cv2.CCL_DEFAULT
+        )
         if n <= 1:
             return None
-        h, w = fg.shape
         st = stats[1:]
         area = st[:, cv2.CC_STAT_AREA].astype(np.float64)
         bw = st[:, cv2.CC_STAT_WIDTH].astype(np.float64)
@@ -412,30 +448,30 @@ class BackgroundSubtractor:
             & (aspect <= c.max_aspect)
         )
         if small is not None and c.ghost_ratio > 0 and ok.any():
-            ok &= ~self._ghosts(small, fg, labels, np.concatenate([[False], ok]))[1:]
+            ok &= ~self._ghosts(small, fg, labels, np.concatenate([[False], ok]), roi)[1:]
         if not ok.any():
             return None
         best = int(np.argmax(np.where(ok, area, -1.0)))
-        keep = np.zeros(n, bool)
-        keep[best + 1] = True
+        keep = np.zeros(n, np.uint8)
+        keep[best + 1] = 255
         if c.merge_min_fraction > 0:
-            x0, y0 = st[best, 0] - c.merge_margin, st[best, 1] - c.merge_margin
-            x1, y1 = (
+            mx0, my0 = st[best, 0] - c.merge_margin, st[best, 1] - c.merge_margin
+            mx1, my1 = (
                 st[best, 0] + st[best, 2] + c.merge_margin,
                 st[best, 1] + st[best, 3] + c.merge_margin,
             )
             near = (
-                (st[:, 0] < x1)
-                & (st[:, 0] + st[:, 2] > x0)
-                & (st[:, 1] < y1)
-                & (st[:, 1] + st[:, 3] > y0)
+                (st[:, 0] < mx1)
+                & (st[:, 0] + st[:, 2] > mx0)
+                & (st[:, 1] < my1)
+                & (st[:, 1] + st[:, 3] > my0)
                 & (area >= c.merge_min_fraction * area[best])
             )
-            keep[1:] |= near
-        person = (keep[labels] * np.uint8(255)).astype(np.uint8)
+            keep[1:][near] = 255
+        person = keep[labels]  # (crop) uint8 0/255
         if c.fill_holes != "none":
             person = self._fill(person, area[best])
-        return person
+        return person, x0, y0
 
     def _fill(self, person: NDArray[np.uint8], blob_area: float) -> NDArray[np.uint8]:
         c = self.cfg
@@ -452,9 +488,18 @@ class BackgroundSubtractor:
             cv2.drawContours(person, [contours[i] for i in holes], -1, 255, thickness=cv2.FILLED)
         return person
 
-    def _silhouette(self, person: NDArray[np.uint8] | None) -> Silhouette:
+    def _full_mask(self, blob: tuple[NDArray[np.uint8], int, int]) -> NDArray[np.uint8]:
+        """The (h, w) processing-scale mask of a `_segment` result."""
+        crop, x0, y0 = blob
         w, h = self._small
-        if person is None:
+        person = np.zeros((h, w), np.uint8)
+        person[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]] = crop
+        return person
+
+    def _silhouette(self, blob: tuple[NDArray[np.uint8], int, int] | None) -> Silhouette:
+        """The Silhouette of a `_segment` result (None: no person)."""
+        w, h = self._small
+        if blob is None:
             return Silhouette(
                 mask=np.zeros((h, w), np.uint8),
                 scale=self._scale,
@@ -462,17 +507,24 @@ class BackgroundSubtractor:
                 bbox=(0, 0, 0, 0),
                 present=False,
             )
-        contours, _ = cv2.findContours(person, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        crop, ox, oy = blob
+        person = self._full_mask(blob)
+        contours, _ = cv2.findContours(
+            crop, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(ox, oy)
+        )
         big = max(contours, key=cv2.contourArea)
         inv = 1.0 / self._scale
         # pixel centres: full = (small + 0.5) / scale - 0.5
-        contour = ((big[:, 0, :].astype(np.float32) + 0.5) * inv - 0.5).astype(np.float32)
-        ys, xs = np.nonzero(person.any(axis=1))[0], np.nonzero(person.any(axis=0))[0]
-        x0, x1 = xs[0] * inv, (xs[-1] + 1) * inv
-        y0, y1 = ys[0] * inv, (ys[-1] + 1) * inv
+        contour = big[:, 0, :].astype(np.float32)
+        contour += 0.5
+        contour *= inv
+        contour -= 0.5
+        bx, by, bw, bh = cv2.boundingRect(crop)
+        x0, x1 = (ox + bx) * inv, (ox + bx + bw) * inv
+        y0, y1 = (oy + by) * inv, (oy + by + bh) * inv
         H, W = self._shape  # type: ignore[misc]
-        bx, by = int(np.floor(x0)), int(np.floor(y0))
-        bbox = (bx, by, min(int(np.ceil(x1)), W) - bx, min(int(np.ceil(y1)), H) - by)
+        fx, fy = int(np.floor(x0)), int(np.floor(y0))
+        bbox = (fx, fy, min(int(np.ceil(x1)), W) - fx, min(int(np.ceil(y1)), H) - fy)
         return Silhouette(mask=person, scale=self._scale, contour=contour, bbox=bbox, present=True)
 
 

@@ -24,12 +24,50 @@ def one_core() -> None:
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     cv2.setNumThreads(1)
-    try:  # BLAS threads (numpy) -> 1
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"  # BLAS libraries loaded from now on
+    blas_one_thread()  # ... and those already loaded
+
+
+def blas_one_thread() -> int:
+    """Limit the already-loaded OpenBLAS libraries (numpy's, scipy's) to one thread.
+
+    With the process pinned to one core, OpenBLAS's default worker threads (one per core
+    of the machine) time-slice against the main thread on that core and make small matrix
+    products ~10x slower (a 4 ms tracker step became 30 ms). Uses threadpoolctl when it is
+    installed, else calls each library's ``*openblas*set_num_threads*`` entry point
+    (found via /proc/self/maps) with ctypes. Returns the number of libraries limited.
+    """
+    try:
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(1)
+        return 1
     except ImportError:
         pass
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as f:
+            libs = sorted({ln.split()[-1] for ln in f if "openblas" in ln.lower() and ".so" in ln})
+    except OSError:
+        return 0
+    names = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+             "openblas_set_num_threads64_", "openblas_set_num_threads")
+    n = 0
+    for path in libs:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in names:
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn.argtypes = [ctypes.c_int]
+                fn(1)
+                n += 1
+                break
+    return n
 
 
 def transcode(src: Path, dst: Path, height: int) -> None:
@@ -55,6 +93,20 @@ def transcode(src: Path, dst: Path, height: int) -> None:
         writer.release()
 
 
+def _codec(path: Path) -> str:
+    """'h264 1280x720' style description of a video file's codec (FOURCC) and size."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    try:
+        code = int(cap.get(cv2.CAP_PROP_FOURCC))
+        four = "".join(chr((code >> (8 * i)) & 0xFF) for i in range(4)).strip("\0 ").lower()
+        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    finally:
+        cap.release()
+    return f"{four or '?'} {w}x{h}"
+
+
 def _decode_only(path: Path, frames: int) -> float:
     from .sources import open_source
 
@@ -72,7 +124,8 @@ def _pipeline(path: Path, model: PoseModel, cfg: Config, frames: int, rrd: Path 
     from .sources import open_source
 
     source = open_source("video", str(path))
-    pipe = Pipeline(model, cfg, seed=0)
+    # forward kinematics (FrameResult joints) only when a sink consumes them
+    pipe = Pipeline(model, cfg, seed=0, joints=rrd is not None)
     sink = None
     if rrd is not None:
         from .sinks.rerun_sink import RerunSink, open_recording
@@ -107,6 +160,7 @@ def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: 
     one_core()
     video = Path(video) if video is not None else SHARED_VIDEO
     model = PoseModel.load(model_path)
+    blas_one_thread()  # libraries the model's modules loaded
     lines = [f"mocapcam bench: {video.name}, {frames} frames max, 1 core (pid {os.getpid()})", ""]
     hdr = f"{'input':<8} {'decode fps':>10} {'pipeline fps':>12} {'+rerun fps':>10} {'ratio':>6}  per-stage ms/frame"
     lines.append(hdr)
@@ -114,6 +168,7 @@ def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: 
     with tempfile.TemporaryDirectory() as tmp:
         v480 = Path(tmp) / "480p.mp4"
         transcode(video, v480, 480)
+        lines.insert(1, f"inputs: 720p = {_codec(video)}, 480p = {_codec(v480)} (transcoded once)")
         for label, path in (("720p", video), ("480p", v480)):
             dec = _decode_only(path, frames)
             fps, stages = _pipeline(path, model, cfg, frames, None)
@@ -124,4 +179,6 @@ def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: 
             lines.append(f"{'':<8} recording {size / 1024:.0f} KiB = {size / frames / 1024:.1f} KiB/frame")
     lines.append("")
     lines.append("ratio = pipeline fps (no sink) / decode-only fps; the goal is >= 0.5")
+    lines.append("pipeline fps = source -> background -> descriptor -> model -> tracker (no sink, so no "
+                 "joints); +rerun adds forward kinematics (joints) and the Rerun sink")
     return "\n".join(lines)

@@ -141,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     et.add_argument("--model", type=Path, default=None, help="model .npz (default: bundled model)")
     et.add_argument("--out", type=Path, default=Path("recordings/eval-track"),
                     help="output prefix for .csv and .png")
+    et.add_argument("--threshold", type=float, default=35.0,
+                    help="recovery: frames from a re-appearance until the tracker's RMS error is "
+                    "below this many degrees (default 35)")
     _add_config(et)
     _add_seed(et)
 

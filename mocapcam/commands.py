@@ -15,6 +15,7 @@ from .config import Config, load_config
 from .errors import InputError
 from .model import PoseModel, atomic_savez
 
+_T0 = __import__("time").perf_counter()
 DEMO_VIDEO = Path(__file__).resolve().parent / "data" / "demo.mp4"
 DEMO_TRUTH = Path(__file__).resolve().parent / "data" / "demo_truth.npz"
 
@@ -236,7 +237,16 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         model = train.train_from_mocap(args.mocap or DEFAULT_MOCAP, cfg, seed)
     model.save(args.out)
-    print(f"mocapcam: model written to {args.out}", file=sys.stderr)
+    import resource
+    import time
+
+    t = model.metadata.get("timing", {})
+    n = model.metadata.get("training_data", {}).get("n")
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    steps = ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in t.items())
+    print(f"mocapcam: model written to {args.out} ({Path(args.out).stat().st_size / 1e6:.1f} MB); "
+          f"{n} training pairs; {steps}; wall {time.perf_counter() - _T0:.0f} s; peak RSS {rss:.0f} MB",
+          file=sys.stderr)
     return 0
 
 
@@ -268,7 +278,8 @@ def cmd_eval_track(args: argparse.Namespace) -> int:
     cfg = _config(args)
     video = args.video or DEMO_VIDEO
     truth = args.truth or (DEMO_TRUTH if args.video is None else Path(video).with_suffix(".npz"))
-    report = evaluate_tracking(video, truth, args.model, cfg, seed=_seed(args, cfg), out_prefix=args.out)
+    report = evaluate_tracking(video, truth, args.model, cfg, seed=_seed(args, cfg), out_prefix=args.out,
+                               threshold_deg=args.threshold)
     print(format_tracking(report))
     return 0
 

@@ -217,6 +217,8 @@ class Dynamics:
             logdet_core = 0.0
         self._dinv = dinv
         self._logdet = float(np.sum(np.log(d)) + logdet_core)
+        self._noise_var = np.sum(lf**2, axis=1) + d
+        self._noise_var.flags.writeable = False
 
     # ----------------------------------------------------------------- use
     @property
@@ -229,8 +231,8 @@ class Dynamics:
 
     @property
     def noise_var(self) -> NDArray[np.float64]:
-        """diag(Q), shape (P,): the marginal noise variances."""
-        return np.sum(self.noise_factor_**2, axis=1) + self.noise_diag_
+        """diag(Q), shape (P,): the marginal noise variances (cached, read-only)."""
+        return self._noise_var
 
     @property
     def noise_cov(self) -> NDArray[np.float64]:
@@ -308,9 +310,10 @@ class Dynamics:
             raise ShapeError(f"x_next must have shape (N, {self.dim}), got {x.shape}")
         dinv, u = self._dinv, self._u
         mu_w, x_w = mu * dinv, x * dinv
-        qa = np.einsum("ip,ip->i", mu_w, mu) - np.sum((mu @ u) ** 2, axis=1)
-        qb = np.einsum("jp,jp->j", x_w, x) - np.sum((x @ u) ** 2, axis=1)
-        cross = mu_w @ x.T - (mu @ u) @ (x @ u).T
+        mu_u, x_u = mu @ u, x @ u  # (M, r), (N, r)
+        qa = np.einsum("ip,ip->i", mu_w, mu) - np.einsum("ir,ir->i", mu_u, mu_u)
+        qb = np.einsum("jp,jp->j", x_w, x) - np.einsum("jr,jr->j", x_u, x_u)
+        cross = mu_w @ x.T - mu_u @ x_u.T
         maha = np.maximum(qa[:, None] + qb[None, :] - 2.0 * cross, 0.0)
         s2 = float(scale) ** 2
         return -0.5 * (maha / s2 + self._logdet + self.dim * np.log(2 * np.pi * s2))

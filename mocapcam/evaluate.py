@@ -284,13 +284,16 @@ def evaluate_tracking(video: Path, truth_path: Path, model_path: Path | None, cf
     e_track, e_top, e_smooth = errors(track), errors(top), errors(smooth)
     # Recovery: frames from each re-appearance until the tracker's error is below threshold.
     onsets = np.flatnonzero(present & ~np.r_[False, present[:-1]])
-    recover = []
+    recover: list[int | None] = []
+    switch_on: list[int | None] = []
     for o in onsets:
         seg_end = o
         while seg_end < F and present[seg_end]:
             seg_end += 1
         good = np.flatnonzero((e_track[o:seg_end] >= 0) & (e_track[o:seg_end] < threshold_deg))
         recover.append(int(good[0]) if len(good) else None)
+        on = np.flatnonzero(tracked[o:seg_end])
+        switch_on.append(int(on[0]) if len(on) else None)
 
     def flips(x: NDArray[np.float64]) -> int:
         total = 0
@@ -322,6 +325,7 @@ def evaluate_tracking(video: Path, truth_path: Path, model_path: Path | None, cf
         "false_detections_while_absent": int(np.sum(tracked & ~present)),
         "reinitialisations": int(reinit.sum()),
         "recovery_frames": recover, "recovery_threshold_deg": threshold_deg,
+        "switch_on_frames": switch_on,
         "tracker": summary(e_track, track), "top_mode": summary(e_top, top),
         "smoothed": summary(e_smooth, smooth),
         "csv": str(out_prefix.with_suffix(".csv")), "png": str(out_prefix.with_suffix(".png")),
@@ -362,7 +366,8 @@ def format_tracking(r: dict[str, Any]) -> str:
             f"pipeline {r['pipeline_fps']:.0f} frames/s",
             f"tracked while present: {r['tracked_while_present']}/{r['present']}; false detections while "
             f"absent: {r['false_detections_while_absent']}; re-initialisations: {r['reinitialisations']}",
-            f"frames from each re-appearance to error < {r['recovery_threshold_deg']:.0f} deg: {r['recovery_frames']}",
+            f"frames from each re-appearance to tracker on: {r['switch_on_frames']}; "
+            f"to error < {r['recovery_threshold_deg']:.0f} deg: {r['recovery_frames']}",
             "",
             f"{'estimate':<12}{'frames':>8}{'mean err':>10}{'median':>8}{'flips':>7}"]
     for k in ("tracker", "top_mode", "smoothed"):

@@ -55,9 +55,15 @@ class StageTimes:
 
 
 class Pipeline:
-    """Stateful per-stream pipeline. One `process` call per stream."""
+    """Stateful per-stream pipeline. One `process` call per stream.
 
-    def __init__(self, model: PoseModel, cfg: Config, seed: int = 0) -> None:
+    joints: fill FrameResult.hypotheses_joints / track_joints (forward kinematics of the
+    top-k modes and of the tracker's pose, one batched call per frame). Pass False when no
+    consumer reads them (evaluation on pose vectors, benchmarks without a sink): the
+    results then carry None there and the "joints" stage costs nothing.
+    """
+
+    def __init__(self, model: PoseModel, cfg: Config, seed: int = 0, joints: bool = True) -> None:
         from .background import BackgroundSubtractor
         from .tracker import CondensationTracker
 
@@ -75,6 +81,7 @@ class Pipeline:
         )
         self.times = StageTimes()
         self.space = model.pose_space
+        self.with_joints = bool(joints) and self.space is not None
 
     def joints(self, x: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """(..., P) pose vectors -> (..., J, 3) camera-frame mm joints (NaN rows stay NaN)."""
@@ -104,13 +111,23 @@ class Pipeline:
         t3 = time.perf_counter()
         self.times.add("tracker", t3 - t1)
         hyp_j = probs = track_j = None
+        k = 0
         if estimate is not None:
             k = min(self.cfg.run.top_k, len(estimate.density.weights))
             probs = estimate.density.weights[:k]
-            hyp_j = self.joints(estimate.density.means[:k])
-        if track is not None and track.tracked:
-            track_j = self.joints(track.pose[None])[0] if self.space is not None else None
-        self.times.add("joints", time.perf_counter() - t3)
+        if self.with_joints:
+            # one forward-kinematics call for the k modes and the tracker's pose
+            poses = [estimate.density.means[:k]] if estimate is not None else []
+            tracked = track is not None and track.tracked
+            if tracked:
+                poses.append(track.pose[None])  # type: ignore[union-attr]
+            if poses:
+                j = self.joints(np.concatenate(poses) if len(poses) > 1 else poses[0])
+                if estimate is not None:
+                    hyp_j = j[:k]  # type: ignore[index]
+                if tracked:
+                    track_j = j[-1]  # type: ignore[index]
+            self.times.add("joints", time.perf_counter() - t3)
         self.times.frames += 1
         return FrameResult(frame, sil, estimate, track, hyp_j, probs, track_j)
 

@@ -8,10 +8,10 @@ inference -- and is more accurate:
 1. A kernel ridge regressor r(z) on the full Bhattacharyya kernel (Nystroem / subset of
    regressors basis, as baselines.KernelRidge) gives the conditional mean of x.
 2. Multimodality comes from the neighbours: for the k nearest training descriptors z_i
-   (Hellinger distance), the samples x_i' = r(z) + (x_i - r_oof(z_i)) carry the training
-   residuals (computed out of fold, so they are honest test-time errors) to the query. Where
-   the silhouette is ambiguous those residuals split into clusters (e.g. left/right or
-   front/back swaps), whose means are the modes.
+   (Hellinger distance), the samples x_i' = x_i + lambda (r(z) - r(z_i)) are the neighbours'
+   poses moved by the regressor's change between z_i and z (lambda = `correction`; the
+   residuals x_i - lambda r(z_i) are stored). Where the silhouette is ambiguous the samples
+   split into clusters (e.g. left/right or front/back swaps), whose means are the modes.
 3. Modes are found by weighted mean-shift in pose space, greedily: the densest sample seeds
    a mode, two mean-shift steps refine it, its members (within 2 radii) are removed, and so
    on up to n_modes. A mode's probability is its members' share of the neighbour weights,
@@ -21,7 +21,12 @@ inference -- and is more accurate:
    (the Bayes-optimal point under the per-frame RMS error), by at most median_step radii,
    so it hedges toward the other modes but stays inside its own.
 5. Presence: a logistic in the Hellinger distance to the nearest training descriptor,
-   calibrated on held-out folds.
+   calibrated on held-out folds (or against descriptors of non-human blobs).
+
+Calibration (temperature, per-rank noise, presence) uses held-out training rows: fold
+models r_f trained without the row's fold, neighbours from the other folds only and, when
+`groups` (clips) are given, from other clips only, so near-duplicate frames do not make the
+probabilities over-confident.
 
 Input: the raw descriptors Z (N, D) (non-negative histograms), not KPCA features: nearest
 neighbours in the full space are markedly better than in a truncated KPCA space.
@@ -297,6 +302,7 @@ class RefinedMixture:
         groups: NDArray | None = None,
         error_fn: Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
         | None = None,
+        Z_negative: NDArray[np.float64] | None = None,
     ) -> RefinedMixture:
         """Fit on histograms Z (N, D) and poses X (N, P). Returns self.
 
@@ -306,6 +312,9 @@ class RefinedMixture:
         error_fn(H (M, P), X (M, P)) -> (M,), optional: the error that decides which mode is
         "the correct one" in calibration (e.g. RMS joint-angle error through the pose space,
         as `mocapcam eval` scores); default Euclidean distance of the pose vectors.
+        Z_negative (M, D), optional: descriptors of non-human blobs; presence() is then a
+        class-balanced logistic regression on the nearest-neighbour distance (held-out
+        humans vs these) instead of the quantile rule.
         """
         cfg = self.cfg
         Z = check_histograms(Z, "Z")
@@ -406,6 +415,10 @@ class RefinedMixture:
         logit = float(np.log(cfg.presence_at_median / (1.0 - cfg.presence_at_median)))
         self.presence_loc_ = lo
         self.presence_slope_ = logit / max(lo - med, 1e-9)
+        if Z_negative is not None:
+            Sn = sqrt_histograms(check_histograms(Z_negative, "Z_negative", Z.shape[1]), True)
+            dn = _knn(Sn, mem_S, s2, 1)[0][:, 0]
+            self.presence_loc_, self.presence_slope_ = _balanced_logistic(d1, dn)
         self.memory_ = mem_S.astype(np.float16)
         self.residuals_ = mem_R.astype(np.float16)
         self.calibration_ece_ = _ece(_temper(mass, self._temperature(d[:, 0])), best)
@@ -512,11 +525,14 @@ class RefinedMixture:
             for i in range(w.shape[0])
         ]
 
-    def presence(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
+    def presence(self, Z: NDArray[np.float64], residual: object = None) -> NDArray[np.float64]:
         """Probability in [0, 1] that each row of Z (M, D) is a human descriptor: (M,).
 
         sigmoid(slope * (loc - d1(z))) in the Hellinger distance d1 to the nearest stored
-        training descriptor (0.5 at the presence_quantile of held-out distances)."""
+        training descriptor (0.5 at the presence_quantile of held-out distances, or the
+        logistic fitted against Z_negative). `residual` is accepted and ignored (the KPCA
+        reconstruction error MixtureOfRegressors.presence takes; the full-space neighbour
+        distance already measures it)."""
         S = self._features(Z)
         d, _ = _knn(S, self._mem, self._mem2, 1)
         return expit(self.presence_slope_ * (self.presence_loc_ - d[:, 0]))
@@ -584,6 +600,29 @@ class RefinedMixture:
 
 
 # ---------------------------------------------------------------------------- calibration
+def _balanced_logistic(pos: NDArray[np.float64], neg: NDArray[np.float64]) -> tuple[float, float]:
+    """(loc, slope) of p = sigmoid(slope * (loc - d)): class-balanced 1-D logistic regression
+    of humans (distances pos (N,)) against non-humans (neg (M,)), Newton's method."""
+    t = np.concatenate([pos, neg])
+    y = np.concatenate([np.ones(pos.size), np.zeros(neg.size)])
+    sw = np.concatenate([np.full(pos.size, 0.5 / pos.size), np.full(neg.size, 0.5 / neg.size)])
+    mu, sc = float(t.mean()), max(float(t.std()), 1e-9)
+    u = (mu - t) / sc
+    beta = np.array([0.0, 1.0])
+    for _ in range(50):
+        p = expit(beta[0] + beta[1] * u)
+        g = np.array([np.sum(sw * (p - y)), np.sum(sw * (p - y) * u)])
+        h = sw * p * (1 - p)
+        H = np.array([[h.sum(), (h * u).sum()], [(h * u).sum(), (h * u * u).sum()]])
+        step = np.linalg.solve(H + 1e-6 * np.eye(2), g)
+        beta = beta - step
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    slope = float(beta[1] / sc)
+    loc = mu + float(beta[0]) * sc / float(beta[1]) if abs(beta[1]) > 1e-12 else mu
+    return float(loc), slope
+
+
 def _fit_temperature(
     mass: NDArray[np.float64], best: NDArray[np.int64], u: NDArray[np.float64]
 ) -> tuple[float, float]:

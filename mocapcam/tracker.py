@@ -206,26 +206,41 @@ def optimal_proposal(
     noise_var: NDArray[np.float64],
     density: PoseDensity,
     rng: np.random.Generator,
+    parents: NDArray[np.intp] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Draw x_i from p(x | x_{t-1}^i, z_t) and return the predictive log-likelihoods.
 
     With a diagonal transition N(x; m_i, diag(q)) (q = noise_var (P,), prior means m_i
     (N, P)) and the observation mixture sum_k w_k N(x; mu_k, diag(V_k)) (paper eq. 2), the
     per-particle posterior is a mixture: component k with probability
-    proportional to w_k N(mu_k; m_i, diag(q + V_k)), then x ~ N((m_i / q + mu_k / V_k) s,
-    s) with s = 1 / (1 / q + 1 / V_k). The importance weight of such a draw is the
+    proportional to w_k N(mu_k; m_i, diag(q + V_k)), then x ~ N((m_i / q + mu_k / V_k) s_k,
+    s_k) with s_k = 1 / (1 / q + 1 / V_k). The importance weight of such a draw is the
     predictive likelihood log p(z | x_{t-1}^i) = log sum_k w_k N(mu_k; m_i, q + V_k)
     (Doucet, Godsill & Andrieu 2000, "optimal" proposal). Returns x (N, P), log_pred (N,).
+
+    parents: optional (N,) indices into the rows of prior_mean (then (U, P), the distinct
+    prior means after resampling): particle i has prior mean prior_mean[parents[i]]; the
+    predictive likelihoods are computed once per distinct row.
     """
     var_k = density.variances
     pred = _component_ll(density.weights, density.means, noise_var[None, :] + var_k, prior_mean)
     log_pred = _logsumexp(pred, axis=1)
-    cum = np.cumsum(np.exp(pred - log_pred[:, None]), axis=1)
+    resp = np.exp(pred - log_pred[:, None])
+    if parents is not None:
+        prior_mean, resp, log_pred = prior_mean[parents], resp[parents], log_pred[parents]
+    cum = np.cumsum(resp, axis=1)
     u = rng.random(prior_mean.shape[0])
     k = np.minimum(np.sum(cum < u[:, None] * cum[:, -1:], axis=1), var_k.shape[0] - 1)
-    s = 1.0 / (1.0 / noise_var[None, :] + 1.0 / var_k[k])
-    mean = s * (prior_mean / noise_var[None, :] + density.means[k] / var_k[k])
-    x = mean + np.sqrt(s) * rng.standard_normal(mean.shape)
+    # per-component pieces (K, P): x = (s_k / q) m + s_k mu_k / V_k + sqrt(s_k) e
+    inv_q = 1.0 / noise_var
+    s = 1.0 / (inv_q[None, :] + 1.0 / var_k)
+    gain, offset, sd = s * inv_q[None, :], s * density.means / var_k, np.sqrt(s)
+    x = gain[k]
+    x *= prior_mean
+    x += offset[k]
+    e = rng.standard_normal(x.shape)
+    e *= sd[k]
+    x += e
     return x, log_pred
 
 
@@ -292,6 +307,10 @@ class CondensationTracker:
     def reset(self) -> None:
         """Forget particles and history; keep the random stream."""
         self.particles: NDArray[np.float64] | None = None  # (N, order, P)
+        # the distinct particles behind self.particles: (U, order, P) and (N,) indices with
+        # particles = distinct[parents] (resampling duplicates; dynamics run once per row)
+        self._distinct: NDArray[np.float64] | None = None
+        self._parents: NDArray[np.intp] | None = None
         self.presence_posterior = 0.0
         self.tracking = False
         self._lost_count = 0
@@ -328,7 +347,7 @@ class CondensationTracker:
             self.tracking = True
 
         if not self.tracking:
-            self.particles = None
+            self.particles = self._distinct = self._parents = None
             self._lost_count = 0
             nan = np.full(p_dim, np.nan)
             self._append(TrackRecord(False, False, nan, None, None))
@@ -341,12 +360,15 @@ class CondensationTracker:
         if reinit:
             states = self._fresh(density, n)
         else:
-            prior_mean = dyn.mean(self.particles)
+            parents = self._parents
+            prior_mean = dyn.mean(self._distinct)  # (U, P), one row per distinct particle
             if cfg.proposal == "optimal":
-                x, log_pred = optimal_proposal(prior_mean, dyn.noise_var, density, self.rng)
+                x, log_pred = optimal_proposal(
+                    prior_mean, dyn.noise_var, density, self.rng, parents
+                )
                 states = dyn.advance(self.particles, x)
             else:
-                states = dyn.step_from_mean(self.particles, prior_mean, self.rng)
+                states = dyn.step_from_mean(self.particles, prior_mean[parents], self.rng)
             m = round(cfg.reinit_fraction * n)
             if m:
                 where = self.rng.choice(n, size=m, replace=False)
@@ -360,7 +382,9 @@ class CondensationTracker:
         if not reinit and m:
             lobs = lobs.copy()
             lobs[where] = lpdf[where]
-            log_corr[where] = self._fresh_correction(prior_mean, states[where, 0], lpdf[where])
+            log_corr[where] = self._fresh_correction(
+                prior_mean, states[where, 0], lpdf[where], np.bincount(parents)
+            )
         log_lik = float(_logsumexp(lobs, axis=0) - np.log(n))
         if not reinit:
             ratio = (log_lik - log_expected_density(density)) / p_dim
@@ -396,11 +420,29 @@ class CondensationTracker:
             rec = TrackRecord(True, reinit, pose, None, None)
         self._append(rec)
 
-        self.particles = states[resample(w, self.rng, cfg.resampler)]
+        self._set_particles(states, resample(w, self.rng, cfg.resampler))
         return TrackState(True, reinit, pose, modes, mode_w, log_lik)
 
+    def _set_particles(self, states: NDArray[np.float64], idx: NDArray[np.intp]) -> None:
+        """particles = states[idx] (N, order, P), with the distinct rows and their parents."""
+        idx = np.asarray(idx)
+        if idx.size > 1 and np.all(idx[1:] >= idx[:-1]):  # sorted (all but multinomial)
+            new = np.empty(idx.shape, bool)
+            new[0] = True
+            np.not_equal(idx[1:], idx[:-1], out=new[1:])
+            distinct, parents = idx[new], np.cumsum(new) - 1
+        else:
+            distinct, parents = np.unique(idx, return_inverse=True)
+        self._distinct = states[distinct]
+        self._parents = parents
+        self.particles = self._distinct[parents]
+
     def _fresh_correction(
-        self, prior_mean: NDArray[np.float64], x: NDArray[np.float64], log_q: NDArray[np.float64]
+        self,
+        prior_mean: NDArray[np.float64],
+        x: NDArray[np.float64],
+        log_q: NDArray[np.float64],
+        counts: NDArray[np.intp] | None = None,
     ) -> NDArray[np.float64]:
         """Defensive-mixture importance correction for fresh particles x (m, P).
 
@@ -409,14 +451,18 @@ class CondensationTracker:
         prior of the training set (Dynamics.log_pose_prior). Proposal q(x) = (1 - f) pi(x)
         + f p(x | z) (f = reinit_fraction). Tracked particles get the constant
         (1 - eps) / (1 - f) (dropped); fresh ones get pi'(x) / q(x) relative to it, with
-        pi(x) = mean_i N(x; prior_mean_i, Q) over the previous particles (prior_mean (N, P)).
+        pi(x) = mean_i N(x; prior_mean_i, Q) over the previous particles (prior_mean (N, P),
+        or its U distinct rows with their multiplicities counts (U,)).
         Fresh draws land on the density's peaks, so without the J / p(x | z) factor they
         would beat tracked particles by ~exp(P / 2) whenever the observation jitters.
         log_q: (m,) log p(x | z).
         """
         eps, f = self.cfg.jump_probability, self.cfg.reinit_fraction
-        lt = self.dynamics.log_transition_from_mean(prior_mean, x)  # (N, m)
-        log_pi = _logsumexp(lt, axis=0) - np.log(lt.shape[0])
+        lt = self.dynamics.log_transition_from_mean(prior_mean, x)  # (U, m)
+        if counts is None:
+            log_pi = _logsumexp(lt, axis=0) - np.log(lt.shape[0])
+        else:
+            log_pi = _logsumexp(lt + np.log(counts)[:, None], axis=0) - np.log(counts.sum())
         num = np.logaddexp(np.log1p(-eps) + log_pi, np.log(eps) + self.dynamics.log_pose_prior(x))
         den = np.logaddexp(np.log1p(-f) + log_pi, np.log(f) + log_q)
         return num - den - (np.log1p(-eps) - np.log1p(-f))

@@ -285,3 +285,30 @@ def test_demo_clip_against_truth() -> None:
     assert r["false_positive_rate"] == 0.0, r
     assert r["mean_iou_full_view"] >= 0.88, r
     assert r["mean_iou"] >= 0.8, r
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        BackgroundConfig(),
+        BackgroundConfig(person_learning_factor=0.3, fill_holes="all", process_width=213),
+        BackgroundConfig(method="knn", ghost_ratio=0.0, protect_dilate=0),
+    ],
+)
+def test_crop_processing_matches_whole_image(seq, cfg, monkeypatch) -> None:
+    """Components, ghost check, hole filling and the selective update run on a crop around
+    the foreground; with a crop margin that covers the whole image they must agree exactly
+    (the walker enters and leaves at the image borders, where crops are clipped)."""
+    import mocapcam.background as bgmod
+
+    frames, _, _ = seq
+    crop = BackgroundSubtractor(cfg)
+    got = [crop.apply(f) for f in frames]
+    monkeypatch.setattr(bgmod, "_PAD", 10**6)
+    whole = BackgroundSubtractor(cfg)
+    for t, (f, a) in enumerate(zip(frames, got)):
+        b = whole.apply(f)
+        assert a.present == b.present and a.bbox == b.bbox, t
+        np.testing.assert_array_equal(a.mask, b.mask)
+        np.testing.assert_array_equal(a.contour, b.contour)
+    assert sum(s.present for s in got) > 100

@@ -169,3 +169,13 @@ def test_predict_shape_error():
     dyn = Dynamics.fit([np.random.default_rng(0).normal(size=(50, 3))], order=2)
     with pytest.raises(ShapeError, match=r"\(N, 2, 3\)"):
         dyn.predict(np.zeros((4, 3)), np.random.default_rng(0))
+
+
+def test_noise_var_is_cached_diagonal_of_q():
+    rng = np.random.default_rng(2)
+    seqs = [np.cumsum(rng.normal(0, 0.05, (300, 6)), axis=0) for _ in range(3)]
+    dyn = Dynamics.fit(seqs, order=1, cfg=DynamicsConfig(rank=2))
+    np.testing.assert_allclose(dyn.noise_var, np.diag(dyn.noise_cov), rtol=1e-12)
+    assert dyn.noise_var is dyn.noise_var  # computed once
+    with pytest.raises(ValueError):
+        dyn.noise_var[0] = 1.0  # read-only: callers cannot corrupt the cache

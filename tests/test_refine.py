@@ -183,3 +183,13 @@ def test_wrong_width_rejected(fitted) -> None:
     m, _, _ = fitted
     with pytest.raises(ShapeError, match=r"\(_, 36\)"):
         m.predict_arrays(np.ones((2, 35)))
+
+
+def test_presence_calibrated_against_negatives() -> None:
+    Z, X, _ = two_valued(800, 8)
+    rng = np.random.default_rng(9)
+    neg = rng.dirichlet(np.full(Z.shape[1], 0.3), 300)
+    m = RefinedMixture(SMALL).fit(Z, X, Z_negative=neg)
+    Zq, _, _ = two_valued(200, 10)
+    assert np.mean(m.presence(Zq) > 0.5) > 0.95
+    assert np.mean(m.presence(rng.dirichlet(np.full(Z.shape[1], 0.3), 200)) < 0.5) > 0.95

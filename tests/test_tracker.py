@@ -289,3 +289,43 @@ def test_rejects_wrong_dimension(dynamics):
 def test_config_validation(mapping, match):
     with pytest.raises(ConfigError, match=match):
         build(TrackerConfig, mapping, "tracker")
+
+
+def test_optimal_proposal_over_distinct_parents_matches_expanded():
+    """Computing the predictive terms once per distinct (resampled) particle and gathering
+    gives the same draws and weights as computing them for every particle."""
+    from mocapcam.tracker import optimal_proposal
+
+    rng = np.random.default_rng(3)
+    dens = PoseDensity(np.array([0.5, 0.3, 0.2]), rng.normal(size=(3, 6)), rng.uniform(0.05, 0.3, (3, 6)))
+    distinct = rng.normal(size=(5, 6))
+    parents = np.array([0, 0, 1, 2, 2, 2, 3, 4, 4])
+    q = rng.uniform(0.01, 0.1, 6)
+    x1, l1 = optimal_proposal(distinct, q, dens, np.random.default_rng(9), parents)
+    x2, l2 = optimal_proposal(distinct[parents], q, dens, np.random.default_rng(9))
+    np.testing.assert_allclose(x1, x2, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(l1, l2, rtol=1e-12)
+    # the posterior mean of a single-component draw: (m / q + mu / V) / (1 / q + 1 / V)
+    one = PoseDensity(np.array([1.0]), dens.means[:1], dens.variances[:1])
+    xs, _ = optimal_proposal(np.repeat(distinct[:1], 4000, 0), q, one, np.random.default_rng(1))
+    s = 1 / (1 / q + 1 / one.variances[0])
+    np.testing.assert_allclose(xs.mean(0), s * (distinct[0] / q + one.means[0] / one.variances[0]), atol=0.03)
+    np.testing.assert_allclose(xs.var(0), s, rtol=0.1)
+
+
+@pytest.mark.parametrize("resampler", ["systematic", "multinomial"])
+def test_particles_are_distinct_rows_gathered(dynamics, resampler):
+    """After each update, particles == distinct[parents] with distinct rows of the
+    resampled states (sorted resamplers and multinomial's unsorted indices)."""
+    truth, estimates = _scenario(4)
+    tracker = CondensationTracker(dynamics, TrackerConfig(n_particles=120, resampler=resampler), seed=0)
+    seen = 0
+    for e in estimates[:30]:
+        tracker.update(e)
+        if tracker.particles is not None:
+            seen += 1
+            d, par = tracker._distinct, tracker._parents
+            np.testing.assert_array_equal(tracker.particles, d[par])
+            assert len(np.unique(d.reshape(len(d), -1), axis=0)) == len(d) <= 120
+            assert np.bincount(par).min() >= 1
+    assert seen > 20
