@@ -15,14 +15,20 @@ from pathlib import Path
 from .config import Config
 from .model import PoseModel
 
-SHARED_VIDEO = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "video" / "walk-side-wall.mp4"
+SHARED_VIDEO = (
+    Path(__file__).resolve().parent.parent.parent
+    / "shared"
+    / "data"
+    / "video"
+    / "walk-side-wall.mp4"
+)
 
 
 def one_core() -> None:
     import cv2
 
     if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     cv2.setNumThreads(1)
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"  # BLAS libraries loaded from now on
@@ -52,8 +58,12 @@ def blas_one_thread() -> int:
             libs = sorted({ln.split()[-1] for ln in f if "openblas" in ln.lower() and ".so" in ln})
     except OSError:
         return 0
-    names = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
-             "openblas_set_num_threads64_", "openblas_set_num_threads")
+    names = (
+        "scipy_openblas_set_num_threads64_",
+        "scipy_openblas_set_num_threads",
+        "openblas_set_num_threads64_",
+        "openblas_set_num_threads",
+    )
     n = 0
     for path in libs:
         try:
@@ -132,8 +142,13 @@ def _pipeline(path: Path, model: PoseModel, cfg: Config, frames: int, rrd: Path 
 
         rec = open_recording("mocapcam-bench", out_path=rrd)
         sp = model.pose_space
-        sink = RerunSink(rec, joint_names=tuple(sp.joint_names), parents=sp.parents,
-                         video_path=str(path), frame_size=getattr(source, "size", None))
+        sink = RerunSink(
+            rec,
+            joint_names=tuple(sp.joint_names),
+            parents=sp.parents,
+            video_path=str(path),
+            frame_size=getattr(source, "size", None),
+        )
     n = 0
     t_sink = 0.0
     t0 = time.perf_counter()
@@ -171,14 +186,20 @@ def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: 
         lines.insert(1, f"inputs: 720p = {_codec(video)}, 480p = {_codec(v480)} (transcoded once)")
         for label, path in (("720p", video), ("480p", v480)):
             dec = _decode_only(path, frames)
-            fps, stages = _pipeline(path, model, cfg, frames, None)
+            fps, _ = _pipeline(path, model, cfg, frames, None)
             fps_rr, stages_rr = _pipeline(path, model, cfg, frames, Path(tmp) / f"{label}.rrd")
             size = (Path(tmp) / f"{label}.rrd").stat().st_size
             st = ", ".join(f"{k} {v:.2f}" for k, v in stages_rr.items())
-            lines.append(f"{label:<8} {dec:>10.0f} {fps:>12.0f} {fps_rr:>10.0f} {fps / dec:>6.2f}  {st}")
-            lines.append(f"{'':<8} recording {size / 1024:.0f} KiB = {size / frames / 1024:.1f} KiB/frame")
+            lines.append(
+                f"{label:<8} {dec:>10.0f} {fps:>12.0f} {fps_rr:>10.0f} {fps / dec:>6.2f}  {st}"
+            )
+            lines.append(
+                f"{'':<8} recording {size / 1024:.0f} KiB = {size / frames / 1024:.1f} KiB/frame"
+            )
     lines.append("")
     lines.append("ratio = pipeline fps (no sink) / decode-only fps; the goal is >= 0.5")
-    lines.append("pipeline fps = source -> background -> descriptor -> model -> tracker (no sink, so no "
-                 "joints); +rerun adds forward kinematics (joints) and the Rerun sink")
+    lines.append(
+        "pipeline fps = source -> background -> descriptor -> model -> tracker (no sink, so no "
+        "joints); +rerun adds forward kinematics (joints) and the Rerun sink"
+    )
     return "\n".join(lines)

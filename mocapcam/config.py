@@ -133,6 +133,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "descriptor": ("mocapcam.descriptor", "DescriptorConfig"),
     "kpca": ("mocapcam.kpca", "KPCAConfig"),
     "mixture": ("mocapcam.mixture", "MixtureConfig"),
+    "refine": ("mocapcam.refine", "RefineConfig"),
     "dynamics": ("mocapcam.dynamics", "DynamicsConfig"),
     "tracker": ("mocapcam.tracker", "TrackerConfig"),
     "synth": ("mocapcam.synth", "SynthConfig"),
@@ -157,6 +158,7 @@ class Config:
     descriptor: Any
     kpca: Any
     mixture: Any
+    refine: Any
     dynamics: Any
     tracker: Any
     synth: Any

@@ -173,7 +173,23 @@ def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Confi
             r["ms_per_frame"] = 1000 * dt
             methods[name][lab] = r
 
-    run("mixture (model)", lambda s: _mixture_hyps(model.mixture, Phi[s]), True)
+    feats = Z if model.regressor == "refined" else Phi
+    label = {"refined": "refined (model)", "mixture": "paper mixture (model)"}[model.regressor]
+    run(label, lambda s: _mixture_hyps(model.mixture, feats[s]), True)
+    # The other regressor, fitted here on the same training descriptors, so that the paper's
+    # model and the new default always stand in one table.
+    from .train import angle_error_fn
+
+    if model.regressor == "refined":
+        mix = MixtureOfRegressors(replace(cfg.mixture, "mixture", seed=seed)).fit(
+            Phi["train"], Xtr, residual=model.kpca.reconstruction_error(Z["train"]))
+        run("paper mixture (fitted)", lambda s: _mixture_hyps(mix, Phi[s]), True)
+    else:
+        from .refine import RefinedMixture
+
+        ref = RefinedMixture(replace(cfg.refine, "refine", seed=seed)).fit(
+            Z["train"], Xtr, groups=tr.clip, error_fn=angle_error_fn(model.pose_space))
+        run("refined (fitted)", lambda s: _mixture_hyps(ref, Z[s]), True)
     nn = NearestNeighbour(n_neighbors=4).fit(Z["train"], Xtr)
     run("nearest neighbour", lambda s: _single(nn.predict(Z[s])), False)
 
@@ -188,14 +204,15 @@ def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Confi
     run("kernel ridge", lambda s: _single(kr.predict(Z[s])), False)
     if ablations:
         for init in ("kmeans_x", "kmeans_joint", "kmeans_phi"):
-            mix = MixtureOfRegressors(replace(cfg.mixture, "mixture", init=init, seed=seed)).fit(Phi["train"], Xtr)
-            run(f"ablation: init {init}", lambda s, mix=mix: _mixture_hyps(mix, Phi[s]), True)
+            abl = MixtureOfRegressors(replace(cfg.mixture, "mixture", init=init, seed=seed)).fit(Phi["train"], Xtr)
+            run(f"paper mixture, init {init}", lambda s, abl=abl: _mixture_hyps(abl, Phi[s]), True)
     return {
         "dataset": str(dataset_dir),
         "model": str(model_path or "bundled"),
         "sizes": {SPLIT_LABELS.get(s, s): len(d) for s, d in splits.items()},
         "kpca_dims": int(model.kpca.n_components_),
-        "mixture_classes": int(model.mixture.n_classes_),
+        "regressor": model.regressor,
+        "modes": int(model.mixture.n_classes_),
         "descriptor_ms": 1000 * t_desc,
         "methods": methods,
     }
@@ -204,25 +221,25 @@ def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Confi
 def format_table(report: dict[str, Any]) -> str:
     lines = [
         f"mocapcam eval — dataset {report['dataset']} (sizes {report['sizes']}), model {report['model']}",
-        f"KPCA dims {report['kpca_dims']}, mixture classes {report['mixture_classes']}, "
+        f"regressor {report['regressor']}, KPCA dims {report['kpca_dims']}, classes/modes {report['modes']}, "
         f"descriptor {report['descriptor_ms']:.2f} ms/silhouette",
         "",
         "RMS = RMS joint-angle error (deg); geo = mean per-joint geodesic error (deg); mm = mean 3D "
         "joint error; top = most probable / first answer, best4 = best of the top 4.",
         "",
     ]
-    hdr = (f"{'method':<26}{'set':>4}{'m=1':>6}{'m=2':>6}{'m>=3':>6}{'RMS top':>9}{'RMS best4':>10}"
+    hdr = (f"{'method':<32}{'set':>4}{'m=1':>6}{'m=2':>6}{'m>=3':>6}{'RMS top':>9}{'RMS best4':>10}"
            f"{'geo top':>8}{'geo b4':>8}{'mm top':>8}{'mm b4':>8}{'ECE':>6}{'ms':>7}")
     lines += [hdr, "-" * len(hdr)]
     for lab, row in PAPER.items():
-        lines.append(f"{'paper (its own data)':<26}{lab:>4}{row[0]:>6}{row[1]:>6}{row[2]:>6}"
+        lines.append(f"{'paper (its own data)':<32}{lab:>4}{row[0]:>6}{row[1]:>6}{row[2]:>6}"
                      f"{row[3]:>9.2f}{row[4]:>10.2f}")
     for name, per in report["methods"].items():
         for lab, r in per.items():
             def f(key, fmt="{:.1f}", w=8):
                 return (fmt.format(r[key]) if key in r else "-").rjust(w)
             lines.append(
-                f"{name:<26}{lab:>4}{f('m1', '{:.0f}', 6)}{f('m2', '{:.0f}', 6)}{f('m3', '{:.0f}', 6)}"
+                f"{name:<32}{lab:>4}{f('m1', '{:.0f}', 6)}{f('m2', '{:.0f}', 6)}{f('m3', '{:.0f}', 6)}"
                 f"{f('rms_top', '{:.2f}', 9)}{f('rms_best', '{:.2f}', 10)}{f('geo_top')}{f('geo_best')}"
                 f"{f('mm_top', '{:.0f}')}{f('mm_best', '{:.0f}')}{f('ece', '{:.2f}', 6)}"
                 f"{f('ms_per_frame', '{:.3f}', 7)}"

@@ -77,6 +77,11 @@ class PoseModel:
 
     # ---------------------------------------------------------------- inference
     @property
+    def regressor(self) -> str:
+        """"refined" (refine.RefinedMixture, takes descriptors) or "mixture" (the paper's, phi)."""
+        return self.metadata.get("regressor", "mixture")
+
+    @property
     def descriptor_dim(self) -> int:
         return int(self.kpca.n_features_)
 
@@ -96,8 +101,12 @@ class PoseModel:
         """PoseEstimate for each row of Z (M, D)."""
         Z = self.check_descriptors(Z)
         Phi = self.kpca.transform(Z)
-        dens = self.mixture.predict_density(Phi, top_k=top_k)
-        pres = self.mixture.presence(Phi, residual=self.kpca.reconstruction_error(Z))
+        if self.regressor == "refined":
+            dens = self.mixture.predict_density(Z, top_k=top_k)
+            pres = self.mixture.presence(Z)
+        else:
+            dens = self.mixture.predict_density(Phi, top_k=top_k)
+            pres = self.mixture.presence(Phi, residual=self.kpca.reconstruction_error(Z))
         return [PoseEstimate(d, float(p), phi) for d, p, phi in zip(dens, pres, Phi)]
 
     def estimate(self, silhouette: Silhouette, top_k: int | None = None) -> PoseEstimate | None:
@@ -122,13 +131,14 @@ class PoseModel:
     def save(self, path: str | Path) -> None:
         arrays: dict[str, NDArray[Any]] = {}
         arrays.update(self.kpca.to_arrays("kpca."))
-        arrays.update(self.mixture.to_arrays("mixture."))
+        arrays.update(self.mixture.to_arrays("refine." if self.regressor == "refined" else "mixture."))
         if self.descriptor is not None:
             arrays.update(self.descriptor.to_arrays("descriptor."))
         if self.dynamics is not None:
             arrays.update(self.dynamics.to_arrays("dynamics."))
         meta = dict(self.metadata)
         meta.update(
+            regressor=self.regressor,
             format=FORMAT,
             format_version=FORMAT_VERSION,
             package_version=__version__,
@@ -166,7 +176,12 @@ class PoseModel:
             )
         try:
             kpca = KernelPCA.from_arrays(arrays, "kpca.")
-            mixture = MixtureOfRegressors.from_arrays(arrays, "mixture.")
+            if meta.get("regressor", "mixture") == "refined":
+                from .refine import RefinedMixture
+
+                mixture = RefinedMixture.from_arrays(arrays, "refine.")
+            else:
+                mixture = MixtureOfRegressors.from_arrays(arrays, "mixture.")
             descriptor = (
                 ShapeContextDescriptor.from_arrays(arrays, "descriptor.") if meta["has_descriptor"] else None
             )

@@ -35,8 +35,12 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         check(1 <= self.top_k <= 32, "top_k", "must be in 1..32", self.top_k)
-        check(0.0 < self.solution_probability < 1.0, "solution_probability", "must be in (0, 1)",
-              self.solution_probability)
+        check(
+            0.0 < self.solution_probability < 1.0,
+            "solution_probability",
+            "must be in (0, 1)",
+            self.solution_probability,
+        )
 
 
 @dataclass
@@ -70,14 +74,17 @@ class Pipeline:
         if model.descriptor is None:
             from .errors import ModelError
 
-            raise ModelError("this model was trained from precomputed descriptors and has no "
-                             "shape-context codebook: it cannot run on images")
+            raise ModelError(
+                "this model was trained from precomputed descriptors and has no "
+                "shape-context codebook: it cannot run on images"
+            )
         self.model = model
         self.cfg = cfg
         self.background = BackgroundSubtractor(cfg.background)
         self.tracker = (
             CondensationTracker(model.dynamics, cfg.tracker, seed=seed)
-            if cfg.run.track and model.dynamics is not None else None
+            if cfg.run.track and model.dynamics is not None
+            else None
         )
         self.times = StageTimes()
         self.space = model.pose_space

@@ -92,7 +92,7 @@ class RefineConfig:
     median_step: float = 2.0
     n_modes: int = 4
     residuals: Literal["in_sample", "out_of_fold"] = "in_sample"
-    correction: float = 0.5
+    correction: float = 0.7
     n_folds: int = 4
     max_calibration: int = 3000
     max_memory: int = 20000

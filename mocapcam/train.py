@@ -30,6 +30,8 @@ class TrainConfig:
     dynamics_views: random camera azimuths per mocap clip when encoding dynamics sequences.
     dataset_dir: where `train` (from mocap) renders its dataset ("" = a temporary folder).
     seed: default seed of synth, training and the tracker (CLI --seed overrides).
+    regressor: "refined" (default: kernel regressor + neighbour modes, mocapcam/refine.py,
+      beyond the paper) or "mixture" (the paper-faithful mixture of regressors, [mixture]).
     """
 
     codebook_silhouettes: int = 1500
@@ -37,12 +39,15 @@ class TrainConfig:
     dynamics_views: int = 4
     dataset_dir: str = ""
     seed: int = 0
+    regressor: str = "refined"
 
     def __post_init__(self) -> None:
         check(self.codebook_silhouettes >= 10, "codebook_silhouettes", "must be >= 10",
               self.codebook_silhouettes)
         check(self.dynamics_fps > 0, "dynamics_fps", "must be > 0", self.dynamics_fps)
         check(self.dynamics_views >= 1, "dynamics_views", "must be >= 1", self.dynamics_views)
+        check(self.regressor in ("refined", "mixture"), "regressor", "must be 'refined' or 'mixture'",
+              self.regressor)
 
 
 def check_training_arrays(Z: Any, X: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -97,27 +102,37 @@ def negative_masks(rng: np.random.Generator, n: int, canvas: tuple[int, int] = (
 
 
 def fit_regressor(Z: NDArray[Any], X: NDArray[Any], cfg: Config, seed: int,
-                  Z_negative: NDArray[Any] | None = None) -> tuple[Any, Any, dict]:
-    """KPCA on Z then the mixture of regressors on (phi(Z), X), with the presence probability
-    calibrated against Z_negative (descriptors of non-human blobs) when given.
-    Returns (kpca, mixture, timings)."""
+                  Z_negative: NDArray[Any] | None = None, groups: NDArray[Any] | None = None,
+                  error_fn: Any = None, kind: str | None = None) -> tuple[Any, Any, dict]:
+    """KPCA on Z, then the regressor chosen by cfg.train.regressor (or `kind`):
+    - "mixture": the paper's mixture of regressors on (phi(Z), X), its presence probability
+      calibrated against Z_negative (descriptors of non-human blobs) when given;
+    - "refined": `refine.RefinedMixture` on Z (groups: clip of each row, for held-out-clip
+      calibration; error_fn(H, X) -> (M,): which mode counts as correct).
+    Returns (kpca, regressor, timings)."""
+    from .config import replace
     from .kpca import KernelPCA
     from .mixture import MixtureOfRegressors
-    from .config import replace
 
+    kind = kind or cfg.train.regressor
     Z, X = check_training_arrays(Z, X)
     t0 = time.perf_counter()
-    kpca = KernelPCA(replace(cfg.kpca, "kpca", seed=seed) if hasattr(cfg.kpca, "seed") else cfg.kpca).fit(Z)
-    Phi = kpca.transform(Z)
+    kpca = KernelPCA(replace(cfg.kpca, "kpca", seed=seed)).fit(Z)
     t1 = time.perf_counter()
-    mcfg = replace(cfg.mixture, "mixture", seed=seed) if hasattr(cfg.mixture, "seed") else cfg.mixture
-    mixture = MixtureOfRegressors(mcfg).fit(
-        Phi, X, residual=kpca.reconstruction_error(Z),
-        Phi_negative=None if Z_negative is None else kpca.transform(Z_negative),
-        residual_negative=None if Z_negative is None else kpca.reconstruction_error(Z_negative),
-    )
+    if kind == "refined":
+        from .refine import RefinedMixture
+
+        reg = RefinedMixture(replace(cfg.refine, "refine", seed=seed)).fit(
+            Z, X, groups=groups, error_fn=error_fn, Z_negative=Z_negative)
+    else:
+        Phi = kpca.transform(Z)
+        reg = MixtureOfRegressors(replace(cfg.mixture, "mixture", seed=seed)).fit(
+            Phi, X, residual=kpca.reconstruction_error(Z),
+            Phi_negative=None if Z_negative is None else kpca.transform(Z_negative),
+            residual_negative=None if Z_negative is None else kpca.reconstruction_error(Z_negative),
+        )
     t2 = time.perf_counter()
-    return kpca, mixture, {"kpca_s": t1 - t0, "mixture_s": t2 - t1}
+    return kpca, reg, {"kpca_s": t1 - t0, f"{kind}_s": t2 - t1}
 
 
 def train_from_descriptors(path: str | Path, cfg: Config, seed: int = 0) -> PoseModel:
@@ -137,7 +152,7 @@ def train_from_descriptors(path: str | Path, cfg: Config, seed: int = 0) -> Pose
     kpca, mixture, timing = fit_regressor(Z, X, cfg, seed)
     return PoseModel(
         kpca=kpca, mixture=mixture, pose_names=names,
-        metadata={"config": cfg.to_dict(), "seed": seed,
+        metadata={"config": cfg.to_dict(), "seed": seed, "regressor": cfg.train.regressor,
                   "training_data": {"source": str(path), "n": int(Z.shape[0]),
                                     "descriptor_dim": int(Z.shape[1]), "pose_dim": int(X.shape[1])},
                   "timing": timing},
@@ -196,7 +211,8 @@ def train_from_dataset(dataset_dir: str | Path, cfg: Config, seed: int = 0, prog
     Z = describe_dataset(descriptor, ds.masks, n, progress=progress, desc="train: descriptors")
     t2 = time.perf_counter()
     Zneg = descriptor.transform_masks(negative_masks(rng, 500, ds.canvas))
-    kpca, mixture, timing = fit_regressor(Z, ds.x.astype(np.float64), cfg, seed, Zneg)
+    kpca, mixture, timing = fit_regressor(Z, ds.x.astype(np.float64), cfg, seed, Zneg,
+                                          groups=ds.clip, error_fn=angle_error_fn(ds.pose_space))
     t3 = time.perf_counter()
     mocap_dir = Path(ds.metadata.get("mocap_dir", ""))
     clips = [mocap_dir / c for c in ds.metadata.get("clips", [])]
@@ -207,7 +223,7 @@ def train_from_dataset(dataset_dir: str | Path, cfg: Config, seed: int = 0, prog
     return PoseModel(
         kpca=kpca, mixture=mixture, pose_names=pose_vector_names(ds.pose_space),
         descriptor=descriptor, pose_space=ds.pose_space, dynamics=dynamics,
-        metadata={"config": cfg.to_dict(), "seed": seed,
+        metadata={"config": cfg.to_dict(), "seed": seed, "regressor": cfg.train.regressor,
                   "training_data": {"dataset": str(dataset_dir), "n": int(n),
                                     "characters": ds.metadata.get("characters"),
                                     "clips": len(ds.metadata.get("clips", [])),
@@ -215,6 +231,13 @@ def train_from_dataset(dataset_dir: str | Path, cfg: Config, seed: int = 0, prog
                                     "licence": ds.metadata.get("licence")},
                   "timing": timing},
     )
+
+
+def angle_error_fn(space: Any):
+    """error_fn(H (M, P), X (M, P)) -> (M,) RMS joint-angle error in degrees (the eval metric)."""
+    from .pose import rms_angle_error_deg
+
+    return lambda H, X: rms_angle_error_deg(space.euler(H), space.euler(X))
 
 
 def pose_vector_names(space: Any) -> tuple[str, ...]:

@@ -292,9 +292,9 @@ def test_demo_clip_against_truth() -> None:
     [
         BackgroundConfig(),
         BackgroundConfig(person_learning_factor=0.3, fill_holes="all", process_width=213),
-        BackgroundConfig(method="knn", ghost_ratio=0.0, protect_dilate=0),
+        BackgroundConfig(ghost_ratio=0.0, protect_dilate=0, open_kernel=0, update_every=1),
     ],
-)
+)  # MOG2 only: OpenCV's KNN draws from cv::theRNG, so two KNN runs differ anyway
 def test_crop_processing_matches_whole_image(seq, cfg, monkeypatch) -> None:
     """Components, ghost check, hole filling and the selective update run on a crop around
     the foreground; with a crop margin that covers the whole image they must agree exactly

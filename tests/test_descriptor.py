@@ -189,11 +189,17 @@ def test_errors(fitted) -> None:
 
 
 def test_speed(fitted) -> None:
-    """One silhouette's descriptor in a few milliseconds (720p-sized mask here)."""
+    """One silhouette's descriptor in a few milliseconds (720p-sized mask here).
+
+    Measured as process CPU time, best of 5 batches: wall time on the shared 2-core
+    machine mostly measures the other processes (it reached 26 ms under load).
+    """
     m = stick_mask(random_poses(1, np.random.default_rng(4))[0], 720)
     fitted.transform_mask(m)
-    t = time.perf_counter()
-    for _ in range(20):
-        fitted.transform_mask(m)
-    ms = (time.perf_counter() - t) / 20 * 1e3
-    assert ms < 25, ms  # typically ~3-5 ms; generous for a shared machine
+    best = np.inf
+    for _ in range(5):
+        t = time.process_time()
+        for _ in range(10):
+            fitted.transform_mask(m)
+        best = min(best, (time.process_time() - t) / 10 * 1e3)
+    assert best < 15, best  # typically ~3-5 ms

@@ -32,8 +32,27 @@ def array_model(tmp_path_factory):
     path = tmp_path_factory.mktemp("arr") / "train.npz"
     np.savez(path, descriptors=Z, poses=X, pose_names=np.array(["a", "b"]))
     cfg = load_config().with_section("kpca", n_components=6, max_basis=500).with_section(
-        "mixture", n_clusters=2, ridge=1e-3)
+        "mixture", n_clusters=2, ridge=1e-3).with_section("train", regressor="mixture")
     return train_from_descriptors(path, cfg, seed=0), path
+
+
+def test_refined_array_model_finds_both_branches(tmp_path):
+    rng = np.random.default_rng(0)
+    Z, X, _ = _two_valued(1500, rng)
+    np.savez(tmp_path / "t.npz", descriptors=Z, poses=X)
+    cfg = load_config().with_section("refine", alpha=1e-2, median_step=0.0)
+    model = train_from_descriptors(tmp_path / "t.npz", cfg, seed=0)
+    assert model.regressor == "refined"
+    model.save(tmp_path / "m.npz")
+    model = PoseModel.load(tmp_path / "m.npz")
+    Zt, _, t = _two_valued(100, np.random.default_rng(1))
+    both = 0
+    for e, ti in zip(model.estimate_descriptors(Zt), t):
+        top2 = e.density.means[:2]
+        if np.sign(top2[0, 0]) != np.sign(top2[1, 0]) and np.abs(np.abs(top2[:, 0]) - (1 + ti)).max() < 0.25:
+            both += 1
+            assert 0.25 < e.density.weights[0] < 0.75  # a 50/50 ambiguity stays 50/50
+    assert both >= 0.8 * len(t)
 
 
 def test_array_model_finds_both_branches(array_model):

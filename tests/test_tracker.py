@@ -297,7 +297,9 @@ def test_optimal_proposal_over_distinct_parents_matches_expanded():
     from mocapcam.tracker import optimal_proposal
 
     rng = np.random.default_rng(3)
-    dens = PoseDensity(np.array([0.5, 0.3, 0.2]), rng.normal(size=(3, 6)), rng.uniform(0.05, 0.3, (3, 6)))
+    dens = PoseDensity(
+        np.array([0.5, 0.3, 0.2]), rng.normal(size=(3, 6)), rng.uniform(0.05, 0.3, (3, 6))
+    )
     distinct = rng.normal(size=(5, 6))
     parents = np.array([0, 0, 1, 2, 2, 2, 3, 4, 4])
     q = rng.uniform(0.01, 0.1, 6)
@@ -309,7 +311,9 @@ def test_optimal_proposal_over_distinct_parents_matches_expanded():
     one = PoseDensity(np.array([1.0]), dens.means[:1], dens.variances[:1])
     xs, _ = optimal_proposal(np.repeat(distinct[:1], 4000, 0), q, one, np.random.default_rng(1))
     s = 1 / (1 / q + 1 / one.variances[0])
-    np.testing.assert_allclose(xs.mean(0), s * (distinct[0] / q + one.means[0] / one.variances[0]), atol=0.03)
+    np.testing.assert_allclose(
+        xs.mean(0), s * (distinct[0] / q + one.means[0] / one.variances[0]), atol=0.03
+    )
     np.testing.assert_allclose(xs.var(0), s, rtol=0.1)
 
 
@@ -317,8 +321,10 @@ def test_optimal_proposal_over_distinct_parents_matches_expanded():
 def test_particles_are_distinct_rows_gathered(dynamics, resampler):
     """After each update, particles == distinct[parents] with distinct rows of the
     resampled states (sorted resamplers and multinomial's unsorted indices)."""
-    truth, estimates = _scenario(4)
-    tracker = CondensationTracker(dynamics, TrackerConfig(n_particles=120, resampler=resampler), seed=0)
+    _, estimates = _scenario(4)
+    tracker = CondensationTracker(
+        dynamics, TrackerConfig(n_particles=120, resampler=resampler), seed=0
+    )
     seen = 0
     for e in estimates[:30]:
         tracker.update(e)
