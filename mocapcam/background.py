@@ -9,7 +9,9 @@ resolution for speed:
 2. foreground = background model's verdict, shadows (value 127) removed;
 3. morphological opening (speckle noise) then closing (re-join limbs);
 4. connected components; keep the largest *plausible* blob (area, height, aspect limits);
-5. fill its holes (small ones, or all), take its outer contour in full-frame coordinates;
+5. fill its holes (small ones, or all), take its outer contour in full-frame coordinates
+   (steps 4-6 run on a crop around the foreground's bounding box, with results identical
+   to whole-image processing; a frame with no foreground stops after step 3);
 6. update the background model *selectively*: pixels under the (dilated) person mask
    learn `person_learning_factor` times slower, so a person standing still is not absorbed
    into the background, while the rest of the scene keeps adapting (light changes).

@@ -176,7 +176,9 @@ def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: 
     video = Path(video) if video is not None else SHARED_VIDEO
     model = PoseModel.load(model_path)
     blas_one_thread()  # libraries the model's modules loaded
-    lines = [f"mocapcam bench: {video.name}, {frames} frames max, 1 core (pid {os.getpid()})", ""]
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    title = f"mocapcam bench: {video.name}, {frames} frames max, 1 core (pid {os.getpid()})"
+    lines = [f"{title}, load average {load:.1f} on {os.cpu_count()} cores (wall-clock fps)", ""]
     hdr = f"{'input':<8} {'decode fps':>10} {'pipeline fps':>12} {'+rerun fps':>10} {'ratio':>6}  per-stage ms/frame"
     lines.append(hdr)
     lines.append("-" * len(hdr))

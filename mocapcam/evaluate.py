@@ -267,7 +267,7 @@ def evaluate_tracking(video: Path, truth_path: Path, model_path: Path | None, cf
     truth = load_npz(truth_path, "ground-truth file")
     x_true = truth_pose_vectors(truth, sp)
     present = np.asarray(truth["presence"], bool)
-    pipe = Pipeline(model, cfg, seed=seed)
+    pipe = Pipeline(model, cfg, seed=seed, joints=False)
     F = len(present)
     track = np.full((F, sp.dim), np.nan)
     top = np.full((F, sp.dim), np.nan)

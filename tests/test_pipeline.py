@@ -119,7 +119,9 @@ def test_interrupt_leaves_a_recording_that_opens(small_model_path, tmp_path):
     rrd, poses = tmp_path / "int.rrd", tmp_path / "int.npz"
     p = subprocess.Popen([sys.executable, "-m", "mocapcam.cli", "run", "video", "--model",
                           str(small_model_path), "--out", str(rrd), "--poses-out", str(poses),
-                          "--quiet"], stderr=subprocess.PIPE, text=True)
+                          "--quiet"], stderr=subprocess.PIPE, text=True,
+                         # a background job inherits SIGINT ignored: restore it for the child
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while time.time() < deadline and (not rrd.exists() or rrd.stat().st_size < 200_000):
         time.sleep(0.2)
