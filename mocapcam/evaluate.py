@@ -65,6 +65,14 @@ class Scorer:
             "rms_best": float(np.mean(err[rows, best])),
         }
         if self.space is not None:
+            # The paper's averaging: RMS over frames of each angle, then the mean over angles.
+            def per_angle(x: NDArray[np.float64]) -> float:
+                d = (self.angles(x) - e_true + 180.0) % 360.0 - 180.0
+                return float(np.mean(np.sqrt(np.mean(d * d, axis=0))))
+
+            out["pa_top"] = per_angle(x_top)
+            out["pa_best"] = per_angle(x_best)
+        if self.space is not None:
             out["geo_top"] = float(np.mean(geodesic_error_deg(self.space, x_top, x_true)))
             out["geo_best"] = float(np.mean(geodesic_error_deg(self.space, x_best, x_true)))
             if j_true is not None:
@@ -224,11 +232,14 @@ def format_table(report: dict[str, Any]) -> str:
         f"regressor {report['regressor']}, KPCA dims {report['kpca_dims']}, classes/modes {report['modes']}, "
         f"descriptor {report['descriptor_ms']:.2f} ms/silhouette",
         "",
-        "RMS = RMS joint-angle error (deg); geo = mean per-joint geodesic error (deg); mm = mean 3D "
-        "joint error; top = most probable / first answer, best4 = best of the top 4.",
+        "RMS = per-frame RMS joint-angle error (deg), averaged over frames; pa = the paper's averaging "
+        "(per-angle RMS over frames, averaged over angles); geo = mean per-joint geodesic error (deg); "
+        "mm = mean 3D joint error; top = most probable / first answer, b4 = best of the top 4; "
+        "ECE = expected calibration error of the mode probabilities; ms = inference per silhouette.",
         "",
     ]
     hdr = (f"{'method':<32}{'set':>4}{'m=1':>6}{'m=2':>6}{'m>=3':>6}{'RMS top':>9}{'RMS best4':>10}"
+           f"{'pa top':>8}{'pa b4':>8}"
            f"{'geo top':>8}{'geo b4':>8}{'mm top':>8}{'mm b4':>8}{'ECE':>6}{'ms':>7}")
     lines += [hdr, "-" * len(hdr)]
     for lab, row in PAPER.items():
@@ -240,7 +251,8 @@ def format_table(report: dict[str, Any]) -> str:
                 return (fmt.format(r[key]) if key in r else "-").rjust(w)
             lines.append(
                 f"{name:<32}{lab:>4}{f('m1', '{:.0f}', 6)}{f('m2', '{:.0f}', 6)}{f('m3', '{:.0f}', 6)}"
-                f"{f('rms_top', '{:.2f}', 9)}{f('rms_best', '{:.2f}', 10)}{f('geo_top')}{f('geo_best')}"
+                f"{f('rms_top', '{:.2f}', 9)}{f('rms_best', '{:.2f}', 10)}{f('pa_top')}{f('pa_best')}"
+                f"{f('geo_top')}{f('geo_best')}"
                 f"{f('mm_top', '{:.0f}')}{f('mm_best', '{:.0f}')}{f('ece', '{:.2f}', 6)}"
                 f"{f('ms_per_frame', '{:.3f}', 7)}"
             )
