@@ -356,6 +356,8 @@ def evaluate_tracking(video: Path, truth_path: Path, model_path: Path | None, cf
         "recovery_frames": recover, "recovery_threshold_deg": threshold_deg,
         "switch_on_frames": switch_on,
         "tracker": summary(e_track, track), "top_mode": summary(e_top, top),
+        "top_mode_on_tracked_frames": summary(np.where(e_track >= 0, e_top, -1.0),
+                                              np.where(tracked[:, None], top, np.nan)),
         "smoothed": summary(e_smooth, smooth),
         "csv": str(out_prefix.with_suffix(".csv")), "png": str(out_prefix.with_suffix(".png")),
     }
@@ -398,11 +400,11 @@ def format_tracking(r: dict[str, Any]) -> str:
             f"frames from each re-appearance to tracker on: {r['switch_on_frames']}; "
             f"to error < {r['recovery_threshold_deg']:.0f} deg: {r['recovery_frames']}",
             "",
-            f"{'estimate':<12}{'frames':>8}{'mean err':>10}{'median':>8}{'flips':>7}"]
-    for k in ("tracker", "top_mode", "smoothed"):
+            f"{'estimate':<28}{'frames':>8}{'mean err':>10}{'median':>8}{'flips':>7}"]
+    for k in ("tracker", "top_mode", "top_mode_on_tracked_frames", "smoothed"):
         s = r[k]
         me = f"{s['mean_error_deg']:.2f}" if s["mean_error_deg"] is not None else "-"
         md = f"{s['median_error_deg']:.2f}" if s["median_error_deg"] is not None else "-"
-        rows.append(f"{k:<12}{s['frames_with_estimate_while_present']:>8}{me:>10}{md:>8}{s['mode_flips']:>7}")
+        rows.append(f"{k:<28}{s['frames_with_estimate_while_present']:>8}{me:>10}{md:>8}{s['mode_flips']:>7}")
     rows.append(f"\nper-frame CSV {r['csv']}, plot {r['png']}")
     return "\n".join(rows)
