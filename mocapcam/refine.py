@@ -431,9 +431,12 @@ class RefinedMixture:
         return np.exp(self.temperature_ + self.temperature_slope_ * u)
 
     def _prepare(self) -> None:
-        self._mem = self.memory_.astype(np.float64)
+        # Neighbour search at inference in float32 (half the memory traffic of float64; the
+        # stored memory is float16 anyway); distances come back as float64.
+        self._mem = self.memory_.astype(np.float32)
         self._mem2 = np.sum(self._mem * self._mem, axis=1)
         self._res = self.residuals_.astype(np.float64)
+        self._last_query: tuple[bytes, NDArray[np.float64]] | None = None
 
     # ------------------------------------------------------------------ inference
     def _check_fitted(self) -> None:
@@ -495,7 +498,10 @@ class RefinedMixture:
     def _predict(self, Z: object):
         S = self._features(Z)
         r = bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.dual_coef_ + self.x_mean_
-        d, idx = _knn(S, self._mem, self._mem2, self.cfg.n_neighbors)
+        d, idx = _knn(S.astype(np.float32), self._mem, self._mem2, self.cfg.n_neighbors)
+        d = d.astype(np.float64)
+        # presence() of the same query (the pipeline asks for both) reuses this search
+        self._last_query = (S.tobytes(), d[:, 0].copy())
         means, mass, _, _ = self._modes(self.cfg.correction * r, self._res[idx], d, r)
         return _temper(mass, self._temperature(d[:, 0])), means, d[:, 0]
 
@@ -534,8 +540,12 @@ class RefinedMixture:
         reconstruction error MixtureOfRegressors.presence takes; the full-space neighbour
         distance already measures it)."""
         S = self._features(Z)
-        d, _ = _knn(S, self._mem, self._mem2, 1)
-        return expit(self.presence_slope_ * (self.presence_loc_ - d[:, 0]))
+        last = getattr(self, "_last_query", None)
+        if last is not None and last[0] == S.tobytes():
+            d1 = last[1]
+        else:
+            d1 = _knn(S.astype(np.float32), self._mem, self._mem2, 1)[0][:, 0].astype(np.float64)
+        return expit(self.presence_slope_ * (self.presence_loc_ - d1))
 
     # ------------------------------------------------------------------ persistence
     _ARRAYS = ("basis_", "dual_coef_", "x_mean_", "memory_", "residuals_", "noise_", "u_range_")
