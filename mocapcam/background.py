@@ -86,6 +86,11 @@ class BackgroundConfig:
     #: 7 bridges the real clip's dark-trousers-on-dark-floor gaps; 3-5 is more accurate on
     #: clean synthetic video (less filling between the legs).
     close_kernel: int = 7
+    #: Shape of the closing kernel: "ellipse" (close_kernel square), or "vertical"
+    #: (close_kernel tall, `close_width` wide: re-joins a limb broken across, e.g. dark
+    #: trousers on a dark floor, without bridging the gap between the legs or under an arm).
+    close_shape: Literal["ellipse", "vertical"] = "vertical"
+    close_width: int = 3
     #: Median blur of the raw foreground before morphology (odd, 0/1 = none).
     median_blur: int = 0
     #: A person blob has at least this fraction of the processing image's area ...
@@ -111,6 +116,18 @@ class BackgroundConfig:
     #: Fill holes: "all", "small" (area < max_hole_fraction of the blob) or "none".
     fill_holes: Literal["all", "small", "none"] = "small"
     max_hole_fraction: float = 0.05
+    #: Refine the person's boundary at full resolution (only with process_width < frame
+    #: width): a guided filter (He et al. 2010) of the upsampled low-res mask with the
+    #: full-res frame as guide, on the person's bounding box only. The Silhouette's mask is
+    #: then full-frame size (scale 1.0). False = the processing-scale mask as is.
+    refine: bool = True
+    #: Guided-filter window radius in full-res pixels (0 = 1 processing pixel + 1).
+    refine_radius: int = 0
+    #: Guided-filter regularisation (guide intensities in 0..1): larger = smoother, closer
+    #: to the plain upsampled mask.
+    refine_eps: float = 0.003
+    #: The refined mask is where the filtered mask exceeds this (0..1).
+    refine_threshold: float = 0.5
 
     def __post_init__(self) -> None:
         check(self.method in ("mog2", "knn"), "method", "must be 'mog2' or 'knn'", self.method)
@@ -164,6 +181,18 @@ class BackgroundConfig:
             self.close_kernel,
         )
         check(
+            self.close_shape in ("ellipse", "vertical"),
+            "close_shape",
+            "must be 'ellipse' or 'vertical'",
+            self.close_shape,
+        )
+        check(
+            self.close_width >= 1 and self.close_width % 2 == 1,
+            "close_width",
+            "must be an odd number >= 1",
+            self.close_width,
+        )
+        check(
             self.median_blur in (0, 1) or (self.median_blur >= 3 and self.median_blur % 2 == 1),
             "median_blur",
             "must be 0, 1 or an odd number >= 3",
@@ -205,6 +234,14 @@ class BackgroundConfig:
             "must be 'all', 'small' or 'none'",
             self.fill_holes,
         )
+        check(self.refine_radius >= 0, "refine_radius", "must be >= 0", self.refine_radius)
+        check(
+            0.0 < self.refine_threshold < 1.0,
+            "refine_threshold",
+            "must be in (0, 1)",
+            self.refine_threshold,
+        )
+        check(self.refine_eps > 0, "refine_eps", "must be > 0", self.refine_eps)
         check(
             0.0 <= self.max_hole_fraction <= 1.0,
             "max_hole_fraction",
@@ -234,6 +271,28 @@ def _gradient(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return cv2.dilate(mag, np.ones((3, 3), np.uint8))
 
 
+def _guided_filter(
+    guide: NDArray[np.uint8], p: NDArray[np.uint8], r: int, eps: float
+) -> NDArray[np.float32]:
+    """Grey-guide guided filter (He, Sun & Tang 2010, eqs. 7-8); returns float32 (h, w).
+
+    guide, p: (h, w) uint8 (guide intensities and the mask to filter, both scaled to 0..1);
+    r: box radius (window 2r+1); eps: regularisation. q = mean(a) * I + mean(b) with
+    a = cov(I, p) / (var(I) + eps), b = mean(p) - a * mean(I) per window.
+    """
+    k = (2 * r + 1, 2 * r + 1)
+    I = guide.astype(np.float32) * (1.0 / 255.0)
+    P = p.astype(np.float32) * (1.0 / 255.0)
+
+    def box(x: NDArray[np.float32]) -> NDArray[np.float32]:
+        return cv2.boxFilter(x, -1, k, borderType=cv2.BORDER_REFLECT)
+
+    mI, mP = box(I), box(P)
+    a = (box(I * P) - mI * mP) / (box(I * I) - mI * mI + eps)
+    b = mP - a * mI
+    return box(a) * I + box(b)
+
+
 class BackgroundSubtractor:
     """Stateful background stage: feed frames in order with `apply`.
 
@@ -246,7 +305,12 @@ class BackgroundSubtractor:
         self._open = (
             np.ones((self.cfg.open_kernel,) * 2, np.uint8) if self.cfg.open_kernel > 1 else None
         )
-        self._close = _ellipse(self.cfg.close_kernel)
+        if self.cfg.close_shape == "vertical" and self.cfg.close_kernel > 1:
+            self._close: NDArray[np.uint8] | None = np.ones(
+                (self.cfg.close_kernel, self.cfg.close_width), np.uint8
+            )
+        else:
+            self._close = _ellipse(self.cfg.close_kernel)
         self._update_every = self.cfg.update_every if self.cfg.method == "mog2" else 1
         self._protect = (
             _ellipse(2 * self.cfg.protect_dilate + 1) if self.cfg.protect_dilate > 0 else None
@@ -328,6 +392,8 @@ class BackgroundSubtractor:
         if selective and (self.frames_seen - c.warmup_frames) % self._update_every == 0:
             self._update(small, blob)
         self.frames_seen += 1
+        if blob is not None and c.refine and self._scale != 1.0:
+            return self._refined(blob, image)
         return self._silhouette(blob)
 
     __call__ = apply
@@ -497,6 +563,69 @@ class BackgroundSubtractor:
         person = np.zeros((h, w), np.uint8)
         person[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]] = crop
         return person
+
+    def _refined(
+        self, blob: tuple[NDArray[np.uint8], int, int], image: NDArray[np.uint8]
+    ) -> Silhouette:
+        """Silhouette with the boundary refined at full resolution (mask (H, W), scale 1).
+
+        The processing-scale person mask (crop, corner (ox, oy)) is bilinearly upsampled
+        onto the full-res box around it (pixel centres: small = (full + 0.5) * scale - 0.5)
+        and filtered by `_guided_filter` with the frame's grey image as guide; the
+        person is where the filtered mask exceeds 1/2. Only that box is processed.
+        """
+        c = self.cfg
+        crop, ox, oy = blob
+        H, W = self._shape  # type: ignore[misc]
+        s = self._scale
+        inv = 1.0 / s
+        r = c.refine_radius if c.refine_radius > 0 else int(np.ceil(inv)) + 1
+        m = r + int(np.ceil(inv)) + 1
+        bx, by, bw, bh = cv2.boundingRect(crop)
+        X0 = max(int(np.floor((ox + bx) * inv)) - m, 0)
+        Y0 = max(int(np.floor((oy + by) * inv)) - m, 0)
+        X1 = min(int(np.ceil((ox + bx + bw) * inv)) + m, W)
+        Y1 = min(int(np.ceil((oy + by + bh) * inv)) + m, H)
+        M = np.array(
+            [[s, 0.0, (X0 + 0.5) * s - 0.5 - ox], [0.0, s, (Y0 + 0.5) * s - 0.5 - oy]],
+            np.float64,
+        )
+        p = cv2.warpAffine(
+            crop,
+            M,
+            (X1 - X0, Y1 - Y0),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
+        guide = cv2.cvtColor(image[Y0:Y1, X0:X1], cv2.COLOR_BGR2GRAY)
+        q = _guided_filter(guide, p, r, c.refine_eps)
+        fg = (q > c.refine_threshold).astype(np.uint8) * 255
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+        if n <= 1:
+            return self._silhouette(None)
+        area = stats[1:, cv2.CC_STAT_AREA]
+        best = int(np.argmax(area))
+        keep = np.zeros(n, np.uint8)
+        keep[1:][area >= max(c.merge_min_fraction, 1e-9) * area[best]] = 255
+        keep[best + 1] = 255
+        person = keep[labels]
+        if c.fill_holes != "none":
+            person = self._fill(person, float(area[best]))
+        contours, _ = cv2.findContours(
+            person, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(X0, Y0)
+        )
+        big = max(contours, key=cv2.contourArea)
+        full = np.zeros((H, W), np.uint8)
+        full[Y0:Y1, X0:X1] = person
+        rx, ry, rw, rh = cv2.boundingRect(person)
+        return Silhouette(
+            mask=full,
+            scale=1.0,
+            contour=big[:, 0, :].astype(np.float32),
+            bbox=(X0 + rx, Y0 + ry, rw, rh),
+            present=True,
+        )
 
     def _silhouette(self, blob: tuple[NDArray[np.uint8], int, int] | None) -> Silhouette:
         """The Silhouette of a `_segment` result (None: no person)."""

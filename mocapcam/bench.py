@@ -171,6 +171,47 @@ def _pipeline(path: Path, model: PoseModel, cfg: Config, frames: int, rrd: Path 
     return n / total, stages
 
 
+def _training_side(model: PoseModel) -> list[str]:
+    """Mocap loading, the batched silhouette renderer and the descriptor on rendered masks."""
+    import numpy as np
+
+    from .bodies import load_bodies
+    from .camera import camera_from_view
+    from .motion import list_motion_files, load_motion
+    from .render import render_silhouettes_canvas
+
+    mocap = SHARED_VIDEO.parent.parent / "mocap" / "bandai-1"
+    files = list_motion_files(mocap)
+    if not files:
+        return [f"training side: no mocap in {mocap}"]
+    t0 = time.process_time()
+    motions = [load_motion(f) for f in files]
+    t_load = time.process_time() - t0
+    walk = next((m for m in motions if "walk_normal" in m.name), motions[0])
+    P = walk.joint_positions()
+    bodies = load_bodies()
+    n, t_render, masks = 0, 0.0, []
+    for k, body in enumerate(bodies):
+        cam = camera_from_view(45.0 * k, 10.0, 4000.0, 50.0, 640, 480, P[0, 1])
+        Xc = cam.to_camera(P)
+        t0 = time.process_time()
+        m, _ = render_silhouettes_canvas(Xc, walk.skeleton, body, cam, world=False)
+        t_render += time.process_time() - t0
+        n += len(m)
+        masks.extend(m[:: max(1, len(m) // 25)])
+    t0 = time.process_time()
+    model.descriptor.transform_masks(masks)
+    t_desc = (time.process_time() - t0) / len(masks)
+    frames = sum(m.n_frames for m in motions)
+    return [
+        "training side (CPU time, one core):",
+        f"  mocap: {len(files)} BVH files, {frames} frames loaded in {t_load:.2f} s",
+        f"  renderer: {n} silhouettes (8 characters, 128x96 canvas) at {n / t_render:.0f} silhouettes/s",
+        f"  descriptor on rendered masks: {1000 * t_desc:.2f} ms/silhouette "
+        f"({len(masks)} masks, {np.mean([np.count_nonzero(x) for x in masks]):.0f} px each)",
+    ]
+
+
 def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: int = 400) -> str:
     one_core()
     video = Path(video) if video is not None else SHARED_VIDEO
@@ -198,6 +239,8 @@ def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: 
             lines.append(
                 f"{'':<8} recording {size / 1024:.0f} KiB = {size / frames / 1024:.1f} KiB/frame"
             )
+    lines.append("")
+    lines.extend(_training_side(model))
     lines.append("")
     lines.append("ratio = pipeline fps (no sink) / decode-only fps; the goal is >= 0.5")
     lines.append(

@@ -61,8 +61,9 @@ class TrackerConfig:
     that the pose jumps anywhere (a draw from the training pose prior); fresh particles are
     importance weighted accordingly, so they take over only when the track is poor. likelihood_power: exponent on p(x | z) in the weights (1 = plain
     Condensation; < 1 tempers a very peaked density). n_modes: modes reported per frame.
-    pose_from: "mode" (weighted mean of the top mode) or "particle" (most likely
-    particle). history_particles / history_frames: particles stored per frame for smooth()
+    pose_from: "mode" (weighted mean of the top mode), "particle" (most likely
+    particle) or "observation" (the mean of the observation density's component that holds
+    most particle mass: the tracker picks among the per-frame solutions). history_particles / history_frames: particles stored per frame for smooth()
     and how many recent frames keep them. smooth_noise_scale: standard-deviation multiplier
     of Q in the smoother's transition (the stored subset is sparser than the filter's
     particle cloud). resampler: resampling scheme. proposal: "prior" (plain Condensation:
@@ -84,7 +85,7 @@ class TrackerConfig:
     jump_probability: float = 1e-3
     likelihood_power: float = 1.0
     n_modes: int = 4
-    pose_from: Literal["mode", "particle"] = "mode"
+    pose_from: Literal["mode", "particle", "observation"] = "mode"
     history_particles: int = 64
     history_frames: int = 3000
     smooth_noise_scale: float = 3.0
@@ -129,9 +130,9 @@ class TrackerConfig:
         )
         check(self.n_modes >= 1, "n_modes", "must be >= 1", self.n_modes)
         check(
-            self.pose_from in ("mode", "particle"),
+            self.pose_from in ("mode", "particle", "observation"),
             "pose_from",
-            "must be 'mode' or 'particle'",
+            "must be 'mode', 'particle' or 'observation'",
             self.pose_from,
         )
         check(
@@ -150,7 +151,7 @@ class TrackerConfig:
         check(
             self.smooth_output in ("mode", "particle"),
             "smooth_output",
-            "must be 'mode' or 'particle'",
+            "must be 'mode', 'particle' or 'observation'",
             self.smooth_output,
         )
         check(
@@ -402,8 +403,16 @@ class CondensationTracker:
         logw = cfg.likelihood_power * lobs + log_corr
         w = np.exp(logw - logw.max())
         w /= w.sum()
-        modes, mode_w = self._modes(states[:, 0], w, comp)
-        pose = modes[0].copy() if cfg.pose_from == "mode" else states[int(np.argmax(w)), 0].copy()
+        modes, mode_w, mode_comp = self._modes(states[:, 0], w, comp)
+        if cfg.pose_from == "mode":
+            pose = modes[0].copy()
+        elif cfg.pose_from == "observation":
+            # The tracker as a selector among the observation's own hypotheses: the mean of
+            # the density component that holds most of the particle mass (time decides which
+            # solution; the current silhouette decides the pose).
+            pose = density.means[mode_comp[0]].copy()
+        else:
+            pose = states[int(np.argmax(w)), 0].copy()
 
         # history: a systematic subset of the weighted particles (equally weighted posterior draws)
         if cfg.history_frames > 0:
@@ -472,7 +481,7 @@ class CondensationTracker:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Cluster particles x (N, P) with weights w (N,) by their most responsible density
         component (argmax of comp (N, K)); weighted mean per cluster; top n_modes by weight,
-        renormalised. Returns modes (M, P), weights (M,)."""
+        renormalised. Returns modes (M, P), weights (M,), and each mode's component index (M,)."""
         k = comp.shape[1]
         lab = np.argmax(comp, axis=1)
         mass = np.bincount(lab, weights=w, minlength=k)
@@ -482,7 +491,7 @@ class CondensationTracker:
         order = np.argsort(-mass, kind="stable")
         order = order[mass[order] > 0][: self.cfg.n_modes]
         mw = mass[order]
-        return sums[order] / mw[:, None], mw / mw.sum()
+        return sums[order] / mw[:, None], mw / mw.sum(), order
 
     def _append(self, rec: TrackRecord) -> None:
         self._records.append(rec)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import cv2
 import numpy as np
 import pytest
@@ -186,20 +184,3 @@ def test_errors(fitted) -> None:
         DescriptorConfig(r_inner=1.0, r_outer=0.5)
     with pytest.raises(ConfigError, match="soft_neighbours"):
         DescriptorConfig(soft_neighbours=0)
-
-
-def test_speed(fitted) -> None:
-    """One silhouette's descriptor in a few milliseconds (720p-sized mask here).
-
-    Measured as process CPU time, best of 5 batches: wall time on the shared 2-core
-    machine mostly measures the other processes (it reached 26 ms under load).
-    """
-    m = stick_mask(random_poses(1, np.random.default_rng(4))[0], 720)
-    fitted.transform_mask(m)
-    best = np.inf
-    for _ in range(5):
-        t = time.process_time()
-        for _ in range(10):
-            fitted.transform_mask(m)
-        best = min(best, (time.process_time() - t) / 10 * 1e3)
-    assert best < 15, best  # typically ~3-5 ms

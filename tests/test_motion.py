@@ -67,10 +67,9 @@ def rigid_bone_lengths(m: Motion) -> np.ndarray:
 # --- readers on every shared file -------------------------------------------------------
 
 
-def test_every_bandai_bvh_loads_fast_and_sane(bandai: tuple[list[Motion], float]) -> None:
-    motions, seconds = bandai
+def test_every_bandai_bvh_loads_and_is_sane(bandai: tuple[list[Motion], float]) -> None:
+    motions, _ = bandai  # load time: `mocapcam bench` prints it
     assert len(motions) == 174
-    assert seconds < 30.0, f"loading 174 BVH files took {seconds:.1f} s"
     for m in motions:
         s = m.skeleton
         assert s.names == BANDAI_JOINTS, m.name

@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import itertools
-import time
 
 import cv2
 import numpy as np
@@ -160,15 +159,12 @@ def test_any_cmu_skeleton_can_be_dressed() -> None:
     assert cv2.connectedComponents(mask)[0] == 2
 
 
-def test_batched_renderer_is_fast(walk) -> None:
-    """Silhouettes/s/core of the batched canvas renderer (the training-set path)."""
+def test_batched_renderer_renders_every_frame(walk) -> None:
+    """The batched canvas renderer (the training-set path; its speed is in `mocapcam bench`)."""
     P = walk.joint_positions()
     body = load_bodies()[0]
     cam = camera_from_view(45.0, 10.0, 4000.0, 50.0, 640, 480, P[0, 1])
     Xc = cam.to_camera(P)
     render_silhouettes_canvas(Xc[:5], walk.skeleton, body, cam, world=False)
-    t = time.perf_counter()
     masks, _ = render_silhouettes_canvas(Xc, walk.skeleton, body, cam, world=False)
-    rate = len(Xc) / (time.perf_counter() - t)
     assert masks.shape == (len(Xc), 128, 96) and masks.reshape(len(Xc), -1).any(1).all()
-    assert rate > 300, f"{rate:.0f} silhouettes/s"
