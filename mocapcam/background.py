@@ -7,14 +7,23 @@ resolution for speed:
 
 1. resize the frame to `process_width` pixels wide (aspect kept);
 2. foreground = background model's verdict, shadows (value 127) removed;
-3. morphological opening (speckle noise) then closing (re-join limbs);
+3. morphological opening (speckle noise) then a small closing; a larger "bridging"
+   closing whose added pixels are kept only where they join separate parts (a leg cut
+   across by dark trousers on a dark floor), not where they fill a concavity of one part
+   (between the legs, under an arm);
 4. connected components; keep the largest *plausible* blob (area, height, aspect limits);
 5. fill its holes (small ones, or all), take its outer contour in full-frame coordinates
-   (steps 4-6 run on a crop around the foreground's bounding box, with results identical
+   (steps 3b-6 run on a crop around the foreground's bounding box, with results identical
    to whole-image processing; a frame with no foreground stops after step 3);
 6. update the background model *selectively*: pixels under the (dilated) person mask
    learn `person_learning_factor` times slower, so a person standing still is not absorbed
-   into the background, while the rest of the scene keeps adapting (light changes).
+   into the background, while the rest of the scene keeps adapting (light changes);
+7. (`refine`, when processing below full size) refine the boundary at full resolution:
+   a fast guided filter (He & Sun 2015) whose linear coefficients, fitted at the processing
+   scale between the person mask and the grey frame, are upsampled to the person's box and
+   applied to the full-res grey frame. The Silhouette's mask is then full-frame (scale 1)
+   and its contour and bbox come from that refined mask. Without it the processing-scale
+   mask's boundary is about one processing pixel off once upsampled.
 
 Empty scene -> ``present=False`` with an all-zero mask; a frame that is almost all
 foreground (a sudden light change, a camera knock) is not a person either.
@@ -83,18 +92,18 @@ class BackgroundConfig:
     #: Side of the square opening kernel (speckle removal; odd); 0 or 1 = none.
     open_kernel: int = 3
     #: Side of the elliptical closing kernel (re-joins parts of a limb; odd); 0 or 1 = none.
-    #: 7 bridges the real clip's dark-trousers-on-dark-floor gaps; 3-5 is more accurate on
-    #: clean synthetic video (less filling between the legs).
-    close_kernel: int = 7
-    #: Shape of the closing kernel: "ellipse" (close_kernel square), or "vertical"
-    #: (close_kernel tall, `close_width` wide: re-joins a limb broken across, e.g. dark
-    #: trousers on a dark floor, without bridging the gap between the legs or under an arm).
-    close_shape: Literal["ellipse", "vertical"] = "vertical"
-    close_width: int = 3
+    #: Small: a larger closing also fills the gap between the legs and under the arms.
+    close_kernel: int = 3
+    #: Side of the elliptical "bridging" closing (odd; 0 or 1 = none): its added pixels are
+    #: kept only where they join two separate parts of the (closed) foreground, e.g. a foot
+    #: cut off by dark trousers on a dark floor; filled concavities (between the legs) of a
+    #: single part are dropped.
+    bridge_kernel: int = 9
     #: Median blur of the raw foreground before morphology (odd, 0/1 = none).
     median_blur: int = 0
-    #: A person blob has at least this fraction of the processing image's area ...
-    min_area_fraction: float = 0.002
+    #: A person blob has at least this fraction of the processing image's area (small: a
+    #: person half out of view at a border often comes in two pieces) ...
+    min_area_fraction: float = 0.0006
     #: ... and at most this fraction (larger = light change, not a person).
     max_area_fraction: float = 0.6
     #: Blob height at least this fraction of the image height.
@@ -121,8 +130,8 @@ class BackgroundConfig:
     #: full-res frame as guide, on the person's bounding box only. The Silhouette's mask is
     #: then full-frame size (scale 1.0). False = the processing-scale mask as is.
     refine: bool = True
-    #: Guided-filter window radius in full-res pixels (0 = 1 processing pixel + 1).
-    refine_radius: int = 0
+    #: Guided-filter window radius in processing pixels (window 2r+1).
+    refine_radius: int = 2
     #: Guided-filter regularisation (guide intensities in 0..1): larger = smoother, closer
     #: to the plain upsampled mask.
     refine_eps: float = 0.003
@@ -181,16 +190,10 @@ class BackgroundConfig:
             self.close_kernel,
         )
         check(
-            self.close_shape in ("ellipse", "vertical"),
-            "close_shape",
-            "must be 'ellipse' or 'vertical'",
-            self.close_shape,
-        )
-        check(
-            self.close_width >= 1 and self.close_width % 2 == 1,
-            "close_width",
-            "must be an odd number >= 1",
-            self.close_width,
+            self.bridge_kernel <= 1 or self.bridge_kernel % 2 == 1,
+            "bridge_kernel",
+            "must be 0, 1 or odd",
+            self.bridge_kernel,
         )
         check(
             self.median_blur in (0, 1) or (self.median_blur >= 3 and self.median_blur % 2 == 1),
@@ -234,7 +237,7 @@ class BackgroundConfig:
             "must be 'all', 'small' or 'none'",
             self.fill_holes,
         )
-        check(self.refine_radius >= 0, "refine_radius", "must be >= 0", self.refine_radius)
+        check(self.refine_radius >= 1, "refine_radius", "must be >= 1", self.refine_radius)
         check(
             0.0 < self.refine_threshold < 1.0,
             "refine_threshold",
@@ -271,26 +274,28 @@ def _gradient(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return cv2.dilate(mag, np.ones((3, 3), np.uint8))
 
 
-def _guided_filter(
+def _guided_coefficients(
     guide: NDArray[np.uint8], p: NDArray[np.uint8], r: int, eps: float
-) -> NDArray[np.float32]:
-    """Grey-guide guided filter (He, Sun & Tang 2010, eqs. 7-8); returns float32 (h, w).
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Window-averaged linear coefficients of the grey-guide guided filter.
 
-    guide, p: (h, w) uint8 (guide intensities and the mask to filter, both scaled to 0..1);
-    r: box radius (window 2r+1); eps: regularisation. q = mean(a) * I + mean(b) with
-    a = cov(I, p) / (var(I) + eps), b = mean(p) - a * mean(I) per window.
+    He, Sun & Tang 2010 (eqs. 5-8): in each (2r+1)^2 window, p ~ a * I + b with
+    a = cov(I, p) / (var(I) + eps), b = mean(p) - a * mean(I); the filter output is
+    q = mean(a) * I + mean(b). guide, p: (h, w) uint8 (scaled to 0..1). Returns
+    (mean(a), mean(b)), float32 (h, w) each; computing them on a subsampled image and
+    upsampling them is the "fast guided filter" (He & Sun 2015).
     """
     k = (2 * r + 1, 2 * r + 1)
-    I = guide.astype(np.float32) * (1.0 / 255.0)
-    P = p.astype(np.float32) * (1.0 / 255.0)
+    I = guide.astype(np.float32) * np.float32(1.0 / 255.0)
+    P = p.astype(np.float32) * np.float32(1.0 / 255.0)
 
     def box(x: NDArray[np.float32]) -> NDArray[np.float32]:
         return cv2.boxFilter(x, -1, k, borderType=cv2.BORDER_REFLECT)
 
     mI, mP = box(I), box(P)
-    a = (box(I * P) - mI * mP) / (box(I * I) - mI * mI + eps)
+    a = (box(I * P) - mI * mP) / (box(I * I) - mI * mI + np.float32(eps))
     b = mP - a * mI
-    return box(a) * I + box(b)
+    return box(a), box(b)
 
 
 class BackgroundSubtractor:
@@ -305,12 +310,11 @@ class BackgroundSubtractor:
         self._open = (
             np.ones((self.cfg.open_kernel,) * 2, np.uint8) if self.cfg.open_kernel > 1 else None
         )
-        if self.cfg.close_shape == "vertical" and self.cfg.close_kernel > 1:
-            self._close: NDArray[np.uint8] | None = np.ones(
-                (self.cfg.close_kernel, self.cfg.close_width), np.uint8
-            )
-        else:
-            self._close = _ellipse(self.cfg.close_kernel)
+        self._close = _ellipse(self.cfg.close_kernel)
+        self._bridge_se = _ellipse(self.cfg.bridge_kernel)
+        # crop margin: the ghost check's band (_PAD) and the bridging closing with a zero
+        # border (its dilation reaches k // 2 beyond the foreground, the erosion as far again)
+        self._pad = self.cfg.bridge_kernel if self._bridge_se is not None else 0
         self._update_every = self.cfg.update_every if self.cfg.method == "mog2" else 1
         self._protect = (
             _ellipse(2 * self.cfg.protect_dilate + 1) if self.cfg.protect_dilate > 0 else None
@@ -370,8 +374,10 @@ class BackgroundSubtractor:
     def apply(self, image: NDArray[np.uint8]) -> Silhouette:
         """Segment one BGR frame of shape (H, W, 3), uint8; returns its `Silhouette`.
 
-        The mask is (h, w) at the processing scale (`Silhouette.scale` = w / W); contour
-        (N, 2) float32 and bbox are in full-frame pixels.
+        The mask is (h, w) at the processing scale (`Silhouette.scale` = w / W), or (H, W)
+        with scale 1.0 when the boundary is refined (`refine` and a reduced processing
+        size; then for every frame, present or not); contour (N, 2) float32 and bbox are in
+        full-frame pixels.
         """
         self._check(image)
         c = self.cfg
@@ -393,7 +399,7 @@ class BackgroundSubtractor:
             self._update(small, blob)
         self.frames_seen += 1
         if blob is not None and c.refine and self._scale != 1.0:
-            return self._refined(blob, image)
+            return self._refined(blob, small, image)
         return self._silhouette(blob)
 
     __call__ = apply
@@ -494,9 +500,12 @@ class BackgroundSubtractor:
         if bw_ == 0:
             return None  # no foreground at all
         h, w = fg.shape
-        x0, y0 = max(bx - _PAD, 0), max(by - _PAD, 0)
-        roi = (slice(y0, min(by + bh_ + _PAD, h)), slice(x0, min(bx + bw_ + _PAD, w)))
+        pad = max(_PAD, self._pad)
+        x0, y0 = max(bx - pad, 0), max(by - pad, 0)
+        roi = (slice(y0, min(by + bh_ + pad, h)), slice(x0, min(bx + bw_ + pad, w)))
         fg = fg[roi]
+        if self._bridge_se is not None:
+            fg = self._bridge(fg)
         ltype = cv2.CV_16U if fg.size < 4 * 65535 else cv2.CV_32S  # <= size / 4 blobs
         n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
             fg, 8, ltype, cv2.CCL_DEFAULT
@@ -541,6 +550,42 @@ class BackgroundSubtractor:
             person = self._fill(person, area[best])
         return person, x0, y0
 
+    def _bridge(self, fg: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """Add the pixels of a closing by `bridge_kernel` that join separate parts of fg.
+
+        fg: (h, w) uint8 0/255 crop (zero border beyond it). The closing's added pixels
+        are split into connected pieces; a piece 8-adjacent to two or more components of
+        fg is a bridge (a limb cut across) and is kept, others (concavities of one part,
+        e.g. between the legs) are not. Returns the new (h, w) uint8 mask.
+        """
+        big = cv2.morphologyEx(
+            fg, cv2.MORPH_CLOSE, self._bridge_se, borderType=cv2.BORDER_CONSTANT, borderValue=0
+        )
+        add = cv2.subtract(big, fg)
+        if not add.any():
+            return fg
+        ns, lab_s = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
+        if ns <= 2:  # a single part: nothing to join
+            return fg
+        nd, lab_d = cv2.connectedComponents(add, connectivity=8, ltype=cv2.CV_32S)
+        # (part, piece) label pairs of 8-neighbours: shift the piece labels by each offset
+        pd = np.pad(lab_d, 1)
+        h, w = fg.shape
+        sel = lab_s > 0
+        parts = lab_s[sel]
+        pairs = []
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if dy or dx:
+                    nb = pd[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w][sel]
+                    hit = nb > 0
+                    pairs.append(parts[hit].astype(np.int64) * nd + nb[hit])
+        uniq = np.unique(np.concatenate(pairs))
+        n_parts = np.bincount(uniq % nd, minlength=nd)  # distinct parts touching each piece
+        bridge = (n_parts >= 2).astype(np.uint8) * 255
+        bridge[0] = 0
+        return cv2.bitwise_or(fg, bridge[lab_d])
+
     def _fill(self, person: NDArray[np.uint8], blob_area: float) -> NDArray[np.uint8]:
         c = self.cfg
         contours, hier = cv2.findContours(person, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
@@ -565,23 +610,31 @@ class BackgroundSubtractor:
         return person
 
     def _refined(
-        self, blob: tuple[NDArray[np.uint8], int, int], image: NDArray[np.uint8]
+        self,
+        blob: tuple[NDArray[np.uint8], int, int],
+        small: NDArray[np.uint8],
+        image: NDArray[np.uint8],
     ) -> Silhouette:
         """Silhouette with the boundary refined at full resolution (mask (H, W), scale 1).
 
-        The processing-scale person mask (crop, corner (ox, oy)) is bilinearly upsampled
-        onto the full-res box around it (pixel centres: small = (full + 0.5) * scale - 0.5)
-        and filtered by `_guided_filter` with the frame's grey image as guide; the
-        person is where the filtered mask exceeds 1/2. Only that box is processed.
+        Fast guided filter (`_guided_coefficients`) as joint upsampling: the linear
+        coefficients relating the processing-scale person mask (crop, corner (ox, oy)) to
+        the processing-scale grey frame `small` are computed on the crop, bilinearly
+        upsampled onto the full-res box around the person (pixel centres:
+        small = (full + 0.5) * scale - 0.5) and applied to the full-res grey frame `image`;
+        the person is where the result exceeds `refine_threshold`. Only that box is
+        processed at full resolution.
         """
         c = self.cfg
         crop, ox, oy = blob
         H, W = self._shape  # type: ignore[misc]
         s = self._scale
         inv = 1.0 / s
-        r = c.refine_radius if c.refine_radius > 0 else int(np.ceil(inv)) + 1
-        m = r + int(np.ceil(inv)) + 1
+        ch, cw = crop.shape
+        g_small = cv2.cvtColor(small[oy : oy + ch, ox : ox + cw], cv2.COLOR_BGR2GRAY)
+        ma, mb = _guided_coefficients(g_small, crop, c.refine_radius, c.refine_eps)
         bx, by, bw, bh = cv2.boundingRect(crop)
+        m = int(np.ceil(2 * inv)) + 1  # the upsampled mask reaches <= 1 small pixel out
         X0 = max(int(np.floor((ox + bx) * inv)) - m, 0)
         Y0 = max(int(np.floor((oy + by) * inv)) - m, 0)
         X1 = min(int(np.ceil((ox + bx + bw) * inv)) + m, W)
@@ -590,31 +643,21 @@ class BackgroundSubtractor:
             [[s, 0.0, (X0 + 0.5) * s - 0.5 - ox], [0.0, s, (Y0 + 0.5) * s - 0.5 - oy]],
             np.float64,
         )
-        p = cv2.warpAffine(
-            crop,
-            M,
-            (X1 - X0, Y1 - Y0),
-            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=0,
-        )
+        size = (X1 - X0, Y1 - Y0)
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        A = cv2.warpAffine(ma, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+        B = cv2.warpAffine(mb, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
         guide = cv2.cvtColor(image[Y0:Y1, X0:X1], cv2.COLOR_BGR2GRAY)
-        q = _guided_filter(guide, p, r, c.refine_eps)
-        fg = (q > c.refine_threshold).astype(np.uint8) * 255
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
-        if n <= 1:
-            return self._silhouette(None)
-        area = stats[1:, cv2.CC_STAT_AREA]
-        best = int(np.argmax(area))
-        keep = np.zeros(n, np.uint8)
-        keep[1:][area >= max(c.merge_min_fraction, 1e-9) * area[best]] = 255
-        keep[best + 1] = 255
-        person = keep[labels]
+        q = cv2.multiply(guide, A, scale=1.0 / 255.0, dtype=cv2.CV_32F)
+        q += B
+        person = (q > c.refine_threshold).astype(np.uint8) * 255
         if c.fill_holes != "none":
-            person = self._fill(person, float(area[best]))
+            person = self._fill(person, float(cv2.countNonZero(person)))
         contours, _ = cv2.findContours(
             person, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(X0, Y0)
         )
+        if not contours:
+            return self._silhouette(None)
         big = max(contours, key=cv2.contourArea)
         full = np.zeros((H, W), np.uint8)
         full[Y0:Y1, X0:X1] = person
@@ -631,9 +674,11 @@ class BackgroundSubtractor:
         """The Silhouette of a `_segment` result (None: no person)."""
         w, h = self._small
         if blob is None:
+            refined = self.cfg.refine and self._scale != 1.0
+            H, W = self._shape if refined else (h, w)  # type: ignore[misc]
             return Silhouette(
-                mask=np.zeros((h, w), np.uint8),
-                scale=self._scale,
+                mask=np.zeros((H, W), np.uint8),
+                scale=1.0 if refined else self._scale,
                 contour=np.zeros((0, 2), np.float32),
                 bbox=(0, 0, 0, 0),
                 present=False,

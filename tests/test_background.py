@@ -86,7 +86,9 @@ def synth_sequence(seed: int = 0, h: int = H, w: int = W):
         frames.append(np.clip(img, 0, 255).astype(np.uint8))
         truth.append(m)
     truth = np.stack(truth)
-    presence = truth.reshape(len(truth), -1).sum(1) > 0.002 * h * w
+    # present = any person pixel in view (as in `mocapcam synth-video` truth files): a
+    # frame with a sliver of the person at the border is not a false positive if found
+    presence = truth.reshape(len(truth), -1).any(1)
     return frames, truth, presence
 
 
@@ -102,6 +104,40 @@ def test_synthetic_iou_and_false_positives(seq) -> None:
         assert r["mean_iou"] >= 0.9, (method, r)
         assert r["false_positive_rate"] == 0.0, (method, r)
         assert r["miss_rate"] <= 0.05, (method, r)
+
+
+def test_full_res_refinement_improves_boundary(seq) -> None:
+    """The guided-filter boundary refinement beats the upsampled processing-scale mask."""
+    frames, truth, presence = seq
+    r = {
+        refine: evaluate_background(
+            frames, truth, presence, BackgroundConfig(process_width=213, refine=refine)
+        )
+        for refine in (False, True)
+    }
+    assert r[True]["mean_iou"] > r[False]["mean_iou"] + 0.02, r
+    assert r[True]["false_positive_rate"] == 0.0
+
+
+def test_bridge_joins_parts_but_not_concavities() -> None:
+    """The bridging closing joins a limb cut across (two parts) but does not fill the gap
+    between the legs of one part (which a plain closing of the same size does)."""
+    sub = BackgroundSubtractor(BackgroundConfig(close_kernel=0, bridge_kernel=9))
+    cut = np.zeros((60, 40), np.uint8)
+    cut[5:30, 15:25] = 255  # body
+    cut[34:55, 15:25] = 255  # foot, 4 px below
+    joined = sub._bridge(cut)
+    assert cv2.connectedComponents(joined)[0] == 2  # background + one part
+    assert joined[30:34, 17:23].all() and not joined[:, :12].any()
+    legs = np.zeros((60, 40), np.uint8)
+    legs[5:30, 12:28] = 255  # hips
+    legs[30:55, 12:17] = 255  # two legs 6 px apart
+    legs[30:55, 23:28] = 255
+    np.testing.assert_array_equal(sub._bridge(legs), legs)
+    closed = cv2.morphologyEx(
+        legs, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
+    )
+    assert closed[35:55, 17:23].any()  # what the plain closing would have filled
 
 
 def test_still_person_not_absorbed(seq) -> None:
@@ -124,15 +160,24 @@ def test_still_person_not_absorbed(seq) -> None:
     assert np.mean(late) < min(ious) - 0.1
 
 
-def test_silhouette_fields(seq) -> None:
+@pytest.mark.parametrize("refine", [False, True])
+def test_silhouette_fields(seq, refine) -> None:
     frames, truth, _ = seq
-    sub = BackgroundSubtractor(BackgroundConfig(process_width=213))
+    sub = BackgroundSubtractor(BackgroundConfig(process_width=213, refine=refine))
     for f in frames[:120]:
         sil = sub.apply(f)
     assert sil.present
-    assert sil.mask.shape == (120, 213) and sil.mask.dtype == np.uint8
+    # unrefined: the processing-scale mask; refined: the full-frame mask (scale 1)
+    shape, scale = ((H, W), 1.0) if refine else ((120, 213), 213 / W)
+    assert sil.mask.shape == shape and sil.mask.dtype == np.uint8
     assert set(np.unique(sil.mask)) <= {0, 255}
-    assert sil.scale == pytest.approx(213 / W)
+    assert sil.scale == pytest.approx(scale)
+    if refine:  # contour and bbox come from the refined full-res mask itself
+        ys, xs = np.nonzero(sil.mask)
+        assert sil.bbox == (xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1)
+        inside = np.zeros((H, W), np.uint8)
+        cv2.fillPoly(inside, [sil.contour.round().astype(np.int32)], 255)
+        assert mask_iou(inside > 0, sil.mask > 0) > 0.97
     assert sil.contour.dtype == np.float32 and sil.contour.shape[1] == 2
     ys, xs = np.nonzero(truth[119])
     x, y, bw, bh = sil.bbox
@@ -150,6 +195,7 @@ def test_empty_frames_absent(seq) -> None:
     assert not any(s.present for s in sils)
     s = sils[-1]
     assert s.contour.shape == (0, 2) and s.bbox == (0, 0, 0, 0) and not s.mask.any()
+    assert s.mask.shape == (H, W) and s.scale == 1.0  # refined: full-frame masks throughout
 
 
 def test_all_foreground_frame_is_not_a_person(seq) -> None:
@@ -195,6 +241,14 @@ def test_config_validation() -> None:
         BackgroundConfig(min_area_fraction=0.5, max_area_fraction=0.4)
     with pytest.raises(ConfigError, match="close_kernel"):
         BackgroundConfig(close_kernel=4)  # even kernels shift the mask
+    with pytest.raises(ConfigError, match="bridge_kernel"):
+        BackgroundConfig(bridge_kernel=6)
+    with pytest.raises(ConfigError, match="refine_threshold"):
+        BackgroundConfig(refine_threshold=1.0)
+    with pytest.raises(ConfigError, match="refine_radius"):
+        BackgroundConfig(refine_radius=0)
+    with pytest.raises(ConfigError, match="refine_eps"):
+        BackgroundConfig(refine_eps=0.0)
     with pytest.raises(ConfigError, match="method"):
         build(BackgroundConfig, {"method": "median"}, "background")
     with pytest.raises(ConfigError, match="unknown key"):
@@ -283,8 +337,8 @@ def test_demo_clip_against_truth() -> None:
             visible_fraction=z["visible_fraction"],
         )
     assert r["false_positive_rate"] == 0.0, r
-    assert r["mean_iou_full_view"] >= 0.88, r
-    assert r["mean_iou"] >= 0.8, r
+    assert r["mean_iou_full_view"] >= 0.93, r
+    assert r["mean_iou"] >= 0.9, r
 
 
 @pytest.mark.parametrize(
