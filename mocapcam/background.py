@@ -130,7 +130,7 @@ class BackgroundConfig:
     #: full-res frame as guide, on the person's bounding box only. The Silhouette's mask is
     #: then full-frame size (scale 1.0). False = the processing-scale mask as is.
     refine: bool = True
-    #: Guided-filter window radius in processing pixels (window 2r+1).
+    #: Guided-filter window radius in processing pixels (window 2r+1); 0 = 2.
     refine_radius: int = 2
     #: Guided-filter regularisation (guide intensities in 0..1): larger = smoother, closer
     #: to the plain upsampled mask.
@@ -237,7 +237,7 @@ class BackgroundConfig:
             "must be 'all', 'small' or 'none'",
             self.fill_holes,
         )
-        check(self.refine_radius >= 1, "refine_radius", "must be >= 1", self.refine_radius)
+        check(self.refine_radius >= 0, "refine_radius", "must be >= 0", self.refine_radius)
         check(
             0.0 < self.refine_threshold < 1.0,
             "refine_threshold",
@@ -632,7 +632,8 @@ class BackgroundSubtractor:
         inv = 1.0 / s
         ch, cw = crop.shape
         g_small = cv2.cvtColor(small[oy : oy + ch, ox : ox + cw], cv2.COLOR_BGR2GRAY)
-        ma, mb = _guided_coefficients(g_small, crop, c.refine_radius, c.refine_eps)
+        r = c.refine_radius if c.refine_radius > 0 else 2
+        ma, mb = _guided_coefficients(g_small, crop, r, c.refine_eps)
         bx, by, bw, bh = cv2.boundingRect(crop)
         m = int(np.ceil(2 * inv)) + 1  # the upsampled mask reaches <= 1 small pixel out
         X0 = max(int(np.floor((ox + bx) * inv)) - m, 0)
@@ -645,12 +646,13 @@ class BackgroundSubtractor:
         )
         size = (X1 - X0, Y1 - Y0)
         flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        ma *= np.float32(1.0 / 255.0)  # the full-res guide stays in 0..255
         A = cv2.warpAffine(ma, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
         B = cv2.warpAffine(mb, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
         guide = cv2.cvtColor(image[Y0:Y1, X0:X1], cv2.COLOR_BGR2GRAY)
-        q = cv2.multiply(guide, A, scale=1.0 / 255.0, dtype=cv2.CV_32F)
+        q = cv2.multiply(guide, A, dtype=cv2.CV_32F)
         q += B
-        person = (q > c.refine_threshold).astype(np.uint8) * 255
+        person = cv2.compare(q, c.refine_threshold, cv2.CMP_GT)  # uint8 0/255
         if c.fill_holes != "none":
             person = self._fill(person, float(cv2.countNonZero(person)))
         contours, _ = cv2.findContours(

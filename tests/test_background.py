@@ -246,7 +246,7 @@ def test_config_validation() -> None:
     with pytest.raises(ConfigError, match="refine_threshold"):
         BackgroundConfig(refine_threshold=1.0)
     with pytest.raises(ConfigError, match="refine_radius"):
-        BackgroundConfig(refine_radius=0)
+        BackgroundConfig(refine_radius=-1)
     with pytest.raises(ConfigError, match="refine_eps"):
         BackgroundConfig(refine_eps=0.0)
     with pytest.raises(ConfigError, match="method"):
