@@ -58,6 +58,7 @@ CENTRE_RGB, RIGHT_RGB, LEFT_RGB = (190, 190, 190), (230, 40, 40), (40, 90, 235)
 TRACK_RGB = ((255, 255, 255), (255, 120, 60), (80, 200, 255))
 MASK_RGBA = (255, 200, 0, 110)
 VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v")
+MASK_MAX_WIDTH = 480
 #: Time values above this many ns are Unix timestamps (MCAP log times), else durations.
 EPOCH_THRESHOLD_NS = 10**17
 
@@ -209,10 +210,16 @@ class RerunSink:
                     "camera/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg")
                 )
         # silhouette: mask placed onto the image by its scale, contour in full-frame pixels
-        if sil.scale > 0 and sil.scale != self._mask_scale:
-            rec.log("camera/mask", rr.Transform3D(scale=1.0 / sil.scale))
-            self._mask_scale = sil.scale
-        rec.log("camera/mask", rr.SegmentationImage((sil.mask > 0).astype(np.uint8)))
+        # A full-frame mask is logged at most MASK_MAX_WIDTH wide (it is an overlay; the
+        # contour carries the full-resolution outline), placed by its scale transform.
+        mask, scale = sil.mask, sil.scale
+        step = int(np.ceil(mask.shape[1] / MASK_MAX_WIDTH))
+        if step > 1:
+            mask, scale = mask[::step, ::step], sil.scale / step
+        if scale > 0 and scale != self._mask_scale:
+            rec.log("camera/mask", rr.Transform3D(scale=1.0 / scale))
+            self._mask_scale = scale
+        rec.log("camera/mask", rr.SegmentationImage((mask > 0).astype(np.uint8)))
         if len(sil.contour) >= 2:
             strip = np.concatenate([sil.contour, sil.contour[:1]], axis=0)
             rec.log("camera/contour", rr.LineStrips2D([strip], colors=[(255, 230, 0)], radii=[1.5]))
