@@ -131,7 +131,7 @@ def _sigterm_as_interrupt() -> None:
     """`kill` ends a run like Ctrl-C, so the recording gets its footer."""
     import signal
 
-    def handler(signum, frame):  # noqa: ARG001
+    def handler(signum, frame):
         raise KeyboardInterrupt
 
     try:

@@ -44,7 +44,7 @@ class Scorer:
               j_true: NDArray[np.float64] | None, probabilistic: bool, best_of: int = 4) -> dict[str, Any]:
         from .pose import geodesic_error_deg, joint_error_mm, rms_angle_error_deg
 
-        N, K, P = H.shape
+        N, K, _ = H.shape
         k = min(best_of, K)
         valid = np.isfinite(H[:, :k, 0])  # (N, k)
         e_true = self.angles(x_true)
@@ -92,7 +92,7 @@ def calibration(W: NDArray[np.float64], best: NDArray[np.int64], bins: int = 5,
                 min_p: float = 0.1) -> dict[str, Any]:
     """Reliability of reported mode probabilities: a mode of probability p should be the best
     of the reported modes about p of the time. Returns ECE and the per-bin table."""
-    N, k = W.shape
+    _, k = W.shape
     p = W.ravel()
     correct = (np.arange(k)[None, :] == best[:, None]).ravel()
     keep = p > min_p
@@ -129,9 +129,9 @@ def _mixture_hyps(mixture: Any, Phi: NDArray[np.float64], k: int = 4) -> tuple[N
 def default_dataset(cfg: Config, seed: int, mocap_dir: Path, progress: bool = True) -> Path:
     """The default dataset (same config and seed as the bundled model's training), rendered
     once into .cache/ of the repository (git-ignored)."""
-    from .synth import build_dataset
-
     import hashlib
+
+    from .synth import build_dataset
 
     key = hashlib.sha1(json.dumps({"synth": cfg.to_dict()["synth"], "seed": seed,
                                    "mocap": str(Path(mocap_dir).resolve())},
@@ -229,13 +229,13 @@ def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Confi
 def format_table(report: dict[str, Any]) -> str:
     lines = [
         f"mocapcam eval — dataset {report['dataset']} (sizes {report['sizes']}), model {report['model']}",
-        f"regressor {report['regressor']}, KPCA dims {report['kpca_dims']}, classes/modes {report['modes']}, "
-        f"descriptor {report['descriptor_ms']:.2f} ms/silhouette",
+        (f"regressor {report['regressor']}, KPCA dims {report['kpca_dims']}, classes/modes {report['modes']}, "
+        f"descriptor {report['descriptor_ms']:.2f} ms/silhouette"),
         "",
-        "RMS = per-frame RMS joint-angle error (deg), averaged over frames; pa = the paper's averaging "
+        ("RMS = per-frame RMS joint-angle error (deg), averaged over frames; pa = the paper's averaging "
         "(per-angle RMS over frames, averaged over angles); geo = mean per-joint geodesic error (deg); "
         "mm = mean 3D joint error; top = most probable / first answer, b4 = best of the top 4; "
-        "ECE = expected calibration error of the mode probabilities; ms = inference per silhouette.",
+        "ECE = expected calibration error of the mode probabilities; ms = inference per silhouette."),
         "",
     ]
     hdr = (f"{'method':<32}{'set':>4}{'m=1':>6}{'m=2':>6}{'m>=3':>6}{'RMS top':>9}{'RMS best4':>10}"
@@ -247,7 +247,7 @@ def format_table(report: dict[str, Any]) -> str:
                      f"{row[3]:>9.2f}{row[4]:>10.2f}")
     for name, per in report["methods"].items():
         for lab, r in per.items():
-            def f(key, fmt="{:.1f}", w=8):
+            def f(key, fmt="{:.1f}", w=8, r=r):
                 return (fmt.format(r[key]) if key in r else "-").rjust(w)
             lines.append(
                 f"{name:<32}{lab:>4}{f('m1', '{:.0f}', 6)}{f('m2', '{:.0f}', 6)}{f('m3', '{:.0f}', 6)}"
@@ -393,12 +393,12 @@ def _plot(path: Path, present, e_track, e_top, e_smooth, reinit) -> None:
 
 
 def format_tracking(r: dict[str, Any]) -> str:
-    rows = [f"mocapcam eval-track — {r['video']}: {r['frames']} frames, person present in {r['present']}, "
-            f"pipeline {r['pipeline_fps']:.0f} frames/s",
-            f"tracked while present: {r['tracked_while_present']}/{r['present']}; false detections while "
-            f"absent: {r['false_detections_while_absent']}; re-initialisations: {r['reinitialisations']}",
-            f"frames from each re-appearance to tracker on: {r['switch_on_frames']}; "
-            f"to error < {r['recovery_threshold_deg']:.0f} deg: {r['recovery_frames']}",
+    rows = [(f"mocapcam eval-track — {r['video']}: {r['frames']} frames, person present in {r['present']}, "
+            f"pipeline {r['pipeline_fps']:.0f} frames/s"),
+            (f"tracked while present: {r['tracked_while_present']}/{r['present']}; false detections while "
+            f"absent: {r['false_detections_while_absent']}; re-initialisations: {r['reinitialisations']}"),
+            (f"frames from each re-appearance to tracker on: {r['switch_on_frames']}; "
+            f"to error < {r['recovery_threshold_deg']:.0f} deg: {r['recovery_frames']}"),
             "",
             f"{'estimate':<28}{'frames':>8}{'mean err':>10}{'median':>8}{'flips':>7}"]
     for k in ("tracker", "top_mode", "top_mode_on_tracked_frames", "smoothed"):

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import __version__
-from .containers import PoseDensity, PoseEstimate, Silhouette
+from .containers import PoseEstimate, Silhouette
 from .errors import InputError, ModelError, ShapeError
 
 FORMAT = "mocapcam-model"

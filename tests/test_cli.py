@@ -17,7 +17,7 @@ COMMANDS = ["run", "synth", "synth-video", "train", "predict", "eval", "eval-tra
 
 def run_cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "mocapcam.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=600)
+                          text=True, cwd=cwd, timeout=600, check=False)
 
 
 def test_version(capsys):

@@ -57,7 +57,7 @@ def test_refined_array_model_finds_both_branches(tmp_path):
 
 def test_array_model_finds_both_branches(array_model):
     model, _ = array_model
-    Z, X, t = _two_valued(200, np.random.default_rng(1))
+    Z, _X, t = _two_valued(200, np.random.default_rng(1))
     est = model.estimate_descriptors(Z)
     both = 0
     for e, ti in zip(est, t):
@@ -113,7 +113,7 @@ def test_bad_training_arrays(tmp_path):
 
 
 def test_predict_command_on_descriptors(array_model, tmp_path):
-    model, train_path = array_model
+    model, _ = array_model
     model.save(tmp_path / "m.npz")
     Z, _, _ = _two_valued(7, np.random.default_rng(3))
     np.savez(tmp_path / "q.npz", descriptors=Z)

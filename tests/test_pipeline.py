@@ -6,16 +6,15 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-
 from fixtures_mcap import bitflipped_copy, truncated_copy, write_foxglove_sdk
+from test_rerun_sink import entity_rows, rrd_verify
+
 from mocapcam.cli import main
 from mocapcam.commands import DEMO_TRUTH, DEMO_VIDEO
-from test_rerun_sink import entity_rows, rrd_verify
 
 
 def demo_frames(n: int, step: int = 1) -> list[np.ndarray]:
@@ -96,7 +95,7 @@ def test_run_on_mcap_log(small_model_path, tmp_path):
     assert main(["run", "mcap", str(log), "--model", str(small_model_path), "--out", str(out),
                  "--quiet"]) == 0
     assert rrd_verify(out).returncode == 0
-    rows, timelines, _ = entity_rows(out)
+    rows, _, _ = entity_rows(out)
     assert rows["/camera/image"] == 40  # compressed images for non-video input
 
 
@@ -121,7 +120,7 @@ def test_interrupt_leaves_a_recording_that_opens(small_model_path, tmp_path):
                           str(small_model_path), "--out", str(rrd), "--poses-out", str(poses),
                           "--quiet"], stderr=subprocess.PIPE, text=True,
                          # a background job inherits SIGINT ignored: restore it for the child
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
     deadline = time.time() + 120
     while time.time() < deadline and (not rrd.exists() or rrd.stat().st_size < 200_000):
         time.sleep(0.2)
