@@ -14,6 +14,13 @@ BANDAI = DATA / "mocap" / "bandai-1"
 CMU = DATA / "mocap" / "cmu"
 VIDEO = DATA / "video" / "walk-side-wall.mp4"
 
+#: The Bandai-Namco dataset-1 skeleton's joints, in file order.
+BANDAI_JOINTS = (
+    "joint_Root", "Hips", "Spine", "Chest", "Neck", "Head",
+    "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L", "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R",
+    "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L", "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R",
+)  # fmt: skip
+
 
 @pytest.fixture(scope="session", autouse=True)
 def _rerun_analytics_off(tmp_path_factory: pytest.TempPathFactory) -> None:

@@ -3,34 +3,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from conftest import BANDAI_JOINTS
 
 from mocapcam.bodies import BodyModel, body_layout, load_bodies, select_bodies, split_side
 from mocapcam.errors import ConfigError, InputError
 
-BANDAI_NAMES = (
-    "joint_Root",
-    "Hips",
-    "Spine",
-    "Chest",
-    "Neck",
-    "Head",
-    "Shoulder_L",
-    "UpperArm_L",
-    "LowerArm_L",
-    "Hand_L",
-    "Shoulder_R",
-    "UpperArm_R",
-    "LowerArm_R",
-    "Hand_R",
-    "UpperLeg_L",
-    "LowerLeg_L",
-    "Foot_L",
-    "Toes_L",
-    "UpperLeg_R",
-    "LowerLeg_R",
-    "Foot_R",
-    "Toes_R",
-)
+BANDAI_NAMES = BANDAI_JOINTS
 BANDAI_PARENTS = (-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 1, 14, 15, 16, 1, 18, 19, 20)
 CMU_NAMES = (
     "root",

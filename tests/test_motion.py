@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import BANDAI, CMU
+from conftest import BANDAI, BANDAI_JOINTS, CMU
 from scipy.spatial.transform import Rotation
 
 from mocapcam.errors import InputError, MotionFormatError
@@ -26,13 +26,6 @@ from mocapcam.motion import (
 )
 
 WALK = BANDAI / "dataset-1_walk_normal_001.bvh"
-BANDAI_JOINTS = (
-    "joint_Root", "Hips", "Spine", "Chest", "Neck", "Head",
-    "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L", "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R",
-    "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L", "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R",
-)  # fmt: skip
-
-
 @pytest.fixture(scope="module")
 def bandai() -> tuple[list[Motion], float]:
     t0 = time.perf_counter()

@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import ROOT, VIDEO
+from conftest import BANDAI_JOINTS, ROOT, VIDEO
 
 from mocapcam.containers import (
     Frame,
@@ -28,30 +28,7 @@ from mocapcam.errors import InputError
 from mocapcam.sinks import joint_sides
 from mocapcam.sinks.rerun_sink import RerunSink, open_recording
 
-JOINTS = [
-    "joint_Root",
-    "Hips",
-    "Spine",
-    "Chest",
-    "Neck",
-    "Head",
-    "Shoulder_L",
-    "UpperArm_L",
-    "LowerArm_L",
-    "Hand_L",
-    "Shoulder_R",
-    "UpperArm_R",
-    "LowerArm_R",
-    "Hand_R",
-    "UpperLeg_L",
-    "LowerLeg_L",
-    "Foot_L",
-    "Toes_L",
-    "UpperLeg_R",
-    "LowerLeg_R",
-    "Foot_R",
-    "Toes_R",
-]
+JOINTS = list(BANDAI_JOINTS)
 PARENTS = np.array([-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 1, 14, 15, 16, 1, 18, 19, 20])
 RERUN = Path(sys.executable).with_name("rerun")
 
