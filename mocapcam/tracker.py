@@ -151,7 +151,7 @@ class TrackerConfig:
         check(
             self.smooth_output in ("mode", "particle"),
             "smooth_output",
-            "must be 'mode', 'particle' or 'observation'",
+            "must be 'mode' or 'particle'",
             self.smooth_output,
         )
         check(
