@@ -156,7 +156,12 @@ def _load_truth(path: Path, model: PoseModel) -> dict[str, np.ndarray] | None:
     truth = load_npz(path, "ground-truth file")
     if model.pose_space is None or "channels" not in truth:
         return None
-    truth["x_model"] = truth_pose_vectors(truth, model.pose_space)
+    x = truth_pose_vectors(truth, model.pose_space)
+    euler = np.full((len(x), len(model.pose_space.euler_names)), np.nan)
+    ok = np.all(np.isfinite(x), axis=1)
+    if ok.any():
+        euler[ok] = model.pose_space.euler(x[ok])
+    truth["euler_model"] = euler  # once, not per frame
     return truth
 
 
@@ -167,9 +172,9 @@ def _with_truth(result, truth: dict[str, np.ndarray], model: PoseModel):
     from .pose import rms_angle_error_deg
 
     i = result.frame.index
-    if i >= len(truth["x_model"]) or not bool(truth["presence"][i]):
+    if i >= len(truth["euler_model"]) or not bool(truth["presence"][i]):
         return result
-    x_true = truth["x_model"][i][None]
+    e_true = truth["euler_model"][i][None]
     if result.track is not None and result.track.tracked:
         x_est = result.track.pose[None]
     elif result.estimate is not None:
@@ -177,7 +182,7 @@ def _with_truth(result, truth: dict[str, np.ndarray], model: PoseModel):
     else:
         return result
     sp = model.pose_space
-    err = float(rms_angle_error_deg(sp.euler(x_est), sp.euler(x_true))[0])
+    err = float(rms_angle_error_deg(sp.euler(x_est), e_true)[0])
     return dataclasses.replace(result, truth_error_deg=err)
 
 
