@@ -207,8 +207,10 @@ def _training_side(model: PoseModel) -> list[str]:
         "training side (CPU time, one core):",
         f"  mocap: {len(files)} BVH files, {frames} frames loaded in {t_load:.2f} s",
         f"  renderer: {n} silhouettes (8 characters, 128x96 canvas) at {n / t_render:.0f} silhouettes/s",
-        (f"  descriptor on rendered masks: {1000 * t_desc:.2f} ms/silhouette "
-        f"({len(masks)} masks, {np.mean([np.count_nonzero(x) for x in masks]):.0f} px each)"),
+        (
+            f"  descriptor on rendered masks: {1000 * t_desc:.2f} ms/silhouette "
+            f"({len(masks)} masks, {np.mean([np.count_nonzero(x) for x in masks]):.0f} px each)"
+        ),
     ]
 
 

@@ -14,12 +14,18 @@ from pathlib import Path
 from . import __version__
 from .errors import MocapcamError
 
-DEFAULT_MOCAP = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "mocap" / "bandai-1"
+DEFAULT_MOCAP = (
+    Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "mocap" / "bandai-1"
+)
 
 
 def _add_config(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, default=None,
-                   help="pipeline/training config TOML (default: configs/default.toml)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="pipeline/training config TOML (default: configs/default.toml)",
+    )
 
 
 def _add_seed(p: argparse.ArgumentParser) -> None:
@@ -37,10 +43,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
 
     # --- run ---------------------------------------------------------------------------
-    run = sub.add_parser("run", help="run the pipeline on a video, camera, image folder or MCAP log",
-                         description="Run background subtraction, descriptors, the mixture of "
-                         "regressors and the tracker over a stream of frames; write a Rerun "
-                         "recording (and optionally MCAP and a poses .npz).")
+    run = sub.add_parser(
+        "run",
+        help="run the pipeline on a video, camera, image folder or MCAP log",
+        description="Run background subtraction, descriptors, the mixture of "
+        "regressors and the tracker over a stream of frames; write a Rerun "
+        "recording (and optionally MCAP and a poses .npz).",
+    )
     rsub = run.add_subparsers(dest="source", metavar="SOURCE", required=True)
     specs = {
         "video": ("a video file OpenCV can read (default: the embedded demo clip)", "PATH", "?"),
@@ -53,63 +62,118 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("path", metavar=metavar, nargs=nargs, default=None)
         if name == "mcap":
             p.add_argument("--topic", default=None, help="image topic (default: the only one)")
-        p.add_argument("--model", type=Path, default=None, help="model .npz (default: bundled model)")
+        p.add_argument(
+            "--model", type=Path, default=None, help="model .npz (default: bundled model)"
+        )
         _add_config(p)
         _add_seed(p)
-        p.add_argument("--out", type=Path, default=None,
-                       help="Rerun recording to write (default: recordings/<input stem>.rrd)")
-        p.add_argument("--connect", nargs="?", const="rerun+http://127.0.0.1:9876/proxy", default=None,
-                       metavar="URL", help="stream to a running Rerun viewer instead of a file")
+        p.add_argument(
+            "--out",
+            type=Path,
+            default=None,
+            help="Rerun recording to write (default: recordings/<input stem>.rrd)",
+        )
+        p.add_argument(
+            "--connect",
+            nargs="?",
+            const="rerun+http://127.0.0.1:9876/proxy",
+            default=None,
+            metavar="URL",
+            help="stream to a running Rerun viewer instead of a file",
+        )
         p.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
-        p.add_argument("--serve", action="store_true", help="serve a Rerun web viewer and stream to it")
+        p.add_argument(
+            "--serve", action="store_true", help="serve a Rerun web viewer and stream to it"
+        )
         p.add_argument("--no-rerun", action="store_true", help="write no Rerun recording")
-        p.add_argument("--mcap-out", type=Path, default=None, help="also write results as Foxglove MCAP")
-        p.add_argument("--poses-out", type=Path, default=None,
-                       help="write per-frame tracker output (.npz, PRED.npz naming)")
-        p.add_argument("--truth", type=Path, default=None,
-                       help="ground-truth .npz from synth-video (logs the error time series)")
+        p.add_argument(
+            "--mcap-out", type=Path, default=None, help="also write results as Foxglove MCAP"
+        )
+        p.add_argument(
+            "--poses-out",
+            type=Path,
+            default=None,
+            help="write per-frame tracker output (.npz, PRED.npz naming)",
+        )
+        p.add_argument(
+            "--truth",
+            type=Path,
+            default=None,
+            help="ground-truth .npz from synth-video (logs the error time series)",
+        )
         p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     # --- training side -----------------------------------------------------------------
-    s = sub.add_parser("synth", help="render a synthetic silhouette dataset from mocap",
-                       description="Render silhouettes of the body models performing real mocap "
-                       "from random cameras: splits train / A (unseen characters) / B (unseen "
-                       "clips) / C (subset of train), in the format of docs/DATASET.md.")
-    s.add_argument("--mocap", type=Path, default=DEFAULT_MOCAP, help="folder of BVH or ASF/AMC files")
+    s = sub.add_parser(
+        "synth",
+        help="render a synthetic silhouette dataset from mocap",
+        description="Render silhouettes of the body models performing real mocap "
+        "from random cameras: splits train / A (unseen characters) / B (unseen "
+        "clips) / C (subset of train), in the format of docs/DATASET.md.",
+    )
+    s.add_argument(
+        "--mocap", type=Path, default=DEFAULT_MOCAP, help="folder of BVH or ASF/AMC files"
+    )
     s.add_argument("--out", type=Path, required=True, help="output dataset folder")
     _add_config(s)
     _add_seed(s)
 
-    v = sub.add_parser("synth-video", help="render a synthetic video with ground truth",
-                       description="A character performs real mocap over a static textured "
-                       "background, walking out of the picture and back; writes an mp4 and a "
-                       "ground-truth .npz (pose, 3D joints, masks, presence).")
-    v.add_argument("--mocap", type=Path, nargs="*", default=None,
-                   help="mocap files to perform (default: Bandai walks)")
-    v.add_argument("--out", type=Path, required=True, help="output .mp4 (truth goes beside it as .npz)")
+    v = sub.add_parser(
+        "synth-video",
+        help="render a synthetic video with ground truth",
+        description="A character performs real mocap over a static textured "
+        "background, walking out of the picture and back; writes an mp4 and a "
+        "ground-truth .npz (pose, 3D joints, masks, presence).",
+    )
+    v.add_argument(
+        "--mocap",
+        type=Path,
+        nargs="*",
+        default=None,
+        help="mocap files to perform (default: Bandai walks)",
+    )
+    v.add_argument(
+        "--out", type=Path, required=True, help="output .mp4 (truth goes beside it as .npz)"
+    )
     v.add_argument("--seconds", type=float, default=None, help="clip length cap (0 = all passes)")
-    v.add_argument("--model", type=Path, default=None,
-                   help="express the ground-truth poses in this model's pose space (default: bundled)")
+    v.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="express the ground-truth poses in this model's pose space (default: bundled)",
+    )
     _add_config(v)
     _add_seed(v)
 
-    t = sub.add_parser("train", help="train a pose model",
-                       description="Train the model end to end (mocap -> synthetic silhouettes "
-                       "-> descriptors -> KPCA -> mixture of regressors, + tracker dynamics), from "
-                       "an existing dataset folder, or from precomputed arrays (--descriptors).")
+    t = sub.add_parser(
+        "train",
+        help="train a pose model",
+        description="Train the model end to end (mocap -> synthetic silhouettes "
+        "-> descriptors -> KPCA -> mixture of regressors, + tracker dynamics), from "
+        "an existing dataset folder, or from precomputed arrays (--descriptors).",
+    )
     g = t.add_mutually_exclusive_group()
     g.add_argument("--mocap", type=Path, default=None, help="folder of BVH or ASF/AMC files")
-    g.add_argument("--dataset", type=Path, default=None, help="dataset folder made by `mocapcam synth`")
-    g.add_argument("--descriptors", type=Path, default=None,
-                   help=".npz with `descriptors` (N, D) non-negative histograms and `poses` (N, P)")
+    g.add_argument(
+        "--dataset", type=Path, default=None, help="dataset folder made by `mocapcam synth`"
+    )
+    g.add_argument(
+        "--descriptors",
+        type=Path,
+        default=None,
+        help=".npz with `descriptors` (N, D) non-negative histograms and `poses` (N, P)",
+    )
     t.add_argument("--out", type=Path, required=True, help="model .npz to write")
     _add_config(t)
     _add_seed(t)
 
-    pr = sub.add_parser("predict", help="pose hypotheses for silhouettes or descriptors",
-                        description="Predict the top-K pose hypotheses with probabilities for a "
-                        "folder of binary PNG masks (person = 255) or a descriptors .npz.")
+    pr = sub.add_parser(
+        "predict",
+        help="pose hypotheses for silhouettes or descriptors",
+        description="Predict the top-K pose hypotheses with probabilities for a "
+        "folder of binary PNG masks (person = 255) or a descriptors .npz.",
+    )
     pr.add_argument("--model", type=Path, default=None, help="model .npz (default: bundled model)")
     g = pr.add_mutually_exclusive_group(required=True)
     g.add_argument("--input", type=Path, help="folder of binary PNG masks, sorted by file name")
@@ -117,40 +181,70 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", type=Path, required=True, help="PRED.npz to write")
     pr.add_argument("-k", "--top-k", type=int, default=4, help="hypotheses per input (default 4)")
 
-    e = sub.add_parser("eval", help="the paper's Fig. 4 evaluation and baselines",
-                       description="Evaluate a model on test sets A, B, C of a dataset: solution "
-                       "counts, RMS joint-angle, geodesic and 3D joint errors of the top and best-"
-                       "of-4 solutions, calibration, beside nearest-neighbour, ridge, kernel ridge "
-                       "and the clustering ablations.")
+    e = sub.add_parser(
+        "eval",
+        help="the paper's Fig. 4 evaluation and baselines",
+        description="Evaluate a model on test sets A, B, C of a dataset: solution "
+        "counts, RMS joint-angle, geodesic and 3D joint errors of the top and best-"
+        "of-4 solutions, calibration, beside nearest-neighbour, ridge, kernel ridge "
+        "and the clustering ablations.",
+    )
     e.add_argument("--model", type=Path, default=None, help="model .npz (default: bundled model)")
-    e.add_argument("--dataset", type=Path, default=None,
-                   help="dataset folder (default: render the default one into a cache)")
-    e.add_argument("--mocap", type=Path, default=DEFAULT_MOCAP, help="mocap folder for the default dataset")
+    e.add_argument(
+        "--dataset",
+        type=Path,
+        default=None,
+        help="dataset folder (default: render the default one into a cache)",
+    )
+    e.add_argument(
+        "--mocap", type=Path, default=DEFAULT_MOCAP, help="mocap folder for the default dataset"
+    )
     e.add_argument("--no-ablations", action="store_true", help="skip retraining the ablations")
     e.add_argument("--out", type=Path, default=None, help="also write the table as JSON")
     _add_config(e)
     _add_seed(e)
 
-    et = sub.add_parser("eval-track", help="tracking evaluation on a synthetic video (Fig. 8)",
-                        description="Run the pipeline on a synth-video clip and compare the "
-                        "tracker, the per-frame top mode and the smoothed trajectory with the "
-                        "ground truth; writes a per-frame CSV and a PNG plot.")
-    et.add_argument("video", type=Path, nargs="?", default=None,
-                    help="synth-video .mp4 (default: the embedded demo; truth .npz beside it)")
+    et = sub.add_parser(
+        "eval-track",
+        help="tracking evaluation on a synthetic video (Fig. 8)",
+        description="Run the pipeline on a synth-video clip and compare the "
+        "tracker, the per-frame top mode and the smoothed trajectory with the "
+        "ground truth; writes a per-frame CSV and a PNG plot.",
+    )
+    et.add_argument(
+        "video",
+        type=Path,
+        nargs="?",
+        default=None,
+        help="synth-video .mp4 (default: the embedded demo; truth .npz beside it)",
+    )
     et.add_argument("--truth", type=Path, default=None, help="ground truth .npz")
     et.add_argument("--model", type=Path, default=None, help="model .npz (default: bundled model)")
-    et.add_argument("--out", type=Path, default=Path("recordings/eval-track"),
-                    help="output prefix for .csv and .png")
-    et.add_argument("--threshold", type=float, default=35.0,
-                    help="recovery: frames from a re-appearance until the tracker's RMS error is "
-                    "below this many degrees (default 35)")
+    et.add_argument(
+        "--out",
+        type=Path,
+        default=Path("recordings/eval-track"),
+        help="output prefix for .csv and .png",
+    )
+    et.add_argument(
+        "--threshold",
+        type=float,
+        default=35.0,
+        help="recovery: frames from a re-appearance until the tracker's RMS error is "
+        "below this many degrees (default 35)",
+    )
     _add_config(et)
     _add_seed(et)
 
-    b = sub.add_parser("bench", help="speed of each stage and of the whole pipeline",
-                       description="Decode-only and per-stage / end-to-end frames/s with and "
-                       "without the Rerun sink, on the shared 720p video and at 480p, one core.")
-    b.add_argument("--video", type=Path, default=None, help="video (default: the shared real video)")
+    b = sub.add_parser(
+        "bench",
+        help="speed of each stage and of the whole pipeline",
+        description="Decode-only and per-stage / end-to-end frames/s with and "
+        "without the Rerun sink, on the shared 720p video and at 480p, one core.",
+    )
+    b.add_argument(
+        "--video", type=Path, default=None, help="video (default: the shared real video)"
+    )
     b.add_argument("--model", type=Path, default=None)
     b.add_argument("--frames", type=int, default=400, help="frames per measurement")
     _add_config(b)

@@ -32,8 +32,13 @@ def _seed(args: argparse.Namespace, cfg: Config) -> int:
 def _progress(total: int | None, desc: str, quiet: bool = False):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="frame", disable=quiet or not sys.stderr.isatty(),
-                dynamic_ncols=True)
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit="frame",
+        disable=quiet or not sys.stderr.isatty(),
+        dynamic_ncols=True,
+    )
 
 
 # ------------------------------------------------------------------------------------- run
@@ -75,17 +80,28 @@ def cmd_run(args: argparse.Namespace) -> int:
             rrd_out = args.out
             if rrd_out is None and not (args.connect or args.spawn or args.serve):
                 rrd_out = Path(cfg.run.recordings_dir) / f"{stem}.rrd"
-            rec = open_recording("mocapcam", out_path=rrd_out, connect=args.connect, spawn=args.spawn,
-                                 serve=args.serve)
-            sinks.append(RerunSink(
-                rec, joint_names=_joint_names(model), parents=_parents(model),
-                video_path=str(spec) if args.source == "video" else None,
-                frame_size=frame_size,
-            ))
+            rec = open_recording(
+                "mocapcam",
+                out_path=rrd_out,
+                connect=args.connect,
+                spawn=args.spawn,
+                serve=args.serve,
+            )
+            sinks.append(
+                RerunSink(
+                    rec,
+                    joint_names=_joint_names(model),
+                    parents=_parents(model),
+                    video_path=str(spec) if args.source == "video" else None,
+                    frame_size=frame_size,
+                )
+            )
         if args.mcap_out:
             from .sinks.mcap_sink import McapSink
 
-            sinks.append(McapSink(args.mcap_out, joint_names=_joint_names(model), parents=_parents(model)))
+            sinks.append(
+                McapSink(args.mcap_out, joint_names=_joint_names(model), parents=_parents(model))
+            )
         poses = PosesWriter(args.poses_out, model, cfg.run.top_k) if args.poses_out else None
         total = getattr(source, "frame_count", None) or None
         if args.max_frames:
@@ -145,7 +161,9 @@ def _joint_names(model: PoseModel) -> tuple[str, ...]:
 
 
 def _parents(model: PoseModel) -> np.ndarray:
-    return np.asarray(model.pose_space.parents) if model.pose_space is not None else np.zeros(0, int)
+    return (
+        np.asarray(model.pose_space.parents) if model.pose_space is not None else np.zeros(0, int)
+    )
 
 
 def _load_truth(path: Path, model: PoseModel) -> dict[str, np.ndarray] | None:
@@ -249,17 +267,23 @@ def cmd_train(args: argparse.Namespace) -> int:
     n = model.metadata.get("training_data", {}).get("n")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     steps = ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in t.items())
-    print(f"mocapcam: model written to {args.out} ({Path(args.out).stat().st_size / 1e6:.1f} MB); "
-          f"{n} training pairs; {steps}; wall {time.perf_counter() - _T0:.0f} s; peak RSS {rss:.0f} MB",
-          file=sys.stderr)
+    print(
+        f"mocapcam: model written to {args.out} ({Path(args.out).stat().st_size / 1e6:.1f} MB); "
+        f"{n} training pairs; {steps}; wall {time.perf_counter() - _T0:.0f} s; peak RSS {rss:.0f} MB",
+        file=sys.stderr,
+    )
     return 0
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
     from .predict import predict
 
-    arrays = predict(PoseModel.load(args.model), masks_dir=args.input, descriptors=args.descriptors,
-                     top_k=args.top_k)
+    arrays = predict(
+        PoseModel.load(args.model),
+        masks_dir=args.input,
+        descriptors=args.descriptors,
+        top_k=args.top_k,
+    )
     atomic_savez(args.out, arrays)
     print(f"mocapcam: {len(arrays['names'])} predictions written to {args.out}", file=sys.stderr)
     return 0
@@ -269,8 +293,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from .evaluate import evaluate_model, format_table
 
     cfg = _config(args)
-    report = evaluate_model(args.model, args.dataset, cfg, seed=_seed(args, cfg), mocap_dir=args.mocap,
-                            ablations=not args.no_ablations)
+    report = evaluate_model(
+        args.model,
+        args.dataset,
+        cfg,
+        seed=_seed(args, cfg),
+        mocap_dir=args.mocap,
+        ablations=not args.no_ablations,
+    )
     print(format_table(report))
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=2))
@@ -283,8 +313,15 @@ def cmd_eval_track(args: argparse.Namespace) -> int:
     cfg = _config(args)
     video = args.video or DEMO_VIDEO
     truth = args.truth or (DEMO_TRUTH if args.video is None else Path(video).with_suffix(".npz"))
-    report = evaluate_tracking(video, truth, args.model, cfg, seed=_seed(args, cfg), out_prefix=args.out,
-                               threshold_deg=args.threshold)
+    report = evaluate_tracking(
+        video,
+        truth,
+        args.model,
+        cfg,
+        seed=_seed(args, cfg),
+        out_prefix=args.out,
+        threshold_deg=args.threshold,
+    )
     print(format_tracking(report))
     return 0
 

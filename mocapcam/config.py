@@ -91,9 +91,7 @@ def build(cls: type[T], mapping: dict[str, Any], where: str = "") -> T:
     prefix = f"{where}." if where else ""
     unknown = sorted(set(mapping) - set(fields))
     if unknown:
-        raise ConfigError(
-            f"{prefix}{unknown[0]}: unknown key (known: {', '.join(sorted(fields))})"
-        )
+        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known: {', '.join(sorted(fields))})")
     kwargs = {k: _coerce(hints[k], v, f"{prefix}{k}") for k, v in mapping.items()}
     try:
         return cls(**kwargs)
@@ -176,7 +174,9 @@ class Config:
 def config_from_dict(mapping: dict[str, Any], source: str = "config") -> Config:
     unknown = sorted(set(mapping) - set(SECTIONS))
     if unknown:
-        raise ConfigError(f"{source}: [{unknown[0]}]: unknown section (known: {', '.join(SECTIONS)})")
+        raise ConfigError(
+            f"{source}: [{unknown[0]}]: unknown section (known: {', '.join(SECTIONS)})"
+        )
     sections = {}
     for name in SECTIONS:
         table = mapping.get(name, {})

@@ -16,8 +16,18 @@ from .errors import ShapeError
 
 
 def _shape(name: str, arr: np.ndarray, ndim: int, last: int | None = None) -> None:
-    if not isinstance(arr, np.ndarray) or arr.ndim != ndim or (last is not None and arr.shape[-1] != last):
-        want = "(" + ", ".join(["_"] * (ndim - (last is not None)) + ([str(last)] if last is not None else [])) + ")"
+    if (
+        not isinstance(arr, np.ndarray)
+        or arr.ndim != ndim
+        or (last is not None and arr.shape[-1] != last)
+    ):
+        want = (
+            "("
+            + ", ".join(
+                ["_"] * (ndim - (last is not None)) + ([str(last)] if last is not None else [])
+            )
+            + ")"
+        )
         got = getattr(arr, "shape", type(arr).__name__)
         raise ShapeError(f"{name} must be an array of shape {want}, got {got}")
 
@@ -88,7 +98,9 @@ class PoseDensity:
         """log p(x) for x of shape (N, P); returns (N,)."""
         x = np.atleast_2d(x)
         d = x[:, None, :] - self.means[None]
-        ll = -0.5 * np.sum(d * d / self.variances[None] + np.log(2 * np.pi * self.variances)[None], axis=2)
+        ll = -0.5 * np.sum(
+            d * d / self.variances[None] + np.log(2 * np.pi * self.variances)[None], axis=2
+        )
         ll += np.log(np.maximum(self.weights, 1e-300))[None]
         m = ll.max(axis=1, keepdims=True)
         return (m + np.log(np.exp(ll - m).sum(axis=1, keepdims=True)))[:, 0]
@@ -96,7 +108,9 @@ class PoseDensity:
     def sample(self, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
         """n draws, shape (n, P)."""
         comp = rng.choice(len(self.weights), size=n, p=self.weights / self.weights.sum())
-        return self.means[comp] + rng.standard_normal((n, self.means.shape[1])) * np.sqrt(self.variances[comp])
+        return self.means[comp] + rng.standard_normal((n, self.means.shape[1])) * np.sqrt(
+            self.variances[comp]
+        )
 
 
 @dataclass(frozen=True)

@@ -40,8 +40,15 @@ class Scorer:
     def angles(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         return self.space.euler(x) if self.space is not None else x
 
-    def score(self, H: NDArray[np.float64], W: NDArray[np.float64], x_true: NDArray[np.float64],
-              j_true: NDArray[np.float64] | None, probabilistic: bool, best_of: int = 4) -> dict[str, Any]:
+    def score(
+        self,
+        H: NDArray[np.float64],
+        W: NDArray[np.float64],
+        x_true: NDArray[np.float64],
+        j_true: NDArray[np.float64] | None,
+        probabilistic: bool,
+        best_of: int = 4,
+    ) -> dict[str, Any]:
         from .pose import geodesic_error_deg, joint_error_mm, rms_angle_error_deg
 
         N, K, _ = H.shape
@@ -53,7 +60,8 @@ class Scorer:
             ok = valid[:, i]
             if ok.any():
                 err[ok, i] = (
-                    rms_angle_error_deg(self.angles(H[ok, i]), e_true[ok]) if self.space is not None
+                    rms_angle_error_deg(self.angles(H[ok, i]), e_true[ok])
+                    if self.space is not None
                     else np.sqrt(np.mean((H[ok, i] - x_true[ok]) ** 2, axis=1))
                 )
         best = np.argmin(err, axis=1)
@@ -76,8 +84,12 @@ class Scorer:
             out["geo_top"] = float(np.mean(geodesic_error_deg(self.space, x_top, x_true)))
             out["geo_best"] = float(np.mean(geodesic_error_deg(self.space, x_best, x_true)))
             if j_true is not None:
-                out["mm_top"] = float(np.mean(joint_error_mm(self.space.joints_camera(x_top), j_true)))
-                out["mm_best"] = float(np.mean(joint_error_mm(self.space.joints_camera(x_best), j_true)))
+                out["mm_top"] = float(
+                    np.mean(joint_error_mm(self.space.joints_camera(x_top), j_true))
+                )
+                out["mm_best"] = float(
+                    np.mean(joint_error_mm(self.space.joints_camera(x_best), j_true))
+                )
         if probabilistic:
             m = np.sum(W > 0.1, axis=1)
             out["m1"] = float(100 * np.mean(m <= 1))
@@ -88,8 +100,9 @@ class Scorer:
         return out
 
 
-def calibration(W: NDArray[np.float64], best: NDArray[np.int64], bins: int = 5,
-                min_p: float = 0.1) -> dict[str, Any]:
+def calibration(
+    W: NDArray[np.float64], best: NDArray[np.int64], bins: int = 5, min_p: float = 0.1
+) -> dict[str, Any]:
     """Reliability of reported mode probabilities: a mode of probability p should be the best
     of the reported modes about p of the time. Returns ECE and the per-bin table."""
     _, k = W.shape
@@ -105,8 +118,14 @@ def calibration(W: NDArray[np.float64], best: NDArray[np.int64], bins: int = 5,
         if sel.any():
             conf, acc = float(p[sel].mean()), float(correct[sel].mean())
             ece += sel.mean() * abs(acc - conf)
-            table.append({"bin": [float(edges[b]), float(edges[b + 1])], "n": int(sel.sum()),
-                          "mean_p": conf, "frac_correct": acc})
+            table.append(
+                {
+                    "bin": [float(edges[b]), float(edges[b + 1])],
+                    "n": int(sel.sum()),
+                    "mean_p": conf,
+                    "frac_correct": acc,
+                }
+            )
     return {"ece": float(ece), "reliability": table}
 
 
@@ -133,18 +152,31 @@ def default_dataset(cfg: Config, seed: int, mocap_dir: Path, progress: bool = Tr
 
     from .synth import build_dataset
 
-    key = hashlib.sha1(json.dumps({"synth": cfg.to_dict()["synth"], "seed": seed,
-                                   "mocap": str(Path(mocap_dir).resolve())},
-                                  sort_keys=True).encode()).hexdigest()[:10]
+    key = hashlib.sha1(
+        json.dumps(
+            {
+                "synth": cfg.to_dict()["synth"],
+                "seed": seed,
+                "mocap": str(Path(mocap_dir).resolve()),
+            },
+            sort_keys=True,
+        ).encode()
+    ).hexdigest()[:10]
     out = Path(__file__).resolve().parent.parent / ".cache" / f"dataset-{seed}-{key}"
     if not (out / "train.npz").is_file():
         build_dataset(mocap_dir, out, cfg=cfg.synth, seed=seed, progress=progress)
     return out
 
 
-def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Config, seed: int = 0,
-                   mocap_dir: Path | None = None, ablations: bool = True,
-                   progress: bool = True) -> dict[str, Any]:
+def evaluate_model(
+    model_path: Path | None,
+    dataset_dir: Path | None,
+    cfg: Config,
+    seed: int = 0,
+    mocap_dir: Path | None = None,
+    ablations: bool = True,
+    progress: bool = True,
+) -> dict[str, Any]:
     """The full evaluation report (a JSON-able dict); `format_table` prints it."""
     from .baselines import KernelRidge, NearestNeighbour, RidgeRegressor
     from .mixture import MixtureOfRegressors
@@ -161,8 +193,12 @@ def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Confi
     dataset_dir = Path(dataset_dir)
     splits = {s: load_dataset(dataset_dir / f"{s}.npz") for s in ("train", "test_a", "test_b", "c")}
     t0 = time.perf_counter()
-    Z = {s: describe_dataset(model.descriptor, d.masks, len(d), progress=progress,
-                             desc=f"eval: descriptors {s}") for s, d in splits.items()}
+    Z = {
+        s: describe_dataset(
+            model.descriptor, d.masks, len(d), progress=progress, desc=f"eval: descriptors {s}"
+        )
+        for s, d in splits.items()
+    }
     t_desc = (time.perf_counter() - t0) / sum(len(d) for d in splits.values())
     Phi = {s: model.kpca.transform(z) for s, z in Z.items()}
     tr = splits["train"]
@@ -177,7 +213,9 @@ def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Confi
             t = time.perf_counter()
             H, W = fn(s)
             dt = (time.perf_counter() - t) / max(len(d), 1)
-            r = scorer.score(H, W, d.x.astype(np.float64), d.joints_cam.astype(np.float64), probabilistic)
+            r = scorer.score(
+                H, W, d.x.astype(np.float64), d.joints_cam.astype(np.float64), probabilistic
+            )
             r["ms_per_frame"] = 1000 * dt
             methods[name][lab] = r
 
@@ -190,13 +228,15 @@ def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Confi
 
     if model.regressor == "refined":
         mix = MixtureOfRegressors(replace(cfg.mixture, "mixture", seed=seed)).fit(
-            Phi["train"], Xtr, residual=model.kpca.reconstruction_error(Z["train"]))
+            Phi["train"], Xtr, residual=model.kpca.reconstruction_error(Z["train"])
+        )
         run("paper mixture (fitted)", lambda s: _mixture_hyps(mix, Phi[s]), True)
     else:
         from .refine import RefinedMixture
 
         ref = RefinedMixture(replace(cfg.refine, "refine", seed=seed)).fit(
-            Z["train"], Xtr, groups=tr.clip, error_fn=angle_error_fn(model.pose_space))
+            Z["train"], Xtr, groups=tr.clip, error_fn=angle_error_fn(model.pose_space)
+        )
         run("refined (fitted)", lambda s: _mixture_hyps(ref, Z[s]), True)
     nn = NearestNeighbour(n_neighbors=4).fit(Z["train"], Xtr)
     run("nearest neighbour", lambda s: _single(nn.predict(Z[s])), False)
@@ -212,7 +252,9 @@ def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Confi
     run("kernel ridge", lambda s: _single(kr.predict(Z[s])), False)
     if ablations:
         for init in ("kmeans_x", "kmeans_joint", "kmeans_phi"):
-            abl = MixtureOfRegressors(replace(cfg.mixture, "mixture", init=init, seed=seed)).fit(Phi["train"], Xtr)
+            abl = MixtureOfRegressors(replace(cfg.mixture, "mixture", init=init, seed=seed)).fit(
+                Phi["train"], Xtr
+            )
             run(f"paper mixture, init {init}", lambda s, abl=abl: _mixture_hyps(abl, Phi[s]), True)
     return {
         "dataset": str(dataset_dir),
@@ -229,26 +271,36 @@ def evaluate_model(model_path: Path | None, dataset_dir: Path | None, cfg: Confi
 def format_table(report: dict[str, Any]) -> str:
     lines = [
         f"mocapcam eval — dataset {report['dataset']} (sizes {report['sizes']}), model {report['model']}",
-        (f"regressor {report['regressor']}, KPCA dims {report['kpca_dims']}, classes/modes {report['modes']}, "
-        f"descriptor {report['descriptor_ms']:.2f} ms/silhouette"),
+        (
+            f"regressor {report['regressor']}, KPCA dims {report['kpca_dims']}, classes/modes {report['modes']}, "
+            f"descriptor {report['descriptor_ms']:.2f} ms/silhouette"
+        ),
         "",
-        ("RMS = per-frame RMS joint-angle error (deg), averaged over frames; pa = the paper's averaging "
-        "(per-angle RMS over frames, averaged over angles); geo = mean per-joint geodesic error (deg); "
-        "mm = mean 3D joint error; top = most probable / first answer, b4 = best of the top 4; "
-        "ECE = expected calibration error of the mode probabilities; ms = inference per silhouette."),
+        (
+            "RMS = per-frame RMS joint-angle error (deg), averaged over frames; pa = the paper's averaging "
+            "(per-angle RMS over frames, averaged over angles); geo = mean per-joint geodesic error (deg); "
+            "mm = mean 3D joint error; top = most probable / first answer, b4 = best of the top 4; "
+            "ECE = expected calibration error of the mode probabilities; ms = inference per silhouette."
+        ),
         "",
     ]
-    hdr = (f"{'method':<32}{'set':>4}{'m=1':>6}{'m=2':>6}{'m>=3':>6}{'RMS top':>9}{'RMS best4':>10}"
-           f"{'pa top':>8}{'pa b4':>8}"
-           f"{'geo top':>8}{'geo b4':>8}{'mm top':>8}{'mm b4':>8}{'ECE':>6}{'ms':>7}")
+    hdr = (
+        f"{'method':<32}{'set':>4}{'m=1':>6}{'m=2':>6}{'m>=3':>6}{'RMS top':>9}{'RMS best4':>10}"
+        f"{'pa top':>8}{'pa b4':>8}"
+        f"{'geo top':>8}{'geo b4':>8}{'mm top':>8}{'mm b4':>8}{'ECE':>6}{'ms':>7}"
+    )
     lines += [hdr, "-" * len(hdr)]
     for lab, row in PAPER.items():
-        lines.append(f"{'paper (its own data)':<32}{lab:>4}{row[0]:>6}{row[1]:>6}{row[2]:>6}"
-                     f"{row[3]:>9.2f}{row[4]:>10.2f}")
+        lines.append(
+            f"{'paper (its own data)':<32}{lab:>4}{row[0]:>6}{row[1]:>6}{row[2]:>6}"
+            f"{row[3]:>9.2f}{row[4]:>10.2f}"
+        )
     for name, per in report["methods"].items():
         for lab, r in per.items():
+
             def f(key, fmt="{:.1f}", w=8, r=r):
                 return (fmt.format(r[key]) if key in r else "-").rjust(w)
+
             lines.append(
                 f"{name:<32}{lab:>4}{f('m1', '{:.0f}', 6)}{f('m2', '{:.0f}', 6)}{f('m3', '{:.0f}', 6)}"
                 f"{f('rms_top', '{:.2f}', 9)}{f('rms_best', '{:.2f}', 10)}{f('pa_top')}{f('pa_best')}"
@@ -260,9 +312,15 @@ def format_table(report: dict[str, Any]) -> str:
 
 
 # ------------------------------------------------------------------------------ eval-track
-def evaluate_tracking(video: Path, truth_path: Path, model_path: Path | None, cfg: Config, seed: int = 0,
-                      out_prefix: Path = Path("recordings/eval-track"), threshold_deg: float = 15.0
-                      ) -> dict[str, Any]:
+def evaluate_tracking(
+    video: Path,
+    truth_path: Path,
+    model_path: Path | None,
+    cfg: Config,
+    seed: int = 0,
+    out_prefix: Path = Path("recordings/eval-track"),
+    threshold_deg: float = 15.0,
+) -> dict[str, Any]:
     """Run the pipeline on a synth-video clip; per-frame errors of the tracker (-1 when off),
     the per-frame top mode and the smoothed trajectory; CSV + PNG; summary figures."""
     from .model import load_npz
@@ -326,40 +384,69 @@ def evaluate_tracking(video: Path, truth_path: Path, model_path: Path | None, cf
 
     def flips(x: NDArray[np.float64]) -> int:
         total = 0
-        for seg in np.split(np.arange(F), np.flatnonzero(np.diff(np.all(np.isfinite(x), axis=1) & present)) + 1):
+        for seg in np.split(
+            np.arange(F), np.flatnonzero(np.diff(np.all(np.isfinite(x), axis=1) & present)) + 1
+        ):
             if len(seg) > 1 and np.all(np.isfinite(x[seg])) and present[seg].all():
                 total += count_mode_flips(x[seg], threshold=flip_threshold(sp))
         return total
 
     def summary(e: NDArray[np.float64], x: NDArray[np.float64]) -> dict[str, Any]:
         on = e >= 0
-        return {"frames_with_estimate_while_present": int(np.sum(on)),
-                "mean_error_deg": float(e[on].mean()) if on.any() else None,
-                "median_error_deg": float(np.median(e[on])) if on.any() else None,
-                "mode_flips": flips(x)}
+        return {
+            "frames_with_estimate_while_present": int(np.sum(on)),
+            "mean_error_deg": float(e[on].mean()) if on.any() else None,
+            "median_error_deg": float(np.median(e[on])) if on.any() else None,
+            "mode_flips": flips(x),
+        }
 
     out_prefix = Path(out_prefix)
     out_prefix.parent.mkdir(parents=True, exist_ok=True)
     with open(out_prefix.with_suffix(".csv"), "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["frame", "present", "tracked", "reinitialised", "tracker_err_deg", "top_mode_err_deg",
-                    "smoothed_err_deg"])
+        w.writerow(
+            [
+                "frame",
+                "present",
+                "tracked",
+                "reinitialised",
+                "tracker_err_deg",
+                "top_mode_err_deg",
+                "smoothed_err_deg",
+            ]
+        )
         for i in range(F):
-            w.writerow([i, int(present[i]), int(tracked[i]), int(reinit[i]), f"{e_track[i]:.3f}",
-                        f"{e_top[i]:.3f}", f"{e_smooth[i]:.3f}"])
+            w.writerow(
+                [
+                    i,
+                    int(present[i]),
+                    int(tracked[i]),
+                    int(reinit[i]),
+                    f"{e_track[i]:.3f}",
+                    f"{e_top[i]:.3f}",
+                    f"{e_smooth[i]:.3f}",
+                ]
+            )
     _plot(out_prefix.with_suffix(".png"), present, e_track, e_top, e_smooth, reinit)
     return {
-        "video": str(video), "frames": F, "present": int(present.sum()), "pipeline_fps": fps,
+        "video": str(video),
+        "frames": F,
+        "present": int(present.sum()),
+        "pipeline_fps": fps,
         "tracked_while_present": int(np.sum(tracked & present)),
         "false_detections_while_absent": int(np.sum(tracked & ~present)),
         "reinitialisations": int(reinit.sum()),
-        "recovery_frames": recover, "recovery_threshold_deg": threshold_deg,
+        "recovery_frames": recover,
+        "recovery_threshold_deg": threshold_deg,
         "switch_on_frames": switch_on,
-        "tracker": summary(e_track, track), "top_mode": summary(e_top, top),
-        "top_mode_on_tracked_frames": summary(np.where(e_track >= 0, e_top, -1.0),
-                                              np.where(tracked[:, None], top, np.nan)),
+        "tracker": summary(e_track, track),
+        "top_mode": summary(e_top, top),
+        "top_mode_on_tracked_frames": summary(
+            np.where(e_track >= 0, e_top, -1.0), np.where(tracked[:, None], top, np.nan)
+        ),
         "smoothed": summary(e_smooth, smooth),
-        "csv": str(out_prefix.with_suffix(".csv")), "png": str(out_prefix.with_suffix(".png")),
+        "csv": str(out_prefix.with_suffix(".csv")),
+        "png": str(out_prefix.with_suffix(".png")),
     }
 
 
@@ -393,18 +480,28 @@ def _plot(path: Path, present, e_track, e_top, e_smooth, reinit) -> None:
 
 
 def format_tracking(r: dict[str, Any]) -> str:
-    rows = [(f"mocapcam eval-track — {r['video']}: {r['frames']} frames, person present in {r['present']}, "
-            f"pipeline {r['pipeline_fps']:.0f} frames/s"),
-            (f"tracked while present: {r['tracked_while_present']}/{r['present']}; false detections while "
-            f"absent: {r['false_detections_while_absent']}; re-initialisations: {r['reinitialisations']}"),
-            (f"frames from each re-appearance to tracker on: {r['switch_on_frames']}; "
-            f"to error < {r['recovery_threshold_deg']:.0f} deg: {r['recovery_frames']}"),
-            "",
-            f"{'estimate':<28}{'frames':>8}{'mean err':>10}{'median':>8}{'flips':>7}"]
+    rows = [
+        (
+            f"mocapcam eval-track — {r['video']}: {r['frames']} frames, person present in {r['present']}, "
+            f"pipeline {r['pipeline_fps']:.0f} frames/s"
+        ),
+        (
+            f"tracked while present: {r['tracked_while_present']}/{r['present']}; false detections while "
+            f"absent: {r['false_detections_while_absent']}; re-initialisations: {r['reinitialisations']}"
+        ),
+        (
+            f"frames from each re-appearance to tracker on: {r['switch_on_frames']}; "
+            f"to error < {r['recovery_threshold_deg']:.0f} deg: {r['recovery_frames']}"
+        ),
+        "",
+        f"{'estimate':<28}{'frames':>8}{'mean err':>10}{'median':>8}{'flips':>7}",
+    ]
     for k in ("tracker", "top_mode", "top_mode_on_tracked_frames", "smoothed"):
         s = r[k]
         me = f"{s['mean_error_deg']:.2f}" if s["mean_error_deg"] is not None else "-"
         md = f"{s['median_error_deg']:.2f}" if s["median_error_deg"] is not None else "-"
-        rows.append(f"{k:<28}{s['frames_with_estimate_while_present']:>8}{me:>10}{md:>8}{s['mode_flips']:>7}")
+        rows.append(
+            f"{k:<28}{s['frames_with_estimate_while_present']:>8}{me:>10}{md:>8}{s['mode_flips']:>7}"
+        )
     rows.append(f"\nper-frame CSV {r['csv']}, plot {r['png']}")
     return "\n".join(rows)

@@ -78,7 +78,7 @@ class PoseModel:
     # ---------------------------------------------------------------- inference
     @property
     def regressor(self) -> str:
-        """"refined" (refine.RefinedMixture, takes descriptors) or "mixture" (the paper's, phi)."""
+        """ "refined" (refine.RefinedMixture, takes descriptors) or "mixture" (the paper's, phi)."""
         return self.metadata.get("regressor", "mixture")
 
     @property
@@ -116,7 +116,9 @@ class PoseModel:
         z = self.descriptor.transform_contour(silhouette.contour)
         return self.estimate_descriptors(z[None], top_k=top_k)[0]
 
-    def hypotheses(self, estimates: list[PoseEstimate], k: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def hypotheses(
+        self, estimates: list[PoseEstimate], k: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(N, k, P) means and (N, k) probabilities, padded with NaN / 0 past the model's modes."""
         P = len(self.pose_names)
         H = np.full((len(estimates), k, P), np.nan)
@@ -131,7 +133,9 @@ class PoseModel:
     def save(self, path: str | Path) -> None:
         arrays: dict[str, NDArray[Any]] = {}
         arrays.update(self.kpca.to_arrays("kpca."))
-        arrays.update(self.mixture.to_arrays("refine." if self.regressor == "refined" else "mixture."))
+        arrays.update(
+            self.mixture.to_arrays("refine." if self.regressor == "refined" else "mixture.")
+        )
         if self.descriptor is not None:
             arrays.update(self.descriptor.to_arrays("descriptor."))
         if self.dynamics is not None:
@@ -183,7 +187,9 @@ class PoseModel:
             else:
                 mixture = MixtureOfRegressors.from_arrays(arrays, "mixture.")
             descriptor = (
-                ShapeContextDescriptor.from_arrays(arrays, "descriptor.") if meta["has_descriptor"] else None
+                ShapeContextDescriptor.from_arrays(arrays, "descriptor.")
+                if meta["has_descriptor"]
+                else None
             )
             dynamics = Dynamics.from_arrays(arrays, "dynamics.") if meta["has_dynamics"] else None
         except KeyError as e:

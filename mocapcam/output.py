@@ -18,9 +18,10 @@ class PosesWriter:
         self.model = model
         self.k = n_modes
         self.P = len(model.pose_names)
-        self.rows: dict[str, list] = {k: [] for k in
-                                      ("tracked", "hypotheses", "probabilities", "pose", "frame",
-                                       "time", "presence")}
+        self.rows: dict[str, list] = {
+            k: []
+            for k in ("tracked", "hypotheses", "probabilities", "pose", "frame", "time", "presence")
+        }
 
     def add(self, r: FrameResult) -> None:
         H = np.full((self.k, self.P), np.nan)
@@ -51,7 +52,8 @@ class PosesWriter:
             out["probabilities"] = np.zeros((0, self.k), np.float32)
             out["pose"] = np.zeros((0, self.P), np.float32)
         out["smoothed"] = (
-            np.asarray(tracker.smooth(), dtype=np.float32) if tracker is not None and n
+            np.asarray(tracker.smooth(), dtype=np.float32)
+            if tracker is not None and n
             else out["pose"].copy()
         )
         out["pose_names"] = np.array(self.model.pose_names)

@@ -34,8 +34,13 @@ def read_masks(folder: str | Path) -> tuple[list[str], list[NDArray[np.uint8]]]:
     return names, masks
 
 
-def predict(model: PoseModel, *, masks_dir: Path | None = None, descriptors: Path | None = None,
-            top_k: int = 4) -> dict[str, NDArray[Any]]:
+def predict(
+    model: PoseModel,
+    *,
+    masks_dir: Path | None = None,
+    descriptors: Path | None = None,
+    top_k: int = 4,
+) -> dict[str, NDArray[Any]]:
     """The PRED.npz arrays: names, hypotheses (N,K,P), probabilities (N,K), presence (N,),
     pose_names (P,), and for skeleton models joints (N,K,J,3) mm + joint_names (J,)."""
     if top_k < 1:
@@ -46,13 +51,17 @@ def predict(model: PoseModel, *, masks_dir: Path | None = None, descriptors: Pat
             raise InputError(f"{descriptors}: missing array 'descriptors' (N, D)")
         Z = model.check_descriptors(arrays["descriptors"])
         names = (
-            [str(s) for s in arrays["names"]] if "names" in arrays else [str(i) for i in range(len(Z))]
+            [str(s) for s in arrays["names"]]
+            if "names" in arrays
+            else [str(i) for i in range(len(Z))]
         )
         valid = np.ones(len(Z), bool)
     else:
         if model.descriptor is None:
-            raise ModelError("this model has no shape-context codebook (trained from descriptors): "
-                             "use --descriptors")
+            raise ModelError(
+                "this model has no shape-context codebook (trained from descriptors): "
+                "use --descriptors"
+            )
         names, masks = read_masks(masks_dir)
         Z = np.zeros((len(masks), model.descriptor_dim))
         valid = np.zeros(len(masks), bool)

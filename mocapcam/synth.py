@@ -599,10 +599,38 @@ class _FfmpegH264Writer:
 
         w, h = size
         self.proc = subprocess.Popen(
-            [exe, "-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24",
-             "-s", f"{w}x{h}", "-r", f"{fps}", "-i", "-", "-an", "-c:v", "libx264", "-preset", "medium",
-             "-crf", "23", "-pix_fmt", "yuv420p", "-movflags", "+faststart", str(path)],
-            stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+            [
+                exe,
+                "-hide_banner",
+                "-loglevel",
+                "error",
+                "-y",
+                "-f",
+                "rawvideo",
+                "-pix_fmt",
+                "bgr24",
+                "-s",
+                f"{w}x{h}",
+                "-r",
+                f"{fps}",
+                "-i",
+                "-",
+                "-an",
+                "-c:v",
+                "libx264",
+                "-preset",
+                "medium",
+                "-crf",
+                "23",
+                "-pix_fmt",
+                "yuv420p",
+                "-movflags",
+                "+faststart",
+                str(path),
+            ],
+            stdin=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
 
     def write(self, frame: NDArray[np.uint8]) -> None:
         assert self.proc.stdin is not None
@@ -628,7 +656,9 @@ def _open_writer(path: Path, fps: float, size: tuple[int, int]) -> Any:
         if w.isOpened():
             return w
         w.release()
-    raise InputError(f"{path}: no mp4 video encoder (tried H.264 via ffmpeg, avc1, mp4v) is available")
+    raise InputError(
+        f"{path}: no mp4 video encoder (tried H.264 via ffmpeg, avc1, mp4v) is available"
+    )
 
 
 def make_synth_video(

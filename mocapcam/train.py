@@ -42,12 +42,20 @@ class TrainConfig:
     regressor: str = "refined"
 
     def __post_init__(self) -> None:
-        check(self.codebook_silhouettes >= 10, "codebook_silhouettes", "must be >= 10",
-              self.codebook_silhouettes)
+        check(
+            self.codebook_silhouettes >= 10,
+            "codebook_silhouettes",
+            "must be >= 10",
+            self.codebook_silhouettes,
+        )
         check(self.dynamics_fps > 0, "dynamics_fps", "must be > 0", self.dynamics_fps)
         check(self.dynamics_views >= 1, "dynamics_views", "must be >= 1", self.dynamics_views)
-        check(self.regressor in ("refined", "mixture"), "regressor", "must be 'refined' or 'mixture'",
-              self.regressor)
+        check(
+            self.regressor in ("refined", "mixture"),
+            "regressor",
+            "must be 'refined' or 'mixture'",
+            self.regressor,
+        )
 
 
 def check_training_arrays(Z: Any, X: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -64,7 +72,9 @@ def check_training_arrays(Z: Any, X: Any) -> tuple[NDArray[np.float64], NDArray[
     return Z, X
 
 
-def negative_masks(rng: np.random.Generator, n: int, canvas: tuple[int, int] = (128, 96)) -> list[NDArray[np.uint8]]:
+def negative_masks(
+    rng: np.random.Generator, n: int, canvas: tuple[int, int] = (128, 96)
+) -> list[NDArray[np.uint8]]:
     """Non-human foreground blobs for calibrating the presence probability: ellipses, boxes,
     random polygons, unions of discs and wide 'vehicle'/'animal' shapes, at random aspect."""
     import cv2
@@ -77,10 +87,17 @@ def negative_masks(rng: np.random.Generator, n: int, canvas: tuple[int, int] = (
         c = (w / 2 + rng.uniform(-8, 8), h / 2 + rng.uniform(-8, 8))
         if kind == 0:
             axes = (int(rng.uniform(8, w * 0.45)), int(rng.uniform(8, h * 0.45)))
-            cv2.ellipse(m, (int(c[0]), int(c[1])), axes, float(rng.uniform(0, 180)), 0, 360, 255, -1)
+            cv2.ellipse(
+                m, (int(c[0]), int(c[1])), axes, float(rng.uniform(0, 180)), 0, 360, 255, -1
+            )
         elif kind == 1:
-            box = cv2.boxPoints(((c[0], c[1]), (rng.uniform(10, w * 0.9), rng.uniform(10, h * 0.9)),
-                                 float(rng.uniform(0, 90))))
+            box = cv2.boxPoints(
+                (
+                    (c[0], c[1]),
+                    (rng.uniform(10, w * 0.9), rng.uniform(10, h * 0.9)),
+                    float(rng.uniform(0, 90)),
+                )
+            )
             cv2.fillConvexPoly(m, box.astype(np.int32), 255)
         elif kind == 2:
             k = int(rng.integers(5, 12))
@@ -90,20 +107,44 @@ def negative_masks(rng: np.random.Generator, n: int, canvas: tuple[int, int] = (
             cv2.fillPoly(m, [pts.astype(np.int32)], 255)
         elif kind == 3:
             for _ in range(int(rng.integers(2, 6))):
-                cv2.circle(m, (int(rng.uniform(w * 0.2, w * 0.8)), int(rng.uniform(h * 0.2, h * 0.8))),
-                           int(rng.uniform(6, 22)), 255, -1)
+                cv2.circle(
+                    m,
+                    (int(rng.uniform(w * 0.2, w * 0.8)), int(rng.uniform(h * 0.2, h * 0.8))),
+                    int(rng.uniform(6, 22)),
+                    255,
+                    -1,
+                )
         else:  # wide body on legs / wheels
             bw, bh = rng.uniform(0.5, 0.9) * w, rng.uniform(0.15, 0.35) * h
-            cv2.rectangle(m, (int(c[0] - bw / 2), int(c[1] - bh / 2)), (int(c[0] + bw / 2), int(c[1] + bh / 2)), 255, -1)
+            cv2.rectangle(
+                m,
+                (int(c[0] - bw / 2), int(c[1] - bh / 2)),
+                (int(c[0] + bw / 2), int(c[1] + bh / 2)),
+                255,
+                -1,
+            )
             for x in np.linspace(c[0] - bw / 2.5, c[0] + bw / 2.5, int(rng.integers(2, 5))):
-                cv2.rectangle(m, (int(x - 3), int(c[1])), (int(x + 3), int(c[1] + rng.uniform(10, 35))), 255, -1)
+                cv2.rectangle(
+                    m,
+                    (int(x - 3), int(c[1])),
+                    (int(x + 3), int(c[1] + rng.uniform(10, 35))),
+                    255,
+                    -1,
+                )
         out.append(m)
     return out
 
 
-def fit_regressor(Z: NDArray[Any], X: NDArray[Any], cfg: Config, seed: int,
-                  Z_negative: NDArray[Any] | None = None, groups: NDArray[Any] | None = None,
-                  error_fn: Any = None, kind: str | None = None) -> tuple[Any, Any, dict]:
+def fit_regressor(
+    Z: NDArray[Any],
+    X: NDArray[Any],
+    cfg: Config,
+    seed: int,
+    Z_negative: NDArray[Any] | None = None,
+    groups: NDArray[Any] | None = None,
+    error_fn: Any = None,
+    kind: str | None = None,
+) -> tuple[Any, Any, dict]:
     """KPCA on Z, then the regressor chosen by cfg.train.regressor (or `kind`):
     - "mixture": the paper's mixture of regressors on (phi(Z), X), its presence probability
       calibrated against Z_negative (descriptors of non-human blobs) when given;
@@ -123,11 +164,14 @@ def fit_regressor(Z: NDArray[Any], X: NDArray[Any], cfg: Config, seed: int,
         from .refine import RefinedMixture
 
         reg = RefinedMixture(replace(cfg.refine, "refine", seed=seed)).fit(
-            Z, X, groups=groups, error_fn=error_fn, Z_negative=Z_negative)
+            Z, X, groups=groups, error_fn=error_fn, Z_negative=Z_negative
+        )
     else:
         Phi = kpca.transform(Z)
         reg = MixtureOfRegressors(replace(cfg.mixture, "mixture", seed=seed)).fit(
-            Phi, X, residual=kpca.reconstruction_error(Z),
+            Phi,
+            X,
+            residual=kpca.reconstruction_error(Z),
             Phi_negative=None if Z_negative is None else kpca.transform(Z_negative),
             residual_negative=None if Z_negative is None else kpca.reconstruction_error(Z_negative),
         )
@@ -141,26 +185,45 @@ def train_from_descriptors(path: str | Path, cfg: Config, seed: int = 0) -> Pose
     arrays = load_npz(path, "descriptor file")
     for key in ("descriptors", "poses"):
         if key not in arrays:
-            raise InputError(f"{path}: missing array '{key}' (expected 'descriptors' (N, D) and 'poses' (N, P))")
+            raise InputError(
+                f"{path}: missing array '{key}' (expected 'descriptors' (N, D) and 'poses' (N, P))"
+            )
     Z, X = check_training_arrays(arrays["descriptors"], arrays["poses"])
     names = (
-        tuple(str(s) for s in arrays["pose_names"]) if "pose_names" in arrays
+        tuple(str(s) for s in arrays["pose_names"])
+        if "pose_names" in arrays
         else tuple(f"pose[{i}]" for i in range(X.shape[1]))
     )
     if len(names) != X.shape[1]:
         raise ShapeError(f"pose_names must have {X.shape[1]} entries, got {len(names)}")
     kpca, mixture, timing = fit_regressor(Z, X, cfg, seed)
     return PoseModel(
-        kpca=kpca, mixture=mixture, pose_names=names,
-        metadata={"config": cfg.to_dict(), "seed": seed, "regressor": cfg.train.regressor,
-                  "training_data": {"source": str(path), "n": int(Z.shape[0]),
-                                    "descriptor_dim": int(Z.shape[1]), "pose_dim": int(X.shape[1])},
-                  "timing": timing},
+        kpca=kpca,
+        mixture=mixture,
+        pose_names=names,
+        metadata={
+            "config": cfg.to_dict(),
+            "seed": seed,
+            "regressor": cfg.train.regressor,
+            "training_data": {
+                "source": str(path),
+                "n": int(Z.shape[0]),
+                "descriptor_dim": int(Z.shape[1]),
+                "pose_dim": int(X.shape[1]),
+            },
+            "timing": timing,
+        },
     )
 
 
-def describe_dataset(descriptor: Any, masks_of: Any, n: int, chunk: int = 2000,
-                     progress: bool = False, desc: str = "descriptors") -> NDArray[np.float64]:
+def describe_dataset(
+    descriptor: Any,
+    masks_of: Any,
+    n: int,
+    chunk: int = 2000,
+    progress: bool = False,
+    desc: str = "descriptors",
+) -> NDArray[np.float64]:
     """Descriptors (n, D) of a dataset split, unpacking masks `chunk` at a time."""
     from tqdm import tqdm
 
@@ -188,15 +251,24 @@ def fit_dynamics(space: Any, clips: list[Path], cfg: Config, seed: int) -> Any:
         if m.n_frames < 4:
             continue
         for _ in range(cfg.train.dynamics_views):
-            cam = camera_from_view(float(rng.uniform(0, 360)), float(rng.uniform(-5, 25)), 4000.0,
-                                   50.0, 640, 480, np.zeros(3))
+            cam = camera_from_view(
+                float(rng.uniform(0, 360)),
+                float(rng.uniform(-5, 25)),
+                4000.0,
+                50.0,
+                640,
+                480,
+                np.zeros(3),
+            )
             seqs.append(space.encode(m, cam.R_cw))
     if not seqs:
         raise InputError("no mocap clip long enough to learn the tracker dynamics")
     return Dynamics.fit(seqs, fps=cfg.train.dynamics_fps, cfg=cfg.dynamics)
 
 
-def train_from_dataset(dataset_dir: str | Path, cfg: Config, seed: int = 0, progress: bool = True) -> PoseModel:
+def train_from_dataset(
+    dataset_dir: str | Path, cfg: Config, seed: int = 0, progress: bool = True
+) -> PoseModel:
     """A `mocapcam synth` folder -> codebook, descriptors, KPCA, mixture, dynamics."""
     from .descriptor import ShapeContextDescriptor
     from .synth import load_dataset
@@ -211,8 +283,15 @@ def train_from_dataset(dataset_dir: str | Path, cfg: Config, seed: int = 0, prog
     Z = describe_dataset(descriptor, ds.masks, n, progress=progress, desc="train: descriptors")
     t2 = time.perf_counter()
     Zneg = descriptor.transform_masks(negative_masks(rng, 500, ds.canvas))
-    kpca, mixture, timing = fit_regressor(Z, ds.x.astype(np.float64), cfg, seed, Zneg,
-                                          groups=ds.clip, error_fn=angle_error_fn(ds.pose_space))
+    kpca, mixture, timing = fit_regressor(
+        Z,
+        ds.x.astype(np.float64),
+        cfg,
+        seed,
+        Zneg,
+        groups=ds.clip,
+        error_fn=angle_error_fn(ds.pose_space),
+    )
     t3 = time.perf_counter()
     mocap_dir = Path(ds.metadata.get("mocap_dir", ""))
     clips = [mocap_dir / c for c in ds.metadata.get("clips", [])]
@@ -221,15 +300,26 @@ def train_from_dataset(dataset_dir: str | Path, cfg: Config, seed: int = 0, prog
     t4 = time.perf_counter()
     timing.update(codebook_s=t1 - t0, descriptors_s=t2 - t1, dynamics_s=t4 - t3)
     return PoseModel(
-        kpca=kpca, mixture=mixture, pose_names=pose_vector_names(ds.pose_space),
-        descriptor=descriptor, pose_space=ds.pose_space, dynamics=dynamics,
-        metadata={"config": cfg.to_dict(), "seed": seed, "regressor": cfg.train.regressor,
-                  "training_data": {"dataset": str(dataset_dir), "n": int(n),
-                                    "characters": ds.metadata.get("characters"),
-                                    "clips": len(ds.metadata.get("clips", [])),
-                                    "mocap_dir": str(mocap_dir),
-                                    "licence": ds.metadata.get("licence")},
-                  "timing": timing},
+        kpca=kpca,
+        mixture=mixture,
+        pose_names=pose_vector_names(ds.pose_space),
+        descriptor=descriptor,
+        pose_space=ds.pose_space,
+        dynamics=dynamics,
+        metadata={
+            "config": cfg.to_dict(),
+            "seed": seed,
+            "regressor": cfg.train.regressor,
+            "training_data": {
+                "dataset": str(dataset_dir),
+                "n": int(n),
+                "characters": ds.metadata.get("characters"),
+                "clips": len(ds.metadata.get("clips", [])),
+                "mocap_dir": str(mocap_dir),
+                "licence": ds.metadata.get("licence"),
+            },
+            "timing": timing,
+        },
     )
 
 
@@ -242,8 +332,10 @@ def angle_error_fn(space: Any):
 
 def pose_vector_names(space: Any) -> tuple[str, ...]:
     """Names of the learning-representation dimensions: "<joint>.rot6d[i]"."""
-    names = [space.skeleton.names[j] if isinstance(j, (int, np.integer)) else str(j)
-             for j in space.body_joints]
+    names = [
+        space.skeleton.names[j] if isinstance(j, (int, np.integer)) else str(j)
+        for j in space.body_joints
+    ]
     return tuple(f"{n}.rot6d[{i}]" for n in names for i in range(6))
 
 
@@ -254,7 +346,9 @@ def _find_clip(folder: Path, stem: str) -> Path | None:
     return None
 
 
-def train_from_mocap(mocap_dir: str | Path, cfg: Config, seed: int = 0, progress: bool = True) -> PoseModel:
+def train_from_mocap(
+    mocap_dir: str | Path, cfg: Config, seed: int = 0, progress: bool = True
+) -> PoseModel:
     """Mocap folder -> synthetic dataset (rendered into cfg.train.dataset_dir or a temporary
     folder) -> `train_from_dataset`."""
     import tempfile

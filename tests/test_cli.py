@@ -16,8 +16,14 @@ COMMANDS = ["run", "synth", "synth-video", "train", "predict", "eval", "eval-tra
 
 
 def run_cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "mocapcam.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=600, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "mocapcam.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=600,
+        check=False,
+    )
 
 
 def test_version(capsys):
@@ -67,7 +73,17 @@ def test_model_of_another_version(tmp_path, capsys, small_model_path):
     arrays["metadata"] = np.array(json.dumps(meta))
     old = tmp_path / "old_model.npz"
     np.savez(old, **arrays)
-    code = main(["predict", "--model", str(old), "--descriptors", str(old), "--out", str(tmp_path / "p.npz")])
+    code = main(
+        [
+            "predict",
+            "--model",
+            str(old),
+            "--descriptors",
+            str(old),
+            "--out",
+            str(tmp_path / "p.npz"),
+        ]
+    )
     _one_error_line(capsys, code, "format version 99")
     assert not (tmp_path / "p.npz").exists()
 
@@ -75,7 +91,17 @@ def test_model_of_another_version(tmp_path, capsys, small_model_path):
 def test_model_file_that_is_not_a_model(tmp_path, capsys):
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"PK\x03\x04 definitely not a zip")
-    code = main(["predict", "--model", str(junk), "--descriptors", str(junk), "--out", str(tmp_path / "p.npz")])
+    code = main(
+        [
+            "predict",
+            "--model",
+            str(junk),
+            "--descriptors",
+            str(junk),
+            "--out",
+            str(tmp_path / "p.npz"),
+        ]
+    )
     _one_error_line(capsys, code, "junk.npz")
 
 
@@ -89,14 +115,34 @@ def test_bad_config_key(tmp_path, capsys):
 def test_predict_rejects_negative_descriptors(tmp_path, capsys, small_model_path):
     d = tmp_path / "d.npz"
     np.savez(d, descriptors=-np.ones((3, 100)))
-    code = main(["predict", "--model", str(small_model_path), "--descriptors", str(d), "--out", str(tmp_path / "p.npz")])
+    code = main(
+        [
+            "predict",
+            "--model",
+            str(small_model_path),
+            "--descriptors",
+            str(d),
+            "--out",
+            str(tmp_path / "p.npz"),
+        ]
+    )
     _one_error_line(capsys, code, "non-negative")
 
 
 def test_predict_wrong_width(tmp_path, capsys, small_model_path):
     d = tmp_path / "d.npz"
     np.savez(d, descriptors=np.ones((3, 7)))
-    code = main(["predict", "--model", str(small_model_path), "--descriptors", str(d), "--out", str(tmp_path / "p.npz")])
+    code = main(
+        [
+            "predict",
+            "--model",
+            str(small_model_path),
+            "--descriptors",
+            str(d),
+            "--out",
+            str(tmp_path / "p.npz"),
+        ]
+    )
     _one_error_line(capsys, code, "shape")
 
 

@@ -28,10 +28,13 @@ def test_calibration_of_perfect_and_overconfident_probabilities():
 
 
 def test_eval_table_on_a_small_dataset(small_model_path, small_dataset, small_config):
-    report = evaluate_model(small_model_path, small_dataset, small_config, seed=0, ablations=False,
-                            progress=False)
+    report = evaluate_model(
+        small_model_path, small_dataset, small_config, seed=0, ablations=False, progress=False
+    )
     methods = report["methods"]
-    assert {"nearest neighbour", "4 nearest neighbours", "ridge on phi(z)", "kernel ridge"} <= set(methods)
+    assert {"nearest neighbour", "4 nearest neighbours", "ridge on phi(z)", "kernel ridge"} <= set(
+        methods
+    )
     assert any("paper mixture" in m for m in methods) and any("refined" in m for m in methods)
     for per in methods.values():
         assert set(per) == {"A", "B", "C"}
@@ -45,12 +48,16 @@ def test_eval_table_on_a_small_dataset(small_model_path, small_dataset, small_co
 
 
 def test_eval_track_on_the_demo(tmp_path):
-    r = evaluate_tracking(DEMO_VIDEO, DEMO_TRUTH, None, load_config(), seed=0, out_prefix=tmp_path / "et")
+    r = evaluate_tracking(
+        DEMO_VIDEO, DEMO_TRUTH, None, load_config(), seed=0, out_prefix=tmp_path / "et"
+    )
     assert r["frames"] == 360 and r["false_detections_while_absent"] == 0
     assert r["tracked_while_present"] > 0.7 * r["present"]
     assert r["tracker"]["mode_flips"] <= r["top_mode"]["mode_flips"]
     assert all(s is not None for s in r["switch_on_frames"])
-    assert (tmp_path / "et.csv").stat().st_size > 1000 and (tmp_path / "et.png").stat().st_size > 1000
+    assert (tmp_path / "et.csv").stat().st_size > 1000 and (
+        tmp_path / "et.png"
+    ).stat().st_size > 1000
     rows = (tmp_path / "et.csv").read_text().splitlines()
     assert len(rows) == 361 and rows[0].startswith("frame,present,tracked")
     assert "tracker" in format_tracking(r)

@@ -31,8 +31,12 @@ def array_model(tmp_path_factory):
     Z, X, _ = _two_valued(1500, rng)
     path = tmp_path_factory.mktemp("arr") / "train.npz"
     np.savez(path, descriptors=Z, poses=X, pose_names=np.array(["a", "b"]))
-    cfg = load_config().with_section("kpca", n_components=6, max_basis=500).with_section(
-        "mixture", n_clusters=2, ridge=1e-3).with_section("train", regressor="mixture")
+    cfg = (
+        load_config()
+        .with_section("kpca", n_components=6, max_basis=500)
+        .with_section("mixture", n_clusters=2, ridge=1e-3)
+        .with_section("train", regressor="mixture")
+    )
     return train_from_descriptors(path, cfg, seed=0), path
 
 
@@ -49,7 +53,10 @@ def test_refined_array_model_finds_both_branches(tmp_path):
     both = 0
     for e, ti in zip(model.estimate_descriptors(Zt), t):
         top2 = e.density.means[:2]
-        if np.sign(top2[0, 0]) != np.sign(top2[1, 0]) and np.abs(np.abs(top2[:, 0]) - (1 + ti)).max() < 0.25:
+        if (
+            np.sign(top2[0, 0]) != np.sign(top2[1, 0])
+            and np.abs(np.abs(top2[:, 0]) - (1 + ti)).max() < 0.25
+        ):
             both += 1
             assert 0.25 < e.density.weights[0] < 0.75  # a 50/50 ambiguity stays 50/50
     assert both >= 0.8 * len(t)
@@ -64,7 +71,10 @@ def test_array_model_finds_both_branches(array_model):
         top2 = e.density.means[:2]
         assert e.density.weights[:2].sum() > 0.8
         # one mode on each branch, each near its true value
-        if np.sign(top2[0, 0]) != np.sign(top2[1, 0]) and np.abs(np.abs(top2[:, 0]) - (1 + ti)).max() < 0.25:
+        if (
+            np.sign(top2[0, 0]) != np.sign(top2[1, 0])
+            and np.abs(np.abs(top2[:, 0]) - (1 + ti)).max() < 0.25
+        ):
             both += 1
     assert both >= 0.8 * len(est)
     assert model.pose_names == ("a", "b")
@@ -117,8 +127,20 @@ def test_predict_command_on_descriptors(array_model, tmp_path):
     model.save(tmp_path / "m.npz")
     Z, _, _ = _two_valued(7, np.random.default_rng(3))
     np.savez(tmp_path / "q.npz", descriptors=Z)
-    assert main(["predict", "--model", str(tmp_path / "m.npz"), "--descriptors", str(tmp_path / "q.npz"),
-                 "--out", str(tmp_path / "pred.npz")]) == 0
+    assert (
+        main(
+            [
+                "predict",
+                "--model",
+                str(tmp_path / "m.npz"),
+                "--descriptors",
+                str(tmp_path / "q.npz"),
+                "--out",
+                str(tmp_path / "pred.npz"),
+            ]
+        )
+        == 0
+    )
     with np.load(tmp_path / "pred.npz") as f:
         assert f["hypotheses"].shape == (7, 4, 2)
         assert f["probabilities"].shape == (7, 4)

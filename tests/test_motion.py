@@ -26,6 +26,8 @@ from mocapcam.motion import (
 )
 
 WALK = BANDAI / "dataset-1_walk_normal_001.bvh"
+
+
 @pytest.fixture(scope="module")
 def bandai() -> tuple[list[Motion], float]:
     t0 = time.perf_counter()

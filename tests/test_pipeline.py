@@ -35,8 +35,17 @@ def demo_frames(n: int, step: int = 1) -> list[np.ndarray]:
 def demo_run(tmp_path_factory):
     """`mocapcam run video` exactly as the README's main job: demo clip, bundled model."""
     out = tmp_path_factory.mktemp("run")
-    args = ["run", "video", "--out", str(out / "demo.rrd"),
-            "--poses-out", str(out / "poses.npz"), "--mcap-out", str(out / "demo.mcap"), "--quiet"]
+    args = [
+        "run",
+        "video",
+        "--out",
+        str(out / "demo.rrd"),
+        "--poses-out",
+        str(out / "poses.npz"),
+        "--mcap-out",
+        str(out / "demo.mcap"),
+        "--quiet",
+    ]
     assert main(args) == 0
     return out
 
@@ -92,8 +101,21 @@ def test_run_on_mcap_log(small_model_path, tmp_path):
     frames = demo_frames(40, step=3)
     log = write_foxglove_sdk(tmp_path / "cam.mcap", frames, kind="compressed", topic="/cam/image")
     out = tmp_path / "cam.rrd"
-    assert main(["run", "mcap", str(log), "--model", str(small_model_path), "--out", str(out),
-                 "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "mcap",
+                str(log),
+                "--model",
+                str(small_model_path),
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert rrd_verify(out).returncode == 0
     rows, _, _ = entity_rows(out)
     assert rows["/camera/image"] == 40  # compressed images for non-video input
@@ -103,9 +125,23 @@ def test_run_on_mcap_log(small_model_path, tmp_path):
 def test_damaged_mcap_is_one_line_error(small_model_path, tmp_path, capsys, damage):
     frames = demo_frames(30, step=3)
     log = write_foxglove_sdk(tmp_path / "cam.mcap", frames, kind="compressed", chunk_size=20000)
-    bad = (truncated_copy if damage == "truncated" else bitflipped_copy)(log, tmp_path / "bad.mcap", 0.6)
-    code = main(["run", "mcap", str(bad), "--model", str(small_model_path), "--out",
-                 str(tmp_path / "bad.rrd"), "--mcap-out", str(tmp_path / "bad_out.mcap"), "--quiet"])
+    bad = (truncated_copy if damage == "truncated" else bitflipped_copy)(
+        log, tmp_path / "bad.mcap", 0.6
+    )
+    code = main(
+        [
+            "run",
+            "mcap",
+            str(bad),
+            "--model",
+            str(small_model_path),
+            "--out",
+            str(tmp_path / "bad.rrd"),
+            "--mcap-out",
+            str(tmp_path / "bad_out.mcap"),
+            "--quiet",
+        ]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     if code != 0:
         assert err[-1].startswith("mocapcam: error:") and "MCAP" in err[-1]
@@ -116,11 +152,26 @@ def test_damaged_mcap_is_one_line_error(small_model_path, tmp_path, capsys, dama
 
 def test_interrupt_leaves_a_recording_that_opens(small_model_path, tmp_path):
     rrd, poses = tmp_path / "int.rrd", tmp_path / "int.npz"
-    p = subprocess.Popen([sys.executable, "-m", "mocapcam.cli", "run", "video", "--model",
-                          str(small_model_path), "--out", str(rrd), "--poses-out", str(poses),
-                          "--quiet"], stderr=subprocess.PIPE, text=True,
-                         # a background job inherits SIGINT ignored: restore it for the child
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mocapcam.cli",
+            "run",
+            "video",
+            "--model",
+            str(small_model_path),
+            "--out",
+            str(rrd),
+            "--poses-out",
+            str(poses),
+            "--quiet",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+        # a background job inherits SIGINT ignored: restore it for the child
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # noqa: PLW1509
     deadline = time.time() + 120
     while time.time() < deadline and (not rrd.exists() or rrd.stat().st_size < 200_000):
         time.sleep(0.2)
@@ -139,6 +190,8 @@ def test_frames_changing_size_is_an_error(small_model_path, tmp_path, capsys):
         if i == 4:
             im = cv2.resize(im, (320, 180))
         cv2.imwrite(str(folder / f"{i:03d}.png"), im)
-    code = main(["run", "images", str(folder), "--model", str(small_model_path), "--no-rerun", "--quiet"])
+    code = main(
+        ["run", "images", str(folder), "--model", str(small_model_path), "--no-rerun", "--quiet"]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and err[-1].startswith("mocapcam: error:") and "size" in err[-1]
