@@ -24,9 +24,12 @@ BANDAI_JOINTS = (
 
 @pytest.fixture(scope="session", autouse=True)
 def _rerun_analytics_off(tmp_path_factory: pytest.TempPathFactory) -> None:
-    """Rerun collects usage data by default: switch it off under a test-local config dir."""
-    cfg = tmp_path_factory.mktemp("xdg_config")
-    os.environ["XDG_CONFIG_HOME"] = str(cfg)
+    """Rerun collects usage data by default: switch it off under a test-local config dir.
+
+    The `analytics disable` call itself queues an event under XDG_DATA_HOME, so both point
+    at test-local folders: the tests never touch the user's real Rerun config or data."""
+    os.environ["XDG_CONFIG_HOME"] = str(tmp_path_factory.mktemp("xdg_config"))
+    os.environ["XDG_DATA_HOME"] = str(tmp_path_factory.mktemp("xdg_data"))
     rerun = Path(sys.executable).with_name("rerun")
     cmd = [str(rerun)] if rerun.exists() else [sys.executable, "-m", "rerun"]
     subprocess.run([*cmd, "analytics", "disable"], capture_output=True, check=False)
