@@ -80,6 +80,50 @@ def rotation_angle_deg(ra: NDArray[np.float64], rb: NDArray[np.float64]) -> NDAr
     return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
 
 
+#: Left/right naming patterns (regex, replacement pairs), tried in order.
+_SIDE_PATTERNS = (
+    (r"_L$", "_R"),
+    (r"_R$", "_L"),
+    (r"_l$", "_r"),
+    (r"_r$", "_l"),
+    (r"Left", "Right"),
+    (r"Right", "Left"),
+    (r"left", "right"),
+    (r"right", "left"),
+    (r"^L(?=[A-Z_])", "R"),
+    (r"^R(?=[A-Z_])", "L"),
+    (r"^l", "r"),
+    (r"^r", "l"),
+)
+
+
+def mirror_name(name: str, names: Sequence[str]) -> str:
+    """The left/right counterpart of joint `name` among `names` ("UpperLeg_L" <->
+    "UpperLeg_R", CMU "lfemur" <-> "rfemur", "LeftArm" <-> "RightArm"); `name` itself for
+    a joint on the midline (no counterpart found)."""
+    return _mirror_match(name, names)[0]
+
+
+def _mirror_match(name: str, names: Sequence[str]) -> tuple[str, int]:
+    """(counterpart, side): side +1 for a left joint, -1 for a right one, 0 on the midline."""
+    for i, (pat, rep) in enumerate(_SIDE_PATTERNS):
+        other = re.sub(pat, rep, name, count=1)
+        if other != name and other in names:
+            return other, 1 if i % 2 == 0 else -1
+    return name, 0
+
+
+def _snap_signed_permutation(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The signed permutation matrix nearest to q (3, 3) when q is within 25 degrees of one
+    (rig axis conventions are axis-aligned), else q itself."""
+    snap = np.zeros((3, 3))
+    cols = np.argmax(np.abs(q), axis=1)
+    snap[np.arange(3), cols] = np.sign(q[np.arange(3), cols])
+    if len(set(cols.tolist())) == 3 and np.all(np.abs(q[np.arange(3), cols]) > np.cos(0.44)):
+        return snap
+    return q
+
+
 def _default_pelvis(skeleton: Skeleton) -> int:
     """Walk down from the root while joints have a single child; the first branching joint."""
     j = 0
@@ -312,6 +356,105 @@ class PoseSpace:
             glob[:, m] = glob[:, pm] @ local[:, idx[m]]
             pos[:, m] = pos[:, pm] + glob[:, pm] @ self.translations[idx[m]]
         return pos
+
+    # -- the depth-mirror twin ---------------------------------------------------------------
+    def _mirror(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        """Cached pieces of :meth:`twin`: perm (Jb,), A (Jb, 3, 3), B (Jb, 3, 3) such that
+        the twin's body rotation perm[n] is A[n] @ R[n] @ B[n].
+
+        Derivation: let M = diag(1, 1, -1) (the reflection through a plane parallel to the
+        image plane) and sigma the left/right relabelling. Each joint j has a fixed improper
+        matrix E_j = G_sigma(j)^T N G_j, from the global frames G of the mean pose (assumed
+        left/right symmetric) and the body's sagittal reflection N. Then the reflected
+        pose with swapped labels has global frames G'_sigma(j) = M G_j E_j^T (a rotation:
+        both factors improper) and joint positions p'_sigma(j) = M p_j; locally
+        L'_sigma(j) = E_parent(j) L_j E_j^T and, for the pelvis (camera frame),
+        R'_pelvis = M R_pelvis E_pelvis^T. E is snapped to the nearest signed permutation.
+        """
+        cached = self.__dict__.get("_mirror_cache")
+        if cached is not None:
+            return cached
+        s, idx = self.skeleton, self._joint_idx
+        names = [s.names[k] for k in idx]
+        pos = {int(k): n for n, k in enumerate(idx)}
+        sig = np.array([names.index(mirror_name(n, names)) for n in names])
+        pairs = [m for m in range(len(idx)) if _mirror_match(names[m], names)[1] > 0]
+        if not pairs:
+            raise ModelError("PoseSpace.twin: the skeleton has no left/right joint names")
+        # the symmetric reference pose: the rig's zero pose (CMU) or the data's mean (Bandai)
+        best = None
+        for local in (np.broadcast_to(np.eye(3), self.rest_rot.shape), self.rest_rot):
+            glob, pts = self._rest_frames(local)
+            lat = np.sum([pts[m] - pts[sig[m]] for m in pairs], axis=0)
+            lat /= np.linalg.norm(lat)
+            refl = np.eye(3) - 2.0 * np.outer(lat, lat)
+            asym = float(np.abs(pts @ refl - pts[sig]).max())
+            if best is None or asym < best[0]:
+                best = (asym, glob, refl)
+        _, glob, refl = best
+        e = np.stack(
+            [_snap_signed_permutation(glob[sig[m]].T @ refl @ glob[m]) for m in range(len(idx))]
+        )
+        body = [pos[int(k)] for k in self._body_idx]
+        perm = np.array([body.index(sig[m]) if sig[m] in body else -1 for m in body])
+        if np.any(perm < 0):
+            bad = names[body[int(np.flatnonzero(perm < 0)[0])]]
+            raise ModelError(f"PoseSpace.twin: body joint {bad!r} has no body-joint mirror")
+        a = np.stack([np.diag([1.0, 1.0, -1.0])] + [e[self._parents[m]] for m in body[1:]])
+        b = np.transpose(e[body], (0, 2, 1))
+        object.__setattr__(self, "_mirror_cache", (perm, a, b))
+        return perm, a, b
+
+    def _rest_frames(
+        self, local: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Global frames (J', 3, 3) and positions (J', 3) of `joint_names` in the pelvis frame
+        for local rotations (J, 3, 3) of the whole skeleton."""
+        idx = self._joint_idx
+        glob = np.empty((len(idx), 3, 3))
+        pts = np.zeros((len(idx), 3))
+        glob[0] = np.eye(3)
+        for m in range(1, len(idx)):
+            pm = self._parents[m]
+            glob[m] = glob[pm] @ local[idx[m]]
+            pts[m] = pts[pm] + glob[pm] @ self.translations[idx[m]]
+        return glob, pts
+
+    def twin(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The depth-mirror twin of pose vectors x (N, P) or (P,) -> same shape.
+
+        The 3D pose reflected through a plane parallel to the image plane (camera z -> -z,
+        about the pelvis) with left and right swapped, so that it is a valid pose of the
+        same skeleton: under (near-)orthographic viewing it casts the same silhouette, with
+        the heading reflected through the image plane (facing the camera <-> facing away).
+        twin(twin(x)) == x for valid rotations. See :meth:`_mirror`.
+        """
+        single = np.asarray(x).ndim == 1
+        xx = self._check_x(x)
+        perm, a, b = self._mirror()
+        rot = self.body_rotations(xx)  # (N, Jb, 3, 3)
+        out = np.empty_like(rot)
+        out[:, perm] = a[None] @ rot @ b[None]
+        v = rotation_to_6d(out).reshape(xx.shape[0], self.dim)
+        return v[0] if single else v
+
+    def twin_variances(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Diagonal variances (N, P) of pose vectors -> those of their twins (same shape):
+        the entries follow the signed permutations of :meth:`twin`; an entry taken from a
+        rotation's third column (not stored in 6-D) gets its joint's mean variance."""
+        vv = self._check_x(v)
+        perm, a, b = self._mirror()
+        n = vv.shape[0]
+        blocks = vv.reshape(n, -1, 2, 3)  # (N, Jb, column, row)
+        out = np.empty_like(blocks)
+        for j in range(len(perm)):
+            ra, cb = np.argmax(np.abs(a[j]), axis=1), np.argmax(np.abs(b[j]), axis=0)
+            for c in range(2):
+                if cb[c] < 2:
+                    out[:, perm[j], c] = blocks[:, j, cb[c]][:, ra]
+                else:
+                    out[:, perm[j], c] = blocks[:, j].mean(axis=(1, 2))[:, None]
+        return out.reshape(vv.shape)
 
     # -- persistence ----------------------------------------------------------------------
     def to_json(self) -> str:

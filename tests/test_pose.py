@@ -246,3 +246,74 @@ def test_metrics() -> None:
     np.testing.assert_allclose(j, [5.0, 5.0])
     with pytest.raises(ShapeError):
         joint_error_mm(np.zeros((2, 4, 3)), np.zeros((2, 3, 3)))
+
+
+# ---------------------------------------------------------------------- depth-mirror twin
+def _twin_views(space: PoseSpace, motions: list[Motion], n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    walks = [m for m in motions if "walk" in m.name] or motions
+    xs = []
+    for i in range(n):
+        m = walks[i % len(walks)]
+        f = int(rng.integers(m.n_frames))
+        xs.append(space.encode_rotations(m.local_rotations()[f : f + 1], random_views(1, rng)[0]))
+    return np.concatenate(xs)
+
+
+@pytest.mark.parametrize("which", ["bandai", "cmu"])
+def test_twin_is_an_involution(which: str, request: pytest.FixtureRequest) -> None:
+    space, motions = request.getfixturevalue(which)
+    x = _twin_views(space, motions, 40, seed=3)
+    t = space.twin(x)
+    assert np.abs(t - x).max() > 0.5  # a different pose
+    np.testing.assert_allclose(space.twin(t), x, atol=1e-9)
+    np.testing.assert_allclose(space.twin(x[0]), t[0])
+    # mirrored joint positions: camera z reflected, left and right swapped
+    j, jt = space.joints_camera(x), space.joints_camera(t)
+    names = list(space.joint_names)
+    from mocapcam.pose import mirror_name
+
+    sig = [names.index(mirror_name(nm, names)) for nm in names]
+    np.testing.assert_allclose(jt[:, sig] * [1, 1, -1], j, atol=0.05 * 1000)
+
+
+def test_twin_variances_follow_the_twin(bandai: tuple[PoseSpace, list[Motion]]) -> None:
+    space, _ = bandai
+    v = np.random.default_rng(0).uniform(0.01, 1.0, (3, space.dim))
+    vt = space.twin_variances(v)
+    assert vt.shape == v.shape and np.all(vt > 0)
+    np.testing.assert_allclose(space.twin_variances(vt), v)  # signed permutation: involution
+
+
+@pytest.mark.parametrize(
+    ("which", "distance", "fov", "min_mean"),
+    [("bandai", 4500.0, 50.0, 0.85), ("bandai", 10000.0, 22.0, 0.9), ("cmu", 10000.0, 22.0, 0.83)],
+)
+def test_twin_renders_to_nearly_the_same_silhouette(
+    which: str, distance: float, fov: float, min_mean: float, request: pytest.FixtureRequest
+) -> None:
+    """Under the project's training camera (CameraConfig: 640x480, its mean field of view,
+    50 deg, at its mean distance, 4.5 m) and a longer lens from 10 m (the person the same
+    size in the image). A rigid mirror cannot undo perspective (a hand 30 cm in front of the
+    pelvis ends 30 cm behind it, 13% nearer the camera at 4.5 m); thin limbs make IoU strict:
+    the 4.5 m mean is about 0.86-0.87 on walks, 0.95 from 10 m (CMU subject 49, with its
+    asymmetric bone lengths and wider motions: 0.86)."""
+    from types import SimpleNamespace
+
+    from mocapcam.bodies import load_bodies
+    from mocapcam.camera import Camera
+    from mocapcam.render import render_silhouette
+
+    space, motions = request.getfixturevalue(which)
+    x = _twin_views(space, motions, 40, seed=5)
+    f = 0.5 * 480 / np.tan(np.radians(fov / 2))
+    cam = Camera(f, f, 320.0, 240.0, 640, 480, np.eye(3), np.zeros(3))
+    layout = SimpleNamespace(names=space.joint_names, parents=space.parents)
+    body = next(b for b in load_bodies() if b.name == "hana")
+    where = np.array([0.0, 0.0, distance])
+    ious = []
+    for a, b in zip(space.joints_camera(x), space.joints_camera(space.twin(x)), strict=True):
+        ma = render_silhouette(a + where, layout, body, cam, world=False) > 0
+        mb = render_silhouette(b + where, layout, body, cam, world=False) > 0
+        ious.append(np.sum(ma & mb) / np.sum(ma | mb))
+    assert np.mean(ious) >= min_mean and np.min(ious) >= min_mean - 0.15, np.round(ious, 3)
