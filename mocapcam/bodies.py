@@ -49,7 +49,7 @@ class BodyModel:
     """
 
     name: str
-    split: Literal["train", "test"] = "train"
+    split: Literal["train", "test", "holdout"] = "train"
     height_scale: float = 1.0
     build: Literal["slim", "average", "heavy"] = "average"
     pelvis_width: float = 165.0
@@ -87,7 +87,12 @@ class BodyModel:
             "must be a non-empty word (letters, digits, _ or -)",
             self.name,
         )
-        check(self.split in ("train", "test"), "split", "must be 'train' or 'test'", self.split)
+        check(
+            self.split in ("train", "test", "holdout"),
+            "split",
+            "must be 'train', 'test' or 'holdout'",
+            self.split,
+        )
         check(
             0.5 <= self.height_scale <= 1.5,
             "height_scale",

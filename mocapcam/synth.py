@@ -40,6 +40,9 @@ from .render import (
 DATASET_FORMAT = 1
 VIDEO_TRUTH_FORMAT = 1
 SPLITS = ("train", "test_a", "test_b", "c")
+#: Optional splits, written when their inputs exist: D (cross-corpus motion, test
+#: characters) and E (held-out characters, split = "holdout" in configs/bodies).
+OPTIONAL_SPLITS = ("test_d", "test_e")
 #: Nominal standing height (mm) of a height_scale = 1 character, for framing cameras.
 NOMINAL_HEIGHT_MM = 1750.0
 LICENCE_NOTE = (
@@ -59,6 +62,11 @@ class SynthConfig:
     file stems of clips kept out of training (test B). c_fraction: share of the training
     rows copied into set C. max_*: caps on rows per split (frames are subsampled evenly).
     canvas: (height, width) of the stored silhouette canvas.
+    cross_corpus_dir: mocap folder of another corpus for set D (relative paths are taken
+    from the mocap folder; "" or a missing folder = no set D): its clips are retargeted to
+    the training skeleton (mocapcam/retarget.py) and rendered with the test characters,
+    every cross_frame_step-th frame. Set E renders the split = "holdout" characters on the
+    training clips (like A); no holdout character, no set E.
     """
 
     fps: float = 30.0
@@ -70,6 +78,10 @@ class SynthConfig:
     max_train: int = 20000
     max_test_a: int = 1200
     max_test_b: int = 1200
+    cross_corpus_dir: str = "../cmu"
+    cross_frame_step: int = 2
+    max_test_d: int = 1200
+    max_test_e: int = 1200
     canvas: tuple[int, int] = (128, 96)
     camera: CameraConfig = field(default_factory=CameraConfig)
 
@@ -83,7 +95,8 @@ class SynthConfig:
             self.views_per_frame,
         )
         check(0.0 <= self.c_fraction <= 1.0, "c_fraction", "must be in [0, 1]", self.c_fraction)
-        for key in ("max_train", "max_test_a", "max_test_b"):
+        check(self.cross_frame_step >= 1, "cross_frame_step", "must be >= 1", self.cross_frame_step)
+        for key in ("max_train", "max_test_a", "max_test_b", "max_test_d", "max_test_e"):
             check(getattr(self, key) >= 0, key, "must be >= 0", getattr(self, key))
         check(
             len(self.canvas) == 2 and min(self.canvas) >= 16,
@@ -319,14 +332,70 @@ def render_views(
     }
 
 
-def _plan(motions: Sequence[Motion], cfg: SynthConfig, cap: int) -> list[NDArray[np.int64]]:
-    """Kept frames per motion: every frame_step-th, then thinned evenly to <= cap rows."""
-    frames = [np.arange(0, m.n_frames, cfg.frame_step) for m in motions]
+def _plan(
+    motions: Sequence[Motion], cfg: SynthConfig, cap: int, step: int | None = None
+) -> list[NDArray[np.int64]]:
+    """Kept frames per motion: every `step`-th (default frame_step), then thinned evenly to
+    <= cap rows."""
+    step = step or cfg.frame_step
+    frames = [np.arange(0, m.n_frames, step) for m in motions]
     total = sum(len(f) for f in frames) * cfg.views_per_frame
     if total <= cap:
         return frames
     keep = cap / total
     return [f[_even_subset(len(f), math.floor(len(f) * keep))] for f in frames]
+
+
+def cross_corpus_folder(mocap_dir: str | Path, cfg: SynthConfig) -> Path | None:
+    """The folder of set D's clips (cfg.cross_corpus_dir, relative to mocap_dir), or None when
+    it is not configured or holds no mocap file."""
+    if not cfg.cross_corpus_dir:
+        return None
+    folder = Path(cfg.cross_corpus_dir)
+    if not folder.is_absolute():
+        folder = Path(mocap_dir) / folder
+    folder = folder.resolve()
+    if not folder.is_dir() or not list_motion_files(folder):
+        return None
+    if folder == Path(mocap_dir).resolve():
+        raise InputError(f"synth: cross_corpus_dir {folder} is the training mocap folder itself")
+    return folder
+
+
+def cross_corpus_motions(folder: Path, space: PoseSpace, fps: float) -> list[Motion]:
+    """Every clip of `folder` resampled to `fps` and retargeted to the training skeleton."""
+    from .retarget import retarget
+
+    return [retarget(_load_common(f, fps), space) for f in list_motion_files(folder)]
+
+
+@dataclass(frozen=True)
+class _SplitJob:
+    """One split to render: its motions, character pool, row cap, seed and frame step."""
+
+    split: str
+    motions: list[Motion]
+    bodies: list[BodyModel]
+    cap: int
+    seed: int
+    step: int | None = None
+
+
+def _render_split(
+    job: _SplitJob, space: PoseSpace, cfg: SynthConfig, bar: Any
+) -> dict[str, NDArray]:
+    """Render one split's rows (render_views per clip) and concatenate them."""
+    bar.set_description(f"synth: rendering {job.split}")
+    parts: list[dict[str, NDArray]] = []
+    clips: list[NDArray] = []
+    if job.bodies and job.motions and job.cap > 0:
+        rng = np.random.default_rng(int(job.seed))
+        for m, fr in zip(job.motions, _plan(job.motions, cfg, job.cap, job.step)):
+            if len(fr):
+                parts.append(render_views(m, fr, job.bodies, space, cfg, rng))
+                clips.append(np.full(len(fr) * cfg.views_per_frame, m.name))
+            bar.update(1)
+    return _concat(parts, clips, space, cfg)
 
 
 def build_dataset(
@@ -338,11 +407,13 @@ def build_dataset(
     progress: bool = True,
     bodies: Sequence[BodyModel] | None = None,
 ) -> dict[str, Path]:
-    """Render train / test_a / test_b / c splits from every mocap file in `mocap_dir`.
+    """Render train / test_a / test_b / c (and test_d, test_e) splits from mocap_dir's files.
 
     Clips matching cfg.held_out_clips form test B (with training characters); the other
     clips are the training clips, rendered with training characters (train) and with
-    test characters (test A). C is a random c_fraction of the train rows. A PoseSpace is
+    test characters (test A). C is a random c_fraction of the train rows. D: the clips of
+    cfg.cross_corpus_dir (another corpus) retargeted to the training skeleton, with the test
+    characters. E: the split = "holdout" characters on the training clips. A PoseSpace is
     fitted on the training clips and stored in every split. Same seed, same files.
     Returns {split: path of out_dir/<split>.npz}; also writes out_dir/pose_space.json.
     """
@@ -352,9 +423,8 @@ def build_dataset(
     all_bodies = list(bodies) if bodies is not None else load_bodies(CONFIG_DIR / "bodies")
     if cfg.characters:
         all_bodies = select_bodies(all_bodies, names=cfg.characters)
-    train_bodies = select_bodies(all_bodies, "train")
-    test_bodies = select_bodies(all_bodies, "test")
-    if not train_bodies:
+    pools = {s: select_bodies(all_bodies, s) for s in ("train", "test", "holdout")}
+    if not pools["train"]:
         raise InputError('synth: no training characters (split = "train") selected')
     train_files = [f for f in files if not is_held_out(f.stem, cfg.held_out_clips)]
     held_files = [f for f in files if is_held_out(f.stem, cfg.held_out_clips)]
@@ -362,10 +432,8 @@ def build_dataset(
         raise InputError(
             f"synth: every clip in {mocap_dir} matches held_out_clips {cfg.held_out_clips}"
         )
-    n_render = len(train_files) * (1 + bool(test_bodies)) + len(held_files)
-    bar = tqdm(
-        total=len(files) + n_render, desc="synth: loading mocap", disable=not progress, unit="clip"
-    )
+    cross = cross_corpus_folder(mocap_dir, cfg)
+    bar = tqdm(total=len(files), desc="synth: loading mocap", disable=not progress, unit="clip")
     motions: dict[str, Motion] = {}
     for f in train_files + held_files:
         motions[f.stem] = _load_common(f, cfg.fps)
@@ -373,29 +441,24 @@ def build_dataset(
     train_m = [motions[f.stem] for f in train_files]
     held_m = [motions[f.stem] for f in held_files]
     space = PoseSpace.fit(train_m)
+    cross_m = cross_corpus_motions(cross, space, cfg.fps) if cross and pools["test"] else []
     rng = np.random.default_rng(seed)
-    seeds = rng.integers(0, 2**63 - 1, size=3)
+    seeds = rng.integers(0, 2**63 - 1, size=5)
     jobs = [
-        ("train", train_m, train_bodies, cfg.max_train, seeds[0]),
-        ("test_a", train_m, test_bodies, cfg.max_test_a, seeds[1]),
-        ("test_b", held_m, train_bodies, cfg.max_test_b, seeds[2]),
+        _SplitJob("train", train_m, pools["train"], cfg.max_train, seeds[0]),
+        _SplitJob("test_a", train_m, pools["test"], cfg.max_test_a, seeds[1]),
+        _SplitJob("test_b", held_m, pools["train"], cfg.max_test_b, seeds[2]),
     ]
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    results: dict[str, Path] = {}
-    per_split: dict[str, dict[str, NDArray]] = {}
-    for split, ms, bs, cap, s in jobs:
-        bar.set_description(f"synth: rendering {split}")
-        parts: list[dict[str, NDArray]] = []
-        clips: list[NDArray] = []
-        if bs and ms and cap > 0:
-            split_rng = np.random.default_rng(int(s))
-            for m, fr in zip(ms, _plan(ms, cfg, cap)):
-                if len(fr):
-                    parts.append(render_views(m, fr, bs, space, cfg, split_rng))
-                    clips.append(np.full(len(fr) * cfg.views_per_frame, m.name))
-                bar.update(1)
-        per_split[split] = _concat(parts, clips, space, cfg)
+    if cross_m:
+        jobs.append(
+            _SplitJob(
+                "test_d", cross_m, pools["test"], cfg.max_test_d, seeds[3], cfg.cross_frame_step
+            )
+        )
+    if pools["holdout"]:
+        jobs.append(_SplitJob("test_e", train_m, pools["holdout"], cfg.max_test_e, seeds[4]))
+    bar.reset(total=sum(len(j.motions) for j in jobs))
+    per_split = {j.split: _render_split(j, space, cfg, bar) for j in jobs}
     tr = per_split["train"]
     c_rows = np.sort(
         np.random.default_rng(int(seeds[0]) + 1).choice(
@@ -405,37 +468,59 @@ def build_dataset(
     per_split["c"] = {k: v[c_rows] for k, v in tr.items()}
     per_split["c"]["train_index"] = c_rows.astype(np.int64)
     bar.close()
-    for split in SPLITS:
-        arr = per_split[split]
-        meta = {
-            "format_version": DATASET_FORMAT,
-            "package_version": __version__,
-            "split": split,
-            "seed": seed,
-            "config": to_dict(cfg),
-            "mocap_dir": str(mocap_dir),
-            "n": len(arr["x"]),
-            "characters": sorted(set(arr["character"].tolist())),
-            "clips": sorted(set(arr["clip"].tolist())),
-            "train_characters": [b.name for b in train_bodies],
-            "test_characters": [b.name for b in test_bodies],
-            "held_out_clips": [f.stem for f in held_files],
-            "licence": LICENCE_NOTE,
-        }
-        arrays = dict(arr)
-        arrays.update(
-            {
-                "metadata": np.array(json.dumps(meta)),
-                "canvas": np.array(cfg.canvas, np.int64),
-                "image_size": np.array([cfg.camera.width, cfg.camera.height], np.int64),
-                "joint_names": np.array(space.joint_names),
-                "parents": space.parents,
-                **space.to_arrays(""),
-            }
-        )
-        results[split] = save_dataset(out / f"{split}.npz", arrays)
+    common = {
+        "seed": seed,
+        "config": to_dict(cfg),
+        "mocap_dir": str(mocap_dir),
+        "train_characters": [b.name for b in pools["train"]],
+        "test_characters": [b.name for b in pools["test"]],
+        "holdout_characters": [b.name for b in pools["holdout"]],
+        "held_out_clips": [f.stem for f in held_files],
+        "cross_corpus_dir": str(cross) if cross_m else "",
+        "cross_corpus_clips": [m.name for m in cross_m],
+    }
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {
+        split: _write_split(out, split, per_split[split], space, cfg, common)
+        for split in SPLITS + OPTIONAL_SPLITS
+        if split in per_split
+    }
     (out / "pose_space.json").write_text(space.to_json())
     return results
+
+
+def _write_split(
+    out: Path,
+    split: str,
+    arr: dict[str, NDArray],
+    space: PoseSpace,
+    cfg: SynthConfig,
+    common: dict[str, Any],
+) -> Path:
+    """Save one split's arrays with its metadata (docs/DATASET.md) as out/<split>.npz."""
+    meta = {
+        "format_version": DATASET_FORMAT,
+        "package_version": __version__,
+        "split": split,
+        "n": len(arr["x"]),
+        "characters": sorted(set(arr["character"].tolist())),
+        "clips": sorted(set(arr["clip"].tolist())),
+        **common,
+        "licence": LICENCE_NOTE,
+    }
+    arrays = dict(arr)
+    arrays.update(
+        {
+            "metadata": np.array(json.dumps(meta)),
+            "canvas": np.array(cfg.canvas, np.int64),
+            "image_size": np.array([cfg.camera.width, cfg.camera.height], np.int64),
+            "joint_names": np.array(space.joint_names),
+            "parents": space.parents,
+            **space.to_arrays(""),
+        }
+    )
+    return save_dataset(out / f"{split}.npz", arrays)
 
 
 def _concat(

@@ -9,7 +9,7 @@ import pytest
 from conftest import BANDAI
 
 from mocapcam.camera import CameraConfig
-from mocapcam.errors import ConfigError
+from mocapcam.errors import ConfigError, InputError
 from mocapcam.motion import load_motion
 from mocapcam.synth import (
     DEMO_DIR,
@@ -53,7 +53,7 @@ def test_pack_round_trip() -> None:
 
 
 def test_dataset_files_and_documented_keys(dataset: dict[str, Path]) -> None:
-    assert set(dataset) == {"train", "test_a", "test_b", "c"}
+    assert set(dataset) == {"train", "test_a", "test_b", "c", "test_e"}  # no cross corpus here
     with np.load(dataset["train"], allow_pickle=False) as z:
         for key in (
             "masks",
@@ -123,6 +123,44 @@ def test_same_seed_same_dataset(mocap_dir: Path, dataset: dict[str, Path], tmp_p
         assert np.array_equal(d0.masks_packed, d1.masks_packed) and np.array_equal(d0.x, d1.x)
         assert np.array_equal(d0.character, d1.character) and np.array_equal(d0.K, d1.K)
         assert not np.array_equal(d0.R_cw, d2.R_cw)
+
+
+def test_holdout_characters_only_in_set_e(dataset: dict[str, Path]) -> None:
+    e = load_dataset(dataset["test_e"])
+    holdout = set(e.metadata["holdout_characters"])
+    assert holdout and set(e.character) == holdout
+    for split in ("train", "test_a", "test_b", "c"):
+        assert not set(load_dataset(dataset[split]).character) & holdout
+
+
+def test_cross_corpus_set_d(mocap_dir: Path, tmp_path: Path) -> None:
+    cmu = tmp_path / "cmu"
+    cmu.mkdir()
+    for f in ("35.asf", "35_01.amc"):
+        (cmu / f).symlink_to(BANDAI.parent / "cmu" / f)
+    cfg = SynthConfig(
+        frame_step=15,
+        cross_frame_step=10,
+        canvas=(64, 48),
+        camera=CameraConfig(width=320, height=240),
+        cross_corpus_dir=str(cmu),
+    )
+    out = build_dataset(mocap_dir, tmp_path / "ds", cfg=cfg, seed=1, progress=False)
+    d, tr = load_dataset(out["test_d"]), load_dataset(out["train"])
+    assert set(d.clip) == {"35_01"} and set(d.character) == {"gus", "hana"}
+    assert d.metadata["cross_corpus_clips"] == ["35_01"]
+    # the training skeleton and pose space: D's targets are comparable with the model's
+    assert d.pose_space.joint_names == tr.pose_space.joint_names and d.x.shape[1] == tr.x.shape[1]
+    err = np.linalg.norm(d.pose_space.joints_camera(d.x.astype(float)) - d.joints_cam, axis=2)
+    assert np.median(err) < 5.0
+    assert len(d) == 2 * len(range(0, 90, 10))  # 358 frames at 120 Hz -> 90 at 30 fps
+    with pytest.raises(InputError, match="training mocap folder"):
+        build_dataset(
+            mocap_dir,
+            tmp_path / "bad",
+            cfg=SynthConfig(cross_corpus_dir=str(mocap_dir)),
+            progress=False,
+        )
 
 
 def test_bad_synth_config_names_the_key() -> None:
