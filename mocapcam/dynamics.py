@@ -16,6 +16,7 @@ states[:, 1] (order 2) is x_{t-2}.
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
@@ -26,6 +27,10 @@ from .config import check, replace
 from .errors import ModelError, ShapeError
 
 FORMAT_VERSION = 1
+
+
+class ResampleWarning(UserWarning):
+    """Dynamics resampled to a frame rate they cannot represent faithfully."""
 
 
 @dataclass(frozen=True)
@@ -200,6 +205,69 @@ class Dynamics:
             pose_mean=allx.mean(0),
             pose_var=allx.var(0),
         )
+
+    def at_fps(self, fps: float, n_frames: int = 20000, seed: int = 0) -> Dynamics:
+        """These dynamics resampled to another frame rate `fps` (contract 5: a source at
+        25 fps tracked with dynamics learned at 30 fps).
+
+        An AR process has no exact counterpart at a non-integer rate ratio (order 2 not even
+        at an integer one), so the process is simulated (`n_frames` steps at self.fps from
+        its stationary regime, seeded; noise without noise_scale), the trajectory is
+        resampled at 1 / fps (the nearest frame; linear interpolation above the learned
+        rate) and the same model is refitted at `fps`
+        (same config); the pose prior is kept. Warns (:class:`ResampleWarning`) when the
+        result cannot stand for the motion: above the learned rate (interpolated motion is
+        smoother than real motion: steps and noise too small) or below a tenth of it (a
+        step longer than the dynamics' memory: little more than the pose prior).
+        Returns self when fps equals self.fps.
+        """
+        check(bool(np.isfinite(fps)) and fps > 0, "fps", "must be a finite number > 0", fps)
+        if abs(fps - self.fps) < 1e-9 * self.fps:
+            return self
+        if fps > self.fps * (1 + 1e-9) or fps < self.fps / 10:
+            warnings.warn(
+                f"dynamics learned at {self.fps:g} fps cannot be resampled faithfully to "
+                f"{fps:g} fps ({'above the learned rate' if fps > self.fps else 'under a tenth of it'}): "
+                "tracking will be less reliable; train the dynamics at the source's rate",
+                ResampleWarning,
+                stacklevel=2,
+            )
+        ratio = self.fps / fps
+        rng = np.random.default_rng(seed)
+        path = self._simulate(int(n_frames + 200), rng)[200:]
+        t = np.arange(0.0, len(path) - 1, ratio)
+        lo = np.floor(t).astype(np.int64)
+        if ratio >= 1:  # downsampling: the nearest simulated frame (interpolating would
+            seq = path[np.rint(t).astype(np.int64)]  # average the noise away)
+        else:
+            frac = (t - lo)[:, None]
+            seq = path[lo] * (1 - frac) + path[lo + 1] * frac
+        refit = Dynamics.fit([seq], order=self.order, fps=fps, cfg=self.cfg)
+        vel = np.diff(seq, axis=0)
+        return Dynamics(
+            refit.coefs_,
+            refit.offset_,
+            refit.noise_factor_,
+            refit.noise_diag_,
+            fps,
+            self.cfg,
+            n_train=self.n_train,
+            velocity_var=np.var(vel, axis=0),
+            pose_mean=self.pose_mean_,
+            pose_var=self.pose_var_,
+        )
+
+    def _simulate(self, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
+        """(n, P) one trajectory from the process mean, noise w / noise_scale (the fitted
+        residual noise before the configured inflation)."""
+        states = self.init_states(self.pose_mean_[None])
+        out = np.empty((n, self.dim))
+        noise = self.sample_noise(n, rng) / self.cfg.noise_scale
+        for i in range(n):
+            x = self.mean(states)[0] + noise[i]
+            out[i] = x
+            states = self.advance(states, x[None])
+        return out
 
     def _prepare(self) -> None:
         """Cache Woodbury pieces for log_transition: Q^-1 = D^-1 - U U^T, log det Q."""

@@ -179,3 +179,45 @@ def test_noise_var_is_cached_diagonal_of_q():
     assert dyn.noise_var is dyn.noise_var  # computed once
     with pytest.raises(ValueError):
         dyn.noise_var[0] = 1.0  # read-only: callers cannot corrupt the cache
+
+
+# ------------------------------------------------------------------ another frame rate
+def _ar1_walk(fps: float, seconds: float, rng: np.random.Generator) -> np.ndarray:
+    """A damped random walk sampled at fps: x(t) with a 0.5 s time constant, (T, 4)."""
+    dt = 1.0 / 600.0
+    n = int(seconds / dt)
+    a = np.exp(-dt / 0.5)
+    x = np.zeros((n, 4))
+    e = rng.normal(0, np.sqrt(dt), (n, 4))
+    for i in range(1, n):
+        x[i] = a * x[i - 1] + e[i]
+    return x[:: round(600 / fps)]
+
+
+def test_at_fps_matches_dynamics_fitted_at_that_rate() -> None:
+    from mocapcam.dynamics import Dynamics
+
+    rng = np.random.default_rng(0)
+    walk30 = _ar1_walk(30.0, 600.0, rng)
+    walk20 = _ar1_walk(20.0, 600.0, rng)
+    d30 = Dynamics.fit([walk30], order=1, fps=30.0)
+    d20 = Dynamics.fit([walk20], order=1, fps=20.0)
+    r = d30.at_fps(20.0, n_frames=30000)
+    assert r.fps == 20.0 and d30.at_fps(30.0) is d30
+    np.testing.assert_allclose(np.diag(r.coefs_[0]), np.diag(d20.coefs_[0]), atol=0.02)
+    np.testing.assert_allclose(r.noise_var, d20.noise_var, rtol=0.15)
+    assert np.diag(r.coefs_[0]).mean() < np.diag(d30.coefs_[0]).mean()  # longer steps
+
+
+def test_at_fps_warns_when_it_cannot() -> None:
+    from mocapcam.dynamics import Dynamics, ResampleWarning
+    from mocapcam.errors import ConfigError
+
+    d = Dynamics.fit([_ar1_walk(30.0, 60.0, np.random.default_rng(1))], order=2, fps=30.0)
+    with pytest.warns(ResampleWarning, match="above the learned rate"):
+        d.at_fps(60.0, n_frames=2000)
+    with pytest.warns(ResampleWarning, match="under a tenth"):
+        d.at_fps(2.0, n_frames=2000)
+    with pytest.raises(ConfigError, match="fps"):
+        d.at_fps(float("nan"))
+    assert d.at_fps(25.0, n_frames=2000).order == 2
