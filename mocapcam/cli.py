@@ -32,6 +32,28 @@ def _add_seed(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="random seed (default: from config)")
 
 
+def add_export_arguments(p: argparse.ArgumentParser) -> None:
+    """--bvh-out / --csv-out / --trc-out / --c3d-out and their options (run and export)."""
+    for fmt, what in (
+        ("bvh", "BVH animation"),
+        ("csv", "CSV of 3D joints"),
+        ("trc", "OpenSim TRC markers"),
+        ("c3d", "C3D markers (needs ezc3d)"),
+    ):
+        p.add_argument(f"--{fmt}-out", type=Path, default=None, help=f"write a {what}")
+    p.add_argument(
+        "--gaps",
+        choices=("fill", "split"),
+        default="fill",
+        help="where the tracker is off: interpolate (marked in CSV) or one BVH take per "
+        "tracked stretch (default fill)",
+    )
+    p.add_argument(
+        "--fov", type=float, default=50.0, help="camera's vertical field of view, degrees"
+    )
+    p.add_argument("--bvh-units", choices=("mm", "cm", "m"), default="cm", help="BVH length unit")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="mocapcam",
@@ -103,6 +125,20 @@ def build_parser() -> argparse.ArgumentParser:
         )
         p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    # --- export (issue 12.1) -------------------------------------------------------------
+    x = sub.add_parser(
+        "export",
+        help="BVH / CSV / TRC / C3D from a `run --poses-out` file",
+        description="Export the smoothed track of a `mocapcam run ... --poses-out` file: "
+        "BVH on the training skeleton (Y up, root on the ground plane), CSV and TRC "
+        "(OpenSim, mm) 3D joints, C3D (needs ezc3d).",
+    )
+    x.add_argument("poses", type=Path, metavar="POSES.npz", help="the `run --poses-out` file")
+    add_export_arguments(x)
+    x.add_argument(
+        "--model", type=Path, default=None, help="model whose skeleton to use (older files)"
+    )
 
     # --- training side -----------------------------------------------------------------
     s = sub.add_parser(

@@ -204,6 +204,26 @@ def _with_truth(result, truth: dict[str, np.ndarray], model: PoseModel):
     return dataclasses.replace(result, truth_error_deg=err)
 
 
+# ---------------------------------------------------------------------------------- export
+def export_options(args: argparse.Namespace) -> Any:
+    from .export import ExportOptions
+
+    return ExportOptions(gaps=args.gaps, fov_deg=args.fov, units=args.bvh_units)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from .export import PoseTrack, export_track, summary_line
+
+    outs = {k: getattr(args, f"{k}_out") for k in ("bvh", "csv", "trc", "c3d")}
+    if not any(outs.values()):
+        raise InputError("nothing to export: give --bvh-out, --csv-out, --trc-out or --c3d-out")
+    space = PoseModel.load(args.model).pose_space if args.model is not None else None
+    track = PoseTrack.load(args.poses, space=space)
+    summary = export_track(track, **outs, options=export_options(args))
+    print(f"mocapcam: {summary_line(summary)}", file=sys.stderr)
+    return 0
+
+
 # ---------------------------------------------------------------------------- training side
 def cmd_synth(args: argparse.Namespace) -> int:
     from .synth import build_dataset
