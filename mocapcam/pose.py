@@ -390,11 +390,20 @@ class PoseSpace:
             refl = np.eye(3) - 2.0 * np.outer(lat, lat)
             asym = float(np.abs(pts @ refl - pts[sig]).max())
             if best is None or asym < best[0]:
-                best = (asym, glob, refl)
-        _, glob, refl = best
+                best = (asym, glob, refl, pts, lat)
+        _, glob, refl, pts, lat = best
         e = np.stack(
             [_snap_signed_permutation(glob[sig[m]].T @ refl @ glob[m]) for m in range(len(idx))]
         )
+        # the body's forward axis in the pelvis frame: left x up (up: towards the farthest
+        # midline joint, the head; left: the axis the pelvis mirror flips, so that the
+        # twin's forward axis is exactly the reflected one)
+        _, evecs = np.linalg.eigh(0.5 * (e[0] + e[0].T))
+        lat = evecs[:, 0] * np.sign(evecs[:, 0] @ lat)
+        mid = [m for m in range(len(idx)) if sig[m] == m]
+        top = pts[mid[int(np.argmax(np.linalg.norm(pts[mid], axis=1)))]]
+        up = top - (top @ lat) * lat
+        forward = np.cross(lat, up / np.linalg.norm(up))
         body = [pos[int(k)] for k in self._body_idx]
         perm = np.array([body.index(sig[m]) if sig[m] in body else -1 for m in body])
         if np.any(perm < 0):
@@ -403,6 +412,7 @@ class PoseSpace:
         a = np.stack([np.diag([1.0, 1.0, -1.0])] + [e[self._parents[m]] for m in body[1:]])
         b = np.transpose(e[body], (0, 2, 1))
         object.__setattr__(self, "_mirror_cache", (perm, a, b))
+        object.__setattr__(self, "_forward_axis", forward)
         return perm, a, b
 
     def _rest_frames(
@@ -437,6 +447,17 @@ class PoseSpace:
         out[:, perm] = a[None] @ rot @ b[None]
         v = rotation_to_6d(out).reshape(xx.shape[0], self.dim)
         return v[0] if single else v
+
+    def heading(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The body's heading in the camera frame, x (N, P) -> (N,) radians: the azimuth
+        atan2(f_x, f_z) of the pelvis's forward axis f (left x up) on the camera's x-z plane
+        (the ground plane of a level camera): 0 = facing away from the camera (walking
+        into the picture), +-pi = facing it, +pi/2 = facing image right. The twin's heading
+        is pi - heading."""
+        xx = self._check_x(x)
+        self._mirror()
+        f = rotation_from_6d(xx[:, :6]) @ self._forward_axis
+        return np.arctan2(f[:, 0], f[:, 2])
 
     def twin_variances(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
         """Diagonal variances (N, P) of pose vectors -> those of their twins (same shape):

@@ -317,3 +317,26 @@ def test_twin_renders_to_nearly_the_same_silhouette(
         mb = render_silhouette(b + where, layout, body, cam, world=False) > 0
         ious.append(np.sum(ma & mb) / np.sum(ma | mb))
     assert np.mean(ious) >= min_mean and np.min(ious) >= min_mean - 0.15, np.round(ious, 3)
+
+
+@pytest.mark.parametrize("which", ["bandai", "cmu"])
+def test_heading_follows_the_walk_and_reflects_in_the_twin(
+    which: str, request: pytest.FixtureRequest
+) -> None:
+    space, motions = request.getfixturevalue(which)
+    x = _twin_views(space, motions, 30, seed=8)
+    h, ht = space.heading(x), space.heading(space.twin(x))
+    np.testing.assert_allclose(np.cos(ht), -np.cos(h), atol=0.02)  # facing the camera <->
+    np.testing.assert_allclose(np.sin(ht), np.sin(h), atol=0.02)  # facing away
+    if which == "cmu":
+        return  # subject 49's clips are not walks
+    # a walk seen from the front (camera looking along world -Z): heading agrees with the
+    # travel direction of the pelvis in camera axes
+    walk = next(m for m in motions if "walk_" in m.name)
+    xs = space.encode(walk, R_FRONT)
+    pel = walk.joint_positions()[:, walk.skeleton.index(space.pelvis)] @ R_FRONT.T
+    step = pel[30:] - pel[:-30]
+    moving = np.hypot(step[:, 0], step[:, 2]) > 300.0
+    travel = np.arctan2(step[:, 0], step[:, 2])[moving]
+    d = np.angle(np.exp(1j * (space.heading(xs[:-30][moving]) - travel)))
+    assert moving.sum() > 20 and np.mean(np.abs(d) < np.radians(45)) > 0.9
