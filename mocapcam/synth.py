@@ -9,13 +9,14 @@ several times. The on-disk formats are documented in docs/DATASET.md.
 
 from __future__ import annotations
 
+import dataclasses
 import fnmatch
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -32,6 +33,7 @@ from .pose import PoseSpace
 from .render import (
     RenderConfig,
     as_layout,
+    body_primitives,
     render_person,
     render_silhouette,
     render_silhouettes_canvas,
@@ -564,19 +566,45 @@ def _concat(
 # --------------------------------------------------------------------------------------
 
 
+#: Clothing colour presets (B, G, R) of `SynthVideoConfig.clothing` ("wall": see there).
+CLOTHING_COLOURS: dict[str, tuple[int, int, int]] = {
+    "grey": (118, 118, 118),
+    "black": (28, 28, 30),
+    "white": (232, 234, 236),
+}
+
+
 @dataclass(frozen=True)
 class SynthVideoConfig:
-    """`mocapcam synth-video`: one character walking across a static camera's view.
+    """`mocapcam synth-video`: one character walking through a static camera's view.
 
     character: body model name (default a test character). width/height/fps: the video.
     fov: vertical field of view (deg); distance: camera to walking line (mm); elevation:
     camera elevation (deg); wall_distance: the background wall's distance behind the
-    walking line (mm; places the wall/floor edge in the image). Each mocap clip is one pass across the view (alternating
-    direction), cut to the frames whose pelvis is within the view's half-width + `margin`
-    (mm) of the centre; `gap_s` seconds of empty scene separate passes (and start the video
-    when `start_empty`). duration_s: total length cap (0 = all passes). noise_sigma: sensor
-    noise (grey levels); light_amplitude / light_period_s: slow global lighting change.
-    store_masks: include the per-frame ground-truth masks (packbits) in the truth file.
+    walking line (mm; places the wall/floor edge in the image).
+
+    Passes: each mocap clip is one pass, rotated about the vertical so that its net travel
+    runs along `directions[i % len(directions)]` (azimuth in degrees on the ground plane:
+    0 = left-to-right across the image, 180 = right-to-left, 90 = towards the camera,
+    -90 = away from it, 45 / 135 / -45 / -135 the diagonals); a curving clip keeps its own
+    curvature. A pass is cut to its longest run of frames whose pelvis is within the view's
+    half-width + `margin` (mm) of the centre, with the whole body's height in the picture
+    and in front of the wall; passes with a depth component are centred on the usable
+    depth range. `offset` shifts every pass sideways by that fraction of the view's
+    half-width (about 1 = half the person outside the frame on a depth walk). `gap_s`
+    seconds of empty scene separate passes (and start the video when `start_empty`).
+    `start_still_s` > 0: instead, the video starts with the person already in view,
+    standing nearly still (the first pass's first in-view pose, swaying by a few mm) for
+    that many seconds before walking off. duration_s: total length cap (0 = all passes).
+
+    Conditions: `clothing` = "own" (the character's colours), "grey", "black", "white" or
+    "wall" (the wall's own colour, 15% darker: the same hue as the background); `wall` =
+    "textured" (bricks, boxes, texture) or "plain"; `wall_colour` (B, G, R), empty = drawn
+    from the seed; `shadow_strength` > 0 casts the person's shadow on the floor from a
+    directional light (the floor gets that much darker inside it; not in the masks);
+    noise_sigma: sensor noise (grey levels); light_amplitude / light_period_s: slow global
+    lighting drift. store_masks: include the per-frame ground-truth masks (packbits) in
+    the truth file.
     """
 
     character: str = "hana"
@@ -587,10 +615,17 @@ class SynthVideoConfig:
     distance: float = 3300.0
     elevation: float = 4.0
     wall_distance: float = 1500.0
+    directions: tuple[float, ...] = (0.0, 180.0)
     margin: float = 600.0
+    offset: float = 0.0
     gap_s: float = 0.8
     start_empty: bool = False
+    start_still_s: float = 0.0
     duration_s: float = 0.0
+    clothing: Literal["own", "grey", "black", "white", "wall"] = "own"
+    wall: Literal["textured", "plain"] = "textured"
+    wall_colour: tuple[int, ...] = ()
+    shadow_strength: float = 0.0
     noise_sigma: float = 2.0
     light_amplitude: float = 0.05
     light_period_s: float = 6.0
@@ -618,9 +653,43 @@ class SynthVideoConfig:
             self.elevation,
         )
         check(self.wall_distance >= 0.0, "wall_distance", "must be >= 0 mm", self.wall_distance)
+        check(
+            len(self.directions) >= 1 and all(math.isfinite(a) for a in self.directions),
+            "directions",
+            "must be a non-empty list of finite azimuths in degrees",
+            self.directions,
+        )
         check(self.margin >= 0.0, "margin", "must be >= 0 mm", self.margin)
+        check(-2.0 <= self.offset <= 2.0, "offset", "must be in [-2, 2]", self.offset)
         check(self.gap_s >= 0.0, "gap_s", "must be >= 0 s", self.gap_s)
+        check(
+            0.0 <= self.start_still_s <= 600.0,
+            "start_still_s",
+            "must be in [0, 600] s",
+            self.start_still_s,
+        )
         check(self.duration_s >= 0.0, "duration_s", "must be >= 0 s (0 = no cap)", self.duration_s)
+        check(
+            self.clothing in ("own", "grey", "black", "white", "wall"),
+            "clothing",
+            "must be 'own', 'grey', 'black', 'white' or 'wall'",
+            self.clothing,
+        )
+        check(
+            self.wall in ("textured", "plain"), "wall", "must be 'textured' or 'plain'", self.wall
+        )
+        check(
+            len(self.wall_colour) in (0, 3) and all(0 <= c <= 255 for c in self.wall_colour),
+            "wall_colour",
+            "must be empty (from the seed) or 3 integers in 0..255 (B, G, R)",
+            self.wall_colour,
+        )
+        check(
+            0.0 <= self.shadow_strength < 1.0,
+            "shadow_strength",
+            "must be in [0, 1)",
+            self.shadow_strength,
+        )
         check(
             0.0 <= self.noise_sigma <= 50.0, "noise_sigma", "must be in [0, 50]", self.noise_sigma
         )
@@ -634,18 +703,45 @@ class SynthVideoConfig:
 
 
 def textured_background(
-    width: int, height: int, rng: np.random.Generator, horizon: int | None = None
+    width: int,
+    height: int,
+    rng: np.random.Generator,
+    horizon: int | None = None,
+    *,
+    plain: bool = False,
+    wall_colour: Sequence[float] | None = None,
 ) -> NDArray[np.uint8]:
-    """A static indoor-like scene (H, W, 3) BGR: a brick wall meeting the floor at image row
-    `horizon` (default about 2/3 down), boxes standing on the floor, multi-scale texture."""
+    """A static indoor-like scene (H, W, 3) BGR: a wall meeting the floor at image row
+    `horizon` (default about 2/3 down). Textured: a brick wall, boxes standing on the floor,
+    multi-scale texture; plain: one flat wall colour and floor with a gentle light ramp and
+    a faint grain. wall_colour: (B, G, R) of the wall (None: drawn from rng)."""
     img = np.zeros((height, width, 3), np.float32)
     if horizon is None:
         horizon = int(height * rng.uniform(0.62, 0.7))
     horizon = int(np.clip(horizon, height // 4, height - 4))
     wall = rng.uniform(120, 190, 3)
     floor = rng.uniform(60, 120, 3)
+    if wall_colour is not None:
+        wall = np.asarray(wall_colour, float)
     img[:horizon] = wall
     img[horizon:] = floor
+    if not plain:
+        _bricks_and_boxes(img, wall, horizon, rng)
+    ramp = np.linspace(1.08, 0.9, width, dtype=np.float32)[None, :, None]
+    img *= ramp
+    for s in (4, 16, 64) if not plain else (64,):
+        n = rng.standard_normal((height // s + 2, width // s + 2)).astype(np.float32)
+        img += cv2.resize(n, (width, height), interpolation=cv2.INTER_CUBIC)[..., None] * (
+            6.0 / s**0.3
+        )
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _bricks_and_boxes(
+    img: NDArray[np.float32], wall: NDArray[np.float64], horizon: int, rng: np.random.Generator
+) -> None:
+    """Paint a brick pattern on the wall (rows above `horizon`) and 3 boxes on the floor."""
+    height, width = img.shape[:2]
     bh = max(6, height // 24)
     bw = 3 * bh
     for r, y in enumerate(range(0, horizon, bh)):
@@ -659,14 +755,6 @@ def textured_background(
         w, h = int(rng.uniform(0.08, 0.2) * width), int(rng.uniform(0.1, 0.3) * height)
         x0, y0 = int(rng.uniform(0, width - w)), int(horizon + rng.uniform(0, 0.04) * height - h)
         cv2.rectangle(img, (x0, y0), (x0 + w, y0 + h), rng.uniform(30, 220, 3).tolist(), -1)
-    ramp = np.linspace(1.08, 0.9, width, dtype=np.float32)[None, :, None]
-    img *= ramp
-    for s in (4, 16, 64):
-        n = rng.standard_normal((height // s + 2, width // s + 2)).astype(np.float32)
-        img += cv2.resize(n, (width, height), interpolation=cv2.INTER_CUBIC)[..., None] * (
-            6.0 / s**0.3
-        )
-    return np.clip(img, 0, 255).astype(np.uint8)
 
 
 def _yaw(angle: float) -> NDArray[np.float64]:
@@ -746,112 +834,326 @@ def _open_writer(path: Path, fps: float, size: tuple[int, int]) -> Any:
     )
 
 
-def make_synth_video(
-    mocap_paths: Sequence[str | Path],
-    out_mp4: str | Path,
-    out_truth_npz: str | Path,
-    *,
-    cfg: SynthVideoConfig = SynthVideoConfig(),
-    seed: int = 0,
-    pose_space: PoseSpace | None = None,
-    bodies: Sequence[BodyModel] | None = None,
-) -> dict[str, Any]:
-    """Write a synthetic tracking clip and its per-frame ground truth.
+@dataclass(frozen=True)
+class VideoPlan:
+    """Per-frame content of a synthetic video (F frames), before rendering.
 
-    Each clip in `mocap_paths` becomes one pass of the character across the static camera
-    (the walk is rotated about the vertical to run along the image x axis, alternately
-    left-to-right and right-to-left, and centred on the view), with `gap_s` of empty scene
-    between passes, so the person leaves and re-enters the picture. The pose vectors use
-    `pose_space` (default: a PoseSpace fitted on these clips); the truth also stores the
-    file channels and the effective world->camera rotation per frame, so the pose vector of
-    any other PoseSpace of the same skeleton is ``space.encode_rotations(local, R_eff)``
-    (see `truth_pose_vectors`). Returns a summary dict (frames, present, seconds, bytes).
+    pos: (F, J, 3) world joint positions in mm (NaN in empty frames); rot: (F, J, 3, 3)
+    local joint rotations; channels: (F, C) file channels; clip: (F,) clip name ("" when
+    empty); valid: (F,) bool, a person is in the scene; R_eff: (F, 3, 3) world->camera
+    rotation composed with the pass's yaw; direction: (F,) the pass's walking azimuth in
+    degrees (NaN when empty); pass_index: (F,) the pass number (-1 when empty).
     """
-    if not mocap_paths:
-        raise InputError("synth-video: no mocap files given")
-    all_bodies = list(bodies) if bodies is not None else load_bodies(CONFIG_DIR / "bodies")
-    body = select_bodies(all_bodies, names=[cfg.character])[0]
-    rng = np.random.default_rng(seed)
-    motions = [_load_common(Path(p), cfg.fps) for p in mocap_paths]
-    sk = motions[0].skeleton
-    for m in motions[1:]:
-        if m.skeleton.names != sk.names:
-            raise InputError(
-                f"synth-video: clip {m.name} has another skeleton than {motions[0].name}"
-            )
-    space = pose_space if pose_space is not None else PoseSpace.fit(motions)
-    layout = as_layout(sk)
-    pel = sk.names.index(space.pelvis)
-    jidx = np.array([sk.names.index(n) for n in space.joint_names])
+
+    pos: NDArray[np.float64]
+    rot: NDArray[np.float64]
+    channels: NDArray[np.float64]
+    clip: NDArray[np.str_]
+    valid: NDArray[np.bool_]
+    R_eff: NDArray[np.float64]
+    direction: NDArray[np.float64]
+    pass_index: NDArray[np.int64]
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.valid)
+
+
+def video_camera(cfg: SynthVideoConfig, body: BodyModel) -> Camera:
+    """The static camera of a synthetic video, looking at the walking line's centre."""
     target = np.array([0.0, 900.0 * body.height_scale, 0.0])
-    cam = camera_from_view(0.0, cfg.elevation, cfg.distance, cfg.fov, cfg.width, cfg.height, target)
+    return camera_from_view(
+        0.0, cfg.elevation, cfg.distance, cfg.fov, cfg.width, cfg.height, target
+    )
+
+
+def ground_axes(cam: Camera) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(right, towards): unit ground-plane vectors along the image x axis and towards the
+    camera; a walking azimuth a runs along cos(a) * right + sin(a) * towards."""
     right = cam.R_cw[0] * np.array([1.0, 0.0, 1.0])
     right /= np.linalg.norm(right)
-    half_w = cfg.distance * (cfg.width / 2) / cam.fx
-    gap = round(cfg.gap_s * cfg.fps)
-    max_frames = round(cfg.duration_s * cfg.fps) if cfg.duration_s > 0 else None
+    towards = cam.centre * np.array([1.0, 0.0, 1.0])
+    towards /= np.linalg.norm(towards)
+    return right, towards
 
-    # plan: a list of (motion index or -1 for empty, frame, yaw, shift)
-    seg_pos, seg_rot, seg_ch, seg_clip, seg_valid, seg_Reff = [], [], [], [], [], []
-    C = motions[0].channels.shape[1]
+
+def _whole_height_in_view(
+    cam: Camera, ground_xz: NDArray[np.float64], height_mm: float
+) -> NDArray[np.bool_]:
+    """(N,) True where a person of `height_mm` standing at the (N, 3) ground points (y
+    ignored) has feet and head inside the image rows (3% tolerance) and is in front."""
+    feet = ground_xz * np.array([1.0, 0.0, 1.0])
+    head = feet + np.array([0.0, height_mm, 0.0])
+    pts = np.concatenate([feet, head])
+    z = cam.to_camera(pts)[:, 2]
+    v = cam.project(pts)[:, 1]
+    tol = 0.03 * cam.height
+    ok = (z > 100.0) & (v >= -tol) & (v <= cam.height + tol)
+    n = len(feet)
+    return ok[:n] & ok[n:]
+
+
+def _usable_ahead(cfg: SynthVideoConfig, cam: Camera, height_mm: float) -> tuple[float, float]:
+    """The range of positions along `towards` (mm from the walking line) where a person is
+    in front of the wall (with 300 mm to spare) and wholly in the picture's height."""
+    _, towards = ground_axes(cam)
+    far = -(cfg.wall_distance - 300.0)
+    ahead = np.arange(far, cfg.distance, 25.0)
+    ok = _whole_height_in_view(cam, ahead[:, None] * towards, height_mm)
+    near = float(ahead[ok].max()) if ok.any() else 0.0
+    return min(far, near), near
+
+
+def _in_view(
+    pelvis: NDArray[np.float64], cfg: SynthVideoConfig, cam: Camera, height_mm: float
+) -> NDArray[np.bool_]:
+    """(F,) frames of a placed pass that are shown: pelvis within the view's half-width at
+    its depth + `margin`, in front of the wall, the whole body's height in the picture."""
+    right, towards = ground_axes(cam)
+    lateral, ahead = pelvis @ right, pelvis @ towards
+    half_w = (cfg.distance - ahead) * (cfg.width / 2) / cam.fx
+    return (
+        (np.abs(lateral) <= half_w + cfg.margin)
+        & (ahead >= -(cfg.wall_distance - 300.0))
+        & _whole_height_in_view(cam, pelvis, height_mm)
+    )
+
+
+def _longest_run(ok: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """Indices of the longest run of consecutive True values (empty if none)."""
+    if not ok.any():
+        return np.zeros(0, np.int64)
+    d = np.diff(np.concatenate([[0], ok.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    k = int(np.argmax(ends - starts))
+    return np.arange(starts[k], ends[k])
+
+
+def _place_pass(
+    pos: NDArray[np.float64],
+    pel: int,
+    azimuth_deg: float,
+    cfg: SynthVideoConfig,
+    cam: Camera,
+    height_mm: float,
+    rng: np.random.Generator,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Rotate and shift one clip's (T, J, 3) world joints onto its walking direction.
+
+    The net ground travel (first to last pelvis position) is turned onto the azimuth (a
+    clip that hardly travels gets a random heading); the walk's midpoint goes to the view's
+    centre line (shifted by `offset` half-widths sideways) and, for a walk with a depth
+    component, to the middle of the usable depth range. Returns (placed joints, yaw R_y).
+    """
+    right, towards = ground_axes(cam)
+    a = math.radians(azimuth_deg)
+    direction = math.cos(a) * right + math.sin(a) * towards
+    root = pos[:, pel]
+    d = (root[-1] - root[0]) * np.array([1.0, 0.0, 1.0])
+    if np.linalg.norm(d) < 300.0:
+        yaw = rng.uniform(-np.pi, np.pi)
+    else:
+        # _yaw(a) adds a to the heading atan2(x, z): turn the walk onto `direction`
+        yaw = math.atan2(direction[0], direction[2]) - math.atan2(d[0], d[2])
+    Ry = _yaw(yaw)
+    mid = 0.5 * (root[0] + root[-1]) * np.array([1.0, 0.0, 1.0])
+    shift = cfg.offset * cfg.distance * (cfg.width / 2) / cam.fx * right
+    if abs(math.sin(a)) > 1e-6:
+        lo, hi = _usable_ahead(cfg, cam, height_mm)
+        shift = shift + 0.5 * (lo + hi) * towards
+    return (pos - mid) @ Ry.T + shift, Ry
+
+
+def _still_start(
+    world: NDArray[np.float64], cfg: SynthVideoConfig, cam: Camera, pel: int
+) -> tuple[int, NDArray[np.float64]]:
+    """For `start_still_s`: the first frame of a placed pass at which the pelvis is well
+    inside the view, and (S, J, 3) joints standing there nearly still (a sway of 8 mm)."""
+    right, towards = ground_axes(cam)
+    pelvis = world[:, pel]
+    half_w = (cfg.distance - pelvis @ towards) * (cfg.width / 2) / cam.fx
+    inside = np.flatnonzero(np.abs(pelvis @ right) <= 0.6 * half_w)
+    f0 = int(inside[0]) if len(inside) else 0
+    n = round(cfg.start_still_s * cfg.fps)
+    t = np.arange(n) / cfg.fps
+    sway = 8.0 * np.sin(2 * np.pi * 0.3 * t)[:, None, None] * right
+    return f0, world[f0][None] + sway
+
+
+def plan_passes(
+    motions: Sequence[Motion],
+    cfg: SynthVideoConfig,
+    cam: Camera,
+    body: BodyModel,
+    pel: int,
+    rng: np.random.Generator,
+) -> VideoPlan:
+    """Phase 1 of `make_synth_video`: place each clip as a pass and lay out the frames.
+
+    Passes cycle through `cfg.directions`; `gap_s` of empty scene between passes (and at
+    the start with `start_empty`); `start_still_s` opens with the person standing in view.
+    The result is cut to `duration_s`.
+    """
+    sk = motions[0].skeleton
+    J, C = sk.n_joints, motions[0].channels.shape[1]
+    height_mm = NOMINAL_HEIGHT_MM * 1.06 * body.height_scale  # head top above the nominal
+    gap = round(cfg.gap_s * cfg.fps)
+    segs: list[tuple[Any, ...]] = []
 
     def add_empty(k: int) -> None:
-        J = sk.n_joints
-        seg_pos.append(np.full((k, J, 3), np.nan))
-        seg_rot.append(np.tile(np.eye(3), (k, J, 1, 1)))
-        seg_ch.append(np.full((k, C), np.nan))
-        seg_clip.append(np.full(k, ""))
-        seg_valid.append(np.zeros(k, bool))
-        seg_Reff.append(np.tile(cam.R_cw, (k, 1, 1)))
+        segs.append(
+            (
+                np.full((k, J, 3), np.nan),
+                np.tile(np.eye(3), (k, J, 1, 1)),
+                np.full((k, C), np.nan),
+                np.full(k, ""),
+                np.zeros(k, bool),
+                np.tile(cam.R_cw, (k, 1, 1)),
+                np.full(k, np.nan),
+                np.full(k, -1, np.int64),
+            )
+        )
 
-    if cfg.start_empty and gap:
+    still = cfg.start_still_s > 0
+    if cfg.start_empty and gap and not still:
         add_empty(gap)
+    n_pass = 0
     for i, m in enumerate(motions):
-        pos = m.joint_positions()
-        root = pos[:, pel]
-        d = (root[-1] - root[0]) * np.array([1.0, 0.0, 1.0])
-        direction = right if i % 2 == 0 else -right
-        if np.linalg.norm(d) < 300.0:
-            yaw = rng.uniform(-np.pi, np.pi)
-        else:
-            # _yaw(a) adds a to the heading atan2(x, z): turn the walk onto `direction`
-            yaw = math.atan2(direction[0], direction[2]) - math.atan2(d[0], d[2])
-        Ry = _yaw(yaw)
-        mid = 0.5 * (root[0] + root[-1]) * np.array([1.0, 0.0, 1.0])
-        world = (pos - mid) @ Ry.T
-        lateral = world[:, pel] @ right
-        keep = np.flatnonzero(np.abs(lateral) <= half_w + cfg.margin)
+        az = float(cfg.directions[i % len(cfg.directions)])
+        world, Ry = _place_pass(m.joint_positions(), pel, az, cfg, cam, height_mm, rng)
+        keep = _longest_run(_in_view(world[:, pel], cfg, cam, height_mm))
+        rot, ch = m.local_rotations(), m.channels
+        if still and n_pass == 0 and len(keep):
+            f0, standing = _still_start(world[keep], cfg, cam, pel)
+            keep = keep[f0:]
+            k = len(standing)
+            world = np.concatenate([standing, world[keep]])
+            idx = np.concatenate([np.full(k, keep[0]), keep])
+            rot, ch, keep = rot[idx], ch[idx], np.arange(len(idx))
         if len(keep) == 0:
             continue
-        keep = np.arange(keep[0], keep[-1] + 1)
-        seg_pos.append(world[keep])
-        seg_rot.append(m.local_rotations()[keep])
-        seg_ch.append(m.channels[keep])
-        seg_clip.append(np.full(len(keep), m.name))
-        seg_valid.append(np.ones(len(keep), bool))
-        seg_Reff.append(np.tile(cam.R_cw @ Ry, (len(keep), 1, 1)))
+        n = len(keep)
+        segs.append(
+            (
+                world[keep],
+                rot[keep],
+                ch[keep],
+                np.full(n, m.name),
+                np.ones(n, bool),
+                np.tile(cam.R_cw @ Ry, (n, 1, 1)),
+                np.full(n, az),
+                np.full(n, n_pass, np.int64),
+            )
+        )
+        n_pass += 1
         if gap and i < len(motions) - 1:
             add_empty(gap)
-    pos_all = np.concatenate(seg_pos)
-    rot_all = np.concatenate(seg_rot)
-    ch_all = np.concatenate(seg_ch)
-    clip_all = np.concatenate(seg_clip)
-    valid = np.concatenate(seg_valid)
-    R_eff = np.concatenate(seg_Reff)
-    if max_frames is not None:
-        pos_all, rot_all, ch_all, clip_all, valid, R_eff = (
-            a[:max_frames] for a in (pos_all, rot_all, ch_all, clip_all, valid, R_eff)
-        )
-    F = len(valid)
+    if not segs:
+        raise InputError("synth-video: no clip passes through the camera's view")
+    arrays = [np.concatenate(parts) for parts in zip(*segs)]
+    if cfg.duration_s > 0:
+        arrays = [a[: round(cfg.duration_s * cfg.fps)] for a in arrays]
+    return VideoPlan(*arrays)
 
-    wall_base = cam.project(np.array([[0.0, 0.0, -cfg.wall_distance]]))[0, 1]
-    bg = textured_background(cfg.width, cfg.height, rng, round(wall_base)).astype(np.float32)
-    out_mp4, out_truth_npz = Path(out_mp4), Path(out_truth_npz)
-    out_mp4.parent.mkdir(parents=True, exist_ok=True)
-    out_truth_npz.parent.mkdir(parents=True, exist_ok=True)
-    writer = _open_writer(out_mp4, cfg.fps, (cfg.width, cfg.height))
-    masks = np.zeros((F, cfg.height, cfg.width), np.uint8)
-    visible = np.zeros(F)
+
+def clothed(body: BodyModel, cfg: SynthVideoConfig, wall_colour: Sequence[float]) -> BodyModel:
+    """The character with `cfg.clothing` applied to top and bottom (shoes, skin, hair kept)."""
+    if cfg.clothing == "own":
+        return body
+    if cfg.clothing == "wall":
+        col = tuple(int(np.clip(round(0.85 * c), 0, 255)) for c in wall_colour)
+    else:
+        col = CLOTHING_COLOURS[cfg.clothing]
+    return dataclasses.replace(body, top_colour=col, bottom_colour=col)
+
+
+def shadow_light(rng: np.random.Generator) -> NDArray[np.float64]:
+    """A unit direction of light rays (from the light into the scene) from high up in
+    front, to one side: the person's shadow falls behind them and sideways on the floor."""
+    side = rng.choice([-1.0, 1.0]) * rng.uniform(0.3, 0.7)
+    v = np.array([side, -1.0, -rng.uniform(0.4, 0.8)])
+    return v / np.linalg.norm(v)
+
+
+def render_floor_shadow(
+    joints: NDArray[np.float64],
+    layout: Any,
+    body: BodyModel,
+    cam: Camera,
+    light: NDArray[np.float64],
+) -> NDArray[np.uint8]:
+    """Mask (H, W) uint8 (255 = shadow) of the body's shadow on the floor plane y = 0.
+
+    Every primitive (capsule: spheres at both ends; convex hull) is projected onto the
+    floor along the light rays (X -> X - X_y / L_y * L), then through the camera; the
+    shadow of a convex solid is the convex hull of its projected points.
+    """
+    prims = body_primitives(joints, layout, body)
+    dirs = _unit_sphere(20)
+    solids = [
+        np.concatenate([a + ra * dirs, b + rb * dirs])
+        for a, b, ra, rb in zip(
+            prims.cap_a[0], prims.cap_b[0], prims.cap_ra, prims.cap_rb, strict=True
+        )
+    ] + [h[0] for h in prims.hulls]
+    mask = np.zeros((cam.height, cam.width), np.uint8)
+    for pts in solids:
+        flat = pts - (pts[:, 1:2] / light[1]) * light
+        uv = cam.project(flat).astype(np.float32)
+        if (cam.to_camera(flat)[:, 2] < 100.0).any():
+            continue
+        hull = cv2.convexHull(uv)[:, 0, :]
+        cv2.fillConvexPoly(mask, np.rint(hull * 8).astype(np.int32), 255, cv2.LINE_8, 3)
+    return mask
+
+
+def _unit_sphere(n: int) -> NDArray[np.float64]:
+    """(n, 3) roughly uniform unit vectors (Fibonacci sphere)."""
+    k = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * k / n)
+    th = np.pi * (1 + 5**0.5) * k
+    return np.stack([np.cos(th) * np.sin(phi), np.cos(phi), np.sin(th) * np.sin(phi)], 1)
+
+
+@dataclass(frozen=True)
+class VideoScene:
+    """What stays fixed over a synthetic video: the camera, the empty scene (H, W, 3)
+    float32 BGR, the wall/floor edge row, the (clothed) character, its skeleton layout,
+    and the light direction of cast shadows (None: no shadows)."""
+
+    cam: Camera
+    background: NDArray[np.float32]
+    horizon: int
+    body: BodyModel
+    layout: Any
+    light: NDArray[np.float64] | None
+
+
+def build_scene(
+    cfg: SynthVideoConfig, cam: Camera, body: BodyModel, layout: Any, rng: np.random.Generator
+) -> VideoScene:
+    """Phase 2 of `make_synth_video`: the background, the clothing, the shadow light."""
+    horizon = round(cam.project(np.array([[0.0, 0.0, -cfg.wall_distance]]))[0, 1])
+    wall = cfg.wall_colour if cfg.wall_colour else None
+    bg = textured_background(
+        cfg.width, cfg.height, rng, horizon, plain=cfg.wall == "plain", wall_colour=wall
+    )
+    top = int(np.clip(horizon, cfg.height // 4, cfg.height - 4))
+    wall_mean = bg[: max(top - 1, 1)].reshape(-1, 3).mean(0)
+    light = shadow_light(rng) if cfg.shadow_strength > 0 else None
+    return VideoScene(cam, bg.astype(np.float32), top, clothed(body, cfg, wall_mean), layout, light)
+
+
+def render_frames(
+    plan: VideoPlan, scene: VideoScene, cfg: SynthVideoConfig, rng: np.random.Generator
+) -> Iterator[tuple[NDArray[np.uint8], NDArray[np.uint8], float]]:
+    """Phase 3 of `make_synth_video`: yield (frame (H, W, 3) uint8 BGR, person mask (H, W)
+    uint8 255 = person, visible fraction of the person inside the frame) per frame.
+
+    The person is composited over the scene (anti-aliased edge), after the floor shadow;
+    then the global lighting drift and the sensor noise apply to the whole frame.
+    """
+    cam, F = scene.cam, plan.n_frames
     times = np.arange(F) / cfg.fps
     light = 1.0 + cfg.light_amplitude * np.sin(2 * np.pi * times / cfg.light_period_s)
     big = Camera(
@@ -864,31 +1166,55 @@ def make_synth_video(
         cam.R_cw,
         cam.t,
     )
-    try:
-        for f in range(F):
-            frame = bg.copy()
-            if valid[f]:
-                img, mask = render_person(pos_all[f], layout, body, cam)
-                masks[f] = mask
-                full = int(np.count_nonzero(render_silhouette(pos_all[f], layout, body, big)))
-                visible[f] = np.count_nonzero(mask) / full if full else 0.0
-                alpha = cv2.GaussianBlur(mask, (3, 3), 0).astype(np.float32)[..., None] / 255.0
-                frame = frame * (1.0 - alpha) + img.astype(np.float32) * alpha
-            frame = frame * light[f] + rng.normal(0.0, cfg.noise_sigma, frame.shape).astype(
-                np.float32
+    empty = np.zeros((cfg.height, cfg.width), np.uint8)
+    for f in range(F):
+        frame = scene.background.copy()
+        mask, visible = empty, 0.0
+        if plan.valid[f]:
+            if scene.light is not None:
+                shadow = render_floor_shadow(
+                    plan.pos[f], scene.layout, scene.body, cam, scene.light
+                )
+                shadow[: scene.horizon] = 0
+                s = cv2.GaussianBlur(shadow, (0, 0), 1.5).astype(np.float32)
+                frame *= 1.0 - (cfg.shadow_strength / 255.0) * s[..., None]
+            img, mask = render_person(plan.pos[f], scene.layout, scene.body, cam)
+            full = int(
+                np.count_nonzero(render_silhouette(plan.pos[f], scene.layout, scene.body, big))
             )
-            writer.write(np.clip(frame, 0, 255).astype(np.uint8))
-    finally:
-        writer.release()
+            visible = np.count_nonzero(mask) / full if full else 0.0
+            alpha = cv2.GaussianBlur(mask, (3, 3), 0).astype(np.float32)[..., None] / 255.0
+            frame = frame * (1.0 - alpha) + img.astype(np.float32) * alpha
+        frame = frame * light[f] + rng.normal(0.0, cfg.noise_sigma, frame.shape).astype(np.float32)
+        yield np.clip(frame, 0, 255).astype(np.uint8), mask, visible
 
+
+def video_truth(
+    plan: VideoPlan,
+    masks: NDArray[np.uint8],
+    visible: NDArray[np.float64],
+    scene: VideoScene,
+    space: PoseSpace,
+    sk: Skeleton,
+    cfg: SynthVideoConfig,
+    meta: Mapping[str, Any],
+) -> dict[str, NDArray]:
+    """Phase 4 of `make_synth_video`: the truth arrays (docs/DATASET.md) of a rendered plan.
+
+    masks: (F, H, W) uint8 person masks; visible: (F,) visible fractions; meta: extra
+    metadata entries (seed, mocap files).
+    """
+    cam, F = scene.cam, plan.n_frames
+    valid = plan.valid
+    pel = sk.names.index(space.pelvis)
+    jidx = np.array([sk.names.index(n) for n in space.joint_names])
     present = masks.reshape(F, -1).any(axis=1)
     x = np.full((F, space.dim), np.nan)
-    if valid.any():
-        x[valid] = space.encode_rotations(rot_all[valid], R_eff[valid])
     eul = np.full((F, len(space.euler_names)), np.nan)
     if valid.any():
+        x[valid] = space.encode_rotations(plan.rot[valid], plan.R_eff[valid])
         eul[valid] = space.euler(x[valid])
-    Xc = cam.to_camera(pos_all)
+    Xc = cam.to_camera(plan.pos)
     truth = {
         "x": x.astype(np.float32),
         "euler": eul.astype(np.float32),
@@ -897,15 +1223,17 @@ def make_synth_video(
         "presence": present,
         "in_scene": valid,
         "visible_fraction": visible.astype(np.float32),
-        "times_s": times,
+        "times_s": np.arange(F) / cfg.fps,
         "frame": np.arange(F),
-        "clip": clip_all,
-        "channels": ch_all.astype(np.float32),
-        "R_eff": R_eff.astype(np.float32),
+        "clip": plan.clip,
+        "direction_deg": plan.direction.astype(np.float32),
+        "pass_index": plan.pass_index,
+        "channels": plan.channels.astype(np.float32),
+        "R_eff": plan.R_eff.astype(np.float32),
         "joint_names": np.array(space.joint_names),
         "parents": space.parents,
         "skeleton": np.array(sk.to_json()),
-        "character": np.array(body.name),
+        "character": np.array(scene.body.name),
         "fps": np.array(cfg.fps),
         **cam.to_arrays("camera_"),
         **space.to_arrays(""),
@@ -914,9 +1242,8 @@ def make_synth_video(
                 {
                     "format_version": VIDEO_TRUTH_FORMAT,
                     "package_version": __version__,
-                    "seed": seed,
+                    **meta,
                     "config": to_dict(cfg),
-                    "mocap": [str(p) for p in mocap_paths],
                     "masks_stored": cfg.store_masks,
                     "licence": LICENCE_NOTE,
                 }
@@ -926,10 +1253,89 @@ def make_synth_video(
     if cfg.store_masks:
         truth["masks"] = pack_masks(masks)
         truth["mask_shape"] = np.array([cfg.height, cfg.width], np.int64)
+    return truth
+
+
+def load_video_clips(
+    mocap_paths: Sequence[str | Path], fps: float
+) -> tuple[list[Motion], Skeleton]:
+    """The clips of a synthetic video at `fps`, checked to share one skeleton."""
+    if not mocap_paths:
+        raise InputError("synth-video: no mocap files given")
+    motions = [_load_common(Path(p), fps) for p in mocap_paths]
+    sk = motions[0].skeleton
+    for m in motions[1:]:
+        if m.skeleton.names != sk.names:
+            raise InputError(
+                f"synth-video: clip {m.name} has another skeleton than {motions[0].name}"
+            )
+    return motions, sk
+
+
+def prepare_video(
+    mocap_paths: Sequence[str | Path],
+    cfg: SynthVideoConfig,
+    seed: int,
+    pose_space: PoseSpace | None = None,
+    bodies: Sequence[BodyModel] | None = None,
+) -> tuple[VideoPlan, VideoScene, PoseSpace, Skeleton, np.random.Generator]:
+    """Phases 1-2 of `make_synth_video` (plan the passes, build the scene), from the seed.
+
+    Returns (plan, scene, pose space, skeleton, the generator to render with)."""
+    all_bodies = list(bodies) if bodies is not None else load_bodies(CONFIG_DIR / "bodies")
+    body = select_bodies(all_bodies, names=[cfg.character])[0]
+    rng = np.random.default_rng(seed)
+    motions, sk = load_video_clips(mocap_paths, cfg.fps)
+    space = pose_space if pose_space is not None else PoseSpace.fit(motions)
+    cam = video_camera(cfg, body)
+    plan = plan_passes(motions, cfg, cam, body, sk.names.index(space.pelvis), rng)
+    scene = build_scene(cfg, cam, body, as_layout(sk), rng)
+    return plan, scene, space, sk, rng
+
+
+def make_synth_video(
+    mocap_paths: Sequence[str | Path],
+    out_mp4: str | Path,
+    out_truth_npz: str | Path,
+    *,
+    cfg: SynthVideoConfig = SynthVideoConfig(),
+    seed: int = 0,
+    pose_space: PoseSpace | None = None,
+    bodies: Sequence[BodyModel] | None = None,
+) -> dict[str, Any]:
+    """Write a synthetic tracking clip and its per-frame ground truth.
+
+    Each clip in `mocap_paths` becomes one pass of the character through the static
+    camera's view along `cfg.directions` (see `SynthVideoConfig`), with `gap_s` of empty
+    scene between passes, so the person leaves and re-enters the picture. The pose vectors
+    use `pose_space` (default: a PoseSpace fitted on these clips); the truth also stores the
+    file channels and the effective world->camera rotation per frame, so the pose vector of
+    any other PoseSpace of the same skeleton is ``space.encode_rotations(local, R_eff)``
+    (see `truth_pose_vectors`). Returns a summary dict (frames, present, seconds, bytes).
+
+    Phases: `prepare_video` (`plan_passes`, `build_scene`), `render_frames` into the mp4,
+    `video_truth` into the npz.
+    """
+    plan, scene, space, sk, rng = prepare_video(mocap_paths, cfg, seed, pose_space, bodies)
+    F = plan.n_frames
+    out_mp4, out_truth_npz = Path(out_mp4), Path(out_truth_npz)
+    out_mp4.parent.mkdir(parents=True, exist_ok=True)
+    out_truth_npz.parent.mkdir(parents=True, exist_ok=True)
+    masks = np.zeros((F, cfg.height, cfg.width), np.uint8)
+    visible = np.zeros(F)
+    writer = _open_writer(out_mp4, cfg.fps, (cfg.width, cfg.height))
+    try:
+        for f, (frame, mask, vis) in enumerate(render_frames(plan, scene, cfg, rng)):
+            writer.write(frame)
+            masks[f], visible[f] = mask, vis
+    finally:
+        writer.release()
+    meta = {"seed": seed, "mocap": [str(p) for p in mocap_paths]}
+    truth = video_truth(plan, masks, visible, scene, space, sk, cfg, meta)
     np.savez_compressed(out_truth_npz, **truth)
     return {
         "frames": F,
-        "present": int(present.sum()),
+        "present": int(truth["presence"].sum()),
         "seconds": F / cfg.fps,
         "mp4_bytes": out_mp4.stat().st_size,
         "truth_bytes": out_truth_npz.stat().st_size,

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from conftest import BANDAI
 
+from mocapcam.bodies import load_bodies, select_bodies
 from mocapcam.camera import CameraConfig
+from mocapcam.config import CONFIG_DIR
 from mocapcam.errors import ConfigError, InputError
 from mocapcam.motion import load_motion
 from mocapcam.synth import (
@@ -19,8 +21,10 @@ from mocapcam.synth import (
     load_dataset,
     make_synth_video,
     pack_masks,
+    plan_passes,
     truth_pose_vectors,
     unpack_masks,
+    video_camera,
 )
 
 CLIPS = ("dataset-1_walk_normal_001", "dataset-1_bow_happy_001", "dataset-1_walk_proud_001")
@@ -226,3 +230,55 @@ def test_embedded_demo_is_present_and_consistent() -> None:
     assert 8 <= len(t["presence"]) / float(t["fps"]) <= 12.5
     assert (~t["presence"]).sum() > 15 and t["presence"].sum() > 200
     assert str(t["character"]) == "hana"
+
+
+def _facing(t) -> np.ndarray:
+    """(F, 3) unit ground-plane facing of the truth's pelvis in camera coordinates (y down)."""
+    names = list(t["joint_names"])
+    J = t["joints_cam"]
+    left = J[:, names.index("UpperLeg_L")] - J[:, names.index("UpperLeg_R")]
+    f = np.cross(left, np.array([0.0, -1.0, 0.0]))
+    f[:, 1] = 0.0
+    return f / np.linalg.norm(f, axis=1, keepdims=True)
+
+
+def test_towards_camera_pass(tmp_path: Path) -> None:
+    """directions = (90,): the person walks towards the camera, facing it, fully in view."""
+    cfg = SynthVideoConfig(width=128, height=96, directions=(90.0,), character="gus")
+    paths = [BANDAI / "dataset-1_walk_normal_001.bvh"]
+    make_synth_video(paths, tmp_path / "v.mp4", tmp_path / "t.npz", cfg=cfg, seed=0)
+    t = np.load(tmp_path / "t.npz", allow_pickle=False)
+    s = t["in_scene"]
+    assert s.sum() > 30 and np.all(t["direction_deg"][s] == 90.0)
+    z = t["pelvis_cam"][s, 2]
+    assert z[0] - z[-1] > 1500.0 and np.mean(np.diff(z) < 0) > 0.95  # closer every frame
+    assert z.min() > 1500.0 and z.max() < cfg.distance + cfg.wall_distance  # a sensible depth
+    assert np.median(t["visible_fraction"][s]) > 0.99  # cut to frames with the body in view
+    # the truth heading faces the camera (-z) in every frame: consistent with the travel
+    assert np.all(_facing(t)[s] @ np.array([0.0, 0.0, -1.0]) > 0.7)
+
+
+def test_directions_cycle_over_passes() -> None:
+    """Each pass's net travel (camera frame) follows its azimuth: 0 = +x, 90 = -z (towards)."""
+    body = select_bodies(load_bodies(CONFIG_DIR / "bodies"), names=["hana"])[0]
+    dirs = (0.0, 90.0, -90.0, 45.0, 135.0, -45.0, -135.0, 180.0)
+    cfg = SynthVideoConfig(width=128, height=96, directions=dirs, character="hana")
+    m = load_motion(BANDAI / "dataset-1_walk_normal_001.bvh")
+    cam = video_camera(cfg, body)
+    plan = plan_passes(
+        [m] * 9, cfg, cam, body, m.skeleton.names.index("Hips"), np.random.default_rng(0)
+    )
+    pel = cam.to_camera(plan.pos[:, m.skeleton.names.index("Hips")])
+    assert plan.pass_index.max() == 8 and np.all(np.isnan(plan.direction[~plan.valid]))
+    for k in range(9):
+        s = plan.pass_index == k
+        a = np.radians(dirs[k % 8])
+        assert plan.direction[s][0] == dirs[k % 8]
+        travel = (pel[s][-1] - pel[s][0])[[0, 2]]
+        expect = np.array([np.cos(a), -np.sin(a)])
+        assert travel @ expect / np.linalg.norm(travel) > 0.95, (k, travel)
+
+
+def test_bad_directions() -> None:
+    with pytest.raises(ConfigError, match="directions"):
+        SynthVideoConfig(directions=())
