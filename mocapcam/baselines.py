@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from .config import check
 from .errors import ModelError, NotFittedError, ShapeError
 from .kpca import bhattacharyya_kernel, check_histograms, config_from_json, sqrt_histograms
+from .numerics import knn
 
 __all__ = ["KernelRidge", "KernelRidgeConfig", "NearestNeighbour", "RidgeRegressor"]
 
@@ -82,22 +83,7 @@ class NearestNeighbour:
         Z = check_histograms(Z, "Z", self.S_.shape[1])
         k = min(k or self.n_neighbors, self.S_.shape[0])
         Q = sqrt_histograms(Z, self.normalize)
-        m = Q.shape[0]
-        idx = np.empty((m, k), dtype=np.int64)
-        dist = np.empty((m, k))
-        step = max(1, self.chunk_elems // self.S_.shape[0])
-        for s in range(0, m, step):
-            q = Q[s : s + step]
-            D = np.sum(q * q, axis=1)[:, None] + self._sq[None, :] - 2.0 * (q @ self.S_.T)
-            part = (
-                np.argpartition(D, k - 1, axis=1)[:, :k]
-                if k < D.shape[1]
-                else np.tile(np.arange(D.shape[1]), (D.shape[0], 1))
-            )
-            dp = np.take_along_axis(D, part, axis=1)
-            o = np.argsort(dp, axis=1, kind="stable")
-            idx[s : s + step] = np.take_along_axis(part, o, axis=1)
-            dist[s : s + step] = np.sqrt(np.maximum(np.take_along_axis(dp, o, axis=1), 0.0))
+        dist, idx = knn(Q, self.S_, k, self._sq, chunk_elems=self.chunk_elems)
         return self.X_[idx], dist, idx
 
     def predict(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:

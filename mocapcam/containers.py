@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import ShapeError
+from .numerics import diag_gauss_logpdf, logsumexp
 
 
 def _shape(name: str, arr: np.ndarray, ndim: int, last: int | None = None) -> None:
@@ -96,14 +97,8 @@ class PoseDensity:
 
     def log_pdf(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """log p(x) for x of shape (N, P); returns (N,)."""
-        x = np.atleast_2d(x)
-        d = x[:, None, :] - self.means[None]
-        ll = -0.5 * np.sum(
-            d * d / self.variances[None] + np.log(2 * np.pi * self.variances)[None], axis=2
-        )
-        ll += np.log(np.maximum(self.weights, 1e-300))[None]
-        m = ll.max(axis=1, keepdims=True)
-        return (m + np.log(np.exp(ll - m).sum(axis=1, keepdims=True)))[:, 0]
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        return logsumexp(diag_gauss_logpdf(x, self.means, self.variances, self.weights), axis=1)
 
     def sample(self, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
         """n draws, shape (n, P)."""

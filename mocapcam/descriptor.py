@@ -31,12 +31,12 @@ from numpy.typing import NDArray
 
 from .config import check
 from .errors import ModelError, NotFittedError, ShapeError
+from .numerics import kmeans, sqdist
 
 __all__ = [
     "DescriptorConfig",
     "ShapeContextDescriptor",
     "contour_from_mask",
-    "kmeans",
     "sample_contour",
     "shape_contexts",
 ]
@@ -192,63 +192,6 @@ def shape_contexts(
     return h / (n - 1)
 
 
-def _sqdist(
-    a: NDArray[np.floating], b: NDArray[np.floating], b2: NDArray[np.floating] | None = None
-) -> NDArray[np.floating]:
-    """Squared Euclidean distances (len(a), len(b)), clipped at 0.
-
-    float32 inputs use OpenCV's gemm: NumPy's OpenBLAS wakes its thread pool even for
-    this small product, which costs several ms on a busy machine.
-    """
-    if b2 is None:
-        b2 = np.einsum("ij,ij->i", b, b)
-    if a.dtype == np.float32 and b.dtype == np.float32:
-        ab = cv2.gemm(a, b, 1.0, None, 0.0, flags=cv2.GEMM_2_T)
-    else:
-        ab = a @ b.T
-    d = np.einsum("ij,ij->i", a, a)[:, None] + b2[None, :] - 2.0 * ab
-    return np.maximum(d, 0.0, out=d)
-
-
-def kmeans(
-    data: NDArray[np.float64], k: int, rng: np.random.Generator, n_iter: int = 25
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """k-means (k-means++ seeding, then Lloyd iterations) of data (n, d) -> (centres (k, d), labels (n,)).
-
-    Deterministic for a given `rng` state (assignments use float32 distances). Empty clusters are re-seeded at the points
-    farthest from their centres.
-    """
-    x = np.asarray(data, np.float64)
-    n = x.shape[0]
-    if n < k:
-        raise ShapeError(f"k-means needs at least k={k} samples, got {n}")
-    centres = np.empty((k, x.shape[1]))
-    centres[0] = x[rng.integers(n)]
-    closest = np.sum((x - centres[0]) ** 2, axis=1)
-    for j in range(1, k):  # k-means++ (Arthur & Vassilvitskii 2007)
-        tot = closest.sum()
-        i = int(rng.choice(n, p=closest / tot)) if tot > 0 else int(rng.integers(n))
-        centres[j] = x[i]
-        np.minimum(closest, np.sum((x - centres[j]) ** 2, axis=1), out=closest)
-    labels = np.zeros(n, np.int64)
-    x32 = x.astype(np.float32)  # assignment distances in float32 (OpenCV gemm, no BLAS pool)
-    for it in range(n_iter):
-        d = _sqdist(x32, centres.astype(np.float32))
-        new = np.argmin(d, axis=1)
-        if it > 0 and np.array_equal(new, labels):
-            break
-        labels = new
-        counts = np.bincount(labels, minlength=k).astype(np.float64)
-        sums = np.zeros_like(centres)
-        np.add.at(sums, labels, x)
-        empty = counts == 0
-        centres[~empty] = sums[~empty] / counts[~empty, None]
-        if empty.any():
-            far = np.argsort(-d[np.arange(n), labels])[: int(empty.sum())]
-            centres[empty] = x[far]
-    return centres, labels
-
-
 # ---------------------------------------------------------------------- descriptor
 class ShapeContextDescriptor:
     """Histogram of shape contexts (Agarwal & Triggs 2004): silhouette -> (n_centres,) summing to 1.
@@ -326,7 +269,7 @@ class ShapeContextDescriptor:
             raise ShapeError(f"fit needs at least {c.n_centres} contexts, got {ctx.shape[0]}")
         if ctx.shape[0] > c.train_contexts:
             ctx = ctx[np.sort(gen.choice(ctx.shape[0], c.train_contexts, replace=False))]
-        centres, labels = kmeans(ctx, c.n_centres, gen, c.kmeans_iters)
+        centres, labels = kmeans(ctx, c.n_centres, gen, c.kmeans_iters, float32=True)
         nearest = np.sqrt(np.sum((ctx - centres[labels]) ** 2, axis=1))
         sigma = float(np.median(nearest)) * c.soft_sigma
         self._set(centres, max(sigma, 1e-6))
@@ -354,7 +297,7 @@ class ShapeContextDescriptor:
         k = c.soft_neighbours
         # float32 keeps the (n, 60) x (60, K) product small enough that OpenBLAS stays on
         # one thread (its threaded path costs ~4x more on a busy machine)
-        d2 = _sqdist(ctx.astype(np.float32), self._centres32, self._c2)  # (n, K)
+        d2 = sqdist(ctx.astype(np.float32), self._centres32, self._c2)  # (n, K)
         n = ctx.shape[0]
         if k == 1:
             return np.bincount(np.argmin(d2, axis=1), minlength=c.n_centres).astype(np.float64) / n

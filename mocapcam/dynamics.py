@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from .config import check, replace
 from .errors import ModelError, ShapeError
+from .numerics import diag_gauss_logpdf
 
 FORMAT_VERSION = 1
 
@@ -397,10 +398,8 @@ class Dynamics:
 
     def log_pose_prior(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """log N(x; pose_mean_, diag(pose_var_)) for x (N, P) -> (N,): the broad pose prior."""
-        d = np.atleast_2d(x) - self.pose_mean_
-        return -0.5 * (
-            np.sum(d * d / self.pose_var_, axis=1) + np.sum(np.log(2 * np.pi * self.pose_var_))
-        )
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        return diag_gauss_logpdf(x, self.pose_mean_[None], self.pose_var_[None])[:, 0]
 
     def spectral_radius(self) -> float:
         """Spectral radius of the companion matrix of the fitted process."""

@@ -36,8 +36,9 @@ from .config import check
 from .containers import PoseDensity, PoseEstimate
 from .errors import ModelError, NotFittedError, ShapeError
 from .kpca import config_from_json
+from .numerics import diag_gauss_logpdf, kmeans, logsumexp, sqdist
 
-__all__ = ["ConvergenceWarning", "MixtureConfig", "MixtureOfRegressors", "kmeans"]
+__all__ = ["ConvergenceWarning", "MixtureConfig", "MixtureOfRegressors"]
 
 _LOG2PI = float(np.log(2.0 * np.pi))
 
@@ -168,57 +169,10 @@ class MixtureConfig:
 # ----------------------------------------------------------------------------------------
 # small numeric kernels
 # ----------------------------------------------------------------------------------------
-def logsumexp(
-    a: NDArray[np.float64], axis: int = -1, keepdims: bool = False
-) -> NDArray[np.float64]:
-    """log sum exp along `axis` (scipy's is ~100 us slower per call on small arrays)."""
-    m = np.max(a, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
-    return out if keepdims else np.squeeze(out, axis=axis)
-
-
-def _sqdist(A: NDArray[np.float64], B: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Squared Euclidean distances between rows of A (n, D) and B (m, D): (n, m)."""
-    d = np.sum(A * A, axis=1)[:, None] + np.sum(B * B, axis=1)[None, :] - 2.0 * (A @ B.T)
-    return np.maximum(d, 0.0)
-
-
-def kmeans(
-    Y: NDArray[np.float64], k: int, rng: np.random.Generator, n_iter: int = 100, n_init: int = 3
-) -> NDArray[np.int64]:
-    """Lloyd's k-means with k-means++ seeding on Y (N, D); best of n_init runs.
-
-    Returns labels (N,) in 0..k'-1 (k' <= k: empty clusters are dropped, labels compacted).
-    """
-    n = Y.shape[0]
-    k = min(k, n)
-    best, best_cost = None, np.inf
-    for _ in range(n_init):
-        centres = np.empty((k, Y.shape[1]))
-        centres[0] = Y[rng.integers(n)]
-        d2 = _sqdist(Y, centres[:1])[:, 0]
-        for j in range(1, k):  # k-means++ (Arthur & Vassilvitskii 2007)
-            p = d2 / d2.sum() if d2.sum() > 0 else np.full(n, 1.0 / n)
-            centres[j] = Y[rng.choice(n, p=p)]
-            d2 = np.minimum(d2, _sqdist(Y, centres[j : j + 1])[:, 0])
-        labels = np.full(n, -1)
-        for _ in range(n_iter):
-            D = _sqdist(Y, centres)
-            new = np.argmin(D, axis=1)
-            if np.array_equal(new, labels):
-                break
-            labels = new
-            counts = np.bincount(labels, minlength=k)
-            sums = np.zeros_like(centres)
-            np.add.at(sums, labels, Y)
-            nz = counts > 0
-            centres[nz] = sums[nz] / counts[nz, None]
-        cost = float(np.sum(np.min(_sqdist(Y, centres), axis=1)))
-        if cost < best_cost:
-            best, best_cost = labels, cost
-    _, compact = np.unique(best, return_inverse=True)
-    return compact.astype(np.int64)
+def _kmeans_labels(Y: NDArray[np.float64], k: int, rng: np.random.Generator) -> NDArray[np.int64]:
+    """k-means labels of Y (N, D), best of 3 runs, compacted to 0..k'-1 (k' <= min(k, N))."""
+    labels = kmeans(Y, min(k, Y.shape[0]), rng, n_iter=100, n_init=3)[1]
+    return np.unique(labels, return_inverse=True)[1].astype(np.int64)
 
 
 def _nn_distances(X: NDArray[np.float64], chunk_elems: int = 4_000_000) -> NDArray[np.float64]:
@@ -227,7 +181,7 @@ def _nn_distances(X: NDArray[np.float64], chunk_elems: int = 4_000_000) -> NDArr
     out = np.full(n, np.inf)
     step = max(1, chunk_elems // max(n, 1))
     for s in range(0, n, step):
-        D = _sqdist(X[s : s + step], X)
+        D = sqdist(X[s : s + step], X)
         D[np.arange(D.shape[0]), np.arange(s, s + D.shape[0])] = np.inf
         out[s : s + step] = np.sqrt(D.min(axis=1))
     return out
@@ -251,7 +205,7 @@ def _radius_components(
     sq = np.sum(X * X, axis=1)
     for s in range(0, n, step):
         blk = X[s : s + step]
-        D = sq[s : s + step, None] + sq[None, :] - 2.0 * (blk @ X.T)
+        D = sqdist(blk, X, sq)
         i, j = np.nonzero(D <= r2)
         i = i + s
         # carry the current partition: link each node to a representative of its component
@@ -264,16 +218,6 @@ def _radius_components(
         g = coo_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n)).tocsr()
         _, labels = connected_components(g, directed=False)
     return labels.astype(np.int64)
-
-
-def _diag_gauss_logpdf(
-    Y: NDArray[np.float64], mean: NDArray[np.float64], var: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """log N(y_n; mean_k, diag var_k) for Y (N, D), mean (K, D), var (K, D): (N, K)."""
-    iv = 1.0 / var
-    q = (Y * Y) @ iv.T - 2.0 * Y @ (mean * iv).T + np.sum(mean * mean * iv, axis=1)[None, :]
-    q = np.maximum(q, 0.0)
-    return -0.5 * (q + np.sum(np.log(var), axis=1)[None, :] + Y.shape[1] * _LOG2PI)
 
 
 def _regression_logpdf(
@@ -414,10 +358,10 @@ class MixtureOfRegressors:
         sp = np.sqrt(max(float(np.sum(Phi.var(axis=0))), 1e-300))
         sx = np.sqrt(max(float(np.sum(X.var(axis=0))), 1e-300))
         if cfg.init == "kmeans_x":
-            return kmeans(X / sx, cfg.n_clusters, rng)
+            return _kmeans_labels(X / sx, cfg.n_clusters, rng)
         if cfg.init == "kmeans_joint":
-            return kmeans(np.hstack([Phi / sp, X / sx]), cfg.n_clusters, rng)
-        base = kmeans(Phi, cfg.n_clusters, rng)
+            return _kmeans_labels(np.hstack([Phi / sp, X / sx]), cfg.n_clusters, rng)
+        base = _kmeans_labels(Phi, cfg.n_clusters, rng)
         if cfg.init == "kmeans_phi":
             return base
         members = [np.flatnonzero(base == c) for c in range(base.max() + 1)]
@@ -461,7 +405,7 @@ class MixtureOfRegressors:
         centroids = sums[kept] / counts[kept, None]
         stray = ~keep[labels]
         if stray.any():
-            D = _sqdist(Y[stray], centroids)
+            D = sqdist(Y[stray], centroids)
             same = cluster_of[labels[stray]][:, None] == cluster_of[kept][None, :]
             has_same = same.any(axis=1)
             D = np.where(same | ~has_same[:, None], D, np.inf)
@@ -607,7 +551,7 @@ class MixtureOfRegressors:
         """log pi_k + log N(phi; mu_k, Sigma_k) + log N(x; A_k phi + b_k, Lambda_k): (N, K)."""
         return (
             np.log(self._pi)[None, :]
-            + _diag_gauss_logpdf(Pc, self._mu, self._sigma)
+            + diag_gauss_logpdf(Pc, self._mu, self._sigma)
             + _regression_logpdf(Phi1, Xc, self._W, self._lam)
         )
 
@@ -630,21 +574,12 @@ class MixtureOfRegressors:
 
     def _prepare(self) -> None:
         """Precompute the inference constants (after fit / from_arrays)."""
-        iv = 1.0 / self.covariances_
-        self._iv = iv.T.copy()  # (d, K)
-        self._miv = (-2.0 * self.means_ * iv).T.copy()  # (d, K)
-        self._c = (
-            np.log(self.weights_)
-            - 0.5 * np.sum(self.means_**2 * iv, axis=1)
-            - 0.5 * np.sum(np.log(self.covariances_), axis=1)
-            - 0.5 * self.means_.shape[1] * _LOG2PI
-        )
         K, P, d = self.coef_.shape
         self._A2 = self.coef_.transpose(2, 0, 1).reshape(d, K * P).copy()
 
     def _input_terms(self, Phi: NDArray[np.float64]) -> NDArray[np.float64]:
-        # log pi_k + log N(phi; mu_k, diag Sigma_k), expanded: (M, K)
-        return -0.5 * ((Phi * Phi) @ self._iv + Phi @ self._miv) + self._c
+        # log pi_k + log N(phi; mu_k, diag Sigma_k): (M, K)
+        return diag_gauss_logpdf(Phi, self.means_, self.covariances_, self.weights_)
 
     def _gate_logdens(
         self, Phi: NDArray[np.float64]

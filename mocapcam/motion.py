@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from .errors import InputError, MotionFormatError, ShapeError
 
@@ -48,31 +48,18 @@ _ASF_DOF = {
 }  # fmt: skip
 
 
-def axis_rotation(axis: str, angle_rad: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation matrices about one coordinate axis ("X", "Y" or "Z"): angle (...) -> (..., 3, 3)."""
-    a = np.asarray(angle_rad, dtype=np.float64)
-    c, s = np.cos(a), np.sin(a)
-    out = np.zeros(a.shape + (3, 3))
-    i = _AXES[axis]
-    j, k = (i + 1) % 3, (i + 2) % 3
-    out[..., i, i] = 1.0
-    out[..., j, j] = c
-    out[..., k, k] = c
-    out[..., j, k] = -s
-    out[..., k, j] = s
-    return out
-
-
 def euler_to_matrix(order: str, angles_deg: NDArray[np.float64]) -> NDArray[np.float64]:
     """R = R_order[0] R_order[1] ... for angles (..., len(order)) in degrees -> (..., 3, 3).
 
-    Intrinsic rotations in `order` (the BVH channel convention); `order` may have 0-3 axes.
+    Intrinsic rotations in `order` (the BVH channel convention; scipy's upper-case
+    sequences); `order` may have 0-3 axes.
     """
-    a = np.deg2rad(np.asarray(angles_deg, dtype=np.float64))
-    out = np.broadcast_to(np.eye(3), a.shape[:-1] + (3, 3)).copy()
-    for n, ax in enumerate(order):
-        out = out @ axis_rotation(ax, a[..., n])
-    return out
+    a = np.asarray(angles_deg, dtype=np.float64)
+    lead = a.shape[:-1]
+    if not order:
+        return np.broadcast_to(np.eye(3), lead + (3, 3)).copy()
+    flat = a.reshape(-1, len(order))
+    return Rotation.from_euler(order.upper(), flat, degrees=True).as_matrix().reshape(lead + (3, 3))
 
 
 def _complete_order(order: str) -> tuple[str, list[int]]:
@@ -845,22 +832,6 @@ def list_motion_files(folder: str | Path) -> list[Path]:
 # ---------------------------------------------------------------------------------------
 
 
-def _quat_slerp(
-    q0: NDArray[np.float64], q1: NDArray[np.float64], t: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Slerp between unit quaternions (..., 4) with weights t broadcast to (..., 1)."""
-    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)
-    dot = np.clip(np.abs(dot), -1.0, 1.0)
-    theta = np.arccos(dot)
-    s = np.sin(theta)
-    small = s < 1e-8
-    w0 = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / np.where(small, 1.0, s))
-    w1 = np.where(small, t, np.sin(t * theta) / np.where(small, 1.0, s))
-    q = w0 * q0 + w1 * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
 def resample(motion: Motion, fps: float) -> Motion:
     """Resample to `fps`: rotations by slerp, positions linearly, back to the file's channels.
 
@@ -872,13 +843,15 @@ def resample(motion: Motion, fps: float) -> Motion:
         return Motion(motion.skeleton, motion.channels.copy(), float(fps), motion.name)
     n_out = int(np.floor(motion.duration * fps + 1e-6)) + 1
     t = np.arange(n_out) * (motion.frame_rate / fps)  # in source frames
+    t = np.minimum(t, motion.n_frames - 1)
     i0 = np.clip(np.floor(t).astype(int), 0, motion.n_frames - 2)
     a = (t - i0)[:, None]
     rot = motion.local_rotations()
     f, j = rot.shape[:2]
-    q = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(f, j, 4)
-    qi = _quat_slerp(q[i0], q[i0 + 1], a[:, None, :])
-    rot_out = Rotation.from_quat(qi.reshape(-1, 4)).as_matrix().reshape(n_out, j, 3, 3)
+    keys = np.arange(f)
+    rot_out = np.stack(
+        [Slerp(keys, Rotation.from_matrix(rot[:, k]))(t).as_matrix() for k in range(j)], axis=1
+    )
     tr = motion.translations()
     tr_out = tr[i0] * (1 - a[:, :, None]) + tr[i0 + 1] * a[:, :, None]
     ch = motion.skeleton.channels_from_local_rotations(rot_out, tr_out)

@@ -47,6 +47,7 @@ from .config import check
 from .containers import PoseDensity
 from .errors import ModelError, NotFittedError, ShapeError
 from .kpca import bhattacharyya_kernel, check_histograms, sqrt_histograms
+from .numerics import knn
 
 __all__ = ["RefineConfig", "RefinedMixture"]
 
@@ -157,41 +158,6 @@ def _fit_kernel_ridge(
     lam = alpha * tr / (n * max(float(np.trace(Kbb)), 1e-300))
     A = H + lam * n * Kbb + 1e-10 * tr / B.shape[0] * np.eye(B.shape[0])
     return B, np.linalg.solve(A, Knb.T @ (X - xm)), xm
-
-
-def _knn(
-    Q: NDArray[np.float64],
-    S: NDArray[np.float64],
-    s2: NDArray[np.float64],
-    k: int,
-    exclude: NDArray[np.bool_] | None = None,
-    chunk_elems: int = 4_000_000,
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """k nearest rows of S (N, D) (squared norms s2 (N,)) for each row of Q (M, D), Euclidean
-    (= Hellinger on square-rooted histograms). exclude (M, N) bool masks candidates out
-    (only used in calibration, with small M). Returns distances (M, k), indices (M, k)."""
-    m, n = Q.shape[0], S.shape[0]
-    k = min(k, n)
-    dist = np.empty((m, k))
-    idx = np.empty((m, k), dtype=np.int64)
-    step = max(1, chunk_elems // max(n, 1))
-    for a in range(0, m, step):
-        q = Q[a : a + step]
-        D = np.sum(q * q, axis=1)[:, None] + s2[None, :] - 2.0 * (q @ S.T)
-        if exclude is not None:
-            D[exclude[a : a + step]] = np.inf
-        part = (
-            np.argpartition(D, k - 1, axis=1)[:, :k]
-            if k < n
-            else np.tile(np.arange(n), (len(q), 1))
-        )
-        dp = np.take_along_axis(D, part, axis=1)
-        o = np.argsort(dp, axis=1, kind="stable")
-        idx[a : a + step] = np.take_along_axis(part, o, axis=1)
-        dist[a : a + step] = np.sqrt(np.maximum(np.take_along_axis(dp, o, axis=1), 0.0))
-    if exclude is not None:  # fewer candidates than k: park the rest far away
-        dist = np.where(np.isfinite(dist), dist, 10.0)
-    return dist, idx
 
 
 def _adaptive_weights(d: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
@@ -380,7 +346,7 @@ class RefinedMixture:
         exclude = fold[cal][:, None] == fold[keep][None, :]
         if gid is not None:  # no neighbours from the query's own group (clip)
             exclude |= gid[cal][:, None] == gid[keep][None, :]
-        d, idx = _knn(S[cal], mem_S, s2, cfg.n_neighbors, exclude)
+        d, idx = knn(S[cal], mem_S, cfg.n_neighbors, s2, exclude)
         if oof is not None:
             res_nb = mem_R[idx]
         else:
@@ -417,7 +383,7 @@ class RefinedMixture:
         self.presence_slope_ = logit / max(lo - med, 1e-9)
         if Z_negative is not None:
             Sn = sqrt_histograms(check_histograms(Z_negative, "Z_negative", Z.shape[1]), True)
-            dn = _knn(Sn, mem_S, s2, 1)[0][:, 0]
+            dn = knn(Sn, mem_S, 1, s2)[0][:, 0]
             self.presence_loc_, self.presence_slope_ = _balanced_logistic(d1, dn)
         self.memory_ = mem_S.astype(np.float16)
         self.residuals_ = mem_R.astype(np.float16)
@@ -498,7 +464,7 @@ class RefinedMixture:
     def _predict(self, Z: object):
         S = self._features(Z)
         r = bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.dual_coef_ + self.x_mean_
-        d, idx = _knn(S.astype(np.float32), self._mem, self._mem2, self.cfg.n_neighbors)
+        d, idx = knn(S.astype(np.float32), self._mem, self.cfg.n_neighbors, self._mem2)
         d = d.astype(np.float64)
         # presence() of the same query (the pipeline asks for both) reuses this search
         self._last_query = (S.tobytes(), d[:, 0].copy())
@@ -544,7 +510,7 @@ class RefinedMixture:
         if last is not None and last[0] == S.tobytes():
             d1 = last[1]
         else:
-            d1 = _knn(S.astype(np.float32), self._mem, self._mem2, 1)[0][:, 0].astype(np.float64)
+            d1 = knn(S.astype(np.float32), self._mem, 1, self._mem2)[0][:, 0].astype(np.float64)
         return expit(self.presence_slope_ * (self.presence_loc_ - d1))
 
     # ------------------------------------------------------------------ persistence

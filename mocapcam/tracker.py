@@ -45,6 +45,7 @@ from .config import check
 from .containers import PoseDensity, PoseEstimate, TrackState
 from .dynamics import Dynamics
 from .errors import ShapeError
+from .numerics import diag_gauss_logpdf, logsumexp
 from .resampling import resample, systematic_resample
 
 
@@ -175,31 +176,7 @@ def component_log_likelihoods(density: PoseDensity, x: NDArray[np.float64]) -> N
     Expanded into matrix products: sum_p (x - mu)^2 / v = x^2 @ (1/v)^T - 2 x @ (mu/v)^T
     + sum mu^2 / v, O(N K P) flops in BLAS instead of an (N, K, P) temporary.
     """
-    return _component_ll(density.weights, density.means, density.variances, x)
-
-
-def _component_ll(
-    weights: NDArray[np.float64],
-    means: NDArray[np.float64],
-    variances: NDArray[np.float64],
-    x: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """log(w_k N(x_i; means_k, diag(variances_k))) -> (N, K); see component_log_likelihoods."""
-    iv = 1.0 / variances  # (K, P)
-    m_iv = means * iv
-    const = (
-        np.log(np.maximum(weights, 1e-300))
-        - 0.5 * np.sum(np.log(2 * np.pi * variances), axis=1)
-        - 0.5 * np.sum(means * m_iv, axis=1)
-    )
-    quad = (x * x) @ iv.T - 2.0 * (x @ m_iv.T)
-    return const[None, :] - 0.5 * quad
-
-
-def _logsumexp(a: NDArray[np.float64], axis: int) -> NDArray[np.float64]:
-    m = np.max(a, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    return np.squeeze(m, axis) + np.log(np.sum(np.exp(a - m), axis=axis))
+    return diag_gauss_logpdf(x, density.means, density.variances, density.weights)
 
 
 def optimal_proposal(
@@ -224,8 +201,8 @@ def optimal_proposal(
     predictive likelihoods are computed once per distinct row.
     """
     var_k = density.variances
-    pred = _component_ll(density.weights, density.means, noise_var[None, :] + var_k, prior_mean)
-    log_pred = _logsumexp(pred, axis=1)
+    pred = diag_gauss_logpdf(prior_mean, density.means, noise_var[None, :] + var_k, density.weights)
+    log_pred = logsumexp(pred, axis=1)
     resp = np.exp(pred - log_pred[:, None])
     if parents is not None:
         prior_mean, resp, log_pred = prior_mean[parents], resp[parents], log_pred[parents]
@@ -253,7 +230,7 @@ def log_expected_density(density: PoseDensity) -> float:
     d = density.means[:, None, :] - density.means[None, :, :]
     lg = -0.5 * np.sum(d * d / v + np.log(2 * np.pi * v), axis=2)
     lw = np.log(np.maximum(density.weights, 1e-300))
-    return float(_logsumexp((lg + lw[:, None] + lw[None, :]).ravel(), axis=0))
+    return float(logsumexp((lg + lw[:, None] + lw[None, :]).ravel(), axis=0))
 
 
 def count_mode_flips(poses: NDArray[np.float64], threshold: float) -> int:
@@ -376,7 +353,7 @@ class CondensationTracker:
                 states[where] = self._fresh(density, m)
 
         comp = component_log_likelihoods(density, states[:, 0])
-        lpdf = _logsumexp(comp, axis=1)
+        lpdf = logsumexp(comp, axis=1)
         # per-particle observation term: p(z | x_i), or p(z | x_{t-1}^i) for optimal draws
         lobs = lpdf if reinit or cfg.proposal == "prior" else log_pred
         log_corr = np.zeros(n)
@@ -386,7 +363,7 @@ class CondensationTracker:
             log_corr[where] = self._fresh_correction(
                 prior_mean, states[where, 0], lpdf[where], np.bincount(parents)
             )
-        log_lik = float(_logsumexp(lobs, axis=0) - np.log(n))
+        log_lik = float(logsumexp(lobs, axis=0) - np.log(n))
         if not reinit:
             ratio = (log_lik - log_expected_density(density)) / p_dim
             self._lost_count = self._lost_count + 1 if ratio < -cfg.lost_log_ratio else 0
@@ -394,9 +371,9 @@ class CondensationTracker:
                 reinit = True
                 states = self._fresh(density, n)
                 comp = component_log_likelihoods(density, states[:, 0])
-                lpdf = lobs = _logsumexp(comp, axis=1)
+                lpdf = lobs = logsumexp(comp, axis=1)
                 log_corr = np.zeros(n)
-                log_lik = float(_logsumexp(lpdf, axis=0) - np.log(n))
+                log_lik = float(logsumexp(lpdf, axis=0) - np.log(n))
         if reinit:
             self._lost_count = 0
 
@@ -469,9 +446,9 @@ class CondensationTracker:
         eps, f = self.cfg.jump_probability, self.cfg.reinit_fraction
         lt = self.dynamics.log_transition_from_mean(prior_mean, x)  # (U, m)
         if counts is None:
-            log_pi = _logsumexp(lt, axis=0) - np.log(lt.shape[0])
+            log_pi = logsumexp(lt, axis=0) - np.log(lt.shape[0])
         else:
-            log_pi = _logsumexp(lt + np.log(counts)[:, None], axis=0) - np.log(counts.sum())
+            log_pi = logsumexp(lt + np.log(counts)[:, None], axis=0) - np.log(counts.sum())
         num = np.logaddexp(np.log1p(-eps) + log_pi, np.log(eps) + self.dynamics.log_pose_prior(x))
         den = np.logaddexp(np.log1p(-f) + log_pi, np.log(f) + log_q)
         return num - den - (np.log1p(-eps) - np.log1p(-f))

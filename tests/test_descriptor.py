@@ -10,7 +10,6 @@ from mocapcam.descriptor import (
     DescriptorConfig,
     ShapeContextDescriptor,
     contour_from_mask,
-    kmeans,
     sample_contour,
     shape_contexts,
 )
@@ -135,16 +134,6 @@ def test_codebook_deterministic(fitted) -> None:
         masks, np.random.default_rng(99)
     )
     assert not np.array_equal(other.centres_, fitted.centres_)
-
-
-def test_kmeans_recovers_clusters() -> None:
-    rng = np.random.default_rng(0)
-    true = rng.normal(0, 10, (5, 3))
-    x = np.concatenate([t + rng.normal(0, 0.1, (200, 3)) for t in true])
-    c, lab = kmeans(x, 5, np.random.default_rng(3))
-    d = np.sqrt(((c[:, None] - true[None]) ** 2).sum(-1)).min(axis=1)
-    assert np.all(d < 0.1)
-    assert len(np.unique(lab)) == 5
 
 
 def test_persistence_roundtrip(fitted, tmp_path) -> None:

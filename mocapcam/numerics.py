@@ -1,0 +1,183 @@
+"""Shared numeric kernels: the one home for squared distances, nearest neighbours, k-means,
+log-sum-exp and diagonal-Gaussian log densities (issue 13).
+
+Rotations (Euler angles, quaternions, slerp) are not here: scipy.spatial.transform
+(`Rotation`, `Slerp`) does that job and motion.py / pose.py call it directly.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import logsumexp as _scipy_logsumexp
+
+from .errors import ShapeError
+
+__all__ = ["diag_gauss_logpdf", "kmeans", "knn", "logsumexp", "sqdist"]
+
+
+def sqdist(
+    a: NDArray[np.floating],
+    b: NDArray[np.floating],
+    b2: NDArray[np.floating] | None = None,
+    opencv: bool = True,
+) -> NDArray[np.floating]:
+    """Squared Euclidean distances between the rows of a (n, D) and b (m, D): (n, m), >= 0.
+
+    |a|^2 + |b|^2 - 2 a b^T, clipped at 0; b2 (m,) = the squared norms of b when known.
+    float32 inputs use OpenCV's gemm unless `opencv` is False: for the small products of
+    the descriptor, NumPy's OpenBLAS wakes its thread pool, which costs several ms on a
+    busy machine; for one query against a large memory (knn) NumPy's product is faster.
+    """
+    if b2 is None:
+        b2 = np.einsum("ij,ij->i", b, b)
+    if opencv and a.dtype == np.float32 and b.dtype == np.float32:
+        ab = cv2.gemm(a, b, 1.0, None, 0.0, flags=cv2.GEMM_2_T)
+    else:
+        ab = a @ b.T
+    d = np.einsum("ij,ij->i", a, a)[:, None] + b2[None, :] - 2.0 * ab
+    return np.maximum(d, 0.0, out=d)
+
+
+def knn(
+    Q: NDArray[np.floating],
+    S: NDArray[np.floating],
+    k: int,
+    s2: NDArray[np.floating] | None = None,
+    exclude: NDArray[np.bool_] | None = None,
+    chunk_elems: int = 4_000_000,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """The k nearest rows of S (N, D) for each row of Q (M, D), Euclidean, nearest first.
+
+    s2 (N,): the squared norms of S when known. exclude (M, N) bool: candidates masked out
+    per query (rows with fewer than k candidates get the rest at distance 10, index of a
+    masked row). Works in chunks of about chunk_elems distances. Returns distances (M, k)
+    (float64) and indices (M, k).
+    """
+    m, n = Q.shape[0], S.shape[0]
+    k = min(k, n)
+    if s2 is None:
+        s2 = np.einsum("ij,ij->i", S, S)
+    dist = np.empty((m, k))
+    idx = np.empty((m, k), dtype=np.int64)
+    step = max(1, chunk_elems // max(n, 1))
+    for a in range(0, m, step):
+        D = sqdist(Q[a : a + step], S, s2, opencv=False)
+        if exclude is not None:
+            D[exclude[a : a + step]] = np.inf
+        part = (
+            np.argpartition(D, k - 1, axis=1)[:, :k]
+            if k < n
+            else np.tile(np.arange(n), (D.shape[0], 1))
+        )
+        dp = np.take_along_axis(D, part, axis=1)
+        o = np.argsort(dp, axis=1, kind="stable")
+        idx[a : a + step] = np.take_along_axis(part, o, axis=1)
+        dist[a : a + step] = np.sqrt(np.take_along_axis(dp, o, axis=1))
+    if exclude is not None:  # fewer candidates than k: park the rest far away
+        dist = np.where(np.isfinite(dist), dist, 10.0)
+    return dist, idx
+
+
+def kmeans(
+    data: NDArray[np.floating],
+    k: int,
+    rng: np.random.Generator,
+    n_iter: int = 100,
+    n_init: int = 1,
+    float32: bool = False,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """k-means of data (n, d): k-means++ seeding (Arthur & Vassilvitskii 2007), then Lloyd
+    iterations until the labels stop changing or n_iter; the best (lowest within-cluster
+    sum of squares) of n_init runs. A cluster that empties is re-seeded at the points
+    farthest from their centres.
+
+    float32: assignment distances in float32 (faster on large data; centres stay float64).
+    Deterministic for a given `rng` state. Returns centres (k, d) and labels (n,) in
+    0..k-1. Raises ShapeError when n < k.
+    """
+    x = np.asarray(data, np.float64)
+    n = x.shape[0]
+    if x.ndim != 2 or n < k or k < 1:
+        raise ShapeError(f"k-means needs data (n, d) with n >= k={k}, got {x.shape}")
+    xa = x.astype(np.float32) if float32 else x
+    best: tuple[NDArray[np.float64], NDArray[np.int64]] | None = None
+    best_cost = np.inf
+    for _ in range(n_init):
+        centres, labels = _lloyd(x, xa, _kmeans_pp(x, k, rng), n_iter)
+        if n_init == 1:
+            return centres, labels
+        cost = float(np.sum(np.min(sqdist(x, centres), axis=1)))
+        if cost < best_cost:
+            best, best_cost = (centres, labels), cost
+    return best
+
+
+def _kmeans_pp(x: NDArray[np.float64], k: int, rng: np.random.Generator) -> NDArray[np.float64]:
+    """k-means++ seeds (k, d): each next seed drawn with probability ~ squared distance to
+    the nearest seed so far."""
+    n = x.shape[0]
+    centres = np.empty((k, x.shape[1]))
+    centres[0] = x[rng.integers(n)]
+    closest = sqdist(x, centres[:1])[:, 0]
+    for j in range(1, k):
+        tot = closest.sum()
+        centres[j] = x[rng.choice(n, p=closest / tot) if tot > 0 else rng.integers(n)]
+        np.minimum(closest, sqdist(x, centres[j : j + 1])[:, 0], out=closest)
+    return centres
+
+
+def _lloyd(
+    x: NDArray[np.float64], xa: NDArray[np.floating], centres: NDArray[np.float64], n_iter: int
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Lloyd iterations from `centres` (k, d) on x (n, d) (xa: x in the assignment dtype).
+    Returns centres and the labels (n,) of the last assignment."""
+    n, k = x.shape[0], centres.shape[0]
+    labels = np.full(n, -1, np.int64)
+    for _ in range(n_iter):
+        d = sqdist(xa, centres.astype(xa.dtype))
+        new = np.argmin(d, axis=1)
+        if np.array_equal(new, labels):
+            break
+        labels = new
+        counts = np.bincount(labels, minlength=k).astype(np.float64)
+        sums = np.zeros_like(centres)
+        np.add.at(sums, labels, x)
+        empty = counts == 0
+        centres[~empty] = sums[~empty] / counts[~empty, None]
+        if empty.any():
+            far = np.argsort(-d[np.arange(n), labels])[: int(empty.sum())]
+            centres[empty] = x[far]
+    return centres, labels.astype(np.int64)
+
+
+def logsumexp(
+    a: NDArray[np.float64], axis: int | None = -1, keepdims: bool = False
+) -> NDArray[np.float64]:
+    """log sum exp of `a` along `axis` (scipy.special.logsumexp)."""
+    return _scipy_logsumexp(a, axis=axis, keepdims=keepdims)
+
+
+def diag_gauss_logpdf(
+    x: NDArray[np.float64],
+    means: NDArray[np.float64],
+    variances: NDArray[np.float64],
+    weights: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """log(w_k N(x_i; means_k, diag(variances_k))) for x (N, D), means and variances (K, D),
+    weights (K,) (None: 1): (N, K).
+
+    Expanded into matrix products, sum_d (x - mu)^2 / v = x^2 (1/v)^T - 2 x (mu/v)^T +
+    sum mu^2 / v: O(N K D) flops in BLAS instead of an (N, K, D) temporary.
+    """
+    iv = 1.0 / variances
+    m_iv = means * iv
+    lw = 0.0 if weights is None else np.log(np.maximum(weights, 1e-300))
+    const = (
+        lw
+        - 0.5 * np.sum(np.log(2 * np.pi * variances), axis=1)
+        - 0.5 * np.sum(means * m_iv, axis=1)
+    )
+    quad = (x * x) @ iv.T - 2.0 * (x @ m_iv.T)
+    return const[None, :] - 0.5 * quad
