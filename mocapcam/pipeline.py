@@ -82,7 +82,7 @@ class Pipeline:
         self.cfg = cfg
         self.background = BackgroundSubtractor(cfg.background)
         self.tracker = (
-            CondensationTracker(model.dynamics, cfg.tracker, seed=seed)
+            CondensationTracker(model.dynamics, cfg.tracker, seed=seed, space=model.pose_space)
             if cfg.run.track and model.dynamics is not None
             else None
         )
@@ -114,7 +114,7 @@ class Pipeline:
             estimate = self.model.estimate_descriptors(z[None])[0]
             t1 = time.perf_counter()
             self.times.add("model", t1 - t2)
-        track = self.tracker.update(estimate) if self.tracker is not None else None
+        track = self.tracker.update(estimate, sil) if self.tracker is not None else None
         t3 = time.perf_counter()
         self.times.add("tracker", t3 - t1)
         hyp_j = probs = track_j = None

@@ -35,18 +35,21 @@ import itertools
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .config import check
-from .containers import PoseDensity, PoseEstimate, TrackState
+from .containers import PoseDensity, PoseEstimate, Silhouette, TrackState
 from .dynamics import Dynamics
 from .errors import ShapeError
 from .numerics import diag_gauss_logpdf, logsumexp
 from .resampling import resample, systematic_resample
+
+if TYPE_CHECKING:
+    from .pose import PoseSpace
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,17 @@ class TrackerConfig:
     far better in ~100 dimensions with 500 particles; the proposal uses diag(Q)).
     smooth_output: what smooth() returns per frame: "particle" (the Viterbi particle) or
     "mode" (mean of the stored particles in the Viterbi particle's density component).
+    off_frames: the tracker switches off after this many consecutive frames below
+    presence_off or without a silhouette (coasting on the dynamics meanwhile), so that on/off
+    does not flicker. Front/back (with a pose space): twin_weight: share of each observation
+    component's weight given to its depth-mirror twin (0.5: the silhouette says nothing about
+    front/back; 0 disables twins and travel evidence); heading_kappa: von Mises concentration
+    of the heading about the travel direction at full confidence (walkers face where they
+    go); flip_probability: per-frame probability, at full confidence, that a particle swaps
+    to its twin; travel_window: frames of image trajectory for the travel direction;
+    travel_speed: ground speed (body heights per second) at which the travel direction's
+    confidence is 1/2; focal_fov_deg: the vertical field of view assumed to place the
+    person on the ground plane (the depth axis' scale; its sign does not depend on it).
     seed: default seed.
     """
 
@@ -93,6 +107,13 @@ class TrackerConfig:
     resampler: Literal["systematic", "stratified", "residual", "multinomial"] = "systematic"
     proposal: Literal["prior", "optimal"] = "optimal"
     smooth_output: Literal["mode", "particle"] = "mode"
+    off_frames: int = 8
+    twin_weight: float = 0.5
+    heading_kappa: float = 2.0
+    flip_probability: float = 0.05
+    travel_window: int = 15
+    travel_speed: float = 0.25
+    focal_fov_deg: float = 50.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -160,6 +181,23 @@ class TrackerConfig:
             "proposal",
             "must be 'prior' or 'optimal'",
             self.proposal,
+        )
+        check(self.off_frames >= 1, "off_frames", "must be >= 1", self.off_frames)
+        check(0 <= self.twin_weight < 1, "twin_weight", "must be in [0, 1)", self.twin_weight)
+        check(self.heading_kappa >= 0, "heading_kappa", "must be >= 0", self.heading_kappa)
+        check(
+            0 < self.flip_probability < 0.5,
+            "flip_probability",
+            "must be in (0, 0.5)",
+            self.flip_probability,
+        )
+        check(self.travel_window >= 3, "travel_window", "must be >= 3", self.travel_window)
+        check(self.travel_speed > 0, "travel_speed", "must be > 0", self.travel_speed)
+        check(
+            5 <= self.focal_fov_deg <= 150,
+            "focal_fov_deg",
+            "must be in [5, 150] degrees",
+            self.focal_fov_deg,
         )
         check(
             self.resampler in ("systematic", "stratified", "residual", "multinomial"),
@@ -252,11 +290,94 @@ def mode_flip_frames(poses: NDArray[np.float64], threshold: float) -> NDArray[np
     return out
 
 
+def _mean_log(log_values: NDArray[np.float64]) -> float:
+    """log mean exp(log_values)."""
+    return float(logsumexp(log_values, axis=0) - np.log(len(log_values)))
+
+
+def _normalise(logw: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Weights from log weights, summing to 1."""
+    w = np.exp(logw - logw.max())
+    return w / w.sum()
+
+
+# ------------------------------------------------------------ front/back evidence
+def ground_position(silhouette: Silhouette | None, fov_deg: float) -> NDArray[np.float64]:
+    """The person's position on the ground plane in body heights, (2,) = (x, z) in camera
+    axes, from the silhouette's bounding box: depth z = f / h (h the box height in pixels,
+    f from the vertical field of view fov_deg), lateral x = (u - c_x) / h at the foot point
+    u. NaN when there is no silhouette or its box touches the image border (cut off: the
+    height is not the person's)."""
+    nan = np.full(2, np.nan)
+    if silhouette is None or not silhouette.present:
+        return nan
+    x, y, w, h = silhouette.bbox
+    img_h = silhouette.mask.shape[0] / silhouette.scale
+    img_w = silhouette.mask.shape[1] / silhouette.scale
+    if h < 8 or x <= 1 or y <= 1 or x + w >= img_w - 2 or y + h >= img_h - 2:
+        return nan
+    f = 0.5 * img_h / np.tan(np.radians(fov_deg) / 2)
+    return np.array([(x + 0.5 * w - 0.5 * img_w) / h, f / h])
+
+
+def _travel_fit(ground: NDArray[np.float64], fps: float, speed0: float) -> tuple[float, float]:
+    """Least-squares ground velocity over a window ground (W, 2) (NaN rows skipped) ->
+    (direction atan2(v_x, v_z) radians, confidence in [0, 1)): speed^2 / (speed^2 +
+    speed0^2 + 4 se^2), speeds in body heights per second, se the velocity's standard error."""
+    ok = np.all(np.isfinite(ground), axis=1)
+    if ok.sum() < max(5, len(ground) // 2):
+        return 0.0, 0.0
+    t = np.flatnonzero(ok).astype(np.float64)
+    g = ground[ok]
+    tc = t - t.mean()
+    sxx = float(tc @ tc)
+    v = (tc @ (g - g.mean(axis=0))) / sxx  # (2,) per frame
+    resid = g - g.mean(axis=0) - tc[:, None] * v
+    se2 = float(np.sum(resid**2) / max(len(t) - 2, 1) / sxx) * fps**2
+    speed2 = float(v @ v) * fps**2
+    return float(np.arctan2(v[0], v[1])), speed2 / (speed2 + speed0**2 + 4.0 * se2)
+
+
+def travel_direction(
+    ground: NDArray[np.float64], fps: float, cfg: TrackerConfig
+) -> tuple[float, float]:
+    """The latest travel direction from the recent ground positions (W, 2): (radians in the
+    heading convention of PoseSpace.heading, confidence in [0, 1))."""
+    if len(ground) < 3:
+        return 0.0, 0.0
+    return _travel_fit(ground, fps, cfg.travel_speed)
+
+
+def travel_directions(
+    ground: NDArray[np.float64], fps: float, cfg: TrackerConfig
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Offline: the travel direction and confidence of every frame of ground (T, 2) from a
+    window of travel_window frames centred on it -> (T,), (T,)."""
+    n, half = len(ground), cfg.travel_window // 2
+    theta, conf = np.zeros(n), np.zeros(n)
+    for t in range(n):
+        if np.isfinite(ground[t, 0]):
+            lo, hi = max(0, t - half), min(n, t + half + 1)
+            theta[t], conf[t] = _travel_fit(ground[lo:hi], fps, cfg.travel_speed)
+    return theta, conf
+
+
+def heading_evidence(
+    heading: NDArray[np.float64], theta: float, kappa: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """von Mises log-evidence (unnormalised) that a walker with these headings (N,) travels
+    along theta: kappa cos(heading - theta), and the same for the twins (heading
+    pi - heading): -kappa cos(heading + theta). Returns (N,), (N,)."""
+    return kappa * np.cos(heading - theta), -kappa * np.cos(heading + theta)
+
+
 @dataclass(frozen=True)
 class TrackRecord:
-    """One frame of history. states (M, order, P) float32, emission (M,) float32 (log p(z | x))
-    and labels (M,) (each particle's most responsible density component) are None for
-    frames whose particles fell out of the history window or were not tracked."""
+    """One frame of history. states (M, order, P) float32, emission (M,) float32 (log p(z | x)),
+    emission_twin (M,) float32 (log p(z | twin(x))), heading (M,) float32 (radians) and labels
+    (M,) (each particle's most responsible density component) are None for frames whose
+    particles fell out of the history window or were not tracked. ground: (2,) the person's
+    ground-plane position (x, z) in body heights (NaN without a usable silhouette)."""
 
     tracked: bool
     new_segment: bool
@@ -264,6 +385,29 @@ class TrackRecord:
     states: NDArray[np.float32] | None
     emission: NDArray[np.float32] | None
     labels: NDArray[np.int16] | None = None
+    emission_twin: NDArray[np.float32] | None = None
+    heading: NDArray[np.float32] | None = None
+    ground: NDArray[np.float64] = field(default_factory=lambda: np.full(2, np.nan))
+
+    def without_particles(self) -> TrackRecord:
+        return TrackRecord(
+            self.tracked, self.new_segment, self.pose, None, None, ground=self.ground
+        )
+
+
+@dataclass
+class _Proposal:
+    """The particles of one frame before weighting: states (N, order, P); lobs (N,) the
+    observation term of each weight; lpdf (N,) log p(z | x_t); comp (N, K) per-component
+    log-likelihoods; log_corr (N,) importance corrections of fresh draws; fresh: drawn
+    afresh from the density (a (re)start)."""
+
+    states: NDArray[np.float64]
+    lobs: NDArray[np.float64]
+    lpdf: NDArray[np.float64]
+    comp: NDArray[np.float64]
+    log_corr: NDArray[np.float64]
+    fresh: bool
 
 
 class CondensationTracker:
@@ -271,15 +415,24 @@ class CondensationTracker:
 
     dynamics: a fitted :class:`Dynamics` over pose vectors of dimension P.
     cfg: :class:`TrackerConfig`. seed: overrides cfg.seed (same seed -> same output).
+    space: the :class:`PoseSpace` of the pose vectors; with it the tracker resolves the
+    depth-mirror ambiguity (twins in the observation, travel direction on the heading).
     """
 
     def __init__(
-        self, dynamics: Dynamics, cfg: TrackerConfig | None = None, seed: int | None = None
+        self,
+        dynamics: Dynamics,
+        cfg: TrackerConfig | None = None,
+        seed: int | None = None,
+        space: PoseSpace | None = None,
     ) -> None:
         self.dynamics = dynamics
         self.cfg = cfg if cfg is not None else TrackerConfig()
         self.seed = self.cfg.seed if seed is None else int(seed)
         self.rng = np.random.default_rng(self.seed)
+        if space is not None and space.dim != dynamics.dim:
+            raise ShapeError(f"space must have P={dynamics.dim} like the dynamics, got {space.dim}")
+        self.space = space
         self.reset()
 
     def reset(self) -> None:
@@ -291,11 +444,91 @@ class CondensationTracker:
         self._parents: NDArray[np.intp] | None = None
         self.presence_posterior = 0.0
         self.tracking = False
+        self.switches = 0  # on/off changes so far
         self._lost_count = 0
+        self._off_count = 0
         self._records: list[TrackRecord] = []
         self._stored: deque[int] = deque()  # frame numbers whose records hold particles
+        self._ground: deque[NDArray[np.float64]] = deque(maxlen=self.cfg.travel_window)
+
+    @property
+    def resolves_twins(self) -> bool:
+        """Twins in the observation and travel-direction evidence are in use."""
+        return self.space is not None and self.cfg.twin_weight > 0
 
     # ----------------------------------------------------------------- update
+    def update(
+        self, estimate: PoseEstimate | None, silhouette: Silhouette | None = None
+    ) -> TrackState:
+        """Advance one frame with the model's estimate (None: no silhouette found) and the
+        silhouette it came from (its bounding box places the person on the ground plane)."""
+        self._check(estimate)
+        # 1. the image trajectory: where the person stands on the ground plane
+        ground = self._observe_ground(silhouette if estimate is not None else None)
+        # 2. presence: on/off with hysteresis and a minimum off-duration
+        starting = self._switch(estimate)
+        if not self.tracking:
+            return self._off(ground)
+        if estimate is None or self._off_count:
+            return self._coast(ground)  # no (human) silhouette for a few frames: dynamics only
+        # 3. the observation: the model's mixture and the twin of each component
+        density = self._observation(estimate.density)
+        # 4. proposal: fresh particles on (re)start, else dynamics x observation
+        prop = self._fresh_proposal(density) if starting else self._propose(density)
+        # 5. lost track: start afresh when the particles explain the silhouette poorly
+        log_lik = self._lost_test(prop, density)
+        if not prop.fresh and self._lost_count >= self.cfg.lost_frames:
+            prop = self._fresh_proposal(density)
+            log_lik = _mean_log(prop.lobs)
+        if prop.fresh:
+            self._lost_count = 0
+        # 6. front/back: travel direction on the heading; particles may swap to their twin
+        log_front = self._front_back(prop)
+        # 7. weights, modes and the pose
+        logw = self.cfg.likelihood_power * prop.lobs + prop.log_corr + log_front
+        w = _normalise(logw)
+        modes, mode_w, mode_comp = self._modes(prop.states[:, 0], w, prop.comp)
+        pose = self._pose(prop, w, modes, mode_comp, density)
+        # 8. history (for smooth()) and resampling
+        self._append(self._record(prop, w, pose, ground))
+        self._set_particles(prop.states, resample(w, self.rng, self.cfg.resampler))
+        return TrackState(True, prop.fresh, pose, modes, mode_w, log_lik)
+
+    # ------------------------------------------------------------ update phases
+    def _check(self, estimate: PoseEstimate | None) -> None:
+        p_dim = self.dynamics.dim
+        if estimate is not None and estimate.density.means.shape[1] != p_dim:
+            got = estimate.density.means.shape[1]
+            raise ShapeError(f"estimate density must have P={p_dim} like the dynamics, got {got}")
+
+    def _observe_ground(self, silhouette: Silhouette | None) -> NDArray[np.float64]:
+        """The person's ground-plane position from the silhouette, kept for the travel
+        direction (see :func:`ground_position`); NaN when unusable."""
+        g = ground_position(silhouette, self.cfg.focal_fov_deg)
+        self._ground.append(g)
+        return g
+
+    def _switch(self, estimate: PoseEstimate | None) -> bool:
+        """On/off decision; True when the tracker switches on this frame.
+
+        On when the HMM-filtered presence rises above presence_on; off after off_frames
+        consecutive frames below presence_off or without a silhouette (so that a few bad
+        masks neither stop nor restart the track)."""
+        post = self._presence_step(estimate.presence if estimate is not None else 0.0)
+        if self.tracking:
+            low = estimate is None or post < self.cfg.presence_off
+            self._off_count = self._off_count + 1 if low else 0
+            if self._off_count >= self.cfg.off_frames:
+                self.tracking = False
+                self.switches += 1
+            return False
+        if estimate is not None and post >= self.cfg.presence_on:
+            self.tracking = True
+            self.switches += 1
+            self._off_count = 0
+            return True
+        return False
+
     def _presence_step(self, presence: float) -> float:
         """Two-state HMM forward step; returns the posterior probability of 'present'."""
         s = self.cfg.presence_switch
@@ -306,108 +539,176 @@ class CondensationTracker:
         self.presence_posterior = post
         return post
 
+    def _off(self, ground: NDArray[np.float64]) -> TrackState:
+        p_dim = self.dynamics.dim
+        self.particles = self._distinct = self._parents = None
+        self._lost_count = 0
+        nan = np.full(p_dim, np.nan)
+        self._append(TrackRecord(False, False, nan, None, None, ground=ground))
+        return TrackState(False, False, nan, np.zeros((0, p_dim)), np.zeros(0), float("nan"))
+
+    def _coast(self, ground: NDArray[np.float64]) -> TrackState:
+        """No silhouette while on: propagate with the dynamics, unweighted."""
+        states = self.dynamics.predict(self.particles, self.rng)  # type: ignore[arg-type]
+        pose = states[:, 0].mean(axis=0)
+        self._append(TrackRecord(True, False, pose, None, None, ground=ground))
+        self._set_particles(states, np.arange(states.shape[0]))
+        return TrackState(True, False, pose, pose[None], np.ones(1), float("nan"))
+
+    def _observation(self, density: PoseDensity) -> PoseDensity:
+        """The model's mixture, and with a pose space also the twin of every component
+        (weight twin_weight of its original's): both front/back branches stay explicit."""
+        if not self.resolves_twins:
+            return density
+        b = self.cfg.twin_weight
+        sp = self.space
+        return PoseDensity(
+            np.concatenate([(1 - b) * density.weights, b * density.weights]),
+            np.concatenate([density.means, sp.twin(density.means)]),  # type: ignore[union-attr]
+            np.concatenate([density.variances, sp.twin_variances(density.variances)]),  # type: ignore[union-attr]
+        )
+
+    def _fresh_proposal(self, density: PoseDensity) -> _Proposal:
+        n = self.cfg.n_particles
+        states = self._fresh(density, n)
+        comp = component_log_likelihoods(density, states[:, 0])
+        lpdf = logsumexp(comp, axis=1)
+        return _Proposal(states, lpdf, lpdf, comp, np.zeros(n), True)
+
     def _fresh(self, density: PoseDensity, n: int) -> NDArray[np.float64]:
         return self.dynamics.init_states(density.sample(n, self.rng), self.rng)
 
-    def update(self, estimate: PoseEstimate | None) -> TrackState:
-        """Advance one frame with the model's estimate (None: no silhouette found)."""
-        cfg, dyn = self.cfg, self.dynamics
-        p_dim = dyn.dim
-        if estimate is not None and estimate.density.means.shape[1] != p_dim:
-            raise ShapeError(
-                f"estimate density must have P={p_dim} like the dynamics, got {estimate.density.means.shape[1]}"
-            )
-        post = self._presence_step(estimate.presence if estimate is not None else 0.0)
-        was_on = self.tracking
-        if estimate is None or (self.tracking and post < cfg.presence_off):
-            self.tracking = False  # no silhouette at all: nothing to track or weight with
-        elif not self.tracking and post >= cfg.presence_on:
-            self.tracking = True
-
-        if not self.tracking:
-            self.particles = self._distinct = self._parents = None
-            self._lost_count = 0
-            nan = np.full(p_dim, np.nan)
-            self._append(TrackRecord(False, False, nan, None, None))
-            return TrackState(False, False, nan, np.zeros((0, p_dim)), np.zeros(0), float("nan"))
-
-        density = estimate.density  # type: ignore[union-attr]
-        n = cfg.n_particles
-        reinit = not was_on or self.particles is None
-        m = 0
-        if reinit:
-            states = self._fresh(density, n)
+    def _propose(self, density: PoseDensity) -> _Proposal:
+        """Propagate the particles (plain or optimal proposal) and replace a fraction
+        reinit_fraction by fresh draws, importance weighted (see _fresh_correction)."""
+        cfg, dyn, n = self.cfg, self.dynamics, self.cfg.n_particles
+        parents = self._parents
+        prior_mean = dyn.mean(self._distinct)  # (U, P), one row per distinct particle
+        if cfg.proposal == "optimal":
+            x, log_pred = optimal_proposal(prior_mean, dyn.noise_var, density, self.rng, parents)
+            states = dyn.advance(self.particles, x)
         else:
-            parents = self._parents
-            prior_mean = dyn.mean(self._distinct)  # (U, P), one row per distinct particle
-            if cfg.proposal == "optimal":
-                x, log_pred = optimal_proposal(
-                    prior_mean, dyn.noise_var, density, self.rng, parents
-                )
-                states = dyn.advance(self.particles, x)
-            else:
-                states = dyn.step_from_mean(self.particles, prior_mean[parents], self.rng)
-            m = round(cfg.reinit_fraction * n)
-            if m:
-                where = self.rng.choice(n, size=m, replace=False)
-                states[where] = self._fresh(density, m)
-
+            states = dyn.step_from_mean(self.particles, prior_mean[parents], self.rng)
+        m = round(cfg.reinit_fraction * n)
+        where = self.rng.choice(n, size=m, replace=False) if m else np.zeros(0, np.intp)
+        states[where] = self._fresh(density, m)
         comp = component_log_likelihoods(density, states[:, 0])
         lpdf = logsumexp(comp, axis=1)
         # per-particle observation term: p(z | x_i), or p(z | x_{t-1}^i) for optimal draws
-        lobs = lpdf if reinit or cfg.proposal == "prior" else log_pred
+        lobs = lpdf.copy() if cfg.proposal == "prior" else log_pred
+        lobs[where] = lpdf[where]
         log_corr = np.zeros(n)
-        if not reinit and m:
-            lobs = lobs.copy()
-            lobs[where] = lpdf[where]
+        if m:
+            counts = np.bincount(parents)
             log_corr[where] = self._fresh_correction(
-                prior_mean, states[where, 0], lpdf[where], np.bincount(parents)
+                prior_mean, states[where, 0], lpdf[where], counts
             )
-        log_lik = float(logsumexp(lobs, axis=0) - np.log(n))
-        if not reinit:
-            ratio = (log_lik - log_expected_density(density)) / p_dim
-            self._lost_count = self._lost_count + 1 if ratio < -cfg.lost_log_ratio else 0
-            if self._lost_count >= cfg.lost_frames:
-                reinit = True
-                states = self._fresh(density, n)
-                comp = component_log_likelihoods(density, states[:, 0])
-                lpdf = lobs = logsumexp(comp, axis=1)
-                log_corr = np.zeros(n)
-                log_lik = float(logsumexp(lpdf, axis=0) - np.log(n))
-        if reinit:
-            self._lost_count = 0
+        return _Proposal(states, lobs, lpdf, comp, log_corr, False)
 
-        logw = cfg.likelihood_power * lobs + log_corr
-        w = np.exp(logw - logw.max())
-        w /= w.sum()
-        modes, mode_w, mode_comp = self._modes(states[:, 0], w, comp)
-        if cfg.pose_from == "mode":
-            pose = modes[0].copy()
-        elif cfg.pose_from == "observation":
+    def _lost_test(self, prop: _Proposal, density: PoseDensity) -> float:
+        """Mean particle likelihood (log); counts frames whose per-dimension log ratio to
+        the density's own E_p[p] is below -lost_log_ratio."""
+        log_lik = _mean_log(prop.lobs)
+        if not prop.fresh:
+            ratio = (log_lik - log_expected_density(density)) / self.dynamics.dim
+            low = ratio < -self.cfg.lost_log_ratio
+            self._lost_count = self._lost_count + 1 if low else 0
+        return log_lik
+
+    def _front_back(self, prop: _Proposal) -> NDArray[np.float64]:
+        """Travel-direction evidence on each particle's heading, and the branch move: each
+        particle swaps to its depth-mirror twin with probability proportional to
+        flip_probability * confidence * (twin's evidence x twin's likelihood). Returns the
+        per-particle log weight factor (zeros when nothing is known)."""
+        n = prop.states.shape[0]
+        if not self.resolves_twins:
+            return np.zeros(n)
+        theta, conf = travel_direction(np.array(self._ground), self.dynamics.fps, self.cfg)
+        if conf <= 0:
+            return np.zeros(n)
+        h = self.space.heading(prop.states[:, 0])  # type: ignore[union-attr]
+        e, e_twin = heading_evidence(h, theta, conf * self.cfg.heading_kappa)
+        d_obs = self._twin_log_ratio(prop.comp)
+        s = self.cfg.flip_probability * conf
+        keep = np.log1p(-s) + e
+        flip = np.log(s) + e_twin + self.cfg.likelihood_power * d_obs
+        log_z = np.logaddexp(keep, flip)
+        swap = self.rng.random(n) < np.exp(flip - log_z)
+        if swap.any():
+            self._swap_to_twins(prop, swap, d_obs)
+        return log_z
+
+    def _twin_log_ratio(self, comp: NDArray[np.float64]) -> NDArray[np.float64]:
+        """log p(z | twin(x)) - log p(z | x) per particle from the component terms comp
+        (N, 2K) of the twinned observation: with A = sum of the model's components and B of
+        their twins (without the twin_weight split), p(x) = (1 - b) A + b B and, the twin
+        being an isometry, p(twin x) = (1 - b) B + b A."""
+        b = self.cfg.twin_weight
+        k = comp.shape[1] // 2
+        log_a = logsumexp(comp[:, :k], axis=1) - np.log1p(-b)
+        log_b = logsumexp(comp[:, k:], axis=1) - np.log(b)
+        here = np.logaddexp(np.log1p(-b) + log_a, np.log(b) + log_b)
+        there = np.logaddexp(np.log1p(-b) + log_b, np.log(b) + log_a)
+        return there - here
+
+    def _swap_to_twins(
+        self, prop: _Proposal, swap: NDArray[np.bool_], d_obs: NDArray[np.float64]
+    ) -> None:
+        """Replace the particles `swap` by their twins (every time slice of the state)."""
+        st = prop.states[swap]
+        prop.states[swap] = self.space.twin(st.reshape(-1, st.shape[2])).reshape(st.shape)  # type: ignore[union-attr]
+        k = prop.comp.shape[1] // 2
+        prop.comp[swap] = np.roll(prop.comp[swap], k, axis=1)  # component k <-> its twin
+        prop.lpdf[swap] += d_obs[swap]
+
+    def _pose(
+        self,
+        prop: _Proposal,
+        w: NDArray[np.float64],
+        modes: NDArray[np.float64],
+        mode_comp: NDArray[np.intp],
+        density: PoseDensity,
+    ) -> NDArray[np.float64]:
+        if self.cfg.pose_from == "mode":
+            return modes[0].copy()
+        if self.cfg.pose_from == "observation":
             # The tracker as a selector among the observation's own hypotheses: the mean of
             # the density component that holds most of the particle mass (time decides which
             # solution; the current silhouette decides the pose).
-            pose = density.means[mode_comp[0]].copy()
-        else:
-            pose = states[int(np.argmax(w)), 0].copy()
+            return density.means[mode_comp[0]].copy()
+        return prop.states[int(np.argmax(w)), 0].copy()
 
-        # history: a systematic subset of the weighted particles (equally weighted posterior draws)
-        if cfg.history_frames > 0:
-            sub = systematic_resample(w, self.rng, n=cfg.history_particles)
-            rec = TrackRecord(
-                True,
-                reinit,
-                pose,
-                states[sub].astype(np.float32),
-                lpdf[sub].astype(np.float32),
-                np.argmax(comp[sub], axis=1).astype(np.int16),
-            )
-        else:
-            rec = TrackRecord(True, reinit, pose, None, None)
-        self._append(rec)
-
-        self._set_particles(states, resample(w, self.rng, cfg.resampler))
-        return TrackState(True, reinit, pose, modes, mode_w, log_lik)
+    def _record(
+        self,
+        prop: _Proposal,
+        w: NDArray[np.float64],
+        pose: NDArray[np.float64],
+        ground: NDArray[np.float64],
+    ) -> TrackRecord:
+        """History: a systematic subset of the weighted particles (equally weighted
+        posterior draws) with their emissions, twin emissions, headings and labels."""
+        cfg = self.cfg
+        if cfg.history_frames == 0:
+            return TrackRecord(True, prop.fresh, pose, None, None, ground=ground)
+        sub = systematic_resample(w, self.rng, n=cfg.history_particles)
+        st = prop.states[sub]
+        em = prop.lpdf[sub]
+        twin_em = heading = None
+        if self.resolves_twins:
+            twin_em = (em + self._twin_log_ratio(prop.comp[sub])).astype(np.float32)
+            heading = self.space.heading(st[:, 0]).astype(np.float32)  # type: ignore[union-attr]
+        labels = np.argmax(prop.comp[sub], axis=1).astype(np.int16)
+        return TrackRecord(
+            True,
+            prop.fresh,
+            pose,
+            st.astype(np.float32),
+            em.astype(np.float32),
+            labels,
+            twin_em,
+            heading,
+            ground,
+        )
 
     def _set_particles(self, states: NDArray[np.float64], idx: NDArray[np.intp]) -> None:
         """particles = states[idx] (N, order, P), with the distinct rows and their parents."""
@@ -449,26 +750,26 @@ class CondensationTracker:
             log_pi = logsumexp(lt, axis=0) - np.log(lt.shape[0])
         else:
             log_pi = logsumexp(lt + np.log(counts)[:, None], axis=0) - np.log(counts.sum())
-        num = np.logaddexp(np.log1p(-eps) + log_pi, np.log(eps) + self.dynamics.log_pose_prior(x))
+        log_j = self.dynamics.log_pose_prior(x)
+        num = np.logaddexp(np.log1p(-eps) + log_pi, np.log(eps) + log_j)
         den = np.logaddexp(np.log1p(-f) + log_pi, np.log(f) + log_q)
         return num - den - (np.log1p(-eps) - np.log1p(-f))
 
     def _modes(
         self, x: NDArray[np.float64], w: NDArray[np.float64], comp: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
         """Cluster particles x (N, P) with weights w (N,) by their most responsible density
         component (argmax of comp (N, K)); weighted mean per cluster; top n_modes by weight,
         renormalised. Returns modes (M, P), weights (M,), and each mode's component index (M,)."""
         k = comp.shape[1]
         lab = np.argmax(comp, axis=1)
         mass = np.bincount(lab, weights=w, minlength=k)
-        onehot = np.zeros((x.shape[0], k))
-        onehot[np.arange(x.shape[0]), lab] = w
-        sums = onehot.T @ x
         order = np.argsort(-mass, kind="stable")
         order = order[mass[order] > 0][: self.cfg.n_modes]
+        # weighted sums of the particles of each kept cluster: one (M, N) @ (N, P) product
+        pick = (lab[None, :] == order[:, None]) * w[None, :]
         mw = mass[order]
-        return sums[order] / mw[:, None], mw / mw.sum(), order
+        return (pick @ x) / mw[:, None], mw / mw.sum(), order
 
     def _append(self, rec: TrackRecord) -> None:
         self._records.append(rec)
@@ -477,8 +778,7 @@ class CondensationTracker:
             self._stored.append(t)
             while len(self._stored) > self.cfg.history_frames:
                 old = self._stored.popleft()
-                r = self._records[old]
-                self._records[old] = TrackRecord(r.tracked, r.new_segment, r.pose, None, None)
+                self._records[old] = self._records[old].without_particles()
 
     # ------------------------------------------------------------------ output
     @property
@@ -488,10 +788,11 @@ class CondensationTracker:
     @property
     def history(self) -> list[TrackRecord]:
         """Per-frame TrackRecords (tracked, new_segment, pose (P,), states (M, order, P)
-        float32, emission (M,), labels (M,); the last three None when off or when the
-        frame's particles left the window). Particle subsets are kept for the last
-        history_frames tracked frames only (M = history_particles): about
-        M * order * P * 4 bytes per frame, 51 kB for 64 x 2 x 100."""
+        float32, emission (M,), labels (M,), emission_twin (M,), heading (M,), ground (2,);
+        the particle arrays None when off or when the frame's particles left the window).
+        Particle subsets are kept for the last history_frames tracked frames only
+        (M = history_particles): about M * order * P * 4 bytes per frame, 51 kB for
+        64 x 2 x 100."""
         return list(self._records)
 
     def filtered(self) -> NDArray[np.float64]:
@@ -502,48 +803,86 @@ class CondensationTracker:
 
     def smooth(self) -> NDArray[np.float64]:
         """(T, P) smoothed trajectory over all frames so far: per tracked segment (split at
-        re-initialisations), Viterbi over the stored particle subsets with transition
+        re-initialisations and at frames without stored particles), Viterbi over the stored
+        particle subsets and, with a pose space, their depth-mirror twins, with transition
         N(x_t; mean(x_{t-1}, x_{t-2}), (smooth_noise_scale^2) Q) and emission
-        likelihood_power * log p(x_t | z_t). NaN rows where the tracker was off; frames
-        whose particles left the history window keep their filtered pose."""
+        likelihood_power * log p(z_t | x_t) + the heading evidence of the travel direction
+        (estimated offline, from a window centred on each frame). So the branch that is
+        consistent over the whole segment wins, also where the evidence came later. NaN rows
+        where the tracker was off; frames whose particles left the history window keep
+        their filtered pose."""
         out = self.filtered().copy()
+        if not self._records:
+            return out
+        theta, conf = self._offline_travel()
         seg: list[int] = []
         for t, r in enumerate(self._records):
             if r.tracked and r.states is not None and not r.new_segment and seg:
                 seg.append(t)
                 continue
             if seg:
-                self._viterbi(seg, out)
+                self._viterbi(seg, out, theta, conf)
             seg = [t] if (r.tracked and r.states is not None) else []
         if seg:
-            self._viterbi(seg, out)
+            self._viterbi(seg, out, theta, conf)
         return out
 
-    def _viterbi(self, frames: list[int], out: NDArray[np.float64]) -> None:
-        """Max-product over the stored subsets of consecutive frames; writes rows of out."""
-        dyn, power, scale = self.dynamics, self.cfg.likelihood_power, self.cfg.smooth_noise_scale
+    def _offline_travel(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(T,) travel direction and confidence per frame from a centred window."""
+        ground = np.stack([r.ground for r in self._records])
+        return travel_directions(ground, self.dynamics.fps, self.cfg)
+
+    def _candidates(
+        self, rec: TrackRecord, theta: float, conf: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """One frame's smoother candidates: states (C, order, P) and emissions (C,): the
+        stored particles and, with a pose space, their twins (heading evidence added)."""
+        st = rec.states.astype(np.float64)  # type: ignore[union-attr]
+        em = self.cfg.likelihood_power * rec.emission.astype(np.float64)  # type: ignore[union-attr]
+        if not self.resolves_twins or rec.heading is None:
+            return st, em
+        tw = self.space.twin(st.reshape(-1, st.shape[2])).reshape(st.shape)  # type: ignore[union-attr]
+        em_tw = self.cfg.likelihood_power * rec.emission_twin.astype(np.float64)  # type: ignore[union-attr]
+        e, e_tw = heading_evidence(
+            rec.heading.astype(np.float64), theta, conf * self.cfg.heading_kappa
+        )
+        return np.concatenate([st, tw]), np.concatenate([em + e, em_tw + e_tw])
+
+    def _viterbi(
+        self,
+        frames: list[int],
+        out: NDArray[np.float64],
+        theta: NDArray[np.float64],
+        conf: NDArray[np.float64],
+    ) -> None:
+        """Max-product over the candidates of consecutive frames; writes rows of out."""
+        dyn, scale = self.dynamics, self.cfg.smooth_noise_scale
         recs = [self._records[t] for t in frames]
-        delta = power * recs[0].emission.astype(np.float64)  # type: ignore[union-attr]
+        cands = [self._candidates(r, theta[t], conf[t]) for r, t in zip(recs, frames, strict=True)]
+        delta = cands[0][1]
         back = []
-        for prev, cur in itertools.pairwise(recs):
-            trans = dyn.log_transition(
-                prev.states.astype(np.float64), cur.states[:, 0].astype(np.float64), scale
-            )  # type: ignore[union-attr]
-            score = delta[:, None] + trans
+        for (prev, _), (cur, em) in itertools.pairwise(cands):
+            score = delta[:, None] + dyn.log_transition(prev, cur[:, 0], scale)
             arg = np.argmax(score, axis=0)
             back.append(arg)
-            delta = score[arg, np.arange(score.shape[1])] + power * cur.emission  # type: ignore[operator]
+            delta = score[arg, np.arange(score.shape[1])] + em
         j = int(np.argmax(delta))
         for i in range(len(frames) - 1, -1, -1):
-            st = recs[i].states
-            if self.cfg.smooth_output == "mode":
-                # the mean of the stored particles in the Viterbi particle's density component
-                same = recs[i].labels == recs[i].labels[j]  # type: ignore[index]
-                out[frames[i]] = st[same, 0].astype(np.float64).mean(axis=0)  # type: ignore[index]
-            else:
-                out[frames[i]] = st[j, 0]  # type: ignore[index]
+            out[frames[i]] = self._smoothed_pose(recs[i], cands[i][0], j)
             if i:
                 j = int(back[i - 1][j])
+
+    def _smoothed_pose(
+        self, rec: TrackRecord, cand: NDArray[np.float64], j: int
+    ) -> NDArray[np.float64]:
+        """The Viterbi candidate j's pose: itself ("particle"), or the mean of the stored
+        particles in its density component ("mode"; the twin of that mean for a twin)."""
+        if self.cfg.smooth_output == "particle":
+            return cand[j, 0]
+        m = rec.labels.shape[0]  # type: ignore[union-attr]
+        same = rec.labels == rec.labels[j % m]  # type: ignore[index]
+        mean = rec.states[same, 0].astype(np.float64).mean(axis=0)  # type: ignore[index]
+        return self.space.twin(mean) if j >= m else mean  # type: ignore[union-attr]
 
 
 def stack_states(states: Sequence[TrackState], n_modes: int) -> dict[str, NDArray]:

@@ -88,9 +88,11 @@ def test_tracks_switches_off_in_gap_and_recovers(dynamics, scenario_seed):
     tracked = np.array([s.tracked for s in states])
     reinit = np.array([s.reinitialised for s in states])
     pose = np.stack([s.pose for s in states])
-    # on from (nearly) the first frame, off throughout the gap, on again within 3 frames
-    assert tracked[1:T1].all()
-    assert not tracked[T1 + 1 : T1 + GAP].any()
+    # on from (nearly) the first frame, off in the gap after off_frames (coasting on the
+    # dynamics until then, so that a few bad masks do not flicker it), on again within 3
+    off = TrackerConfig().off_frames
+    assert tracked[1 : T1 + off - 1].all()
+    assert not tracked[T1 + off : T1 + GAP].any()
     assert tracked[T1 + GAP + 3 :].all()
     assert reinit[T1 + GAP : T1 + GAP + 3].any()
     assert np.isnan(pose[~tracked]).all() and np.isfinite(pose[tracked]).all()
@@ -122,13 +124,14 @@ def test_tracks_switches_off_in_gap_and_recovers(dynamics, scenario_seed):
     )
     np.testing.assert_array_equal(arrays["tracked"], tracked)
     np.testing.assert_allclose(arrays["mode_weights"][tracked].sum(axis=1), 1.0)
-    for s in states:
+    for t, s in enumerate(states):
         if s.tracked:
             assert s.modes.shape[1] == P and 1 <= len(s.mode_weights) <= 4
             assert s.mode_weights.sum() == pytest.approx(1.0) and np.all(
                 np.diff(s.mode_weights) <= 1e-12
             )
-            assert np.isfinite(s.log_likelihood)
+            # coasting at the start of the gap: no observation, no likelihood
+            assert np.isfinite(s.log_likelihood) or T1 <= t < T1 + off
         else:
             assert s.modes.shape == (0, P) and np.isnan(s.log_likelihood)
 
@@ -200,8 +203,9 @@ def test_presence_hysteresis_ignores_single_frame_glitches(dynamics):
     ]
     _, states = _run(dynamics, ests)
     tracked = np.array([s.tracked for s in states])
-    assert tracked[1:40].all()
-    assert not tracked[41:].any()
+    off = TrackerConfig().off_frames
+    assert tracked[1 : 40 + off - 1].all()
+    assert not tracked[40 + off :].any()
 
 
 def test_lost_track_reinitialises(dynamics):
