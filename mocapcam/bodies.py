@@ -12,6 +12,7 @@ skeleton can be rendered.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -182,6 +183,27 @@ class BodyModel:
         data = read_toml(p)
         data.setdefault("name", p.stem)
         return build(cls, data, f"{p.name}")
+
+
+_TORSO = ("pelvis_width", "pelvis_depth", "waist_width", "waist_depth", "chest_width",
+          "chest_depth", "shoulder_width")  # fmt: skip
+_LIMBS = ("neck", "upper_arm", "forearm", "hand", "thigh", "shin", "foot")
+
+
+def jitter_body(
+    body: BodyModel, rng: np.random.Generator, height: float = 0.0, girth: float = 0.0
+) -> BodyModel:
+    """A random variant of `body` (training data only): height_scale times U(1 +- height),
+    torso and limb radii each times their own U(1 +- girth), clothing kept; same name."""
+    if height == 0.0 and girth == 0.0:
+        return body
+    hs = float(np.clip(body.height_scale * rng.uniform(1 - height, 1 + height), 0.5, 1.5))
+    ft, fl = rng.uniform(1 - girth, 1 + girth, size=2)
+    changes: dict[str, float] = {"height_scale": hs}
+    for keys, f in ((_TORSO, ft), (_LIMBS, fl)):
+        for k in keys:
+            changes[k] = float(np.clip(getattr(body, k) * f, 10.0, 400.0))
+    return dataclasses.replace(body, **changes)
 
 
 def load_bodies(folder: str | Path = CONFIG_DIR / "bodies") -> list[BodyModel]:

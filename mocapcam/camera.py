@@ -129,6 +129,10 @@ class CameraConfig:
     person's centre uniform in [distance_min, distance_max]; vertical field of view uniform
     in [fov_min, fov_max]. If the whole body (a box of the person's height) does not fit in
     the image with `margin` (fraction of the image size) the camera is moved back.
+    roll_max: the camera is rolled about its optical axis by U(+-roll_max) degrees (a camera
+    not quite level). offcentre: the camera looks at a point displaced from the person's
+    centre by up to this fraction of the half field of view (the person off the optical
+    axis, as anywhere in a wide shot, with its perspective).
     """
 
     azimuth_min: float = 0.0
@@ -142,6 +146,8 @@ class CameraConfig:
     width: int = 640
     height: int = 480
     margin: float = 0.03
+    roll_max: float = 0.0
+    offcentre: float = 0.0
 
     def __post_init__(self) -> None:
         check(
@@ -175,6 +181,8 @@ class CameraConfig:
             (self.width, self.height),
         )
         check(0.0 <= self.margin < 0.4, "margin", "must be in [0, 0.4)", self.margin)
+        check(0.0 <= self.roll_max <= 45.0, "roll_max", "must be in [0, 45] degrees", self.roll_max)
+        check(0.0 <= self.offcentre < 1.0, "offcentre", "must be in [0, 1)", self.offcentre)
 
 
 def camera_from_view(
@@ -229,8 +237,21 @@ def sample_camera(
     fov = rng.uniform(cfg.fov_min, cfg.fov_max)
     box = body_box(target_world, person_height_mm)
     mx, my = cfg.margin * cfg.width, cfg.margin * cfg.height
+    look = np.asarray(target_world, dtype=float)
+    roll = np.eye(3)
+    if cfg.roll_max > 0 or cfg.offcentre > 0:  # extra draws only then: old seeds unchanged
+        r = np.radians(rng.uniform(-cfg.roll_max, cfg.roll_max))
+        roll = np.array([[np.cos(r), -np.sin(r), 0.0], [np.sin(r), np.cos(r), 0.0], [0, 0, 1]])
+        R0 = camera_from_view(az, el, d, fov, cfg.width, cfg.height, look).R_cw
+        half = d * np.tan(np.radians(fov) / 2) * cfg.offcentre
+        ux, uy = rng.uniform(-1.0, 1.0, size=2) * half
+        look = look + ux * (cfg.width / cfg.height) * R0[0] + uy * R0[1]
     for _ in range(60):
-        cam = camera_from_view(az, el, d, fov, cfg.width, cfg.height, target_world)
+        cam = camera_from_view(az, el, d, fov, cfg.width, cfg.height, look)
+        if cfg.roll_max > 0:
+            R = roll @ cam.R_cw
+            eye = cam.centre
+            cam = Camera(cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, R, -R @ eye)
         zc = cam.to_camera(box)[:, 2]
         uv = cam.project(box)
         if (

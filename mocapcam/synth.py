@@ -24,7 +24,8 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from . import __version__
-from .bodies import BodyModel, load_bodies, select_bodies
+from .augment import AugmentConfig, augment_masks
+from .bodies import BodyModel, jitter_body, load_bodies, select_bodies
 from .camera import Camera, CameraConfig, camera_from_view, sample_camera
 from .config import CONFIG_DIR, check, to_dict
 from .errors import InputError, ModelError
@@ -69,6 +70,12 @@ class SynthConfig:
     the training skeleton (mocapcam/retarget.py) and rendered with the test characters,
     every cross_frame_step-th frame. Set E renders the split = "holdout" characters on the
     training clips (like A); no holdout character, no set E.
+    Training rows only (issue 10 item 3, train as you test): cameras from `train_camera`
+    (its image size is `camera`'s)
+    (wider heights, tilts, focal lengths, roll, off-centre; the test sets keep `camera`),
+    each training character varied per clip (height_scale times U(1 +- body_height_jitter),
+    torso and limb radii times U(1 +- body_girth_jitter)), and silhouettes degraded like
+    the background stage's masks by `augment` (mocapcam/augment.py).
     """
 
     fps: float = 30.0
@@ -86,6 +93,19 @@ class SynthConfig:
     max_test_e: int = 1200
     canvas: tuple[int, int] = (128, 96)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    train_camera: CameraConfig = field(
+        default_factory=lambda: CameraConfig(
+            elevation_min=-10.0,
+            elevation_max=35.0,
+            fov_min=30.0,
+            fov_max=70.0,
+            roll_max=6.0,
+            offcentre=0.3,
+        )
+    )
+    body_height_jitter: float = 0.06
+    body_girth_jitter: float = 0.12
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:
         check(1.0 <= self.fps <= 240.0, "fps", "must be in [1, 240]", self.fps)
@@ -98,6 +118,9 @@ class SynthConfig:
         )
         check(0.0 <= self.c_fraction <= 1.0, "c_fraction", "must be in [0, 1]", self.c_fraction)
         check(self.cross_frame_step >= 1, "cross_frame_step", "must be >= 1", self.cross_frame_step)
+        for key in ("body_height_jitter", "body_girth_jitter"):
+            v = getattr(self, key)
+            check(0.0 <= v <= 0.3, key, "must be in [0, 0.3]", v)
         for key in ("max_train", "max_test_a", "max_test_b", "max_test_d", "max_test_e"):
             check(getattr(self, key) >= 0, key, "must be >= 0", getattr(self, key))
         check(
@@ -273,11 +296,12 @@ def render_views(
     cfg: SynthConfig,
     rng: np.random.Generator,
     render_cfg: RenderConfig | None = None,
+    camera_cfg: CameraConfig | None = None,
 ) -> dict[str, NDArray]:
     """Render `views_per_frame` random views of each of `frames` of `motion`.
 
-    Each view: a camera from sample_camera around the frame's pelvis and a character drawn
-    uniformly from `bodies`. Returns per-row arrays (N = len(frames) * views): masks (N, h, w),
+    Each view: a camera from sample_camera (camera_cfg, default cfg.camera) around the
+    frame's pelvis and a character drawn uniformly from `bodies`. Returns per-row arrays (N = len(frames) * views): masks (N, h, w),
     x (N, P), joints_cam (N, J', 3), character (N,), frame (N,), bbox (N, 4), K/R_cw (N,3,3),
     t (N, 3).
     """
@@ -291,17 +315,16 @@ def render_views(
     n = len(frames) * V
     row_f = np.repeat(np.arange(len(frames)), V)
     body_i = rng.integers(0, len(bodies), size=n)
+    cam_cfg = camera_cfg or cfg.camera
     cams = [
-        sample_camera(rng, cfg.camera, pos[f, pel], NOMINAL_HEIGHT_MM * bodies[b].height_scale)
+        sample_camera(rng, cam_cfg, pos[f, pel], NOMINAL_HEIGHT_MM * bodies[b].height_scale)
         for f, b in zip(row_f, body_i)
     ]
     R = np.stack([c.R_cw for c in cams])
     t = np.stack([c.t for c in cams])
     Xc = np.einsum("nij,nkj->nki", R, pos[row_f]) + t[:, None]  # (N, J, 3) camera frame
     f_ref = 1000.0
-    ref = Camera(
-        f_ref, f_ref, 0.0, 0.0, cfg.camera.width, cfg.camera.height, np.eye(3), np.zeros(3)
-    )
+    ref = Camera(f_ref, f_ref, 0.0, 0.0, cam_cfg.width, cam_cfg.height, np.eye(3), np.zeros(3))
     masks = np.zeros((n,) + tuple(cfg.canvas), np.uint8)
     bbox = np.zeros((n, 4))
     for b in np.unique(body_i):
@@ -381,6 +404,29 @@ class _SplitJob:
     cap: int
     seed: int
     step: int | None = None
+    training: bool = False
+
+
+def _render_clip(
+    job: _SplitJob,
+    m: Motion,
+    frames: NDArray[np.int64],
+    space: PoseSpace,
+    cfg: SynthConfig,
+    rng: np.random.Generator,
+) -> dict[str, NDArray]:
+    """One clip's rows of a split; training rows with varied bodies, wider cameras and
+    background-stage-like silhouettes (SynthConfig docstring)."""
+    if not job.training:
+        part = render_views(m, frames, job.bodies, space, cfg, rng)
+        part["augmented"] = np.zeros(len(part["x"]), bool)
+        return part
+    h, g = cfg.body_height_jitter, cfg.body_girth_jitter
+    bodies = [jitter_body(b, rng, h, g) for b in job.bodies]
+    cam = dataclasses.replace(cfg.train_camera, width=cfg.camera.width, height=cfg.camera.height)
+    part = render_views(m, frames, bodies, space, cfg, rng, camera_cfg=cam)
+    part["masks"], part["augmented"] = augment_masks(part["masks"], rng, cfg.augment)
+    return part
 
 
 def _render_split(
@@ -394,7 +440,7 @@ def _render_split(
         rng = np.random.default_rng(int(job.seed))
         for m, fr in zip(job.motions, _plan(job.motions, cfg, job.cap, job.step)):
             if len(fr):
-                parts.append(render_views(m, fr, job.bodies, space, cfg, rng))
+                parts.append(_render_clip(job, m, fr, space, cfg, rng))
                 clips.append(np.full(len(fr) * cfg.views_per_frame, m.name))
             bar.update(1)
     return _concat(parts, clips, space, cfg)
@@ -447,7 +493,7 @@ def build_dataset(
     rng = np.random.default_rng(seed)
     seeds = rng.integers(0, 2**63 - 1, size=5)
     jobs = [
-        _SplitJob("train", train_m, pools["train"], cfg.max_train, seeds[0]),
+        _SplitJob("train", train_m, pools["train"], cfg.max_train, seeds[0], training=True),
         _SplitJob("test_a", train_m, pools["test"], cfg.max_test_a, seeds[1]),
         _SplitJob("test_b", held_m, pools["train"], cfg.max_test_b, seeds[2]),
     ]
@@ -543,6 +589,7 @@ def _concat(
             "K": np.zeros((0, 3, 3), np.float32),
             "R_cw": np.zeros((0, 3, 3), np.float32),
             "t": np.zeros((0, 3), np.float32),
+            "augmented": np.zeros(0, bool),
         }
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     x = cat["x"]
@@ -558,6 +605,7 @@ def _concat(
         "K": cat["K"].astype(np.float32),
         "R_cw": cat["R_cw"].astype(np.float32),
         "t": cat["t"].astype(np.float32),
+        "augmented": cat["augmented"],
     }
 
 

@@ -129,6 +129,18 @@ def test_same_seed_same_dataset(mocap_dir: Path, dataset: dict[str, Path], tmp_p
         assert not np.array_equal(d0.R_cw, d2.R_cw)
 
 
+def test_training_rows_are_degraded_like_the_background_stage(dataset: dict[str, Path]) -> None:
+    with np.load(dataset["train"], allow_pickle=False) as z:
+        aug = z["augmented"]
+    assert 0.5 < aug.mean() < 1.0  # probability 0.8: some rows stay clean
+    for split in ("test_a", "test_b", "test_e"):
+        with np.load(dataset[split], allow_pickle=False) as z:
+            assert not z["augmented"].any()
+    # training cameras roll a little (the image x axis leaves the ground plane), tests do not
+    roll = lambda d: np.abs(load_dataset(d).R_cw[:, 0, 1])
+    assert roll(dataset["train"]).max() > 0.02 and roll(dataset["test_a"]).max() < 1e-6
+
+
 def test_holdout_characters_only_in_set_e(dataset: dict[str, Path]) -> None:
     e = load_dataset(dataset["test_e"])
     holdout = set(e.metadata["holdout_characters"])
