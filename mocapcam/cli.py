@@ -1,35 +1,63 @@
-"""The `mocapcam` command: one subcommand per job.
+"""The `mocapcam` command: one subcommand per job (argument parsing; the jobs are in commands.py).
 
-User mistakes (MocapcamError) print one line `mocapcam: error: ...` and exit non-zero;
-nothing half-written is left behind (writers go through a temporary file and rename).
+User mistakes (MocapcamError) print one line `mocapcam: error: ...` and exit with the code
+of their kind (errors.py, README "Exit codes"); outputs are written under a temporary name
+and renamed on success, so nothing half-written is left looking complete.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 from pathlib import Path
 
 from . import __version__
-from .errors import MocapcamError
+from .config import DEFAULT_MOCAP
+from .errors import EXIT_INTERRUPTED, EXIT_USAGE, MocapcamError
 
-DEFAULT_MOCAP = (
-    Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "mocap" / "bandai-1"
+#: `run` sources: name -> (help, metavar of the positional argument, nargs).
+RUN_SOURCES = {
+    "video": ("a video file OpenCV can read (default: the embedded demo clip)", "PATH", "?"),
+    "camera": ("a live camera by index (default 0)", "INDEX", "?"),
+    "images": ("a folder of image files, in file-name order", "DIR", None),
+    "mcap": ("camera images from an MCAP log or rosbag2 MCAP folder", "PATH", None),
+}
+
+EPILOG = (
+    "exit codes: 0 success, 2 usage or configuration error, 3 bad input (file, stream, "
+    "model), 4 an output cannot be written, 5 Rerun viewer unreachable, 130 interrupted"
 )
 
 
-def _add_config(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="pipeline/training config TOML (default: configs/default.toml)",
+# ------------------------------------------------------------------------ shared options
+def _common(p: argparse.ArgumentParser, config: bool = True, seed: bool = True) -> None:
+    """--config, --seed, --verbose and --quiet, where they apply."""
+    if config:
+        p.add_argument(
+            "--config",
+            type=Path,
+            default=None,
+            help="pipeline/training config TOML (default: configs/default.toml)",
+        )
+    if seed:
+        p.add_argument("--seed", type=int, default=None, help="random seed (default: [train] seed)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "-v", "--verbose", action="store_true", help="log details (and OpenCV/FFmpeg messages)"
+    )
+    g.add_argument(
+        "-q", "--quiet", action="store_true", help="print nothing but errors (no progress)"
     )
 
 
-def _add_seed(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=int, default=None, help="random seed (default: from config)")
+def _model(p: argparse.ArgumentParser, what: str = "model .npz (default: bundled model)") -> None:
+    p.add_argument("--model", type=Path, default=None, help=what)
+
+
+def _subparser(sub: argparse._SubParsersAction, name: str, help: str, description: str):
+    return sub.add_parser(name, help=help, description=description, epilog=EPILOG)
 
 
 def add_export_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,79 +82,67 @@ def add_export_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bvh-units", choices=("mm", "cm", "m"), default="cm", help="BVH length unit")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="mocapcam",
-        description="Markerless 3D human motion capture from one static camera "
-        "(Agarwal & Triggs 2005: shape-context silhouettes -> mixture of regressors -> "
-        "self-initialising Condensation tracker).",
-    )
-    ap.add_argument("--version", action="version", version=f"mocapcam {__version__}")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
-
-    # --- run ---------------------------------------------------------------------------
-    run = sub.add_parser(
+# ------------------------------------------------------------------------------ run
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    run = _subparser(
+        sub,
         "run",
-        help="run the pipeline on a video, camera, image folder or MCAP log",
-        description="Run background subtraction, descriptors, the mixture of "
-        "regressors and the tracker over a stream of frames; write a Rerun "
-        "recording (and optionally MCAP and a poses .npz).",
+        "run the pipeline on a video, camera, image folder or MCAP log",
+        "Run background subtraction, descriptors, the pose model and the tracker over a "
+        "stream of frames; write a Rerun recording (and optionally MCAP and a poses .npz).",
     )
     rsub = run.add_subparsers(dest="source", metavar="SOURCE", required=True)
-    specs = {
-        "video": ("a video file OpenCV can read (default: the embedded demo clip)", "PATH", "?"),
-        "camera": ("a live camera by index (default 0)", "INDEX", "?"),
-        "images": ("a folder of image files, in file-name order", "DIR", None),
-        "mcap": ("camera images from an MCAP log or rosbag2 MCAP folder", "PATH", None),
-    }
-    for name, (helptext, metavar, nargs) in specs.items():
-        p = rsub.add_parser(name, help=helptext, description=f"Run the pipeline on {helptext}.")
-        p.add_argument("path", metavar=metavar, nargs=nargs, default=None)
+    for name, (helptext, metavar, nargs) in RUN_SOURCES.items():
+        p = rsub.add_parser(
+            name, help=helptext, description=f"Run the pipeline on {helptext}.", epilog=EPILOG
+        )
+        p.add_argument("path", metavar=metavar, nargs=nargs, default=None, help=helptext)
         if name == "mcap":
             p.add_argument("--topic", default=None, help="image topic (default: the only one)")
-        p.add_argument(
-            "--model", type=Path, default=None, help="model .npz (default: bundled model)"
-        )
-        _add_config(p)
-        _add_seed(p)
-        p.add_argument(
-            "--out",
-            type=Path,
-            default=None,
-            help="Rerun recording to write (default: recordings/<input stem>.rrd)",
-        )
-        p.add_argument(
-            "--connect",
-            nargs="?",
-            const="rerun+http://127.0.0.1:9876/proxy",
-            default=None,
-            metavar="URL",
-            help="stream to a running Rerun viewer instead of a file",
-        )
-        p.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
-        p.add_argument(
-            "--serve", action="store_true", help="serve a Rerun web viewer and stream to it"
-        )
-        p.add_argument("--no-rerun", action="store_true", help="write no Rerun recording")
-        p.add_argument(
-            "--mcap-out", type=Path, default=None, help="also write results as Foxglove MCAP"
-        )
-        p.add_argument(
-            "--poses-out",
-            type=Path,
-            default=None,
-            help="write per-frame tracker output (.npz, PRED.npz naming)",
-        )
-        p.add_argument(
-            "--truth",
-            type=Path,
-            default=None,
-            help="ground-truth .npz from synth-video (logs the error time series)",
-        )
+        if name == "video":
+            p.add_argument(
+                "--truth",
+                type=Path,
+                default=None,
+                help="ground-truth .npz of a synth-video clip (logs the error time series)",
+            )
+        _model(p)
+        _common(p)
+        _add_run_outputs(p)
         p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
-        p.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    # --- export (issue 12.1) -------------------------------------------------------------
+
+def _add_run_outputs(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="Rerun recording to write (default: recordings/<input stem>.rrd)",
+    )
+    p.add_argument(
+        "--connect",
+        nargs="?",
+        const="rerun+http://127.0.0.1:9876/proxy",
+        default=None,
+        metavar="URL",
+        help="stream to a running Rerun viewer instead of a file",
+    )
+    p.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
+    p.add_argument("--serve", action="store_true", help="serve a Rerun web viewer and stream to it")
+    p.add_argument("--no-rerun", action="store_true", help="write no Rerun recording")
+    p.add_argument(
+        "--mcap-out", type=Path, default=None, help="also write results as Foxglove MCAP"
+    )
+    p.add_argument(
+        "--poses-out",
+        type=Path,
+        default=None,
+        help="write per-frame tracker output (.npz, PRED.npz naming; checkpointed)",
+    )
+
+
+# ------------------------------------------------------------------------------ export
+def _add_export(sub: argparse._SubParsersAction) -> None:
     x = sub.add_parser(
         "export",
         help="BVH / CSV / TRC / C3D from a `run --poses-out` file",
@@ -139,61 +155,54 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument(
         "--model", type=Path, default=None, help="model whose skeleton to use (older files)"
     )
+    _common(x, config=False, seed=False)
 
-    # --- training side -----------------------------------------------------------------
-    s = sub.add_parser(
+
+# ------------------------------------------------------------------------------ training side
+def _add_synth(sub: argparse._SubParsersAction) -> None:
+    s = _subparser(
+        sub,
         "synth",
-        help="render a synthetic silhouette dataset from mocap",
-        description="Render silhouettes of the body models performing real mocap "
-        "from random cameras: splits train / A (unseen characters) / B (unseen "
-        "clips) / C (subset of train), in the format of docs/DATASET.md.",
+        "render a synthetic silhouette dataset from mocap",
+        "Render silhouettes of the body models performing real mocap from random cameras: "
+        "splits train / A (unseen characters) / B (unseen clips) / C (subset of train), in "
+        "the format of docs/DATASET.md.",
     )
-    s.add_argument(
-        "--mocap", type=Path, default=DEFAULT_MOCAP, help="folder of BVH or ASF/AMC files"
-    )
+    s.add_argument("--mocap", type=Path, default=DEFAULT_MOCAP, help="folder of BVH or ASF/AMC")
     s.add_argument("--out", type=Path, required=True, help="output dataset folder")
-    _add_config(s)
-    _add_seed(s)
+    _common(s)
 
-    v = sub.add_parser(
+    v = _subparser(
+        sub,
         "synth-video",
-        help="render a synthetic video with ground truth",
-        description="A character performs real mocap over a static textured "
-        "background, walking out of the picture and back; writes an mp4 and a "
-        "ground-truth .npz (pose, 3D joints, masks, presence).",
+        "render a synthetic video with ground truth",
+        "A character performs real mocap over a static textured background, walking out of "
+        "the picture and back; writes an mp4 and a ground-truth .npz (pose, 3D joints, masks, "
+        "presence).",
     )
     v.add_argument(
-        "--mocap",
-        type=Path,
-        nargs="*",
-        default=None,
-        help="mocap files to perform (default: Bandai walks)",
+        "--mocap", type=Path, nargs="*", default=None, help="mocap files (default: Bandai walks)"
     )
     v.add_argument(
         "--out", type=Path, required=True, help="output .mp4 (truth goes beside it as .npz)"
     )
     v.add_argument("--seconds", type=float, default=None, help="clip length cap (0 = all passes)")
-    v.add_argument(
-        "--model",
-        type=Path,
-        default=None,
-        help="express the ground-truth poses in this model's pose space (default: bundled)",
-    )
-    _add_config(v)
-    _add_seed(v)
+    _model(v, "express the ground-truth poses in this model's pose space (default: bundled)")
+    _common(v)
 
-    t = sub.add_parser(
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    t = _subparser(
+        sub,
         "train",
-        help="train a pose model",
-        description="Train the model end to end (mocap -> synthetic silhouettes "
-        "-> descriptors -> KPCA -> mixture of regressors, + tracker dynamics), from "
-        "an existing dataset folder, or from precomputed arrays (--descriptors).",
+        "train a pose model",
+        "Train the model end to end (mocap -> synthetic silhouettes -> descriptors -> KPCA "
+        "-> regressor, + tracker dynamics), from an existing dataset folder, or from "
+        "precomputed arrays (--descriptors).",
     )
     g = t.add_mutually_exclusive_group()
     g.add_argument("--mocap", type=Path, default=None, help="folder of BVH or ASF/AMC files")
-    g.add_argument(
-        "--dataset", type=Path, default=None, help="dataset folder made by `mocapcam synth`"
-    )
+    g.add_argument("--dataset", type=Path, default=None, help="dataset folder of `mocapcam synth`")
     g.add_argument(
         "--descriptors",
         type=Path,
@@ -201,51 +210,55 @@ def build_parser() -> argparse.ArgumentParser:
         help=".npz with `descriptors` (N, D) non-negative histograms and `poses` (N, P)",
     )
     t.add_argument("--out", type=Path, required=True, help="model .npz to write")
-    _add_config(t)
-    _add_seed(t)
+    _common(t)
 
-    pr = sub.add_parser(
+
+def _add_predict(sub: argparse._SubParsersAction) -> None:
+    pr = _subparser(
+        sub,
         "predict",
-        help="pose hypotheses for silhouettes or descriptors",
-        description="Predict the top-K pose hypotheses with probabilities for a "
-        "folder of binary PNG masks (person = 255) or a descriptors .npz.",
+        "pose hypotheses for silhouettes or descriptors",
+        "Predict the top-K pose hypotheses with probabilities for a folder of binary PNG "
+        "masks (person = 255) or a descriptors .npz.",
     )
-    pr.add_argument("--model", type=Path, default=None, help="model .npz (default: bundled model)")
+    _model(pr)
     g = pr.add_mutually_exclusive_group(required=True)
     g.add_argument("--input", type=Path, help="folder of binary PNG masks, sorted by file name")
     g.add_argument("--descriptors", type=Path, help=".npz holding `descriptors` (N, D)")
     pr.add_argument("--out", type=Path, required=True, help="PRED.npz to write")
     pr.add_argument("-k", "--top-k", type=int, default=4, help="hypotheses per input (default 4)")
+    _common(pr, config=False, seed=False)
 
-    e = sub.add_parser(
+
+# ------------------------------------------------------------------------------ evaluation
+def _add_eval(sub: argparse._SubParsersAction) -> None:
+    e = _subparser(
+        sub,
         "eval",
-        help="the paper's Fig. 4 evaluation and baselines",
-        description="Evaluate a model on test sets A, B, C of a dataset: solution "
-        "counts, RMS joint-angle, geodesic and 3D joint errors of the top and best-"
-        "of-4 solutions, calibration, beside nearest-neighbour, ridge, kernel ridge "
-        "and the clustering ablations.",
+        "the paper's Fig. 4 evaluation and baselines",
+        "Evaluate a model on test sets A, B, C of a dataset: solution counts, RMS "
+        "joint-angle, geodesic and 3D joint errors of the top and best-of-4 solutions, "
+        "calibration, beside nearest-neighbour, ridge, kernel ridge and the clustering "
+        "ablations.",
     )
-    e.add_argument("--model", type=Path, default=None, help="model .npz (default: bundled model)")
+    _model(e)
     e.add_argument(
-        "--dataset",
-        type=Path,
-        default=None,
-        help="dataset folder (default: render the default one into a cache)",
+        "--dataset", type=Path, default=None, help="dataset folder (default: render into a cache)"
     )
     e.add_argument(
         "--mocap", type=Path, default=DEFAULT_MOCAP, help="mocap folder for the default dataset"
     )
     e.add_argument("--no-ablations", action="store_true", help="skip retraining the ablations")
     e.add_argument("--out", type=Path, default=None, help="also write the table as JSON")
-    _add_config(e)
-    _add_seed(e)
+    _common(e)
 
-    et = sub.add_parser(
+    et = _subparser(
+        sub,
         "eval-track",
-        help="tracking evaluation on a synthetic video (Fig. 8)",
-        description="Run the pipeline on a synth-video clip and compare the "
-        "tracker, the per-frame top mode and the smoothed trajectory with the "
-        "ground truth; writes a per-frame CSV and a PNG plot.",
+        "tracking evaluation on a synthetic video (Fig. 8)",
+        "Run the pipeline on a synth-video clip and compare the tracker, the per-frame top "
+        "mode and the smoothed trajectory with the ground truth; writes a per-frame CSV and "
+        "a PNG plot (the plot needs matplotlib: pip install 'mocapcam[plots]').",
     )
     et.add_argument(
         "video",
@@ -255,7 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="synth-video .mp4 (default: the embedded demo; truth .npz beside it)",
     )
     et.add_argument("--truth", type=Path, default=None, help="ground truth .npz")
-    et.add_argument("--model", type=Path, default=None, help="model .npz (default: bundled model)")
+    _model(et)
     et.add_argument(
         "--out",
         type=Path,
@@ -269,22 +282,63 @@ def build_parser() -> argparse.ArgumentParser:
         help="recovery: frames from a re-appearance until the tracker's RMS error is "
         "below this many degrees (default 35)",
     )
-    _add_config(et)
-    _add_seed(et)
+    _common(et)
 
-    b = sub.add_parser(
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    b = _subparser(
+        sub,
         "bench",
-        help="speed of each stage and of the whole pipeline",
-        description="Decode-only and per-stage / end-to-end frames/s with and "
-        "without the Rerun sink, on the shared 720p video and at 480p, one core.",
+        "speed of each stage and of the whole pipeline",
+        "Decode-only and per-stage / end-to-end frames/s with and without the Rerun sink, "
+        "on the shared 720p video and at 480p, one core.",
     )
-    b.add_argument(
-        "--video", type=Path, default=None, help="video (default: the shared real video)"
-    )
-    b.add_argument("--model", type=Path, default=None)
+    b.add_argument("--video", type=Path, default=None, help="video (default: the shared video)")
+    _model(b)
     b.add_argument("--frames", type=int, default=400, help="frames per measurement")
-    _add_config(b)
+    _common(b, seed=False)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="mocapcam",
+        description="Markerless 3D human motion capture from one static camera "
+        "(Agarwal & Triggs 2005: shape-context silhouettes -> mixture of regressors -> "
+        "self-initialising Condensation tracker).",
+        epilog=EPILOG,
+    )
+    ap.add_argument("--version", action="version", version=f"mocapcam {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    for add in (_add_run, _add_export, _add_synth, _add_train, _add_predict, _add_eval, _add_bench):
+        add(sub)
     return ap
+
+
+# ------------------------------------------------------------------------------ main
+def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
+    """`mocapcam` log lines on stderr (INFO; DEBUG with --verbose; errors only with --quiet);
+    OpenCV's, FFmpeg's and Rerun's own log lines only with --verbose. Must run before cv2
+    is imported (the environment variables are read at import)."""
+    level = logging.DEBUG if verbose else logging.ERROR if quiet else logging.INFO
+    logger = logging.getLogger("mocapcam")
+    logger.setLevel(level)
+    if not any(getattr(h, "_mocapcam", False) for h in logger.handlers):
+        h = logging.StreamHandler(sys.stderr)
+        h.setFormatter(logging.Formatter("%(message)s"))
+        h._mocapcam = True  # type: ignore[attr-defined]
+        logger.addHandler(h)
+        logger.propagate = False
+    env = {
+        "OPENCV_LOG_LEVEL": "INFO" if verbose else "ERROR",
+        "OPENCV_FFMPEG_LOGLEVEL": "24" if verbose else "-8",  # AV_LOG_WARNING / AV_LOG_QUIET
+        "RUST_LOG": "info" if verbose else "off",
+    }
+    for k, v in env.items():
+        os.environ.setdefault(k, v)
+    if "cv2" in sys.modules:  # already imported (tests, the API): set its level directly
+        from cv2.utils import logging as cvlog
+
+        cvlog.setLogLevel(cvlog.LOG_LEVEL_INFO if verbose else cvlog.LOG_LEVEL_ERROR)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -292,7 +346,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.command is None:
         ap.print_help()
-        return 2
+        return EXIT_USAGE
+    setup_logging(getattr(args, "verbose", False), getattr(args, "quiet", False))
     if args.command in ("run", "bench", "eval-track", "predict"):
         # Per-frame work is many small matrix products: BLAS threads only add contention
         # (set before NumPy is first imported; an explicit user setting wins).
@@ -307,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
         return e.exit_code
     except KeyboardInterrupt:
         print("mocapcam: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:
         return 1
 

@@ -3,17 +3,20 @@
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
-import sys
+import logging
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from .config import Config, load_config
-from .errors import InputError
+from .config import DEFAULT_MOCAP, Config, load_config
+from .errors import InputError, UsageError
 from .model import PoseModel, atomic_savez
+
+if TYPE_CHECKING:
+    from .export import ExportOptions
+    from .run import RunOutputs
+
+log = logging.getLogger("mocapcam")
 
 _T0 = __import__("time").perf_counter()
 DEMO_VIDEO = Path(__file__).resolve().parent / "data" / "demo.mp4"
@@ -29,118 +32,78 @@ def _seed(args: argparse.Namespace, cfg: Config) -> int:
     return int(s) if s is not None else int(cfg.train.seed)
 
 
-def _progress(total: int | None, desc: str, quiet: bool = False):
-    from tqdm import tqdm
+# ------------------------------------------------------------------------------------- run
+def cmd_run(args: argparse.Namespace) -> int:
+    from .run import run_stream
 
-    return tqdm(
-        total=total,
-        desc=desc,
-        unit="frame",
-        disable=quiet or not sys.stderr.isatty(),
-        dynamic_ncols=True,
+    cfg = _config(args)
+    spec, truth = _run_input(args)
+    outputs = _run_outputs(args, cfg, spec)
+    _sigterm_as_interrupt()
+    summary = run_stream(
+        args.source,
+        spec,
+        model=args.model,
+        cfg=cfg,
+        outputs=outputs,
+        seed=_seed(args, cfg),
+        truth=truth,
+        topic=getattr(args, "topic", None),
+        max_frames=args.max_frames,
+        inputs=[args.config],
+        progress=not args.quiet,
+    )
+    log.info("%s", _closing_line(summary, args.max_frames))
+    return 0
+
+
+def _run_input(args: argparse.Namespace) -> tuple[str | None, Path | None]:
+    """The source spec and ground truth (the embedded demo clip and its truth by default)."""
+    truth = getattr(args, "truth", None)
+    if args.source == "video" and args.path is None:
+        return str(DEMO_VIDEO), truth or DEMO_TRUTH
+    if args.max_frames is not None and args.max_frames < 1:
+        raise UsageError(f"--max-frames must be >= 1, got {args.max_frames}")
+    return args.path, truth
+
+
+def _run_outputs(args: argparse.Namespace, cfg: Config, spec: str | None) -> RunOutputs:
+    """--out / viewers / --mcap-out / --poses-out; the default recordings/<stem>.rrd."""
+    from .run import RunOutputs
+
+    viewers = args.connect or args.spawn or args.serve
+    rrd = args.out
+    if rrd is None and not viewers and not args.no_rerun:
+        stem = f"camera{spec or 0}" if args.source == "camera" else Path(str(spec)).stem
+        rrd = Path(cfg.run.recordings_dir) / f"{stem}.rrd"
+    if args.no_rerun and (args.out or viewers):
+        raise UsageError("--no-rerun cannot be combined with --out, --connect, --spawn or --serve")
+    return RunOutputs(
+        rrd=rrd,
+        mcap=args.mcap_out,
+        poses=args.poses_out,
+        connect=args.connect,
+        spawn=args.spawn,
+        serve=args.serve,
+        rerun=not args.no_rerun,
     )
 
 
-# ------------------------------------------------------------------------------------- run
-def cmd_run(args: argparse.Namespace) -> int:
-    from .output import PosesWriter
-    from .pipeline import Pipeline
-    from .sources import open_source
-
-    cfg = _config(args)
-    seed = _seed(args, cfg)
-    spec = args.path
-    truth = args.truth
-    if args.source == "video" and spec is None:
-        spec = str(DEMO_VIDEO)
-        truth = truth or DEMO_TRUTH
-    if args.source == "camera":
-        spec = int(spec) if spec is not None else 0
-    source = open_source(args.source, spec, topic=getattr(args, "topic", None))
-    model = PoseModel.load(args.model)
-    pipeline = Pipeline(model, cfg, seed=seed)
-    truth_data = _load_truth(truth, model) if truth else None
-
-    stem = Path(str(spec)).stem if args.source != "camera" else f"camera{spec}"
-    frames = iter(source)
-    first = next(frames, None)  # the first frame gives the image size for the sinks
-    if first is None:
-        raise InputError(f"no frames in {spec}")
-    frame_size = (first.image.shape[1], first.image.shape[0])
-    frames = itertools.chain([first], frames)
-    rrd_out = None
-    sinks: list[Any] = []
-    poses = None
-    ok = False
-    _sigterm_as_interrupt()
-    try:
-        if not args.no_rerun:
-            from .sinks.rerun_sink import RerunSink, open_recording
-
-            rrd_out = args.out
-            if rrd_out is None and not (args.connect or args.spawn or args.serve):
-                rrd_out = Path(cfg.run.recordings_dir) / f"{stem}.rrd"
-            rec = open_recording(
-                "mocapcam",
-                out_path=rrd_out,
-                connect=args.connect,
-                spawn=args.spawn,
-                serve=args.serve,
-            )
-            sinks.append(
-                RerunSink(
-                    rec,
-                    joint_names=_joint_names(model),
-                    parents=_parents(model),
-                    video_path=str(spec) if args.source == "video" else None,
-                    frame_size=frame_size,
-                )
-            )
-        if args.mcap_out:
-            from .sinks.mcap_sink import McapSink
-
-            sinks.append(
-                McapSink(args.mcap_out, joint_names=_joint_names(model), parents=_parents(model))
-            )
-        poses = PosesWriter(args.poses_out, model, cfg.run.top_k) if args.poses_out else None
-        total = getattr(source, "frame_count", None) or None
-        if args.max_frames:
-            total = min(total or args.max_frames, args.max_frames)
-        with _progress(total, f"mocapcam {stem}", args.quiet) as bar:
-            for i, result in enumerate(pipeline.process(frames)):
-                if truth_data is not None:
-                    result = _with_truth(result, truth_data, model)
-                for s in sinks:
-                    s.log(result)
-                if poses is not None:
-                    poses.add(result)
-                bar.update(1)
-                if args.max_frames and i + 1 >= args.max_frames:
-                    break
-        if poses is not None:
-            poses.close(pipeline.tracker)
-        ok = True
-    finally:
-        # The Rerun file is always closed (it stays a valid recording of the frames so far);
-        # an MCAP output is only renamed into place after a complete run.
-        for s in sinks:
-            if not ok and hasattr(s, "abort"):
-                s.abort()
-            else:
-                s.close()
-    n = pipeline.times.frames
-    msg = f"mocapcam: {n} frames"
-    skipped = getattr(source, "skipped", 0)
-    if skipped:
-        msg += f", {skipped} corrupt frames skipped"
-    if rrd_out is not None:
-        msg += f"; recording {rrd_out}"
-    if args.mcap_out:
-        msg += f"; MCAP {args.mcap_out}"
-    if args.poses_out:
-        msg += f"; poses {args.poses_out}"
-    print(msg, file=sys.stderr)
-    return 0
+def _closing_line(s, max_frames: int | None) -> str:
+    """ "mocapcam: 401 frames in 20.1 s (19.9 fps), tracked 83%; recording recordings/x.rrd"."""
+    msg = (
+        f"mocapcam: {s.frames} frames in {s.elapsed_s:.1f} s ({s.fps:.1f} fps), "
+        f"tracked {100 * s.tracked_fraction:.0f}%"
+    )
+    if s.skipped:
+        msg += f", {s.skipped} corrupt frames skipped"
+    seen = s.frames + s.skipped
+    if s.announced and seen < s.announced and not (max_frames and s.frames >= max_frames):
+        msg += f"; the container announces {s.announced} frames (truncated or damaged?)"
+    names = {"--out": "recording", "--mcap-out": "MCAP", "--poses-out": "poses"}
+    for label, path in s.outputs.items():
+        msg += f"; {names.get(label, label.removeprefix('--'))} {path}"
+    return msg
 
 
 def _sigterm_as_interrupt() -> None:
@@ -156,56 +119,8 @@ def _sigterm_as_interrupt() -> None:
         pass
 
 
-def _joint_names(model: PoseModel) -> tuple[str, ...]:
-    return tuple(model.pose_space.joint_names) if model.pose_space is not None else ()
-
-
-def _parents(model: PoseModel) -> np.ndarray:
-    return (
-        np.asarray(model.pose_space.parents) if model.pose_space is not None else np.zeros(0, int)
-    )
-
-
-def _load_truth(path: Path, model: PoseModel) -> dict[str, np.ndarray] | None:
-    """synth-video ground truth, with its poses re-encoded in the model's pose space."""
-    from .model import load_npz
-    from .synth import truth_pose_vectors
-
-    truth = load_npz(path, "ground-truth file")
-    if model.pose_space is None or "channels" not in truth:
-        return None
-    x = truth_pose_vectors(truth, model.pose_space)
-    euler = np.full((len(x), len(model.pose_space.euler_names)), np.nan)
-    ok = np.all(np.isfinite(x), axis=1)
-    if ok.any():
-        euler[ok] = model.pose_space.euler(x[ok])
-    truth["euler_model"] = euler  # once, not per frame
-    return truth
-
-
-def _with_truth(result, truth: dict[str, np.ndarray], model: PoseModel):
-    """Attach the RMS joint-angle error of the tracker's (or top mode's) pose to a result."""
-    import dataclasses
-
-    from .pose import rms_angle_error_deg
-
-    i = result.frame.index
-    if i >= len(truth["euler_model"]) or not bool(truth["presence"][i]):
-        return result
-    e_true = truth["euler_model"][i][None]
-    if result.track is not None and result.track.tracked:
-        x_est = result.track.pose[None]
-    elif result.estimate is not None:
-        x_est = result.estimate.density.means[:1]
-    else:
-        return result
-    sp = model.pose_space
-    err = float(rms_angle_error_deg(sp.euler(x_est), e_true)[0])
-    return dataclasses.replace(result, truth_error_deg=err)
-
-
 # ---------------------------------------------------------------------------------- export
-def export_options(args: argparse.Namespace) -> Any:
+def export_options(args: argparse.Namespace) -> ExportOptions:
     from .export import ExportOptions
 
     return ExportOptions(gaps=args.gaps, fov_deg=args.fov, units=args.bvh_units)
@@ -220,7 +135,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     space = PoseModel.load(args.model).pose_space if args.model is not None else None
     track = PoseTrack.load(args.poses, space=space)
     summary = export_track(track, **outs, options=export_options(args))
-    print(f"mocapcam: {summary_line(summary)}", file=sys.stderr)
+    log.info("mocapcam: %s", summary_line(summary))
     return 0
 
 
@@ -230,14 +145,12 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
     cfg = _config(args)
     build_dataset(args.mocap, args.out, cfg=cfg.synth, seed=_seed(args, cfg), progress=True)
-    print(f"mocapcam: dataset written to {args.out}", file=sys.stderr)
+    log.info("mocapcam: dataset written to %s", args.out)
     return 0
 
 
 def default_video_clips() -> list[Path]:
     """Bandai walks held out of training (test B's clips): the person walks across and back."""
-    from .cli import DEFAULT_MOCAP
-
     clips = sorted(DEFAULT_MOCAP.glob("dataset-1_walk*_proud_*.bvh"))
     if not clips:
         raise InputError(f"no default walk clips in {DEFAULT_MOCAP}: give --mocap FILES")
@@ -262,7 +175,7 @@ def cmd_synth_video(args: argparse.Namespace) -> int:
     space = PoseModel.load(model_path).pose_space if model_path is not None else None
     clips = args.mocap or default_video_clips()
     make_synth_video(clips, out, truth, cfg=vcfg, seed=_seed(args, cfg), pose_space=space)
-    print(f"mocapcam: wrote {out} and {truth}", file=sys.stderr)
+    log.info("mocapcam: wrote %s and %s", out, truth)
     return 0
 
 
@@ -276,8 +189,6 @@ def cmd_train(args: argparse.Namespace) -> int:
     elif args.dataset is not None:
         model = train.train_from_dataset(args.dataset, cfg, seed)
     else:
-        from .cli import DEFAULT_MOCAP
-
         model = train.train_from_mocap(args.mocap or DEFAULT_MOCAP, cfg, seed)
     model.save(args.out)
     import resource
@@ -287,10 +198,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     n = model.metadata.get("training_data", {}).get("n")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     steps = ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in t.items())
-    print(
+    log.info(
         f"mocapcam: model written to {args.out} ({Path(args.out).stat().st_size / 1e6:.1f} MB); "
-        f"{n} training pairs; {steps}; wall {time.perf_counter() - _T0:.0f} s; peak RSS {rss:.0f} MB",
-        file=sys.stderr,
+        f"{n} training pairs; {steps}; wall {time.perf_counter() - _T0:.0f} s; "
+        f"peak RSS {rss:.0f} MB"
     )
     return 0
 
@@ -305,7 +216,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
         top_k=args.top_k,
     )
     atomic_savez(args.out, arrays)
-    print(f"mocapcam: {len(arrays['names'])} predictions written to {args.out}", file=sys.stderr)
+    log.info("mocapcam: %d predictions written to %s", len(arrays["names"]), args.out)
     return 0
 
 

@@ -20,6 +20,8 @@ T = TypeVar("T")
 
 #: Folder holding default.toml and bodies/*.toml (the repository's top-level configs/).
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+#: Mocap the default dataset is rendered from (the shared Bandai-Namco dataset-1 BVH files).
+DEFAULT_MOCAP = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap" / "bandai-1"
 
 
 def check(cond: bool, key: str, msg: str, value: Any) -> None:

@@ -146,8 +146,10 @@ def test_damaged_mcap_is_one_line_error(small_model_path, tmp_path, capsys, dama
     if code != 0:
         assert err[-1].startswith("mocapcam: error:") and "MCAP" in err[-1]
         assert not (tmp_path / "bad_out.mcap").exists()  # not renamed into place
-    # Whatever was read before the damage is still a recording that opens.
-    assert rrd_verify(tmp_path / "bad.rrd").returncode == 0
+    # Whatever was read before the damage is still a recording that opens (under its
+    # partial name when the run failed: a failed run never looks complete).
+    rrd = tmp_path / ("bad.rrd" if code == 0 else "bad.partial.rrd")
+    assert rrd_verify(rrd).returncode == 0
 
 
 def test_interrupt_leaves_a_recording_that_opens(small_model_path, tmp_path):
@@ -170,17 +172,20 @@ def test_interrupt_leaves_a_recording_that_opens(small_model_path, tmp_path):
         stderr=subprocess.PIPE,
         text=True,
         # a background job inherits SIGINT ignored: restore it for the child
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )  # noqa: PLW1509
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # noqa: PLW1509
+    )
     deadline = time.time() + 120
-    while time.time() < deadline and (not rrd.exists() or rrd.stat().st_size < 200_000):
+    part = tmp_path / "int.partial.rrd"  # written under this name until the run succeeds
+    while time.time() < deadline and (not part.exists() or part.stat().st_size < 200_000):
         time.sleep(0.2)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
     assert "interrupted" in err
-    assert rrd_verify(rrd).returncode == 0
+    assert rrd_verify(part).returncode == 0 and not rrd.exists()
     assert not poses.exists()  # nothing half-written left as if complete
+    with np.load(tmp_path / "int.partial.npz") as f:  # the frames so far, marked incomplete
+        assert not f["complete"] and len(f["frame"]) > 0
 
 
 def test_frames_changing_size_is_an_error(small_model_path, tmp_path, capsys):
