@@ -162,3 +162,18 @@ class FrameResult:
     track_joints: NDArray[np.float64] | None = None
     truth_error_deg: float | None = None
     extras: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SmoothedTrack:
+    """The tracker's smoothed trajectory over a whole run (`Pipeline.smoothed()`).
+
+    frame: (T,) frame indices, time_ns: (T,) source times, pose: (T, P) smoothed pose
+    vectors (NaN rows where the tracker was off), joints: (T, J, 3) camera-frame mm joints
+    (pelvis-relative, NaN where off) or None for models without a skeleton.
+    """
+
+    frame: NDArray[np.int64]
+    time_ns: NDArray[np.int64]
+    pose: NDArray[np.float64]
+    joints: NDArray[np.float64] | None = None

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import Config, check
-from .containers import Frame, FrameResult
+from .containers import Frame, FrameResult, SmoothedTrack
 from .model import PoseModel
 
 
@@ -87,6 +87,8 @@ class Pipeline:
             else None
         )
         self.times = StageTimes()
+        self._index: list[int] = []  # frame index and time of each tracker update
+        self._time_ns: list[int] = []
         self.space = model.pose_space
         self.with_joints = bool(joints) and self.space is not None
 
@@ -114,7 +116,11 @@ class Pipeline:
             estimate = self.model.estimate_descriptors(z[None])[0]
             t1 = time.perf_counter()
             self.times.add("model", t1 - t2)
-        track = self.tracker.update(estimate, sil) if self.tracker is not None else None
+        track = None
+        if self.tracker is not None:
+            track = self.tracker.update(estimate, sil)
+            self._index.append(frame.index)
+            self._time_ns.append(frame.time_ns)
         t3 = time.perf_counter()
         self.times.add("tracker", t3 - t1)
         hyp_j = probs = track_j = None
@@ -137,6 +143,20 @@ class Pipeline:
             self.times.add("joints", time.perf_counter() - t3)
         self.times.frames += 1
         return FrameResult(frame, sil, estimate, track, hyp_j, probs, track_j)
+
+    def smoothed(self) -> SmoothedTrack | None:
+        """The tracker's smoothed trajectory over the frames processed so far (None without
+        a tracker or before the first frame), with its joints when the model has a skeleton."""
+        if self.tracker is None or not self._index:
+            return None
+        pose = np.asarray(self.tracker.smooth(), np.float64)
+        joints = self.joints(pose) if self.space is not None else None
+        return SmoothedTrack(
+            frame=np.asarray(self._index, np.int64),
+            time_ns=np.asarray(self._time_ns, np.int64),
+            pose=pose,
+            joints=joints,
+        )
 
     def process(self, frames: Iterable[Frame]) -> Iterator[FrameResult]:
         for frame in frames:

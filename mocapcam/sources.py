@@ -27,6 +27,7 @@ from __future__ import annotations
 import base64
 import binascii
 import json
+import re
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -353,27 +354,41 @@ def _field(msg: Any, name: str, default: Any = None) -> Any:
     return getattr(msg, name, default)
 
 
+def _natural_key(p: Path) -> list[int | str]:
+    """Sort key that puts bag_2 before bag_10 (numbers compared as numbers)."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
+
+
+def rosbag2_files(folder: Path) -> list[Path]:
+    """The MCAP files a rosbag2 folder's metadata.yaml lists, in its order ([] if none).
+
+    rosbag2 writes `rosbag2_bagfile_information.relative_file_paths` (block or flow style);
+    files listed but missing are skipped. A metadata.yaml that is not YAML raises InputError.
+    """
+    import yaml
+
+    meta = folder / "metadata.yaml"
+    if not meta.is_file():
+        return []
+    try:
+        doc = yaml.safe_load(meta.read_text(errors="replace"))
+    except yaml.YAMLError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise InputError(f"rosbag2 metadata {meta} is not valid YAML: {first}") from None
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    paths = info.get("relative_file_paths") if isinstance(info, dict) else None
+    if not isinstance(paths, list):
+        return []
+    files = [folder / str(p) for p in paths if isinstance(p, str)]
+    return [f for f in files if f.suffix == ".mcap" and f.is_file()]
+
+
 def _mcap_files(path: Path) -> list[Path]:
     """An .mcap file, or a rosbag2 folder (metadata.yaml + *.mcap) -> its MCAP files in order."""
     if path.is_file():
         return [path]
     if path.is_dir():
-        meta = path / "metadata.yaml"
-        files: list[Path] = []
-        if meta.is_file():
-            # rosbag2 lists its split files under relative_file_paths; keep that order.
-            text = meta.read_text(errors="replace")
-            block = text.split("relative_file_paths:", 1)
-            if len(block) == 2:
-                for line in block[1].splitlines()[1:]:
-                    s = line.strip()
-                    if not s.startswith("- "):
-                        break
-                    f = path / s[2:].strip().strip("'\"")
-                    if f.suffix == ".mcap" and f.is_file():
-                        files.append(f)
-        if not files:
-            files = sorted(path.glob("*.mcap"))
+        files = rosbag2_files(path) or sorted(path.glob("*.mcap"), key=_natural_key)
         if not files:
             raise InputError(f"no .mcap files in folder {path} (expected a rosbag2 MCAP folder)")
         return files

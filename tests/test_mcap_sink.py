@@ -13,11 +13,17 @@ from mcap_protobuf.decoder import DecoderFactory
 from test_rerun_sink import JOINTS, PARENTS, synthetic_frames, synthetic_results
 
 from mocapcam.errors import InputError
+from mocapcam.sinks import Sink, place_skeleton
 from mocapcam.sinks.mcap_sink import (
+    CAMERA_IN_WORLD_XYZW,
+    TOPIC_CALIBRATION,
     TOPIC_CONTOUR,
+    TOPIC_IMAGE,
     TOPIC_MASK,
     TOPIC_SKELETONS,
+    TOPIC_SMOOTHED,
     TOPIC_STATUS,
+    TOPIC_TF,
     McapSink,
 )
 from mocapcam.sources import McapSource
@@ -40,13 +46,15 @@ def test_round_trip(tmp_path: Path) -> None:
     n = 6
     results = synthetic_results(synthetic_frames(n, t0=5_000_000_000))
     out = tmp_path / "res.mcap"
-    with McapSink(out, joint_names=JOINTS, parents=PARENTS) as sink:
+    with McapSink(out, joint_names=JOINTS, parents=PARENTS, solution_probability=0.3) as sink:
+        assert isinstance(sink, Sink)
         for r in results:
             sink.log(r)
-        assert not out.exists() and sink.part.exists()  # nothing half-written looks complete
-    assert out.exists() and not sink.part.exists()
     msgs = _read(out)
     assert Counter(m[0] for m in msgs) == {
+        TOPIC_IMAGE: n,
+        TOPIC_CALIBRATION: n,
+        TOPIC_TF: n,
         TOPIC_SKELETONS: n,
         TOPIC_MASK: n,
         TOPIC_CONTOUR: n,
@@ -72,7 +80,11 @@ def test_round_trip(tmp_path: Path) -> None:
         pos = np.array(
             [[s.pose.position.x, s.pose.position.y, s.pose.position.z] for s in hyp0.spheres]
         )
-        assert np.allclose(pos, r.hypotheses_joints[0] * 1e-3 + [0.9, 0, 0])  # mm -> m, shifted
+        ref = r.track_joints if r.track.tracked else r.hypotheses_joints[0]
+        off = place_skeleton(ref, r.silhouette.bbox, sink._focal_px, (80.0, 60.0))
+        # mm -> m, placed in front of the camera, shifted beside the tracked pose
+        assert np.allclose(pos, (r.hypotheses_joints[0] + off) * 1e-3 + [0.9, 0, 0])
+        assert hyp0.texts[0].text == f"0: p={r.probabilities[0]:.2f}" and hyp0.texts[0].billboard
         right = hyp0.spheres[JOINTS.index("Hand_R")].color
         left = hyp0.spheres[JOINTS.index("Hand_L")].color
         assert right.r > right.b and left.b > left.r
@@ -83,14 +95,31 @@ def test_round_trip(tmp_path: Path) -> None:
     assert masks[0].encoding == "mono8" and np.array_equal(m0 > 0, results[0].silhouette.mask > 0)
     status = [m[3] for m in msgs if m[0] == TOPIC_STATUS]
     assert [s["frame"] for s in status] == list(range(n)) and status[0]["tracked"] is False
-    assert status[3]["solutions"] == results[3].estimate.solutions(0.1)
+    assert [s["solutions"] for s in status] == [r.estimate.solutions(0.3) for r in results]
     assert status[2]["truth_error_deg"] == pytest.approx(results[2].truth_error_deg)
-    # the mask topic is itself a readable image topic for McapSource
-    src = McapSource(out)
-    assert src.topic == TOPIC_MASK and len(list(src)) == n
+    # the camera image: JPEG, with a calibration of its size and the world -> camera transform
+    img = next(m[3] for m in msgs if m[0] == TOPIC_IMAGE)
+    cal = next(m[3] for m in msgs if m[0] == TOPIC_CALIBRATION)
+    tf = next(m[3] for m in msgs if m[0] == TOPIC_TF)
+    assert img.format == "jpeg" and img.frame_id == cal.frame_id == tf.child_frame_id == "camera"
+    assert (cal.width, cal.height) == (160, 120) and cal.K[2] == 80.0 and cal.K[5] == 60.0
+    q = [tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w]
+    assert tf.parent_frame_id == "world" and np.allclose(q, CAMERA_IN_WORLD_XYZW)
+    from scipy.spatial.transform import Rotation
+
+    # the camera's forward axis (z) is the world's x, its down axis (y) the world's -z
+    rot = Rotation.from_quat(q)
+    assert np.allclose(rot.apply([0, 0, 1]), [1, 0, 0]) and np.allclose(
+        rot.apply([0, 1, 0]), [0, 0, -1]
+    )
+    # the image topic and the mask topic are readable image topics for McapSource
+    src = McapSource(out, topic=TOPIC_IMAGE)
+    frames = list(src)
+    assert len(frames) == n and frames[0].image.shape == results[0].frame.image.shape
+    assert len(list(McapSource(out, topic=TOPIC_MASK))) == n
 
 
-def test_exception_leaves_only_a_part_file(tmp_path: Path) -> None:
+def test_exception_leaves_a_valid_partial_file(tmp_path: Path) -> None:
     out = tmp_path / "res.mcap"
     results = synthetic_results(synthetic_frames(3))
     with (
@@ -100,9 +129,29 @@ def test_exception_leaves_only_a_part_file(tmp_path: Path) -> None:
         sink.log(results[0])
         sink.log(results[1])
         raise KeyboardInterrupt
-    assert not out.exists()
-    part = tmp_path / "res.mcap.part"
-    assert Counter(m[0] for m in _read(part))[TOPIC_STATUS] == 2  # a valid MCAP, clearly partial
+    # the sink writes exactly the path it was given (the caller renames); the file is valid
+    assert Counter(m[0] for m in _read(out))[TOPIC_STATUS] == 2
+    assert not list(tmp_path.glob("*.part"))
+
+
+def test_smoothed_topic(tmp_path: Path) -> None:
+    from mocapcam.containers import SmoothedTrack
+
+    n = 5
+    results = synthetic_results(synthetic_frames(n))
+    out = tmp_path / "s.mcap"
+    with McapSink(out, joint_names=JOINTS, parents=PARENTS, image=False) as sink:
+        for r in results:
+            sink.log(r)
+        joints = np.stack([r.hypotheses_joints[0] for r in results])
+        sink.log_smoothed(
+            SmoothedTrack(np.arange(n), np.array([r.frame.time_ns for r in results]),
+                          np.zeros((n, 3)), joints)
+        )  # fmt: skip
+    msgs = _read(out)
+    smoothed = [m for m in msgs if m[0] == TOPIC_SMOOTHED]
+    tracked = [r.frame.time_ns for r in results if r.track.tracked]
+    assert [m[2] for m in smoothed] == tracked and TOPIC_IMAGE not in {m[0] for m in msgs}
 
 
 def test_without_skeleton_and_bad_args(tmp_path: Path) -> None:

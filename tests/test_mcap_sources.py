@@ -245,3 +245,41 @@ def test_large_file_is_streamed(tmp_path: Path) -> None:
     tracemalloc.stop()
     assert n == 60
     assert peak < 25e6, peak
+
+
+FLOW_METADATA = """rosbag2_bagfile_information:
+  version: 5
+  relative_file_paths: [bag_2.mcap, bag_10.mcap, bag_1.mcap]
+"""
+BLOCK_METADATA = """rosbag2_bagfile_information:
+  relative_file_paths:
+    - bag_2.mcap
+    - 'bag_10.mcap'
+    - "bag_1.mcap"
+  files: []
+"""
+
+
+@pytest.mark.parametrize("metadata", [FLOW_METADATA, BLOCK_METADATA], ids=["flow", "block"])
+def test_rosbag2_metadata_order_is_kept(tmp_path: Path, metadata: str) -> None:
+    from mocapcam.sources import _mcap_files
+
+    for name in ("bag_1.mcap", "bag_2.mcap", "bag_10.mcap"):
+        (tmp_path / name).write_bytes(b"")
+    (tmp_path / "metadata.yaml").write_text(metadata)
+    assert [f.name for f in _mcap_files(tmp_path)] == ["bag_2.mcap", "bag_10.mcap", "bag_1.mcap"]
+
+
+def test_rosbag2_without_metadata_sorts_numbers_as_numbers(tmp_path: Path) -> None:
+    from mocapcam.sources import _mcap_files
+
+    for name in ("bag_10.mcap", "bag_2.mcap", "bag_1.mcap"):
+        (tmp_path / name).write_bytes(b"")
+    assert [f.name for f in _mcap_files(tmp_path)] == ["bag_1.mcap", "bag_2.mcap", "bag_10.mcap"]
+
+
+def test_rosbag2_metadata_that_is_not_yaml(tmp_path: Path) -> None:
+    (tmp_path / "bag_0.mcap").write_bytes(b"")
+    (tmp_path / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n")
+    with pytest.raises(InputError, match=r"metadata.yaml is not valid YAML"):
+        open_source("mcap", tmp_path)

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 from fixtures_mcap import bitflipped_copy, truncated_copy, write_foxglove_sdk
-from test_rerun_sink import entity_rows, rrd_verify
+from test_rerun_sink import entity_rows, instance_counts, rrd_verify
 
 from mocapcam.cli import main
 from mocapcam.commands import DEMO_TRUTH, DEMO_VIDEO
@@ -56,13 +56,15 @@ def test_recording_opens_and_holds_every_frame(demo_run):
     rows, timelines, static = entity_rows(demo_run / "demo.rrd")
     with np.load(DEMO_TRUTH) as t:
         n = len(t["presence"])
-    assert rows["/camera/image"] == n  # video frame references, asset logged once (static)
-    assert static["/camera/image"] >= 1
+    assert rows["/world/camera/image"] == n  # video frame references, asset once (static)
+    assert static["/world/camera/image"] >= 1
     assert rows["/series/tracked"] == n
     assert 0.6 * n < rows["/series/presence"] <= n  # logged for frames with a silhouette
     assert rows["/series/error_deg"] > 0  # the demo's ground truth is known
-    assert rows["/skeleton/track"] > 0 and rows["/skeleton/hypotheses/0"] > 0
-    assert {"frame", "time"} <= timelines["/camera/image"]
+    assert max(instance_counts(demo_run / "demo.rrd", "/world/track")) > 0
+    assert max(instance_counts(demo_run / "demo.rrd", "/world/hypotheses")) > 0
+    assert max(instance_counts(demo_run / "demo.rrd", "/world/smoothed")) > 0
+    assert {"frame", "time"} <= timelines["/world/camera/image"]
 
 
 def test_poses_out_follows_presence(demo_run):
@@ -118,7 +120,7 @@ def test_run_on_mcap_log(small_model_path, tmp_path):
     )
     assert rrd_verify(out).returncode == 0
     rows, _, _ = entity_rows(out)
-    assert rows["/camera/image"] == 40  # compressed images for non-video input
+    assert rows["/world/camera/image"] == 40  # compressed images for non-video input
 
 
 @pytest.mark.parametrize("damage", ["truncated", "bitflipped"])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import subprocess
@@ -25,7 +26,7 @@ from mocapcam.containers import (
     TrackState,
 )
 from mocapcam.errors import InputError
-from mocapcam.sinks import joint_sides
+from mocapcam.sinks import Sink, joint_sides
 from mocapcam.sinks.rerun_sink import RerunSink, open_recording
 
 JOINTS = list(BANDAI_JOINTS)
@@ -152,13 +153,30 @@ def entity_rows(path: Path) -> tuple[Counter, dict[str, set[str]]]:
     return rows, timelines, static
 
 
+def instance_counts(path: Path, entity: str, component: str = "positions") -> list[int]:
+    """Per temporal row of `entity` (in frame order), how many instances `component` holds."""
+    from rerun.chunk import RrdReader
+
+    rows = []
+    for chunk in RrdReader(path).stream():
+        if chunk.is_static or chunk.entity_path != entity:
+            continue
+        rb = chunk.to_record_batch()
+        names = [n for n in rb.schema.names if n.endswith(":" + component)]
+        if not names:
+            continue
+        frames = rb.column("frame").to_pylist()
+        col = rb.column(names[0])
+        rows += [(f, len(x) if x.is_valid else 0) for f, x in zip(frames, col)]
+    return [n for _, n in sorted(rows)]
+
+
 def _write(path: Path, results: list[FrameResult], **kw) -> RerunSink:
     rec = open_recording("mocapcam_test", out_path=path)
     h, w = results[0].frame.image.shape[:2]
-    sink = RerunSink(rec, joint_names=JOINTS, parents=PARENTS, frame_size=(w, h), **kw)
-    for r in results:
-        sink.log(r)
-    sink.close()
+    with RerunSink(rec, joint_names=JOINTS, parents=PARENTS, frame_size=(w, h), **kw) as sink:
+        for r in results:
+            sink.log(r)
     return sink
 
 
@@ -172,33 +190,73 @@ def test_joint_sides() -> None:
 
 
 def test_recording_jpeg_images(tmp_path: Path) -> None:
-    n = 8
+    n = 40
     results = synthetic_results(synthetic_frames(n))
     out = tmp_path / "rec.rrd"
-    sink = _write(out, results)
-    assert not sink.uses_video_asset
+    sink = _write(out, results, truth=True, flush_every=7)
+    assert isinstance(sink, Sink) and not sink.uses_video_asset
     v = rrd_verify(out)
     assert v.returncode == 0, v.stderr
     rows, timelines, static = entity_rows(out)
-    assert rows["/camera/image"] == n and rows["/camera/mask"] == n + 1  # + the transform
-    assert rows["/camera/contour"] == n
-    assert rows["/skeleton/track"] == n - 2  # on from frame 2
+    assert rows["/world/camera/image"] == n and rows["/world/camera/contour"] == n
+    # masks are logged when they change (+ one row for the scale transform)
+    distinct = 1 + sum(
+        not np.array_equal(a.silhouette.mask, b.silhouette.mask)
+        for a, b in itertools.pairwise(results)
+    )
+    assert rows["/world/camera/mask"] == distinct + 1 and distinct < n
+    m = len(sink.layout.sel)  # points per skeleton
+    assert instance_counts(out, "/world/track") == [0, 0] + [m] * (n - 2)  # on from frame 2
+    ks = [1 + i % 3 for i in range(n)]
+    assert instance_counts(out, "/world/hypotheses") == [k * m for k in ks]  # one entity
+    assert instance_counts(out, "/world/hypotheses/labels", "labels") == ks
     assert (
         rows["/series/presence"] == n
         and rows["/series/tracked"] == n
         and rows["/series/error_deg"] == n
     )
-    ks = [1 + i % 3 for i in range(n)]
     assert rows["/series/probability/0"] == n and rows["/series/probability/2"] == sum(
         k >= 3 for k in ks
     )
-    # hypothesis 2 exists in frames with k == 3 and is cleared in the frames after them
-    cleared = sum(1 for i in range(1, n) if ks[i - 1] >= 3 and ks[i] < 3)
-    assert rows["/skeleton/hypotheses/2"] == sum(k >= 3 for k in ks) + cleared
-    assert {"frame", "time"} <= timelines["/camera/image"]
-    assert (
-        static["/skeleton"] >= 1 and static["/camera/mask"] >= 1
-    )  # view coordinates / annotation contexts
+    assert {"frame", "time"} <= timelines["/world/camera/image"]
+    assert static["/world"] >= 1 and static["/world/camera"] >= 1  # coordinates, pinhole
+    # batched: one chunk per entity per flush_every frames, not one per frame
+    from rerun.chunk import RrdReader
+
+    chunks = [c for c in RrdReader(out).stream() if c.entity_path == "/series/tracked"]
+    assert len([c for c in chunks if not c.is_static]) <= -(-n // 7)
+
+
+def test_solution_threshold_and_labels_come_from_the_arguments(tmp_path: Path) -> None:
+    results = synthetic_results(synthetic_frames(6))
+    out = tmp_path / "thr.rrd"
+    _write(out, results, solution_probability=0.45)
+    from rerun.chunk import RrdReader
+
+    vals = []
+    for c in RrdReader(out).stream():
+        if c.entity_path == "/series/solutions" and not c.is_static:
+            rb = c.to_record_batch()
+            vals += [v[0] for v in rb.column("Scalars:scalars").to_pylist()]
+    assert vals == [r.estimate.solutions(0.45) for r in results]
+    assert vals != [r.estimate.solutions(0.1) for r in results]
+
+
+def test_skeleton_is_placed_in_the_silhouette_box() -> None:
+    from mocapcam.sinks import place_skeleton
+
+    j = stick_figure(0.0)
+    f, (cx, cy) = 800.0, (640.0, 360.0)
+    bbox = (700, 100, 120, 500)
+    off = place_skeleton(j, bbox, f, (cx, cy))
+    p = j + off
+    uv = p[:, :2] / p[:, 2:] * f + [cx, cy]
+    # the body (joints plus head and sole margins) spans the box height, centred on it
+    top = (p[:, 1].min() - 110.0) / p[:, 2].mean() * f + cy
+    bottom = (p[:, 1].max() + 70.0) / p[:, 2].mean() * f + cy
+    assert top == pytest.approx(100, abs=15) and bottom == pytest.approx(600, abs=15)
+    assert uv[:, 0].min() > 700 - 40 and uv[:, 0].max() < 820 + 40
+    assert place_skeleton(j, (0, 0, 0, 0), f, (cx, cy)) is None
 
 
 def test_recording_without_estimate_or_truth(tmp_path: Path) -> None:
@@ -211,11 +269,8 @@ def test_recording_without_estimate_or_truth(tmp_path: Path) -> None:
     _write(out, results)
     assert rrd_verify(out).returncode == 0
     rows, _, _ = entity_rows(out)
-    assert (
-        rows["/series/tracked"] == 3
-        and "/series/presence" not in rows
-        and "/skeleton/track" not in rows
-    )
+    assert rows["/series/tracked"] == 3 and "/series/presence" not in rows
+    assert instance_counts(out, "/world/track") == [0, 0, 0]
 
 
 @pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
@@ -229,7 +284,7 @@ def test_recording_video_asset_and_timestamps(tmp_path: Path) -> None:
     assert rrd_verify(out).returncode == 0
     rows, _, static = entity_rows(out)
     assert (
-        rows["/camera/image"] == 10 and static["/camera/image"] >= 1
+        rows["/world/camera/image"] == 10 and static["/world/camera/image"] >= 1
     )  # asset once, references per frame
     size = out.stat().st_size
     assert size < VIDEO.stat().st_size + 10 * 60_000  # the video once, not JPEGs per frame
@@ -264,12 +319,13 @@ def test_wrong_joint_count_is_a_shape_error(tmp_path: Path) -> None:
 
     r = synthetic_results(synthetic_frames(1))[0]
     rec = open_recording("mocapcam_test", out_path=tmp_path / "x.rrd")
-    sink = RerunSink(rec, joint_names=JOINTS, parents=PARENTS, frame_size=(160, 120))
-    with pytest.raises(
-        ShapeError, match=r"hypotheses_joints must be an array of shape \(_, 22, 3\)"
+    with (
+        RerunSink(rec, joint_names=JOINTS, parents=PARENTS, frame_size=(160, 120)) as sink,
+        pytest.raises(
+            ShapeError, match=r"hypotheses_joints must be an array of shape \(_, 22, 3\)"
+        ),
     ):
         sink.log(replace(r, hypotheses_joints=r.hypotheses_joints[:, :5]))
-    sink.close()
 
 
 def test_bad_parents() -> None:
@@ -314,7 +370,7 @@ def test_killed_writer_leaves_a_recording_that_opens(tmp_path: Path, sig: int) -
     v = rrd_verify(out, check_footers=sig != signal.SIGKILL)
     assert v.returncode == 0, v.stderr
     rows, _, _ = entity_rows(out)
-    assert 30 <= rows["/camera/image"] < 400
+    assert 30 <= rows["/world/camera/image"] < 400
 
 
 def test_open_recording_default_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -327,3 +383,67 @@ def test_open_recording_default_path(tmp_path: Path, monkeypatch: pytest.MonkeyP
     sink.close()
     out = tmp_path / "recordings" / "mocapcam_default.rrd"
     assert out.is_file() and rrd_verify(out).returncode == 0
+
+
+def _views(container) -> list:
+    out = []
+    for c in getattr(container, "contents", None) or []:
+        if hasattr(c, "origin"):
+            out.append(c)
+        out += _views(c)
+    return out
+
+
+@pytest.mark.parametrize(("size", "truth"), [((1280, 720), True), ((720, 1280), False)])
+def test_default_blueprint(size: tuple[int, int], truth: bool) -> None:
+    from mocapcam.sinks.rerun_sink import default_blueprint
+
+    bp = default_blueprint(size, truth=truth)
+    names = [v.name for v in _views(bp.root_container)]
+    assert any("ground truth" in n for n in names) == truth  # the error panel only with truth
+    top = bp.root_container.contents[0]
+    share = top.column_shares[0] / sum(top.column_shares)
+    # portrait video: the camera column is narrow, so the image fills it without wide margins
+    assert (share < 0.3) if size[1] > size[0] else (share >= 0.45)
+
+
+def test_series_colours_are_distinct() -> None:
+    from mocapcam.sinks import rerun_sink as rs
+
+    panel = [rs.PRESENCE_RGB, rs.TRACKED_RGB, *rs.PROBABILITY_RGB[:4]]
+    assert len(set(panel)) == len(panel)
+
+
+def test_smoothed_trajectory_and_properties(tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    from mocapcam.containers import SmoothedTrack
+
+    n = 12
+    results = synthetic_results(synthetic_frames(n))
+    out = tmp_path / "smooth.rrd"
+    rec = open_recording("mocapcam_test", out_path=out)
+    props = {"source": "video walk.mp4", "model": "m.npz", "config_hash": "abc"}
+    with RerunSink(
+        rec, joint_names=JOINTS, parents=PARENTS, frame_size=(160, 120), name="walk",
+        properties=props,
+    ) as sink:  # fmt: skip
+        for r in results:
+            sink.log(r)
+        joints = np.stack([stick_figure(i / 4) for i in range(n)])
+        joints[:2] = np.nan  # tracker off
+        sink.log_smoothed(
+            SmoothedTrack(
+                frame=np.arange(n), time_ns=np.arange(n) * 33_333_333,
+                pose=np.zeros((n, 12)), joints=joints,
+            )
+        )  # fmt: skip
+    assert rrd_verify(out).returncode == 0
+    m = len(sink.layout.sel)
+    assert instance_counts(out, "/world/smoothed") == [m] * (n - 2)
+    text = " ".join(
+        str(c.to_record_batch().to_pylist())
+        for c in RrdReader(out).stream()
+        if c.entity_path.startswith("/__properties")
+    )
+    assert "walk" in text and "video walk.mp4" in text and "abc" in text

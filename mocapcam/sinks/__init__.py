@@ -1,19 +1,137 @@
 """Result sinks: Rerun recordings (`rerun_sink`) and MCAP logs with Foxglove schemas (`mcap_sink`).
 
+Every sink implements the `Sink` protocol (supervision's `VideoSink` is the model):
+
+    with RerunSink(...) as sink:          # or McapSink(path, ...)
+        for result in pipeline.process(frames):
+            sink.log(result)
+        sink.log_smoothed(pipeline.smoothed())   # optional, once, at the end
+    # clean exit -> close() (file complete); an exception -> abort() (what was logged stays
+    # readable, nothing is marked complete)
+
+A caller holding several sinks enters them with a `contextlib.ExitStack` and never asks
+which kind it holds. Sinks write exactly to the path they are given: the temporary name,
+rename-on-success and lock file of an output are the caller's (`mocapcam.atomic`).
+
 Import the submodules directly (`from mocapcam.sinks.rerun_sink import RerunSink`); this package
-itself only holds what both share (body sides, joint-array checks) and imports neither
-rerun nor mcap.
+itself only holds what all sinks share (the protocol, body sides, joint-array checks) and
+imports neither rerun nor mcap. A new sink: a module here with a class that subclasses
+`SinkBase` (or implements `Sink`), built where the run assembles its outputs.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from types import TracebackType
+from typing import Protocol, Self, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..containers import FrameResult
+from ..containers import FrameResult, SmoothedTrack
 from ..errors import ShapeError
+
+__all__ = [
+    "Sink",
+    "SinkBase",
+    "SmoothedTrack",
+    "check_joints",
+    "joint_sides",
+    "place_skeleton",
+]
+
+#: Vertical field of view assumed for the camera (degrees) when it is not known.
+DEFAULT_FOV_DEG = 50.0
+#: Where skeletons stand before any silhouette box placed one (mm, camera frame).
+DEFAULT_PLACE = np.array([0.0, 0.0, 4000.0])
+#: Head top above the highest joint and sole below the lowest one (mm), for placement.
+HEAD_MM, SOLE_MM = 110.0, 70.0
+
+
+def focal_from_fov(height_px: int, fov_deg: float = DEFAULT_FOV_DEG) -> float:
+    """Focal length in pixels of a pinhole camera with vertical field of view fov_deg."""
+    return float(0.5 * height_px / np.tan(np.radians(fov_deg) / 2))
+
+
+def place_skeleton(
+    joints: NDArray[np.float64],
+    bbox: tuple[int, int, int, int],
+    focal_px: float,
+    principal: tuple[float, float],
+) -> NDArray[np.float64] | None:
+    """Translation (3,) in mm putting pelvis-relative camera-frame joints (J, 3) in front of
+    the camera so that the body's projection fills the silhouette's box (x, y, w, h) px.
+
+    Weak perspective: depth = focal * body height (joints' vertical extent plus head and
+    sole, HEAD_MM / SOLE_MM) / box height; the body's centre goes through the box centre.
+    A display aid for the 2D overlay (the model estimates no depth); None without a box.
+    """
+    x, y, w, h = bbox
+    if h <= 2 or w <= 0 or not np.all(np.isfinite(joints)):
+        return None
+    lo, hi = joints.min(axis=0), joints.max(axis=0)
+    top, bottom = lo[1] - HEAD_MM, hi[1] + SOLE_MM
+    depth = focal_px * (bottom - top) / h
+    cx, cy = principal
+    u, v = x + 0.5 * w, y + 0.5 * h
+    centre = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (top + bottom), joints[:, 2].mean()])
+    target = np.array([(u - cx) * depth / focal_px, (v - cy) * depth / focal_px, depth])
+    return target - centre
+
+
+@runtime_checkable
+class Sink(Protocol):
+    """One output of a run: a context manager that logs one FrameResult per frame.
+
+    log(result): write one frame. log_smoothed(track): write the run's smoothed trajectory
+    (once, after the last frame). close(): finish the output (called by __exit__ on
+    success). abort(): finish what can be finished after an error or interrupt, leaving
+    whatever was written readable (called by __exit__ on an exception). Both are idempotent.
+    """
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None: ...
+
+    def log(self, result: FrameResult) -> None: ...
+
+    def log_smoothed(self, track: SmoothedTrack) -> None: ...
+
+    def close(self) -> None: ...
+
+    def abort(self) -> None: ...
+
+
+class SinkBase:
+    """The context-manager half of `Sink`: exit closes on success and aborts on an exception."""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def log_smoothed(self, track: SmoothedTrack) -> None:
+        """Default: a sink that does not show smoothed trajectories ignores them."""
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        raise NotImplementedError
 
 
 def joint_sides(joint_names: Sequence[str]) -> NDArray[np.int64]:

@@ -2,33 +2,46 @@
 
 Topics (log_time = publish_time = `Frame.time_ns`, the source's clock; header timestamps too):
 
-    /mocapcam/skeletons   foxglove.SceneUpdate (protobuf), frame_id "camera" (OpenCV camera
-                          frame, metres): entity "track" (the tracker's pose) and entities
-                          "hypothesis_<k>" (k-th most probable mode, shifted (k + 1) *
-                          spacing_m along x), each with one sphere per joint and a LINE_LIST of
-                          bones (right limbs red, left blue); entities that disappear are deleted.
-    /mocapcam/mask        foxglove.RawImage mono8 (person 255) at the background stage's scale.
-    /mocapcam/contour     foxglove.ImageAnnotations: the silhouette contour (LINE_LOOP) in
-                          full-frame pixels, to overlay on the camera image.
-    /mocapcam/status      JSON (jsonschema): frame, presence, tracked, reinitialised,
-                          solutions, probabilities, truth_error_deg.
+    /mocapcam/image        foxglove.CompressedImage (JPEG), frame_id "camera": the camera
+                           image, at most `image_max_width` pixels wide, so that an Image
+                           panel shows it with the contour and labels overlaid.
+    /mocapcam/calibration  foxglove.CameraCalibration of that image (pinhole, focal length
+                           from the assumed field of view, no distortion).
+    /tf                    foxglove.FrameTransform "world" -> "camera": a Z-up world (x
+                           forward, y left, z up) at the camera centre, the camera's OpenCV
+                           axes (x right, y down, z forward) rotated into it.
+    /mocapcam/skeletons    foxglove.SceneUpdate, frame_id "camera" (metres): entity "track"
+                           (the tracker's pose) and entities "hypothesis_<k>" (k-th most
+                           probable mode, shifted (k + 1) * spacing_m along x), placed in
+                           front of the camera like the Rerun sink (`place_skeleton`), each
+                           with one sphere per joint, a LINE_LIST of bones (right limbs red,
+                           left blue) and a text "k: p=0.62" above the head; entities that
+                           disappear are deleted.
+    /mocapcam/smoothed     foxglove.SceneUpdate: the smoothed trajectory, written at the end
+                           (`log_smoothed`), one message per tracked frame at its time.
+    /mocapcam/mask         foxglove.RawImage mono8 (person 255) at the background stage's scale.
+    /mocapcam/contour      foxglove.ImageAnnotations: the silhouette contour (LINE_LOOP) in
+                           /mocapcam/image's pixels, to overlay on the camera image.
+    /mocapcam/status       JSON (jsonschema): frame, presence, tracked, reinitialised,
+                           solutions, probabilities, truth_error_deg.
 
-The file is written to `<path>.part` and renamed to `path` by `close()`, so a file at
-`path` is always complete; `abort()` (or an exception inside a `with` block) finishes the
-partial file as a valid MCAP but leaves it at `<path>.part`.
+The sink writes exactly the path it is given (the caller adds the temporary name and the
+rename); `close()` writes the summary and index; `abort()` (or an exception inside a
+`with` block) finishes the file as a valid MCAP of the frames written so far.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Sequence
 from pathlib import Path
-from types import TracebackType
-from typing import Self
 
+import cv2
 import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
@@ -42,6 +55,7 @@ from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
+from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.writer import CompressionType, Writer
@@ -49,13 +63,30 @@ from mcap_protobuf.schema import register_schema
 
 from ..containers import FrameResult
 from ..errors import InputError
-from . import check_joints, joint_sides
+from . import (
+    DEFAULT_FOV_DEG,
+    DEFAULT_PLACE,
+    SinkBase,
+    SmoothedTrack,
+    check_joints,
+    focal_from_fov,
+    joint_sides,
+    place_skeleton,
+)
 
+TOPIC_IMAGE = "/mocapcam/image"
+TOPIC_CALIBRATION = "/mocapcam/calibration"
+TOPIC_TF = "/tf"
+TOPIC_SMOOTHED = "/mocapcam/smoothed"
 TOPIC_SKELETONS = "/mocapcam/skeletons"
 TOPIC_MASK = "/mocapcam/mask"
 TOPIC_CONTOUR = "/mocapcam/contour"
 TOPIC_STATUS = "/mocapcam/status"
 
+#: Rotation of the camera's OpenCV axes into the Z-up world (x forward, y left, z up):
+#: world = R @ camera, i.e. x_w = z_c, y_w = -x_c, z_w = -y_c; as a quaternion (x, y, z, w).
+CAMERA_IN_WORLD_XYZW = (-0.5, 0.5, -0.5, 0.5)
+_SMOOTH_RGBA = {0: (0.5, 1.0, 0.5, 1.0), 1: (0.25, 0.8, 0.25, 1.0), 2: (0.25, 0.65, 0.8, 1.0)}
 _SIDE_RGBA = {0: (0.75, 0.75, 0.75, 1.0), 1: (0.9, 0.16, 0.16, 1.0), 2: (0.16, 0.35, 0.92, 1.0)}
 _STATUS_SCHEMA = {
     "type": "object",
@@ -75,11 +106,14 @@ def _stamp(t_ns: int) -> Timestamp:
     return Timestamp(seconds=int(t_ns) // 1_000_000_000, nanos=int(t_ns) % 1_000_000_000)
 
 
-class McapSink:
+class McapSink(SinkBase):
     """Writes FrameResults to `path` as Foxglove messages (see module docstring).
 
     joint_names / parents: the skeleton of FrameResult joints ((J,) names and (J,) parent
     indices, -1 root); without them only joint spheres (grey) are written.
+    frame_size: (width, height) of the source images (needed for the calibration and the
+    placement; taken from the first frame when None). solution_probability: modes above it
+    count as solutions (`[run] solution_probability`). image: write the camera image topic.
     """
 
     def __init__(
@@ -88,6 +122,12 @@ class McapSink:
         *,
         joint_names: Sequence[str] | None = None,
         parents: Sequence[int] | np.ndarray | None = None,
+        frame_size: tuple[int, int] | None = None,
+        solution_probability: float = 0.1,
+        image: bool = True,
+        image_max_width: int = 640,
+        jpeg_quality: int = 75,
+        fov_deg: float = DEFAULT_FOV_DEG,
         frame_id: str = "camera",
         spacing_m: float = 0.9,
         joint_radius_m: float = 0.03,
@@ -95,11 +135,18 @@ class McapSink:
         self.path = Path(path)
         if self.path.is_dir():
             raise InputError(f"MCAP output {self.path} is a folder (expected a file path)")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.part = self.path.with_name(self.path.name + ".part")
         self.frame_id = frame_id
+        self.solution_probability = float(solution_probability)
         self.spacing_m = float(spacing_m)
         self.joint_radius_m = float(joint_radius_m)
+        self.with_image = bool(image)
+        self.image_max_width = int(image_max_width)
+        self.jpeg_quality = int(jpeg_quality)
+        self.fov_deg = float(fov_deg)
+        self._size: tuple[int, int] | None = None
+        self._img_scale = 1.0
+        if frame_size is not None:
+            self._set_size(frame_size)
         if joint_names is not None and parents is not None:
             par = np.asarray(parents, np.int64)
             if par.shape != (len(joint_names),):
@@ -111,12 +158,17 @@ class McapSink:
             self._side = side
         else:
             self._child = self._parent = self._bone_side = self._side = None
-        self._file = self.part.open("wb")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = self.path.open("wb")
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="mocapcam")
         self._ch: dict[str, int] = {}
         for topic, cls in (
+            (TOPIC_IMAGE, CompressedImage),
+            (TOPIC_CALIBRATION, CameraCalibration),
+            (TOPIC_TF, FrameTransform),
             (TOPIC_SKELETONS, SceneUpdate),
+            (TOPIC_SMOOTHED, SceneUpdate),
             (TOPIC_MASK, RawImage),
             (TOPIC_CONTOUR, ImageAnnotations),
         ):
@@ -131,48 +183,69 @@ class McapSink:
             topic=TOPIC_STATUS, message_encoding="json", schema_id=sid
         )
         self._entities: set[str] = set()
+        self._placement: dict[int, np.ndarray] = {}  # frame -> translation (mm)
+        self._placement_last: np.ndarray | None = None
         self._seq = 0
         self.n_written = 0
         self._done = False
 
+    def _set_size(self, frame_size: tuple[int, int]) -> None:
+        w, h = int(frame_size[0]), int(frame_size[1])
+        self._size = (w, h)
+        self._img_scale = min(1.0, self.image_max_width / w) if w > 0 else 1.0
+        self._focal_px = focal_from_fov(h, self.fov_deg)
+
     # -- messages
     def _skeleton_entity(
-        self, eid: str, joints_mm: np.ndarray, offset_m: float, stamp: Timestamp, label: str
+        self,
+        eid: str,
+        joints_mm: np.ndarray,
+        offset_mm: np.ndarray,
+        stamp: Timestamp,
+        label: str,
+        rgba: dict[int, tuple[float, float, float, float]] = _SIDE_RGBA,
     ) -> SceneEntity:
-        j = np.asarray(joints_mm, np.float64) * 1e-3 + np.array([offset_m, 0.0, 0.0])
+        j = (np.asarray(joints_mm, np.float64) + offset_mm) * 1e-3
         r = self.joint_radius_m * 2
         side = self._side if self._side is not None else np.zeros(len(j), np.int64)
         ident = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        colour = {s: Color(**dict(zip("rgba", c))) for s, c in rgba.items()}
         spheres = [
             SpherePrimitive(
                 pose=Pose(position=Vector3(x=x, y=y, z=z), orientation=ident),
                 size=Vector3(x=r, y=r, z=r),
-                color=Color(**dict(zip("rgba", _SIDE_RGBA[int(s)]))),
+                color=colour[int(s)],
             )
             for (x, y, z), s in zip(j.tolist(), side.tolist())
         ]
         lines = []
         if self._child is not None and len(self._child):
             ends = np.stack([j[self._child], j[self._parent]], axis=1).reshape(-1, 3)  # (2B, 3)
-            colours = [
-                Color(**dict(zip("rgba", _SIDE_RGBA[int(s)])))
-                for s in np.repeat(self._bone_side, 2)
-            ]
             lines.append(
                 LinePrimitive(
                     type=LinePrimitive.LINE_LIST,
                     pose=Pose(orientation=ident),
                     thickness=0.02,
                     points=[Point3(x=x, y=y, z=z) for x, y, z in ends.tolist()],
-                    colors=colours,
+                    colors=[colour[int(s)] for s in np.repeat(self._bone_side, 2)],
                 )
             )
+        hx, hy, hz = j[int(np.argmin(j[:, 1]))].tolist()  # y down: the highest joint
+        text = TextPrimitive(
+            pose=Pose(position=Vector3(x=hx, y=hy - 0.2, z=hz), orientation=ident),
+            billboard=True,
+            font_size=14.0,
+            scale_invariant=True,
+            color=Color(r=1.0, g=1.0, b=1.0, a=1.0),
+            text=label,
+        )
         return SceneEntity(
             timestamp=stamp,
             frame_id=self.frame_id,
             id=eid,
             spheres=spheres,
             lines=lines,
+            texts=[text],
             metadata=[KeyValuePair(key="label", value=label)],
         )
 
@@ -185,41 +258,97 @@ class McapSink:
             sequence=self._seq,
         )
 
+    def _place(self, ref: np.ndarray | None, bbox: tuple[int, int, int, int]) -> np.ndarray:
+        off = None
+        if ref is not None and self._size is not None:
+            w, h = self._size
+            off = place_skeleton(np.asarray(ref, np.float64), bbox, self._focal_px, (w / 2, h / 2))
+        if off is None:
+            return self._placement_last if self._placement_last is not None else DEFAULT_PLACE
+        self._placement_last = off
+        return off
+
     def log(self, result: FrameResult) -> None:
         """Write one frame's messages at the frame's time."""
         if self._done:
             raise InputError(f"McapSink for {self.path} is closed")
         if self._side is not None:
             check_joints(result, len(self._side))
-        fr, sil = result.frame, result.silhouette
+        fr = result.frame
+        if self._size is None:
+            self._set_size((fr.image.shape[1], fr.image.shape[0]))
         t, stamp = int(fr.time_ns), _stamp(fr.time_ns)
-        # skeletons
-        entities = []
-        if result.track_joints is not None and result.track is not None and result.track.tracked:
-            entities.append(
-                self._skeleton_entity("track", result.track_joints, 0.0, stamp, "tracker")
+        if self.with_image:
+            self._write_camera(result, t, stamp)
+        self._write_skeletons(result, t, stamp)
+        self._write_silhouette(result, t, stamp)
+        self._write_status(result, t)
+        self._seq += 1
+        self.n_written += 1
+
+    __call__ = log
+
+    def _write_camera(self, result: FrameResult, t: int, stamp: Timestamp) -> None:
+        """JPEG image, its calibration and the world -> camera transform."""
+        img, s = result.frame.image, self._img_scale
+        if s < 1.0:
+            size = (round(img.shape[1] * s), round(img.shape[0] * s))
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if ok:
+            msg = CompressedImage(
+                timestamp=stamp, frame_id=self.frame_id, data=buf.tobytes(), format="jpeg"
             )
-        if result.hypotheses_joints is not None:
+            self._write(TOPIC_IMAGE, msg.SerializeToString(), t)
+        h, w = img.shape[:2]
+        f, cx, cy = self._focal_px * s, w / 2, h / 2
+        cal = CameraCalibration(
+            timestamp=stamp,
+            frame_id=self.frame_id,
+            width=w,
+            height=h,
+            distortion_model="plumb_bob",
+            D=[0.0] * 5,
+            K=[f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0],
+            R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            P=[f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        )
+        self._write(TOPIC_CALIBRATION, cal.SerializeToString(), t)
+        qx, qy, qz, qw = CAMERA_IN_WORLD_XYZW
+        tf = FrameTransform(
+            timestamp=stamp,
+            parent_frame_id="world",
+            child_frame_id=self.frame_id,
+            translation=Vector3(x=0.0, y=0.0, z=0.0),
+            rotation=Quaternion(x=qx, y=qy, z=qz, w=qw),
+        )
+        self._write(TOPIC_TF, tf.SerializeToString(), t)
+
+    def _write_skeletons(self, result: FrameResult, t: int, stamp: Timestamp) -> None:
+        tracked = result.track is not None and result.track.tracked
+        tj = result.track_joints if tracked else None
+        hj = result.hypotheses_joints
+        ref = tj if tj is not None else (hj[0] if hj is not None and len(hj) else None)
+        off = self._place(ref, result.silhouette.bbox)
+        entities = []
+        if tj is not None:
+            self._placement[int(result.frame.index)] = off
+            entities.append(self._skeleton_entity("track", tj, off, stamp, "tracker"))
+        if hj is not None:
             probs = (
                 result.probabilities
                 if result.probabilities is not None
-                else np.full(len(result.hypotheses_joints), np.nan)
+                else np.full(len(hj), np.nan)
             )
-            for k, (hj, p) in enumerate(zip(result.hypotheses_joints, probs)):
+            for k, (h, p) in enumerate(zip(hj, probs)):
+                shift = off + np.array([(k + 1) * self.spacing_m * 1e3, 0.0, 0.0])
                 entities.append(
-                    self._skeleton_entity(
-                        f"hypothesis_{k}",
-                        hj,
-                        (k + 1) * self.spacing_m,
-                        stamp,
-                        f"{k}: p={float(p):.2f}",
-                    )
+                    self._skeleton_entity(f"hypothesis_{k}", h, shift, stamp, f"{k}: p={p:.2f}")
                 )
         ids = {e.id for e in entities}
-        gone = sorted(self._entities - ids)
         deletions = [
             SceneEntityDeletion(timestamp=stamp, type=SceneEntityDeletion.MATCHING_ID, id=i)
-            for i in gone
+            for i in sorted(self._entities - ids)
         ]
         self._entities = ids
         self._write(
@@ -227,7 +356,9 @@ class McapSink:
             SceneUpdate(deletions=deletions, entities=entities).SerializeToString(),
             t,
         )
-        # mask and contour
+
+    def _write_silhouette(self, result: FrameResult, t: int, stamp: Timestamp) -> None:
+        sil = result.silhouette
         mask = np.ascontiguousarray(np.where(sil.mask > 0, 255, 0).astype(np.uint8))
         img = RawImage(
             timestamp=stamp,
@@ -239,7 +370,8 @@ class McapSink:
             data=mask.tobytes(),
         )
         self._write(TOPIC_MASK, img.SerializeToString(), t)
-        pts = [Point2(x=x, y=y) for x, y in np.asarray(sil.contour, np.float64).tolist()]
+        xy = np.asarray(sil.contour, np.float64) * (self._img_scale if self.with_image else 1.0)
+        pts = [Point2(x=x, y=y) for x, y in xy.tolist()]
         ann = ImageAnnotations(
             points=[
                 PointsAnnotation(
@@ -254,14 +386,15 @@ class McapSink:
             else []
         )
         self._write(TOPIC_CONTOUR, ann.SerializeToString(), t)
-        # status
+
+    def _write_status(self, result: FrameResult, t: int) -> None:
         est = result.estimate
         status = {
-            "frame": int(fr.index),
+            "frame": int(result.frame.index),
             "presence": None if est is None else float(est.presence),
             "tracked": bool(result.track is not None and result.track.tracked),
             "reinitialised": bool(result.track is not None and result.track.reinitialised),
-            "solutions": None if est is None else est.solutions(0.1),
+            "solutions": None if est is None else est.solutions(self.solution_probability),
             "probabilities": []
             if result.probabilities is None
             else [float(p) for p in result.probabilities],
@@ -270,38 +403,32 @@ class McapSink:
             else float(result.truth_error_deg),
         }
         self._write(TOPIC_STATUS, json.dumps(status).encode(), t)
-        self._seq += 1
-        self.n_written += 1
 
-    __call__ = log
+    # -- end of run
+    def log_smoothed(self, track: SmoothedTrack) -> None:
+        """One SceneUpdate on /mocapcam/smoothed per tracked frame, at that frame's time."""
+        if self._done or track.joints is None:
+            return
+        for f, t, j in zip(track.frame.tolist(), track.time_ns.tolist(), track.joints):
+            off = self._placement.get(int(f))
+            if off is None or not np.all(np.isfinite(j)):
+                continue
+            stamp = _stamp(t)
+            e = self._skeleton_entity("smoothed", j, off, stamp, "smoothed", _SMOOTH_RGBA)
+            self._write(TOPIC_SMOOTHED, SceneUpdate(entities=[e]).SerializeToString(), t)
 
     def _finish(self) -> None:
         if not self._done:
             self._done = True
-            self._writer.finish()
-            self._file.close()
+            try:
+                self._writer.finish()
+            finally:
+                self._file.close()
 
     def close(self) -> None:
-        """Finish the MCAP (summary, index) and rename `<path>.part` to `path`."""
-        if self._done and not self.part.exists():
-            return
+        """Finish the MCAP (summary, index)."""
         self._finish()
-        os.replace(self.part, self.path)
 
     def abort(self) -> None:
-        """Finish the partial file as a valid MCAP but leave it at `<path>.part`."""
+        """Finish the file as a valid MCAP of the frames written so far."""
         self._finish()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()

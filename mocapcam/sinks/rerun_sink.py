@@ -6,61 +6,102 @@ from 0 for video files / cameras / image folders, a timestamp for MCAP log times
 
 Entity tree (static = logged once, without time)::
 
-    /camera                      2D view (full-frame pixels, x right, y down)
-    /camera/image                rr.AssetVideo (static, mp4 input) + rr.VideoFrameReference per
+    /world                       3D space: the camera frame (mm, RDF: x right, y down, z
+                                 forward); static rr.AnnotationContext: classes 0/1/2 =
+                                 centre/right/left bones of the tracker (white/orange/cyan),
+                                 100k + 0/1/2 the same for the k-th hypothesis (grey/red/blue,
+                                 paper Fig. 5); keypoint ids = joint indices, labelled by name
+    /world/camera                static rr.Pinhole (focal length from `fov_deg`, the frame's
+                                 size): its 2D space is the image, so the 3D skeleton of
+                                 /world/track is drawn over the video as well as in 3D
+    /world/camera/image          rr.AssetVideo (static, mp4 input) + rr.VideoFrameReference per
                                  frame; otherwise rr.EncodedImage (JPEG) per frame
-    /camera/mask                 rr.SegmentationImage, class 1 = person, at the background
-                                 stage's scale; a rr.Transform3D(scale=1/scale) maps it onto the
-                                 image; static rr.AnnotationContext (0 background, 1 person)
-    /camera/contour              rr.LineStrips2D: the silhouette's outer contour (closed)
-    /skeleton                    3D view; static rr.ViewCoordinates.RDF (camera frame, mm) and
-                                 rr.AnnotationContext: classes 0/1/2 = centre/right/left bones of
-                                 hypotheses (grey/red/blue, paper Fig. 5), 10/11/12 the same for
-                                 the tracker; keypoint ids = joint indices, labelled by joint name
-    /skeleton/track              rr.Points3D of the tracker's pose (class ids 10-12); cleared when off
-    /skeleton/hypotheses/<k>     rr.Points3D of the k-th most probable mode (class ids 0-2),
-                                 static rr.Transform3D shifting it (k + 1) * spacing_mm along x so
-                                 hypotheses stand side by side; cleared when fewer modes
-    /skeleton/hypotheses/<k>/label  rr.Points3D, one labelled point above the head: "k: p=0.62"
+    /world/camera/mask           rr.SegmentationImage, class 1 = person, at most MASK_MAX_WIDTH
+                                 pixels wide (re-logged only when it changes); a
+                                 rr.Transform3D(scale) maps it onto the image
+    /world/camera/contour        rr.LineStrips2D: the silhouette's outer contour (closed)
+    /world/track                 rr.Points3D of the tracker's pose (class ids 0-2), placed in
+                                 front of the camera by weak perspective from the silhouette's
+                                 box (`place_skeleton`); empty when the tracker is off
+    /world/hypotheses            rr.Points3D of the top-K modes in one entity (class ids
+                                 100k + side), the k-th shifted (k + 1) * spacing_mm along x
+                                 so that they stand beside the tracked pose; radius by p
+    /world/hypotheses/labels     rr.Points3D, one labelled point above each head: "k: p=0.62"
+    /world/smoothed              rr.Points3D: the smoothed trajectory, logged once at the end
+                                 (`log_smoothed`) over the frames where the tracker was on
     /series/presence             rr.Scalars: p(human) of the silhouette's descriptor
     /series/tracked              rr.Scalars: 1 when the tracker is on, else 0
-    /series/solutions            rr.Scalars: number of modes with probability > 0.1 (paper Fig. 4)
+    /series/solutions            rr.Scalars: number of modes with p > solution_probability
     /series/probability/<k>      rr.Scalars: probability of the k-th mode
     /series/error_deg            rr.Scalars: RMS joint-angle error vs ground truth (when known)
 
-A default blueprint (`default_blueprint`) shows the camera view and the skeletons side by
-side above three time-series panels (probabilities, solutions, error).
+Logging is batched: each frame's data is buffered and sent per entity with
+`rr.send_columns` every `flush_every` frames (one chunk per entity and batch instead of a
+`rr.log` call per entity and frame), which keeps the sink's cost per frame and the number
+of chunks (whose index the file footer holds in memory) small. A viewer therefore sees
+data in steps of `flush_every` frames. The file streams: a Ctrl-C or a crash leaves a
+recording that still opens, minus at most the last batch; `close()` sends the last batch
+and writes the file's footer.
 
-Use `open_recording(...)` for a stream writing a file and/or feeding a viewer. The file
-sink streams: data reaches the file as it is logged (the sink also flushes every
-`flush_every` frames), so a Ctrl-C or a crash leaves a recording that still opens, minus at
-most the last few frames; `close()` flushes and writes the file's footer.
+A default blueprint (`default_blueprint`) shows the camera view and the skeletons side by
+side above the time-series panels (the ground-truth panel only when there is a truth).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 from numpy.typing import NDArray
+from rerun.encodings import ImageFormat
 
 from ..containers import FrameResult
 from ..errors import InputError
-from . import check_joints, joint_sides
+from . import (
+    DEFAULT_FOV_DEG,
+    DEFAULT_PLACE,
+    SinkBase,
+    SmoothedTrack,
+    check_joints,
+    focal_from_fov,
+    joint_sides,
+    place_skeleton,
+)
 
 #: RGB colours of the body sides (paper Fig. 5: right limbs red, left blue).
 CENTRE_RGB, RIGHT_RGB, LEFT_RGB = (190, 190, 190), (230, 40, 40), (40, 90, 235)
 TRACK_RGB = ((255, 255, 255), (255, 120, 60), (80, 200, 255))
+SMOOTH_RGB = ((120, 255, 120), (60, 200, 60), (60, 160, 200))
 MASK_RGBA = (255, 200, 0, 110)
+#: Distinct colours of the series that share the probabilities panel.
+PRESENCE_RGB, TRACKED_RGB = (40, 160, 60), (120, 120, 120)
+PROBABILITY_RGB = (
+    (230, 40, 40),
+    (40, 90, 235),
+    (240, 160, 0),
+    (160, 60, 200),
+    (0, 180, 190),
+    (200, 100, 60),
+    (220, 60, 150),
+    (100, 100, 30),
+)
 VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v")
-MASK_MAX_WIDTH = 480
+#: A mask is logged at most this many pixels wide (an overlay; the contour is full-size).
+MASK_MAX_WIDTH = 320
 #: Time values above this many ns are Unix timestamps (MCAP log times), else durations.
 EPOCH_THRESHOLD_NS = 10**17
+#: Class id of the k-th hypothesis' centre bones (right = +1, left = +2).
+HYPOTHESIS_CLASS_BASE = 100
+#: Classes of the smoothed trajectory.
+SMOOTH_CLASS_BASE = 10
 
 
 class _SkeletonLayout:
@@ -92,13 +133,16 @@ class _SkeletonLayout:
             for s in (0, 1, 2)
         }
 
-    def annotation_context(self, joint_names: Sequence[str]) -> rr.AnnotationContext:
+    def annotation_context(self, joint_names: Sequence[str], top_k: int) -> rr.AnnotationContext:
+        """Classes: 0-2 tracker, 10-12 smoothed, 100k + 0-2 the k-th hypothesis."""
         kps = [rr.AnnotationInfo(id=i, label=n) for i, n in enumerate(joint_names)]
+        groups = [(0, TRACK_RGB, "track"), (SMOOTH_CLASS_BASE, SMOOTH_RGB, "smoothed")]
+        groups += [
+            (HYPOTHESIS_CLASS_BASE * (k + 1), (CENTRE_RGB, RIGHT_RGB, LEFT_RGB), f"solution {k}")
+            for k in range(top_k)
+        ]
         descs = []
-        for base, colours, tag in (
-            (0, (CENTRE_RGB, RIGHT_RGB, LEFT_RGB), "hypothesis"),
-            (10, TRACK_RGB, "track"),
-        ):
+        for base, colours, tag in groups:
             for s, name in enumerate(("centre", "right", "left")):
                 descs.append(
                     rr.ClassDescription(
@@ -112,7 +156,69 @@ class _SkeletonLayout:
         return rr.AnnotationContext(descs)
 
 
-class RerunSink:
+class _Rows:
+    """Rows of one entity buffered for one `rr.send_columns` call (one chunk per send).
+
+    columns: the archetype's `columns` function. partitioned: each row holds a batch of
+    instances (points, strips) whose per-row counts partition the concatenated arrays;
+    else one instance per row.
+    """
+
+    def __init__(self, entity: str, columns: Callable[..., Any], partitioned: bool) -> None:
+        self.entity = entity
+        self.columns = columns
+        self.partitioned = partitioned
+        self.clear()
+
+    def clear(self) -> None:
+        self.frames: list[int] = []
+        self.times: list[int] = []
+        self.lengths: list[int] = []
+        self.data: dict[str, list[Any]] = {}
+
+    def add(self, frame: int, time_ns: int, n: int = 1, **components: Any) -> None:
+        self.frames.append(frame)
+        self.times.append(time_ns)
+        self.lengths.append(n)
+        for k, v in components.items():
+            self.data.setdefault(k, []).append(v)
+
+    def send(self, rec: rr.RecordingStream, epoch: bool) -> None:
+        if not self.frames:
+            return
+        t = np.asarray(self.times, np.int64)
+        indexes = [
+            rr.TimeColumn("frame", sequence=np.asarray(self.frames, np.int64)),
+            rr.TimeColumn("time", timestamp=t.astype("datetime64[ns]"))
+            if epoch
+            else rr.TimeColumn("time", duration=t.astype("timedelta64[ns]")),
+        ]
+        if self.partitioned:
+            comps = {k: _concat(v) for k, v in self.data.items()}
+            cols = self.columns(**comps).partition(self.lengths)
+        else:
+            cols = self.columns(**{k: v for k, v in self.data.items()})
+        rec.send_columns(self.entity, indexes=indexes, columns=cols)
+        self.clear()
+
+
+def _concat(parts: list[Any]) -> Any:
+    """Rows' instance batches -> one batch: arrays concatenated, lists (strips, labels) chained."""
+    if parts and isinstance(parts[0], list):
+        return [x for p in parts for x in p]
+    return np.concatenate(parts)
+
+
+def config_hash(cfg: Any) -> str:
+    """12 hex digits identifying a run configuration (a dataclass tree, e.g. `Config`)."""
+    import dataclasses
+
+    data = dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else cfg
+    text = json.dumps(data, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+class RerunSink(SinkBase):
     """Logs one `FrameResult` per `log()` call to a `rr.RecordingStream` (see module docstring).
 
     joint_names: (J,) names, parents: (J,) parent index (-1 root) of the skeleton whose joints
@@ -120,6 +226,10 @@ class RerunSink:
     video_path: the input video; when it is an mp4/mov that Rerun can play, it is logged once
     as a video asset and frames are referenced by their timestamps (cheap), else each frame
     is JPEG-encoded. frame_size: (width, height) of the camera images.
+    solution_probability: modes above it count as solutions (`[run] solution_probability`).
+    top_k: most hypotheses per frame. truth: a ground truth is given (its error panel
+    shows). name / properties: the recording's name and its properties (source, model,
+    config hash...), shown in the viewer's recording panel.
     """
 
     def __init__(
@@ -130,6 +240,12 @@ class RerunSink:
         parents: Sequence[int] | NDArray[np.int64],
         video_path: str | Path | None = None,
         frame_size: tuple[int, int],
+        solution_probability: float = 0.1,
+        top_k: int = 4,
+        truth: bool = False,
+        name: str | None = None,
+        properties: Mapping[str, str] | None = None,
+        fov_deg: float = DEFAULT_FOV_DEG,
         jpeg_quality: int = 80,
         spacing_mm: float = 900.0,
         flush_every: int = 30,
@@ -139,32 +255,82 @@ class RerunSink:
         self.joint_names = list(joint_names)
         self.layout = _SkeletonLayout(self.joint_names, np.asarray(parents))
         self.frame_size = (int(frame_size[0]), int(frame_size[1]))
+        self.solution_probability = float(solution_probability)
+        self.top_k = max(int(top_k), 1)
         self.jpeg_quality = int(jpeg_quality)
         self.spacing_mm = float(spacing_mm)
         self.flush_every = max(int(flush_every), 1)
+        w, h = self.frame_size
+        self.focal_px = focal_from_fov(h, fov_deg)
+        self.principal = (0.5 * w, 0.5 * h)
         self.n_logged = 0
-        self._k_logged = 0  # hypotheses entities currently holding data
-        self._k_static = 0  # hypotheses entities whose static transform is logged
-        self._track_on = False
-        self._mask_scale: float | None = None
-        self._epoch: bool | None = None
         self.log_seconds = 0.0  # total time spent in log()
+        self._epoch: bool | None = None
+        self._mask_scale: float | None = None
+        self._last_mask: NDArray[np.uint8] | None = None
+        self._placement: dict[int, NDArray[np.float64]] = {}  # frame -> translation (mm)
+        self._placement_last: NDArray[np.float64] | None = None
+        self._done = False
         self._video_ts: NDArray[np.int64] | None = None
-        rec = self.rec
-        rec.log("skeleton", rr.ViewCoordinates.RDF, static=True)
-        rec.log("skeleton", self.layout.annotation_context(self.joint_names), static=True)
+        self._log_static(video_path, name, properties, truth, send_blueprint)
+        self._rows = self._make_rows()
+        # per-point arrays of the top_k hypotheses, built once
+        sel, cls, kk = self.layout.sel, self.layout.cls, self.top_k
+        self._hyp_cls = (HYPOTHESIS_CLASS_BASE * np.arange(1, kk + 1)[:, None] + cls).reshape(-1)
+        self._hyp_kp = np.tile(sel, kk)
+        self._shift = np.outer(np.arange(1, kk + 1) * self.spacing_mm, [1.0, 0.0, 0.0])
+        self._r_track = np.full(len(sel), 22.0, np.float32)
+        self._r_label = np.ones(kk, np.float32)
+
+    # ------------------------------------------------------------------ set-up
+    def _log_static(
+        self,
+        video_path: str | Path | None,
+        name: str | None,
+        properties: Mapping[str, str] | None,
+        truth: bool,
+        send_blueprint: bool,
+    ) -> None:
+        rec, (w, h) = self.rec, self.frame_size
+        if name:
+            rec.send_recording_name(name)
+        if properties:
+            keys = [str(k) for k in properties]
+            rec.send_property(
+                "mocapcam",
+                rr.AnyValues(**{k: str(properties[k]) for k in keys}),
+            )
+        rec.log("world", rr.ViewCoordinates.RDF, static=True)
+        rec.log("world", self.layout.annotation_context(self.joint_names, self.top_k), static=True)
         rec.log(
-            "camera/mask",
+            "world/camera",
+            rr.Pinhole(
+                focal_length=float(self.focal_px),
+                width=w,
+                height=h,
+                camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=1000.0,
+            ),
+            static=True,
+        )
+        rec.log(
+            "world/camera/mask",
             rr.AnnotationContext([(0, "background", (0, 0, 0, 0)), (1, "person", MASK_RGBA)]),
             static=True,
         )
-        for path, name, colour in (
-            ("series/presence", "p(human)", (40, 160, 60)),
-            ("series/tracked", "tracker on", (120, 120, 120)),
-            ("series/solutions", "solutions (p > 0.1)", (200, 120, 0)),
+        rec.log("world/hypotheses/labels", rr.Points3D.from_fields(show_labels=True), static=True)
+        series = [
+            ("series/presence", "p(human)", PRESENCE_RGB),
+            ("series/tracked", "tracker on", TRACKED_RGB),
+            ("series/solutions", f"solutions (p > {self.solution_probability:g})", (200, 120, 0)),
             ("series/error_deg", "RMS error (deg)", (200, 0, 120)),
-        ):
-            rec.log(path, rr.SeriesLines(colors=[colour], names=[name]), static=True)
+        ]
+        series += [
+            (f"series/probability/{k}", f"p(solution {k})", PROBABILITY_RGB[k % 8])
+            for k in range(self.top_k)
+        ]
+        for path, label, colour in series:
+            rec.log(path, rr.SeriesLines(colors=[colour], names=[label]), static=True)
         if video_path is not None and Path(video_path).suffix.lower() in VIDEO_SUFFIXES:
             try:
                 asset = rr.AssetVideo(path=str(video_path))
@@ -172,175 +338,264 @@ class RerunSink:
             except Exception:  # noqa: BLE001 - a codec Rerun cannot play: fall back to JPEG
                 ts = None
             if ts is not None and ts.size:
-                rec.log("camera/image", asset, static=True)
+                rec.log("world/camera/image", asset, static=True)
                 self._video_ts = ts
         if send_blueprint:
             rec.send_blueprint(
-                default_blueprint(self.frame_size), make_active=True, make_default=True
+                default_blueprint(self.frame_size, truth=truth),
+                make_active=True,
+                make_default=True,
             )
+
+    def _make_rows(self) -> dict[str, _Rows]:
+        p3 = rr.Points3D.columns
+        rows = {
+            "image": _Rows(
+                "world/camera/image",
+                rr.VideoFrameReference.columns_nanos
+                if self._video_ts is not None
+                else rr.EncodedImage.columns,
+                partitioned=False,
+            ),
+            "mask": _Rows("world/camera/mask", rr.SegmentationImage.columns, False),
+            "mask_scale": _Rows("world/camera/mask", rr.Transform3D.columns, False),
+            "contour": _Rows("world/camera/contour", rr.LineStrips2D.columns, True),
+            "track": _Rows("world/track", p3, True),
+            "hypotheses": _Rows("world/hypotheses", p3, True),
+            "labels": _Rows("world/hypotheses/labels", p3, True),
+        }
+        for name in ("presence", "tracked", "solutions", "error_deg"):
+            rows[name] = _Rows(f"series/{name}", rr.Scalars.columns, False)
+        for k in range(self.top_k):
+            rows[f"p{k}"] = _Rows(f"series/probability/{k}", rr.Scalars.columns, False)
+        return rows
 
     @property
     def uses_video_asset(self) -> bool:
         """True when the camera image is a video asset with per-frame references."""
         return self._video_ts is not None
 
-    def _set_time(self, index: int, time_ns: int) -> None:
-        if self._epoch is None:
-            self._epoch = time_ns > EPOCH_THRESHOLD_NS
-        self.rec.set_time("frame", sequence=index)
-        if self._epoch:
-            self.rec.set_time("time", timestamp=np.datetime64(int(time_ns), "ns"))
-        else:
-            self.rec.set_time("time", duration=np.timedelta64(int(time_ns), "ns"))
-
+    # ------------------------------------------------------------------ per frame
     def log(self, result: FrameResult) -> None:
-        """Log everything about one processed frame at its frame index and time."""
+        """Buffer everything about one processed frame; send a batch every flush_every frames."""
+        if self._done:
+            raise InputError("RerunSink is closed")
         t0 = time.perf_counter()
-        rec, fr, sil = self.rec, result.frame, result.silhouette
-        self._set_time(fr.index, fr.time_ns)
-        # camera image
-        if self._video_ts is not None and fr.index < len(self._video_ts):
-            rec.log(
-                "camera/image", rr.VideoFrameReference(nanoseconds=int(self._video_ts[fr.index]))
-            )
-        else:
-            ok, buf = cv2.imencode(".jpg", fr.image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-            if ok:
-                rec.log(
-                    "camera/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg")
-                )
-        # silhouette: mask placed onto the image by its scale, contour in full-frame pixels
-        # A full-frame mask is logged at most MASK_MAX_WIDTH wide (it is an overlay; the
-        # contour carries the full-resolution outline), placed by its scale transform.
-        mask, scale = sil.mask, sil.scale
-        step = int(np.ceil(mask.shape[1] / MASK_MAX_WIDTH))
-        if step > 1:
-            mask, scale = mask[::step, ::step], sil.scale / step
-        if scale > 0 and scale != self._mask_scale:
-            rec.log("camera/mask", rr.Transform3D(scale=1.0 / scale))
-            self._mask_scale = scale
-        rec.log("camera/mask", rr.SegmentationImage((mask > 0).astype(np.uint8)))
-        if len(sil.contour) >= 2:
-            strip = np.concatenate([sil.contour, sil.contour[:1]], axis=0)
-            rec.log("camera/contour", rr.LineStrips2D([strip], colors=[(255, 230, 0)], radii=[1.5]))
-        else:
-            rec.log("camera/contour", rr.Clear(recursive=False))
-        # 3D skeletons
-        self._log_hypotheses(result)
-        if result.track_joints is not None and result.track is not None and result.track.tracked:
-            pts = np.asarray(result.track_joints, np.float32)[self.layout.sel]
-            rec.log(
-                "skeleton/track",
-                rr.Points3D(
-                    pts,
-                    class_ids=self.layout.cls + 10,
-                    keypoint_ids=self.layout.sel,
-                    radii=[22.0],
-                    show_labels=False,
-                ),
-            )
-            self._track_on = True
-        elif self._track_on:
-            rec.log("skeleton/track", rr.Clear(recursive=False))
-            self._track_on = False
-        # time series
-        est = result.estimate
-        if est is not None:
-            rec.log("series/presence", rr.Scalars([float(est.presence)]))
-            rec.log("series/solutions", rr.Scalars([float(est.solutions(0.1))]))
-        rec.log(
-            "series/tracked",
-            rr.Scalars([1.0 if result.track is not None and result.track.tracked else 0.0]),
-        )
-        if result.truth_error_deg is not None and np.isfinite(result.truth_error_deg):
-            rec.log("series/error_deg", rr.Scalars([float(result.truth_error_deg)]))
+        check_joints(result, len(self.joint_names))
+        fr = result.frame
+        i, t = int(fr.index), int(fr.time_ns)
+        if self._epoch is None:
+            self._epoch = t > EPOCH_THRESHOLD_NS
+        self._add_image(result, i, t)
+        self._add_silhouette(result, i, t)
+        self._add_skeletons(result, i, t)
+        self._add_series(result, i, t)
         self.n_logged += 1
         if self.n_logged % self.flush_every == 0:
-            rec.flush(timeout_sec=0.0)  # start a flush, do not wait
+            self._send()
         self.log_seconds += time.perf_counter() - t0
 
     __call__ = log
 
-    def _log_hypotheses(self, result: FrameResult) -> None:
-        rec, lay = self.rec, self.layout
-        hj, probs = result.hypotheses_joints, result.probabilities
-        check_joints(result, len(self.joint_names))
-        k = 0 if hj is None else int(hj.shape[0])
-        if probs is None and k:
-            probs = (
-                result.estimate.density.weights[:k]
-                if result.estimate is not None
-                else np.full(k, np.nan)
+    def _add_image(self, result: FrameResult, i: int, t: int) -> None:
+        rows = self._rows["image"]
+        if self._video_ts is not None:
+            if i < len(self._video_ts):
+                rows.add(i, t, nanoseconds=int(self._video_ts[i]))
+            return
+        ok, buf = cv2.imencode(
+            ".jpg", result.frame.image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality]
+        )
+        if ok:
+            rows.add(i, t, blob=buf.tobytes(), media_type="image/jpeg")
+
+    def _add_silhouette(self, result: FrameResult, i: int, t: int) -> None:
+        sil = result.silhouette
+        mask, scale = sil.mask, sil.scale
+        h, w = mask.shape[:2]
+        if w > MASK_MAX_WIDTH:  # nearest-neighbour: a 0/255 mask stays binary
+            size = (MASK_MAX_WIDTH, max(round(h * MASK_MAX_WIDTH / w), 1))
+            mask = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
+            scale = sil.scale * MASK_MAX_WIDTH / w
+        if scale > 0 and scale != self._mask_scale:
+            self._rows["mask_scale"].add(i, t, scale=[1.0 / scale] * 3)
+            self._mask_scale = scale
+        last = self._last_mask
+        if last is None or last.shape != mask.shape or not np.array_equal(last, mask):
+            # unchanged masks (an empty scene, a person standing still) are not re-logged
+            fmt = ImageFormat(width=mask.shape[1], height=mask.shape[0], channel_datatype="U8")
+            self._rows["mask"].add(i, t, buffer=(mask > 0).view(np.uint8).reshape(-1), format=fmt)
+            self._last_mask = mask if mask is not sil.mask else mask.copy()
+        contour = np.asarray(sil.contour, np.float32)
+        if len(contour) >= 2:
+            strip = np.concatenate([contour, contour[:1]], axis=0)
+            self._rows["contour"].add(i, t, 1, strips=[strip])
+        else:
+            self._rows["contour"].add(i, t, 0, strips=[])
+
+    def _add_skeletons(self, result: FrameResult, i: int, t: int) -> None:
+        sel, cls, m = self.layout.sel, self.layout.cls, len(self.layout.sel)
+        tracked = result.track is not None and result.track.tracked
+        tj = result.track_joints if tracked else None
+        hj = result.hypotheses_joints
+        k = 0 if hj is None else min(int(hj.shape[0]), self.top_k)
+        offset = self._place(tj if tj is not None else (hj[0] if k else None), result)
+        if tj is not None:
+            self._placement[i] = offset
+        # tracker
+        if tj is not None:
+            pts = (np.asarray(tj, np.float32)[sel] + offset.astype(np.float32)).astype(np.float32)
+            self._rows["track"].add(
+                i, t, m, positions=pts, class_ids=cls, keypoint_ids=sel, radii=self._r_track
             )
-        for i in range(k):
-            base = f"skeleton/hypotheses/{i}"
-            if i >= self._k_static:
-                rec.log(
-                    base,
-                    rr.Transform3D(translation=[(i + 1) * self.spacing_mm, 0.0, 0.0]),
-                    static=True,
-                )
-                rec.log(
-                    f"series/probability/{i}",
-                    rr.SeriesLines(names=[f"p(solution {i})"]),
-                    static=True,
-                )
-                self._k_static = i + 1
-            joints = np.asarray(hj[i], np.float32)
-            p = float(probs[i])
-            rec.log(
-                base,
-                rr.Points3D(
-                    joints[lay.sel],
-                    class_ids=lay.cls,
-                    keypoint_ids=lay.sel,
-                    radii=[8.0 + 20.0 * max(min(p, 1.0), 0.0)],
-                    show_labels=False,
-                ),
+        else:
+            self._rows["track"].add(i, t, 0, **_EMPTY_POINTS)
+        # hypotheses in one entity, their labels in another
+        if k:
+            probs = self._probabilities(result, k)
+            pts = np.asarray(hj[:k], np.float32)[:, sel] + (offset + self._shift[:k])[:, None, :]
+            radii = np.repeat(8.0 + 20.0 * np.clip(probs, 0.0, 1.0), m).astype(np.float32)
+            self._rows["hypotheses"].add(
+                i, t, k * m, positions=pts.reshape(-1, 3).astype(np.float32),
+                class_ids=self._hyp_cls[: k * m], keypoint_ids=self._hyp_kp[: k * m], radii=radii,
+            )  # fmt: skip
+            heads = pts[np.arange(k), np.argmin(pts[:, :, 1], axis=1)]
+            heads[:, 1] -= 150.0  # y down: above the head
+            self._rows["labels"].add(
+                i, t, k, positions=heads.astype(np.float32),
+                labels=[f"{j}: p={p:.2f}" for j, p in enumerate(probs.tolist())],
+                radii=self._r_label[:k],
+            )  # fmt: skip
+        else:
+            self._rows["hypotheses"].add(i, t, 0, **_EMPTY_POINTS)
+            self._rows["labels"].add(i, t, 0, **_EMPTY_LABELS)
+
+    def _place(self, ref: NDArray | None, result: FrameResult) -> NDArray[np.float64]:
+        """Translation of this frame's skeletons (place_skeleton, else the last one)."""
+        off = None
+        if ref is not None:
+            off = place_skeleton(
+                np.asarray(ref, np.float64), result.silhouette.bbox, self.focal_px, self.principal
             )
-            head = joints[np.argmin(joints[:, 1])] - np.array(
-                [0.0, 150.0, 0.0], np.float32
-            )  # y down: above
-            rec.log(
-                f"{base}/label",
-                rr.Points3D([head], labels=[f"{i}: p={p:.2f}"], radii=[1.0], show_labels=True),
-            )
-            rec.log(f"series/probability/{i}", rr.Scalars([p]))
-        for i in range(k, self._k_logged):
-            rec.log(f"skeleton/hypotheses/{i}", rr.Clear(recursive=True))
-        self._k_logged = k
+        if off is None:
+            return self._placement_last if self._placement_last is not None else DEFAULT_PLACE
+        self._placement_last = off
+        return off
+
+    @staticmethod
+    def _probabilities(result: FrameResult, k: int) -> NDArray[np.float64]:
+        if result.probabilities is not None:
+            return np.asarray(result.probabilities[:k], np.float64)
+        if result.estimate is not None:
+            return np.asarray(result.estimate.density.weights[:k], np.float64)
+        return np.full(k, np.nan)
+
+    def _add_series(self, result: FrameResult, i: int, t: int) -> None:
+        rows, est = self._rows, result.estimate
+        if est is not None:
+            rows["presence"].add(i, t, scalars=float(est.presence))
+            rows["solutions"].add(i, t, scalars=float(est.solutions(self.solution_probability)))
+        tracked = result.track is not None and result.track.tracked
+        rows["tracked"].add(i, t, scalars=1.0 if tracked else 0.0)
+        if result.truth_error_deg is not None and np.isfinite(result.truth_error_deg):
+            rows["error_deg"].add(i, t, scalars=float(result.truth_error_deg))
+        hj = result.hypotheses_joints
+        k = 0 if hj is None else min(int(hj.shape[0]), self.top_k)
+        for j, p in enumerate(self._probabilities(result, k)):
+            rows[f"p{j}"].add(i, t, scalars=float(p))
+
+    def _send(self) -> None:
+        epoch = bool(self._epoch)
+        for rows in self._rows.values():
+            rows.send(self.rec, epoch)
+        self.rec.flush(timeout_sec=0.0)  # hand the chunks to the sinks, do not wait
+
+    # ------------------------------------------------------------------ end of run
+    def log_smoothed(self, track: SmoothedTrack) -> None:
+        """The smoothed trajectory on /world/smoothed, at the frames where the tracker was on,
+        placed like the tracked pose of the same frame."""
+        if self._done or track.joints is None or not len(track.frame):
+            return
+        sel, cls = self.layout.sel, self.layout.cls
+        rows = _Rows("world/smoothed", rr.Points3D.columns, True)
+        for f, t, j in zip(track.frame.tolist(), track.time_ns.tolist(), track.joints):
+            off = self._placement.get(int(f))
+            if off is None or not np.all(np.isfinite(j)):
+                continue
+            rows.add(
+                int(f), int(t), len(sel), positions=(j[sel] + off).astype(np.float32),
+                class_ids=cls + SMOOTH_CLASS_BASE, keypoint_ids=sel,
+                radii=np.full(len(sel), 14.0, np.float32),
+            )  # fmt: skip
+            if len(rows.frames) >= 1000:
+                rows.send(self.rec, bool(self._epoch))
+        rows.send(self.rec, bool(self._epoch))
 
     def close(self) -> None:
-        """Flush everything to the sinks and finish the recording (file footer)."""
-        self.rec.flush()
-        self.rec.disconnect()
+        """Send the last batch, flush everything to the sinks, finish the recording (footer)."""
+        if self._done:
+            return
+        try:
+            self._send()
+            self.rec.flush()
+        finally:
+            self._done = True
+            self.rec.disconnect()
+
+    def abort(self) -> None:
+        """After an error: keep what was logged (the file stays a valid recording)."""
+        self.close()
 
 
-def default_blueprint(frame_size: tuple[int, int]) -> rrb.Blueprint:
-    """Camera (image + mask + contour) and 3D skeletons on top; time series panels below."""
+_EMPTY_POINTS = {
+    "positions": np.zeros((0, 3), np.float32),
+    "class_ids": np.zeros(0, np.int64),
+    "keypoint_ids": np.zeros(0, np.int64),
+    "radii": np.zeros(0, np.float32),
+}
+_EMPTY_LABELS = {
+    "positions": np.zeros((0, 3), np.float32),
+    "labels": [],
+    "radii": np.zeros(0, np.float32),
+}
+
+
+def default_blueprint(frame_size: tuple[int, int], *, truth: bool = False) -> rrb.Blueprint:
+    """Camera (image + mask + contour + tracked skeleton) and 3D skeletons on top; time
+    series panels below (the ground-truth error only with a truth). The camera column's
+    share follows the frame's aspect ratio, so a portrait video gets no wide margins."""
     w, h = frame_size
+    aspect = w / h if h > 0 else 16 / 9
+    camera_share = float(np.clip(aspect / (16 / 9), 0.25, 1.5))
+    panels = [
+        rrb.TimeSeriesView(
+            origin="/series",
+            contents=["/series/presence", "/series/tracked", "/series/probability/**"],
+            name="presence, tracker, solution probabilities",
+        ),
+        rrb.TimeSeriesView(origin="/series/solutions", name="number of solutions"),
+    ]
+    if truth:
+        panels.append(
+            rrb.TimeSeriesView(origin="/series/error_deg", name="error vs ground truth (deg)")
+        )
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
                 rrb.Spatial2DView(
-                    origin="/camera",
-                    name="camera + silhouette",
+                    origin="/world/camera",
+                    contents=["$origin/**", "/world/track"],
+                    name="camera + silhouette + tracked pose",
                     visual_bounds=rrb.VisualBounds2D(x_range=[0, w], y_range=[0, h]),
                 ),
                 rrb.Spatial3DView(
-                    origin="/skeleton", name="3D pose: tracker (left), solutions by probability"
+                    origin="/world",
+                    contents=["$origin/**", "- /world/camera/mask", "- /world/camera/contour"],
+                    name="3D pose: tracker, solutions by probability (beside it)",
                 ),
-                column_shares=[1, 1],
+                column_shares=[camera_share, 1.0],
             ),
-            rrb.Horizontal(
-                rrb.TimeSeriesView(
-                    origin="/series",
-                    contents=["/series/presence", "/series/tracked", "/series/probability/**"],
-                    name="presence, tracker, solution probabilities",
-                ),
-                rrb.TimeSeriesView(origin="/series/solutions", name="number of solutions"),
-                rrb.TimeSeriesView(origin="/series/error_deg", name="error vs ground truth (deg)"),
-            ),
+            rrb.Horizontal(*panels),
             row_shares=[3, 2],
         ),
         rrb.TimePanel(timeline="frame"),
