@@ -52,6 +52,9 @@ class RunContext:
     frame_size: tuple[int, int]
     stem: str
     video_path: str | None
+    truth: bool = False
+    source_name: str = ""
+    model_name: str = ""
 
 
 #: A factory making a sink that writes the given (partial) path.
@@ -158,6 +161,9 @@ def run_stream(
         frame_size=(first.image.shape[1], first.image.shape[0]),
         stem=stem,
         video_path=str(spec_path) if source_kind == "video" else None,
+        truth=gt is not None,
+        source_name=f"{source_kind} {spec if spec is not None else ''}".strip(),
+        model_name=str(model_path) if model_path is not None else "bundled default model",
     )
     total = getattr(source, "frame_count", 0) or None
     if max_frames:
@@ -178,6 +184,7 @@ def run_stream(
             bar.update(n, tracked)
             if kept is not None:
                 kept.append(result)
+        _log_smoothed(sinks, pipeline)
     written = {label: Path(p) for label, p in outputs.labelled().items() if p is not None}
     return RunSummary(
         frames=n,
@@ -214,6 +221,17 @@ def _with_truth(result: FrameResult, gt: Any) -> FrameResult:
 
 
 # ------------------------------------------------------------------------------ sinks
+def _log_smoothed(sinks: list[_Named], pipeline: Any) -> None:
+    """Hand the run's smoothed trajectory to the sinks that show it (Sink.log_smoothed)."""
+    takers = [s for s in sinks if hasattr(s.sink, "log_smoothed")]
+    smoothed = pipeline.smoothed() if takers else None
+    if smoothed is None:
+        return
+    for s in takers:
+        with _as_output_error(s.name, s.errors):
+            s.sink.log_smoothed(smoothed)
+
+
 def _enter_sinks(
     stack: ExitStack, outputs: RunOutputs, ctx: RunContext, recording_name: str
 ) -> list[_Named]:
@@ -303,7 +321,7 @@ def _free_space_note(name: str) -> str:
 
 def _rerun_factory(outputs: RunOutputs, name: str) -> SinkFactory:
     def make(path: Path | None, ctx: RunContext) -> Any:
-        from .sinks.rerun_sink import RerunSink, open_recording
+        from .sinks.rerun_sink import RerunSink, config_hash, open_recording
 
         rec = open_recording(
             name,
@@ -318,6 +336,15 @@ def _rerun_factory(outputs: RunOutputs, name: str) -> SinkFactory:
             parents=_parents(ctx.model),
             video_path=ctx.video_path,
             frame_size=ctx.frame_size,
+            solution_probability=ctx.cfg.run.solution_probability,
+            top_k=ctx.cfg.run.top_k,
+            truth=ctx.truth,
+            name=ctx.stem,
+            properties={
+                "source": ctx.source_name,
+                "model": ctx.model_name,
+                "config_hash": config_hash(ctx.cfg),
+            },
         )
 
     return make
@@ -326,7 +353,13 @@ def _rerun_factory(outputs: RunOutputs, name: str) -> SinkFactory:
 def _mcap_sink(path: Path, ctx: RunContext) -> Any:
     from .sinks.mcap_sink import McapSink
 
-    return McapSink(path, joint_names=_joint_names(ctx.model), parents=_parents(ctx.model))
+    return McapSink(
+        path,
+        joint_names=_joint_names(ctx.model),
+        parents=_parents(ctx.model),
+        frame_size=ctx.frame_size,
+        solution_probability=ctx.cfg.run.solution_probability,
+    )
 
 
 def _poses_sink(path: Path, ctx: RunContext) -> Any:
