@@ -33,13 +33,13 @@ import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import check
+from .config import Each, Interval, Rule, validate
 from .errors import InputError, ShapeError
 
 __all__ = [
@@ -282,35 +282,28 @@ class AugmentConfig:
     border_prob: float = 0.1
     border_max: float = 0.35
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        **dict.fromkeys(
+            ("probability", "concavity_prob", "head_cut_prob", "feet_cut_prob", "shadow_prob"),
+            Interval(0.0, 1.0),
+        ),
+        "border_prob": Interval(0.0, 1.0),
+        "offset_mean": Interval(-0.1, 0.1),
+        # fractions of the silhouette's height
+        **dict.fromkeys(("offset_std", "roughness", "blur_max", "shadow_size"), Interval(0.0, 0.5)),
+        "roughness_scale": Interval(0.005, 1.0),
+        # pieces per mask
+        **dict.fromkeys(("missing_rate", "extra_rate", "leg_loss_rate"), Interval(0.0, 10.0)),
+        # (low, high) fractions of the height
+        **dict.fromkeys(
+            ("concavity_size", "chunk_radius", "head_cut", "leg_loss_size", "feet_cut"),
+            Each(Interval(0.0, 0.5), increasing=True),
+        ),
+        "border_max": Interval(0.0, 0.8, "left"),
+    }
+
     def __post_init__(self) -> None:
-        for key in ("probability", "concavity_prob", "head_cut_prob", "feet_cut_prob",
-                    "shadow_prob", "border_prob"):  # fmt: skip
-            v = getattr(self, key)
-            check(0.0 <= v <= 1.0, key, "must be a probability in [0, 1]", v)
-        check(
-            abs(self.offset_mean) <= 0.1, "offset_mean", "must be in [-0.1, 0.1]", self.offset_mean
-        )
-        for key in ("offset_std", "roughness", "blur_max", "shadow_size"):
-            v = getattr(self, key)
-            check(0.0 <= v <= 0.5, key, "must be in [0, 0.5] (fraction of the height)", v)
-        check(
-            0.005 <= self.roughness_scale <= 1.0,
-            "roughness_scale",
-            "must be in [0.005, 1]",
-            self.roughness_scale,
-        )
-        for key in ("missing_rate", "extra_rate", "leg_loss_rate"):
-            v = getattr(self, key)
-            check(0.0 <= v <= 10.0, key, "must be in [0, 10] pieces per mask", v)
-        for key in ("concavity_size", "chunk_radius", "head_cut", "leg_loss_size", "feet_cut"):
-            v = getattr(self, key)
-            check(
-                len(v) == 2 and 0.0 <= v[0] <= v[1] <= 0.5,
-                key,
-                "must be (low, high) with 0 <= low <= high <= 0.5",
-                v,
-            )
-        check(0.0 <= self.border_max < 0.8, "border_max", "must be in [0, 0.8)", self.border_max)
+        validate(self)
 
 
 def refit_canvas(

@@ -34,13 +34,13 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import check
+from .config import Interval, Odd, Options, Rule, validate
 from .containers import Silhouette
 from .errors import InputError, ShapeError
 
@@ -138,119 +138,38 @@ class BackgroundConfig:
     #: The refined mask is where the filtered mask exceeds this (0..1).
     refine_threshold: float = 0.5
 
-    def __post_init__(self) -> None:
-        check(self.method in ("mog2", "knn"), "method", "must be 'mog2' or 'knn'", self.method)
-        check(
-            self.process_width == 0 or self.process_width >= 32,
-            "process_width",
-            "must be 0 or >= 32",
-            self.process_width,
-        )
-        check(
-            self.resize_interpolation in ("area", "linear"),
-            "resize_interpolation",
-            "must be 'area' or 'linear'",
-            self.resize_interpolation,
-        )
-        check(self.history >= 1, "history", "must be >= 1", self.history)
-        check(self.var_threshold > 0, "var_threshold", "must be > 0", self.var_threshold)
-        check(self.dist2_threshold > 0, "dist2_threshold", "must be > 0", self.dist2_threshold)
-        check(
-            0.0 < self.shadow_threshold < 1.0,
-            "shadow_threshold",
-            "must be in (0, 1)",
-            self.shadow_threshold,
-        )
-        check(
-            self.learning_rate < 0 or self.learning_rate <= 1.0,
-            "learning_rate",
-            "must be negative (auto) or in [0, 1]",
-            self.learning_rate,
-        )
-        check(
-            0.0 <= self.person_learning_factor <= 1.0,
-            "person_learning_factor",
-            "must be in [0, 1]",
-            self.person_learning_factor,
-        )
-        check(self.update_every >= 1, "update_every", "must be >= 1", self.update_every)
-        check(self.warmup_frames >= 0, "warmup_frames", "must be >= 0", self.warmup_frames)
-        check(self.protect_dilate >= 0, "protect_dilate", "must be >= 0", self.protect_dilate)
+    constraints: ClassVar[dict[str, Rule]] = {
+        "process_width": (Options(0), Interval(32, 8192)),
+        "history": Interval(1, 100_000),
+        "var_threshold": Interval(0.0, None, "neither"),
+        "dist2_threshold": Interval(0.0, None, "neither"),
+        "shadow_threshold": Interval(0.0, 1.0, "neither"),
+        "learning_rate": (Interval(None, 0.0, "neither"), Interval(0.0, 1.0)),  # < 0: auto
+        "person_learning_factor": Interval(0.0, 1.0),
+        "update_every": Interval(1, 100),
+        "warmup_frames": Interval(0, 100_000),
+        "protect_dilate": Interval(0, 100),
         # even kernels have an off-centre anchor and shift the mask by half a pixel
-        check(
-            self.open_kernel <= 1 or self.open_kernel % 2 == 1,
-            "open_kernel",
-            "must be 0, 1 or odd",
-            self.open_kernel,
-        )
-        check(
-            self.close_kernel <= 1 or self.close_kernel % 2 == 1,
-            "close_kernel",
-            "must be 0, 1 or odd",
-            self.close_kernel,
-        )
-        check(
-            self.bridge_kernel <= 1 or self.bridge_kernel % 2 == 1,
-            "bridge_kernel",
-            "must be 0, 1 or odd",
-            self.bridge_kernel,
-        )
-        check(
-            self.median_blur in (0, 1) or (self.median_blur >= 3 and self.median_blur % 2 == 1),
-            "median_blur",
-            "must be 0, 1 or an odd number >= 3",
-            self.median_blur,
-        )
-        check(
-            0.0 <= self.min_area_fraction < 1.0,
-            "min_area_fraction",
-            "must be in [0, 1)",
-            self.min_area_fraction,
-        )
-        check(
-            self.min_area_fraction < self.max_area_fraction <= 1.0,
-            "max_area_fraction",
-            "must be in (min_area_fraction, 1]",
-            self.max_area_fraction,
-        )
-        check(
-            0.0 <= self.min_height_fraction <= 1.0,
-            "min_height_fraction",
-            "must be in [0, 1]",
-            self.min_height_fraction,
-        )
-        check(self.min_aspect > 0, "min_aspect", "must be > 0", self.min_aspect)
-        check(
-            self.max_aspect > self.min_aspect, "max_aspect", "must be > min_aspect", self.max_aspect
-        )
-        check(
-            0.0 <= self.merge_min_fraction <= 1.0,
-            "merge_min_fraction",
-            "must be in [0, 1]",
-            self.merge_min_fraction,
-        )
-        check(self.merge_margin >= 0, "merge_margin", "must be >= 0", self.merge_margin)
-        check(self.ghost_ratio >= 0, "ghost_ratio", "must be >= 0", self.ghost_ratio)
-        check(
-            self.fill_holes in ("all", "small", "none"),
-            "fill_holes",
-            "must be 'all', 'small' or 'none'",
-            self.fill_holes,
-        )
-        check(self.refine_radius >= 0, "refine_radius", "must be >= 0", self.refine_radius)
-        check(
-            0.0 < self.refine_threshold < 1.0,
-            "refine_threshold",
-            "must be in (0, 1)",
-            self.refine_threshold,
-        )
-        check(self.refine_eps > 0, "refine_eps", "must be > 0", self.refine_eps)
-        check(
-            0.0 <= self.max_hole_fraction <= 1.0,
-            "max_hole_fraction",
-            "must be in [0, 1]",
-            self.max_hole_fraction,
-        )
+        "open_kernel": (Options(0, 1), Odd(3, 99)),
+        "close_kernel": (Options(0, 1), Odd(3, 99)),
+        "bridge_kernel": (Options(0, 1), Odd(3, 99)),
+        "median_blur": (Options(0, 1), Odd(3, 99)),
+        "min_area_fraction": Interval(0.0, 1.0, "left"),
+        "max_area_fraction": Interval("min_area_fraction", 1.0, "right"),
+        "min_height_fraction": Interval(0.0, 1.0),
+        "min_aspect": Interval(0.0, None, "neither"),
+        "max_aspect": Interval("min_aspect", None, "neither"),
+        "merge_min_fraction": Interval(0.0, 1.0),
+        "merge_margin": Interval(0, 1000),
+        "ghost_ratio": Interval(0.0, None),
+        "max_hole_fraction": Interval(0.0, 1.0),
+        "refine_radius": Interval(0, 100),
+        "refine_eps": Interval(0.0, None, "neither"),
+        "refine_threshold": Interval(0.0, 1.0, "neither"),
+    }
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 def _ellipse(k: int) -> NDArray[np.uint8] | None:

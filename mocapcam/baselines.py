@@ -15,11 +15,12 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import check
+from .config import Interval, Rule, check, validate
 from .errors import ModelError, NotFittedError, ShapeError
 from .kpca import bhattacharyya_kernel, check_histograms, config_from_json, sqrt_histograms
 from .numerics import knn
@@ -138,10 +139,15 @@ class KernelRidgeConfig:
     normalize: bool = True
     seed: int = 0
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "degree": Interval(1, 64),
+        "alpha": Interval(0.0, None, "neither"),
+        "max_basis": Interval(1, 100_000),
+        "seed": Interval(0, 2**63 - 1),
+    }
+
     def __post_init__(self) -> None:
-        check(self.degree >= 1, "degree", "must be an integer >= 1", self.degree)
-        check(self.alpha > 0, "alpha", "must be > 0", self.alpha)
-        check(self.max_basis >= 1, "max_basis", "must be >= 1", self.max_basis)
+        validate(self)
 
 
 class KernelRidge:

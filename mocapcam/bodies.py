@@ -17,20 +17,16 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import CONFIG_DIR, build, check, read_toml
+from .config import CONFIG_DIR, Each, Interval, Options, Rule, build, check, read_toml, validate
 from .errors import ConfigError, InputError
 
 #: Radius multiplier of each build (applied to all body radii, not to the head).
 BUILD_SCALE = {"slim": 0.85, "average": 1.0, "heavy": 1.22}
-
-
-def _colour(key: str, value: tuple[int, int, int]) -> None:
-    check(all(0 <= c <= 255 for c in value), key, "must be 3 integers in 0..255 (B, G, R)", value)
 
 
 @dataclass(frozen=True)
@@ -81,7 +77,26 @@ class BodyModel:
     shoe_colour: tuple[int, int, int] = (30, 30, 30)
     hair_colour: tuple[int, int, int] = (30, 40, 60)
 
+    _RADII = ("pelvis_width", "pelvis_depth", "waist_width", "waist_depth", "chest_width",
+              "chest_depth", "shoulder_width", "neck", "head_radius", "upper_arm", "forearm",
+              "hand", "thigh", "shin", "foot")  # fmt: skip
+    _COLOURS = ("skin_colour", "top_colour", "bottom_colour", "shoe_colour", "hair_colour")
+    constraints: ClassVar[dict[str, Rule]] = {
+        "height_scale": Interval(0.5, 1.5),
+        **dict.fromkeys(_RADII, Interval(10.0, 400.0)),  # mm
+        "trousers_loose": Interval(0.0, 150.0),
+        # 0 = none, else a fraction of hip-to-ankle length
+        "skirt_length": (Options(0.0), Interval(0.15, 1.0)),
+        "coat_length": (Options(0.0), Interval(0.15, 1.0)),
+        "skirt_flare": Interval(0.0, 400.0),
+        "coat_thickness": Interval(0.0, 150.0),
+        "hair_length": Interval(0.0, 600.0),
+        "hair_volume": Interval(0.0, 100.0),
+        **dict.fromkeys(_COLOURS, Each(Interval(0, 255))),  # (B, G, R)
+    }
+
     def __post_init__(self) -> None:
+        validate(self)
         check(
             bool(re.fullmatch(r"[A-Za-z0-9_-]+", self.name)),
             "name",
@@ -89,87 +104,11 @@ class BodyModel:
             self.name,
         )
         check(
-            self.split in ("train", "test", "holdout"),
-            "split",
-            "must be 'train', 'test' or 'holdout'",
-            self.split,
-        )
-        check(
-            0.5 <= self.height_scale <= 1.5,
-            "height_scale",
-            "must be in [0.5, 1.5]",
-            self.height_scale,
-        )
-        check(self.build in BUILD_SCALE, "build", f"must be one of {list(BUILD_SCALE)}", self.build)
-        for key in (
-            "pelvis_width",
-            "pelvis_depth",
-            "waist_width",
-            "waist_depth",
-            "chest_width",
-            "chest_depth",
-            "shoulder_width",
-            "neck",
-            "head_radius",
-            "upper_arm",
-            "forearm",
-            "hand",
-            "thigh",
-            "shin",
-            "foot",
-        ):
-            v = getattr(self, key)
-            check(10.0 <= v <= 400.0, key, "must be a radius in mm within [10, 400]", v)
-        check(
-            0.0 <= self.trousers_loose <= 150.0,
-            "trousers_loose",
-            "must be in [0, 150] mm",
-            self.trousers_loose,
-        )
-        check(
-            self.skirt_length == 0.0 or 0.15 <= self.skirt_length <= 1.0,
-            "skirt_length",
-            "must be 0 (no skirt) or a fraction of hip-to-ankle length in [0.15, 1]",
-            self.skirt_length,
-        )
-        check(
-            self.coat_length == 0.0 or 0.15 <= self.coat_length <= 1.0,
-            "coat_length",
-            "must be 0 (no coat) or a fraction of hip-to-ankle length in [0.15, 1]",
-            self.coat_length,
-        )
-        check(
             not (self.skirt_length > 0 and self.coat_length > 0),
             "coat_length",
             "a character wears a skirt or a long coat, not both (skirt_length is set)",
             self.coat_length,
         )
-        check(
-            0.0 <= self.skirt_flare <= 400.0,
-            "skirt_flare",
-            "must be in [0, 400] mm",
-            self.skirt_flare,
-        )
-        check(
-            0.0 <= self.coat_thickness <= 150.0,
-            "coat_thickness",
-            "must be in [0, 150] mm",
-            self.coat_thickness,
-        )
-        check(
-            0.0 <= self.hair_length <= 600.0,
-            "hair_length",
-            "must be in [0, 600] mm",
-            self.hair_length,
-        )
-        check(
-            0.0 <= self.hair_volume <= 100.0,
-            "hair_volume",
-            "must be in [0, 100] mm",
-            self.hair_volume,
-        )
-        for key in ("skin_colour", "top_colour", "bottom_colour", "shoe_colour", "hair_colour"):
-            _colour(key, getattr(self, key))
 
     @property
     def radius_scale(self) -> float:

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import check
+from .config import Interval, Rule, check, validate
 from .errors import ShapeError
 
 
@@ -149,40 +150,24 @@ class CameraConfig:
     roll_max: float = 0.0
     offcentre: float = 0.0
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "azimuth_min": Interval(-3600.0, 3600.0),
+        "azimuth_max": Interval("azimuth_min", 3600.0),
+        "elevation_min": Interval(-60.0, 80.0),
+        "elevation_max": Interval("elevation_min", 80.0),
+        "distance_min": Interval(500.0, 100_000.0),
+        "distance_max": Interval("distance_min", 100_000.0),
+        "fov_min": Interval(5.0, 120.0),
+        "fov_max": Interval("fov_min", 120.0),
+        "width": Interval(16, 8192),
+        "height": Interval(16, 8192),
+        "margin": Interval(0.0, 0.4, "left"),
+        "roll_max": Interval(0.0, 45.0),
+        "offcentre": Interval(0.0, 1.0, "left"),
+    }
+
     def __post_init__(self) -> None:
-        check(
-            self.azimuth_min <= self.azimuth_max,
-            "azimuth_max",
-            "must be >= azimuth_min",
-            self.azimuth_max,
-        )
-        check(
-            -60.0 <= self.elevation_min <= self.elevation_max <= 80.0,
-            "elevation_max",
-            "must satisfy -60 <= elevation_min <= elevation_max <= 80",
-            (self.elevation_min, self.elevation_max),
-        )
-        check(
-            500.0 <= self.distance_min <= self.distance_max,
-            "distance_max",
-            "must satisfy 500 <= distance_min <= distance_max (mm)",
-            (self.distance_min, self.distance_max),
-        )
-        check(
-            5.0 <= self.fov_min <= self.fov_max <= 120.0,
-            "fov_max",
-            "must satisfy 5 <= fov_min <= fov_max <= 120 (degrees)",
-            (self.fov_min, self.fov_max),
-        )
-        check(
-            self.width >= 16 and self.height >= 16,
-            "width",
-            "image size must be >= 16 px",
-            (self.width, self.height),
-        )
-        check(0.0 <= self.margin < 0.4, "margin", "must be in [0, 0.4)", self.margin)
-        check(0.0 <= self.roll_max <= 45.0, "roll_max", "must be in [0, 45] degrees", self.roll_max)
-        check(0.0 <= self.offcentre < 1.0, "offcentre", "must be in [0, 1)", self.offcentre)
+        validate(self)
 
 
 def camera_from_view(

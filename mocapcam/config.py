@@ -1,20 +1,47 @@
 """Configuration: TOML files in `configs/`, read with tomllib into frozen dataclasses.
 
-Every section is a frozen dataclass owned by the module that uses it; this module only
-knows how to build them from a mapping, rejecting unknown keys and bad values with an error
-that names the key (``"[tracker] n_particles: must be >= 1, got 0"``).
+Every section is a frozen dataclass owned by the module that uses it. Each rule about a
+value is declared once (scikit-learn's `_parameter_constraints`):
+
+- its type by the field's annotation (``int``, ``float``, ``bool``, ``str``, a
+  ``Literal[...]`` of allowed strings, ``tuple[...]``, ``X | None``, a nested config);
+- its range in the class's ``constraints`` mapping, field name -> `Interval`, `Options`,
+  `Odd`, `Each` (per element of a tuple) or a tuple of them (any of them may hold);
+  an `Interval` bound may name another field (``Interval("r_inner", 50.0, "right")``);
+
+and checked by one function, `validate(obj)`, which every config's ``__post_init__``
+calls. Floats must be finite (NaN never; infinity only where an `Interval` bound is
+infinite); every integer size has an upper bound. This module builds configs from a
+mapping, rejecting unknown keys and bad values with an error that names the key
+(``"tracker.n_particles: must be in [1, 100000], got 0"``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import itertools
+import math
 import tomllib
 import types
 import typing
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from .errors import ConfigError
+
+if TYPE_CHECKING:
+    from .background import BackgroundConfig
+    from .descriptor import DescriptorConfig
+    from .dynamics import DynamicsConfig
+    from .kpca import KPCAConfig
+    from .mixture import MixtureConfig
+    from .pipeline import RunConfig
+    from .refine import RefineConfig
+    from .synth import SynthConfig, SynthVideoConfig
+    from .tracker import TrackerConfig
+    from .train import TrainConfig
 
 T = TypeVar("T")
 
@@ -30,7 +57,160 @@ def check(cond: bool, key: str, msg: str, value: Any) -> None:
         raise ConfigError(f"{key}: {msg}, got {value!r}")
 
 
-def _coerce(tp: Any, value: Any, key: str) -> Any:
+# ------------------------------------------------------------------------ value rules
+Bound = float | str | None
+
+
+def _fmt(b: Bound) -> str:
+    if isinstance(b, float) and b.is_integer() and abs(b) < 1e15:
+        return str(int(b))
+    return str(b)
+
+
+@dataclass(frozen=True)
+class Interval:
+    """low .. high (None: unbounded; a str: the value of that field); closed: which ends
+    belong to it ("both", "left", "right", "neither")."""
+
+    low: Bound = None
+    high: Bound = None
+    closed: Literal["both", "left", "right", "neither"] = "both"
+
+    def _bound(self, b: Bound, obj: object) -> float | None:
+        return getattr(obj, b) if isinstance(b, str) else b
+
+    def holds(self, v: Any, obj: object) -> bool:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
+            return False
+        lo, hi = self._bound(self.low, obj), self._bound(self.high, obj)
+        left, right = self.closed in ("both", "left"), self.closed in ("both", "right")
+        if lo is not None and not (v >= lo if left else v > lo):
+            return False
+        return hi is None or (v <= hi if right else v < hi)
+
+    def allows_infinity(self) -> bool:
+        return self.low == -math.inf or self.high == math.inf
+
+    def __str__(self) -> str:
+        lo, hi = self.low, self.high
+        if lo is not None and hi is not None:
+            left = "[" if self.closed in ("both", "left") else "("
+            right = "]" if self.closed in ("both", "right") else ")"
+            return f"in {left}{_fmt(lo)}, {_fmt(hi)}{right}"
+        if lo is not None:
+            return (">= " if self.closed in ("both", "left") else "> ") + _fmt(lo)
+        if hi is not None:
+            return ("<= " if self.closed in ("both", "right") else "< ") + _fmt(hi)
+        return "any number"
+
+
+@dataclass(frozen=True)
+class Options:
+    """Particular values besides a range (``Options(0)``: 0 = off)."""
+
+    values: tuple[Any, ...]
+
+    def __init__(self, *values: Any) -> None:
+        object.__setattr__(self, "values", values)
+
+    def holds(self, v: Any, obj: object) -> bool:
+        return not isinstance(v, bool) and v in self.values
+
+    def allows_infinity(self) -> bool:
+        return any(isinstance(x, float) and math.isinf(x) for x in self.values)
+
+    def __str__(self) -> str:
+        vals = [_fmt(x) if isinstance(x, (int, float)) else repr(x) for x in self.values]
+        return vals[0] if len(vals) == 1 else ", ".join(vals[:-1]) + " or " + vals[-1]
+
+
+@dataclass(frozen=True)
+class Odd:
+    """An odd integer in [low, high] (kernel sides)."""
+
+    low: int = 1
+    high: int = 99
+
+    def holds(self, v: Any, obj: object) -> bool:
+        return isinstance(v, int) and v % 2 == 1 and self.low <= v <= self.high
+
+    def allows_infinity(self) -> bool:
+        return False
+
+    def __str__(self) -> str:
+        return f"an odd number in [{self.low}, {self.high}]"
+
+
+@dataclass(frozen=True)
+class Each:
+    """`rule` for every element of a tuple; increasing: elements in non-decreasing order."""
+
+    rule: Any
+    increasing: bool = False
+
+    def holds(self, v: Any, obj: object) -> bool:  # the elements are checked one by one
+        return True
+
+    def allows_infinity(self) -> bool:
+        return _allows_infinity(self.rule)
+
+    def __str__(self) -> str:
+        return f"each {_describe(self.rule)}" + (", in increasing order" if self.increasing else "")
+
+
+Rule = Interval | Options | Odd | Each | tuple
+
+
+def _alternatives(rule: Rule) -> tuple[Any, ...]:
+    return rule if isinstance(rule, tuple) else (rule,)
+
+
+def _describe(rule: Rule) -> str:
+    return " or ".join(str(r) for r in _alternatives(rule))
+
+
+def _allows_infinity(rule: Rule | None) -> bool:
+    return rule is not None and any(r.allows_infinity() for r in _alternatives(rule))
+
+
+def _check_value(rule: Rule | None, v: Any, key: str, obj: object) -> None:
+    """ConfigError naming `key` unless v is finite (where it must be) and satisfies `rule`."""
+    if isinstance(v, float) and not math.isfinite(v) and not _allows_infinity(rule):
+        raise ConfigError(f"{key}: must be a finite number, got {v!r}")
+    if rule is None:
+        return
+    alts = _alternatives(rule)
+    if isinstance(alts[0], Each):
+        each = alts[0]
+        for i, x in enumerate(v):
+            _check_value(each.rule, x, f"{key}[{i}]", obj)
+        if each.increasing and any(b < a for a, b in itertools.pairwise(v)):
+            raise ConfigError(f"{key}: must be in increasing order, got {v!r}")
+        return
+    if not any(r.holds(v, obj) for r in alts):
+        refs = [b for r in alts if isinstance(r, Interval) for b in (r.low, r.high)]
+        values = ", ".join(f"{b} = {getattr(obj, b)!r}" for b in refs if isinstance(b, str))
+        raise ConfigError(
+            f"{key}: must be {_describe(rule)}{f' ({values})' if values else ''}, got {v!r}"
+        )
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _kind(tp: Any) -> str:
+    """How an annotation reads in a message: "a number", "one of ['auto']"."""
+    if typing.get_origin(tp) is Literal:
+        return f"one of {list(typing.get_args(tp))}"
+    names = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+    return names.get(tp, "a list" if typing.get_origin(tp) is tuple else "a table")
+
+
+def _typed(tp: Any, value: Any, key: str) -> Any:
+    """`value` checked against annotation `tp` (ints become floats, lists tuples,
+    tables nested configs); ConfigError naming `key` when it does not fit."""
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
@@ -38,27 +218,26 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
         if not isinstance(value, dict):
             raise ConfigError(f"{key}: expected a table, got {value!r}")
         return build(tp, value, key)
-    if origin in (tuple,):
+    if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{key}: expected a list, got {value!r}")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
+            return tuple(_typed(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
         if len(args) != len(value):
             raise ConfigError(f"{key}: expected {len(args)} values, got {value!r}")
-        return tuple(_coerce(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+        return tuple(_typed(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if value is None:
+        if value is None and type(None) in typing.get_args(tp):
             return None
-        errors = []
-        for a in args:
+        kinds = [a for a in typing.get_args(tp) if a is not type(None)]
+        for a in kinds:
             try:
-                return _coerce(a, value, key)
-            except ConfigError as e:
-                errors.append(str(e))
-        raise ConfigError(errors[0])
-    if origin is typing.Literal:
+                return _typed(a, value, key)
+            except ConfigError:
+                pass
+        raise ConfigError(f"{key}: expected {' or '.join(map(_kind, kinds))}, got {value!r}")
+    if origin is Literal:
         allowed = typing.get_args(tp)
         if value not in allowed:
             raise ConfigError(f"{key}: must be one of {list(allowed)}, got {value!r}")
@@ -82,21 +261,42 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
     return value
 
 
-def build(cls: type[T], mapping: dict[str, Any], where: str = "") -> T:
-    """Build dataclass `cls` from `mapping`; unknown keys and bad values raise ConfigError.
+def validate(obj: Any) -> None:
+    """Check every field of config dataclass `obj` against its annotation and its rule in
+    ``type(obj).constraints`` (see the module docstring); called by each ``__post_init__``.
+    Normalises in place (ints of float fields to floats, lists to tuples)."""
+    cls = type(obj)
+    hints = _hints(cls)
+    rules: dict[str, Rule] = getattr(cls, "constraints", {})
+    names = {f.name for f in dataclasses.fields(obj)}
+    stray = sorted(set(rules) - names)
+    if stray:
+        raise TypeError(f"{cls.__name__}.constraints names no field: {stray}")
+    fields = [f.name for f in dataclasses.fields(obj)]
+    for name in fields:  # types and finiteness first: rules may refer to other fields
+        value = getattr(obj, name)
+        typed = _typed(hints[name], value, name)
+        if typed is not value:
+            object.__setattr__(obj, name, typed)
+        finite = not isinstance(typed, float) or math.isfinite(typed)
+        if not finite and not _allows_infinity(rules.get(name)):
+            raise ConfigError(f"{name}: must be a finite number, got {typed!r}")
+    for name in fields:
+        value = getattr(obj, name)
+        if value is not None:
+            _check_value(rules.get(name), value, name, obj)
 
-    The dataclass's own ``__post_init__`` validates ranges and may raise ConfigError or
-    ValueError; a ValueError is re-raised as ConfigError prefixed with the section name.
-    """
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+
+def build(cls: type[T], mapping: dict[str, Any], where: str = "") -> T:
+    """Build dataclass `cls` from `mapping`; unknown keys and bad values raise ConfigError
+    naming the key, prefixed with `where` (the section)."""
+    fields = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     prefix = f"{where}." if where else ""
-    unknown = sorted(set(mapping) - set(fields))
+    unknown = sorted(set(mapping) - fields)
     if unknown:
         raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known: {', '.join(sorted(fields))})")
-    kwargs = {k: _coerce(hints[k], v, f"{prefix}{k}") for k, v in mapping.items()}
     try:
-        return cls(**kwargs)
+        return cls(**mapping)
     except ConfigError as e:
         raise ConfigError(f"{prefix}{e}" if where and not str(e).startswith(prefix) else str(e))
     except (ValueError, TypeError) as e:
@@ -154,17 +354,17 @@ def section_class(name: str) -> type:
 class Config:
     """The whole pipeline/training configuration: one frozen dataclass per section."""
 
-    background: Any
-    descriptor: Any
-    kpca: Any
-    mixture: Any
-    refine: Any
-    dynamics: Any
-    tracker: Any
-    synth: Any
-    synth_video: Any
-    train: Any
-    run: Any
+    background: BackgroundConfig
+    descriptor: DescriptorConfig
+    kpca: KPCAConfig
+    mixture: MixtureConfig
+    refine: RefineConfig
+    dynamics: DynamicsConfig
+    tracker: TrackerConfig
+    synth: SynthConfig
+    synth_video: SynthVideoConfig
+    train: TrainConfig
+    run: RunConfig
 
     def to_dict(self) -> dict[str, Any]:
         return {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}

@@ -24,12 +24,13 @@ import json
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from functools import lru_cache
+from typing import ClassVar
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import check
+from .config import Interval, Rule, validate
 from .errors import ModelError, NotFittedError, ShapeError
 from .numerics import kmeans, sqdist
 
@@ -74,33 +75,23 @@ class DescriptorConfig:
     min_contour_points: int = 16
     seed: int = 0
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "n_points": Interval(20, 10_000),
+        "n_radial": Interval(1, 64),
+        "n_angular": Interval(1, 360),
+        "r_inner": Interval(0.0, None, "neither"),
+        "r_outer": Interval("r_inner", None, "neither"),
+        "n_centres": Interval(2, 10_000),
+        "soft_neighbours": Interval(1, "n_centres"),
+        "soft_sigma": Interval(0.0, None, "neither"),
+        "train_contexts": Interval("n_centres", 10_000_000),
+        "kmeans_iters": Interval(1, 10_000),
+        "min_contour_points": Interval(3, 10_000),
+        "seed": Interval(0, 2**63 - 1),
+    }
+
     def __post_init__(self) -> None:
-        check(self.n_points >= 20, "n_points", "must be >= 20", self.n_points)
-        check(self.n_radial >= 1, "n_radial", "must be >= 1", self.n_radial)
-        check(self.n_angular >= 1, "n_angular", "must be >= 1", self.n_angular)
-        check(self.r_inner > 0, "r_inner", "must be > 0", self.r_inner)
-        check(self.r_outer > self.r_inner, "r_outer", "must be > r_inner", self.r_outer)
-        check(self.n_centres >= 2, "n_centres", "must be >= 2", self.n_centres)
-        check(
-            1 <= self.soft_neighbours <= self.n_centres,
-            "soft_neighbours",
-            "must be in [1, n_centres]",
-            self.soft_neighbours,
-        )
-        check(self.soft_sigma > 0, "soft_sigma", "must be > 0", self.soft_sigma)
-        check(
-            self.train_contexts >= self.n_centres,
-            "train_contexts",
-            "must be >= n_centres",
-            self.train_contexts,
-        )
-        check(self.kmeans_iters >= 1, "kmeans_iters", "must be >= 1", self.kmeans_iters)
-        check(
-            self.min_contour_points >= 3,
-            "min_contour_points",
-            "must be >= 3",
-            self.min_contour_points,
-        )
+        validate(self)
 
     @property
     def context_dim(self) -> int:

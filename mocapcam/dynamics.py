@@ -19,11 +19,12 @@ import json
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import check, replace
+from .config import Interval, Options, Rule, check, replace, validate
 from .errors import ModelError, ShapeError
 from .numerics import diag_gauss_logpdf
 
@@ -48,13 +49,17 @@ class DynamicsConfig:
     max_radius: float = 0.999
     min_variance: float = 1e-8
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "order": Options(1, 2),
+        "noise_scale": Interval(0.0, None, "neither"),
+        "ridge": Interval(0.0, None),
+        "rank": Interval(0, 1000),
+        "max_radius": Interval(0.0, 1.0, "right"),
+        "min_variance": Interval(0.0, None, "neither"),
+    }
+
     def __post_init__(self) -> None:
-        check(self.order in (1, 2), "order", "must be 1 or 2", self.order)
-        check(self.noise_scale > 0, "noise_scale", "must be > 0", self.noise_scale)
-        check(self.ridge >= 0, "ridge", "must be >= 0", self.ridge)
-        check(self.rank >= 0, "rank", "must be >= 0", self.rank)
-        check(0 < self.max_radius <= 1, "max_radius", "must be in (0, 1]", self.max_radius)
-        check(self.min_variance > 0, "min_variance", "must be > 0", self.min_variance)
+        validate(self)
 
 
 def _as_sequences(sequences: Sequence[NDArray[np.float64]], order: int) -> list[np.ndarray]:

@@ -14,12 +14,12 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from typing import TypeVar
+from typing import ClassVar, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import check
+from .config import Interval, Rule, validate
 from .errors import ConfigError, ModelError, NotFittedError, ShapeError
 
 __all__ = [
@@ -124,16 +124,16 @@ class KPCAConfig:
     normalize: bool = True
     seed: int = 0
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "degree": Interval(1, 64),
+        "n_components": Interval(1, 10_000),
+        "retained_variance": Interval(0.0, 1.0),  # 0 = use n_components
+        "max_basis": Interval(2, 100_000),
+        "seed": Interval(0, 2**63 - 1),
+    }
+
     def __post_init__(self) -> None:
-        check(self.degree >= 1, "degree", "must be an integer >= 1", self.degree)
-        check(self.n_components >= 1, "n_components", "must be >= 1", self.n_components)
-        check(
-            0.0 <= self.retained_variance <= 1.0,
-            "retained_variance",
-            "must be in [0, 1] (0 = use n_components)",
-            self.retained_variance,
-        )
-        check(self.max_basis >= 2, "max_basis", "must be >= 2", self.max_basis)
+        validate(self)
 
 
 class KernelPCA:

@@ -24,7 +24,7 @@ import json
 import warnings
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,7 +32,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.special import expit
 
-from .config import check
+from .config import Interval, Options, Rule, validate
 from .containers import PoseDensity, PoseEstimate
 from .errors import ModelError, NotFittedError, ShapeError
 from .kpca import config_from_json
@@ -81,7 +81,7 @@ class MixtureConfig:
 
     n_clusters: int = 12
     init: Literal["connectivity", "kmeans_x", "kmeans_joint", "kmeans_phi"] = "connectivity"
-    neighbour_threshold: float | str = "auto"
+    neighbour_threshold: float | Literal["auto"] = "auto"
     neighbour_quantile: float = 0.9
     neighbour_scale: float = 2.0
     min_component_size: int = 20
@@ -99,71 +99,27 @@ class MixtureConfig:
     presence_at_median: float = 0.99
     seed: int = 0
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "n_clusters": Interval(1, 10_000),
+        "neighbour_threshold": (Interval(0.0, None, "neither"), Options("auto")),
+        "neighbour_quantile": Interval(0.0, 1.0, "right"),
+        "neighbour_scale": Interval(0.0, None, "neither"),
+        "min_component_size": Interval(1, 10_000_000),
+        "max_iter": Interval(1, 100_000),
+        "tol": Interval(0.0, None, "neither"),
+        "ridge": Interval(0.0, None),
+        "lambda_floor": Interval(0.0, None, "neither"),
+        "sigma_floor": Interval(0.0, None, "neither"),
+        "min_class_weight": Interval(0.0, 1.0, "left"),
+        "gate_l2": Interval(0.0, None, "neither"),
+        "gate_temperature": Interval(0.0, None, "neither"),
+        "presence_quantile": Interval(0.0, 0.5, "neither"),
+        "presence_at_median": Interval(0.5, 1.0, "neither"),
+        "seed": Interval(0, 2**63 - 1),
+    }
+
     def __post_init__(self) -> None:
-        check(self.n_clusters >= 1, "n_clusters", "must be >= 1", self.n_clusters)
-        check(
-            self.init in ("connectivity", "kmeans_x", "kmeans_joint", "kmeans_phi"),
-            "init",
-            "must be one of connectivity, kmeans_x, kmeans_joint, kmeans_phi",
-            self.init,
-        )
-        t = self.neighbour_threshold
-        check(
-            t == "auto" or (isinstance(t, (int, float)) and not isinstance(t, bool) and t > 0),
-            "neighbour_threshold",
-            "must be a distance > 0 or 'auto'",
-            t,
-        )
-        check(
-            0 < self.neighbour_quantile <= 1,
-            "neighbour_quantile",
-            "must be in (0, 1]",
-            self.neighbour_quantile,
-        )
-        check(self.neighbour_scale > 0, "neighbour_scale", "must be > 0", self.neighbour_scale)
-        check(
-            self.min_component_size >= 1,
-            "min_component_size",
-            "must be >= 1",
-            self.min_component_size,
-        )
-        check(self.max_iter >= 1, "max_iter", "must be >= 1", self.max_iter)
-        check(self.tol > 0, "tol", "must be > 0", self.tol)
-        check(self.ridge >= 0, "ridge", "must be >= 0", self.ridge)
-        check(self.lambda_floor > 0, "lambda_floor", "must be > 0", self.lambda_floor)
-        check(self.sigma_floor > 0, "sigma_floor", "must be > 0", self.sigma_floor)
-        check(
-            0 <= self.min_class_weight < 1,
-            "min_class_weight",
-            "must be in [0, 1)",
-            self.min_class_weight,
-        )
-        check(
-            self.gate in ("generative", "logistic"),
-            "gate",
-            "must be generative or logistic",
-            self.gate,
-        )
-        check(
-            self.gate_target in ("responsibilities", "best_expert"),
-            "gate_target",
-            "must be responsibilities or best_expert",
-            self.gate_target,
-        )
-        check(self.gate_l2 > 0, "gate_l2", "must be > 0", self.gate_l2)
-        check(self.gate_temperature > 0, "gate_temperature", "must be > 0", self.gate_temperature)
-        check(
-            0 < self.presence_quantile < 0.5,
-            "presence_quantile",
-            "must be in (0, 0.5)",
-            self.presence_quantile,
-        )
-        check(
-            0.5 < self.presence_at_median < 1,
-            "presence_at_median",
-            "must be in (0.5, 1)",
-            self.presence_at_median,
-        )
+        validate(self)
 
 
 # ----------------------------------------------------------------------------------------

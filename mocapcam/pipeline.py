@@ -9,11 +9,12 @@ from __future__ import annotations
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import Config, check
+from .config import Config, Interval, Rule, validate
 from .containers import Frame, FrameResult, SmoothedTrack
 from .model import PoseModel
 
@@ -33,14 +34,13 @@ class RunConfig:
     track: bool = True
     recordings_dir: str = "recordings"
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "top_k": Interval(1, 32),
+        "solution_probability": Interval(0.0, 1.0, "neither"),
+    }
+
     def __post_init__(self) -> None:
-        check(1 <= self.top_k <= 32, "top_k", "must be in 1..32", self.top_k)
-        check(
-            0.0 < self.solution_probability < 1.0,
-            "solution_probability",
-            "must be in (0, 1)",
-            self.solution_probability,
-        )
+        validate(self)
 
 
 @dataclass

@@ -37,13 +37,13 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import expit
 
-from .config import check
+from .config import Interval, Rule, validate
 from .containers import PoseDensity
 from .errors import ModelError, NotFittedError, ShapeError
 from .kpca import bhattacharyya_kernel, check_histograms, sqrt_histograms
@@ -101,38 +101,27 @@ class RefineConfig:
     presence_at_median: float = 0.99
     seed: int = 0
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "degree": Interval(1, 64),
+        "max_basis": Interval(2, 100_000),
+        "alpha": Interval(0.0, None, "neither"),
+        "n_neighbors": Interval(5, 10_000),
+        "weight_scale": Interval(0.0, None, "neither"),
+        "median_scale": Interval(0.0, None, "neither"),
+        "mode_radius": Interval(0.0, None, "neither"),
+        "median_step": Interval(0.0, None),
+        "n_modes": Interval(1, 64),
+        "correction": Interval(0.0, 1.0),
+        "n_folds": Interval(2, 100),
+        "max_calibration": Interval(10, 10_000_000),
+        "max_memory": Interval(10, 10_000_000),
+        "presence_quantile": Interval(0.5, 1.0, "neither"),
+        "presence_at_median": Interval(0.5, 1.0, "neither"),
+        "seed": Interval(0, 2**63 - 1),
+    }
+
     def __post_init__(self) -> None:
-        check(self.degree >= 1, "degree", "must be an integer >= 1", self.degree)
-        check(self.max_basis >= 2, "max_basis", "must be >= 2", self.max_basis)
-        check(self.alpha > 0, "alpha", "must be > 0", self.alpha)
-        check(self.n_neighbors >= 5, "n_neighbors", "must be >= 5", self.n_neighbors)
-        check(self.weight_scale > 0, "weight_scale", "must be > 0", self.weight_scale)
-        check(self.median_scale > 0, "median_scale", "must be > 0", self.median_scale)
-        check(self.mode_radius > 0, "mode_radius", "must be > 0", self.mode_radius)
-        check(self.median_step >= 0, "median_step", "must be >= 0", self.median_step)
-        check(self.n_modes >= 1, "n_modes", "must be >= 1", self.n_modes)
-        check(0 <= self.correction <= 1, "correction", "must be in [0, 1]", self.correction)
-        check(
-            self.residuals in ("in_sample", "out_of_fold"),
-            "residuals",
-            "must be 'in_sample' or 'out_of_fold'",
-            self.residuals,
-        )
-        check(self.n_folds >= 2, "n_folds", "must be >= 2", self.n_folds)
-        check(self.max_calibration >= 10, "max_calibration", "must be >= 10", self.max_calibration)
-        check(self.max_memory >= 10, "max_memory", "must be >= 10", self.max_memory)
-        check(
-            0.5 < self.presence_quantile < 1,
-            "presence_quantile",
-            "must be in (0.5, 1)",
-            self.presence_quantile,
-        )
-        check(
-            0.5 < self.presence_at_median < 1,
-            "presence_at_median",
-            "must be in (0.5, 1)",
-            self.presence_at_median,
-        )
+        validate(self)
 
 
 # ---------------------------------------------------------------------------- kernels

@@ -20,7 +20,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from .bodies import BodyLayout, BodyModel, body_layout
 from .camera import Camera
-from .config import check
+from .config import Interval, Rule, validate
 from .errors import ShapeError
 
 #: Part labels (for colours in render_person).
@@ -44,14 +44,14 @@ class RenderConfig:
     ring_points: int = 12
     subpixel_bits: int = 3
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "circle_points": Interval(6, 64),
+        "ring_points": Interval(6, 64),
+        "subpixel_bits": Interval(0, 8),
+    }
+
     def __post_init__(self) -> None:
-        check(
-            6 <= self.circle_points <= 64, "circle_points", "must be in [6, 64]", self.circle_points
-        )
-        check(6 <= self.ring_points <= 64, "ring_points", "must be in [6, 64]", self.ring_points)
-        check(
-            0 <= self.subpixel_bits <= 8, "subpixel_bits", "must be in [0, 8]", self.subpixel_bits
-        )
+        validate(self)
 
 
 @lru_cache(maxsize=64)

@@ -16,7 +16,7 @@ import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import cv2
 import numpy as np
@@ -27,7 +27,7 @@ from . import __version__
 from .augment import AugmentConfig, augment_masks
 from .bodies import BodyModel, jitter_body, load_bodies, select_bodies
 from .camera import Camera, CameraConfig, camera_from_view, sample_camera
-from .config import CONFIG_DIR, check, to_dict
+from .config import CONFIG_DIR, Each, Interval, Rule, check, to_dict, validate
 from .errors import InputError, ModelError
 from .motion import Motion, Skeleton, list_motion_files, load_motion, resample
 from .pose import PoseSpace
@@ -107,28 +107,24 @@ class SynthConfig:
     body_girth_jitter: float = 0.12
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "fps": Interval(1.0, 240.0),
+        "frame_step": Interval(1, 10_000),
+        "views_per_frame": Interval(1, 64),
+        "c_fraction": Interval(0.0, 1.0),
+        "max_train": Interval(0, 10_000_000),
+        "max_test_a": Interval(0, 10_000_000),
+        "max_test_b": Interval(0, 10_000_000),
+        "cross_frame_step": Interval(1, 10_000),
+        "max_test_d": Interval(0, 10_000_000),
+        "max_test_e": Interval(0, 10_000_000),
+        "canvas": Each(Interval(16, 4096)),  # (height, width)
+        "body_height_jitter": Interval(0.0, 0.3),
+        "body_girth_jitter": Interval(0.0, 0.3),
+    }
+
     def __post_init__(self) -> None:
-        check(1.0 <= self.fps <= 240.0, "fps", "must be in [1, 240]", self.fps)
-        check(self.frame_step >= 1, "frame_step", "must be >= 1", self.frame_step)
-        check(
-            1 <= self.views_per_frame <= 64,
-            "views_per_frame",
-            "must be in [1, 64]",
-            self.views_per_frame,
-        )
-        check(0.0 <= self.c_fraction <= 1.0, "c_fraction", "must be in [0, 1]", self.c_fraction)
-        check(self.cross_frame_step >= 1, "cross_frame_step", "must be >= 1", self.cross_frame_step)
-        for key in ("body_height_jitter", "body_girth_jitter"):
-            v = getattr(self, key)
-            check(0.0 <= v <= 0.3, key, "must be in [0, 0.3]", v)
-        for key in ("max_train", "max_test_a", "max_test_b", "max_test_d", "max_test_e"):
-            check(getattr(self, key) >= 0, key, "must be >= 0", getattr(self, key))
-        check(
-            len(self.canvas) == 2 and min(self.canvas) >= 16,
-            "canvas",
-            "must be (height, width) with both >= 16",
-            self.canvas,
-        )
+        validate(self)
 
 
 # --------------------------------------------------------------------------------------
@@ -679,75 +675,36 @@ class SynthVideoConfig:
     light_period_s: float = 6.0
     store_masks: bool = True
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "width": Interval(64, 8192),
+        "height": Interval(64, 8192),
+        "fps": Interval(1.0, 120.0),
+        "fov": Interval(10.0, 100.0),
+        "distance": Interval(1000.0, 20000.0),
+        "elevation": Interval(-30.0, 60.0),
+        "wall_distance": Interval(0.0, 100_000.0),
+        "directions": Each(Interval(-3600.0, 3600.0)),
+        "margin": Interval(0.0, 100_000.0),
+        "offset": Interval(-2.0, 2.0),
+        "gap_s": Interval(0.0, 3600.0),
+        "start_still_s": Interval(0.0, 600.0),
+        "duration_s": Interval(0.0, 86_400.0),  # 0 = no cap
+        "wall_colour": Each(Interval(0, 255)),
+        "shadow_strength": Interval(0.0, 1.0, "left"),
+        "noise_sigma": Interval(0.0, 50.0),
+        "light_amplitude": Interval(0.0, 0.5, "left"),
+        "light_period_s": Interval(0.0, 86_400.0, "right"),
+    }
+
     def __post_init__(self) -> None:
+        validate(self)
+        check(len(self.directions) >= 1, "directions", "must list at least one azimuth", ())
         check(
-            self.width >= 64 and self.height >= 64,
-            "width",
-            "video size must be >= 64 px",
-            (self.width, self.height),
-        )
-        check(1.0 <= self.fps <= 120.0, "fps", "must be in [1, 120]", self.fps)
-        check(10.0 <= self.fov <= 100.0, "fov", "must be in [10, 100] degrees", self.fov)
-        check(
-            1000.0 <= self.distance <= 20000.0,
-            "distance",
-            "must be in [1000, 20000] mm",
-            self.distance,
-        )
-        check(
-            -30.0 <= self.elevation <= 60.0,
-            "elevation",
-            "must be in [-30, 60] degrees",
-            self.elevation,
-        )
-        check(self.wall_distance >= 0.0, "wall_distance", "must be >= 0 mm", self.wall_distance)
-        check(
-            len(self.directions) >= 1 and all(math.isfinite(a) for a in self.directions),
-            "directions",
-            "must be a non-empty list of finite azimuths in degrees",
-            self.directions,
-        )
-        check(self.margin >= 0.0, "margin", "must be >= 0 mm", self.margin)
-        check(-2.0 <= self.offset <= 2.0, "offset", "must be in [-2, 2]", self.offset)
-        check(self.gap_s >= 0.0, "gap_s", "must be >= 0 s", self.gap_s)
-        check(
-            0.0 <= self.start_still_s <= 600.0,
-            "start_still_s",
-            "must be in [0, 600] s",
-            self.start_still_s,
-        )
-        check(self.duration_s >= 0.0, "duration_s", "must be >= 0 s (0 = no cap)", self.duration_s)
-        check(
-            self.clothing in ("own", "grey", "black", "white", "wall"),
-            "clothing",
-            "must be 'own', 'grey', 'black', 'white' or 'wall'",
-            self.clothing,
-        )
-        check(
-            self.wall in ("textured", "plain"), "wall", "must be 'textured' or 'plain'", self.wall
-        )
-        check(
-            len(self.wall_colour) in (0, 3) and all(0 <= c <= 255 for c in self.wall_colour),
+            len(self.wall_colour) in (0, 3),
             "wall_colour",
             "must be empty (from the seed) or 3 integers in 0..255 (B, G, R)",
             self.wall_colour,
         )
-        check(
-            0.0 <= self.shadow_strength < 1.0,
-            "shadow_strength",
-            "must be in [0, 1)",
-            self.shadow_strength,
-        )
-        check(
-            0.0 <= self.noise_sigma <= 50.0, "noise_sigma", "must be in [0, 50]", self.noise_sigma
-        )
-        check(
-            0.0 <= self.light_amplitude < 0.5,
-            "light_amplitude",
-            "must be in [0, 0.5)",
-            self.light_amplitude,
-        )
-        check(self.light_period_s > 0.0, "light_period_s", "must be > 0 s", self.light_period_s)
 
 
 def textured_background(

@@ -36,12 +36,12 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import check
+from .config import Interval, Rule, check, validate
 from .containers import PoseDensity, PoseEstimate, Silhouette, TrackState
 from .dynamics import Dynamics
 from .errors import ShapeError
@@ -116,94 +116,40 @@ class TrackerConfig:
     focal_fov_deg: float = 50.0
     seed: int = 0
 
+    constraints: ClassVar[dict[str, Rule]] = {
+        "n_particles": Interval(2, 100_000),
+        "presence_off": Interval(0.0, 1.0, "neither"),
+        "presence_on": Interval("presence_off", 1.0, "neither"),
+        "presence_switch": Interval(0.0, 0.5, "neither"),
+        "lost_log_ratio": Interval(0.0, None, "neither"),
+        "lost_frames": Interval(1, 100_000),
+        "reinit_fraction": Interval(0.0, 1.0, "left"),
+        "jump_probability": Interval(0.0, 1.0, "neither"),
+        "likelihood_power": Interval(0.0, 1.0, "right"),
+        "n_modes": Interval(1, 64),
+        "history_particles": Interval(1, "n_particles"),
+        "history_frames": Interval(0, 1_000_000),
+        "smooth_noise_scale": Interval(0.0, None, "neither"),
+        "off_frames": Interval(1, 100_000),
+        "twin_weight": Interval(0.0, 1.0, "left"),
+        "heading_kappa": Interval(0.0, 1000.0),
+        "flip_probability": Interval(0.0, 0.5, "neither"),
+        "travel_window": Interval(3, 10_000),
+        "travel_speed": Interval(0.0, None, "neither"),
+        "focal_fov_deg": Interval(5.0, 150.0),
+        "seed": Interval(0, 2**63 - 1),
+    }
+    #: Stored smoothing history (history_particles x history_frames poses): memory bound.
+    MAX_HISTORY = 20_000_000
+
     def __post_init__(self) -> None:
-        check(self.n_particles >= 2, "n_particles", "must be >= 2", self.n_particles)
+        validate(self)
+        n = self.history_particles * self.history_frames
         check(
-            0 < self.presence_off < self.presence_on < 1,
-            "presence_on",
-            "must satisfy 0 < presence_off < presence_on < 1",
-            (self.presence_off, self.presence_on),
-        )
-        check(
-            0 < self.presence_switch < 0.5,
-            "presence_switch",
-            "must be in (0, 0.5)",
-            self.presence_switch,
-        )
-        check(self.lost_log_ratio > 0, "lost_log_ratio", "must be > 0", self.lost_log_ratio)
-        check(self.lost_frames >= 1, "lost_frames", "must be >= 1", self.lost_frames)
-        check(
-            0 <= self.reinit_fraction < 1,
-            "reinit_fraction",
-            "must be in [0, 1)",
-            self.reinit_fraction,
-        )
-        check(
-            0 < self.jump_probability < 1,
-            "jump_probability",
-            "must be in (0, 1)",
-            self.jump_probability,
-        )
-        check(
-            0 < self.likelihood_power <= 1,
-            "likelihood_power",
-            "must be in (0, 1]",
-            self.likelihood_power,
-        )
-        check(self.n_modes >= 1, "n_modes", "must be >= 1", self.n_modes)
-        check(
-            self.pose_from in ("mode", "particle", "observation"),
-            "pose_from",
-            "must be 'mode', 'particle' or 'observation'",
-            self.pose_from,
-        )
-        check(
-            1 <= self.history_particles <= self.n_particles,
-            "history_particles",
-            "must be in [1, n_particles]",
-            self.history_particles,
-        )
-        check(self.history_frames >= 0, "history_frames", "must be >= 0", self.history_frames)
-        check(
-            self.smooth_noise_scale > 0,
-            "smooth_noise_scale",
-            "must be > 0",
-            self.smooth_noise_scale,
-        )
-        check(
-            self.smooth_output in ("mode", "particle"),
-            "smooth_output",
-            "must be 'mode' or 'particle'",
-            self.smooth_output,
-        )
-        check(
-            self.proposal in ("prior", "optimal"),
-            "proposal",
-            "must be 'prior' or 'optimal'",
-            self.proposal,
-        )
-        check(self.off_frames >= 1, "off_frames", "must be >= 1", self.off_frames)
-        check(0 <= self.twin_weight < 1, "twin_weight", "must be in [0, 1)", self.twin_weight)
-        check(self.heading_kappa >= 0, "heading_kappa", "must be >= 0", self.heading_kappa)
-        check(
-            0 < self.flip_probability < 0.5,
-            "flip_probability",
-            "must be in (0, 0.5)",
-            self.flip_probability,
-        )
-        check(self.travel_window >= 3, "travel_window", "must be >= 3", self.travel_window)
-        check(self.travel_speed > 0, "travel_speed", "must be > 0", self.travel_speed)
-        check(
-            5 <= self.focal_fov_deg <= 150,
-            "focal_fov_deg",
-            "must be in [5, 150] degrees",
-            self.focal_fov_deg,
-        )
-        check(
-            self.resampler in ("systematic", "stratified", "residual", "multinomial"),
-            "resampler",
-            "must be systematic, stratified, residual or multinomial",
-            self.resampler,
+            n <= self.MAX_HISTORY,
+            "history_frames",
+            f"history_particles * history_frames must be <= {self.MAX_HISTORY:,} (memory)",
+            n,
         )
 
 

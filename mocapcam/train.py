@@ -11,12 +11,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import Config, check
+from .config import Config, Interval, Rule, validate
 from .errors import InputError, ShapeError
 from .model import PoseModel, load_npz
 
@@ -39,23 +39,17 @@ class TrainConfig:
     dynamics_views: int = 4
     dataset_dir: str = ""
     seed: int = 0
-    regressor: str = "refined"
+    regressor: Literal["refined", "mixture"] = "refined"
+
+    constraints: ClassVar[dict[str, Rule]] = {
+        "codebook_silhouettes": Interval(10, 1_000_000),
+        "dynamics_fps": Interval(1.0, 1000.0),
+        "dynamics_views": Interval(1, 360),
+        "seed": Interval(0, 2**63 - 1),
+    }
 
     def __post_init__(self) -> None:
-        check(
-            self.codebook_silhouettes >= 10,
-            "codebook_silhouettes",
-            "must be >= 10",
-            self.codebook_silhouettes,
-        )
-        check(self.dynamics_fps > 0, "dynamics_fps", "must be > 0", self.dynamics_fps)
-        check(self.dynamics_views >= 1, "dynamics_views", "must be >= 1", self.dynamics_views)
-        check(
-            self.regressor in ("refined", "mixture"),
-            "regressor",
-            "must be 'refined' or 'mixture'",
-            self.regressor,
-        )
+        validate(self)
 
 
 def check_training_arrays(Z: Any, X: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

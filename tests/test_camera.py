@@ -49,7 +49,8 @@ def test_camera_validation_and_round_trip() -> None:
     "key, kwargs",
     [
         ("distance_max", {"distance_min": 5000.0, "distance_max": 4000.0}),
-        ("fov_max", {"fov_min": 2.0}),
+        ("fov_min", {"fov_min": 2.0}),
+        ("fov_max", {"fov_min": 50.0, "fov_max": 45.0}),
         ("margin", {"margin": 0.5}),
     ],
 )
