@@ -24,12 +24,15 @@ DEMO_TRUTH = Path(__file__).resolve().parent / "data" / "demo_truth.npz"
 
 
 def _config(args: argparse.Namespace) -> Config:
-    return load_config(getattr(args, "config", None))
+    """The config file (default configs/default.toml); `--seed` sets every section's seed."""
+    cfg = load_config(getattr(args, "config", None))
+    seed = getattr(args, "seed", None)
+    return cfg.with_seed(seed) if seed is not None else cfg
 
 
 def _seed(args: argparse.Namespace, cfg: Config) -> int:
-    s = getattr(args, "seed", None)
-    return int(s) if s is not None else int(cfg.train.seed)
+    """The seed of dataset rendering and dynamics ([train] seed; `--seed` sets them all)."""
+    return int(cfg.train.seed)
 
 
 # ------------------------------------------------------------------------------------- run
@@ -46,7 +49,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         model=args.model,
         cfg=cfg,
         outputs=outputs,
-        seed=_seed(args, cfg),
         truth=truth,
         topic=getattr(args, "topic", None),
         max_frames=args.max_frames,
@@ -249,7 +251,6 @@ def cmd_eval_track(args: argparse.Namespace) -> int:
         truth,
         args.model,
         cfg,
-        seed=_seed(args, cfg),
         out_prefix=args.out,
         threshold_deg=args.threshold,
     )

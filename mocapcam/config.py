@@ -372,6 +372,14 @@ class Config:
     def with_section(self, name: str, **changes: Any) -> Config:
         return dataclasses.replace(self, **{name: replace(getattr(self, name), name, **changes)})
 
+    def with_seed(self, seed: int) -> Config:
+        """Every section's `seed` set to `seed` (what `--seed` does)."""
+        cfg = self
+        for name in SECTIONS:
+            if any(f.name == "seed" for f in dataclasses.fields(getattr(self, name))):
+                cfg = cfg.with_section(name, seed=int(seed))
+        return cfg
+
 
 def config_from_dict(mapping: dict[str, Any], source: str = "config") -> Config:
     unknown = sorted(set(mapping) - set(SECTIONS))

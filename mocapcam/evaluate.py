@@ -227,14 +227,14 @@ def evaluate_model(
     from .train import angle_error_fn
 
     if model.regressor == "refined":
-        mix = MixtureOfRegressors(replace(cfg.mixture, "mixture", seed=seed)).fit(
+        mix = MixtureOfRegressors(cfg.mixture).fit(
             Phi["train"], Xtr, residual=model.kpca.reconstruction_error(Z["train"])
         )
         run("paper mixture (fitted)", lambda s: _mixture_hyps(mix, Phi[s]), True)
     else:
         from .refine import RefinedMixture
 
-        ref = RefinedMixture(replace(cfg.refine, "refine", seed=seed)).fit(
+        ref = RefinedMixture(cfg.refine).fit(
             Z["train"], Xtr, groups=tr.clip, error_fn=angle_error_fn(model.pose_space)
         )
         run("refined (fitted)", lambda s: _mixture_hyps(ref, Z[s]), True)
@@ -252,7 +252,7 @@ def evaluate_model(
     run("kernel ridge", lambda s: _single(kr.predict(Z[s])), False)
     if ablations:
         for init in ("kmeans_x", "kmeans_joint", "kmeans_phi"):
-            abl = MixtureOfRegressors(replace(cfg.mixture, "mixture", init=init, seed=seed)).fit(
+            abl = MixtureOfRegressors(replace(cfg.mixture, "mixture", init=init)).fit(
                 Phi["train"], Xtr
             )
             run(f"paper mixture, init {init}", lambda s, abl=abl: _mixture_hyps(abl, Phi[s]), True)
@@ -317,7 +317,7 @@ def evaluate_tracking(
     truth_path: Path,
     model_path: Path | None,
     cfg: Config,
-    seed: int = 0,
+    seed: int | None = None,
     out_prefix: Path = Path("recordings/eval-track"),
     threshold_deg: float = 15.0,
 ) -> dict[str, Any]:

@@ -67,7 +67,9 @@ class Pipeline:
     results then carry None there and the "joints" stage costs nothing.
     """
 
-    def __init__(self, model: PoseModel, cfg: Config, seed: int = 0, joints: bool = True) -> None:
+    def __init__(
+        self, model: PoseModel, cfg: Config, seed: int | None = None, joints: bool = True
+    ) -> None:
         from .background import BackgroundSubtractor
         from .tracker import CondensationTracker
 

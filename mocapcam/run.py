@@ -122,7 +122,7 @@ def run_stream(
     model: PoseModel | str | Path | None,
     cfg: Config,
     outputs: RunOutputs = RunOutputs(rerun=False),
-    seed: int = 0,
+    seed: int | None = None,
     truth: Path | None = None,
     topic: str | None = None,
     max_frames: int | None = None,
@@ -138,6 +138,7 @@ def run_stream(
     outputs are checked.
     inputs: other input files of the run (model, config) that no output may overwrite.
     progress: a bar on a terminal, else a line every few seconds, on stderr.
+    seed: the tracker's seed (default: [tracker] seed).
     """
     from .pipeline import Pipeline
     from .sources import open_source

@@ -29,7 +29,8 @@ class TrainConfig:
     dynamics_fps: frame rate the tracker dynamics are learned at (the video's usual rate).
     dynamics_views: random camera azimuths per mocap clip when encoding dynamics sequences.
     dataset_dir: where `train` (from mocap) renders its dataset ("" = a temporary folder).
-    seed: default seed of synth, training and the tracker (CLI --seed overrides).
+    seed: seed of dataset rendering, codebook/negative sampling and dynamics views; the
+      other stages have their own `seed` keys (CLI --seed sets every one).
     regressor: "refined" (default: kernel regressor + neighbour modes, mocapcam/refine.py,
       beyond the paper) or "mixture" (the paper-faithful mixture of regressors, [mixture]).
     """
@@ -145,24 +146,23 @@ def fit_regressor(
     - "refined": `refine.RefinedMixture` on Z (groups: clip of each row, for held-out-clip
       calibration; error_fn(H, X) -> (M,): which mode counts as correct).
     Returns (kpca, regressor, timings)."""
-    from .config import replace
     from .kpca import KernelPCA
     from .mixture import MixtureOfRegressors
 
     kind = kind or cfg.train.regressor
     Z, X = check_training_arrays(Z, X)
     t0 = time.perf_counter()
-    kpca = KernelPCA(replace(cfg.kpca, "kpca", seed=seed)).fit(Z)
+    kpca = KernelPCA(cfg.kpca).fit(Z)
     t1 = time.perf_counter()
     if kind == "refined":
         from .refine import RefinedMixture
 
-        reg = RefinedMixture(replace(cfg.refine, "refine", seed=seed)).fit(
+        reg = RefinedMixture(cfg.refine).fit(
             Z, X, groups=groups, error_fn=error_fn, Z_negative=Z_negative
         )
     else:
         Phi = kpca.transform(Z)
-        reg = MixtureOfRegressors(replace(cfg.mixture, "mixture", seed=seed)).fit(
+        reg = MixtureOfRegressors(cfg.mixture).fit(
             Phi,
             X,
             residual=kpca.reconstruction_error(Z),
@@ -272,7 +272,7 @@ def train_from_dataset(
     rng = np.random.default_rng(seed)
     n = len(ds)
     pick = np.sort(rng.choice(n, size=min(n, cfg.train.codebook_silhouettes), replace=False))
-    descriptor = ShapeContextDescriptor(cfg.descriptor).fit(list(ds.masks(pick)), rng)
+    descriptor = ShapeContextDescriptor(cfg.descriptor).fit(list(ds.masks(pick)))
     t1 = time.perf_counter()
     Z = describe_dataset(descriptor, ds.masks, n, progress=progress, desc="train: descriptors")
     t2 = time.perf_counter()

@@ -158,3 +158,61 @@ def test_direct_construction_is_checked_too():
         BackgroundConfig(var_threshold=float("inf"))
     assert BackgroundConfig(history=100).history == 100
     assert isinstance(BackgroundConfig(var_threshold=16).var_threshold, float)
+
+
+# ------------------------------------------------------------------ seeds take effect
+def test_seed_option_sets_every_section_seed():
+    cfg = config_from_dict({}).with_seed(11)
+    for name in ("descriptor", "kpca", "mixture", "refine", "tracker", "train"):
+        assert getattr(cfg, name).seed == 11, name
+
+
+def _tiny_descriptors(tmp_path):
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    Z = rng.gamma(1.0, size=(240, 100))
+    Z /= Z.sum(axis=1, keepdims=True)
+    X = Z[:, :6] * 10 + 0.01 * rng.normal(size=(240, 6))
+    path = tmp_path / "d.npz"
+    np.savez(path, descriptors=Z, poses=X)
+    return path
+
+
+@pytest.mark.parametrize("section", ["kpca", "mixture", "refine"])
+def test_stage_seed_keys_take_effect_in_training(tmp_path, section):
+    """Each stage's `seed` key is the seed it trains with (not overridden by [train] seed)."""
+    import numpy as np
+
+    from mocapcam.train import train_from_descriptors
+
+    path = _tiny_descriptors(tmp_path)
+    base = (
+        config_from_dict({})
+        .with_section("kpca", max_basis=60, n_components=8)
+        .with_section("mixture", n_clusters=3, min_component_size=5)
+        .with_section("refine", max_basis=60, max_memory=100, max_calibration=40)
+        .with_section("train", regressor="mixture" if section == "mixture" else "refined")
+    )
+
+    def arrays(cfg):
+        out = tmp_path / "m.npz"
+        train_from_descriptors(path, cfg).save(out)
+        with np.load(out) as f:
+            return {k: f[k] for k in f.files if f[k].dtype.kind == "f"}
+
+    a = arrays(base)
+    same = arrays(base.with_section("train", seed=5))  # [train] seed: not these stages'
+    other = arrays(base.with_section(section, seed=5))
+    assert all(np.array_equal(a[k], same[k]) for k in a)
+    assert any(a[k].shape != other[k].shape or not np.array_equal(a[k], other[k]) for k in a)
+
+
+def test_tracker_seed_key_takes_effect(small_model_path):
+    from mocapcam.model import PoseModel
+    from mocapcam.pipeline import Pipeline
+
+    model = PoseModel.load(small_model_path)
+    cfg = config_from_dict({}).with_section("tracker", seed=7)
+    assert Pipeline(model, cfg).tracker.seed == 7
+    assert Pipeline(model, cfg, seed=3).tracker.seed == 3  # an explicit seed still wins
