@@ -442,6 +442,31 @@ def _render_split(
     return _concat(parts, clips, space, cfg)
 
 
+def _render_splits(
+    jobs: list[_SplitJob], space: PoseSpace, cfg: SynthConfig, bar: Any
+) -> dict[str, dict[str, NDArray]]:
+    """Every split's rows; the splits in parallel under `batch.use_engine` (each split
+    keeps its own seeded stream, so the rows are the same either way)."""
+    from .batch import engine_workers, parallel_map
+
+    if engine_workers() <= 1:
+        return {j.split: _render_split(j, space, cfg, bar) for j in jobs}
+    order = sorted(jobs, key=lambda j: -len(j.motions) * len(j.bodies))  # longest first
+    rows = parallel_map(_render_split_task, [(j, space, cfg) for j in order])
+    bar.update(sum(len(j.motions) for j in jobs))
+    by_split = {j.split: r for j, r in zip(order, rows)}
+    return {j.split: by_split[j.split] for j in jobs}
+
+
+def _render_split_task(item: tuple[_SplitJob, PoseSpace, SynthConfig]) -> dict[str, NDArray]:
+    """`_render_split` as a picklable task (no progress bar in a worker)."""
+    from types import SimpleNamespace
+
+    job, space, cfg = item
+    quiet = SimpleNamespace(set_description=lambda *_: None, update=lambda *_: None)
+    return _render_split(job, space, cfg, quiet)
+
+
 def build_dataset(
     mocap_dir: str | Path,
     out_dir: str | Path,
@@ -502,7 +527,7 @@ def build_dataset(
     if pools["holdout"]:
         jobs.append(_SplitJob("test_e", train_m, pools["holdout"], cfg.max_test_e, seeds[4]))
     bar.reset(total=sum(len(j.motions) for j in jobs))
-    per_split = {j.split: _render_split(j, space, cfg, bar) for j in jobs}
+    per_split = _render_splits(jobs, space, cfg, bar)
     tr = per_split["train"]
     c_rows = np.sort(
         np.random.default_rng(int(seeds[0]) + 1).choice(

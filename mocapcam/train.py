@@ -218,16 +218,31 @@ def describe_dataset(
     progress: bool = False,
     desc: str = "descriptors",
 ) -> NDArray[np.float64]:
-    """Descriptors (n, D) of a dataset split, unpacking masks `chunk` at a time."""
+    """Descriptors (n, D) of a dataset split, unpacking masks `chunk` at a time (in
+    parallel, a wave of chunks per worker, under `batch.use_engine`)."""
     from tqdm import tqdm
 
+    from .batch import engine_workers, parallel_map
+
     Z = np.empty((n, descriptor.dim))
+    workers = engine_workers()
+    if workers > 1:
+        chunk = min(chunk, max(100, -(-n // (4 * workers))))  # a few chunks per worker
+    spans = [slice(s, min(n, s + chunk)) for s in range(0, n, chunk)]
     with tqdm(total=n, desc=desc, unit="sil", disable=not progress) as bar:
-        for s in range(0, n, chunk):
-            m = masks_of(slice(s, min(n, s + chunk)))
-            Z[s : s + len(m)] = descriptor.transform_masks(m)
-            bar.update(len(m))
+        for w in range(0, len(spans), max(workers, 1)):
+            wave = spans[w : w + max(workers, 1)]
+            parts = parallel_map(_describe_masks, [(descriptor, masks_of(sl)) for sl in wave])
+            for sl, z in zip(wave, parts):
+                Z[sl] = z
+                bar.update(sl.stop - sl.start)
     return Z
+
+
+def _describe_masks(item: tuple[Any, NDArray[np.uint8]]) -> NDArray[np.float64]:
+    """One chunk's descriptors (a picklable task for `batch.parallel_map`)."""
+    descriptor, masks = item
+    return descriptor.transform_masks(masks)
 
 
 def fit_dynamics(space: Any, clips: list[Path], cfg: Config, seed: int) -> Any:
