@@ -362,8 +362,8 @@ class RayEngine:
         self.workers = int(ray.cluster_resources().get("CPU", jobs))
 
     def imap_unordered(self, fn, items):
-        remote = self.ray.remote(num_cpus=1)(fn)
-        refs = [remote.remote(it) for it in items]
+        remote = self.ray.remote(num_cpus=1)(_call)
+        refs = [remote.remote(fn, it) for it in items]
         index = {r: i for i, r in enumerate(refs)}
         pending = list(refs)
         while pending:
@@ -372,6 +372,11 @@ class RayEngine:
 
     def close(self) -> None:
         self.ray.shutdown()
+
+
+def _call(fn: Callable[[Any], Any], item: Any) -> Any:
+    """fn(item): a plain function for Ray (which refuses builtins and callables)."""
+    return fn(item)
 
 
 def _result(get: Callable[[], Any]) -> Any:
