@@ -19,7 +19,12 @@ from .errors import EXIT_INTERRUPTED, EXIT_USAGE, MocapcamError
 
 #: `run` sources: name -> (help, metavar of the positional argument, nargs).
 RUN_SOURCES = {
-    "video": ("a video file OpenCV can read (default: the embedded demo clip)", "PATH", "?"),
+    "video": (
+        "video files OpenCV can read, or folders of them (several: a batch; default: the "
+        + "embedded demo clip)",
+        "PATH",
+        "*",
+    ),
     "camera": ("a live camera by index (default 0)", "INDEX", "?"),
     "images": ("a folder of image files, in file-name order", "DIR", None),
     "mcap": ("camera images from an MCAP log or rosbag2 MCAP folder", "PATH", None),
@@ -109,6 +114,16 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         _model(p)
         _common(p)
         _add_run_outputs(p)
+        add_export_arguments(p)
+        p.add_argument(
+            "--fps",
+            type=float,
+            default=None,
+            help="the source's frame rate when it has no timing (an image folder: default 30); "
+            "the tracker's dynamics are resampled to the source's rate",
+        )
+        if name == "video":
+            _add_batch(p)
         p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
 
 
@@ -139,6 +154,43 @@ def _add_run_outputs(p: argparse.ArgumentParser) -> None:
         default=None,
         help="write per-frame tracker output (.npz, PRED.npz naming; checkpointed)",
     )
+
+
+def add_parallel_arguments(p: argparse.ArgumentParser) -> None:
+    """--jobs / --engine / --cluster (batch runs and training)."""
+    p.add_argument("--jobs", type=int, default=1, help="parallel workers (default 1)")
+    p.add_argument(
+        "--engine",
+        choices=("local", "dask", "ray"),
+        default="local",
+        help="local processes (default), or a Dask / Ray cluster (`pip install -e '.[cluster]'`)",
+    )
+    p.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDRESS",
+        help="scheduler of a running Dask / Ray cluster (default: start a local one of --jobs "
+        "workers for the run)",
+    )
+
+
+def _add_batch(p: argparse.ArgumentParser) -> None:
+    """Several videos or folders: `run video A.mp4 B.mp4 DIR/ --out-dir OUT`."""
+    p.add_argument(
+        "--out-dir",
+        type=Path,
+        default=None,
+        help="batch: write every input's outputs here (default: recordings/)",
+    )
+    p.add_argument(
+        "--formats",
+        default="rrd,npz",
+        help="batch: outputs per input, of rrd,npz,mcap,bvh,csv,trc,c3d (default rrd,npz)",
+    )
+    p.add_argument(
+        "--force", action="store_true", help="batch: redo inputs whose outputs all exist"
+    )
+    add_parallel_arguments(p)
 
 
 # ------------------------------------------------------------------------------ export
@@ -210,6 +262,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help=".npz with `descriptors` (N, D) non-negative histograms and `poses` (N, P)",
     )
     t.add_argument("--out", type=Path, required=True, help="model .npz to write")
+    add_parallel_arguments(t)
     _common(t)
 
 

@@ -37,15 +37,22 @@ def _seed(args: argparse.Namespace, cfg: Config) -> int:
 
 # ------------------------------------------------------------------------------------- run
 def cmd_run(args: argparse.Namespace) -> int:
-    from .run import run_stream
+    from .api import run_with_exports
 
+    if args.source == "video":
+        if _is_batch(args):
+            return cmd_batch(args)
+        args.path = args.path[0] if args.path else None
     cfg = _config(args)
     spec, truth = _run_input(args)
     outputs = _run_outputs(args, cfg, spec)
     _sigterm_as_interrupt()
-    summary = run_stream(
+    run = run_with_exports(
         args.source,
         spec,
+        exports={k: getattr(args, f"{k}_out") for k in ("bvh", "csv", "trc", "c3d")},
+        export_options=export_options(args),
+        fps=args.fps,
         model=args.model,
         cfg=cfg,
         outputs=outputs,
@@ -55,8 +62,78 @@ def cmd_run(args: argparse.Namespace) -> int:
         inputs=[args.config],
         progress=not args.quiet,
     )
+    summary = run.summary
     log.info("%s", _closing_line(summary, args.max_frames))
+    if run.export is not None:
+        from .export import summary_line
+
+        log.info("mocapcam: %s", summary_line(run.export))
     return 0
+
+
+# ----------------------------------------------------------------------------------- batch
+def _is_batch(args: argparse.Namespace) -> bool:
+    """Several inputs, a folder, or any batch option -> a batch run."""
+    paths = args.path or []
+    return (
+        len(paths) > 1
+        or any(Path(p).is_dir() for p in paths)
+        or args.out_dir is not None
+        or args.jobs != 1
+        or args.engine != "local"
+        or args.cluster is not None
+    )
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    """`run video A.mp4 B.mp4 DIR/ --out-dir OUT`: one stream per file (mocapcam/batch.py)."""
+    import time
+
+    from . import batch
+
+    single = {
+        "--out": args.out,
+        "--mcap-out": args.mcap_out,
+        "--poses-out": args.poses_out,
+        "--truth": args.truth,
+        "--connect": args.connect,
+        "--spawn": args.spawn or None,
+        "--serve": args.serve or None,
+        **{f"--{k}-out": getattr(args, f"{k}_out") for k in ("bvh", "csv", "trc", "c3d")},
+    }
+    given = [k for k, v in single.items() if v]
+    if given:
+        raise UsageError(
+            f"{given[0]} names one run's output: a batch names its outputs by --out-dir and "
+            "--formats"
+        )
+    if not args.path:
+        raise UsageError("a batch needs input files or folders")
+    cfg = _config(args)
+    formats = [f.strip() for f in args.formats.split(",") if f.strip()]
+    if args.no_rerun and "rrd" in formats:
+        formats.remove("rrd")
+    inputs = batch.expand_inputs(args.path, "video")
+    jobs = batch.plan(
+        inputs,
+        args.out_dir or Path(cfg.run.recordings_dir),
+        formats,
+        force=args.force,
+        model=args.model,
+        config=args.config,
+        seed=args.seed,
+        max_frames=args.max_frames,
+        fps=args.fps,
+        export=export_options(args),
+    )
+    t0 = time.perf_counter()
+
+    def report(r: batch.JobResult) -> None:
+        log.info("mocapcam: %s %s%s", r.status, r.input, f": {r.error}" if r.error else "")
+
+    results = batch.run_batch(jobs, args.engine, args.jobs, args.cluster, on_result=report)
+    log.warning("%s", batch.format_table(results, time.perf_counter() - t0))
+    return batch.exit_code(results)
 
 
 def _run_input(args: argparse.Namespace) -> tuple[str | None, Path | None]:
@@ -183,15 +260,17 @@ def cmd_synth_video(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from . import train
+    from .batch import use_engine
 
     cfg = _config(args)
     seed = _seed(args, cfg)
-    if args.descriptors is not None:
-        model = train.train_from_descriptors(args.descriptors, cfg, seed)
-    elif args.dataset is not None:
-        model = train.train_from_dataset(args.dataset, cfg, seed)
-    else:
-        model = train.train_from_mocap(args.mocap or DEFAULT_MOCAP, cfg, seed)
+    with use_engine(args.engine, args.jobs, args.cluster):  # rendering and descriptors
+        if args.descriptors is not None:
+            model = train.train_from_descriptors(args.descriptors, cfg, seed)
+        elif args.dataset is not None:
+            model = train.train_from_dataset(args.dataset, cfg, seed)
+        else:
+            model = train.train_from_mocap(args.mocap or DEFAULT_MOCAP, cfg, seed)
     model.save(args.out)
     import resource
     import time

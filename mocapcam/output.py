@@ -17,9 +17,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .containers import FrameResult
+from .export import frame_geometry
 from .model import PoseModel, atomic_savez
 
 _ROWS = ("tracked", "hypotheses", "probabilities", "pose", "frame", "time", "presence")
+#: for the exports (mocapcam/export.py): silhouette box and foot point per frame
+_GEOMETRY = ("bbox", "foot")
 
 
 class PosesWriter:
@@ -37,6 +40,7 @@ class PosesWriter:
         n_modes: int = 4,
         tracker: Any = None,
         checkpoint_every: int = 1000,
+        fps: float | None = None,
     ) -> None:
         self.path = Path(path)
         self.model = model
@@ -44,7 +48,9 @@ class PosesWriter:
         self.P = len(model.pose_names)
         self.tracker = tracker
         self.checkpoint_every = int(checkpoint_every)
-        self.rows: dict[str, list] = {k: [] for k in _ROWS}
+        self.rows: dict[str, list] = {k: [] for k in _ROWS + _GEOMETRY}
+        self.fps = fps
+        self.image_size = (0, 0)
         self._joints: list[NDArray[np.float32]] = []  # FK of the rows done so far, in blocks
         self._closed = False
 
@@ -105,6 +111,10 @@ class PosesWriter:
         self.rows["frame"].append(r.frame.index)
         self.rows["time"].append(r.frame.time_ns * 1e-9)
         self.rows["presence"].append(r.estimate.presence if r.estimate is not None else 0.0)
+        bbox, foot = frame_geometry(r.silhouette)
+        self.rows["bbox"].append(bbox)
+        self.rows["foot"].append(foot)
+        self.image_size = (r.frame.image.shape[1], r.frame.image.shape[0])
 
     def _joints_so_far(self, pose: NDArray[np.float32]) -> NDArray[np.float32]:
         """(N, J, 3) joints of every row, computing only the rows added since the last call."""
@@ -125,6 +135,8 @@ class PosesWriter:
             out["hypotheses"] = np.zeros((0, self.k, self.P), np.float32)
             out["probabilities"] = np.zeros((0, self.k), np.float32)
             out["pose"] = np.zeros((0, self.P), np.float32)
+            out["bbox"] = np.zeros((0, 4), np.float32)
+            out["foot"] = np.zeros((0, 2), np.float32)
         smooth = complete and self.tracker is not None and n
         out["smoothed"] = (
             np.asarray(self.tracker.smooth(), dtype=np.float32) if smooth else out["pose"].copy()
@@ -135,6 +147,11 @@ class PosesWriter:
             out["joints"] = self._joints_so_far(out["pose"])
             out["joint_names"] = np.array(sp.joint_names)
         out["complete"] = np.array(bool(complete))
+        out["image_size"] = np.array(self.image_size, np.int64)
+        if self.fps:
+            out["fps"] = np.array(float(self.fps))
+        if sp is not None:
+            out.update(sp.to_arrays(""))  # the skeleton, for the BVH export
         return out
 
     def _save(self, complete: bool) -> None:

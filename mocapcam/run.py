@@ -126,6 +126,7 @@ def run_stream(
     truth: Path | None = None,
     topic: str | None = None,
     max_frames: int | None = None,
+    fps: float | None = None,
     inputs: Sequence[Path | None] = (),
     progress: bool = False,
     keep_results: bool = False,
@@ -136,10 +137,13 @@ def run_stream(
     source_kind: "video" | "camera" | "images" | "mcap"; spec: its path or camera index.
     model: a PoseModel, or a model file to load (None: the bundled model) once the
     outputs are checked.
+    fps: the source's frame rate when it has no timing (image folders, MCAP without
+    log times); the tracker's dynamics are resampled to the source's rate.
     inputs: other input files of the run (model, config) that no output may overwrite.
     progress: a bar on a terminal, else a line every few seconds, on stderr.
     seed: the tracker's seed (default: [tracker] seed).
     """
+    from .api import model_at_fps, stream_fps
     from .pipeline import Pipeline
     from .sources import open_source
     from .truth import GroundTruth
@@ -149,7 +153,8 @@ def run_stream(
     check_outputs(outputs.labelled(), [spec_path, truth, model_path, *inputs])
     if not isinstance(model, PoseModel):
         model = PoseModel.load(model)
-    source = open_source(source_kind, spec, topic=topic, max_frames=max_frames)
+    source = open_source(source_kind, spec, topic=topic, max_frames=max_frames, fps=fps)
+    model = model_at_fps(model, stream_fps(source_kind, source, fps))
     first, frames = _first_frame(source, spec)
     stem = f"camera{spec if spec is not None else 0}" if spec_path is None else spec_path.stem
     gt = GroundTruth.load(truth, model.pose_space) if truth is not None else None
@@ -366,7 +371,8 @@ def _mcap_sink(path: Path, ctx: RunContext) -> Any:
 def _poses_sink(path: Path, ctx: RunContext) -> Any:
     from .output import PosesWriter
 
-    return PosesWriter(path, ctx.model, ctx.cfg.run.top_k, tracker=ctx.pipeline.tracker)
+    fps = getattr(ctx.source, "fps", None)
+    return PosesWriter(path, ctx.model, ctx.cfg.run.top_k, tracker=ctx.pipeline.tracker, fps=fps)
 
 
 def _joint_names(model: PoseModel) -> tuple[str, ...]:

@@ -618,8 +618,26 @@ def open_source(
     topic: str | None = None,
     *,
     max_frames: int | None = None,
+    fps: float | None = None,
 ) -> VideoSource | CameraSource | ImageFolderSource | McapSource:
-    """Make a source: kind "video" (path), "camera" (index, default 0), "images" (folder), "mcap" (path)."""
+    """Make a source: kind "video" (path), "camera" (index, default 0), "images" (folder), "mcap" (path).
+
+    fps: the frame rate of an image folder (default 30) or, for the other kinds, instead of
+    the one the container states (MCAP without log times, a video with a wrong header)."""
+    src = _open_source(kind, path_or_index, topic, max_frames=max_frames, fps=fps)
+    if fps is not None:
+        src.fps = float(fps)
+    return src
+
+
+def _open_source(
+    kind: str,
+    path_or_index: str | Path | int | None,
+    topic: str | None,
+    *,
+    max_frames: int | None,
+    fps: float | None,
+) -> VideoSource | CameraSource | ImageFolderSource | McapSource:
     if kind == "video":
         if path_or_index is None:
             raise InputError("video: a file path is required")
@@ -633,7 +651,7 @@ def open_source(
     if kind in ("images", "folder"):
         if path_or_index is None:
             raise InputError("images: a folder path is required")
-        return ImageFolderSource(path_or_index, max_frames=max_frames)  # type: ignore[arg-type]
+        return ImageFolderSource(path_or_index, fps=fps or 30.0, max_frames=max_frames)  # type: ignore[arg-type]
     if kind == "mcap":
         if path_or_index is None:
             raise InputError("mcap: a file or rosbag2 folder path is required")

@@ -275,3 +275,23 @@ def test_export_command(side, tmp_path: Path, capsys: pytest.CaptureFixture) -> 
     assert main(["export", str(npz), "--bvh-out", str(bvh), "--fov", "500"]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "fov" in err[0]
+
+
+def test_run_writes_exports(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """`mocapcam run video --bvh-out --csv-out` in one go, without a --poses-out file."""
+    from mocapcam.api import DEMO_VIDEO
+    from mocapcam.cli import main
+
+    bvh, csv = tmp_path / "d.bvh", tmp_path / "d.csv"
+    args = ["run", "video", str(DEMO_VIDEO), "--no-rerun", "--max-frames", "50"]
+    assert main([*args, "--bvh-out", str(bvh), "--csv-out", str(csv)]) == 0
+    assert "exported" in capsys.readouterr().err
+    motion = read_bvh(bvh)
+    data = np.genfromtxt(csv, delimiter=",", names=True)
+    assert len(data) == 50 and motion.frame_rate == 30.0
+    first = int(np.flatnonzero(data["tracked"])[0])
+    assert motion.n_frames == 50 - first
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.bvh", "d.csv"]  # nothing else
+    # an export path that is also the input is refused before anything runs
+    assert main([*args, "--csv-out", str(DEMO_VIDEO)]) != 0
+    assert "--csv-out" in capsys.readouterr().err
