@@ -22,8 +22,9 @@ from numpy.typing import NDArray
 
 from .config import Interval, Rule, check, validate
 from .errors import ModelError, NotFittedError, ShapeError
-from .kpca import bhattacharyya_kernel, check_histograms, config_from_json, sqrt_histograms
+from .kpca import bhattacharyya_kernel, check_histograms, sqrt_histograms
 from .numerics import knn
+from .state import config_from_json
 
 __all__ = ["KernelRidge", "KernelRidgeConfig", "NearestNeighbour", "RidgeRegressor"]
 

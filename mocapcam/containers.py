@@ -109,17 +109,70 @@ class PoseDensity:
 
 
 @dataclass(frozen=True)
+class DensityBatch:
+    """p(x | z) with presence for M descriptors at once (a regressor's answer, as arrays).
+
+    weights: (M, K), rows summing to 1, in the regressor's own mode order. means: (M, K, P).
+    variances: (K, P), per mode (shared by the rows). presence: (M,) in [0, 1].
+    """
+
+    weights: NDArray[np.float64]
+    means: NDArray[np.float64]
+    variances: NDArray[np.float64]
+    presence: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        _shape("DensityBatch.weights", self.weights, 2)
+        _shape("DensityBatch.means", self.means, 3)
+        _shape("DensityBatch.variances", self.variances, 2)
+        _shape("DensityBatch.presence", self.presence, 1)
+        m, k = self.weights.shape
+        if (
+            self.means.shape[:2] != (m, k)
+            or self.variances.shape != (k, self.means.shape[2])
+            or self.presence.shape != (m,)
+        ):
+            raise ShapeError(
+                f"DensityBatch: weights {self.weights.shape}, means {self.means.shape}, "
+                f"variances {self.variances.shape} and presence {self.presence.shape} disagree"
+            )
+
+    def __len__(self) -> int:
+        return int(self.weights.shape[0])
+
+    def densities(self, top_k: int | None = None) -> list[PoseDensity]:
+        """One PoseDensity per row, modes sorted by probability (stable); with top_k, only
+        the top_k most probable modes, weights renormalised."""
+        order = np.argsort(-self.weights, axis=1, kind="stable")
+        if top_k is not None:
+            if top_k < 1:
+                raise ShapeError(f"top_k must be >= 1, got {top_k}")
+            order = order[:, :top_k]
+        ws = np.take_along_axis(self.weights, order, axis=1)
+        ws = ws / ws.sum(axis=1, keepdims=True)
+        return [
+            PoseDensity(weights=ws[i], means=self.means[i, o], variances=self.variances[o])
+            for i, o in enumerate(order)
+        ]
+
+    def estimates(self, top_k: int | None = None) -> list[PoseEstimate]:
+        """One PoseEstimate per row (see densities)."""
+        return [PoseEstimate(d, float(p)) for d, p in zip(self.densities(top_k), self.presence)]
+
+
+@dataclass(frozen=True)
 class PoseEstimate:
     """The model's answer for one silhouette.
 
     density: p(x | z) over pose vectors in the learning representation.
     presence: probability in [0, 1] that the descriptor is a human silhouette at all.
-    phi: (d,) the KPCA feature of the descriptor.
+    phi: optional feature vector of the descriptor (None: not computed; the model does not
+      compute one at inference).
     """
 
     density: PoseDensity
     presence: float
-    phi: NDArray[np.float64]
+    phi: NDArray[np.float64] | None = None
 
     def solutions(self, min_probability: float = 0.1) -> int:
         """Number of modes with probability above `min_probability` (paper Fig. 4)."""

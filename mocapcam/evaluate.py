@@ -24,10 +24,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import Config, replace
+from .containers import DensityBatch
 from .errors import InputError
 from .model import PoseModel
 
-SPLIT_LABELS = {"test_a": "A", "test_b": "B", "c": "C"}
+SPLIT_LABELS = {"test_a": "A", "test_b": "B", "c": "C", "test_d": "D", "test_e": "E"}
+#: table names of the model.REGRESSORS entries
+REGRESSOR_LABELS = {"refined": "refined", "mixture": "paper mixture"}
 PAPER = {"A": (62, 28, 10, 6.14, 4.84), "B": (65, 28, 6, 7.40, 5.37), "C": (72, 23, 5, 6.14, 4.55)}
 
 
@@ -133,8 +136,10 @@ def _single(x: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.flo
     return x[:, None, :], np.ones((len(x), 1))
 
 
-def _mixture_hyps(mixture: Any, Phi: NDArray[np.float64], k: int = 4) -> tuple[NDArray, NDArray]:
-    w, means, _ = mixture.predict_arrays(Phi)
+def _top_hyps(batch: DensityBatch, k: int = 4) -> tuple[NDArray, NDArray]:
+    """The k most probable modes of each row of a regressor's answer: hypotheses (N, k, P)
+    and probabilities (N, k), padded with NaN / 0 when it has fewer modes."""
+    w, means = batch.weights, batch.means
     order = np.argsort(-w, axis=1)[:, :k]
     Wk = np.take_along_axis(w, order, axis=1)
     Hk = np.take_along_axis(means, order[:, :, None], axis=1)
@@ -143,6 +148,21 @@ def _mixture_hyps(mixture: Any, Phi: NDArray[np.float64], k: int = 4) -> tuple[N
         Hk = np.concatenate([Hk, np.full((len(Hk), pad, Hk.shape[2]), np.nan)], axis=1)
         Wk = np.concatenate([Wk, np.zeros((len(Wk), pad))], axis=1)
     return Hk, Wk
+
+
+def _mixture_hyps(mixture: Any, Phi: NDArray[np.float64], k: int = 4) -> tuple[NDArray, NDArray]:
+    """_top_hyps of a MixtureOfRegressors on KPCA features Phi (the ablations)."""
+    w, means, var = mixture.predict_arrays(Phi)
+    return _top_hyps(DensityBatch(w, means, var, np.ones(len(w))), k)
+
+
+def dataset_splits(dataset_dir: Path) -> dict[str, str]:
+    """{split file stem: table label} of the test sets present in a dataset folder, in
+    table order (A, B, C, then D, E... when present)."""
+    found = {p.stem for p in Path(dataset_dir).glob("*.npz")}
+    known = {s: lab for s, lab in SPLIT_LABELS.items() if s in found}
+    extra = sorted(s for s in found if s.startswith("test_") and s not in SPLIT_LABELS)
+    return known | {s: s.removeprefix("test_").upper() for s in extra}
 
 
 def default_dataset(cfg: Config, seed: int, mocap_dir: Path, progress: bool = True) -> Path:
@@ -179,9 +199,11 @@ def evaluate_model(
 ) -> dict[str, Any]:
     """The full evaluation report (a JSON-able dict); `format_table` prints it."""
     from .baselines import KernelRidge, NearestNeighbour, RidgeRegressor
+    from .kpca import KernelPCA
     from .mixture import MixtureOfRegressors
+    from .model import REGRESSORS, make_regressor
     from .synth import load_dataset
-    from .train import describe_dataset
+    from .train import angle_error_fn, describe_dataset
 
     model = PoseModel.load(model_path)
     if model.descriptor is None or model.pose_space is None:
@@ -191,7 +213,8 @@ def evaluate_model(
             raise InputError("give --dataset or --mocap")
         dataset_dir = default_dataset(cfg, seed, Path(mocap_dir), progress)
     dataset_dir = Path(dataset_dir)
-    splits = {s: load_dataset(dataset_dir / f"{s}.npz") for s in ("train", "test_a", "test_b", "c")}
+    labels = dataset_splits(dataset_dir)
+    splits = {s: load_dataset(dataset_dir / f"{s}.npz") for s in ("train", *labels)}
     t0 = time.perf_counter()
     Z = {
         s: describe_dataset(
@@ -200,7 +223,8 @@ def evaluate_model(
         for s, d in splits.items()
     }
     t_desc = (time.perf_counter() - t0) / sum(len(d) for d in splits.values())
-    Phi = {s: model.kpca.transform(z) for s, z in Z.items()}
+    kpca = KernelPCA(cfg.kpca).fit(Z["train"])
+    Phi = {s: kpca.transform(z) for s, z in Z.items()}
     tr = splits["train"]
     Xtr = tr.x.astype(np.float64)
     scorer = Scorer(model.pose_space)
@@ -208,7 +232,7 @@ def evaluate_model(
 
     def run(name: str, fn, probabilistic: bool) -> None:
         methods[name] = {}
-        for s, lab in SPLIT_LABELS.items():
+        for s, lab in labels.items():
             d = splits[s]
             t = time.perf_counter()
             H, W = fn(s)
@@ -219,25 +243,24 @@ def evaluate_model(
             r["ms_per_frame"] = 1000 * dt
             methods[name][lab] = r
 
-    feats = Z if model.regressor == "refined" else Phi
-    label = {"refined": "refined (model)", "mixture": "paper mixture (model)"}[model.regressor]
-    run(label, lambda s: _mixture_hyps(model.mixture, feats[s]), True)
-    # The other regressor, fitted here on the same training descriptors, so that the paper's
-    # model and the new default always stand in one table.
-    from .train import angle_error_fn
-
-    if model.regressor == "refined":
-        mix = MixtureOfRegressors(cfg.mixture).fit(
-            Phi["train"], Xtr, residual=model.kpca.reconstruction_error(Z["train"])
-        )
-        run("paper mixture (fitted)", lambda s: _mixture_hyps(mix, Phi[s]), True)
-    else:
-        from .refine import RefinedMixture
-
-        ref = RefinedMixture(cfg.refine).fit(
-            Z["train"], Xtr, groups=tr.clip, error_fn=angle_error_fn(model.pose_space)
-        )
-        run("refined (fitted)", lambda s: _mixture_hyps(ref, Z[s]), True)
+    name = model.regressor.name
+    run(
+        f"{REGRESSOR_LABELS.get(name, name)} (model)",
+        lambda s: _top_hyps(model.estimate_batch(Z[s])),
+        True,
+    )
+    # The other regressors, fitted here on the same training descriptors, so that the
+    # paper's model and the new default always stand in one table.
+    for other in REGRESSORS:
+        if other != name:
+            reg = make_regressor(other, cfg).fit(
+                Z["train"], Xtr, groups=tr.clip, error_fn=angle_error_fn(model.pose_space)
+            )
+            run(
+                f"{REGRESSOR_LABELS.get(other, other)} (fitted)",
+                lambda s, reg=reg: _top_hyps(reg.estimate(Z[s])),
+                True,
+            )
     nn = NearestNeighbour(n_neighbors=4).fit(Z["train"], Xtr)
     run("nearest neighbour", lambda s: _single(nn.predict(Z[s])), False)
 
@@ -259,10 +282,10 @@ def evaluate_model(
     return {
         "dataset": str(dataset_dir),
         "model": str(model_path or "bundled"),
-        "sizes": {SPLIT_LABELS.get(s, s): len(d) for s, d in splits.items()},
-        "kpca_dims": int(model.kpca.n_components_),
-        "regressor": model.regressor,
-        "modes": int(model.mixture.n_classes_),
+        "sizes": {labels.get(s, s): len(d) for s, d in splits.items()},
+        "kpca_dims": int(kpca.n_components_),
+        "regressor": name,
+        "modes": int(model.regressor.n_modes),
         "descriptor_ms": 1000 * t_desc,
         "methods": methods,
     }

@@ -11,27 +11,24 @@ Projecting one descriptor costs one (basis x 100) mat-vec, an elementwise power 
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
-from typing import ClassVar, TypeVar
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .config import Interval, Rule, validate
-from .errors import ConfigError, ModelError, NotFittedError, ShapeError
+from .errors import ModelError, NotFittedError, ShapeError
+from .state import config_from_json, read_state, write_state
 
 __all__ = [
     "KPCAConfig",
     "KernelPCA",
     "bhattacharyya_kernel",
     "check_histograms",
-    "config_from_json",
     "sqrt_histograms",
 ]
-
-T = TypeVar("T")
 
 
 def check_histograms(Z: object, name: str = "Z", width: int | None = None) -> NDArray[np.float64]:
@@ -92,14 +89,6 @@ def _ipow(G: NDArray[np.float64], p: int) -> NDArray[np.float64]:
         if not p:
             return out
         base = base * base
-
-
-def config_from_json(cls: type[T], value: np.ndarray, what: str) -> T:
-    """Rebuild a stored config; unknown or invalid keys are a ModelError."""
-    try:
-        return cls(**json.loads(str(value)))
-    except (TypeError, ValueError, ConfigError) as e:
-        raise ModelError(f"{what} state: stored config does not fit this version ({e})") from None
 
 
 @dataclass(frozen=True)
@@ -250,6 +239,10 @@ class KernelPCA:
         k(z, z_j) + mean(K). Large for descriptors unlike the training set even when their
         projection phi(z) falls inside the training cloud (a complement to presence).
         """
+        return self.project(Z)[1]
+
+    def project(self, Z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(transform(Z) (M, d), reconstruction_error(Z) (M,)) from one kernel evaluation."""
         self._check_fitted()
         Z = check_histograms(Z, "Z", self.basis_.shape[1])
         S = sqrt_histograms(Z, self.cfg.normalize)
@@ -261,7 +254,7 @@ class KernelPCA:
             + self._offset
         )
         dist2 = kzz - 2.0 * k.mean(axis=1) + self.gram_mean_
-        return np.maximum(dist2 - np.sum(phi * phi, axis=1), 0.0)
+        return phi, np.maximum(dist2 - np.sum(phi * phi, axis=1), 0.0)
 
     # -- persistence -----------------------------------------------------------------
     _ARRAYS = (
@@ -276,26 +269,27 @@ class KernelPCA:
     def to_arrays(self, prefix: str = "kpca.") -> dict[str, np.ndarray]:
         """Fitted state as plain arrays, keys `prefix + name` (config as a JSON string)."""
         self._check_fitted()
-        out = {prefix + name.rstrip("_"): np.asarray(getattr(self, name)) for name in self._ARRAYS}
-        out[prefix + "gram_mean"] = np.asarray(self.gram_mean_)
-        out[prefix + "config"] = np.asarray(json.dumps(asdict(self.cfg)))
-        return out
+        return write_state(self, prefix, (*self._ARRAYS, "gram_mean_"), self.cfg)
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str = "kpca.") -> KernelPCA:
-        """Inverse of to_arrays. Missing keys raise ModelError naming the key."""
-        names = [*cls._ARRAYS, "gram_mean_", "config"]
-        for name in names:
-            if prefix + name.rstrip("_") not in arrays:
-                raise ModelError(f"kernel PCA state: missing array '{prefix + name.rstrip('_')}'")
-        cfg = config_from_json(KPCAConfig, arrays[prefix + "config"], "kernel PCA")
-        self = cls(cfg)
-        for name in cls._ARRAYS:
-            setattr(self, name, np.asarray(arrays[prefix + name.rstrip("_")]))
-        self.gram_mean_ = float(arrays[prefix + "gram_mean"])
-        if self.basis_.ndim != 2 or self.alphas_.shape[0] != self.basis_.shape[0]:
+        """Inverse of to_arrays. Missing, non-finite or inconsistent arrays raise ModelError."""
+        st = read_state(arrays, prefix, (*cls._ARRAYS, "gram_mean_", "config"), "kernel PCA")
+        self = cls(config_from_json(KPCAConfig, st.pop("config"), "kernel PCA"))
+        for name, a in st.items():
+            setattr(self, name, a)
+        self.gram_mean_ = float(self.gram_mean_)
+        b = self.basis_.shape[0] if self.basis_.ndim == 2 else -1
+        d = self.alphas_.shape[1] if self.alphas_.ndim == 2 else -1
+        if (
+            self.alphas_.shape != (b, d)
+            or self.gram_col_mean_.shape != (b,)
+            or self.eigenvalues_.shape != (d,)
+        ):
             raise ModelError(
-                f"kernel PCA state: basis {self.basis_.shape} and alphas {self.alphas_.shape} disagree"
+                f"kernel PCA state: basis {self.basis_.shape}, alphas {self.alphas_.shape}, "
+                f"gram_col_mean {self.gram_col_mean_.shape} and eigenvalues "
+                f"{self.eigenvalues_.shape} disagree"
             )
         self._prepare()
         return self

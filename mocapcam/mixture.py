@@ -20,11 +20,10 @@ input-space mixture density log p(phi), calibrated on the training data.
 
 from __future__ import annotations
 
-import json
 import warnings
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
-from typing import ClassVar, Literal
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,12 +32,13 @@ from scipy.sparse.csgraph import connected_components
 from scipy.special import expit
 
 from .config import Interval, Options, Rule, validate
-from .containers import PoseDensity, PoseEstimate
+from .containers import DensityBatch, PoseDensity, PoseEstimate
 from .errors import ModelError, NotFittedError, ShapeError
-from .kpca import config_from_json
+from .kpca import KernelPCA, KPCAConfig
 from .numerics import diag_gauss_logpdf, kmeans, logsumexp, sqdist
+from .state import config_from_json, read_state, write_state
 
-__all__ = ["ConvergenceWarning", "MixtureConfig", "MixtureOfRegressors"]
+__all__ = ["ConvergenceWarning", "MixtureConfig", "MixtureOfRegressors", "PaperMixture"]
 
 _LOG2PI = float(np.log(2.0 * np.pi))
 
@@ -275,6 +275,16 @@ def _fit_softmax(
     return np.vstack([coef, (Wm[d] - m @ coef)[None]]).T.copy()
 
 
+def _check_fit_inputs(Phi: object, X: object) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    Phi = _check_2d("Phi", Phi)
+    X = _check_2d("X", X)
+    if X.shape[0] != Phi.shape[0]:
+        raise ShapeError(f"Phi {Phi.shape} and X {X.shape} must have the same number of rows")
+    if Phi.shape[0] < 2:
+        raise ShapeError(f"Phi {Phi.shape}: need at least 2 training points")
+    return Phi, X
+
+
 def _check_2d(name: str, a: object, width: int | None = None) -> NDArray[np.float64]:
     arr = np.asarray(a, dtype=np.float64) if isinstance(a, (np.ndarray, list, tuple)) else None
     if (
@@ -385,15 +395,27 @@ class MixtureOfRegressors:
         of non-human blobs; residual (N,) / residual_negative (M,) the KPCA reconstruction
         errors of the training / non-human descriptors.
         """
-        Phi = _check_2d("Phi", Phi)
-        X = _check_2d("X", X)
-        if X.shape[0] != Phi.shape[0]:
-            raise ShapeError(f"Phi {Phi.shape} and X {X.shape} must have the same number of rows")
-        if Phi.shape[0] < 2:
-            raise ShapeError(f"Phi {Phi.shape}: need at least 2 training points")
+        Phi, X = _check_fit_inputs(Phi, X)
+        Pc, Phi1, Xc, XX = self._centre(Phi, X)  # centred copies, floors and ridge penalty
+        init = self.initial_labels(Phi, X)  # §3.1: hard classes
+        self.init_labels_ = init
+        R = np.zeros((Phi.shape[0], init.max() + 1))
+        R[np.arange(Phi.shape[0]), init] = 1.0
+        R = self._em(Pc, Phi1, Xc, XX, R)  # §3.2
+        self._store_parameters(R)
+        self._prepare()
+        if self.cfg.gate == "logistic":
+            self.gate_coef_ = _fit_softmax(Phi, self._gate_targets(Phi, X, R), self.cfg.gate_l2)
+        self.calibrate_presence(Phi, Phi_negative, residual, residual_negative)
+        return self
+
+    def _centre(
+        self, Phi: NDArray[np.float64], X: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], ...]:
+        """Centre both spaces for conditioning (the fitted parameters are mapped back by
+        _store_parameters); set the variance floors and the ridge penalty. Returns the
+        centred Pc (N, d), Phi1 = [Pc, 1] (N, d+1), Xc (N, P) and Xc^2."""
         cfg = self.cfg
-        n, d = Phi.shape
-        # Centre both spaces for conditioning; the fitted parameters are mapped back below.
         self._phi_mean = Phi.mean(axis=0)
         self._x_mean = X.mean(axis=0)
         Pc = Phi - self._phi_mean
@@ -405,27 +427,25 @@ class MixtureOfRegressors:
         self._pen = np.append(
             max(cfg.ridge, 1e-8) * np.maximum(phi_var, 1e-12), 0.0
         )  # (d+1,) no intercept penalty
-        Phi1 = np.hstack([Pc, np.ones((n, 1))])
-        XX = Xc * Xc
+        Phi1 = np.hstack([Pc, np.ones((Phi.shape[0], 1))])
+        return Pc, Phi1, Xc, Xc * Xc
 
-        init = self.initial_labels(Phi, X)
-        self.init_labels_ = init
-        R = np.zeros((n, init.max() + 1))
-        R[np.arange(n), init] = 1.0
-
+    def _em(self, Pc, Phi1, Xc, XX, R) -> NDArray[np.float64]:
+        """EM from responsibilities R (N, K) until the penalised log-likelihood per point
+        rises by less than tol (or max_iter, with a ConvergenceWarning). Records
+        log_likelihood_history_, n_classes_history_, n_iter_, converged_; returns the last
+        responsibilities (N, K')."""
+        cfg, n = self.cfg, Pc.shape[0]
         history: list[float] = []
         ncls: list[int] = []
         self.converged_ = False
-        it = 0
-        while True:
+        while len(history) < cfg.max_iter:
             self._m_step(Pc, Phi1, Xc, XX, R)  # also removes dead classes
             log_joint = self._log_joint(Pc, Phi1, Xc)
             lse = logsumexp(log_joint, axis=1)
-            obj = float(np.sum(lse)) - self._penalty()
-            history.append(obj)
+            history.append(float(np.sum(lse)) - self._penalty())
             ncls.append(self._pi.size)
             R = np.exp(log_joint - lse[:, None])  # E-step
-            it += 1
             if (
                 len(history) >= 2
                 and ncls[-1] == ncls[-2]
@@ -433,19 +453,22 @@ class MixtureOfRegressors:
             ):
                 self.converged_ = True
                 break
-            if it >= cfg.max_iter:
-                break
         if not self.converged_:
+            last = history[-1] - history[-2] if len(history) > 1 else float("nan")
             warnings.warn(
                 f"mixture EM did not converge in {cfg.max_iter} iterations "
-                f"(last change {history[-1] - history[-2] if len(history) > 1 else float('nan'):.3g}); "
-                "raise max_iter or tol",
+                f"(last change {last:.3g}); raise max_iter or tol",
                 ConvergenceWarning,
-                stacklevel=2,
+                stacklevel=3,
             )
-        self.n_iter_ = it
+        self.n_iter_ = len(history)
         self.log_likelihood_history_ = np.asarray(history)
         self.n_classes_history_ = np.asarray(ncls, dtype=np.int64)
+        return R
+
+    def _store_parameters(self, R: NDArray[np.float64]) -> None:
+        """The fitted attributes in the original (uncentred) units, from the EM state."""
+        d = self._mu.shape[1]
         self.labels_ = np.argmax(R, axis=1)
         self.responsibilities_ = R
         # Map centred parameters back: x = A (phi - m_phi) + b_c + m_x.
@@ -457,18 +480,19 @@ class MixtureOfRegressors:
         self.covariances_ = self._sigma
         self.noise_ = self._lam
         self.gate_coef_ = np.zeros((0, d + 1))
-        self._prepare()
-        if cfg.gate == "logistic":
-            if cfg.gate_target == "best_expert":
-                _, means, _ = self.predict_arrays(Phi)
-                dist = np.sum((means - X[:, None, :]) ** 2 / self.noise_[None], axis=2)
-                T = np.zeros_like(R)
-                T[np.arange(n), np.argmin(dist, axis=1)] = 1.0
-            else:
-                T = R
-            self.gate_coef_ = _fit_softmax(Phi, T, cfg.gate_l2)
-        self.calibrate_presence(Phi, Phi_negative, residual, residual_negative)
-        return self
+
+    def _gate_targets(
+        self, Phi: NDArray[np.float64], X: NDArray[np.float64], R: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Targets (N, K) of the logistic gate: the EM responsibilities, or one-hot on the
+        expert whose mean is nearest x in the Lambda_k metric (gate_target)."""
+        if self.cfg.gate_target != "best_expert":
+            return R
+        _, means, _ = self.predict_arrays(Phi)
+        dist = np.sum((means - X[:, None, :]) ** 2 / self.noise_[None], axis=2)
+        T = np.zeros_like(R)
+        T[np.arange(len(X)), np.argmin(dist, axis=1)] = 1.0
+        return T
 
     def _m_step(self, Pc, Phi1, Xc, XX, R) -> None:
         """M-step (§3.2) from responsibilities R (N, K); drops classes with pi_k below
@@ -699,30 +723,25 @@ class MixtureOfRegressors:
     def to_arrays(self, prefix: str = "mixture.") -> dict[str, np.ndarray]:
         """Fitted state as plain arrays, keys `prefix + name` (config as a JSON string)."""
         self._check_fitted()
-        out = {
-            prefix + k.rstrip("_"): np.asarray(getattr(self, k))
-            for k in self._ARRAYS + self._SCALARS
-        }
-        out[prefix + "config"] = np.asarray(json.dumps(asdict(self.cfg)))
-        return out
+        return write_state(self, prefix, self._ARRAYS + self._SCALARS, self.cfg)
 
     @classmethod
     def from_arrays(
         cls, arrays: Mapping[str, np.ndarray], prefix: str = "mixture."
     ) -> MixtureOfRegressors:
-        """Inverse of to_arrays. Missing or inconsistent arrays raise ModelError."""
-        for k in (*cls._ARRAYS, *cls._SCALARS, "config"):
-            if prefix + k.rstrip("_") not in arrays:
-                raise ModelError(f"mixture state: missing array '{prefix + k.rstrip('_')}'")
-        self = cls(config_from_json(MixtureConfig, arrays[prefix + "config"], "mixture"))
+        """Inverse of to_arrays. Missing, non-finite or inconsistent arrays raise ModelError."""
+        names = (*cls._ARRAYS, *cls._SCALARS)
+        nan_ok = ("residual_loc_", "residual_slope_")  # NaN: calibrated without residuals
+        st = read_state(arrays, prefix, (*names, "config"), "mixture", may_be_nan=nan_ok)
+        self = cls(config_from_json(MixtureConfig, st.pop("config"), "mixture"))
         for k in cls._ARRAYS:
-            setattr(self, k, np.asarray(arrays[prefix + k.rstrip("_")]))
-        self.presence_loc_ = float(arrays[prefix + "presence_loc"])
-        self.presence_slope_ = float(arrays[prefix + "presence_slope"])
-        self.residual_loc_ = float(arrays[prefix + "residual_loc"])
-        self.residual_slope_ = float(arrays[prefix + "residual_slope"])
-        self.n_iter_ = int(arrays[prefix + "n_iter"])
-        self.converged_ = bool(arrays[prefix + "converged"])
+            setattr(self, k, st[k])
+        for k in ("presence_loc_", "presence_slope_", *nan_ok):
+            setattr(self, k, float(st[k]))
+        self.n_iter_ = int(st["n_iter_"])
+        self.converged_ = bool(st["converged_"])
+        if self.coef_.ndim != 3:
+            raise ModelError(f"mixture state: coef must be (K, P, d), got {self.coef_.shape}")
         K, P, d = self.coef_.shape
         if (
             self.weights_.shape != (K,)
@@ -737,4 +756,79 @@ class MixtureOfRegressors:
                 f"coef {self.coef_.shape}, noise {self.noise_.shape})"
             )
         self._prepare()
+        return self
+
+
+# ---------------------------------------------------------------------------- the regressor
+class PaperMixture:
+    """The paper's regressor as a PoseRegressor (model.py): descriptors z -> KPCA phi(z)
+    (kpca.py, §3) -> mixture of regressors on phi (this module, §3.1-3.2); presence from
+    log p(phi) and the KPCA reconstruction error.
+
+    fit(Z (N, D), X (N, P), Z_negative=...) ; estimate(Z (M, D)) -> DensityBatch. `groups`
+    and `error_fn` are accepted (the protocol's fit hints) and not used: the paper's model
+    has no held-out calibration.
+    """
+
+    name = "mixture"
+
+    def __init__(self, kpca_cfg: KPCAConfig | None = None, cfg: MixtureConfig | None = None):
+        self.kpca = KernelPCA(kpca_cfg)
+        self.mixture = MixtureOfRegressors(cfg)
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> PaperMixture:
+        """From the whole Config ([kpca] and [mixture])."""
+        return cls(cfg.kpca, cfg.mixture)
+
+    def fit(
+        self,
+        Z: NDArray[np.float64],
+        X: NDArray[np.float64],
+        *,
+        groups: NDArray[Any] | None = None,
+        error_fn: Any = None,
+        Z_negative: NDArray[np.float64] | None = None,
+    ) -> PaperMixture:
+        """KPCA on histograms Z (N, D), then the mixture on (phi(Z), X (N, P)); presence
+        calibrated against Z_negative (descriptors of non-human blobs) when given."""
+        Phi, res = self.kpca.fit(Z).project(Z)
+        neg = (None, None) if Z_negative is None else self.kpca.project(Z_negative)
+        self.mixture.fit(Phi, X, residual=res, Phi_negative=neg[0], residual_negative=neg[1])
+        return self
+
+    @property
+    def n_modes(self) -> int:
+        return self.mixture.n_classes_
+
+    @property
+    def n_features(self) -> int:
+        return self.kpca.n_features_
+
+    @property
+    def pose_dim(self) -> int:
+        self.mixture._check_fitted()
+        return int(self.mixture.noise_.shape[1])
+
+    def estimate(self, Z: NDArray[np.float64]) -> DensityBatch:
+        """p(x | z) (eq. 2) and presence for descriptors Z (M, D): weights in class order."""
+        Phi, res = self.kpca.project(Z)
+        mix = self.mixture
+        w, ll = mix._gate_logdens(mix._phi(Phi))
+        return DensityBatch(w, mix._means(Phi), mix.noise_, mix._presence_from_logdens(ll, res))
+
+    def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
+        return {**self.kpca.to_arrays(prefix + "kpca."), **self.mixture.to_arrays(prefix)}
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str) -> PaperMixture:
+        self = cls()
+        self.kpca = KernelPCA.from_arrays(arrays, prefix + "kpca.")
+        self.mixture = MixtureOfRegressors.from_arrays(arrays, prefix)
+        d = self.mixture.means_.shape[1]
+        if self.kpca.n_components_ != d:
+            raise ModelError(
+                f"mixture state: KPCA gives {self.kpca.n_components_} features, the mixture "
+                f"takes {d}"
+            )
         return self

@@ -1,13 +1,22 @@
-"""The pose model as one file: descriptor codebook + KPCA + mixture of regressors (+ the pose
-space with its skeleton and the tracker dynamics when trained from mocap).
+"""The pose model as one file: descriptor codebook + a pose regressor (+ the pose space with
+its skeleton and the tracker dynamics when trained from mocap).
+
+A regressor is anything that follows the `PoseRegressor` protocol: it maps a batch of
+descriptors to p(pose | descriptor) as mixtures of Gaussians with a presence probability,
+and stores itself as plain arrays. `REGRESSORS` names them for `[train] regressor`:
+"refined" (refine.RefinedMixture, the default) and "mixture" (mixture.PaperMixture, the
+paper's KPCA + mixture of regressors). A new regressor is a module with a class following
+the protocol, one entry here and its config section (config.SECTIONS).
 
 Stored as `.npz` with a JSON `metadata` entry (format version, package version, config,
-training-data summary), loaded with `allow_pickle=False`. A file of another format version,
-or one missing arrays, is a ModelError naming what was wrong.
+training-data summary), loaded with `allow_pickle=False`. Loading checks the format and its
+version, the metadata, every array (present, finite) and that the parts agree (descriptor
+length, pose length); each failure is a one-line ModelError naming what was wrong.
 """
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import tempfile
@@ -15,18 +24,84 @@ import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import __version__
-from .containers import PoseEstimate, Silhouette
-from .errors import InputError, ModelError, ShapeError
+from .containers import DensityBatch, PoseEstimate, Silhouette
+from .errors import InputError, MocapcamError, ModelError, ShapeError
 
 FORMAT = "mocapcam-model"
-FORMAT_VERSION = 1
+#: 2: one regressor under "regressor." (1: "refine."/"mixture." plus a KPCA always).
+FORMAT_VERSION = 2
 BUNDLED_MODEL = Path(__file__).resolve().parent / "data" / "default_model.npz"
+
+#: [train] regressor -> (module, class) of a PoseRegressor.
+REGRESSORS: dict[str, tuple[str, str]] = {
+    "refined": ("mocapcam.refine", "RefinedMixture"),
+    "mixture": ("mocapcam.mixture", "PaperMixture"),
+}
+
+
+@runtime_checkable
+class PoseRegressor(Protocol):
+    """Descriptors -> p(pose | descriptor) with presence: the model's one exchangeable part.
+
+    name: its REGRESSORS key (stored in the model metadata).
+    from_config(cfg): an unfitted instance from the whole Config.
+    fit(Z (N, D), X (N, P), *, groups, error_fn, Z_negative): hints a regressor may use:
+      groups (N,) the clip of each row (held-out-clip calibration), error_fn(H, X) -> (M,)
+      the error deciding which mode is right, Z_negative (M, D) descriptors of non-humans.
+    estimate(Z (M, D)) -> DensityBatch: weights (M, K), means (M, K, P), variances (K, P),
+      presence (M,).
+    n_modes (K), n_features (D), pose_dim (P); to_arrays(prefix) / from_arrays(arrays, prefix).
+    """
+
+    name: ClassVar[str]
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> PoseRegressor: ...
+
+    def fit(
+        self,
+        Z: NDArray[np.float64],
+        X: NDArray[np.float64],
+        *,
+        groups: NDArray[Any] | None = None,
+        error_fn: Any = None,
+        Z_negative: NDArray[np.float64] | None = None,
+    ) -> PoseRegressor: ...
+
+    def estimate(self, Z: NDArray[np.float64]) -> DensityBatch: ...
+
+    @property
+    def n_modes(self) -> int: ...
+
+    @property
+    def n_features(self) -> int: ...
+
+    @property
+    def pose_dim(self) -> int: ...
+
+    def to_arrays(self, prefix: str) -> dict[str, NDArray[Any]]: ...
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, NDArray[Any]], prefix: str) -> PoseRegressor: ...
+
+
+def regressor_class(name: str) -> type:
+    """The PoseRegressor class registered as `name` (ModelError for an unknown one)."""
+    if name not in REGRESSORS:
+        raise ModelError(f"unknown regressor {name!r} (known: {', '.join(REGRESSORS)})")
+    module, cls = REGRESSORS[name]
+    return getattr(importlib.import_module(module), cls)
+
+
+def make_regressor(name: str, cfg: Any) -> PoseRegressor:
+    """An unfitted regressor `name` configured from the whole Config (seeds included)."""
+    return regressor_class(name).from_config(cfg)
 
 
 def atomic_savez(path: str | Path, arrays: Mapping[str, NDArray[Any]]) -> None:
@@ -62,13 +137,12 @@ def load_npz(path: str | Path, what: str = "file") -> dict[str, NDArray[Any]]:
 class PoseModel:
     """Descriptor -> p(pose | descriptor) with presence, optionally tied to a skeleton.
 
+    regressor: a fitted PoseRegressor. pose_names: (P,) labels of the pose dimensions.
     descriptor: ShapeContextDescriptor or None (model trained from precomputed descriptors).
-    kpca: KernelPCA. mixture: MixtureOfRegressors. pose_space: PoseSpace or None (then
-    pose_names label the output dimensions). dynamics: Dynamics or None.
+    pose_space: PoseSpace or None. dynamics: Dynamics or None.
     """
 
-    kpca: Any
-    mixture: Any
+    regressor: PoseRegressor
     pose_names: tuple[str, ...]
     descriptor: Any = None
     pose_space: Any = None
@@ -77,13 +151,8 @@ class PoseModel:
 
     # ---------------------------------------------------------------- inference
     @property
-    def regressor(self) -> str:
-        """ "refined" (refine.RefinedMixture, takes descriptors) or "mixture" (the paper's, phi)."""
-        return self.metadata.get("regressor", "mixture")
-
-    @property
     def descriptor_dim(self) -> int:
-        return int(self.kpca.n_features_)
+        return int(self.regressor.n_features)
 
     def check_descriptors(self, Z: NDArray[Any]) -> NDArray[np.float64]:
         Z = np.asarray(Z, dtype=np.float64)
@@ -97,17 +166,13 @@ class PoseModel:
             raise ShapeError("descriptors must be finite non-negative histograms")
         return Z
 
+    def estimate_batch(self, Z: NDArray[Any]) -> DensityBatch:
+        """The regressor's answer for each row of Z (M, D), as arrays."""
+        return self.regressor.estimate(self.check_descriptors(Z))
+
     def estimate_descriptors(self, Z: NDArray[Any], top_k: int | None = None) -> list[PoseEstimate]:
-        """PoseEstimate for each row of Z (M, D)."""
-        Z = self.check_descriptors(Z)
-        Phi = self.kpca.transform(Z)
-        if self.regressor == "refined":
-            dens = self.mixture.predict_density(Z, top_k=top_k)
-            pres = self.mixture.presence(Z)
-        else:
-            dens = self.mixture.predict_density(Phi, top_k=top_k)
-            pres = self.mixture.presence(Phi, residual=self.kpca.reconstruction_error(Z))
-        return [PoseEstimate(d, float(p), phi) for d, p, phi in zip(dens, pres, Phi)]
+        """PoseEstimate for each row of Z (M, D), modes sorted by probability."""
+        return self.estimate_batch(Z).estimates(top_k)
 
     def estimate(self, silhouette: Silhouette, top_k: int | None = None) -> PoseEstimate | None:
         """The estimate for one silhouette, or None when no person-sized blob was found."""
@@ -131,18 +196,14 @@ class PoseModel:
 
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | Path) -> None:
-        arrays: dict[str, NDArray[Any]] = {}
-        arrays.update(self.kpca.to_arrays("kpca."))
-        arrays.update(
-            self.mixture.to_arrays("refine." if self.regressor == "refined" else "mixture.")
-        )
+        arrays: dict[str, NDArray[Any]] = dict(self.regressor.to_arrays("regressor."))
         if self.descriptor is not None:
             arrays.update(self.descriptor.to_arrays("descriptor."))
         if self.dynamics is not None:
             arrays.update(self.dynamics.to_arrays("dynamics."))
         meta = dict(self.metadata)
         meta.update(
-            regressor=self.regressor,
+            regressor=self.regressor.name,
             format=FORMAT,
             format_version=FORMAT_VERSION,
             package_version=__version__,
@@ -157,50 +218,102 @@ class PoseModel:
     @classmethod
     def load(cls, path: str | Path | None = None) -> PoseModel:
         """Load a model file (default: the bundled model)."""
-        from .descriptor import ShapeContextDescriptor
-        from .dynamics import Dynamics
-        from .kpca import KernelPCA
-        from .mixture import MixtureOfRegressors
-        from .pose import PoseSpace
-
         path = Path(path) if path is not None else BUNDLED_MODEL
         arrays = load_npz(path, "model file")
-        if "metadata" not in arrays:
-            raise ModelError(f"{path} is not a mocapcam model (no metadata entry)")
+        meta = _read_metadata(arrays, path)
         try:
-            meta = json.loads(str(arrays["metadata"]))
-        except json.JSONDecodeError:
-            raise ModelError(f"{path}: model metadata is not valid JSON") from None
-        if meta.get("format") != FORMAT:
-            raise ModelError(f"{path} is not a mocapcam model (format {meta.get('format')!r})")
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise ModelError(
-                f"{path}: model format version {meta.get('format_version')} is not supported "
-                f"(this mocapcam reads version {FORMAT_VERSION}); retrain it with `mocapcam train`"
-            )
-        try:
-            kpca = KernelPCA.from_arrays(arrays, "kpca.")
-            if meta.get("regressor", "mixture") == "refined":
-                from .refine import RefinedMixture
-
-                mixture = RefinedMixture.from_arrays(arrays, "refine.")
-            else:
-                mixture = MixtureOfRegressors.from_arrays(arrays, "mixture.")
-            descriptor = (
-                ShapeContextDescriptor.from_arrays(arrays, "descriptor.")
-                if meta["has_descriptor"]
-                else None
-            )
-            dynamics = Dynamics.from_arrays(arrays, "dynamics.") if meta["has_dynamics"] else None
+            model = cls._from_arrays(arrays, meta)
         except KeyError as e:
             raise ModelError(f"{path}: model file is missing array {e}") from None
+        except ModelError as e:
+            raise ModelError(f"{path}: {e}") from None
+        except (MocapcamError, TypeError, ValueError) as e:
+            raise ModelError(f"{path}: model file is inconsistent ({e})") from None
+        _check_parts_agree(model, path)
+        return model
+
+    @classmethod
+    def _from_arrays(cls, arrays: Mapping[str, NDArray[Any]], meta: dict[str, Any]) -> PoseModel:
+        from .descriptor import ShapeContextDescriptor
+        from .dynamics import Dynamics
+        from .pose import PoseSpace
+
+        for key, a in arrays.items():  # the regressor checks its own arrays (read_state)
+            numeric = np.issubdtype(a.dtype, np.number)
+            if (
+                key.startswith(("descriptor.", "dynamics."))
+                and numeric
+                and not np.isfinite(a).all()
+            ):
+                raise ModelError(f"array '{key}' holds NaN or inf values")
+        regressor = regressor_class(meta["regressor"]).from_arrays(arrays, "regressor.")
+        descriptor = (
+            ShapeContextDescriptor.from_arrays(arrays, "descriptor.")
+            if meta["has_descriptor"]
+            else None
+        )
+        dynamics = Dynamics.from_arrays(arrays, "dynamics.") if meta["has_dynamics"] else None
         space = PoseSpace.from_json(meta["pose_space"]) if meta.get("pose_space") else None
         return cls(
-            kpca=kpca,
-            mixture=mixture,
-            pose_names=tuple(meta["pose_names"]),
+            regressor=regressor,
+            pose_names=tuple(str(n) for n in meta["pose_names"]),
             descriptor=descriptor,
             pose_space=space,
             dynamics=dynamics,
             metadata=meta,
         )
+
+
+def _read_metadata(arrays: Mapping[str, NDArray[Any]], path: Path) -> dict[str, Any]:
+    """The metadata JSON object, after the format, version and required keys are checked."""
+    if "metadata" not in arrays:
+        raise ModelError(f"{path} is not a mocapcam model (no metadata entry)")
+    try:
+        meta = json.loads(str(arrays["metadata"]))
+    except json.JSONDecodeError:
+        raise ModelError(f"{path}: model metadata is not valid JSON") from None
+    if not isinstance(meta, dict):
+        raise ModelError(f"{path}: model metadata must be a JSON object, got {type(meta).__name__}")
+    if meta.get("format") != FORMAT:
+        raise ModelError(f"{path} is not a mocapcam model (format {meta.get('format')!r})")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ModelError(
+            f"{path}: wrong model version: format version {meta.get('format_version')!r} is not "
+            f"supported (this mocapcam reads version {FORMAT_VERSION}); retrain it with "
+            "`mocapcam train`"
+        )
+    for key, kind in (
+        ("regressor", str),
+        ("pose_names", list),
+        ("has_descriptor", bool),
+        ("has_dynamics", bool),
+    ):
+        if not isinstance(meta.get(key), kind):
+            raise ModelError(
+                f"{path}: model metadata '{key}' must be a {kind.__name__}, got "
+                f"{meta.get(key)!r:.60}"
+            )
+    if meta["regressor"] not in REGRESSORS:
+        raise ModelError(
+            f"{path}: unknown regressor {meta['regressor']!r} (known: {', '.join(REGRESSORS)})"
+        )
+    return meta
+
+
+def _check_parts_agree(model: PoseModel, path: Path) -> None:
+    """The descriptor, regressor, pose names, pose space and dynamics describe the same
+    descriptor length and pose vector."""
+    reg = model.regressor
+    P = reg.pose_dim
+    checks = [("pose_names", len(model.pose_names), P)]
+    if model.descriptor is not None:
+        checks.append(("descriptor codebook size", model.descriptor.dim, reg.n_features))
+    if model.pose_space is not None:
+        checks.append(("pose space dimension", model.pose_space.dim, P))
+    if model.dynamics is not None:
+        checks.append(("dynamics dimension", model.dynamics.dim, P))
+    for what, got, want in checks:
+        if got != want:
+            raise ModelError(
+                f"{path}: {what} is {got}, the regressor has {want} (parts of different models?)"
+            )

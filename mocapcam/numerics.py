@@ -26,17 +26,20 @@ def sqdist(
     """Squared Euclidean distances between the rows of a (n, D) and b (m, D): (n, m), >= 0.
 
     |a|^2 + |b|^2 - 2 a b^T, clipped at 0; b2 (m,) = the squared norms of b when known.
-    float32 inputs use OpenCV's gemm unless `opencv` is False: for the small products of
-    the descriptor, NumPy's OpenBLAS wakes its thread pool, which costs several ms on a
-    busy machine; for one query against a large memory (knn) NumPy's product is faster.
+    float32 inputs use OpenCV's gemm (and einsum norms) unless `opencv` is False: for the
+    descriptor's small products NumPy's OpenBLAS wakes its thread pool, which costs several
+    ms on a busy machine; for one query against a large memory (knn) NumPy's product is
+    faster. The two paths agree to rounding.
     """
-    if b2 is None:
-        b2 = np.einsum("ij,ij->i", b, b)
     if opencv and a.dtype == np.float32 and b.dtype == np.float32:
+        if b2 is None:
+            b2 = np.einsum("ij,ij->i", b, b)
         ab = cv2.gemm(a, b, 1.0, None, 0.0, flags=cv2.GEMM_2_T)
+        d = np.einsum("ij,ij->i", a, a)[:, None] + b2[None, :] - 2.0 * ab
     else:
-        ab = a @ b.T
-    d = np.einsum("ij,ij->i", a, a)[:, None] + b2[None, :] - 2.0 * ab
+        if b2 is None:
+            b2 = np.sum(b * b, axis=1)
+        d = np.sum(a * a, axis=1)[:, None] + b2[None, :] - 2.0 * (a @ b.T)
     return np.maximum(d, 0.0, out=d)
 
 
@@ -58,7 +61,7 @@ def knn(
     m, n = Q.shape[0], S.shape[0]
     k = min(k, n)
     if s2 is None:
-        s2 = np.einsum("ij,ij->i", S, S)
+        s2 = np.sum(S * S, axis=1)
     dist = np.empty((m, k))
     idx = np.empty((m, k), dtype=np.int64)
     step = max(1, chunk_elems // max(n, 1))

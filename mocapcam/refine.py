@@ -34,22 +34,24 @@ neighbours in the full space are markedly better than in a truncated KPCA space.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass
-from typing import ClassVar, Literal
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import expit
 
 from .config import Interval, Rule, validate
-from .containers import PoseDensity
+from .containers import DensityBatch, PoseDensity
 from .errors import ModelError, NotFittedError, ShapeError
 from .kpca import bhattacharyya_kernel, check_histograms, sqrt_histograms
 from .numerics import knn
+from .state import config_from_json, read_state, write_state
 
 __all__ = ["RefineConfig", "RefinedMixture"]
+
+ErrorFn = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
 
 
 @dataclass(frozen=True)
@@ -234,29 +236,54 @@ def _temper(mass: NDArray[np.float64], T: float | NDArray[np.float64]) -> NDArra
 
 
 # ---------------------------------------------------------------------------- the model
-class RefinedMixture:
-    """p(x | z) as a mixture of n_modes Gaussians from kernel ridge + neighbour residual modes.
+@dataclass(frozen=True)
+class _FitPlan:
+    """The seeded row choices of one fit (drawn in this order from one Generator).
 
-    Same inference interface as MixtureOfRegressors, but on raw descriptors Z (M, D):
-    fit(Z, X), predict_arrays(Z) -> weights (M, K), means (M, K, P), variances (K, P);
-    predict_density(Z, top_k); presence(Z); n_classes_; to_arrays / from_arrays.
-    Fitted state: basis_ (B, D), dual_coef_ (B, P), x_mean_ (P,), memory_ (N', D) float16
-    square-rooted descriptors, residuals_ (N', P) float16, temperature_, noise_ (K, P),
-    presence_loc_, presence_slope_, residual_scale_.
+    fold (N,): fold of each row. basis (B,): kernel basis of the final regressor.
+    cal (C,): calibration (held-out) queries. keep (N',): rows kept as the neighbour memory.
+    fold_basis: per fold f, the basis (positions within the rows of the other folds).
     """
+
+    fold: NDArray[np.int64]
+    basis: NDArray[np.int64]
+    cal: NDArray[np.int64]
+    keep: NDArray[np.int64]
+    fold_basis: tuple[NDArray[np.int64], ...]
+
+
+class RefinedMixture:
+    """p(x | z) as a mixture of n_modes Gaussians from kernel ridge + neighbour residual modes,
+    with presence; a PoseRegressor (model.py) on raw descriptors Z (M, D).
+
+    fit(Z, X, groups=, error_fn=, Z_negative=); estimate(Z) -> DensityBatch (weights (M, K)
+    most massive mode first, means (M, K, P), variances (K, P), presence (M,));
+    presence(Z); to_arrays / from_arrays.
+    Fitted state: basis_ (B, D), dual_coef_ (B, P), x_mean_ (P,), memory_ (N', D) float16
+    square-rooted descriptors, residuals_ (N', P) float16 (x_i - correction_ r(z_i)),
+    correction_, temperature_, temperature_slope_, noise_ (K, P), presence_coef_ (4,),
+    presence_dual_ (B,), residual_scale_, distance_ref_, u_range_ (2,).
+    """
+
+    name = "refined"
 
     def __init__(self, cfg: RefineConfig | None = None) -> None:
         self.cfg = cfg if cfg is not None else RefineConfig()
         self.basis_: NDArray[np.float64] | None = None
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> RefinedMixture:
+        """From the whole Config ([refine])."""
+        return cls(cfg.refine)
 
     # ------------------------------------------------------------------ fitting
     def fit(
         self,
         Z: NDArray[np.float64],
         X: NDArray[np.float64],
-        groups: NDArray | None = None,
-        error_fn: Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
-        | None = None,
+        *,
+        groups: NDArray[Any] | None = None,
+        error_fn: ErrorFn | None = None,
         Z_negative: NDArray[np.float64] | None = None,
     ) -> RefinedMixture:
         """Fit on histograms Z (N, D) and poses X (N, P). Returns self.
@@ -272,113 +299,148 @@ class RefinedMixture:
         humans vs these) instead of the quantile rule.
         """
         cfg = self.cfg
-        Z = check_histograms(Z, "Z")
-        X = np.asarray(X, dtype=np.float64)
-        n = Z.shape[0]
-        if X.ndim != 2 or X.shape[0] != n:
-            raise ShapeError(f"X must be an array of shape ({n}, P), got {X.shape}")
-        if not np.all(np.isfinite(X)):
-            raise ShapeError(f"X {X.shape} holds NaN or inf entries")
-        if n < 4 * cfg.n_folds:
-            raise ShapeError(f"Z {Z.shape}: need at least {4 * cfg.n_folds} training rows")
-        rng = np.random.default_rng(cfg.seed)
+        Z, X, gid = _check_fit_inputs(Z, X, groups, cfg.n_folds)
         S = sqrt_histograms(Z, True)
-        fold = rng.permutation(n) % cfg.n_folds  # random folds for the out-of-fold residuals
-        gid = None
-        if groups is not None:
-            g = np.asarray(groups)
-            if g.shape != (n,):
-                raise ShapeError(f"groups must be an array of shape ({n},), got {g.shape}")
-            gid = np.unique(g, return_inverse=True)[1].ravel()
+        plan = self._plan(Z.shape[0])
+        # 1. the conditional mean r(z): kernel ridge on every row
+        self.basis_, self.dual_coef_, self.x_mean_ = _fit_kernel_ridge(
+            S, X, plan.basis, cfg.degree, cfg.alpha
+        )
+        # 2. held-out regressions r_f (trained without fold f) at the calibration queries and
+        #    at the memory rows
+        r_cal, r_mem = self._held_out_regressions(S, X, plan)
+        held = X[plan.cal] - r_cal
+        self.residual_scale_ = float(np.sqrt(np.mean(np.sum(held**2, axis=1))))
+        self.noise_ = np.tile(np.maximum(held.var(axis=0), 1e-12), (cfg.n_modes, 1))
+        # 3. the calibration queries' neighbours, from other folds (and other clips) only
+        mem_S = S[plan.keep]
+        s2 = np.sum(mem_S * mem_S, axis=1)
+        d, idx = self._calibration_neighbours(S[plan.cal], mem_S, s2, plan, gid)
+        # 4. their modes under the neighbour correction, and which mode was right
+        self.correction_ = float(cfg.correction)
+        res_nb = _neighbour_residuals(
+            X[plan.keep], r_mem, idx, plan.fold[plan.cal], self.correction_
+        )
+        Hc, mass, _, _ = self._modes(self.correction_ * r_cal, res_nb, d, r_cal)
+        best = _best_modes(Hc, X[plan.cal], error_fn)
+        # 5. mode probabilities (temperature), per-rank noise, presence
+        self._fit_temperature(mass, best, d[:, 0])
+        self._fit_rank_noise(Hc, X[plan.cal], best)
+        self._fit_presence(d[:, 0], Z_negative, mem_S, s2)
+        # 6. the memory: square-rooted descriptors and their corrected residuals
+        self.memory_ = mem_S.astype(np.float16)
+        self.residuals_ = self._memory_residuals(X[plan.keep], mem_S, r_mem).astype(np.float16)
+        self.calibration_ece_ = _ece(_temper(mass, self._temperature(d[:, 0])), best)
+        self._prepare()
+        return self
+
+    def _plan(self, n: int) -> _FitPlan:
+        """Folds, bases, calibration and memory rows, seeded by cfg.seed."""
+        cfg = self.cfg
+        rng = np.random.default_rng(cfg.seed)
+        fold = rng.permutation(n) % cfg.n_folds
         nb = min(cfg.max_basis, n)
 
         def basis_of(rows: NDArray[np.int64]) -> NDArray[np.int64]:
-            m = min(nb, rows.size)
-            return np.sort(rng.choice(rows.size, size=m, replace=False))
+            return np.sort(rng.choice(rows.size, size=min(nb, rows.size), replace=False))
 
-        all_rows = np.arange(n)
-        self.basis_, self.dual_coef_, self.x_mean_ = _fit_kernel_ridge(
-            S, X, basis_of(all_rows), cfg.degree, cfg.alpha
-        )
+        basis = basis_of(np.arange(n))
         cal = np.sort(rng.choice(n, size=min(cfg.max_calibration, n), replace=False))
         keep = np.sort(rng.choice(n, size=min(cfg.max_memory, n), replace=False))
-        mem_S = S[keep]
-        s2 = np.sum(mem_S * mem_S, axis=1)
-        # Fold models: r_f trained without fold f. r_cal: held-out predictions of the
-        # calibration rows; fold_res[f]: memory residuals under r_f (in-sample) or the
-        # memory's own out-of-fold residuals.
+        fold_basis = tuple(basis_of(np.flatnonzero(fold != f)) for f in range(cfg.n_folds))
+        return _FitPlan(fold, basis, cal, keep, fold_basis)
+
+    def _held_out_regressions(
+        self, S: NDArray[np.float64], X: NDArray[np.float64], plan: _FitPlan
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """r_cal (C, P): each calibration query's regression by the fold model that did not
+        see it; r_mem (F, N', P): the memory rows' regressions by each fold model r_f
+        ("in_sample" residuals), or (1, N', P) their own out-of-fold regressions."""
+        cfg = self.cfg
+        cal, keep = plan.cal, plan.keep
         r_cal = np.empty((cal.size, X.shape[1]))
-        lam = cfg.correction
         oof = np.empty_like(X) if cfg.residuals == "out_of_fold" else None
-        fold_res = []
+        r_mem = []
         for f in range(cfg.n_folds):
-            tr = np.flatnonzero(fold != f)
-            B, c, xm = _fit_kernel_ridge(S[tr], X[tr], basis_of(tr), cfg.degree, cfg.alpha)
-            qf = fold[cal] == f
+            tr = np.flatnonzero(plan.fold != f)
+            B, c, xm = _fit_kernel_ridge(S[tr], X[tr], plan.fold_basis[f], cfg.degree, cfg.alpha)
+            qf = plan.fold[cal] == f
             r_cal[qf] = bhattacharyya_kernel(S[cal[qf]], B, cfg.degree) @ c + xm
             if oof is not None:
-                te = np.flatnonzero(fold == f)
+                te = np.flatnonzero(plan.fold == f)
                 oof[te] = bhattacharyya_kernel(S[te], B, cfg.degree) @ c + xm
             else:
-                fold_res.append(
-                    X[keep] - lam * (bhattacharyya_kernel(mem_S, B, cfg.degree) @ c + xm)
-                )
-        if oof is not None:
-            mem_R = X[keep] - lam * oof[keep]
-        else:
-            mem_R = X[keep] - lam * self.regress_rows(mem_S)
-        held = X[cal] - r_cal
-        self.residual_scale_ = float(np.sqrt(np.mean(np.sum(held**2, axis=1))))
-        self.noise_ = np.tile(np.maximum(held.var(axis=0), 1e-12), (cfg.n_modes, 1))
+                r_mem.append(bhattacharyya_kernel(S[keep], B, cfg.degree) @ c + xm)
+        return r_cal, (oof[keep][None] if oof is not None else np.stack(r_mem))
 
-        # Calibration: held-out rows (one fold at a time) against the memory of the others.
-        exclude = fold[cal][:, None] == fold[keep][None, :]
-        if gid is not None:  # no neighbours from the query's own group (clip)
-            exclude |= gid[cal][:, None] == gid[keep][None, :]
-        d, idx = knn(S[cal], mem_S, cfg.n_neighbors, s2, exclude)
-        if oof is not None:
-            res_nb = mem_R[idx]
-        else:
-            res_nb = np.empty((cal.size, idx.shape[1], X.shape[1]))
-            for f in range(cfg.n_folds):
-                qf = fold[cal] == f
-                res_nb[qf] = fold_res[f][idx[qf]]
-        Hc, mass, _, _ = self._modes(lam * r_cal, res_nb, d, r_cal)
-        if error_fn is None:
-            err = np.sum((Hc - X[cal][:, None]) ** 2, axis=2)
-        else:
-            err = np.stack(
-                [np.asarray(error_fn(Hc[:, q], X[cal]), float) for q in range(cfg.n_modes)], axis=1
-            )
-            if err.shape != (cal.size, cfg.n_modes):
-                raise ShapeError(f"error_fn must return shape ({cal.size},), got {err.shape[:1]}")
-        best = np.argmin(err, axis=1)
-        self.distance_ref_ = float(max(np.median(d[:, 0]), 1e-12))
-        u = np.log(np.maximum(d[:, 0], 1e-12) / self.distance_ref_)
+    def _calibration_neighbours(
+        self,
+        Q: NDArray[np.float64],
+        mem_S: NDArray[np.float64],
+        s2: NDArray[np.float64],
+        plan: _FitPlan,
+        gid: NDArray[np.int64] | None,
+    ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """Neighbours (C, k) of the calibration queries Q in the memory, excluding the
+        query's own fold and, with groups, its own group (clip)."""
+        exclude = plan.fold[plan.cal][:, None] == plan.fold[plan.keep][None, :]
+        if gid is not None:
+            exclude |= gid[plan.cal][:, None] == gid[plan.keep][None, :]
+        return knn(Q, mem_S, self.cfg.n_neighbors, s2, exclude)
+
+    def _memory_residuals(
+        self, X_mem: NDArray[np.float64], mem_S: NDArray[np.float64], r_mem: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """x_i - correction_ r(z_i) of the memory rows, under the final regressor (in_sample)
+        or the out-of-fold one."""
+        if self.cfg.residuals == "out_of_fold":
+            return X_mem - self.correction_ * r_mem[0]
+        return X_mem - self.correction_ * self.regress_rows(mem_S)
+
+    def _fit_temperature(
+        self, mass: NDArray[np.float64], best: NDArray[np.int64], d1: NDArray[np.float64]
+    ) -> None:
+        """temperature_, temperature_slope_ (log T = a + b log(d1 / distance_ref_)) fitted
+        on the calibration queries' raw mode masses and best modes."""
+        self.distance_ref_ = float(max(np.median(d1), 1e-12))
+        u = np.log(np.maximum(d1, 1e-12) / self.distance_ref_)
         self.u_range_ = np.quantile(u, [0.01, 0.99])
         self.temperature_, self.temperature_slope_ = _fit_temperature(
             mass, best, np.clip(u, *self.u_range_)
         )
-        # Per-rank noise: the squared error of hypothesis q where it was the best one.
-        for q in range(cfg.n_modes):
+
+    def _fit_rank_noise(
+        self, H: NDArray[np.float64], X: NDArray[np.float64], best: NDArray[np.int64]
+    ) -> None:
+        """noise_[q]: the mean squared error of hypothesis q where it was the best one (at
+        least 5 such queries; else the held-out regression variance stays)."""
+        for q in range(self.cfg.n_modes):
             sel = best == q
             if sel.sum() >= 5:
-                self.noise_[q] = np.maximum(np.mean((Hc[sel, q] - X[cal][sel]) ** 2, axis=0), 1e-12)
-        d1 = d[:, 0]
+                self.noise_[q] = np.maximum(np.mean((H[sel, q] - X[sel]) ** 2, axis=0), 1e-12)
+
+    def _fit_presence(
+        self,
+        d1: NDArray[np.float64],
+        Z_negative: NDArray[np.float64] | None,
+        mem_S: NDArray[np.float64],
+        s2: NDArray[np.float64],
+    ) -> None:
+        """presence = sigmoid(presence_coef_ . [1, s(z), d1, log d1]), s(z) = k(z, basis_)
+        presence_dual_. From the held-out nearest-neighbour distances d1 (C,): 0.5 at their
+        presence_quantile and presence_at_median at their median; with Z_negative, a
+        class-balanced logistic regression in d1, humans against the negatives."""
+        cfg = self.cfg
         lo = float(np.quantile(d1, cfg.presence_quantile))
         med = float(np.median(d1))
         logit = float(np.log(cfg.presence_at_median / (1.0 - cfg.presence_at_median)))
-        self.presence_loc_ = lo
-        self.presence_slope_ = logit / max(lo - med, 1e-9)
+        loc, slope = lo, logit / max(lo - med, 1e-9)
         if Z_negative is not None:
-            Sn = sqrt_histograms(check_histograms(Z_negative, "Z_negative", Z.shape[1]), True)
+            Sn = sqrt_histograms(check_histograms(Z_negative, "Z_negative", mem_S.shape[1]), True)
             dn = knn(Sn, mem_S, 1, s2)[0][:, 0]
-            self.presence_loc_, self.presence_slope_ = _balanced_logistic(d1, dn)
-        self.memory_ = mem_S.astype(np.float16)
-        self.residuals_ = mem_R.astype(np.float16)
-        self.calibration_ece_ = _ece(_temper(mass, self._temperature(d[:, 0])), best)
-        self._prepare()
-        return self
+            loc, slope = _balanced_logistic(d1, dn)
+        self.presence_coef_ = np.array([slope * loc, 0.0, -slope, 0.0])
+        self.presence_dual_ = np.zeros(self.basis_.shape[0])
 
     def _temperature(self, d1: NDArray[np.float64]) -> NDArray[np.float64]:
         """Per-query temperature (M,) from the nearest-neighbour distances d1 (M,)."""
@@ -391,7 +453,6 @@ class RefinedMixture:
         self._mem = self.memory_.astype(np.float32)
         self._mem2 = np.sum(self._mem * self._mem, axis=1)
         self._res = self.residuals_.astype(np.float64)
-        self._last_query: tuple[bytes, NDArray[np.float64]] | None = None
 
     # ------------------------------------------------------------------ inference
     def _check_fitted(self) -> None:
@@ -399,10 +460,24 @@ class RefinedMixture:
             raise NotFittedError("RefinedMixture is not fitted: call fit(Z, X) first")
 
     @property
-    def n_classes_(self) -> int:
+    def n_modes(self) -> int:
         """Number of modes per query (K)."""
         self._check_fitted()
         return int(self.noise_.shape[0])
+
+    n_classes_ = n_modes
+
+    @property
+    def n_features(self) -> int:
+        """Descriptor length D."""
+        self._check_fitted()
+        return int(self.basis_.shape[1])
+
+    @property
+    def pose_dim(self) -> int:
+        """Pose vector length P."""
+        self._check_fitted()
+        return int(self.x_mean_.shape[0])
 
     def _modes(
         self,
@@ -450,66 +525,72 @@ class RefinedMixture:
             bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.dual_coef_ + self.x_mean_
         )
 
-    def _predict(self, Z: object):
+    def _nearest(self, S: NDArray[np.float64], k: int) -> tuple[NDArray, NDArray]:
+        """Distances (M, k) float64 and indices (M, k) of the nearest memory rows."""
+        d, idx = knn(S.astype(np.float32), self._mem, k, self._mem2)
+        return d.astype(np.float64), idx
+
+    def estimate(self, Z: NDArray[np.float64]) -> DensityBatch:
+        """p(x | z) and presence for descriptors Z (M, D) (or one (D,)), one neighbour
+        search per query: weights (M, K) (rows sum to 1, most massive mode first), means
+        (M, K, P), variances (K, P), presence (M,)."""
         S = self._features(Z)
-        r = bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.dual_coef_ + self.x_mean_
-        d, idx = knn(S.astype(np.float32), self._mem, self.cfg.n_neighbors, self._mem2)
-        d = d.astype(np.float64)
-        # presence() of the same query (the pipeline asks for both) reuses this search
-        self._last_query = (S.tobytes(), d[:, 0].copy())
-        means, mass, _, _ = self._modes(self.cfg.correction * r, self._res[idx], d, r)
-        return _temper(mass, self._temperature(d[:, 0])), means, d[:, 0]
+        r = self.regress_rows(S)
+        d, idx = self._nearest(S, self.cfg.n_neighbors)
+        means, mass, _, _ = self._modes(self.correction_ * r, self._res[idx], d, r)
+        w = _temper(mass, self._temperature(d[:, 0]))
+        return DensityBatch(w, means, self.noise_, self._presence(S, d[:, 0]))
 
     def predict_arrays(
         self, Z: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """For descriptors Z (M, D) (or one (D,)): weights (M, K) (rows sum to 1, modes in
-        descending order of raw mass), means (M, K, P), variances (K, P)."""
-        w, means, _ = self._predict(Z)
-        return w, means, self.noise_
+        """(weights (M, K), means (M, K, P), variances (K, P)) of estimate(Z)."""
+        b = self.estimate(Z)
+        return b.weights, b.means, b.variances
 
     def predict_density(
         self, Z: NDArray[np.float64], top_k: int | None = None
     ) -> list[PoseDensity]:
         """p(x | z) for each row of Z (M, D): M PoseDensity with modes sorted by probability;
         with top_k, only the top_k most probable modes, weights renormalised."""
-        w, means, var = self.predict_arrays(Z)
-        order = np.argsort(-w, axis=1, kind="stable")
-        if top_k is not None:
-            if top_k < 1:
-                raise ShapeError(f"top_k must be >= 1, got {top_k}")
-            order = order[:, :top_k]
-        ws = np.take_along_axis(w, order, axis=1)
-        ws = ws / ws.sum(axis=1, keepdims=True)
-        return [
-            PoseDensity(weights=ws[i], means=means[i, order[i]], variances=var[order[i]])
-            for i in range(w.shape[0])
-        ]
+        return self.estimate(Z).densities(top_k)
 
-    def presence(self, Z: NDArray[np.float64], residual: object = None) -> NDArray[np.float64]:
+    def presence(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
         """Probability in [0, 1] that each row of Z (M, D) is a human descriptor: (M,).
 
-        sigmoid(slope * (loc - d1(z))) in the Hellinger distance d1 to the nearest stored
-        training descriptor (0.5 at the presence_quantile of held-out distances, or the
-        logistic fitted against Z_negative). `residual` is accepted and ignored (the KPCA
-        reconstruction error MixtureOfRegressors.presence takes; the full-space neighbour
-        distance already measures it)."""
+        sigmoid(presence_coef_ . [1, s(z), d1(z), log d1(z)]) with d1 the Hellinger distance
+        to the nearest stored training descriptor and s(z) = k(z, basis_) presence_dual_."""
         S = self._features(Z)
-        last = getattr(self, "_last_query", None)
-        if last is not None and last[0] == S.tobytes():
-            d1 = last[1]
-        else:
-            d1 = knn(S.astype(np.float32), self._mem, 1, self._mem2)[0][:, 0].astype(np.float64)
-        return expit(self.presence_slope_ * (self.presence_loc_ - d1))
+        return self._presence(S, self._nearest(S, 1)[0][:, 0])
+
+    def _presence(self, S: NDArray[np.float64], d1: NDArray[np.float64]) -> NDArray[np.float64]:
+        c = self.presence_coef_
+        t = c[0] + c[2] * d1
+        if c[1] != 0.0:
+            t = t + c[1] * (
+                bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.presence_dual_
+            )
+        if c[3] != 0.0:
+            t = t + c[3] * np.log(np.maximum(d1, 1e-6))
+        return expit(t)
 
     # ------------------------------------------------------------------ persistence
-    _ARRAYS = ("basis_", "dual_coef_", "x_mean_", "memory_", "residuals_", "noise_", "u_range_")
+    _ARRAYS = (
+        "basis_",
+        "dual_coef_",
+        "x_mean_",
+        "memory_",
+        "residuals_",
+        "noise_",
+        "u_range_",
+        "presence_coef_",
+        "presence_dual_",
+    )
     _SCALARS = (
+        "correction_",
         "temperature_",
         "temperature_slope_",
         "distance_ref_",
-        "presence_loc_",
-        "presence_slope_",
         "residual_scale_",
     )
 
@@ -517,51 +598,101 @@ class RefinedMixture:
         """Fitted state as plain arrays, keys `prefix + name` (config as a JSON string).
         The kernel basis and coefficients are stored as float32, the memory as float16."""
         self._check_fitted()
-        out: dict[str, np.ndarray] = {}
-        for k in self._ARRAYS:
-            a = np.asarray(getattr(self, k))
-            out[prefix + k.rstrip("_")] = a.astype(np.float32) if a.dtype == np.float64 else a
-        for k in self._SCALARS:
-            out[prefix + k.rstrip("_")] = np.asarray(float(getattr(self, k)))
-        out[prefix + "config"] = np.asarray(json.dumps(asdict(self.cfg)))
-        return out
+        return write_state(self, prefix, (*self._ARRAYS, *self._SCALARS), self.cfg, float32=True)
 
     @classmethod
     def from_arrays(
         cls, arrays: Mapping[str, np.ndarray], prefix: str = "refine."
     ) -> RefinedMixture:
-        """Inverse of to_arrays. Missing or inconsistent arrays raise ModelError."""
-        for k in (*cls._ARRAYS, *cls._SCALARS, "config"):
-            if prefix + k.rstrip("_") not in arrays:
-                raise ModelError(f"refined model state: missing array '{prefix + k.rstrip('_')}'")
-        try:
-            cfg = RefineConfig(**json.loads(str(arrays[prefix + "config"])))
-        except (TypeError, ValueError) as e:
-            raise ModelError(f"refined model state: bad config ({e})") from None
-        self = cls(cfg)
-        for k in ("basis_", "dual_coef_", "x_mean_", "noise_", "u_range_"):
-            setattr(self, k, np.asarray(arrays[prefix + k.rstrip("_")], dtype=np.float64))
-        self.memory_ = np.asarray(arrays[prefix + "memory"], dtype=np.float16)
-        self.residuals_ = np.asarray(arrays[prefix + "residuals"], dtype=np.float16)
+        """Inverse of to_arrays. Missing, non-finite or inconsistent arrays raise ModelError."""
+        st = read_state(arrays, prefix, (*cls._ARRAYS, *cls._SCALARS, "config"), "refined model")
+        self = cls(config_from_json(RefineConfig, st.pop("config"), "refined model"))
+        for k in cls._ARRAYS:
+            setattr(self, k, np.asarray(st[k], dtype=np.float64))
+        self.memory_ = np.asarray(st["memory_"], dtype=np.float16)
+        self.residuals_ = np.asarray(st["residuals_"], dtype=np.float16)
         for k in cls._SCALARS:
-            setattr(self, k, float(arrays[prefix + k.rstrip("_")]))
-        B, D = self.basis_.shape
-        P = self.x_mean_.shape[0]
-        if (
-            self.dual_coef_.shape != (B, P)
-            or self.memory_.ndim != 2
-            or self.memory_.shape[1] != D
-            or self.residuals_.shape != (self.memory_.shape[0], P)
-            or self.noise_.ndim != 2
-            or self.noise_.shape[1] != P
-        ):
-            raise ModelError(
-                f"refined model state: shapes disagree (basis {self.basis_.shape}, dual_coef "
-                f"{self.dual_coef_.shape}, memory {self.memory_.shape}, residuals {self.residuals_.shape}, "
-                f"noise {self.noise_.shape})"
-            )
+            setattr(self, k, float(st[k]))
+        self._check_shapes()
         self._prepare()
         return self
+
+    def _check_shapes(self) -> None:
+        if self.basis_.ndim != 2 or self.x_mean_.ndim != 1:
+            raise ModelError(
+                f"refined model state: basis {self.basis_.shape} must be (B, D) and x_mean "
+                f"{self.x_mean_.shape} (P,)"
+            )
+        (B, D), P = self.basis_.shape, self.x_mean_.shape[0]
+        want = {
+            "dual_coef": (self.dual_coef_, (B, P)),
+            "memory": (self.memory_, (self.memory_.shape[0], D)),
+            "residuals": (self.residuals_, (self.memory_.shape[0], P)),
+            "noise": (self.noise_, (self.noise_.shape[0], P)),
+            "u_range": (self.u_range_, (2,)),
+            "presence_coef": (self.presence_coef_, (4,)),
+            "presence_dual": (self.presence_dual_, (B,)),
+        }
+        for name, (a, shape) in want.items():
+            if a.shape != shape:
+                raise ModelError(
+                    f"refined model state: shapes disagree: {name} {a.shape}, expected "
+                    f"{shape} (basis {self.basis_.shape}, memory {self.memory_.shape})"
+                )
+
+
+def _check_fit_inputs(
+    Z: object, X: object, groups: object, n_folds: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64] | None]:
+    """Validated Z (N, D), X (N, P) and group ids (N,) (None without groups)."""
+    Z = check_histograms(Z, "Z")
+    X = np.asarray(X, dtype=np.float64)
+    n = Z.shape[0]
+    if X.ndim != 2 or X.shape[0] != n:
+        raise ShapeError(f"X must be an array of shape ({n}, P), got {X.shape}")
+    if not np.all(np.isfinite(X)):
+        raise ShapeError(f"X {X.shape} holds NaN or inf entries")
+    if n < 4 * n_folds:
+        raise ShapeError(f"Z {Z.shape}: need at least {4 * n_folds} training rows")
+    if groups is None:
+        return Z, X, None
+    g = np.asarray(groups)
+    if g.shape != (n,):
+        raise ShapeError(f"groups must be an array of shape ({n},), got {g.shape}")
+    return Z, X, np.unique(g, return_inverse=True)[1].ravel()
+
+
+def _neighbour_residuals(
+    X_mem: NDArray[np.float64],
+    r_mem: NDArray[np.float64],
+    idx: NDArray[np.int64],
+    query_fold: NDArray[np.int64],
+    lam: float,
+) -> NDArray[np.float64]:
+    """x_i - lam r(z_i) (C, k, P) of each calibration query's neighbours idx (C, k), with
+    r the fold model that did not see the query (r_mem (F, N', P)) or the neighbour's own
+    out-of-fold regression (r_mem (1, N', P))."""
+    if r_mem.shape[0] == 1:
+        return (X_mem - lam * r_mem[0])[idx]
+    out = np.empty((idx.shape[0], idx.shape[1], X_mem.shape[1]))
+    for f in range(r_mem.shape[0]):
+        qf = query_fold == f
+        out[qf] = (X_mem - lam * r_mem[f])[idx[qf]]
+    return out
+
+
+def _best_modes(
+    H: NDArray[np.float64], X: NDArray[np.float64], error_fn: ErrorFn | None
+) -> NDArray[np.int64]:
+    """Index (C,) of the hypothesis of H (C, K, P) nearest the truth X (C, P), by error_fn
+    (default: Euclidean)."""
+    if error_fn is None:
+        err = np.sum((H - X[:, None]) ** 2, axis=2)
+    else:
+        err = np.stack([np.asarray(error_fn(H[:, q], X), float) for q in range(H.shape[1])], axis=1)
+        if err.shape != H.shape[:2]:
+            raise ShapeError(f"error_fn must return shape ({H.shape[0]},), got {err.shape[:1]}")
+    return np.argmin(err, axis=1)
 
 
 # ---------------------------------------------------------------------------- calibration

@@ -11,14 +11,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import Config, Interval, Rule, validate
+from .config import Config, Interval, Options, Rule, validate
 from .errors import InputError, ShapeError
-from .model import PoseModel, load_npz
+from .model import REGRESSORS, PoseModel, PoseRegressor, load_npz, make_regressor
 
 
 @dataclass(frozen=True)
@@ -31,8 +31,9 @@ class TrainConfig:
     dataset_dir: where `train` (from mocap) renders its dataset ("" = a temporary folder).
     seed: seed of dataset rendering, codebook/negative sampling and dynamics views; the
       other stages have their own `seed` keys (CLI --seed sets every one).
-    regressor: "refined" (default: kernel regressor + neighbour modes, mocapcam/refine.py,
-      beyond the paper) or "mixture" (the paper-faithful mixture of regressors, [mixture]).
+    regressor: a model.REGRESSORS name: "refined" (default: kernel regressor + neighbour
+      modes, mocapcam/refine.py, beyond the paper, [refine]) or "mixture" (the paper's KPCA
+      + mixture of regressors, [kpca] and [mixture]).
     """
 
     codebook_silhouettes: int = 1500
@@ -40,9 +41,10 @@ class TrainConfig:
     dynamics_views: int = 4
     dataset_dir: str = ""
     seed: int = 0
-    regressor: Literal["refined", "mixture"] = "refined"
+    regressor: str = "refined"
 
     constraints: ClassVar[dict[str, Rule]] = {
+        "regressor": Options(*REGRESSORS),
         "codebook_silhouettes": Interval(10, 1_000_000),
         "dynamics_fps": Interval(1.0, 1000.0),
         "dynamics_views": Interval(1, 360),
@@ -139,38 +141,19 @@ def fit_regressor(
     groups: NDArray[Any] | None = None,
     error_fn: Any = None,
     kind: str | None = None,
-) -> tuple[Any, Any, dict]:
-    """KPCA on Z, then the regressor chosen by cfg.train.regressor (or `kind`):
-    - "mixture": the paper's mixture of regressors on (phi(Z), X), its presence probability
-      calibrated against Z_negative (descriptors of non-human blobs) when given;
-    - "refined": `refine.RefinedMixture` on Z (groups: clip of each row, for held-out-clip
-      calibration; error_fn(H, X) -> (M,): which mode counts as correct).
-    Returns (kpca, regressor, timings)."""
-    from .kpca import KernelPCA
-    from .mixture import MixtureOfRegressors
-
+) -> tuple[PoseRegressor, dict]:
+    """The regressor named by cfg.train.regressor (or `kind`, see model.REGRESSORS) fitted
+    on descriptors Z (N, D) and poses X (N, P), with the hints Z_negative (descriptors of
+    non-human blobs, for presence), groups (clip of each row, for held-out-clip
+    calibration) and error_fn(H, X) -> (M,) (which mode counts as correct).
+    Returns (regressor, timings)."""
     kind = kind or cfg.train.regressor
     Z, X = check_training_arrays(Z, X)
     t0 = time.perf_counter()
-    kpca = KernelPCA(cfg.kpca).fit(Z)
-    t1 = time.perf_counter()
-    if kind == "refined":
-        from .refine import RefinedMixture
-
-        reg = RefinedMixture(cfg.refine).fit(
-            Z, X, groups=groups, error_fn=error_fn, Z_negative=Z_negative
-        )
-    else:
-        Phi = kpca.transform(Z)
-        reg = MixtureOfRegressors(cfg.mixture).fit(
-            Phi,
-            X,
-            residual=kpca.reconstruction_error(Z),
-            Phi_negative=None if Z_negative is None else kpca.transform(Z_negative),
-            residual_negative=None if Z_negative is None else kpca.reconstruction_error(Z_negative),
-        )
-    t2 = time.perf_counter()
-    return kpca, reg, {"kpca_s": t1 - t0, f"{kind}_s": t2 - t1}
+    reg = make_regressor(kind, cfg).fit(
+        Z, X, groups=groups, error_fn=error_fn, Z_negative=Z_negative
+    )
+    return reg, {f"{kind}_s": time.perf_counter() - t0}
 
 
 def train_from_descriptors(path: str | Path, cfg: Config, seed: int = 0) -> PoseModel:
@@ -190,10 +173,9 @@ def train_from_descriptors(path: str | Path, cfg: Config, seed: int = 0) -> Pose
     )
     if len(names) != X.shape[1]:
         raise ShapeError(f"pose_names must have {X.shape[1]} entries, got {len(names)}")
-    kpca, mixture, timing = fit_regressor(Z, X, cfg, seed)
+    regressor, timing = fit_regressor(Z, X, cfg, seed)
     return PoseModel(
-        kpca=kpca,
-        mixture=mixture,
+        regressor=regressor,
         pose_names=names,
         metadata={
             "config": cfg.to_dict(),
@@ -292,7 +274,7 @@ def train_from_dataset(
     Z = describe_dataset(descriptor, ds.masks, n, progress=progress, desc="train: descriptors")
     t2 = time.perf_counter()
     Zneg = descriptor.transform_masks(negative_masks(rng, 500, ds.canvas))
-    kpca, mixture, timing = fit_regressor(
+    regressor, timing = fit_regressor(
         Z,
         ds.x.astype(np.float64),
         cfg,
@@ -309,8 +291,7 @@ def train_from_dataset(
     t4 = time.perf_counter()
     timing.update(codebook_s=t1 - t0, descriptors_s=t2 - t1, dynamics_s=t4 - t3)
     return PoseModel(
-        kpca=kpca,
-        mixture=mixture,
+        regressor=regressor,
         pose_names=pose_vector_names(ds.pose_space),
         descriptor=descriptor,
         pose_space=ds.pose_space,

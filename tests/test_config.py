@@ -192,7 +192,7 @@ def test_stage_seed_keys_take_effect_in_training(tmp_path, section):
         .with_section("kpca", max_basis=60, n_components=8)
         .with_section("mixture", n_clusters=3, min_component_size=5)
         .with_section("refine", max_basis=60, max_memory=100, max_calibration=40)
-        .with_section("train", regressor="mixture" if section == "mixture" else "refined")
+        .with_section("train", regressor="refined" if section == "refine" else "mixture")
     )
 
     def arrays(cfg):

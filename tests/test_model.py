@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -46,7 +48,7 @@ def test_refined_array_model_finds_both_branches(tmp_path):
     np.savez(tmp_path / "t.npz", descriptors=Z, poses=X)
     cfg = load_config().with_section("refine", alpha=1e-2, median_step=0.0)
     model = train_from_descriptors(tmp_path / "t.npz", cfg, seed=0)
-    assert model.regressor == "refined"
+    assert model.regressor.name == "refined"
     model.save(tmp_path / "m.npz")
     model = PoseModel.load(tmp_path / "m.npz")
     Zt, _, t = _two_valued(100, np.random.default_rng(1))
@@ -102,10 +104,73 @@ def test_load_errors(tmp_path, array_model):
     model, _ = array_model
     model.save(tmp_path / "m.npz")
     with np.load(tmp_path / "m.npz") as f:
-        arrays = {k: f[k] for k in f.files if not k.startswith("mixture.")}
-    np.savez(tmp_path / "cut.npz", **arrays)
-    with pytest.raises(ModelError, match="missing array"):
+        arrays = {k: f[k] for k in f.files}
+    cut = {k: v for k, v in arrays.items() if k != "regressor.weights"}
+    np.savez(tmp_path / "cut.npz", **cut)
+    with pytest.raises(ModelError, match="missing array 'regressor.weights'"):
         PoseModel.load(tmp_path / "cut.npz")
+
+
+def _resave(tmp_path, arrays, **changes):
+    """A copy of a model file's arrays with some replaced (metadata: a dict of changes)."""
+    out = dict(arrays)
+    meta = json.loads(str(out["metadata"]))
+    meta.update(changes.pop("metadata", {}))
+    out["metadata"] = np.array(json.dumps(meta))
+    out.update(changes)
+    path = tmp_path / "bad.npz"
+    np.savez(path, **out)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"metadata": {"format_version": 1}}, "wrong model version: format version 1"),
+        ({"metadata": {"format": "other"}}, "not a mocapcam model"),
+        ({"metadata": {"regressor": "magic"}}, "unknown regressor 'magic'"),
+        ({"metadata": {"pose_names": ["a"]}}, "pose_names is 1, the regressor has 2"),
+        ({"metadata": {"has_dynamics": "yes"}}, "'has_dynamics' must be a bool"),
+        ({"regressor.noise": np.full((2, 2), np.nan)}, "'regressor.noise' holds NaN or inf"),
+        ({"regressor.kpca.alphas": np.zeros((3, 3))}, "kernel PCA state: basis"),
+        ({"regressor.coef": np.zeros((2, 2, 3))}, "shapes disagree"),
+        ({"regressor.kpca.config": np.array("[1, 2]")}, "stored config does not fit"),
+    ],
+)
+def test_load_validates_every_part(array_model, tmp_path, change, message):
+    model, _ = array_model
+    model.save(tmp_path / "m.npz")
+    with np.load(tmp_path / "m.npz") as f:
+        arrays = {k: f[k] for k in f.files}
+    with pytest.raises(ModelError, match=message) as e:
+        PoseModel.load(_resave(tmp_path, arrays, **change))
+    assert "\n" not in str(e.value)
+    assert str(tmp_path / "bad.npz") in str(e.value)
+
+
+def test_metadata_must_be_a_json_object(array_model, tmp_path):
+    model, _ = array_model
+    model.save(tmp_path / "m.npz")
+    with np.load(tmp_path / "m.npz") as f:
+        arrays = {k: f[k] for k in f.files}
+    arrays["metadata"] = np.array("[1, 2, 3]")
+    np.savez(tmp_path / "list.npz", **arrays)
+    with pytest.raises(ModelError, match="must be a JSON object"):
+        PoseModel.load(tmp_path / "list.npz")
+
+
+def test_regressors_follow_the_protocol(array_model):
+    from mocapcam.model import REGRESSORS, PoseRegressor, regressor_class
+
+    members = ("from_config", "fit", "estimate", "n_modes", "n_features", "pose_dim")
+    for name in REGRESSORS:
+        cls = regressor_class(name)
+        assert cls.name == name
+        assert all(hasattr(cls, m) for m in (*members, "to_arrays", "from_arrays"))
+    model, _ = array_model
+    assert isinstance(model.regressor, PoseRegressor)
+    b = model.estimate_batch(_two_valued(5, np.random.default_rng(4))[0])
+    assert b.weights.shape == (5, model.regressor.n_modes) and b.presence.shape == (5,)
 
 
 def test_bad_training_arrays(tmp_path):

@@ -153,6 +153,18 @@ def test_round_trip_and_density(fitted, tmp_path) -> None:
         RefinedMixture.from_arrays(bad, "refine.")
 
 
+def test_presence_is_a_function_of_its_argument(fitted) -> None:
+    """presence(Z) depends on Z only: the same as estimate(Z)'s, whatever ran before."""
+    m, Z, _ = fitted
+    a, b = Z[:30], Z[30:60]
+    p_a = m.presence(a)
+    m.estimate(b)  # another query in between must not leak into presence(a)
+    np.testing.assert_array_equal(m.presence(a), p_a)
+    np.testing.assert_allclose(m.estimate(a).presence, p_a, rtol=1e-12)
+    with pytest.raises(TypeError):
+        m.presence(a, residual=np.zeros(30))  # no ignored arguments
+
+
 def test_presence_high_on_humans_low_on_other_blobs(fitted) -> None:
     m, _, _ = fitted
     Zq, _, _ = two_valued(200, 5)
