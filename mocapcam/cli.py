@@ -338,6 +338,38 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     _common(et)
 
 
+def _add_eval_directions(sub: argparse._SubParsersAction) -> None:
+    ed = _subparser(
+        sub,
+        "eval-directions",
+        "front/back over a synth-video suite of walking directions",
+        "Render (or reuse) a synth-video clip per walking direction (towards, away, "
+        "diagonals, sideways, turning; test characters, held-out clips), run the pipeline "
+        "and print heading flips, 3D joint error, on/off switches and jumps of the tracker, "
+        "the smoothed trajectory and the per-frame top mode.",
+    )
+    _model(ed)
+    ed.add_argument(
+        "--clips",
+        type=Path,
+        default=Path("recordings/directions"),
+        help="folder of the suite's clips (rendered when missing)",
+    )
+    ed.add_argument(
+        "--mocap", type=Path, default=DEFAULT_MOCAP, help="Bandai mocap folder for the clips"
+    )
+    ed.add_argument(
+        "--tracker-from",
+        type=Path,
+        default=None,
+        help="evaluate another tracker.py (e.g. `git show REV:mocapcam/tracker.py`) on the "
+        "same observations",
+    )
+    ed.add_argument("--only", nargs="+", default=(), help="clip names to run (default: all)")
+    ed.add_argument("--out", type=Path, default=None, help="also write the figures as JSON")
+    _common(ed)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     b = _subparser(
         sub,
@@ -364,6 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     for add in (_add_run, _add_export, _add_synth, _add_train, _add_predict, _add_eval, _add_bench):
         add(sub)
+    _add_eval_directions(sub)
     return ap
 
 
@@ -401,7 +434,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.print_help()
         return EXIT_USAGE
     setup_logging(getattr(args, "verbose", False), getattr(args, "quiet", False))
-    if args.command in ("run", "bench", "eval-track", "predict"):
+    if args.command in ("run", "bench", "eval-track", "eval-directions", "predict"):
         # Per-frame work is many small matrix products: BLAS threads only add contention
         # (set before NumPy is first imported; an explicit user setting wins).
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):

@@ -337,6 +337,25 @@ def cmd_eval_track(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval_directions(args: argparse.Namespace) -> int:
+    from .directions import evaluate_directions, format_directions, write_json
+
+    cfg = _config(args)
+    report = evaluate_directions(
+        args.clips,
+        args.mocap,
+        args.model,
+        cfg,
+        seed=_seed(args, cfg),
+        tracker_from=args.tracker_from,
+        only=args.only,
+    )
+    print(format_directions(report))
+    if args.out is not None:
+        write_json(report, args.out)
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import run_bench
 

@@ -339,3 +339,93 @@ def test_particles_are_distinct_rows_gathered(dynamics, resampler):
             assert len(np.unique(d.reshape(len(d), -1), axis=0)) == len(d) <= 120
             assert np.bincount(par).min() >= 1
     assert seen > 20
+
+
+# ------------------------------------------------------------------ front/back over time
+def _walk_towards_camera(space, frames: int = 150, twin_share: float = 0.6, seed: int = 0):
+    """A Bandai walk seen by a level camera (f = 386 px, 640x360) that the walker
+    approaches from 9 m to 4 m: truth x (T, P), and per frame a PoseEstimate whose mixture
+    holds the truth and its depth-mirror twin (the twin more likely: weight twin_share),
+    with the silhouette box of a 1.7 m person at that place."""
+    from conftest import BANDAI
+
+    from mocapcam.containers import Silhouette
+    from mocapcam.motion import load_motion
+
+    walk = load_motion(BANDAI / "dataset-1_walk_normal_001.bvh")
+    pel = walk.joint_positions()[:, walk.skeleton.index(space.pelvis)]
+    d = pel[-1] - pel[0]
+    yaw = np.arctan2(d[0], d[2])  # travel azimuth about world Y
+    c, s = np.cos(yaw), np.sin(yaw)
+    # world -> camera: turn the travel onto world +Z, then a camera looking along -Z
+    r_cw = np.diag([1.0, -1.0, -1.0]) @ np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
+    x = space.encode(walk, r_cw)[:frames]
+    rng = np.random.default_rng(seed)
+    f, depth = 386.0, np.linspace(9000.0, 4000.0, frames)
+    lateral = 300.0 * np.sin(np.linspace(0, 1, frames))
+    estimates, silhouettes = [], []
+    for t in range(frames):
+        means = np.stack([x[t], space.twin(x[t])]) + rng.normal(0, 0.03, (2, space.dim))
+        w = np.array([1 - twin_share, twin_share])
+        o = np.argsort(-w)
+        dens = PoseDensity(w[o], means[o], np.full((2, space.dim), 0.03**2))
+        estimates.append(PoseEstimate(dens, 0.95, np.zeros(2)))
+        h = f * 1700.0 / depth[t] * (1 + rng.normal(0, 0.01))
+        u = 320.0 + f * lateral[t] / depth[t]
+        bbox = (round(u - 0.15 * h), round(300.0 - h), round(0.3 * h), round(h))
+        silhouettes.append(
+            Silhouette(
+                np.zeros((360, 640), np.uint8), 1.0, np.zeros((0, 2), np.float32), bbox, True
+            )
+        )
+    return x, estimates, silhouettes
+
+
+def _flipped(space, x, x_true) -> np.ndarray:
+    d = np.angle(np.exp(1j * (space.heading(x) - space.heading(x_true))))
+    return np.abs(d) > np.pi / 2
+
+
+def test_walk_towards_the_camera_is_tracked_with_the_right_heading():
+    """The silhouette cannot tell facing the camera from facing away (the twin is even the
+    more likely mode); the travel direction (the box grows: the person approaches) can."""
+    from mocapcam.model import PoseModel
+
+    model = PoseModel.load()
+    space = model.pose_space
+    x, estimates, silhouettes = _walk_towards_camera(space)
+    tracker = CondensationTracker(model.dynamics, TrackerConfig(), seed=0, space=space)
+    states = [tracker.update(e, s) for e, s in zip(estimates, silhouettes, strict=True)]
+    tracked = np.array([s.tracked for s in states])
+    assert tracked[2:].all() and tracker.switches == 1
+    pose = np.stack([s.pose for s in states])
+    top = np.stack([e.density.means[0] for e in estimates])
+    settled = np.arange(30, len(x))  # once the travel direction is known (15-frame window)
+    assert _flipped(space, top[settled], x[settled]).mean() > 0.9  # the top mode is the twin
+    assert _flipped(space, pose[settled], x[settled]).mean() <= 0.05
+    smooth = tracker.smooth()
+    assert _flipped(space, smooth[2:], x[2:]).mean() <= 0.05  # the smoother: from the start
+    # without a pose space (no twins, no travel evidence) it follows the likelier twin
+    plain = CondensationTracker(model.dynamics, TrackerConfig(), seed=0)
+    pose0 = np.stack([plain.update(e, s).pose for e, s in zip(estimates, silhouettes, strict=True)])
+    assert _flipped(space, pose0[settled], x[settled]).mean() > 0.5
+
+
+def test_on_off_does_not_flicker_on_presence_dips(dynamics):
+    """A clean walk whose presence drops to 0.12 on a fifth of the frames (issue 10.5):
+    one switch on, none off."""
+    rng = np.random.default_rng(3)
+    truth = _path(np.arange(200), 0.0)
+    presence = np.where(rng.random(200) < 0.2, 0.12, 0.9)
+    ests = [
+        PoseEstimate(
+            PoseDensity(
+                np.ones(1), truth[t : t + 1] + rng.normal(0, 0.02, (1, P)), np.full((1, P), 0.01)
+            ),
+            float(presence[t]),
+            np.zeros(2),
+        )
+        for t in range(200)
+    ]
+    tracker, states = _run(dynamics, ests)
+    assert tracker.switches == 1 and all(s.tracked for s in states[3:])

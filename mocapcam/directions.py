@@ -1,0 +1,441 @@
+"""`mocapcam eval-directions`: front/back over a suite of walking directions (issue 10.2).
+
+A `synth-video` clip per walking direction (towards, away, the four diagonals, both ways
+sideways, and a turning walk), with test characters (gus, hana) and held-out clips (the
+"proud" style is held out of training), is run through the pipeline with a model; per
+direction and overall it prints, on the frames where the person is in the picture and the
+tracker is on:
+
+* heading flips: pelvis heading more than 90 degrees wrong (% of those frames), for the
+  tracker, the smoothed trajectory and the per-frame top mode;
+* 3D joint error (mm, pelvis-centred, camera frame) of the same three on the same frames;
+* on/off switches of the tracker per clip (an ideal clip has 2 per pass: on, then off);
+* jumps: consecutive frames whose joints move by more than 200 mm (any joint);
+* stride: the mean distance between the feet relative to the truth's.
+
+Phases: build the clips (cached in a folder, reused when present), observe each clip once
+(background -> descriptor -> model, the pipeline without its tracker), track the stored
+observations (so that another tracker implementation, e.g. the tracker of an earlier
+commit, is compared on exactly the same observations), score.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import inspect
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import Config
+from .containers import PoseEstimate, Silhouette
+from .errors import InputError
+from .model import PoseModel, load_npz
+from .pose import PoseSpace, joint_error_mm, mirror_name
+
+
+@dataclass(frozen=True)
+class DirectionClip:
+    """One clip of the suite: name, walking azimuths (SynthVideoConfig.directions), Bandai
+    clip stems (one pass each) and character."""
+
+    name: str
+    directions: tuple[float, ...]
+    clips: tuple[str, ...]
+    character: str
+
+
+_WALKS = ("dataset-1_walk_proud_001", "dataset-1_walk_proud_002")
+_TURNS = ("dataset-1_walk-left_proud_001", "dataset-1_walk-right_proud_001")
+
+#: The suite: 8 straight directions and a turning walk; gus and hana are test characters,
+#: the "proud" clips are held out of training.
+SUITE: tuple[DirectionClip, ...] = (
+    DirectionClip("towards", (90.0,), _WALKS, "hana"),
+    DirectionClip("away", (-90.0,), _WALKS, "gus"),
+    DirectionClip("diag-towards-right", (45.0,), _WALKS, "gus"),
+    DirectionClip("diag-towards-left", (135.0,), _WALKS, "hana"),
+    DirectionClip("diag-away-right", (-45.0,), _WALKS, "hana"),
+    DirectionClip("diag-away-left", (-135.0,), _WALKS, "gus"),
+    DirectionClip("sideways-right", (0.0,), _WALKS, "hana"),
+    DirectionClip("sideways-left", (180.0,), _WALKS, "gus"),
+    DirectionClip("turning", (0.0, 180.0), _TURNS, "hana"),
+)
+
+#: A joint moving more than this between consecutive frames is a jump (mm).
+JUMP_MM = 200.0
+
+
+# ------------------------------------------------------------------------------ 1. clips
+def build_suite(folder: Path, mocap_dir: Path, space: PoseSpace, seed: int = 0) -> list[Path]:
+    """Render the suite's clips into folder (NAME.mp4 + NAME.npz), reusing existing ones.
+    Returns the mp4 paths in SUITE order."""
+    from .synth import SynthVideoConfig, make_synth_video
+
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for i, clip in enumerate(SUITE):
+        mp4, npz = folder / f"{clip.name}.mp4", folder / f"{clip.name}.npz"
+        if not (mp4.exists() and npz.exists()):
+            paths = [mocap_dir / f"{stem}.bvh" for stem in clip.clips]
+            missing = [str(p) for p in paths if not p.exists()]
+            if missing:
+                raise InputError(f"eval-directions: mocap clip not found: {missing[0]}")
+            cfg = SynthVideoConfig(
+                character=clip.character, directions=clip.directions, start_empty=True
+            )
+            make_synth_video(paths, mp4, npz, cfg=cfg, seed=seed + i, pose_space=space)
+        out.append(mp4)
+    return out
+
+
+# ------------------------------------------------------------------------------ 2. observe
+@dataclass
+class Observations:
+    """One clip's per-frame model outputs: estimates (None: no silhouette), silhouettes
+    (None when not present; masks dropped, shapes kept for the image size)."""
+
+    estimates: list[PoseEstimate | None]
+    silhouettes: list[Silhouette | None]
+
+
+def observe(video: Path, model: PoseModel, cfg: Config, n_frames: int) -> Observations:
+    """The pipeline without its tracker over the first n_frames of video."""
+    from .pipeline import Pipeline
+    from .sources import open_source
+
+    no_track = replace(cfg, run=replace(cfg.run, track=False))
+    pipe = Pipeline(model, no_track, joints=False)
+    est: list[PoseEstimate | None] = []
+    sil: list[Silhouette | None] = []
+    for r in pipe.process(open_source("video", str(video))):
+        if r.frame.index >= n_frames:
+            break
+        est.append(r.estimate)
+        s = r.silhouette
+        small = np.zeros((1, 1), np.uint8)
+        sil.append(
+            Silhouette(np.broadcast_to(small, s.mask.shape), s.scale, s.contour, s.bbox, s.present)
+            if s.present
+            else None
+        )
+    return Observations(est, sil)
+
+
+def save_observations(obs: Observations, path: Path, key: str) -> None:
+    """Observations -> .npz (padded arrays + JSON metadata holding `key`), atomically."""
+    from .model import atomic_savez
+
+    n = len(obs.estimates)
+    ests = [e for e in obs.estimates if e is not None]
+    k = max((len(e.density.weights) for e in ests), default=1)
+    p = ests[0].density.means.shape[1] if ests else 1
+    w, mu, var = np.zeros((n, k)), np.zeros((n, k, p)), np.ones((n, k, p))
+    pres, has = np.zeros(n), np.zeros(n, bool)
+    bbox, shape, scale = np.zeros((n, 4), np.int64), np.zeros((n, 2), np.int64), np.ones(n)
+    for i, (e, s) in enumerate(zip(obs.estimates, obs.silhouettes, strict=True)):
+        if e is not None:
+            m = len(e.density.weights)
+            w[i, :m], mu[i, :m], var[i, :m] = (
+                e.density.weights,
+                e.density.means,
+                e.density.variances,
+            )
+            pres[i], has[i] = e.presence, True
+        if s is not None:
+            bbox[i], shape[i], scale[i] = s.bbox, s.mask.shape, s.scale
+    meta = np.array(json.dumps({"key": key}))
+    atomic_savez(
+        path,
+        {
+            "weights": w,
+            "means": mu,
+            "variances": var,
+            "presence": pres,
+            "has": has,
+            "bbox": bbox,
+            "shape": shape,
+            "scale": scale,
+            "metadata": meta,
+        },
+    )
+
+
+def load_observations(path: Path, key: str) -> Observations | None:
+    """The cached observations of `path` if they were made with `key`, else None."""
+    from .containers import PoseDensity
+
+    if not path.exists():
+        return None
+    a = load_npz(path, "observation cache")
+    if json.loads(str(a["metadata"])).get("key") != key:
+        return None
+    est: list[PoseEstimate | None] = []
+    sil: list[Silhouette | None] = []
+    for i in range(len(a["has"])):
+        ok = a["weights"][i] > 0
+        est.append(
+            PoseEstimate(
+                PoseDensity(a["weights"][i, ok], a["means"][i, ok], a["variances"][i, ok]),
+                float(a["presence"][i]),
+                np.zeros(0),
+            )
+            if a["has"][i]
+            else None
+        )
+        present = bool(a["shape"][i, 0])
+        sil.append(
+            Silhouette(
+                np.broadcast_to(np.zeros((1, 1), np.uint8), tuple(a["shape"][i])),
+                float(a["scale"][i]),
+                np.zeros((0, 2), np.float32),
+                tuple(int(v) for v in a["bbox"][i]),
+                True,
+            )
+            if present
+            else None
+        )
+    return Observations(est, sil)
+
+
+# ------------------------------------------------------------------------------ 3. track
+def load_tracker_module(path: Path | None) -> ModuleType:
+    """mocapcam.tracker, or a tracker.py from elsewhere (e.g. `git show REV:mocapcam/
+    tracker.py`) loaded inside the mocapcam package, so that its relative imports resolve."""
+    if path is None:
+        from . import tracker
+
+        return tracker
+    if not Path(path).is_file():
+        raise InputError(f"--tracker-from: no such file: {path}")
+    spec = importlib.util.spec_from_file_location("mocapcam._tracker_under_test", path)
+    mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    sys.modules[spec.name] = mod  # type: ignore[union-attr]
+    spec.loader.exec_module(mod)  # type: ignore[union-attr]
+    return mod
+
+
+@dataclass
+class Tracked:
+    """Per-frame outputs: tracked (F,), tracker and smoothed poses (F, P) NaN when off."""
+
+    tracked: NDArray[np.bool_]
+    track: NDArray[np.float64]
+    smooth: NDArray[np.float64]
+
+
+def track(obs: Observations, model: PoseModel, cfg: Config, mod: ModuleType, seed: int) -> Tracked:
+    """Run a tracker implementation over stored observations."""
+    cls = mod.CondensationTracker
+    kw = {"space": model.pose_space} if "space" in inspect.signature(cls).parameters else {}
+    tracker = cls(model.dynamics, _tracker_config(mod, cfg), seed=seed, **kw)
+    with_sil = "silhouette" in inspect.signature(tracker.update).parameters
+    n, p = len(obs.estimates), model.dynamics.dim  # type: ignore[union-attr]
+    tracked, poses = np.zeros(n, bool), np.full((n, p), np.nan)
+    for i, (e, s) in enumerate(zip(obs.estimates, obs.silhouettes, strict=True)):
+        st = tracker.update(e, s) if with_sil else tracker.update(e)
+        tracked[i] = st.tracked
+        if st.tracked:
+            poses[i] = st.pose
+    return Tracked(tracked, poses, np.asarray(tracker.smooth(), dtype=np.float64)[:n])
+
+
+def _tracker_config(mod: ModuleType, cfg: Config) -> Any:
+    """cfg.tracker for this implementation (fields it does not know are dropped)."""
+    if isinstance(cfg.tracker, mod.TrackerConfig):
+        return cfg.tracker
+    names = set(inspect.signature(mod.TrackerConfig).parameters)
+    return mod.TrackerConfig(**{k: v for k, v in vars(cfg.tracker).items() if k in names})
+
+
+# ------------------------------------------------------------------------------ 4. score
+def heading_error_deg(
+    space: PoseSpace, x: NDArray[np.float64], x_true: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """|heading(x) - heading(x_true)| wrapped to [0, 180] degrees, (N,)."""
+    d = space.heading(x) - space.heading(x_true)
+    return np.degrees(np.abs(np.angle(np.exp(1j * d))))
+
+
+def _jumps(j: NDArray[np.float64], ok: NDArray[np.bool_]) -> int:
+    """Consecutive frames (both ok) where some joint moves more than JUMP_MM."""
+    both = ok[1:] & ok[:-1]
+    move = np.linalg.norm(j[1:] - j[:-1], axis=-1).max(axis=-1)
+    return int(np.sum(both & (move > JUMP_MM)))
+
+
+def _feet(space: PoseSpace) -> tuple[int, int]:
+    names = list(space.joint_names)
+    left = next(
+        i for i, n in enumerate(names) if "foot" in n.lower() and mirror_name(n, names) != n
+    )
+    return left, names.index(mirror_name(names[left], names))
+
+
+def score_clip(
+    truth_path: Path, res: Tracked, obs: Observations, space: PoseSpace
+) -> dict[str, Any]:
+    """Figures of one clip (see the module docstring); also per-frame sums for pooling."""
+    from .synth import truth_pose_vectors
+
+    truth = load_npz(truth_path, "ground-truth file")
+    n = len(res.tracked)
+    x_true = truth_pose_vectors(truth, space)[:n]
+    present = np.asarray(truth["presence"], bool)[:n] & np.isfinite(x_true[:, 0])
+    top = np.full_like(res.track, np.nan)
+    for i, e in enumerate(obs.estimates):
+        if e is not None:
+            top[i] = e.density.means[0]
+    ok = present & res.tracked & np.isfinite(top[:, 0]) & np.isfinite(res.smooth[:, 0])
+    out: dict[str, Any] = {"frames": n, "present": int(present.sum()), "scored": int(ok.sum())}
+    out["tracked_while_present"] = int(np.sum(res.tracked & present))
+    out["switches"] = int(np.sum(res.tracked[1:] != res.tracked[:-1]) + res.tracked[0])
+    jt = space.joints_camera(x_true[ok]) if ok.any() else None
+    fl, fr = _feet(space)
+    for name, x in (("tracker", res.track), ("smoothed", res.smooth), ("top_mode", top)):
+        if not ok.any():
+            out[name] = {"flips": 0, "flip_pct": None, "err_mm": None, "err_sum": 0.0}
+            continue
+        j = space.joints_camera(x[ok])
+        flips = heading_error_deg(space, x[ok], x_true[ok]) > 90.0
+        err = joint_error_mm(j, jt)
+        stride = np.linalg.norm(j[:, fl] - j[:, fr], axis=-1).mean()
+        out[name] = {
+            "flips": int(flips.sum()),
+            "flip_pct": 100.0 * float(flips.mean()),
+            "err_mm": float(err.mean()),
+            "err_sum": float(err.sum()),
+            "jumps": _jumps(j, np.ones(len(j), bool)) if len(j) > 1 else 0,
+            "stride_ratio": float(stride / np.linalg.norm(jt[:, fl] - jt[:, fr], axis=-1).mean()),
+        }
+    if jt is not None and len(jt) > 1:
+        out["truth_jumps"] = _jumps(jt, np.ones(len(jt), bool))
+    return out
+
+
+def pooled(rows: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Overall figures: frame-weighted over the clips."""
+    scored = sum(r["scored"] for r in rows.values())
+    out: dict[str, Any] = {"scored": scored, "switches": sum(r["switches"] for r in rows.values())}
+    out["passes"] = sum(len(c.clips) for c in SUITE if c.name in rows)
+    for name in ("tracker", "smoothed", "top_mode"):
+        flips = sum(r[name]["flips"] for r in rows.values())
+        err = sum(r[name]["err_sum"] for r in rows.values())
+        jumps = sum(r[name].get("jumps", 0) for r in rows.values())
+        out[name] = {
+            "flip_pct": 100.0 * flips / scored if scored else None,
+            "err_mm": err / scored if scored else None,
+            "jumps": jumps,
+        }
+    return out
+
+
+def evaluate_directions(
+    folder: Path,
+    mocap_dir: Path,
+    model_path: Path | None,
+    cfg: Config,
+    seed: int = 0,
+    tracker_from: Path | None = None,
+    only: Sequence[str] = (),
+    reuse_observations: bool = True,
+) -> dict[str, Any]:
+    """Build (or reuse) the suite in `folder`, observe (or reuse the observations cached
+    beside the clips by an earlier run with the same model, configuration and clip), track,
+    score. only: clip names."""
+    model = PoseModel.load(model_path)
+    space = model.pose_space
+    if space is None or model.dynamics is None:
+        raise InputError("eval-directions needs a model with a skeleton and tracker dynamics")
+    mod = load_tracker_module(tracker_from)
+    unknown = [n for n in only if n not in {c.name for c in SUITE}]
+    if unknown:
+        raise InputError(
+            f"eval-directions: unknown clip {unknown[0]!r} (see mocapcam.directions.SUITE)"
+        )
+    videos = build_suite(folder, mocap_dir, space, seed)
+    rows: dict[str, dict[str, Any]] = {}
+    for clip, mp4 in zip(SUITE, videos, strict=True):
+        if only and clip.name not in only:
+            continue
+        n = len(np.asarray(load_npz(mp4.with_suffix(".npz"), "ground-truth file")["presence"]))
+        cache = folder / f"{clip.name}.observations.npz"
+        key = _observation_key(model_path, cfg, mp4)
+        obs = load_observations(cache, key) if reuse_observations else None
+        if obs is None:
+            obs = observe(mp4, model, cfg, n)
+            save_observations(obs, cache, key)
+        res = track(obs, model, cfg, mod, seed)
+        rows[clip.name] = score_clip(mp4.with_suffix(".npz"), res, obs, space)
+    return {
+        "tracker": str(tracker_from) if tracker_from else "mocapcam.tracker",
+        "folder": str(folder),
+        "clips": rows,
+        "overall": pooled(rows),
+    }
+
+
+def _observation_key(model_path: Path | None, cfg: Config, mp4: Path) -> str:
+    """What the observations depend on: the model file, the configuration, the clip."""
+    from .model import BUNDLED_MODEL
+
+    m = Path(model_path) if model_path is not None else BUNDLED_MODEL
+    parts = [str(m.resolve()), str(m.stat().st_mtime_ns), str(mp4.stat().st_mtime_ns)]
+    d = {k: v for k, v in cfg.to_dict().items() if k != "tracker"}
+    parts.append(json.dumps(d, default=str, sort_keys=True))
+    return "|".join(parts)
+
+
+def format_directions(r: dict[str, Any]) -> str:
+    """The table: per clip and overall."""
+
+    def f(v: Any, fmt: str = "{:.1f}") -> str:
+        return "-" if v is None else fmt.format(v)
+
+    head = (
+        f"{'direction':<20}{'frames':>7}{'scored':>7}"
+        f"{'flip% trk':>10}{'smo':>6}{'top':>6}"
+        f"{'err mm trk':>11}{'smo':>6}{'top':>6}"
+        f"{'on/off':>7}{'jumps trk':>10}{'smo':>5}{'top':>5}{'stride trk':>11}{'top':>6}"
+    )
+    lines = [f"mocapcam eval-directions — tracker {r['tracker']}, clips in {r['folder']}", "", head]
+    for name, c in r["clips"].items():
+        t, s, m = c["tracker"], c["smoothed"], c["top_mode"]
+        lines.append(
+            f"{name:<20}{c['frames']:>7}{c['scored']:>7}"
+            f"{f(t['flip_pct']):>10}{f(s['flip_pct']):>6}{f(m['flip_pct']):>6}"
+            f"{f(t['err_mm'], '{:.0f}'):>11}{f(s['err_mm'], '{:.0f}'):>6}{f(m['err_mm'], '{:.0f}'):>6}"
+            f"{c['switches']:>7}{t.get('jumps', 0):>10}{s.get('jumps', 0):>5}{m.get('jumps', 0):>5}"
+            f"{f(t.get('stride_ratio'), '{:.2f}'):>11}{f(m.get('stride_ratio'), '{:.2f}'):>6}"
+        )
+    o = r["overall"]
+    t, s, m = o["tracker"], o["smoothed"], o["top_mode"]
+    lines.append(
+        f"{'overall':<20}{'':>7}{o['scored']:>7}"
+        f"{f(t['flip_pct']):>10}{f(s['flip_pct']):>6}{f(m['flip_pct']):>6}"
+        f"{f(t['err_mm'], '{:.0f}'):>11}{f(s['err_mm'], '{:.0f}'):>6}{f(m['err_mm'], '{:.0f}'):>6}"
+        f"{o['switches']:>7}{t['jumps']:>10}{s['jumps']:>5}{m['jumps']:>5}"
+    )
+    lines += [
+        "",
+        (
+            f"scored = frames with the person in the picture and the tracker on; flip% = pelvis "
+            f"heading > 90 deg wrong; err = mean 3D joint error (pelvis-centred); on/off = "
+            f"tracker switches per clip (ideal: 2 per pass, {o['passes']} passes in all); jumps = "
+            f"consecutive scored frames with a joint moving > {JUMP_MM:.0f} mm; stride = mean "
+            f"distance between the feet / the truth's."
+        ),
+    ]
+    return "\n".join(lines)
+
+
+def write_json(r: dict[str, Any], path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(r, indent=1))
