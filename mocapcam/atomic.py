@@ -20,7 +20,7 @@ import errno
 import fcntl
 import logging
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import Self
@@ -29,7 +29,7 @@ from .errors import OutputError
 
 log = logging.getLogger("mocapcam")
 
-__all__ = ["OutputFile", "check_outputs", "os_error_reason", "partial_path"]
+__all__ = ["OutputFile", "check_outputs", "os_error_reason", "partial_path", "write_atomically"]
 
 
 def partial_path(target: str | Path) -> Path:
@@ -206,3 +206,17 @@ class OutputFile:
                     self.path.unlink(missing_ok=True)
         finally:
             self._release()
+
+
+def write_atomically(
+    target: str | Path, write: Callable[[Path], object], label: str = "--out"
+) -> Path:
+    """`write(path)` into the partial name of `target` under its lock, renamed on success;
+    an OSError on the way becomes an OutputError naming `label`, the path and the reason."""
+    out = OutputFile(target, label)
+    with out:
+        try:
+            write(out.path)
+        except OSError as e:
+            raise OutputError(out.describe(f"cannot write ({os_error_reason(e)})")) from None
+    return out.target

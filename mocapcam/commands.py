@@ -8,9 +8,10 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from .atomic import check_outputs, write_atomically
 from .config import DEFAULT_MOCAP, Config, load_config
 from .errors import InputError, UsageError
-from .model import PoseModel, atomic_savez
+from .model import PoseModel
 
 if TYPE_CHECKING:
     from .export import ExportOptions
@@ -244,8 +245,9 @@ def cmd_synth_video(args: argparse.Namespace) -> int:
     cfg = _config(args)
     out = Path(args.out)
     if out.suffix.lower() != ".mp4":
-        raise InputError(f"--out must be an .mp4 file, got {out}")
+        raise UsageError(f"--out must be an .mp4 file, got {out}")
     truth = out.with_suffix(".npz")
+    check_outputs({"--out": out, "ground truth": truth}, [*(args.mocap or []), args.model])
     vcfg = cfg.synth_video
     if args.seconds is not None:
         vcfg = replace(vcfg, "synth_video", duration_s=args.seconds)
@@ -262,6 +264,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from . import train
     from .batch import use_engine
 
+    check_outputs({"--out": args.out}, [args.descriptors, args.config])
     cfg = _config(args)
     seed = _seed(args, cfg)
     with use_engine(args.engine, args.jobs, args.cluster):  # rendering and descriptors
@@ -271,7 +274,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             model = train.train_from_dataset(args.dataset, cfg, seed)
         else:
             model = train.train_from_mocap(args.mocap or DEFAULT_MOCAP, cfg, seed)
-    model.save(args.out)
+    write_atomically(args.out, model.save)
     import resource
     import time
 
@@ -290,20 +293,30 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_predict(args: argparse.Namespace) -> int:
     from .predict import predict
 
+    check_outputs({"--out": args.out}, [args.model, args.descriptors, args.input])
     arrays = predict(
         PoseModel.load(args.model),
         masks_dir=args.input,
         descriptors=args.descriptors,
         top_k=args.top_k,
     )
-    atomic_savez(args.out, arrays)
+    write_atomically(args.out, lambda p: _savez(p, arrays))
     log.info("mocapcam: %d predictions written to %s", len(arrays["names"]), args.out)
     return 0
+
+
+def _savez(path: Path, arrays: dict) -> None:
+    """np.savez_compressed to exactly `path` (no .npz appended to a partial name)."""
+    import numpy as np
+
+    with open(path, "wb") as f:
+        np.savez_compressed(f, **arrays)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from .evaluate import evaluate_model, format_table
 
+    check_outputs({"--out": args.out}, [args.model, args.config])
     cfg = _config(args)
     report = evaluate_model(
         args.model,
@@ -315,7 +328,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     )
     print(format_table(report))
     if args.out:
-        Path(args.out).write_text(json.dumps(report, indent=2))
+        write_atomically(args.out, lambda p: p.write_text(json.dumps(report, indent=2)))
     return 0
 
 

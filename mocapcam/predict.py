@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import InputError, ModelError
+from .errors import InputError, ModelError, ShapeError
 from .model import PoseModel, load_npz
 
 MASK_SUFFIXES = (".png", ".bmp", ".pgm", ".tif", ".tiff")
@@ -49,7 +49,12 @@ def predict(
         arrays = load_npz(descriptors, "descriptor file")
         if "descriptors" not in arrays:
             raise InputError(f"{descriptors}: missing array 'descriptors' (N, D)")
-        Z = model.check_descriptors(arrays["descriptors"])
+        raw = arrays["descriptors"]
+        if raw.dtype.kind not in "biuf":  # strings, complex, objects: not histograms
+            raise ShapeError(
+                f"{descriptors}: 'descriptors' must be a numeric array, got dtype {raw.dtype}"
+            )
+        Z = model.check_descriptors(raw)
         names = (
             [str(s) for s in arrays["names"]]
             if "names" in arrays
