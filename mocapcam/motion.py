@@ -28,6 +28,7 @@ centimetres) unless given; ASF lengths are in inches divided by ``:units length`
 from __future__ import annotations
 
 import json
+import math
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -518,10 +519,16 @@ def read_bvh(path: str | Path, length_unit_mm: float | None = None) -> Motion:
                     offsets[stack[-1]] = v
                 i += 4
             elif t == "CHANNELS":
+                if not stack or stack[-1] < 0:
+                    raise MotionFormatError(f"{p}: CHANNELS outside a joint (in an End Site?)")
                 n = int(tokens[i + 1])
                 ch = tuple(tokens[i + 2 : i + 2 + n])
                 if len(ch) != n:
                     raise IndexError("CHANNELS list cut short")
+                if len(set(ch)) != len(ch):
+                    raise MotionFormatError(
+                        f"{p}: joint {names[stack[-1]]}: a channel is listed twice ({' '.join(ch)})"
+                    )
                 bad = [c for c in ch if c not in known]
                 if bad:
                     raise MotionFormatError(
@@ -547,8 +554,8 @@ def read_bvh(path: str | Path, length_unit_mm: float | None = None) -> Motion:
     if not m:
         raise MotionFormatError(f"{p}: MOTION section lacks 'Frames:' / 'Frame Time:'")
     n_frames, frame_time = int(m.group(1)), float(m.group(2))
-    if frame_time <= 0:
-        raise MotionFormatError(f"{p}: Frame Time must be > 0, got {frame_time}")
+    if not (math.isfinite(frame_time) and frame_time > 0):
+        raise MotionFormatError(f"{p}: Frame Time must be a finite number > 0, got {frame_time}")
     try:
         values = np.array(motion[m.end() :].split(), dtype=np.float64)
     except ValueError as e:
@@ -593,6 +600,27 @@ def _last_joint(stack: list[int]) -> int:
 # ---------------------------------------------------------------------------------------
 
 
+def _finite(tok: str, p: Path, what: str) -> float:
+    v = float(tok)
+    if not math.isfinite(v):
+        raise MotionFormatError(f"{p}: {what} must be a finite number, got {tok!r}")
+    return v
+
+
+def _vec3(toks: list[str], p: Path, what: str) -> NDArray[np.float64]:
+    """The three finite numbers after a keyword (`toks[1:4]`)."""
+    if len(toks) < 4:
+        raise MotionFormatError(f"{p}: {what} needs 3 numbers, got {' '.join(toks[1:])!r}")
+    return np.array([_finite(v, p, what) for v in toks[1:4]])
+
+
+def _axis_order(tok: str, p: Path, what: str) -> str:
+    order = tok.upper()
+    if sorted(order) != ["X", "Y", "Z"]:
+        raise MotionFormatError(f"{p}: {what} order must be a permutation of XYZ, got {tok!r}")
+    return order
+
+
 def read_asf(path: str | Path) -> Skeleton:
     """Read a CMU ASF skeleton (lengths -> mm, angles of `axis` in the file's unit)."""
     p = Path(path)
@@ -623,17 +651,19 @@ def read_asf(path: str | Path) -> Skeleton:
             if section == "units":
                 if key == "length":
                     length_scale = float(toks[1])
+                    if not (math.isfinite(length_scale) and length_scale > 0):
+                        raise MotionFormatError(f"{p}: :units length must be > 0, got {toks[1]}")
                 elif key == "angle":
                     deg = toks[1].lower().startswith("deg")
             elif section == "root":
                 if key == "order":
                     root_order = [t.lower() for t in toks[1:]]
                 elif key == "axis":
-                    root_axis_order = toks[1].upper()
+                    root_axis_order = _axis_order(toks[1], p, "root axis")
                 elif key == "position":
-                    root_pos = np.array([float(v) for v in toks[1:4]])
+                    root_pos = _vec3(toks, p, "root position")
                 elif key == "orientation":
-                    root_orient = np.array([float(v) for v in toks[1:4]])
+                    root_orient = _vec3(toks, p, "root orientation")
             elif section == "bonedata":
                 if key == "begin":
                     cur = {
@@ -652,12 +682,13 @@ def read_asf(path: str | Path) -> Skeleton:
                     if key == "name":
                         cur["name"] = toks[1]
                     elif key == "direction":
-                        cur["direction"] = np.array([float(v) for v in toks[1:4]])
+                        cur["direction"] = _vec3(toks, p, "bone direction")
                     elif key == "length":
-                        cur["length"] = float(toks[1])
+                        cur["length"] = _finite(toks[1], p, "bone length")
                     elif key == "axis":
-                        cur["axis"] = np.array([float(v) for v in toks[1:4]])
-                        cur["axis_order"] = toks[4].upper() if len(toks) > 4 else "XYZ"
+                        cur["axis"] = _vec3(toks, p, "bone axis")
+                        order = toks[4] if len(toks) > 4 else "XYZ"
+                        cur["axis_order"] = _axis_order(order, p, "bone axis")
                     elif key == "dof":
                         cur["dof"] = [t.lower() for t in toks[1:]]
             elif section == "hierarchy":
@@ -681,6 +712,8 @@ def read_asf(path: str | Path) -> Skeleton:
                     f"{p}: {where}: unknown channel name {d!r} (expected rx ry rz tx ty tz)"
                 )
             out.append(_ASF_DOF[d])
+        if len(set(out)) != len(out):
+            raise MotionFormatError(f"{p}: {where}: a channel is listed twice ({' '.join(dofs)})")
         return tuple(out)
 
     kids: dict[str, list[str]] = {}
