@@ -49,8 +49,10 @@ FORMAT_VERSION = 1
 class DescriptorConfig:
     """Settings of the descriptor (TOML section ``[descriptor]``)."""
 
-    #: Points sampled uniformly along the contour (paper: 400-500 edge points).
-    n_points: int = 300
+    #: Points sampled uniformly along the contour (ref. [1]: 400-500 edge points). The cost
+    #: grows as n^2; 200 instead of 300 changes the bundled model's test errors by < 1 mm
+    #: (docs/results/descriptor_speed.txt) at 0.6x the time.
+    n_points: int = 200
     #: Log-polar bins: radial x angular (paper: 5 x 12 = 60-D contexts).
     n_radial: int = 5
     n_angular: int = 12
@@ -139,6 +141,53 @@ def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     return np.triu_indices(n, 1)
 
 
+@lru_cache(maxsize=8)
+def _pair_rows(n: int, dim: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
+    """(i * dim, j * dim) of the pairs i < j: each pair's histogram row offsets, cached."""
+    i, j = _pairs(n)
+    return (i * dim).astype(np.int32), (j * dim).astype(np.int32)
+
+
+@lru_cache(maxsize=8)
+def _angle_tables(
+    n_angular: int,
+) -> tuple[NDArray[np.float32], NDArray[np.int16], NDArray[np.int16]]:
+    """For n_angular divisible by 4: tan of the bin edges inside one quadrant, and the bin
+    (bin 0 starting at -pi) of code = k + q * quadrant and of its reverse direction, where
+    k counts the edges below |angle| from the x axis and quadrant = left + 2 lower."""
+    q = n_angular // 4
+    slopes = np.tan(np.arange(1, q) * (2 * np.pi / n_angular)).astype(np.float32)
+    k = np.arange(q)
+    lut = np.concatenate([2 * q + k, 4 * q - 1 - k, 2 * q - 1 - k, k]).astype(np.int16)
+    return slopes, lut, ((lut + 2 * q) % n_angular).astype(np.int16)
+
+
+def _angle_bins(
+    dx: NDArray[np.float32], dy: NDArray[np.float32], n_angular: int
+) -> tuple[NDArray[np.integer], NDArray[np.integer]]:
+    """Angular bin of atan2(dy, dx) (bin 0 starting at -pi) and of the reverse direction.
+
+    For n_angular divisible by 4 without atan2 and with few passes: the bin inside a
+    quadrant from comparisons of |dy| with |dx| tan(edge), the quadrant from the signs, one
+    table look-up (a direction exactly on an edge may fall on the other side than atan2's
+    float rounding puts it)."""
+    if n_angular % 4:
+        scale = np.float32(n_angular / (2 * np.pi))
+        ab = np.floor((np.arctan2(dy, dx) + np.float32(np.pi)) * scale).astype(np.intp)
+        rev = np.floor((np.arctan2(-dy, -dx) + np.float32(np.pi)) * scale).astype(np.intp)
+        return ab % n_angular, rev % n_angular
+    slopes, lut, lut_rev = _angle_tables(n_angular)
+    adx, ady = np.abs(dx), np.abs(dy)
+    # quadrants as atan2's half-open intervals [0, 90), [90, 180], [-180, -90), [-90, 0):
+    # a direction on an axis goes to the quadrant counter-clockwise of it (the 1e-6 tilt)
+    e = np.float32(1e-6)
+    code = (dx - e * dy < 0).view(np.int8) + np.int8(2) * (dy + e * dx < 0).view(np.int8)
+    code *= np.int8(n_angular // 4)
+    for t in slopes:
+        code += (ady >= adx * t).view(np.int8)
+    return lut.take(code), lut_rev.take(code)
+
+
 def shape_contexts(
     points: NDArray,
     n_radial: int = 5,
@@ -156,31 +205,28 @@ def shape_contexts(
     of q - p_i (image y down), bin 0 starting at -pi. Each unordered pair is computed once
     (the reverse direction is the opposite angle).
     """
-    p = np.asarray(points, np.float64)
+    p = np.asarray(points, np.float32)
     n = p.shape[0]
     i, j = _pairs(n)
-    dx = (p[j, 0] - p[i, 0]).astype(np.float32)
-    dy = (p[j, 1] - p[i, 1]).astype(np.float32)
-    r = np.hypot(dx, dy)
-    mean_r = 2.0 * float(r.sum(dtype=np.float64)) / (n * (n - 1))
+    dim = (n_radial + 1) * n_angular  # one more ring: the pairs out of range, dropped below
+    ri, rj = _pair_rows(n, dim)
+    x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+    dx, dy = x[j] - x[i], y[j] - y[i]  # 1-D gathers: 3x faster than p[j, 0]
+    r2 = dx * dx + dy * dy
+    mean_r = 2.0 * float(np.sqrt(r2).sum(dtype=np.float64)) / (n * (n - 1))
     if mean_r <= 0:
         raise ShapeError("points have zero spread (all coincide)")
     edges = mean_r * np.exp(np.linspace(np.log(r_inner), np.log(r_outer), n_radial + 1)[1:])
-    rb = np.searchsorted(edges.astype(np.float32), r, side="right")  # n_radial = out of range
-    scale = np.float32(n_angular / (2 * np.pi))
-    ab = np.floor((np.arctan2(dy, dx) + np.float32(np.pi)) * scale).astype(np.intp) % n_angular
-    if n_angular % 2 == 0:
-        ab_rev = (ab + n_angular // 2) % n_angular
-    else:
-        ab_rev = (
-            np.floor((np.arctan2(-dy, -dx) + np.float32(np.pi)) * scale).astype(np.intp) % n_angular
-        )
-    valid = rb < n_radial
-    dim = n_radial * n_angular
-    base = rb * n_angular
-    idx = np.concatenate([(i * dim + base + ab)[valid], (j * dim + base + ab_rev)[valid]])
-    h = np.bincount(idx, minlength=n * dim).reshape(n, dim).astype(np.float64)
-    return h / (n - 1)
+    # radial bin = number of edges <= r (n_radial = out of range), compared as squares
+    rb = np.zeros(len(r2), np.int16)
+    for e2 in (edges * edges).astype(np.float32):
+        rb += r2 >= e2
+    ab, ab_rev = _angle_bins(dx, dy, n_angular)
+    base = rb * np.int16(n_angular)
+    h = np.bincount(ri + (base + ab), minlength=n * dim)
+    h += np.bincount(rj + (base + ab_rev), minlength=n * dim)
+    h = h.reshape(n, n_radial + 1, n_angular)[:, :n_radial].reshape(n, -1)
+    return h.astype(np.float64) / (n - 1)
 
 
 # ---------------------------------------------------------------------- descriptor

@@ -173,3 +173,38 @@ def test_errors(fitted) -> None:
         DescriptorConfig(r_inner=1.0, r_outer=0.5)
     with pytest.raises(ConfigError, match="soft_neighbours"):
         DescriptorConfig(soft_neighbours=0)
+
+
+def _reference_contexts(p, n_radial=5, n_angular=12, r_inner=0.125, r_outer=3.0):
+    """Shape contexts the direct way: all ordered pairs, atan2 angles, log-radial bins."""
+    p = np.asarray(p, np.float64)
+    n = len(p)
+    d = p[None, :, :] - p[:, None, :]  # d[i, j] = p_j - p_i
+    r = np.hypot(d[..., 0], d[..., 1])
+    mean_r = r.sum() / (n * (n - 1))
+    edges = mean_r * np.exp(np.linspace(np.log(r_inner), np.log(r_outer), n_radial + 1)[1:])
+    rb = np.searchsorted(edges, r, side="right")
+    ab = np.floor((np.arctan2(d[..., 1], d[..., 0]) + np.pi) * n_angular / (2 * np.pi))
+    ab = ab.astype(int) % n_angular
+    h = np.zeros((n, n_radial * n_angular))
+    for i in range(n):
+        for j in range(n):
+            if i != j and rb[i, j] < n_radial:
+                h[i, rb[i, j] * n_angular + ab[i, j]] += 1
+    return h / (n - 1)
+
+
+@pytest.mark.parametrize("n_angular", [12, 8, 7])
+def test_fast_contexts_match_the_direct_definition(n_angular: int) -> None:
+    rng = np.random.default_rng(5)
+    # pixel-like points: many pairs exactly on the axes (and, with 8 bins, exactly on a
+    # 45-degree edge, where float rounding alone decides: so off-grid points there)
+    grid = rng.integers(0, 40, (60, 2)).astype(float)
+    if n_angular == 8:
+        grid += rng.uniform(-0.3, 0.3, grid.shape)
+    pts = np.vstack([grid, [[0, 0], [10, 0], [0, 10], [10, 10]]])
+    fast = shape_contexts(pts, n_angular=n_angular)
+    ref = _reference_contexts(pts, n_angular=n_angular)
+    assert fast.shape == ref.shape
+    # same counts except where float32 rounding puts a pair on the other side of an edge
+    assert np.abs(fast - ref).sum() * (len(pts) - 1) <= 0.002 * len(pts) ** 2
