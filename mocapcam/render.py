@@ -169,6 +169,215 @@ def _along(pts: list[NDArray[np.float64]], frac: float) -> NDArray[np.float64]:
     return p[:, 0] + np.einsum("nv,nvi->ni", t, np.diff(p, axis=1))
 
 
+@dataclass(frozen=True)
+class _BodyFrames:
+    """Per-pose body axes (N, 3) unit vectors and landmarks, from the scaled joints P.
+
+    up_low / up_high: spine directions of the lower / upper torso; lat_*: left-right axes
+    at the hips and shoulders; fwd_*: the forward axes (lat x up); hip_c: hip centre.
+    """
+
+    P: NDArray[np.float64]
+    pelvis: NDArray[np.float64]
+    neck: NDArray[np.float64]
+    head: NDArray[np.float64]
+    spine: list[NDArray[np.float64]]
+    hip_c: NDArray[np.float64]
+    up_low: NDArray[np.float64]
+    up_high: NDArray[np.float64]
+    lat_hip: NDArray[np.float64]
+    lat_sh: NDArray[np.float64]
+    fwd_low: NDArray[np.float64]
+    fwd_high: NDArray[np.float64]
+
+
+class _Capsules:
+    """Accumulates capsules: end centres (N, 3) each, radii in mm, part labels."""
+
+    def __init__(self) -> None:
+        self.a: list[NDArray] = []
+        self.b: list[NDArray] = []
+        self.ra: list[float] = []
+        self.rb: list[float] = []
+        self.part: list[int] = []
+
+    def add(self, a: NDArray, b: NDArray, ra: float, rb: float, part: int) -> None:
+        self.a.append(a)
+        self.b.append(b)
+        self.ra.append(ra)
+        self.rb.append(rb)
+        self.part.append(part)
+
+
+def _posed_joints(joints: NDArray, layout: BodyLayout, body: BodyModel) -> NDArray[np.float64]:
+    """Phase 1: joints (N, J, 3) or (J, 3) -> (N, J, 3), scaled by height_scale about the
+    pelvis."""
+    P = np.asarray(joints, dtype=float)
+    if P.ndim == 2:
+        P = P[None]
+    if P.ndim != 3 or P.shape[2] != 3:
+        raise ShapeError(f"joints must be an array of shape (N, J, 3) or (J, 3), got {P.shape}")
+    pelvis = P[:, layout.pelvis]
+    if body.height_scale != 1.0:
+        P = pelvis[:, None] + (P - pelvis[:, None]) * body.height_scale
+    return P
+
+
+def _body_frames(P: NDArray[np.float64], layout: BodyLayout) -> _BodyFrames:
+    """Phase 2: torso axes at the hips and the shoulders."""
+    L, R = layout.limbs["L"], layout.limbs["R"]
+    pelvis = P[:, layout.pelvis]
+    spine = [P[:, j] for j in layout.spine]
+    neck, head = P[:, layout.neck], P[:, layout.head]
+    up_low = _unit(_along(spine, 0.35) - pelvis, _unit(neck - pelvis))
+    up_high = _unit(neck - _along(spine, 0.6), up_low)
+    lat_hip = _ortho(P[:, L["hip"]] - P[:, R["hip"]], up_low)
+    lat_sh = _ortho(P[:, L["shoulder"]] - P[:, R["shoulder"]], up_high)
+    return _BodyFrames(
+        P,
+        pelvis,
+        neck,
+        head,
+        spine,
+        0.5 * (P[:, L["hip"]] + P[:, R["hip"]]),
+        up_low,
+        up_high,
+        lat_hip,
+        lat_sh,
+        _cross(lat_hip, up_low),
+        _cross(lat_sh, up_high),
+    )
+
+
+def _leg_radii(body: BodyModel) -> tuple[float, float, float]:
+    """Leg capsule radii (mm) at the hip, knee and ankle, loose trousers included."""
+    rs, tl = body.radius_scale, body.trousers_loose
+    return body.thigh * rs + 0.4 * tl, body.shin * 1.12 * rs + 0.7 * tl, body.shin * 0.62 * rs + tl
+
+
+def _limb_capsules(f: _BodyFrames, layout: BodyLayout, body: BodyModel, caps: _Capsules) -> None:
+    """Phase 3: legs, feet, clavicles, arms and hands as tapered capsules."""
+    P, rs = f.P, body.radius_scale
+    ct = body.coat_thickness if body.coat_length > 0 else 0.0
+    r_hip, r_knee, r_ank = _leg_radii(body)
+    for S in (layout.limbs["L"], layout.limbs["R"]):
+        hip, knee, ankle = P[:, S["hip"]], P[:, S["knee"]], P[:, S["ankle"]]
+        toe = P[:, S["toe"]] if S["toe"] >= 0 else ankle + 130.0 * f.fwd_low - 60.0 * f.up_low
+        caps.add(hip, knee, r_hip, r_knee, BOTTOM)
+        caps.add(knee, ankle, r_knee, r_ank, BOTTOM)
+        fr = body.foot * rs
+        caps.add(ankle - 0.25 * (toe - ankle), toe, 0.95 * fr, 0.8 * fr, SHOES)
+        caps.add(toe, toe + 0.55 * (toe - ankle), 0.8 * fr, 0.55 * fr, SHOES)
+        cl = P[:, S["clavicle"]] if S["clavicle"] >= 0 else f.neck
+        sh, el, wr = P[:, S["shoulder"]], P[:, S["elbow"]], P[:, S["wrist"]]
+        ua, fa = body.upper_arm * rs + 0.6 * ct, body.forearm * rs + 0.6 * ct
+        caps.add(0.5 * (cl + sh), sh, 0.9 * ua, 1.1 * ua, TOP)
+        caps.add(sh, el, ua, 1.02 * fa, TOP)
+        caps.add(el, wr, fa, 0.72 * fa, TOP)
+        hr = body.hand * rs
+        caps.add(wr, wr + 0.5 * (wr - el), 0.7 * hr, 0.95 * hr, SKIN)
+
+
+def _head_parts(
+    f: _BodyFrames, body: BodyModel, caps: _Capsules
+) -> tuple[list[NDArray[np.float64]], list[int]]:
+    """Phase 4: the neck capsule; head, hair volume and long hair ellipsoids (hulls)."""
+    b = body
+    up_head = _unit(f.head - f.neck, f.up_high)
+    lat_head = _ortho(f.lat_sh, up_head)
+    fwd_head = _cross(lat_head, up_head)
+    hr = b.head_radius * b.height_scale
+    hc = f.head + up_head * 0.8 * hr + fwd_head * 0.12 * hr
+    rn = b.neck * b.radius_scale
+    caps.add(f.neck, f.head + up_head * 0.2 * hr, rn, rn * 0.9, SKIN)
+    axes = (lat_head, up_head, fwd_head)
+    hv = b.hair_volume * b.height_scale
+    hulls = [
+        _ellipsoid(hc, axes, (0.82 * hr, 1.05 * hr, 0.95 * hr)),
+        _ellipsoid(
+            hc + up_head * 0.12 * hr - fwd_head * 0.12 * hr,
+            axes,
+            (0.84 * hr + hv, 0.95 * hr + hv, 0.9 * hr + hv),
+        ),
+    ]
+    parts = [SKIN, HAIR]
+    if b.hair_length > 0:
+        hl = b.hair_length * b.height_scale
+        top_h, bottom_h = 0.9 * hr + hv, 0.6 * hr + hl
+        c = hc + up_head * 0.5 * (top_h - bottom_h) - fwd_head * 0.6 * hr
+        hulls.append(
+            _ellipsoid(c, axes, (0.85 * hr + hv, 0.5 * (top_h + bottom_h), 0.45 * hr + hv))
+        )
+        parts.append(HAIR)
+    return hulls, parts
+
+
+def _torso_rings(f: _BodyFrames, body: BodyModel, k: int) -> list[NDArray[np.float64]]:
+    """Phase 5: elliptic rings (N, k, 3) at the hips, pelvis, waist, chest and shoulders."""
+    b, rs = body, body.radius_scale
+    ct = b.coat_thickness if b.coat_length > 0 else 0.0
+    belly = 1.12 if b.build == "heavy" else 1.0
+    specs = [
+        (
+            f.hip_c - f.up_low * 0.45 * b.pelvis_width * rs,
+            f.lat_hip,
+            f.fwd_low,
+            0.92 * b.pelvis_width * rs,
+            0.95 * b.pelvis_depth * rs,
+        ),
+        (0.5 * (f.hip_c + f.pelvis), f.lat_hip, f.fwd_low, b.pelvis_width * rs,
+         b.pelvis_depth * rs),
+        (
+            _along(f.spine, 0.4),
+            _ortho(0.6 * f.lat_hip + 0.4 * f.lat_sh, f.up_low),
+            f.fwd_low,
+            b.waist_width * rs,
+            b.waist_depth * rs * belly,
+        ),
+        (
+            _along(f.spine, 0.75),
+            _ortho(0.2 * f.lat_hip + 0.8 * f.lat_sh, f.up_high),
+            f.fwd_high,
+            b.chest_width * rs,
+            b.chest_depth * rs,
+        ),
+        (
+            f.neck - f.up_high * 0.15 * b.chest_depth * rs,
+            f.lat_sh,
+            f.fwd_high,
+            b.shoulder_width * rs,
+            0.75 * b.chest_depth * rs,
+        ),
+    ]  # fmt: skip
+    return [_ring(c, lat, fwd, wa + ct, wb + ct, k) for c, lat, fwd, wa, wb in specs]
+
+
+def _garment(
+    f: _BodyFrames, layout: BodyLayout, body: BodyModel, top_ring: NDArray, k: int
+) -> NDArray[np.float64] | None:
+    """Phase 6: skirt / dress / coat, a frustum from the pelvis ring to an elliptic hem
+    spanning both legs (None without one)."""
+    b = body
+    hem = b.skirt_length or b.coat_length
+    if hem <= 0:
+        return None
+    flare = b.skirt_flare if b.skirt_length > 0 else b.coat_thickness + 0.5 * b.skirt_flare
+    P = f.P
+    legs = (layout.limbs["L"], layout.limbs["R"])
+    pts = [_along([P[:, S["hip"]], P[:, S["knee"]], P[:, S["ankle"]]], hem) for S in legs]
+    rad = float(np.interp(hem, [0.0, 0.5, 1.0], list(_leg_radii(b))))
+    hem_c = 0.5 * (pts[0] + pts[1])
+    axis = _unit(f.hip_c - hem_c, f.up_low)
+    spread = pts[0] - pts[1]
+    lat = _ortho(
+        np.where(np.linalg.norm(spread, axis=1, keepdims=True) > 1.0, spread, f.lat_hip), axis
+    )
+    fwd = _cross(lat, axis)
+    half_lat = 0.5 * np.abs(_dot(spread, lat)[:, 0]) + rad + flare
+    half_fwd = 0.5 * np.abs(_dot(spread, fwd)[:, 0]) + 1.3 * rad + 0.8 * flare
+    return np.concatenate([top_ring, _ring(hem_c, lat, fwd, half_lat, half_fwd, k)], 1)
+
+
 def body_primitives(
     joints: NDArray[np.float64], layout: BodyLayout, body: BodyModel, ring_points: int = 12
 ) -> Primitives:
@@ -176,173 +385,27 @@ def body_primitives(
 
     Joints are scaled by body.height_scale about the pelvis; radii by body.radius_scale.
     """
-    P = np.asarray(joints, dtype=float)
-    if P.ndim == 2:
-        P = P[None]
-    if P.ndim != 3 or P.shape[2] != 3:
-        raise ShapeError(f"joints must be an array of shape (N, J, 3) or (J, 3), got {P.shape}")
-    P.shape[0]
-    pelvis = P[:, layout.pelvis]
-    if body.height_scale != 1.0:
-        P = pelvis[:, None] + (P - pelvis[:, None]) * body.height_scale
-    rs = body.radius_scale
-    b = body
-    L, R = layout.limbs["L"], layout.limbs["R"]
-    spine = [P[:, j] for j in layout.spine]
-    neck, head = P[:, layout.neck], P[:, layout.head]
-    hip_c = 0.5 * (P[:, L["hip"]] + P[:, R["hip"]])
-    up_low = _unit(_along(spine, 0.35) - pelvis, _unit(neck - pelvis))
-    up_high = _unit(neck - _along(spine, 0.6), up_low)
-    lat_hip = _ortho(P[:, L["hip"]] - P[:, R["hip"]], up_low)
-    lat_sh = _ortho(P[:, L["shoulder"]] - P[:, R["shoulder"]], up_high)
-    fwd_low = _cross(lat_hip, up_low)
-    fwd_high = _cross(lat_sh, up_high)
-    coat = b.coat_length > 0
-    ct = b.coat_thickness if coat else 0.0
-    tl = b.trousers_loose
-    belly = 1.12 if b.build == "heavy" else 1.0
-
-    A: list[NDArray] = []
-    B: list[NDArray] = []
-    RA: list[float] = []
-    RB: list[float] = []
-    PART: list[int] = []
-
-    def cap(a: NDArray, bb: NDArray, ra: float, rb: float, part: int) -> None:
-        A.append(a)
-        B.append(bb)
-        RA.append(ra)
-        RB.append(rb)
-        PART.append(part)
-
-    r_hip, r_knee, r_ank = (
-        b.thigh * rs + 0.4 * tl,
-        b.shin * 1.12 * rs + 0.7 * tl,
-        b.shin * 0.62 * rs + tl,
-    )
-    for S in (L, R):
-        hip, knee, ankle = P[:, S["hip"]], P[:, S["knee"]], P[:, S["ankle"]]
-        toe = P[:, S["toe"]] if S["toe"] >= 0 else ankle + 130.0 * fwd_low - 60.0 * up_low
-        cap(hip, knee, r_hip, r_knee, BOTTOM)
-        cap(knee, ankle, r_knee, r_ank, BOTTOM)
-        fr = b.foot * rs
-        cap(ankle - 0.25 * (toe - ankle), toe, 0.95 * fr, 0.8 * fr, SHOES)
-        cap(toe, toe + 0.55 * (toe - ankle), 0.8 * fr, 0.55 * fr, SHOES)
-        cl = P[:, S["clavicle"]] if S["clavicle"] >= 0 else neck
-        sh, el, wr = P[:, S["shoulder"]], P[:, S["elbow"]], P[:, S["wrist"]]
-        ua, fa = b.upper_arm * rs + 0.6 * ct, b.forearm * rs + 0.6 * ct
-        cap(0.5 * (cl + sh), sh, 0.9 * ua, 1.1 * ua, TOP)
-        cap(sh, el, ua, 1.02 * fa, TOP)
-        cap(el, wr, fa, 0.72 * fa, TOP)
-        hr = b.hand * rs
-        cap(wr, wr + 0.5 * (wr - el), 0.7 * hr, 0.95 * hr, SKIN)
-
-    # neck and head
-    up_head = _unit(head - neck, up_high)
-    lat_head = _ortho(lat_sh, up_head)
-    fwd_head = _cross(lat_head, up_head)
-    hr = b.head_radius * b.height_scale
-    hc = head + up_head * 0.8 * hr + fwd_head * 0.12 * hr
-    cap(neck, head + up_head * 0.2 * hr, b.neck * rs, b.neck * rs * 0.9, SKIN)
-
-    hulls: list[NDArray[np.float64]] = []
-    hpart: list[int] = []
-    axes_head = (lat_head, up_head, fwd_head)
-    hulls.append(_ellipsoid(hc, axes_head, (0.82 * hr, 1.05 * hr, 0.95 * hr)))
-    hpart.append(SKIN)
-    hv = b.hair_volume * b.height_scale
-    hulls.append(
-        _ellipsoid(
-            hc + up_head * 0.12 * hr - fwd_head * 0.12 * hr,
-            axes_head,
-            (0.84 * hr + hv, 0.95 * hr + hv, 0.9 * hr + hv),
-        )
-    )
-    hpart.append(HAIR)
-    if b.hair_length > 0:
-        hl = b.hair_length * b.height_scale
-        top_h, bottom_h = 0.9 * hr + hv, 0.6 * hr + hl
-        c = hc + up_head * 0.5 * (top_h - bottom_h) - fwd_head * 0.6 * hr
-        hulls.append(
-            _ellipsoid(c, axes_head, (0.85 * hr + hv, 0.5 * (top_h + bottom_h), 0.45 * hr + hv))
-        )
-        hpart.append(HAIR)
-
-    # torso loft
-    k = ring_points
-    rings = [
-        _ring(
-            hip_c - up_low * 0.45 * b.pelvis_width * rs,
-            lat_hip,
-            fwd_low,
-            0.92 * b.pelvis_width * rs + ct,
-            0.95 * b.pelvis_depth * rs + ct,
-            k,
-        ),
-        _ring(
-            0.5 * (hip_c + pelvis),
-            lat_hip,
-            fwd_low,
-            b.pelvis_width * rs + ct,
-            b.pelvis_depth * rs + ct,
-            k,
-        ),
-        _ring(
-            _along(spine, 0.4),
-            _ortho(0.6 * lat_hip + 0.4 * lat_sh, up_low),
-            fwd_low,
-            b.waist_width * rs + ct,
-            b.waist_depth * rs * belly + ct,
-            k,
-        ),
-        _ring(
-            _along(spine, 0.75),
-            _ortho(0.2 * lat_hip + 0.8 * lat_sh, up_high),
-            fwd_high,
-            b.chest_width * rs + ct,
-            b.chest_depth * rs + ct,
-            k,
-        ),
-        _ring(
-            neck - up_high * 0.15 * b.chest_depth * rs,
-            lat_sh,
-            fwd_high,
-            b.shoulder_width * rs + ct,
-            0.75 * b.chest_depth * rs + ct,
-            k,
-        ),
-    ]
+    P = _posed_joints(joints, layout, body)  # 1. scaled joints
+    f = _body_frames(P, layout)  # 2. torso axes
+    caps = _Capsules()
+    _limb_capsules(f, layout, body, caps)  # 3. legs, feet, arms, hands
+    hulls, hpart = _head_parts(f, body, caps)  # 4. neck, head, hair
+    rings = _torso_rings(f, body, ring_points)  # 5. torso loft
     for r0, r1 in itertools.pairwise(rings):
         hulls.append(np.concatenate([r0, r1], 1))
         hpart.append(TOP)
-
-    # skirt / dress / coat: frustum from the pelvis ring to an elliptic hem spanning both legs
-    hem = b.skirt_length or b.coat_length
-    if hem > 0:
-        flare = b.skirt_flare if b.skirt_length > 0 else b.coat_thickness + 0.5 * b.skirt_flare
-        pts = [_along([P[:, S["hip"]], P[:, S["knee"]], P[:, S["ankle"]]], hem) for S in (L, R)]
-        rad = float(np.interp(hem, [0.0, 0.5, 1.0], [r_hip, r_knee, r_ank]))
-        hem_c = 0.5 * (pts[0] + pts[1])
-        axis = _unit(hip_c - hem_c, up_low)
-        spread = pts[0] - pts[1]
-        lat = _ortho(
-            np.where(np.linalg.norm(spread, axis=1, keepdims=True) > 1.0, spread, lat_hip), axis
-        )
-        fwd = _cross(lat, axis)
-        half_lat = 0.5 * np.abs(_dot(spread, lat)[:, 0]) + rad + flare
-        half_fwd = 0.5 * np.abs(_dot(spread, fwd)[:, 0]) + 1.3 * rad + 0.8 * flare
-        hulls.append(np.concatenate([rings[1], _ring(hem_c, lat, fwd, half_lat, half_fwd, k)], 1))
-        hpart.append(TOP if coat else BOTTOM)
-    cover = np.zeros(len(hulls), bool)
-    if hem > 0:
+    garment = _garment(f, layout, body, rings[1], ring_points)  # 6. skirt / dress / coat
+    cover = np.zeros(len(hulls) + (garment is not None), bool)
+    if garment is not None:
+        hulls.append(garment)
+        hpart.append(TOP if body.coat_length > 0 else BOTTOM)
         cover[-1] = True
-
     return Primitives(
-        np.stack(A, 1),
-        np.stack(B, 1),
-        np.array(RA),
-        np.array(RB),
-        np.array(PART, dtype=np.int64),
+        np.stack(caps.a, 1),
+        np.stack(caps.b, 1),
+        np.array(caps.ra),
+        np.array(caps.rb),
+        np.array(caps.part, dtype=np.int64),
         hulls,
         np.array(hpart, dtype=np.int64),
         cover,

@@ -168,3 +168,40 @@ def test_batched_renderer_renders_every_frame(walk) -> None:
     render_silhouettes_canvas(Xc[:5], walk.skeleton, body, cam, world=False)
     masks, _ = render_silhouettes_canvas(Xc, walk.skeleton, body, cam, world=False)
     assert masks.shape == (len(Xc), 128, 96) and masks.reshape(len(Xc), -1).any(1).all()
+
+
+def test_body_primitive_phases(walk) -> None:
+    from mocapcam.render import (
+        _body_frames,
+        _Capsules,
+        _garment,
+        _head_parts,
+        _leg_radii,
+        _limb_capsules,
+        _posed_joints,
+        _torso_rings,
+        as_layout,
+    )
+
+    P0, layout = walk.joint_positions()[::40], as_layout(walk.skeleton)
+    tall = BodyModel("t", height_scale=1.2)
+    P = _posed_joints(P0[:3], layout, tall)
+    pel = layout.pelvis
+    assert np.allclose(P[:, pel], P0[:3, pel])  # scaled about the pelvis
+    assert np.allclose(P - P[:, pel : pel + 1], 1.2 * (P0[:3] - P0[:3, pel : pel + 1]))
+    f = _body_frames(P, layout)
+    for a, b in ((f.up_low, f.lat_hip), (f.up_high, f.lat_sh), (f.lat_hip, f.fwd_low)):
+        assert np.allclose(np.linalg.norm(a, axis=1), 1) and np.allclose(np.sum(a * b, 1), 0)
+    caps = _Capsules()
+    _limb_capsules(f, layout, BodyModel("x"), caps)
+    assert len(caps.a) == 2 * 8  # per side: thigh, shin, 2 foot, clavicle, 2 arm, hand
+    assert _leg_radii(BodyModel("x", trousers_loose=40.0))[2] == pytest.approx(
+        _leg_radii(BodyModel("x"))[2] + 40.0
+    )
+    hulls, parts = _head_parts(f, BodyModel("x", hair_length=200.0), caps)
+    assert len(hulls) == len(parts) == 3 and len(caps.a) == 17  # + the neck
+    rings = _torso_rings(f, BodyModel("x"), 10)
+    assert len(rings) == 5 and rings[0].shape == (3, 10, 3)
+    assert _garment(f, layout, BodyModel("x"), rings[1], 10) is None
+    skirt = _garment(f, layout, BodyModel("x", skirt_length=0.5), rings[1], 10)
+    assert skirt.shape == (3, 20, 3)
