@@ -464,18 +464,32 @@ class PoseSpace:
         the entries follow the signed permutations of :meth:`twin`; an entry taken from a
         rotation's third column (not stored in 6-D) gets its joint's mean variance."""
         vv = self._check_x(v)
+        src, from_mean = self._twin_variance_map()
+        out = vv[:, src]
+        if from_mean.any():
+            block_mean = vv.reshape(vv.shape[0], -1, 6).mean(axis=2)  # (N, Jb)
+            out[:, from_mean] = block_mean[:, src[from_mean] // 6]
+        return out
+
+    def _twin_variance_map(self) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        """Cached gather (P,) for twin_variances and the entries (P,) that take a joint's
+        mean instead (their source column is the third one)."""
+        cached = self.__dict__.get("_twin_var_cache")
+        if cached is not None:
+            return cached
         perm, a, b = self._mirror()
-        n = vv.shape[0]
-        blocks = vv.reshape(n, -1, 2, 3)  # (N, Jb, column, row)
-        out = np.empty_like(blocks)
+        src = np.zeros(self.dim, np.int64)
+        from_mean = np.zeros(self.dim, bool)
         for j in range(len(perm)):
             ra, cb = np.argmax(np.abs(a[j]), axis=1), np.argmax(np.abs(b[j]), axis=0)
             for c in range(2):
+                dst = 6 * perm[j] + 3 * c + np.arange(3)
                 if cb[c] < 2:
-                    out[:, perm[j], c] = blocks[:, j, cb[c]][:, ra]
+                    src[dst] = 6 * j + 3 * cb[c] + ra
                 else:
-                    out[:, perm[j], c] = blocks[:, j].mean(axis=(1, 2))[:, None]
-        return out.reshape(vv.shape)
+                    src[dst], from_mean[dst] = 6 * j, True
+        object.__setattr__(self, "_twin_var_cache", (src, from_mean))
+        return src, from_mean
 
     # -- persistence ----------------------------------------------------------------------
     def to_json(self) -> str:
