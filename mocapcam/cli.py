@@ -366,6 +366,12 @@ def _add_eval_directions(sub: argparse._SubParsersAction) -> None:
         "same observations",
     )
     ed.add_argument("--only", nargs="+", default=(), help="clip names to run (default: all)")
+    ed.add_argument(
+        "--reuse-cached",
+        action="store_true",
+        help="reuse the observations cached beside the clips even if the model or the "
+        "configuration changed since (compare trackers on the same observations)",
+    )
     ed.add_argument("--out", type=Path, default=None, help="also write the figures as JSON")
     _common(ed)
 

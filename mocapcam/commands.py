@@ -362,6 +362,7 @@ def cmd_eval_directions(args: argparse.Namespace) -> int:
         seed=_seed(args, cfg),
         tracker_from=args.tracker_from,
         only=args.only,
+        reuse_observations="any" if args.reuse_cached else True,
     )
     print(format_directions(report))
     if args.out is not None:

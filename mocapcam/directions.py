@@ -345,11 +345,12 @@ def evaluate_directions(
     seed: int = 0,
     tracker_from: Path | None = None,
     only: Sequence[str] = (),
-    reuse_observations: bool = True,
+    reuse_observations: bool | str = True,
 ) -> dict[str, Any]:
     """Build (or reuse) the suite in `folder`, observe (or reuse the observations cached
-    beside the clips by an earlier run with the same model, configuration and clip), track,
-    score. only: clip names."""
+    beside the clips by an earlier run with the same model, configuration and clip; "any":
+    whatever is cached, e.g. to compare trackers on the same observations after the
+    pipeline changed), track, score. only: clip names."""
     model = PoseModel.load(model_path)
     space = model.pose_space
     if space is None or model.dynamics is None:
@@ -368,6 +369,8 @@ def evaluate_directions(
         n = len(np.asarray(load_npz(mp4.with_suffix(".npz"), "ground-truth file")["presence"]))
         cache = folder / f"{clip.name}.observations.npz"
         key = _observation_key(model_path, cfg, mp4)
+        if reuse_observations == "any" and cache.exists():
+            key = json.loads(str(load_npz(cache, "observation cache")["metadata"]))["key"]
         obs = load_observations(cache, key) if reuse_observations else None
         if obs is None:
             obs = observe(mp4, model, cfg, n)

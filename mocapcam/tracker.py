@@ -802,13 +802,13 @@ class CondensationTracker:
         conf: NDArray[np.float64],
     ) -> None:
         """Max-product over the candidates of consecutive frames; writes rows of out."""
-        dyn, scale = self.dynamics, self.cfg.smooth_noise_scale
+        scale = self.cfg.smooth_noise_scale
         recs = [self._records[t] for t in frames]
         cands = [self._candidates(r, theta[t], conf[t]) for r, t in zip(recs, frames, strict=True)]
         delta = cands[0][1]
         back = []
         for (prev, _), (cur, em) in itertools.pairwise(cands):
-            score = delta[:, None] + dyn.log_transition(prev, cur[:, 0], scale)
+            score = delta[:, None] + self._smooth_transition(prev, cur, scale)
             arg = np.argmax(score, axis=0)
             back.append(arg)
             delta = score[arg, np.arange(score.shape[1])] + em
@@ -817,6 +817,22 @@ class CondensationTracker:
             out[frames[i]] = self._smoothed_pose(recs[i], cands[i][0], j)
             if i:
                 j = int(back[i - 1][j])
+
+    def _smooth_transition(
+        self, prev: NDArray[np.float64], cur: NDArray[np.float64], scale: float
+    ) -> NDArray[np.float64]:
+        """log transition between candidate sets (C, order, P) -> (C, C). With twins
+        (candidates = M stored particles, then their M twins) the matrix is built
+        mirror-symmetric, [[T(a, b), T(a, twin b)], [T(a, twin b), T(a, b)]]: the learned
+        dynamics are not exactly symmetric under the twin map (their mean pose is not), and
+        that bias, summed over a segment, would otherwise outweigh the travel evidence."""
+        dyn = self.dynamics
+        if not self.resolves_twins or prev.shape[0] % 2 or cur.shape[0] != prev.shape[0]:
+            return dyn.log_transition(prev, cur[:, 0], scale)
+        m = prev.shape[0] // 2
+        same = dyn.log_transition(prev[:m], cur[:m, 0], scale)
+        cross = dyn.log_transition(prev[:m], cur[m:, 0], scale)
+        return np.block([[same, cross], [cross, same]])
 
     def _smoothed_pose(
         self, rec: TrackRecord, cand: NDArray[np.float64], j: int
