@@ -209,7 +209,7 @@ def describe_dataset(
     Z = np.empty((n, descriptor.dim))
     workers = engine_workers()
     if workers > 1:
-        chunk = min(chunk, max(100, -(-n // (4 * workers))))  # a few chunks per worker
+        chunk = min(chunk, max(10, -(-n // (4 * workers))))  # a few chunks per worker
     spans = [slice(s, min(n, s + chunk)) for s in range(0, n, chunk)]
     with tqdm(total=n, desc=desc, unit="sil", disable=not progress) as bar:
         for w in range(0, len(spans), max(workers, 1)):

@@ -152,3 +152,48 @@ def test_parallel_map_keeps_order_and_raises() -> None:
         run_batch(plan([Path("x.mp4")], "out", ("npz",)), "local", 0)
     with pytest.raises(UsageError, match="--engine"):
         use_engine("spark").__enter__()
+
+
+def test_parallel_training_steps_give_the_same_data(tmp_path: Path) -> None:
+    """`train --jobs 2`: splits rendered in parallel and descriptors in chunks across
+    workers give exactly the serial rows."""
+    from conftest import BANDAI
+
+    from mocapcam.config import load_config
+    from mocapcam.model import PoseModel
+    from mocapcam.synth import build_dataset, load_dataset
+    from mocapcam.train import describe_dataset
+
+    src = tmp_path / "mocap"
+    src.mkdir()
+    for name in ("walk_normal_001", "walk_proud_001", "bye_normal_001", "guide_normal_001"):
+        (src / f"dataset-1_{name}.bvh").symlink_to(BANDAI / f"dataset-1_{name}.bvh")
+    cfg = load_config().with_section(
+        "synth", max_train=120, max_test_a=30, max_test_b=30, frame_step=8, views_per_frame=1
+    )
+    descriptor = PoseModel.load(None).descriptor
+    out = {}
+    for jobs in (1, 2):
+        with use_engine("local", jobs):
+            build_dataset(src, tmp_path / f"ds{jobs}", cfg=cfg.synth, seed=0, progress=False)
+            ds = load_dataset(tmp_path / f"ds{jobs}" / "train.npz")
+            out[jobs] = (
+                _arrays(tmp_path / f"ds{jobs}" / "train.npz"),
+                describe_dataset(descriptor, ds.masks, len(ds), chunk=10),
+            )
+    (a, za), (b, zb) = out[1], out[2]
+    assert sorted(a) == sorted(b) and len(za) == 50
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    np.testing.assert_array_equal(za, zb)
+
+
+def test_ray_engine_runs_tasks() -> None:
+    """Ray workers import tasks from the package (not from the tests folder)."""
+    pytest.importorskip("ray")
+    pairs = [[Path("/a/w.mp4"), Path("/b/w.mp4")], [Path("/a/x.mp4")]]
+    with use_engine("ray", 2) as eng:
+        assert eng.workers >= 1
+        assert parallel_map(output_names, pairs) == [["a_w", "b_w"], ["x"]]
+        with pytest.raises(Exception, match="no such file"):
+            parallel_map(expand_inputs, [["/nonexistent/a.mp4"], ["/nonexistent/b.mp4"]])
