@@ -196,6 +196,7 @@ def evaluate_model(
     mocap_dir: Path | None = None,
     ablations: bool = True,
     progress: bool = True,
+    small_sets: bool = True,
 ) -> dict[str, Any]:
     """The full evaluation report (a JSON-able dict); `format_table` prints it."""
     from .baselines import KernelRidge, NearestNeighbour, RidgeRegressor
@@ -203,7 +204,7 @@ def evaluate_model(
     from .mixture import MixtureOfRegressors
     from .model import REGRESSORS, make_regressor
     from .synth import load_dataset
-    from .train import angle_error_fn, describe_dataset
+    from .train import angle_error_fn, describe_dataset, descriptor_cache
 
     model = PoseModel.load(model_path)
     if model.descriptor is None or model.pose_space is None:
@@ -215,14 +216,21 @@ def evaluate_model(
     dataset_dir = Path(dataset_dir)
     labels = dataset_splits(dataset_dir)
     splits = {s: load_dataset(dataset_dir / f"{s}.npz") for s in ("train", *labels)}
-    t0 = time.perf_counter()
     Z = {
         s: describe_dataset(
-            model.descriptor, d.masks, len(d), progress=progress, desc=f"eval: descriptors {s}"
+            model.descriptor,
+            d.masks,
+            len(d),
+            progress=progress,
+            desc=f"eval: descriptors {s}",
+            cache=descriptor_cache(model.descriptor, dataset_dir / f"{s}.npz"),
         )
         for s, d in splits.items()
     }
-    t_desc = (time.perf_counter() - t0) / sum(len(d) for d in splits.values())
+    first = splits[next(iter(labels))]
+    t0 = time.perf_counter()  # descriptor speed on 200 silhouettes (the rest may be cached)
+    model.descriptor.transform_masks(first.masks(slice(0, min(200, len(first)))))
+    t_desc = (time.perf_counter() - t0) / min(200, len(first))
     kpca = KernelPCA(cfg.kpca).fit(Z["train"])
     Phi = {s: kpca.transform(z) for s, z in Z.items()}
     tr = splits["train"]
@@ -279,7 +287,13 @@ def evaluate_model(
                 Phi["train"], Xtr
             )
             run(f"paper mixture, init {init}", lambda s, abl=abl: _mixture_hyps(abl, Phi[s]), True)
+    first_test = next(s for s in labels if s != "c")
+    presence = presence_roc(model, splits[first_test].masks(slice(0, 400)), seed)
+    small = evaluate_small_sets(splits, Z, labels, cfg, seed=seed) if small_sets else None
     return {
+        "presence": presence,
+        "presence_masks": f"rendered masks of set {labels[first_test]}",
+        "small_sets": small,
         "dataset": str(dataset_dir),
         "model": str(model_path or "bundled"),
         "sizes": {labels.get(s, s): len(d) for s, d in splits.items()},
@@ -288,6 +302,100 @@ def evaluate_model(
         "modes": int(model.regressor.n_modes),
         "descriptor_ms": 1000 * t_desc,
         "methods": methods,
+    }
+
+
+def evaluate_small_sets(
+    splits: dict[str, Any],
+    Z: dict[str, NDArray[np.float64]],
+    labels: dict[str, str],
+    cfg: Config,
+    n_train: int = 2000,
+    n_test: int = 418,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Trained from descriptors alone on a small set, as on the authors' data (`train
+    --descriptors`: ~2,000 rows of 100-D histograms, 3D joint positions as targets): rows
+    drawn from the training split, targets the pelvis-relative camera-frame joints (J*3,
+    mm); tested on n_test rows of each test split. Mean 3D joint error (mm) of the top and
+    best-of-4 answers for the refined model (cross-validated correction and the old fixed
+    0.7), the paper's mixture, nearest neighbours and kernel ridge."""
+    from .baselines import KernelRidge, NearestNeighbour
+    from .model import make_regressor
+
+    rng = np.random.default_rng(seed)
+    tr = splits["train"]
+    rows = np.sort(rng.choice(len(tr), size=min(n_train, len(tr)), replace=False))
+    J = tr.joints_cam.shape[1]
+    Xs = tr.joints_cam[rows].reshape(len(rows), -1).astype(np.float64)
+    Zs = Z["train"][rows]
+    fitted = {
+        "refined, correction auto": make_regressor(
+            "refined", cfg.with_section("refine", correction="auto")
+        ),
+        "refined, correction 0.7": make_regressor(
+            "refined", cfg.with_section("refine", correction=0.7)
+        ),
+        "paper mixture": make_regressor("mixture", cfg),
+    }
+    fitted = {k: r.fit(Zs, Xs) for k, r in fitted.items()}
+    nn = NearestNeighbour(n_neighbors=4).fit(Zs, Xs)
+    kr = KernelRidge().fit(Zs, Xs)
+
+    def err(H: NDArray[np.float64], X: NDArray[np.float64]) -> NDArray[np.float64]:
+        d = (H.reshape(len(H), -1, J, 3) - X.reshape(len(X), 1, J, 3)) ** 2
+        return np.sqrt(d.sum(axis=3)).mean(axis=2)  # (N, k) mean joint error per hypothesis
+
+    out: dict[str, Any] = {"n_train": len(rows), "n_test": n_test, "sets": {}}
+    for s, lab in labels.items():
+        d = splits[s]
+        t = np.sort(rng.choice(len(d), size=min(n_test, len(d)), replace=False))
+        Xt = d.joints_cam[t].reshape(len(t), -1).astype(np.float64)
+        res = {}
+        for name, reg in fitted.items():
+            H, _ = _top_hyps(reg.estimate(Z[s][t]))
+            e = err(np.nan_to_num(H, nan=1e9), Xt)
+            res[name] = (float(e[:, 0].mean()), float(e.min(axis=1).mean()))
+        e = err(nn.kneighbors(Z[s][t], 4)[0], Xt)
+        res["nearest neighbour"] = (float(e[:, 0].mean()), float(e[:, 0].mean()))
+        res["4 nearest neighbours"] = (float(e[:, 0].mean()), float(e.min(axis=1).mean()))
+        e = err(kr.predict(Z[s][t])[:, None], Xt)[:, 0]
+        res["kernel ridge"] = (float(e.mean()), float(e.mean()))
+        out["sets"][lab] = res
+    out["correction_chosen"] = float(fitted["refined, correction auto"].correction_)
+    return out
+
+
+def presence_roc(model: PoseModel, masks: NDArray[np.uint8], seed: int = 0) -> dict[str, Any]:
+    """ROC of p(human) on masks of whole people (as rendered, and cut by an image border)
+    against fragments of them (head and arms, torso piece, legs, side, head) and non-human
+    blobs: AUC, TPR at FPR 5 %, mean p(human) per kind."""
+    from .train import border_cut_masks, fragment_masks, negative_masks
+
+    rng = np.random.default_rng(seed)
+    whole = list(masks)
+    groups: dict[str, list[NDArray[np.uint8]]] = {
+        "whole": whole,
+        "cut by a border": border_cut_masks(whole, rng),
+    }
+    frags, kinds = fragment_masks(whole, rng)
+    for f, k in zip(frags, kinds):
+        groups.setdefault(f"fragment: {k}", []).append(f)
+    groups["non-human blobs"] = negative_masks(rng, len(whole) // 2, whole[0].shape)
+    p = {
+        k: model.estimate_batch(model.descriptor.transform_masks(v)).presence
+        for k, v in groups.items()
+    }
+    pos = np.concatenate([p["whole"], p["cut by a border"]])
+    neg = np.concatenate([v for k, v in p.items() if k not in ("whole", "cut by a border")])
+    auc = float(np.mean(pos[:, None] > neg[None, :]) + 0.5 * np.mean(pos[:, None] == neg[None, :]))
+    thr = float(np.quantile(neg, 0.95))
+    return {
+        "auc": auc,
+        "tpr_at_fpr5": float(np.mean(pos > thr)),
+        "threshold_at_fpr5": thr,
+        "mean_presence": {k: float(v.mean()) for k, v in p.items()},
+        "counts": {k: len(v) for k, v in p.items()},
     }
 
 
@@ -331,7 +439,43 @@ def format_table(report: dict[str, Any]) -> str:
                 f"{f('mm_top', '{:.0f}')}{f('mm_best', '{:.0f}')}{f('ece', '{:.2f}', 6)}"
                 f"{f('ms_per_frame', '{:.3f}', 7)}"
             )
+    lines += _format_presence(report.get("presence"), report.get("presence_masks", ""))
+    lines += _format_small(report.get("small_sets"))
     return "\n".join(lines)
+
+
+def _format_presence(pr: dict[str, Any] | None, what: str) -> list[str]:
+    if not pr:
+        return []
+    out = [
+        "",
+        (
+            f"presence p(human) on {what}: ROC AUC {pr['auc']:.3f}, TPR {pr['tpr_at_fpr5']:.3f} at "
+            f"FPR 5% (threshold {pr['threshold_at_fpr5']:.2f}); mean p(human) per kind:"
+        ),
+    ]
+    for k, v in pr["mean_presence"].items():
+        out.append(f"  {k:<24}{pr['counts'][k]:>6}{v:>8.3f}")
+    return out
+
+
+def _format_small(sm: dict[str, Any] | None) -> list[str]:
+    if not sm:
+        return []
+    out = [
+        "",
+        (
+            f"small sets, trained from descriptors alone ({sm['n_train']} training rows, 3D joint "
+            f"targets; {sm['n_test']} test rows per set): mean 3D joint error (mm) top / best of 4; "
+            f"cross-validated correction chosen: {sm['correction_chosen']:.2f}"
+        ),
+    ]
+    sets = list(sm["sets"])
+    out.append(f"{'method':<28}" + "".join(f"{s:>14}" for s in sets))
+    for m in next(iter(sm["sets"].values())):
+        cells = "".join(f"{sm['sets'][s][m][0]:>7.0f}{sm['sets'][s][m][1]:>7.0f}" for s in sets)
+        out.append(f"{m:<28}{cells}")
+    return out
 
 
 # ------------------------------------------------------------------------------ eval-track

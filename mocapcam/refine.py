@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import expit
 
-from .config import Interval, Rule, validate
+from .config import Interval, Options, Rule, validate
 from .containers import DensityBatch, PoseDensity
 from .errors import ModelError, NotFittedError, ShapeError
 from .kpca import bhattacharyya_kernel, check_histograms, sqrt_histograms
@@ -75,7 +75,8 @@ class RefineConfig:
       neighbours' poses moved by r(z) - r(z_i), so the regressor's own estimation noise
       cancels) or "out_of_fold" (x_i - r_oof(z_i), honest test-time errors).
     correction: lambda of the samples x_i + lambda (r(z) - r(z_i)): 1 = full regression
-      correction of each neighbour's pose, 0 = the neighbours' raw poses.
+      correction of each neighbour's pose, 0 = the neighbours' raw poses; "auto" = the
+      value of CORRECTION_GRID with the smallest held-out error (top mode + best mode).
     n_folds: folds of the out-of-fold residuals and of the calibration.
     max_calibration: held-out training points used to fit the temperature and presence.
     max_memory: training examples kept for neighbour lookup (seeded random subset);
@@ -95,7 +96,7 @@ class RefineConfig:
     median_step: float = 2.0
     n_modes: int = 4
     residuals: Literal["in_sample", "out_of_fold"] = "in_sample"
-    correction: float = 0.7
+    correction: float | Literal["auto"] = "auto"
     n_folds: int = 4
     max_calibration: int = 3000
     max_memory: int = 20000
@@ -113,7 +114,7 @@ class RefineConfig:
         "mode_radius": Interval(0.0, None, "neither"),
         "median_step": Interval(0.0, None),
         "n_modes": Interval(1, 64),
-        "correction": Interval(0.0, 1.0),
+        "correction": (Interval(0.0, 1.0), Options("auto")),
         "n_folds": Interval(2, 100),
         "max_calibration": Interval(10, 10_000_000),
         "max_memory": Interval(10, 10_000_000),
@@ -252,6 +253,25 @@ class _FitPlan:
     fold_basis: tuple[NDArray[np.int64], ...]
 
 
+@dataclass(frozen=True)
+class _Calibration:
+    """The held-out calibration queries: memory poses X_mem (N', P) and regressions r_mem
+    (F or 1, N', P), the queries' neighbours idx (C, k) at distances d (C, k), their folds
+    (C,), held-out regressions r_cal (C, P) and true poses X_cal (C, P)."""
+
+    X_mem: NDArray[np.float64]
+    r_mem: NDArray[np.float64]
+    idx: NDArray[np.int64]
+    query_fold: NDArray[np.int64]
+    r_cal: NDArray[np.float64]
+    d: NDArray[np.float64]
+    X_cal: NDArray[np.float64]
+
+
+#: neighbour corrections tried by correction = "auto"
+CORRECTION_GRID = (0.0, 0.25, 0.5, 0.7, 0.85, 1.0)
+
+
 class RefinedMixture:
     """p(x | z) as a mixture of n_modes Gaussians from kernel ridge + neighbour residual modes,
     with presence; a PoseRegressor (model.py) on raw descriptors Z (M, D).
@@ -316,17 +336,15 @@ class RefinedMixture:
         mem_S = S[plan.keep]
         s2 = np.sum(mem_S * mem_S, axis=1)
         d, idx = self._calibration_neighbours(S[plan.cal], mem_S, s2, plan, gid)
-        # 4. their modes under the neighbour correction, and which mode was right
-        self.correction_ = float(cfg.correction)
-        res_nb = _neighbour_residuals(
-            X[plan.keep], r_mem, idx, plan.fold[plan.cal], self.correction_
-        )
-        Hc, mass, _, _ = self._modes(self.correction_ * r_cal, res_nb, d, r_cal)
-        best = _best_modes(Hc, X[plan.cal], error_fn)
+        # 4. the neighbour correction (cross-validated when "auto"), the queries' modes
+        #    under it, and which mode was right
+        calib = _Calibration(X[plan.keep], r_mem, idx, plan.fold[plan.cal], r_cal, d, X[plan.cal])
+        self.correction_ = self._choose_correction(calib, error_fn)
+        Hc, mass, best = self._calibration_modes(calib, self.correction_, error_fn)
         # 5. mode probabilities (temperature), per-rank noise, presence
         self._fit_temperature(mass, best, d[:, 0])
         self._fit_rank_noise(Hc, X[plan.cal], best)
-        self._fit_presence(d[:, 0], Z_negative, mem_S, s2)
+        self._fit_presence(d[:, 0], S[plan.cal], Z_negative, mem_S, s2)
         # 6. the memory: square-rooted descriptors and their corrected residuals
         self.memory_ = mem_S.astype(np.float16)
         self.residuals_ = self._memory_residuals(X[plan.keep], mem_S, r_mem).astype(np.float16)
@@ -388,6 +406,30 @@ class RefinedMixture:
             exclude |= gid[plan.cal][:, None] == gid[plan.keep][None, :]
         return knn(Q, mem_S, self.cfg.n_neighbors, s2, exclude)
 
+    def _calibration_modes(
+        self, c: _Calibration, lam: float, error_fn: ErrorFn | None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+        """The calibration queries' modes (C, K, P), raw masses (C, K) and best mode (C,)
+        under the neighbour correction lam."""
+        res_nb = _neighbour_residuals(c.X_mem, c.r_mem, c.idx, c.query_fold, lam)
+        H, mass, _, _ = self._modes(lam * c.r_cal, res_nb, c.d, c.r_cal)
+        return H, mass, _best_modes(H, c.X_cal, error_fn)
+
+    def _choose_correction(self, c: _Calibration, error_fn: ErrorFn | None) -> float:
+        """cfg.correction, or for "auto" the value of CORRECTION_GRID whose held-out modes
+        have the smallest mean of (top-mode error + best-mode error): strong corrections
+        pay where neighbours are dense, weak ones where they are far (small sets)."""
+        if self.cfg.correction != "auto":
+            return float(self.cfg.correction)
+        scores = []
+        for lam in CORRECTION_GRID:
+            H, _, best = self._calibration_modes(c, lam, error_fn)
+            err = _errors(H, c.X_cal, error_fn)
+            rows = np.arange(len(best))
+            scores.append(float(np.mean(err[:, 0]) + np.mean(err[rows, best])))
+        self.correction_scores_ = np.asarray(scores)
+        return float(CORRECTION_GRID[int(np.argmin(scores))])
+
     def _memory_residuals(
         self, X_mem: NDArray[np.float64], mem_S: NDArray[np.float64], r_mem: NDArray[np.float64]
     ) -> NDArray[np.float64]:
@@ -422,25 +464,39 @@ class RefinedMixture:
     def _fit_presence(
         self,
         d1: NDArray[np.float64],
+        S_cal: NDArray[np.float64],
         Z_negative: NDArray[np.float64] | None,
         mem_S: NDArray[np.float64],
         s2: NDArray[np.float64],
     ) -> None:
-        """presence = sigmoid(presence_coef_ . [1, s(z), d1, log d1]), s(z) = k(z, basis_)
-        presence_dual_. From the held-out nearest-neighbour distances d1 (C,): 0.5 at their
-        presence_quantile and presence_at_median at their median; with Z_negative, a
-        class-balanced logistic regression in d1, humans against the negatives."""
+        """presence = sigmoid(presence_coef_ . [1, s(z), d1, log d1]), d1 the distance to the
+        nearest memory descriptor, s(z) = k(z, basis_) presence_dual_ a kernel classifier.
+
+        Without negatives: a logistic in d1 alone, 0.5 at the presence_quantile of the
+        held-out distances d1 (C,) and presence_at_median at their median. With Z_negative
+        (non-human blobs, fragments of people): the kernel classifier humans (the held-out
+        queries S_cal) against them on one half of each, the logistic in the three features
+        (class-balanced) on the other half."""
         cfg = self.cfg
-        lo = float(np.quantile(d1, cfg.presence_quantile))
-        med = float(np.median(d1))
-        logit = float(np.log(cfg.presence_at_median / (1.0 - cfg.presence_at_median)))
-        loc, slope = lo, logit / max(lo - med, 1e-9)
-        if Z_negative is not None:
-            Sn = sqrt_histograms(check_histograms(Z_negative, "Z_negative", mem_S.shape[1]), True)
-            dn = knn(Sn, mem_S, 1, s2)[0][:, 0]
-            loc, slope = _balanced_logistic(d1, dn)
-        self.presence_coef_ = np.array([slope * loc, 0.0, -slope, 0.0])
         self.presence_dual_ = np.zeros(self.basis_.shape[0])
+        if Z_negative is None:
+            lo = float(np.quantile(d1, cfg.presence_quantile))
+            med = float(np.median(d1))
+            logit = float(np.log(cfg.presence_at_median / (1.0 - cfg.presence_at_median)))
+            slope = logit / max(lo - med, 1e-9)
+            self.presence_coef_ = np.array([slope * lo, 0.0, -slope, 0.0])
+            return
+        Sn = sqrt_histograms(check_histograms(Z_negative, "Z_negative", mem_S.shape[1]), True)
+        dn = knn(Sn, mem_S, 1, s2)[0][:, 0]
+        rng = np.random.default_rng(cfg.seed + 1)
+        hp, hn = rng.random(len(d1)) < 0.5, rng.random(len(dn)) < 0.5
+        Kp = bhattacharyya_kernel(S_cal, self.basis_, cfg.degree)
+        Kn = bhattacharyya_kernel(Sn, self.basis_, cfg.degree)
+        Kbb = bhattacharyya_kernel(self.basis_, self.basis_, cfg.degree)
+        self.presence_dual_ = _kernel_classifier(Kp[hp], Kn[hn], Kbb, cfg.alpha)
+        fp = _presence_features(Kp[~hp] @ self.presence_dual_, d1[~hp])
+        fn = _presence_features(Kn[~hn] @ self.presence_dual_, dn[~hn])
+        self.presence_coef_ = _balanced_logistic(fp, fn)
 
     def _temperature(self, d1: NDArray[np.float64]) -> NDArray[np.float64]:
         """Per-query temperature (M,) from the nearest-neighbour distances d1 (M,)."""
@@ -535,11 +591,12 @@ class RefinedMixture:
         search per query: weights (M, K) (rows sum to 1, most massive mode first), means
         (M, K, P), variances (K, P), presence (M,)."""
         S = self._features(Z)
-        r = self.regress_rows(S)
+        K = bhattacharyya_kernel(S, self.basis_, self.cfg.degree)
+        r = K @ self.dual_coef_ + self.x_mean_
         d, idx = self._nearest(S, self.cfg.n_neighbors)
         means, mass, _, _ = self._modes(self.correction_ * r, self._res[idx], d, r)
         w = _temper(mass, self._temperature(d[:, 0]))
-        return DensityBatch(w, means, self.noise_, self._presence(S, d[:, 0]))
+        return DensityBatch(w, means, self.noise_, self._presence(K, d[:, 0]))
 
     def predict_arrays(
         self, Z: NDArray[np.float64]
@@ -561,18 +618,12 @@ class RefinedMixture:
         sigmoid(presence_coef_ . [1, s(z), d1(z), log d1(z)]) with d1 the Hellinger distance
         to the nearest stored training descriptor and s(z) = k(z, basis_) presence_dual_."""
         S = self._features(Z)
-        return self._presence(S, self._nearest(S, 1)[0][:, 0])
+        K = bhattacharyya_kernel(S, self.basis_, self.cfg.degree)
+        return self._presence(K, self._nearest(S, 1)[0][:, 0])
 
-    def _presence(self, S: NDArray[np.float64], d1: NDArray[np.float64]) -> NDArray[np.float64]:
-        c = self.presence_coef_
-        t = c[0] + c[2] * d1
-        if c[1] != 0.0:
-            t = t + c[1] * (
-                bhattacharyya_kernel(S, self.basis_, self.cfg.degree) @ self.presence_dual_
-            )
-        if c[3] != 0.0:
-            t = t + c[3] * np.log(np.maximum(d1, 1e-6))
-        return expit(t)
+    def _presence(self, K: NDArray[np.float64], d1: NDArray[np.float64]) -> NDArray[np.float64]:
+        """presence from the kernel rows K (M, B) and nearest distances d1 (M,)."""
+        return expit(_presence_features(K @ self.presence_dual_, d1) @ self.presence_coef_)
 
     # ------------------------------------------------------------------ persistence
     _ARRAYS = (
@@ -681,42 +732,75 @@ def _neighbour_residuals(
     return out
 
 
+def _errors(
+    H: NDArray[np.float64], X: NDArray[np.float64], error_fn: ErrorFn | None
+) -> NDArray[np.float64]:
+    """Error (C, K) of each hypothesis of H (C, K, P) against the truth X (C, P), by
+    error_fn (default: squared Euclidean)."""
+    if error_fn is None:
+        return np.sum((H - X[:, None]) ** 2, axis=2)
+    err = np.stack([np.asarray(error_fn(H[:, q], X), float) for q in range(H.shape[1])], axis=1)
+    if err.shape != H.shape[:2]:
+        raise ShapeError(f"error_fn must return shape ({H.shape[0]},), got {err.shape[:1]}")
+    return err
+
+
 def _best_modes(
     H: NDArray[np.float64], X: NDArray[np.float64], error_fn: ErrorFn | None
 ) -> NDArray[np.int64]:
-    """Index (C,) of the hypothesis of H (C, K, P) nearest the truth X (C, P), by error_fn
-    (default: Euclidean)."""
-    if error_fn is None:
-        err = np.sum((H - X[:, None]) ** 2, axis=2)
-    else:
-        err = np.stack([np.asarray(error_fn(H[:, q], X), float) for q in range(H.shape[1])], axis=1)
-        if err.shape != H.shape[:2]:
-            raise ShapeError(f"error_fn must return shape ({H.shape[0]},), got {err.shape[:1]}")
-    return np.argmin(err, axis=1)
+    """Index (C,) of the hypothesis of H (C, K, P) nearest the truth X (C, P)."""
+    return np.argmin(_errors(H, X, error_fn), axis=1)
 
 
 # ---------------------------------------------------------------------------- calibration
-def _balanced_logistic(pos: NDArray[np.float64], neg: NDArray[np.float64]) -> tuple[float, float]:
-    """(loc, slope) of p = sigmoid(slope * (loc - d)): class-balanced 1-D logistic regression
-    of humans (distances pos (N,)) against non-humans (neg (M,)), Newton's method."""
-    t = np.concatenate([pos, neg])
-    y = np.concatenate([np.ones(pos.size), np.zeros(neg.size)])
-    sw = np.concatenate([np.full(pos.size, 0.5 / pos.size), np.full(neg.size, 0.5 / neg.size)])
-    mu, sc = float(t.mean()), max(float(t.std()), 1e-9)
-    u = (mu - t) / sc
-    beta = np.array([0.0, 1.0])
-    for _ in range(50):
-        p = expit(beta[0] + beta[1] * u)
-        g = np.array([np.sum(sw * (p - y)), np.sum(sw * (p - y) * u)])
-        h = sw * p * (1 - p)
-        H = np.array([[h.sum(), (h * u).sum()], [(h * u).sum(), (h * u * u).sum()]])
-        step = np.linalg.solve(H + 1e-6 * np.eye(2), g)
+def _presence_features(score: NDArray[np.float64], d1: NDArray[np.float64]) -> NDArray:
+    """[1, s, d1, log d1] (M, 4): the presence logistic's inputs."""
+    return np.stack([np.ones_like(d1), score, d1, np.log(np.maximum(d1, 1e-6))], axis=1)
+
+
+def _kernel_classifier(
+    Kp: NDArray[np.float64], Kn: NDArray[np.float64], Kbb: NDArray[np.float64], alpha: float
+) -> NDArray[np.float64]:
+    """Dual coefficients c (B,) of a class-balanced kernel ridge classifier s(z) = k(z) c
+    (1 for humans, kernel rows Kp (n, B); 0 for the rest, Kn (m, B)); the ridge as
+    _fit_kernel_ridge's (alpha scale-free on the basis Gram matrix Kbb)."""
+    K = np.vstack([Kp, Kn])
+    w = np.concatenate([np.full(len(Kp), 0.5 / len(Kp)), np.full(len(Kn), 0.5 / len(Kn))])
+    y = np.concatenate([np.ones(len(Kp)), np.zeros(len(Kn))])
+    H = K.T @ (K * w[:, None])
+    tr = float(np.trace(H))
+    lam = alpha * tr / max(float(np.trace(Kbb)), 1e-300)
+    A = H + lam * Kbb + 1e-10 * tr / Kbb.shape[0] * np.eye(Kbb.shape[0])
+    return np.linalg.solve(A, K.T @ (w * y))
+
+
+def _balanced_logistic(
+    Fp: NDArray[np.float64], Fn: NDArray[np.float64], l2: float = 1e-3
+) -> NDArray[np.float64]:
+    """Coefficients (F,) of p = sigmoid(F . coef): class-balanced logistic regression of
+    humans (features Fp (n, F), first column 1) against non-humans (Fn (m, F)), Newton's
+    method on standardised features with a small L2 penalty (none on the intercept)."""
+    F = np.vstack([Fp, Fn])
+    y = np.concatenate([np.ones(len(Fp)), np.zeros(len(Fn))])
+    sw = np.concatenate([np.full(len(Fp), 0.5 / len(Fp)), np.full(len(Fn), 0.5 / len(Fn))])
+    mu, sd = F.mean(axis=0), F.std(axis=0)
+    mu[0], sd[0] = 0.0, 1.0
+    sd = np.where(sd > 1e-12, sd, 1.0)
+    U = (F - mu) / sd
+    pen = np.full(F.shape[1], l2)
+    pen[0] = 0.0
+    beta = np.zeros(F.shape[1])
+    for _ in range(100):
+        p = expit(U @ beta)
+        g = U.T @ (sw * (p - y)) + pen * beta
+        Hm = (U * (sw * p * (1 - p))[:, None]).T @ U + np.diag(pen + 1e-9)
+        step = np.linalg.solve(Hm, g)
         beta = beta - step
         if np.max(np.abs(step)) < 1e-10:
             break
-    slope = float(beta[1] / sc)
-    loc = mu + float(beta[0]) * sc / float(beta[1]) if abs(beta[1]) > 1e-12 else mu
-    return float(loc), slope
+    coef = beta / sd
+    coef[0] = beta[0] - np.sum(beta[1:] * mu[1:] / sd[1:])
+    return coef
 
 
 def _fit_temperature(

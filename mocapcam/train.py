@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from .config import Config, Interval, Options, Rule, validate
 from .errors import InputError, ShapeError
-from .model import REGRESSORS, PoseModel, PoseRegressor, load_npz, make_regressor
+from .model import REGRESSORS, PoseModel, PoseRegressor, atomic_savez, load_npz, make_regressor
 
 
 @dataclass(frozen=True)
@@ -132,6 +132,91 @@ def negative_masks(
     return out
 
 
+FRAGMENTS = ("head_arms", "torso", "legs", "side", "head")
+
+
+def fragment_masks(
+    masks: list[NDArray[np.uint8]], rng: np.random.Generator, kinds: tuple[str, ...] = FRAGMENTS
+) -> tuple[list[NDArray[np.uint8]], list[str]]:
+    """Pieces of whole-person masks that are not a whole person (presence negatives): the
+    head with the arms (top 25-40 % of the body), a torso piece (a band of 20-40 % of the
+    height in the upper middle), the legs alone (bottom 35-50 %), a lengthwise side piece
+    (30-45 % of the width) or the head alone (top 12-20 %); the largest blob of each.
+    Returns the fragments (each with >= 30 foreground pixels) and their kinds."""
+    import cv2
+
+    out, names = [], []
+    for i, m in enumerate(masks):
+        ys, xs = np.nonzero(m)
+        if ys.size < 50:
+            continue
+        top, bot, left, right = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+        h, w = bot - top, right - left
+        kind = kinds[i % len(kinds)]
+        keep = np.zeros_like(m)
+        if kind == "head_arms":
+            keep[top : top + int(h * rng.uniform(0.25, 0.4))] = 255
+        elif kind == "torso":
+            a = top + int(h * rng.uniform(0.15, 0.3))
+            keep[a : a + int(h * rng.uniform(0.2, 0.4)), left + w // 5 : right - w // 5] = 255
+        elif kind == "legs":
+            keep[bot - int(h * rng.uniform(0.35, 0.5)) : bot] = 255
+        elif kind == "side":
+            cut = int(w * rng.uniform(0.3, 0.45))
+            if rng.random() < 0.5:
+                keep[:, left : left + cut] = 255
+            else:
+                keep[:, right - cut : right] = 255
+        else:
+            keep[top : top + int(h * rng.uniform(0.12, 0.2))] = 255
+        piece = cv2.bitwise_and(m, keep)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(piece, connectivity=8)
+        if n < 2:
+            continue
+        big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        if stats[big, cv2.CC_STAT_AREA] < 30:
+            continue
+        out.append(np.where(lab == big, 255, 0).astype(np.uint8))
+        names.append(kind)
+    return out, names
+
+
+def border_cut_masks(
+    masks: list[NDArray[np.uint8]], rng: np.random.Generator
+) -> list[NDArray[np.uint8]]:
+    """Whole people partly outside the picture (presence positives): 8-20 % of the body cut
+    off at the bottom (feet), the top (head) or a side, as by an image border."""
+    out = []
+    for i, m in enumerate(masks):
+        ys, xs = np.nonzero(m)
+        if ys.size < 50:
+            continue
+        top, bot, left, right = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+        c = m.copy()
+        f = rng.uniform(0.08, 0.2)
+        side = i % 4
+        if side == 0:
+            c[bot - int((bot - top) * f) :] = 0
+        elif side == 1:
+            c[: top + int((bot - top) * f)] = 0
+        elif side == 2:
+            c[:, : left + int((right - left) * f)] = 0
+        else:
+            c[:, right - int((right - left) * f) :] = 0
+        out.append(c)
+    return out
+
+
+def presence_negatives(
+    descriptor: Any, masks_of: Any, n: int, canvas: tuple[int, int], rng: np.random.Generator
+) -> NDArray[np.float64]:
+    """Descriptors of non-people for calibrating presence: 500 non-human blobs and up to 1000
+    fragments of the dataset's own masks (head and arms, torso pieces, legs, sides)."""
+    pick = np.sort(rng.choice(n, size=min(n, 1000), replace=False))
+    frags, _ = fragment_masks(list(masks_of(pick)), rng)
+    return descriptor.transform_masks(negative_masks(rng, 500, canvas) + frags)
+
+
 def fit_regressor(
     Z: NDArray[Any],
     X: NDArray[Any],
@@ -199,13 +284,19 @@ def describe_dataset(
     chunk: int = 2000,
     progress: bool = False,
     desc: str = "descriptors",
+    cache: Path | None = None,
 ) -> NDArray[np.float64]:
     """Descriptors (n, D) of a dataset split, unpacking masks `chunk` at a time (in
-    parallel, a wave of chunks per worker, under `batch.use_engine`)."""
+    parallel, a wave of chunks per worker, under `batch.use_engine`). cache: an .npz to
+    read them from when it holds n rows, else to write them to (see descriptor_cache)."""
     from tqdm import tqdm
 
     from .batch import engine_workers, parallel_map
 
+    if cache is not None and cache.is_file():
+        with np.load(cache, allow_pickle=False) as f:
+            if f["descriptors"].shape == (n, descriptor.dim):
+                return f["descriptors"]
     Z = np.empty((n, descriptor.dim))
     workers = engine_workers()
     if workers > 1:
@@ -218,6 +309,8 @@ def describe_dataset(
             for sl, z in zip(wave, parts):
                 Z[sl] = z
                 bar.update(sl.stop - sl.start)
+    if cache is not None:
+        atomic_savez(cache, {"descriptors": Z})
     return Z
 
 
@@ -225,6 +318,19 @@ def _describe_masks(item: tuple[Any, NDArray[np.uint8]]) -> NDArray[np.float64]:
     """One chunk's descriptors (a picklable task for `batch.parallel_map`)."""
     descriptor, masks = item
     return descriptor.transform_masks(masks)
+
+
+def descriptor_cache(descriptor: Any, split_file: Path) -> Path:
+    """Where the descriptors of a dataset split under this codebook are cached: beside the
+    split, keyed by the codebook and the split file's size and time."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for a in descriptor.to_arrays("").values():
+        h.update(np.ascontiguousarray(a).tobytes())
+    st = split_file.stat()
+    h.update(f"{st.st_size}:{st.st_mtime_ns}".encode())
+    return split_file.parent / f".descriptors-{split_file.stem}-{h.hexdigest()[:12]}.npz"
 
 
 def fit_dynamics(space: Any, clips: list[Path], cfg: Config, seed: int) -> Any:
@@ -273,7 +379,7 @@ def train_from_dataset(
     t1 = time.perf_counter()
     Z = describe_dataset(descriptor, ds.masks, n, progress=progress, desc="train: descriptors")
     t2 = time.perf_counter()
-    Zneg = descriptor.transform_masks(negative_masks(rng, 500, ds.canvas))
+    Zneg = presence_negatives(descriptor, ds.masks, n, ds.canvas, rng)
     regressor, timing = fit_regressor(
         Z,
         ds.x.astype(np.float64),

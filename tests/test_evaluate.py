@@ -8,6 +8,7 @@ from mocapcam.commands import DEMO_TRUTH, DEMO_VIDEO
 from mocapcam.config import load_config
 from mocapcam.evaluate import (
     calibration,
+    dataset_splits,
     evaluate_model,
     evaluate_tracking,
     format_table,
@@ -36,8 +37,10 @@ def test_eval_table_on_a_small_dataset(small_model_path, small_dataset, small_co
         methods
     )
     assert any("paper mixture" in m for m in methods) and any("refined" in m for m in methods)
+    labels = set(dataset_splits(small_dataset).values())
+    assert {"A", "B", "C"} <= labels
     for per in methods.values():
-        assert set(per) == {"A", "B", "C"}
+        assert set(per) == labels  # every test set of the dataset
         for r in per.values():
             assert 0 <= r["rms_best"] <= r["rms_top"] + 1e-9
             assert r["mm_best"] <= r["mm_top"] + 1e-9
@@ -45,6 +48,15 @@ def test_eval_table_on_a_small_dataset(small_model_path, small_dataset, small_co
     assert nn["rms_top"] < 1e-6
     text = format_table(report)
     assert "paper (its own data)" in text and "kernel ridge" in text
+    pr = report["presence"]
+    assert 0.0 <= pr["auc"] <= 1.0 and 0.0 <= pr["tpr_at_fpr5"] <= 1.0
+    assert {"whole", "cut by a border", "non-human blobs"} <= set(pr["mean_presence"])
+    assert "presence p(human)" in text and "small sets" in text
+    small = report["small_sets"]["sets"]
+    assert set(small) == labels
+    for res in small.values():
+        for top, best in res.values():
+            assert 0 <= best <= top + 1e-9
 
 
 def test_eval_track_on_the_demo(tmp_path):

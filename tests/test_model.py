@@ -237,3 +237,18 @@ def test_predict_command_on_masks(small_dataset, tmp_path):
         assert f["presence"][:5].mean() > 0.6
         pel = list(f["joint_names"]).index(model.pose_space.pelvis)
         np.testing.assert_allclose(f["joints"][:5, :, pel], 0, atol=1e-6)  # pelvis-relative
+
+
+def test_fragments_and_border_cuts_of_rendered_masks(small_dataset):
+    from mocapcam.train import FRAGMENTS, border_cut_masks, fragment_masks
+
+    masks = list(load_dataset(small_dataset / "test_a.npz").masks(slice(0, 10)))
+    rng = np.random.default_rng(0)
+    frags, kinds = fragment_masks(masks, rng)
+    assert len(frags) >= 8 and set(kinds) <= set(FRAGMENTS)
+    area = np.mean([np.count_nonzero(m) for m in masks])
+    assert max(np.count_nonzero(f) for f in frags) < 0.75 * area
+    cuts = border_cut_masks(masks, rng)
+    assert len(cuts) == len(masks)
+    for c, m in zip(cuts, masks):
+        assert 0.6 * np.count_nonzero(m) < np.count_nonzero(c) <= np.count_nonzero(m)

@@ -205,3 +205,37 @@ def test_presence_calibrated_against_negatives() -> None:
     Zq, _, _ = two_valued(200, 10)
     assert np.mean(m.presence(Zq) > 0.5) > 0.95
     assert np.mean(m.presence(rng.dirichlet(np.full(Z.shape[1], 0.3), 200)) < 0.5) > 0.95
+
+
+def test_cross_validated_correction() -> None:
+    from mocapcam.refine import CORRECTION_GRID
+
+    Z, X, _ = two_valued(600, 11)
+    auto = RefinedMixture(SMALL).fit(Z, X)
+    assert auto.correction_ in CORRECTION_GRID
+    assert auto.correction_scores_.shape == (len(CORRECTION_GRID),)
+    assert auto.correction_scores_[CORRECTION_GRID.index(auto.correction_)] == min(
+        auto.correction_scores_
+    )
+    fixed = RefinedMixture(build(RefineConfig, {**SMALL.__dict__, "correction": 0.25})).fit(Z, X)
+    assert fixed.correction_ == 0.25
+    with pytest.raises(ConfigError, match="correction"):
+        build(RefineConfig, {"correction": "sometimes"})
+
+
+def test_presence_rejects_fragments_near_the_human_manifold() -> None:
+    """Negatives that share the humans' bins (parts of their histograms, renormalised) are
+    not separable by the nearest-neighbour distance alone; the kernel classifier is."""
+    Z, X, _ = two_valued(1200, 12)
+    rng = np.random.default_rng(13)
+
+    def fragments(Zs: np.ndarray) -> np.ndarray:
+        keep = rng.random(Zs.shape) < 0.35
+        f = np.where(keep, Zs, 1e-4)
+        return f / f.sum(axis=1, keepdims=True)
+
+    m = RefinedMixture(SMALL).fit(Z, X, Z_negative=fragments(Z[:500]))
+    assert m.presence_coef_[1] != 0.0  # the kernel score is used
+    Zq, _, _ = two_valued(300, 14)
+    assert np.mean(m.presence(Zq) > 0.5) > 0.9
+    assert np.mean(m.presence(fragments(Zq)) < 0.5) > 0.9
