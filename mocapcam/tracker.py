@@ -422,7 +422,7 @@ class CondensationTracker:
         # 4. proposal: fresh particles on (re)start, else dynamics x observation
         prop = self._fresh_proposal(density) if starting else self._propose(density)
         # 5. lost track: start afresh when the particles explain the silhouette poorly
-        log_lik = self._lost_test(prop, density)
+        log_lik = self._lost_test(prop, estimate.density)
         if not prop.fresh and self._lost_count >= self.cfg.lost_frames:
             prop = self._fresh_proposal(density)
             log_lik = _mean_log(prop.lobs)
@@ -553,7 +553,9 @@ class CondensationTracker:
 
     def _lost_test(self, prop: _Proposal, density: PoseDensity) -> float:
         """Mean particle likelihood (log); counts frames whose per-dimension log ratio to
-        the density's own E_p[p] is below -lost_log_ratio."""
+        the density's own E_p[p] is below -lost_log_ratio. E_p[p] of the model's density
+        (without the twins, 4x cheaper): the twinned mixture's lies within a factor 2 of it,
+        log 2 / P per dimension against lost_log_ratio."""
         log_lik = _mean_log(prop.lobs)
         if not prop.fresh:
             ratio = (log_lik - log_expected_density(density)) / self.dynamics.dim
