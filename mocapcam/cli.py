@@ -96,7 +96,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "Run background subtraction, descriptors, the pose model and the tracker over a "
         "stream of frames; write a Rerun recording (and optionally MCAP and a poses .npz).",
     )
-    rsub = run.add_subparsers(dest="source", metavar="SOURCE", required=True)
+    rsub = run.add_subparsers(
+        dest="source", metavar="SOURCE", required=True, help="where the frames come from"
+    )
     for name, (helptext, metavar, nargs) in RUN_SOURCES.items():
         p = rsub.add_parser(
             name, help=helptext, description=f"Run the pipeline on {helptext}.", epilog=EPILOG
@@ -399,7 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
     )
     ap.add_argument("--version", action="version", version=f"mocapcam {__version__}")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", help="what to do (see below)")
     for add in (_add_run, _add_export, _add_synth, _add_train, _add_predict, _add_eval, _add_bench):
         add(sub)
     _add_eval_directions(sub)

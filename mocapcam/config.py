@@ -45,8 +45,9 @@ if TYPE_CHECKING:
 
 T = TypeVar("T")
 
-#: Folder holding default.toml and bodies/*.toml (the repository's top-level configs/).
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+#: Folder holding default.toml and bodies/*.toml: the repository's top-level configs/,
+#: which the package reaches through the link mocapcam/configs (a wheel holds a copy).
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 #: Mocap the default dataset is rendered from (the shared Bandai-Namco dataset-1 BVH files).
 DEFAULT_MOCAP = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap" / "bandai-1"
 
@@ -453,8 +454,8 @@ def write_default_config(path: str | Path | None = None) -> Path:
         "# Every key is optional: a missing key takes the built-in default; an unknown key or a\n"
         "# bad value is an error naming the key. Each [table] is the config dataclass of one\n"
         "# stage (its docstring documents every field). Regenerate with\n"
-        "#   python -c 'from mocapcam.config import write_default_config; write_default_config()'\n\n"
-        + dump_toml(cfg.to_dict(), doc)
+        "#   python -c 'from mocapcam.config import write_default_config; "
+        "write_default_config()'\n\n" + dump_toml(cfg.to_dict(), doc)
     )
     p = Path(path) if path is not None else CONFIG_DIR / "default.toml"
     p.write_text(text)

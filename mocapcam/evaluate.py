@@ -490,20 +490,17 @@ def evaluate_tracking(
 ) -> dict[str, Any]:
     """Run the pipeline on a synth-video clip; per-frame errors of the tracker (-1 when off),
     the per-frame top mode and the smoothed trajectory; CSV + PNG; summary figures."""
-    from .model import load_npz
     from .pipeline import Pipeline
-    from .pose import rms_angle_error_deg
     from .sources import open_source
-    from .synth import truth_pose_vectors
     from .tracker import count_mode_flips
+    from .truth import GroundTruth
 
     model = PoseModel.load(model_path)
     sp = model.pose_space
     if sp is None or model.dynamics is None:
         raise InputError("eval-track needs a model with a skeleton and tracker dynamics")
-    truth = load_npz(truth_path, "ground-truth file")
-    x_true = truth_pose_vectors(truth, sp)
-    present = np.asarray(truth["presence"], bool)
+    gt = GroundTruth.load(truth_path, sp)
+    present = gt.presence
     pipe = Pipeline(model, cfg, seed=seed, joints=False)
     F = len(present)
     track = np.full((F, sp.dim), np.nan)
@@ -529,11 +526,7 @@ def evaluate_tracking(
         smooth = np.concatenate([smooth, np.full((F - len(smooth), sp.dim), np.nan)])
 
     def errors(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        e = np.full(F, -1.0)
-        ok = np.all(np.isfinite(x), axis=1) & present
-        if ok.any():
-            e[ok] = rms_angle_error_deg(sp.euler(x[ok]), sp.euler(x_true[ok]))
-        return e
+        return gt.errors_deg(x, np.arange(F))  # -1 where unknown (truth.py, shared with run)
 
     e_track, e_top, e_smooth = errors(track), errors(top), errors(smooth)
     # Recovery: frames from each re-appearance until the tracker's error is below threshold.
@@ -624,7 +617,16 @@ def flip_threshold(space: Any) -> float:
 
 
 def _plot(path: Path, present, e_track, e_top, e_smooth, reinit) -> None:
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:  # an optional extra: the CSV is written, the picture is not
+        import logging
+
+        logging.getLogger("mocapcam").warning(
+            "mocapcam: %s not drawn: the plot needs matplotlib (pip install 'mocapcam[plots]')",
+            path,
+        )
+        return
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -148,7 +148,8 @@ class Skeleton:
             or self.end_offsets.shape != (j, 3)
         ):
             raise ShapeError(
-                f"Skeleton: {j} names need parents ({j},), offsets ({j}, 3), end_offsets ({j}, 3); got "
+                f"Skeleton: {j} names need parents ({j},), offsets ({j}, 3), "
+                f"end_offsets ({j}, 3); got "
                 f"{parents.shape}, {self.offsets.shape}, {self.end_offsets.shape}"
             )
         if axis.shape != (j, 3, 3) or len(self.channels) != j:
@@ -268,7 +269,10 @@ class Skeleton:
             raise InputError(f"skeleton JSON is not valid ({type(e).__name__}: {e})") from None
 
     def __repr__(self) -> str:
-        return f"Skeleton({self.n_joints} joints, {self.n_channels} channels, {self.source_format}, root {self.names[0]!r})"
+        return (
+            f"Skeleton({self.n_joints} joints, {self.n_channels} channels, "
+            f"{self.source_format}, root {self.names[0]!r})"
+        )
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Skeleton) and self.to_json() == other.to_json()
@@ -795,7 +799,8 @@ def read_amc(path: str | Path, skeleton: Skeleton, frame_rate: float = 120.0) ->
     per_frame = frame_starts[1] - frame_starts[0] - 1 if n_frames > 1 else len(names)
     if per_frame <= 0 or len(names) != n_frames * per_frame:
         raise MotionFormatError(
-            f"{p}: frames do not all list the same {per_frame} bones ({len(names)} bone lines for {n_frames} frames)"
+            f"{p}: frames do not all list the same {per_frame} bones "
+            f"({len(names)} bone lines for {n_frames} frames)"
         )
     grid = np.asarray(names).reshape(n_frames, per_frame)
     if np.any(grid != grid[0]):
@@ -812,7 +817,8 @@ def read_amc(path: str | Path, skeleton: Skeleton, frame_rate: float = 120.0) ->
         if np.any(cnt[:, k] != want):
             f_bad = int(np.argmax(cnt[:, k] != want))
             raise MotionFormatError(
-                f"{p}: frame {f_bad + 1}: bone {n} has {cnt[f_bad, k]} values, expected {want} (ASF dof)"
+                f"{p}: frame {f_bad + 1}: bone {n} has {cnt[f_bad, k]} values, "
+                f"expected {want} (ASF dof)"
             )
     try:
         flat = np.array(" ".join(vals).split(), dtype=np.float64).reshape(n_frames, -1)

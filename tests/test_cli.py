@@ -149,3 +149,62 @@ def test_predict_wrong_width(tmp_path, capsys, small_model_path):
 def test_no_command_prints_help():
     r = run_cli()
     assert r.returncode != 0 and "usage" in r.stdout
+
+
+def test_ci_runs_exactly_the_readme_test_command():
+    """.ci/run's command is the README's quick-start test command, lint included."""
+    from conftest import ROOT
+
+    readme = (ROOT / "README.md").read_text()
+    ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()[-1]
+    quick = [ln.split("  #")[0].strip() for ln in readme.splitlines() if "'.[test]'" in ln]
+    assert ci in quick, (ci, quick)
+    assert "ruff check ." in ci and "ruff format --check ." in ci and "pytest" in ci
+
+
+def _all_parsers(parser=None, path=()):
+    import argparse
+
+    from mocapcam.cli import build_parser
+
+    parser = parser or build_parser()
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _all_parsers(sub, (*path, name))
+
+
+def test_every_positional_argument_has_help():
+    for path, parser in _all_parsers():
+        for action in parser._actions:
+            if not action.option_strings and action.dest != "help":
+                assert action.help, f"mocapcam {' '.join(path)}: {action.dest} has no help"
+
+
+def test_truth_only_where_it_applies():
+    has_truth = {
+        " ".join(path)
+        for path, p in _all_parsers()
+        if any("--truth" in a.option_strings for a in p._actions)
+    }
+    assert has_truth == {"run video", "eval-track"}
+
+
+def test_opencv_and_ffmpeg_messages_only_with_verbose(tmp_path):
+    """A damaged H.264 clip makes FFmpeg complain on every bad frame: not on the user's
+    terminal unless --verbose."""
+    from mocapcam.commands import DEMO_VIDEO
+
+    data = bytearray(DEMO_VIDEO.read_bytes())
+    rng = np.random.default_rng(0)
+    for i in rng.integers(len(data) // 3, len(data), size=200):
+        data[i] ^= 0xFF
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(bytes(data))
+    args = ["run", "video", str(bad), "--no-rerun", "--max-frames", "60"]
+    quiet, verbose = run_cli(*args), run_cli(*args, "--verbose")
+    assert quiet.returncode == 0 and verbose.returncode == 0, quiet.stderr
+    assert "FFMPEG" not in quiet.stdout + quiet.stderr
+    assert "FFMPEG" in verbose.stdout + verbose.stderr  # the damage is real
+    assert quiet.stderr.strip().splitlines()[-1].startswith("mocapcam: 60 frames in ")

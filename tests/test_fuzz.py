@@ -11,7 +11,9 @@ failure names the seed that reproduces it. All fuzzers together take well under 
 from __future__ import annotations
 
 import functools
+import json
 import re
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -227,6 +229,88 @@ def test_fuzz_config_files(tmp_path):
     for seed in range(150):
         _write(path, mutate_text(text, np.random.default_rng(seed)))
         expect_result_or_own_error(lambda: load_config(path), f"TOML mutation seed {seed}")
+
+
+# ------------------------------------------------------------------ model files
+def _model_arrays(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as f:
+        return {k: f[k] for k in f.files}
+
+
+def _mutate_model(arrays: dict[str, np.ndarray], rng: np.random.Generator) -> dict:
+    """One array spoiled (NaN, inf, wrong shape, dtype, missing) or the metadata changed."""
+    out = dict(arrays)
+    keys = sorted(out)
+    k = keys[int(rng.integers(len(keys)))]
+    a = out[k]
+    op = int(rng.integers(0, 8))
+    if k == "metadata" or op == 7:
+        meta = json.loads(str(arrays["metadata"]))
+        choice = int(rng.integers(0, 5))
+        if choice == 0:
+            out["metadata"] = np.array(json.dumps(list(meta)))  # a list, not an object
+        elif choice == 1:
+            del meta[sorted(meta)[int(rng.integers(len(meta)))]]
+            out["metadata"] = np.array(json.dumps(meta))
+        elif choice == 2:
+            key = sorted(meta)[int(rng.integers(len(meta)))]
+            meta[key] = [None, "x", -1, 1e308][int(rng.integers(4))]
+            out["metadata"] = np.array(json.dumps(meta))
+        elif choice == 3:
+            out["metadata"] = np.array("{not json")
+        else:
+            out["metadata"] = np.arange(3)
+    elif op == 0 and a.dtype.kind == "f" and a.size:
+        b = a.copy()
+        b.flat[int(rng.integers(b.size))] = [np.nan, np.inf, -np.inf][int(rng.integers(3))]
+        out[k] = b
+    elif op == 1 and a.ndim >= 1 and a.shape[0] > 1:
+        out[k] = a[: a.shape[0] - 1]
+    elif op == 2 and a.ndim >= 1:
+        out[k] = a.reshape(-1)[:-1] if a.size > 1 else a.reshape(-1)
+    elif op == 3:
+        out[k] = np.array(["x"] * max(a.size, 1))
+    elif op == 4:
+        del out[k]
+    elif op == 5 and a.ndim == 2:
+        out[k] = a.T
+    else:
+        out[k] = np.zeros((0,) + a.shape[1:], a.dtype) if a.ndim else a
+    return out
+
+
+def test_fuzz_model_files(tmp_path, small_model_path):
+    from mocapcam.model import PoseModel
+
+    arrays = _model_arrays(small_model_path)
+    good = PoseModel.load(small_model_path)
+    rng0 = np.random.default_rng(0)
+    Z = rng0.gamma(1.0, size=(3, good.descriptor_dim))
+    path = tmp_path / "m.npz"
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        if seed % 5 == 4:  # the file's bytes themselves damaged
+            path.write_bytes(mutate_bytes(small_model_path.read_bytes(), rng))
+        else:
+            np.savez(path, **_mutate_model(arrays, rng))
+        m = expect_result_or_own_error(lambda: PoseModel.load(path), f"model mutation seed {seed}")
+        if m is not None:  # a model that loads must work
+            expect_result_or_own_error(
+                lambda m=m: m.estimate_descriptors(Z), f"model seed {seed}: estimate"
+            )
+
+
+def test_fuzz_npz_container(tmp_path):
+    """Not a zip, an empty zip, a zip of junk: the .npz reader's own errors."""
+    from mocapcam.model import PoseModel
+
+    p = tmp_path / "m.npz"
+    with zipfile.ZipFile(p, "w") as z:
+        z.writestr("metadata.npy", b"\x93NUMPY junk")
+    for data in (None, b"", b"PK\x05\x06" + bytes(18)):
+        if data is not None:
+            p.write_bytes(data)
+        expect_result_or_own_error(lambda: PoseModel.load(p), f"npz {data!r}")
 
 
 # ------------------------------------------------------------------ MCAP
