@@ -427,8 +427,11 @@ def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
         "OPENCV_FFMPEG_LOGLEVEL": "24" if verbose else "-8",  # AV_LOG_WARNING / AV_LOG_QUIET
         "RUST_LOG": "info" if verbose else "off",
     }
-    for k, v in env.items():
-        os.environ.setdefault(k, v)
+    for k, v in env.items():  # --verbose wins over the environment; otherwise it wins
+        if verbose:
+            os.environ[k] = v
+        else:
+            os.environ.setdefault(k, v)
     if "cv2" in sys.modules:  # already imported (tests, the API): set its level directly
         from cv2.utils import logging as cvlog
 
