@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .config import Config
@@ -117,58 +118,129 @@ def _codec(path: Path) -> str:
     return f"{four or '?'} {w}x{h}"
 
 
-def _decode_only(path: Path, frames: int) -> float:
+@dataclass
+class Measure:
+    """One measured run: frames, wall seconds, CPU seconds of the whole process (all
+    threads: with the process on one core, what one idle core would take), per-stage CPU
+    ms/frame of the main thread, and extras (recording size, RSS...)."""
+
+    frames: int
+    wall_s: float
+    cpu_s: float
+    stages: dict[str, float] = field(default_factory=dict)
+    extra: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.wall_s if self.wall_s > 0 else 0.0
+
+    @property
+    def cpu_fps(self) -> float:
+        return self.frames / self.cpu_s if self.cpu_s > 0 else 0.0
+
+
+class _Clock:
+    """Wall and process CPU time since start()."""
+
+    def __init__(self) -> None:
+        self.w0, self.c0 = time.perf_counter(), time.process_time()
+
+    def stop(self) -> tuple[float, float]:
+        return time.perf_counter() - self.w0, time.process_time() - self.c0
+
+
+def _decode_only(path: Path, frames: int) -> Measure:
     from .sources import open_source
 
     n = 0
-    t0 = time.perf_counter()
-    for _ in open_source("video", str(path)):
+    clock = _Clock()
+    for _ in open_source("video", str(path), max_frames=frames):
         n += 1
-        if n >= frames:
-            break
-    return n / (time.perf_counter() - t0)
+    return Measure(n, *clock.stop())
 
 
-def _pipeline(path: Path, model: PoseModel, cfg: Config, frames: int, rrd: Path | None):
+def _timed_frames(source, times: dict[str, float]):
+    """Frames of `source`, adding the main thread's CPU time spent decoding to times["decode"]."""
+    it = iter(source)
+    while True:
+        t = time.thread_time()
+        frame = next(it, None)
+        times["decode"] = times.get("decode", 0.0) + time.thread_time() - t
+        if frame is None:
+            return
+        yield frame
+
+
+def _pipeline(path: Path, model: PoseModel, cfg: Config, frames: int, rrd: Path | None) -> Measure:
+    """Decode + pipeline (+ the Rerun sink writing `rrd`), stage times in main-thread CPU."""
     from .pipeline import Pipeline
     from .sources import open_source
 
-    source = open_source("video", str(path))
+    source = open_source("video", str(path), max_frames=frames)
     # forward kinematics (FrameResult joints) only when a sink consumes them
     pipe = Pipeline(model, cfg, seed=0, joints=rrd is not None)
+    pipe.clock = time.thread_time
+    decode: dict[str, float] = {}
+    clock = _Clock()
     sink = None
     if rrd is not None:
-        from .sinks.rerun_sink import RerunSink, open_recording
-
-        rec = open_recording("mocapcam-bench", out_path=rrd)
-        sp = model.pose_space
-        sink = RerunSink(
-            rec,
-            joint_names=tuple(sp.joint_names),
-            parents=sp.parents,
-            video_path=str(path),
-            frame_size=getattr(source, "size", None),
-        )
-    n = 0
-    t_sink = 0.0
-    t0 = time.perf_counter()
-    for r in pipe.process(source):
+        sink = _rerun_sink(rrd, model, cfg, path, source.size)
+    n, t_sink = 0, 0.0
+    for r in pipe.process(_timed_frames(source, decode)):
         if sink is not None:
-            ts = time.perf_counter()
+            ts = time.thread_time()
             sink.log(r)
-            t_sink += time.perf_counter() - ts
+            t_sink += time.thread_time() - ts
         n += 1
-        if n >= frames:
-            break
     if sink is not None:
-        ts = time.perf_counter()
+        ts = time.thread_time()
+        sink.log_smoothed(pipe.smoothed())
         sink.close()
-        t_sink += time.perf_counter() - ts
-    total = time.perf_counter() - t0
-    stages = pipe.times.ms_per_frame()
+        t_sink += time.thread_time() - ts
+    wall, cpu = clock.stop()
+    stages = {"decode": 1000 * decode.get("decode", 0.0) / max(n, 1), **pipe.times.ms_per_frame()}
     if sink is not None:
         stages["rerun sink"] = 1000 * t_sink / max(n, 1)
-    return n / total, stages
+    stages["other threads"] = max(1000 * cpu / max(n, 1) - sum(stages.values()), 0.0)
+    return Measure(n, wall, cpu, stages)
+
+
+def _rerun_sink(rrd: Path, model: PoseModel, cfg: Config, video: Path, size):
+    from .sinks.rerun_sink import RerunSink, open_recording
+
+    sp = model.pose_space
+    return RerunSink(
+        open_recording("mocapcam-bench", out_path=rrd),
+        joint_names=tuple(sp.joint_names),
+        parents=sp.parents,
+        video_path=str(video),
+        frame_size=size,
+        solution_probability=cfg.run.solution_probability,
+        top_k=cfg.run.top_k,
+        name=video.stem,
+    )
+
+
+def _whole_command(path: Path, frames: int, out: Path) -> Measure:
+    """`mocapcam run video PATH --out OUT --max-frames N` in a child process on this core:
+    wall time and the child's CPU time, start-up (imports, model load) included."""
+    import resource
+    import subprocess
+    import sys
+
+    entry = "import sys; from mocapcam.cli import main; sys.exit(main(sys.argv[1:]))"
+    cmd = [sys.executable, "-c", entry, "run", "video", str(path), "--out", str(out)]
+    cmd += ["--max-frames", str(frames), "--quiet"]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise RuntimeError(f"mocapcam run failed: {proc.stderr.strip().splitlines()[-1:]}")
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return Measure(frames, wall, cpu, extra={"peak_rss_mb": r1.ru_maxrss / 1024})
 
 
 def _training_side(model: PoseModel) -> list[str]:
@@ -221,32 +293,165 @@ def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: 
     blas_one_thread()  # libraries the model's modules loaded
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     title = f"mocapcam bench: {video.name}, {frames} frames max, 1 core (pid {os.getpid()})"
-    lines = [f"{title}, load average {load:.1f} on {os.cpu_count()} cores (wall-clock fps)", ""]
-    hdr = f"{'input':<8} {'decode fps':>10} {'pipeline fps':>12} {'+rerun fps':>10} {'ratio':>6}  per-stage ms/frame"
-    lines.append(hdr)
-    lines.append("-" * len(hdr))
+    lines = [f"{title}, load average {load:.1f} on {os.cpu_count()} cores", ""]
+    hdr = (
+        f"{'input':<6} {'clock':<5} {'decode':>7} {'pipeline':>8} {'+rerun':>7} {'command':>8}"
+        f" {'ratio':>6} {'ratio':>6} {'ratio':>6}"
+    )
+    lines += [
+        hdr,
+        (
+            f"{'':<6} {'':<5} {'fps':>7} {'fps':>8} {'fps':>7} {'fps':>8} {'pipe':>6} "
+            f"{'+rerun':>6} {'cmd':>6}"
+        ),
+        "-" * len(hdr),
+    ]
+    stage_lines = []
     with tempfile.TemporaryDirectory() as tmp:
         v480 = Path(tmp) / "480p.mp4"
         transcode(video, v480, 480)
         lines.insert(1, f"inputs: 720p = {_codec(video)}, 480p = {_codec(v480)} (transcoded once)")
         for label, path in (("720p", video), ("480p", v480)):
+            rrd = Path(tmp) / f"{label}.rrd"
             dec = _decode_only(path, frames)
-            fps, _ = _pipeline(path, model, cfg, frames, None)
-            fps_rr, stages_rr = _pipeline(path, model, cfg, frames, Path(tmp) / f"{label}.rrd")
-            size = (Path(tmp) / f"{label}.rrd").stat().st_size
-            st = ", ".join(f"{k} {v:.2f}" for k, v in stages_rr.items())
-            lines.append(
-                f"{label:<8} {dec:>10.0f} {fps:>12.0f} {fps_rr:>10.0f} {fps / dec:>6.2f}  {st}"
+            bare = _pipeline(path, model, cfg, frames, None)
+            full = _pipeline(path, model, cfg, frames, rrd)
+            cmd = _whole_command(path, frames, Path(tmp) / f"{label}-cmd.rrd")
+            for clock, get in (("wall", "fps"), ("cpu", "cpu_fps")):
+                d, p, f, c = (getattr(m, get) for m in (dec, bare, full, cmd))
+                lines.append(
+                    f"{label:<6} {clock:<5} {d:>7.0f} {p:>8.0f} {f:>7.0f} {c:>8.0f} "
+                    f"{p / d:>6.2f} {f / d:>6.2f} {c / d:>6.2f}"
+                )
+            size = rrd.stat().st_size
+            st = ", ".join(f"{k} {v:.2f}" for k, v in full.stages.items())
+            stage_lines.append(f"{label} +rerun, CPU ms/frame: {st}")
+            stage_lines.append(
+                f"{label} recording {size / 1024:.0f} KiB = {size / full.frames / 1024:.1f} "
+                f"KiB/frame; command peak RSS {cmd.extra['peak_rss_mb']:.0f} MB"
             )
-            lines.append(
-                f"{'':<8} recording {size / 1024:.0f} KiB = {size / frames / 1024:.1f} KiB/frame"
-            )
+    lines.append("")
+    lines.extend(stage_lines)
     lines.append("")
     lines.extend(_training_side(model))
     lines.append("")
-    lines.append("ratio = pipeline fps (no sink) / decode-only fps; the goal is >= 0.5")
+    lines += [
+        "decode = decode only; pipeline = decode -> background -> descriptor -> model -> tracker",
+        "(no sink, no joints); +rerun = pipeline + forward kinematics (joints) + the Rerun sink",
+        "(log, smoothed trajectory, close); command = `mocapcam run video PATH --out X.rrd",
+        "--max-frames N` in a child process (start-up and model load included).",
+        "ratio = fps / decode-only fps of the same file (goal for +rerun: >= 0.5 at 720p, >= 0.3",
+        "at 480p). wall = elapsed time (shared machine: depends on the load); cpu = CPU time",
+        "of the process, all threads (on one core: the time an idle core would take).",
+        "Per-stage figures: CPU time of the main thread; 'other threads' = the rest of the",
+        "process CPU time (Rerun's batcher, encoder and file writer, OpenCV's decoder threads).",
+    ]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- --long N
+def _long_child(path: Path, frames: int, rrd: Path, model_path: str | None) -> dict:
+    """One long run (in a child process, so that its peak RSS is its own): per-frame wall
+    and CPU times of the pipeline + Rerun sink, peak RSS after closing."""
+    import resource
+
+    from .config import load_config
+    from .pipeline import Pipeline
+    from .sources import open_source
+
+    one_core()
+    cfg = load_config(None)
+    model = PoseModel.load(model_path)
+    blas_one_thread()
+    source = open_source("video", str(path), max_frames=frames)
+    pipe = Pipeline(model, cfg, seed=0)
+    sink = _rerun_sink(rrd, model, cfg, path, source.size)
+    wall, cpu = [], []
+    w0, c0 = time.perf_counter(), time.process_time()
+    for r in pipe.process(source):
+        sink.log(r)
+        w1, c1 = time.perf_counter(), time.process_time()
+        wall.append(w1 - w0)
+        cpu.append(c1 - c0)
+        w0, c0 = w1, c1
+    t = time.perf_counter()
+    sink.log_smoothed(pipe.smoothed())
+    sink.close()
+    close_s = time.perf_counter() - t
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"wall": wall, "cpu": cpu, "close_s": close_s, "peak_rss_mb": peak}
+
+
+def _run_long_child(path: Path, frames: int, rrd: Path, model_path: Path | None) -> dict:
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import json, sys; from pathlib import Path; from mocapcam.bench import _long_child; "
+        "r = _long_child(Path(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3]), "
+        "sys.argv[4] or None); print(json.dumps(r))"
+    )
+    args = [sys.executable, "-c", code, str(path), str(frames), str(rrd), str(model_path or "")]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    proc = subprocess.run(args, env=env, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"long run failed: {proc.stderr.strip().splitlines()[-3:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def looped_video(src: Path, dst: Path, frames: int) -> None:
+    """`src` repeated into a `frames`-frame video without re-encoding (ffmpeg stream copy)."""
+    import subprocess
+
+    import cv2
+    import imageio_ffmpeg
+
+    cap = cv2.VideoCapture(str(src))
+    n = max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 1)
+    cap.release()
+    cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-y"]
+    cmd += ["-stream_loop", str(frames // n + 1), "-i", str(src), "-c", "copy"]
+    cmd += ["-frames:v", str(frames), str(dst)]
+    subprocess.run(cmd, check=True, capture_output=True)
+
+
+def run_long(video: Path | None, model_path: Path | None, frames: int, window: int = 1000) -> str:
+    """`mocapcam bench --long N`: a 1,000-frame run and an N-frame run of the shared clip
+    looped (stream copy), each in its own process on one core, with the Rerun sink on."""
+    import numpy as np
+
+    video = Path(video) if video is not None else SHARED_VIDEO
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    lines = [
+        (
+            f"mocapcam bench --long {frames}: {video.name} looped, Rerun sink on, 1 core, "
+            f"load average {load:.1f} on {os.cpu_count()} cores"
+        ),
+        "",
+    ]
+    with tempfile.TemporaryDirectory() as tmp:
+        long_mp4 = Path(tmp) / "long.mp4"
+        looped_video(video, long_mp4, frames)
+        short = _run_long_child(long_mp4, window, Path(tmp) / "short.rrd", model_path)
+        long = _run_long_child(long_mp4, frames, Path(tmp) / "long.rrd", model_path)
+        size = (Path(tmp) / "long.rrd").stat().st_size
+    hdr = f"{'':<28} {'wall ms/frame':>13} {'cpu ms/frame':>12}"
+    lines += [hdr, "-" * len(hdr)]
+    w, c = np.asarray(long["wall"]) * 1e3, np.asarray(long["cpu"]) * 1e3
+    first, last = slice(0, window), slice(len(w) - window, len(w))
+    for name, sl in ((f"first {window} frames", first), (f"last {window} frames", last)):
+        lines.append(f"{name:<28} {w[sl].mean():>13.2f} {c[sl].mean():>12.2f}")
     lines.append(
-        "pipeline fps = source -> background -> descriptor -> model -> tracker (no sink, so no "
-        "joints); +rerun adds forward kinematics (joints) and the Rerun sink"
+        f"{'last / first':<28} {w[last].mean() / w[first].mean():>13.2f} "
+        f"{c[last].mean() / c[first].mean():>12.2f}   (goal <= 1.10)"
+    )
+    lines.append("")
+    rs, rl = short["peak_rss_mb"], long["peak_rss_mb"]
+    lines.append(f"peak RSS, closing included: {window} frames {rs:.0f} MB, {frames} frames")
+    lines.append(f"  {rl:.0f} MB: {100 * (rl / rs - 1):+.1f}% (goal <= +15%)")
+    lines.append(
+        f"closing took {short['close_s']:.1f} s / {long['close_s']:.1f} s; the {frames}-frame "
+        f"recording is {size / 2**20:.0f} MiB"
     )
     return "\n".join(lines)

@@ -145,7 +145,22 @@ def _add_run_outputs(p: argparse.ArgumentParser) -> None:
         help="stream to a running Rerun viewer instead of a file",
     )
     p.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer and stream to it")
-    p.add_argument("--serve", action="store_true", help="serve a Rerun web viewer and stream to it")
+    p.add_argument(
+        "--serve",
+        action="store_true",
+        help="serve the recording and a Rerun web viewer (prints the URL; serves until Ctrl-C)",
+    )
+    p.add_argument(
+        "--bind",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="address --serve listens on (default 127.0.0.1; 0.0.0.0 opens it to the network)",
+    )
+    p.add_argument(
+        "--stdout",
+        action="store_true",
+        help="write the Rerun stream to standard output (e.g. `... --stdout | rerun -`)",
+    )
     p.add_argument("--no-rerun", action="store_true", help="write no Rerun recording")
     p.add_argument(
         "--mcap-out", type=Path, default=None, help="also write results as Foxglove MCAP"
@@ -389,6 +404,14 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--video", type=Path, default=None, help="video (default: the shared video)")
     _model(b)
     b.add_argument("--frames", type=int, default=400, help="frames per measurement")
+    b.add_argument(
+        "--long",
+        type=int,
+        default=None,
+        metavar="N",
+        help="instead: flat cost on an N-frame stream (the video looped): ms/frame of the "
+        "first and last 1,000 frames and peak RSS against a 1,000-frame run, Rerun sink on",
+    )
     _common(b, seed=False)
 
 

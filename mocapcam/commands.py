@@ -151,13 +151,15 @@ def _run_outputs(args: argparse.Namespace, cfg: Config, spec: str | None) -> Run
     """--out / viewers / --mcap-out / --poses-out; the default recordings/<stem>.rrd."""
     from .run import RunOutputs
 
-    viewers = args.connect or args.spawn or args.serve
+    viewers = args.connect or args.spawn or args.serve or args.stdout
     rrd = args.out
     if rrd is None and not viewers and not args.no_rerun:
         stem = f"camera{spec or 0}" if args.source == "camera" else Path(str(spec)).stem
         rrd = Path(cfg.run.recordings_dir) / f"{stem}.rrd"
     if args.no_rerun and (args.out or viewers):
-        raise UsageError("--no-rerun cannot be combined with --out, --connect, --spawn or --serve")
+        raise UsageError(
+            "--no-rerun cannot be combined with --out, --connect, --spawn, --serve or --stdout"
+        )
     return RunOutputs(
         rrd=rrd,
         mcap=args.mcap_out,
@@ -165,6 +167,8 @@ def _run_outputs(args: argparse.Namespace, cfg: Config, spec: str | None) -> Run
         connect=args.connect,
         spawn=args.spawn,
         serve=args.serve,
+        bind=args.bind,
+        stdout=args.stdout,
         rerun=not args.no_rerun,
     )
 
@@ -371,7 +375,12 @@ def cmd_eval_directions(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import run_bench
+    from .bench import run_bench, run_long
 
+    if args.long is not None:
+        if args.long < 2000:
+            raise UsageError(f"--long must be at least 2000 frames, got {args.long}")
+        print(run_long(args.video, args.model, args.long))
+        return 0
     print(run_bench(args.video, args.model, _config(args), frames=args.frames))
     return 0

@@ -89,6 +89,11 @@ class Pipeline:
             else None
         )
         self.times = StageTimes()
+        self._last_contour: NDArray[np.float32] | None = None
+        self._last_estimate = None
+        self.reused = 0  # frames whose estimate was reused (unchanged silhouette)
+        #: the clock of the stage times (bench: time.thread_time, CPU time of this thread)
+        self.clock = time.perf_counter
         self._index: list[int] = []  # frame index and time of each tracker update
         self._time_ns: list[int] = []
         self.space = model.pose_space
@@ -106,24 +111,31 @@ class Pipeline:
         return out.reshape(*x.shape[:-1], len(self.space.joint_names), 3)
 
     def step(self, frame: Frame) -> FrameResult:
-        t0 = time.perf_counter()
+        clock = self.clock
+        t0 = clock()
         sil = self.background.apply(frame.image)
-        t1 = time.perf_counter()
+        t1 = clock()
         self.times.add("background", t1 - t0)
         estimate = None
-        if sil.present:
+        if sil.present and self._same_contour(sil.contour):
+            # the silhouette has not changed (a person standing still in a static scene):
+            # descriptor and estimate are functions of the contour, so they are reused
+            estimate = self._last_estimate
+            self.reused += 1
+        elif sil.present:
             z = self.model.descriptor.transform_contour(sil.contour)
-            t2 = time.perf_counter()
+            t2 = clock()
             self.times.add("descriptor", t2 - t1)
             estimate = self.model.estimate_descriptors(z[None])[0]
-            t1 = time.perf_counter()
+            t1 = clock()
             self.times.add("model", t1 - t2)
+            self._last_contour, self._last_estimate = sil.contour, estimate
         track = None
         if self.tracker is not None:
             track = self.tracker.update(estimate, sil)
             self._index.append(frame.index)
             self._time_ns.append(frame.time_ns)
-        t3 = time.perf_counter()
+        t3 = clock()
         self.times.add("tracker", t3 - t1)
         hyp_j = probs = track_j = None
         k = 0
@@ -142,9 +154,13 @@ class Pipeline:
                     hyp_j = j[:k]  # type: ignore[index]
                 if tracked:
                     track_j = j[-1]  # type: ignore[index]
-            self.times.add("joints", time.perf_counter() - t3)
+            self.times.add("joints", clock() - t3)
         self.times.frames += 1
         return FrameResult(frame, sil, estimate, track, hyp_j, probs, track_j)
+
+    def _same_contour(self, contour: NDArray[np.float32]) -> bool:
+        last = self._last_contour
+        return last is not None and last.shape == contour.shape and np.array_equal(last, contour)
 
     def smoothed(self) -> SmoothedTrack | None:
         """The tracker's smoothed trajectory over the frames processed so far (None without

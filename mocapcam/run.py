@@ -81,6 +81,8 @@ class RunOutputs:
     connect: str | None = None
     spawn: bool = False
     serve: bool = False
+    bind: str = "127.0.0.1"
+    stdout: bool = False
     rerun: bool = True
     files: tuple[FileOutput, ...] = ()
 
@@ -243,7 +245,7 @@ def _enter_sinks(
 ) -> list[_Named]:
     """Open every sink of `outputs` inside `stack` (the first entered closes last)."""
     sinks: list[_Named] = []
-    viewers = outputs.connect or outputs.spawn or outputs.serve
+    viewers = outputs.connect or outputs.spawn or outputs.serve or outputs.stdout
     rerun = _rerun_factory(outputs, recording_name)
     if outputs.rerun and outputs.rrd is not None:
         # the Rerun SDK reports a failed file write (disk full...) as a RuntimeError
@@ -335,6 +337,8 @@ def _rerun_factory(outputs: RunOutputs, name: str) -> SinkFactory:
             connect=outputs.connect,
             spawn=outputs.spawn,
             serve=outputs.serve,
+            bind=outputs.bind,
+            stdout=outputs.stdout,
         )
         return RerunSink(
             rec,

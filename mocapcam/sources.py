@@ -74,7 +74,10 @@ class VideoSource:
 
     Attributes: fps (float), frame_count (int, as the container states it; may be 0),
     size ((width, height)), skipped (frames that could not be decoded, counted while
-    iterating). `max_frames` stops after that many frames. Iterating twice re-opens the file.
+    iterating), yielded (frames delivered by the last iteration), truncated (the last
+    iteration ended by itself before the frame count the container announces: a cut or
+    damaged file; `shortfall()` says it in words). `max_frames` stops after that many
+    frames. Iterating twice re-opens the file.
     """
 
     def __init__(self, path: str | Path, *, max_frames: int | None = None) -> None:
@@ -93,7 +96,19 @@ class VideoSource:
         self.frame_count = max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
         self.size = (int(first.shape[1]), int(first.shape[0]))
         self.skipped = 0
+        self.yielded = 0
+        self.truncated = False
         cap.release()
+
+    def shortfall(self) -> str | None:
+        """ "video X: 160 of the 401 frames its container announces (truncated or damaged)",
+        or None when the last iteration read every announced frame (or was stopped early)."""
+        if not self.truncated:
+            return None
+        return (
+            f"video {self.path}: {self.yielded} of the {self.frame_count} frames its container "
+            "announces could be read (the file is truncated or damaged)"
+        )
 
     def _open(self) -> cv2.VideoCapture:
         cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
@@ -105,10 +120,11 @@ class VideoSource:
     def __iter__(self) -> Iterator[Frame]:
         cap = self._open()
         guard = _SizeGuard(f"video {self.path}")
-        self.skipped = 0
+        self.skipped = self.yielded = 0
+        self.truncated = False
         index, bad, last_ns = 0, 0, -1
         try:
-            while self.max_frames is None or index - self.skipped - bad < self.max_frames:
+            while self.max_frames is None or self.yielded < self.max_frames:
                 ok, image = cap.read()
                 if not ok or image is None:
                     # A failed read before the end is a corrupt frame; it only counts as
@@ -128,8 +144,14 @@ class VideoSource:
                 if t_ns <= last_ns:  # no usable presentation time: index / fps
                     t_ns = max(round(index / self.fps * 1e9), last_ns + 1)
                 last_ns = t_ns
+                self.yielded += 1
                 yield Frame(index=index, time_ns=t_ns, image=image)
                 index += 1
+            else:
+                return  # stopped at max_frames
+            self.truncated = bool(self.frame_count) and self.yielded + self.skipped < (
+                self.frame_count
+            )
         finally:
             cap.release()
 

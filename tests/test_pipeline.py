@@ -202,3 +202,31 @@ def test_frames_changing_size_is_an_error(small_model_path, tmp_path, capsys):
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and err[-1].startswith("mocapcam: error:") and "size" in err[-1]
+
+
+def test_unchanged_silhouette_reuses_the_estimate(monkeypatch):
+    """A silhouette identical to the last one (a person standing still) is not described
+    and estimated again: the reused estimate is the one computed for it."""
+    from mocapcam.config import load_config
+    from mocapcam.containers import Frame
+    from mocapcam.model import PoseModel
+    from mocapcam.pipeline import Pipeline
+
+    model = PoseModel.load()
+    pipe = Pipeline(model, load_config(None))
+    frames = [Frame(index=i, time_ns=i * 33_000_000, image=img) for i, img in enumerate(
+        demo_frames(120)
+    )]  # fmt: skip
+    sils = [pipe.background.apply(f.image) for f in frames]
+    still = next(s for s in sils[60:] if s.present)
+    calls = []
+    orig = model.estimate_descriptors
+    monkeypatch.setattr(pipe.background, "apply", lambda image: still)
+    monkeypatch.setattr(
+        model, "estimate_descriptors", lambda z: calls.append(1) or orig(z)
+    )  # fmt: skip
+    results = [pipe.step(f) for f in frames[:4]]
+    assert len(calls) == 1 and pipe.reused == 3
+    assert all(r.estimate is results[0].estimate for r in results)
+    fresh = orig(model.descriptor.transform_contour(still.contour)[None])[0]
+    np.testing.assert_allclose(results[3].estimate.density.means, fresh.density.means)

@@ -447,3 +447,69 @@ def test_smoothed_trajectory_and_properties(tmp_path: Path) -> None:
         if c.entity_path.startswith("/__properties")
     )
     assert "walk" in text and "video walk.mp4" in text and "abc" in text
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_connect_without_a_viewer_fails_at_once() -> None:
+    from mocapcam.errors import ViewerError
+
+    url = f"rerun+http://127.0.0.1:{_free_port()}/proxy"
+    t0 = time.perf_counter()
+    with pytest.raises(ViewerError, match="no Rerun viewer is listening"):
+        open_recording("mocapcam_test", connect=url)
+    assert time.perf_counter() - t0 < 5
+    with pytest.raises(ViewerError, match="not a Rerun viewer URL"):
+        open_recording("mocapcam_test", connect="http://localhost:1/x")
+
+
+def test_spawn_without_a_display(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mocapcam.errors import ViewerError
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the display check is for Linux")
+    with pytest.raises(ViewerError, match="no display"):
+        open_recording("mocapcam_test", spawn=True, grpc_port=_free_port())
+
+
+def test_stdout_is_alone_and_not_a_terminal(tmp_path: Path) -> None:
+    from mocapcam.errors import UsageError
+
+    with pytest.raises(UsageError, match="cannot be combined"):
+        open_recording("mocapcam_test", out_path=tmp_path / "a.rrd", stdout=True)
+
+
+def test_serve_binds_localhost_and_serves_the_web_viewer(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    import urllib.request
+
+    grpc, web = _free_port(), _free_port()
+    rec = open_recording("mocapcam_test", serve=True, grpc_port=grpc, web_port=web)
+    url = rec.mocapcam_serving
+    assert url.startswith(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}")
+    assert url in capsys.readouterr().err  # the URL to open is printed
+    with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as r:
+        assert r.status == 200  # the web viewer itself
+    import socket
+
+    with socket.create_connection(("127.0.0.1", grpc), timeout=5):
+        pass
+    # bound to localhost only: the machine's other addresses do not answer
+    other = socket.gethostbyname(socket.gethostname())
+    if not other.startswith("127."):
+        with pytest.raises(OSError), socket.create_connection((other, grpc), timeout=2):
+            pass
+    sink = RerunSink(rec, joint_names=JOINTS, parents=PARENTS, frame_size=(160, 120))
+    for r in synthetic_results(synthetic_frames(3)):
+        sink.log(r)
+    rec.mocapcam_serving = None  # a test does not wait for Ctrl-C
+    sink.close()

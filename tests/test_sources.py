@@ -119,3 +119,28 @@ def test_open_source_factory(tmp_path: Path) -> None:
         open_source("dvd", "x")
     with pytest.raises(InputError, match="index must be an integer"):
         open_source("camera", "front")
+
+
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_truncated_video_says_what_it_yielded(tmp_path: Path) -> None:
+    """An mp4 cut after its index (moov first, as `-movflags +faststart` writes it): the
+    container announces every frame, decoding stops early, and the source says so."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    full = tmp_path / "faststart.mp4"
+    cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-y", "-i", str(VIDEO)]
+    subprocess.run([*cmd, "-c", "copy", "-movflags", "+faststart", str(full)], check=True)
+    cut = tmp_path / "cut.mp4"
+    data = full.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 5])
+    src = VideoSource(cut)
+    n = len(list(src))
+    assert src.frame_count == 401 and 0 < n < 401 and src.yielded == n
+    assert src.truncated and src.shortfall() == (
+        f"video {cut}: {n} of the 401 frames its container announces could be read "
+        "(the file is truncated or damaged)"
+    )
+    whole = VideoSource(full, max_frames=10)
+    assert len(list(whole)) == 10 and not whole.truncated and whole.shortfall() is None

@@ -532,19 +532,54 @@ class RerunSink(SinkBase):
         rows.send(self.rec, bool(self._epoch))
 
     def close(self) -> None:
-        """Send the last batch, flush everything to the sinks, finish the recording (footer)."""
+        """Send the last batch, flush everything to the sinks, finish the recording (footer).
+
+        When the recording is served (`open_recording(serve=True)`), keep serving it until
+        Ctrl-C (or SIGTERM) first, so that a web viewer can still open it."""
         if self._done:
             return
         try:
             self._send()
             self.rec.flush()
+            self._serve_until_interrupted()
         finally:
-            self._done = True
-            self.rec.disconnect()
+            self._finish()
 
     def abort(self) -> None:
         """After an error: keep what was logged (the file stays a valid recording)."""
-        self.close()
+        if self._done:
+            return
+        try:
+            self._send()
+        finally:
+            self._finish()
+
+    def _serve_until_interrupted(self) -> None:
+        import sys
+
+        url = getattr(self.rec, "mocapcam_serving", None)
+        if not url:
+            return
+        print(f"mocapcam: all frames sent; still serving {url} until Ctrl-C", file=sys.stderr)
+        try:
+            while True:
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            pass
+
+    def _finish(self) -> None:
+        self._done = True
+        try:
+            self.rec.flush()
+            self.rec.disconnect()
+        except RuntimeError as e:  # a viewer that went away: one line, not a traceback
+            from ..errors import ViewerError
+
+            if not getattr(self.rec, "mocapcam_viewer", False):
+                raise  # a file that cannot be written: the caller names it
+
+            msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ViewerError(f"Rerun viewer: {msg}") from None
 
 
 _EMPTY_POINTS = {
@@ -603,6 +638,96 @@ def default_blueprint(frame_size: tuple[int, int], *, truth: bool = False) -> rr
     )
 
 
+#: Default ports: Rerun's gRPC (SDK -> viewer) and its web viewer.
+GRPC_PORT, WEB_PORT = 9876, 9090
+#: Seconds to wait for a spawned viewer to listen.
+SPAWN_WAIT_S = 10.0
+
+
+def _listening(host: str, port: int, timeout: float = 1.0) -> bool:
+    import socket
+
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def _grpc_address(url: str) -> tuple[str, int]:
+    """("127.0.0.1", 9876) of "rerun+http://127.0.0.1:9876/proxy"; ViewerError if it is not one."""
+    from urllib.parse import urlsplit
+
+    from ..errors import ViewerError
+
+    u = urlsplit(url)
+    if u.scheme not in ("rerun", "rerun+http", "rerun+https") or not u.hostname:
+        raise ViewerError(
+            f"--connect {url}: not a Rerun viewer URL (expected rerun+http://HOST:PORT/proxy)"
+        )
+    return u.hostname, u.port or GRPC_PORT
+
+
+def _check_connect(url: str) -> None:
+    """ViewerError at once (not after a 15 s gRPC time-out) when nobody listens at url."""
+    from ..errors import ViewerError
+
+    host, port = _grpc_address(url)
+    if not _listening(host, port):
+        raise ViewerError(
+            f"--connect {url}: no Rerun viewer is listening there (start one with `rerun`, "
+            "or use --spawn, --serve or --out FILE.rrd)"
+        )
+
+
+def _spawn_viewer(rec: rr.RecordingStream, port: int) -> None:
+    """Start a native viewer; ViewerError at once when there is no display or it never listens."""
+    import os
+    import sys
+
+    from ..errors import ViewerError
+
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise ViewerError(
+            "--spawn: no display (neither DISPLAY nor WAYLAND_DISPLAY is set); use --serve to "
+            "view in a browser, or --out FILE.rrd and open it later"
+        )
+    if not _listening("127.0.0.1", port, 0.2):
+        try:
+            rec.spawn(port=port, connect=False)
+        except Exception as e:  # noqa: BLE001 - the SDK reports a failed start in many ways
+            raise ViewerError(f"--spawn: the Rerun viewer could not be started ({e})") from None
+        deadline = time.monotonic() + SPAWN_WAIT_S
+        while not _listening("127.0.0.1", port, 0.2):
+            if time.monotonic() > deadline:
+                raise ViewerError(
+                    f"--spawn: the Rerun viewer did not start listening on port {port} "
+                    f"within {SPAWN_WAIT_S:.0f} s (no display, or no `rerun` viewer installed?)"
+                )
+            time.sleep(0.2)
+
+
+def _serve(bind: str, grpc_port: int, web_port: int, memory_limit: str) -> tuple[Any, str]:
+    """A gRPC server sink on bind:grpc_port and the web viewer on web_port; (sink, URL)."""
+    from urllib.parse import quote
+
+    from ..errors import ViewerError
+
+    for port in (grpc_port, web_port):
+        if _listening("127.0.0.1" if bind in ("0.0.0.0", "::") else bind, port, 0.2):
+            raise ViewerError(f"--serve: port {port} is already in use on {bind}")
+    try:
+        server = rr.GrpcServerSink(bind_ip=bind, port=grpc_port, server_memory_limit=memory_limit)
+        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+        grpc_url = f"rerun+http://{host}:{grpc_port}/proxy"
+        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_url)
+    except Exception as e:  # noqa: BLE001 - a port taken meanwhile, a bad address
+        raise ViewerError(f"--serve on {bind}: {e}") from None
+    return server, f"http://{host}:{web_port}/?url={quote(grpc_url, safe='')}"
+
+
 def open_recording(
     app_id: str,
     out_path: str | Path | None = None,
@@ -610,16 +735,45 @@ def open_recording(
     spawn: bool = False,
     serve: bool = False,
     *,
+    bind: str = "127.0.0.1",
+    stdout: bool = False,
     recording_id: str | None = None,
+    grpc_port: int = GRPC_PORT,
+    web_port: int = WEB_PORT,
+    server_memory_limit: str = "25%",
 ) -> rr.RecordingStream:
-    """A RecordingStream writing `out_path` and/or streaming to a viewer.
+    """A RecordingStream writing `out_path` and/or streaming to viewers.
 
     out_path: .rrd file (parent folders are created); default `recordings/<app_id>.rrd` when
     no viewer option is given. connect: a gRPC URL (e.g. "rerun+http://127.0.0.1:9876/proxy")
-    or True for the default local viewer. spawn: start a native viewer and stream to it.
-    serve: serve the data over gRPC for viewers to connect to (port 9876). Options combine.
+    or True for the default local viewer; refused at once (ViewerError) when nobody listens.
+    spawn: start a native viewer and stream to it (ViewerError without a display).
+    serve: host the data over gRPC and serve the web viewer (bound to `bind`, localhost by
+    default: pass "0.0.0.0" to open it to the network); the URL to open is printed on
+    stderr, and `RerunSink.close()` keeps serving until Ctrl-C (`rec.mocapcam_serving`).
+    stdout: the RRD stream to standard output, for `mocapcam run ... --stdout | rerun -`
+    (as Rerun's script helpers; alone). Options otherwise combine.
     """
+    import sys
+
+    from ..errors import UsageError
+
+    if stdout and (out_path is not None or connect or spawn or serve):
+        raise UsageError("--stdout cannot be combined with --out, --connect, --spawn or --serve")
+    if stdout and sys.stdout.isatty():
+        raise UsageError("--stdout: standard output is a terminal; pipe it, e.g. `| rerun -`")
+    url = (connect if isinstance(connect, str) else None) or (
+        f"rerun+http://127.0.0.1:{grpc_port}/proxy" if (connect or spawn) else None
+    )
+    if connect and url is not None:
+        _grpc_address(url)
     rec = rr.RecordingStream(app_id, recording_id=recording_id)
+    rec.mocapcam_serving = None  # type: ignore[attr-defined]
+    rec.mocapcam_viewer = url is not None  # type: ignore[attr-defined]
+    if stdout:
+        sys.stdout.flush()
+        rec.stdout()
+        return rec
     sinks: list = []
     if out_path is None and not (connect or spawn or serve):
         out_path = Path("recordings") / f"{app_id}.rrd"
@@ -628,10 +782,17 @@ def open_recording(
         p.parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(p)))
     if spawn:
-        rec.spawn(connect=False)
-    if spawn or connect:
-        sinks.append(rr.GrpcSink(connect) if isinstance(connect, str) else rr.GrpcSink())
+        _spawn_viewer(rec, grpc_port)
+    elif connect and url is not None:
+        _check_connect(url)
+    if url is not None:
+        sinks.append(rr.GrpcSink(url))
     if serve:
-        sinks.append(rr.GrpcServerSink())
+        server, web_url = _serve(
+            bind, grpc_port + (1 if spawn else 0), web_port, server_memory_limit
+        )
+        sinks.append(server)
+        rec.mocapcam_serving = web_url  # type: ignore[attr-defined]
+        print(f"mocapcam: Rerun web viewer at {web_url} (Ctrl-C to stop)", file=sys.stderr)
     rec.set_sinks(*sinks)
     return rec
