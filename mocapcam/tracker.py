@@ -77,8 +77,8 @@ class TrackerConfig:
     smooth_output: what smooth() returns per frame: "particle" (the Viterbi particle) or
     "mode" (mean of the stored particles in the Viterbi particle's density component).
     off_frames: the tracker switches off after this many consecutive frames below
-    presence_off or without a silhouette (coasting on the dynamics meanwhile), so that on/off
-    does not flicker. Front/back (with a pose space): twin_weight: share of each observation
+    presence_off (coasting on the dynamics meanwhile; at once without a silhouette), so
+    that on/off does not flicker. Front/back (with a pose space): twin_weight: share of each observation
     component's weight given to its depth-mirror twin (0.5: the silhouette says nothing about
     front/back; 0 disables twins and travel evidence); heading_kappa: von Mises concentration
     of the heading about the travel direction at full confidence (walkers face where they
@@ -415,8 +415,8 @@ class CondensationTracker:
         starting = self._switch(estimate)
         if not self.tracking:
             return self._off(ground)
-        if estimate is None or self._off_count:
-            return self._coast(ground)  # no (human) silhouette for a few frames: dynamics only
+        if self._off_count:
+            return self._coast(ground)  # presence low for a few frames: dynamics only
         # 3. the observation: the model's mixture and the twin of each component
         density = self._observation(estimate.density)
         # 4. proposal: fresh particles on (re)start, else dynamics x observation
@@ -457,14 +457,15 @@ class CondensationTracker:
     def _switch(self, estimate: PoseEstimate | None) -> bool:
         """On/off decision; True when the tracker switches on this frame.
 
-        On when the HMM-filtered presence rises above presence_on; off after off_frames
-        consecutive frames below presence_off or without a silhouette (so that a few bad
-        masks neither stop nor restart the track)."""
+        On when the HMM-filtered presence rises above presence_on; off at once without a
+        silhouette (nothing to track: the person left), and after off_frames consecutive
+        frames below presence_off (so that p(human) dipping on a few good masks neither
+        stops nor restarts the track)."""
         post = self._presence_step(estimate.presence if estimate is not None else 0.0)
         if self.tracking:
             low = estimate is None or post < self.cfg.presence_off
             self._off_count = self._off_count + 1 if low else 0
-            if self._off_count >= self.cfg.off_frames:
+            if estimate is None or self._off_count >= self.cfg.off_frames:
                 self.tracking = False
                 self.switches += 1
             return False
@@ -566,20 +567,24 @@ class CondensationTracker:
     def _front_back(self, prop: _Proposal) -> NDArray[np.float64]:
         """Travel-direction evidence on each particle's heading, and the branch move: each
         particle swaps to its depth-mirror twin with probability proportional to
-        flip_probability * confidence * (twin's evidence x twin's likelihood). Returns the
+        flip_probability * confidence * contrast * (twin's evidence x twin's likelihood),
+        contrast = |cos(heading) cos(travel)| (how far the evidence tells the two apart). Returns the
         per-particle log weight factor (zeros when nothing is known)."""
         n = prop.states.shape[0]
         if not self.resolves_twins:
             return np.zeros(n)
         theta, conf = travel_direction(np.array(self._ground), self.dynamics.fps, self.cfg)
-        if conf <= 0:
+        if conf <= 0 or self.cfg.heading_kappa == 0:
             return np.zeros(n)
         h = self.space.heading(prop.states[:, 0])  # type: ignore[union-attr]
         e, e_twin = heading_evidence(h, theta, conf * self.cfg.heading_kappa)
         d_obs = self._twin_log_ratio(prop.comp)
-        s = self.cfg.flip_probability * conf
+        # swap only where the evidence tells the twins apart: e - e_twin = 2 kappa conf
+        # cos(h) cos(theta) is ~0 for a sideways walker (its twin's heading is its own)
+        contrast = np.abs(e - e_twin) / (2.0 * self.cfg.heading_kappa * conf)
+        s = self.cfg.flip_probability * conf * contrast
         keep = np.log1p(-s) + e
-        flip = np.log(s) + e_twin + self.cfg.likelihood_power * d_obs
+        flip = np.log(np.maximum(s, 1e-300)) + e_twin + self.cfg.likelihood_power * d_obs
         log_z = np.logaddexp(keep, flip)
         swap = self.rng.random(n) < np.exp(flip - log_z)
         if swap.any():

@@ -88,11 +88,11 @@ def test_tracks_switches_off_in_gap_and_recovers(dynamics, scenario_seed):
     tracked = np.array([s.tracked for s in states])
     reinit = np.array([s.reinitialised for s in states])
     pose = np.stack([s.pose for s in states])
-    # on from (nearly) the first frame, off in the gap after off_frames (coasting on the
-    # dynamics until then, so that a few bad masks do not flicker it), on again within 3
+    # on from (nearly) the first frame, off throughout the gap (its first frame has no
+    # silhouette: off at once), on again within 3
     off = TrackerConfig().off_frames
-    assert tracked[1 : T1 + off - 1].all()
-    assert not tracked[T1 + off : T1 + GAP].any()
+    assert tracked[1:T1].all()
+    assert not tracked[T1 : T1 + GAP].any()
     assert tracked[T1 + GAP + 3 :].all()
     assert reinit[T1 + GAP : T1 + GAP + 3].any()
     assert np.isnan(pose[~tracked]).all() and np.isfinite(pose[tracked]).all()
