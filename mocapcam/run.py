@@ -30,7 +30,7 @@ import numpy as np
 from .atomic import OutputFile, check_outputs, os_error_reason
 from .config import Config
 from .containers import Frame, FrameResult
-from .errors import InputError, MocapcamError, OutputError
+from .errors import InputError, MocapcamError, OutputError, ViewerError
 from .model import PoseModel
 
 log = logging.getLogger("mocapcam")
@@ -294,10 +294,47 @@ def _file_sink(
 
 def _enter(stack: ExitStack, sink: Any) -> Any:
     """Enter a sink (the Sink protocol: a context manager that closes, or aborts on error)."""
-    if not hasattr(sink, "__enter__"):  # pragma: no cover - until every sink is a context manager
-        stack.callback(sink.close)
-        return sink
     return stack.enter_context(sink)
+
+
+@contextlib.contextmanager
+def _viewer_errors(where: str, with_file: bool) -> Iterator[None]:
+    """A Rerun viewer failure (nobody listening on --connect, no display for --spawn) as one
+    ViewerError line; with a file sink as well, only the errors that name the viewer."""
+    try:
+        yield
+    except RuntimeError as e:
+        msg = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        words = ("grpc", "connect", "spawn", "viewer", "display")
+        if not with_file or any(w in msg.lower() for w in words):
+            raise ViewerError(f"Rerun viewer ({where}): {msg}") from None
+        raise
+
+
+@dataclass
+class _ViewerGuarded:
+    """A Rerun sink whose viewer failures become ViewerError (exit code 5)."""
+
+    sink: Any
+    where: str
+    with_file: bool
+
+    def __enter__(self) -> Self:
+        with _viewer_errors(self.where, self.with_file):
+            self.sink.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        with _viewer_errors(self.where, self.with_file):
+            self.sink.__exit__(*exc)
+
+    def log(self, result: FrameResult) -> None:
+        with _viewer_errors(self.where, self.with_file):
+            self.sink.log(result)
+
+    def log_smoothed(self, smoothed: Any) -> None:
+        with _viewer_errors(self.where, self.with_file):
+            self.sink.log_smoothed(smoothed)
 
 
 @contextlib.contextmanager
@@ -329,6 +366,15 @@ def _free_space_note(name: str) -> str:
 
 def _rerun_factory(outputs: RunOutputs, name: str) -> SinkFactory:
     def make(path: Path | None, ctx: RunContext) -> Any:
+        viewers = [f"--connect {outputs.connect}"] if outputs.connect else []
+        viewers += ["--spawn"] * outputs.spawn + ["--serve"] * outputs.serve
+        if not viewers:
+            return make_sink(path, ctx)
+        where = ", ".join(viewers)
+        with _viewer_errors(where, path is not None):
+            return _ViewerGuarded(make_sink(path, ctx), where, path is not None)
+
+    def make_sink(path: Path | None, ctx: RunContext) -> Any:
         from .sinks.rerun_sink import RerunSink, config_hash, open_recording
 
         rec = open_recording(

@@ -235,3 +235,23 @@ def test_run_stream_summary(small_model_path):
     )
     assert s.frames == 5 and len(s.results) == 5 and 0 <= s.tracked_fraction <= 1
     assert s.announced > 5 and s.fps > 0 and s.outputs == {}
+
+
+def test_connect_without_a_viewer_is_one_line_exit_5(tmp_path):
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    r = subprocess.run(
+        [sys.executable, "-m", "mocapcam.cli", "run", "video", "--max-frames", "5", "-q"]
+        + ["--connect", f"rerun+http://127.0.0.1:{port}/proxy"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+        cwd=tmp_path,
+    )
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 5, r.stderr
+    assert err == [e for e in err if e.startswith("mocapcam: error: Rerun viewer (--connect")], err
