@@ -139,7 +139,8 @@ def test_fk_two_joint_chain_exact() -> None:
     )  # fmt: skip
     m = Motion(s, np.array([[1.0, 2.0, 3.0, 90.0, 90.0]]), 30.0, "t")
     pos, glob = forward_kinematics(s, m.local_rotations(), m.root_positions())
-    # a at (1,2,3) rotated 90 deg about z: b = a + Rz90 (100,0,0) = (1,102,3); c = b + Rz180 (0,50,0)
+    # a at (1,2,3) rotated 90 deg about z: b = a + Rz90 (100,0,0) = (1,102,3);
+    # c = b + Rz180 (0,50,0)
     np.testing.assert_allclose(pos[0], [[1, 2, 3], [1, 102, 3], [1, 52, 3]], atol=1e-9)
     np.testing.assert_allclose(glob[0, 2], euler_to_matrix("Z", np.array([180.0])), atol=1e-12)
 
