@@ -35,7 +35,6 @@ The same engines parallelise `mocapcam train`'s rendering and descriptor steps t
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import logging
 import os
 import time
@@ -383,7 +382,7 @@ def _result(get: Callable[[], Any]) -> Any:
     """A task's result, or the exception that killed its worker (returned, not raised)."""
     try:
         return get()
-    except Exception as e:  # noqa: BLE001 - a worker died (out of memory, native crash)
+    except Exception as e:  # noqa: BLE001 - the task's error, or its worker died: the caller decides
         return e
 
 
@@ -427,7 +426,7 @@ def run_batch(
                     r = _failed(
                         jobs[i], f"worker died: {type(r).__name__}: {r}", EXIT_INTERNAL, 0.0
                     )
-                results[i] = dataclasses.replace(r, elapsed_s=r.elapsed_s) if r else r
+                results[i] = r
                 if on_result:
                     on_result(results[i])  # type: ignore[arg-type]
         finally:

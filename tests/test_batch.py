@@ -124,14 +124,26 @@ def test_two_local_processes_equal_the_sequential_run(
     _same(sequential, {r.name: _arrays(r.outputs["npz"]) for r in results})
 
 
-def test_local_dask_cluster_equals_the_sequential_run(
-    sequential, clips: Path, tmp_path: Path
-) -> None:
-    pytest.importorskip("distributed")
+def test_dask_cluster_equals_the_sequential_run(sequential, clips: Path, tmp_path: Path) -> None:
+    """--engine dask --cluster ADDRESS: a running scheduler with 2 workers."""
+    distributed = pytest.importorskip("distributed")
     inputs = expand_inputs([clips / "a", clips / "b"])
-    results = run_batch(plan(inputs, tmp_path, ("npz",), max_frames=FRAMES), "dask", 2)
+    jobs = plan(inputs, tmp_path, ("npz",), max_frames=FRAMES)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as c:
+        results = run_batch(jobs, "dask", 2, cluster=c.scheduler_address)
     assert [r.status for r in results] == ["done", "done"]
     _same(sequential, {r.name: _arrays(r.outputs["npz"]) for r in results})
+
+
+def test_dask_engine_starts_a_local_cluster() -> None:
+    """--engine dask without --cluster: a local cluster of --jobs workers for the run."""
+    pytest.importorskip("distributed")
+    with use_engine("dask", 2) as eng:
+        assert eng.workers == 2
+        assert (
+            parallel_map(output_names, [[Path("/a/w.mp4"), Path("/b/w.mp4")]] * 3)
+            == [["a_w", "b_w"]] * 3
+        )
 
 
 def _square(x: int) -> int:
