@@ -642,7 +642,8 @@ def open_source(
     max_frames: int | None = None,
     fps: float | None = None,
 ) -> VideoSource | CameraSource | ImageFolderSource | McapSource:
-    """Make a source: kind "video" (path), "camera" (index, default 0), "images" (folder), "mcap" (path).
+    """Make a source: kind "video" (path), "camera" (index, default 0), "images" (folder),
+    "mcap" (path).
 
     fps: the frame rate of an image folder (default 30) or, for the other kinds, instead of
     the one the container states (MCAP without log times, a video with a wrong header)."""
