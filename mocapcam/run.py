@@ -177,21 +177,11 @@ def run_stream(
     if max_frames:
         total = min(total or max_frames, max_frames)
     t0 = time.perf_counter()
-    n = tracked = 0
     kept: list[FrameResult] | None = [] if keep_results else None
     with ExitStack() as stack:
         sinks = _enter_sinks(stack, outputs, ctx, recording_name)
         bar = stack.enter_context(_Progress(total, stem, progress))
-        for result in pipeline.process(frames):
-            if gt is not None:
-                result = _with_truth(result, gt)
-            for sink in sinks:
-                sink.log(result)
-            n += 1
-            tracked += bool(result.track is not None and result.track.tracked)
-            bar.update(n, tracked)
-            if kept is not None:
-                kept.append(result)
+        n, tracked = _stream(pipeline.process(frames), gt, sinks, bar, kept)
         _log_smoothed(sinks, pipeline)
     written = {label: Path(p) for label, p in outputs.labelled().items() if p is not None}
     return RunSummary(
@@ -203,6 +193,29 @@ def run_stream(
         outputs=written,
         results=kept,
     )
+
+
+def _stream(
+    results: Iterator[FrameResult],
+    gt: Any,
+    sinks: list[_Named],
+    bar: _Progress,
+    kept: list[FrameResult] | None,
+) -> tuple[int, int]:
+    """Every result: ground-truth error (when known) -> every sink -> progress (-> kept).
+    Returns (frames, frames tracked)."""
+    n = tracked = 0
+    for result in results:
+        if gt is not None:
+            result = _with_truth(result, gt)
+        for sink in sinks:
+            sink.log(result)
+        n += 1
+        tracked += bool(result.track is not None and result.track.tracked)
+        bar.update(n, tracked)
+        if kept is not None:
+            kept.append(result)
+    return n, tracked
 
 
 def _first_frame(source: Any, spec: object) -> tuple[Frame, Iterator[Frame]]:
