@@ -208,3 +208,14 @@ def test_opencv_and_ffmpeg_messages_only_with_verbose(tmp_path):
     assert "FFMPEG" not in quiet.stdout + quiet.stderr
     assert "FFMPEG" in verbose.stdout + verbose.stderr  # the damage is real
     assert quiet.stderr.strip().splitlines()[-1].startswith("mocapcam: 60 frames in ")
+
+
+def test_truncated_video_says_how_many_frames_it_yielded(tmp_path):
+    from mocapcam.commands import DEMO_VIDEO
+
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(DEMO_VIDEO.read_bytes()[:60_000])
+    r = run_cli("run", "video", str(cut), "--no-rerun")
+    last = r.stderr.strip().splitlines()[-1]
+    assert r.returncode == 0, r.stderr
+    assert "frames in" in last and "the container announces 360 frames" in last, last
