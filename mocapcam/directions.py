@@ -414,7 +414,8 @@ def format_directions(r: dict[str, Any]) -> str:
         lines.append(
             f"{name:<20}{c['frames']:>7}{c['scored']:>7}"
             f"{f(t['flip_pct']):>10}{f(s['flip_pct']):>6}{f(m['flip_pct']):>6}"
-            f"{f(t['err_mm'], '{:.0f}'):>11}{f(s['err_mm'], '{:.0f}'):>6}{f(m['err_mm'], '{:.0f}'):>6}"
+            f"{f(t['err_mm'], '{:.0f}'):>11}{f(s['err_mm'], '{:.0f}'):>6}"
+            f"{f(m['err_mm'], '{:.0f}'):>6}"
             f"{c['switches']:>7}{t.get('jumps', 0):>10}{s.get('jumps', 0):>5}{m.get('jumps', 0):>5}"
             f"{f(t.get('stride_ratio'), '{:.2f}'):>11}{f(m.get('stride_ratio'), '{:.2f}'):>6}"
         )

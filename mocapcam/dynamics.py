@@ -125,7 +125,8 @@ class Dynamics:
         noise_diag = np.asarray(noise_diag, dtype=np.float64)
         if offset.shape != (p,) or noise_diag.shape != (p,):
             raise ShapeError(
-                f"offset and noise_diag must have shape ({p},), got {offset.shape}, {noise_diag.shape}"
+                f"offset and noise_diag must have shape ({p},), got {offset.shape}, "
+                f"{noise_diag.shape}"
             )
         if noise_factor.ndim != 2 or noise_factor.shape[0] != p:
             raise ShapeError(f"noise_factor must have shape ({p}, r), got {noise_factor.shape}")
@@ -152,7 +153,8 @@ class Dynamics:
         )
         if self.pose_mean_.shape != (p,) or self.pose_var_.shape != (p,):
             raise ShapeError(
-                f"pose_mean and pose_var must have shape ({p},), got {self.pose_mean_.shape}, {self.pose_var_.shape}"
+                f"pose_mean and pose_var must have shape ({p},), got {self.pose_mean_.shape}, "
+                f"{self.pose_var_.shape}"
             )
         self._prepare()
 
@@ -233,7 +235,8 @@ class Dynamics:
         if fps > self.fps * (1 + 1e-9) or fps < self.fps / 10:
             warnings.warn(
                 f"dynamics learned at {self.fps:g} fps cannot be resampled faithfully to "
-                f"{fps:g} fps ({'above the learned rate' if fps > self.fps else 'under a tenth of it'}): "
+                f"{fps:g} fps "
+                f"({'above the learned rate' if fps > self.fps else 'under a tenth of it'}): "
                 "tracking will be less reliable; train the dynamics at the source's rate",
                 ResampleWarning,
                 stacklevel=2,
@@ -393,7 +396,8 @@ class Dynamics:
         return -0.5 * (maha / s2 + self._logdet + self.dim * np.log(2 * np.pi * s2))
 
     def one_step_rmse(self, sequences: Sequence[NDArray[np.float64]]) -> float:
-        """RMS (over frames and dimensions) of x_t - mean(x_{t-1}, x_{t-2}) on sequences (T_i, P)."""
+        """RMS (over frames and dimensions) of x_t - mean(x_{t-1}, x_{t-2}) on sequences
+        (T_i, P)."""
         seqs = _as_sequences(sequences, self.order)
         feats, y = _lagged(seqs, self.order)
         if y.shape[1] != self.dim:
@@ -448,7 +452,8 @@ class Dynamics:
         meta = json.loads(str(np.asarray(arrays[f"{prefix}metadata"])))
         if meta.get("format_version") != FORMAT_VERSION:
             raise ModelError(
-                f"{prefix}metadata: format_version must be {FORMAT_VERSION}, got {meta.get('format_version')!r}"
+                f"{prefix}metadata: format_version must be {FORMAT_VERSION}, "
+                f"got {meta.get('format_version')!r}"
             )
         return cls(
             arrays[f"{prefix}coefs"],

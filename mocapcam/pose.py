@@ -159,7 +159,8 @@ class PoseSpace:
         tr = np.asarray(self.translations, dtype=np.float64)
         if rest.shape != (j, 3, 3) or tr.shape != (j, 3):
             raise ShapeError(
-                f"PoseSpace: rest_rot must be ({j}, 3, 3) and translations ({j}, 3), got {rest.shape}, {tr.shape}"
+                f"PoseSpace: rest_rot must be ({j}, 3, 3) and translations ({j}, 3), "
+                f"got {rest.shape}, {tr.shape}"
             )
         object.__setattr__(self, "rest_rot", rest)
         object.__setattr__(self, "translations", tr)
@@ -167,7 +168,8 @@ class PoseSpace:
         body = np.array([s.index(n) for n in self.body_joints], dtype=np.int64)
         if len(body) == 0 or body[0] != p:
             raise ShapeError(
-                f"PoseSpace.body_joints must start with the pelvis {self.pelvis!r}, got {self.body_joints}"
+                f"PoseSpace.body_joints must start with the pelvis {self.pelvis!r}, "
+                f"got {self.body_joints}"
             )
         joints = np.array([k for k in range(j) if s.is_descendant(k, p)], dtype=np.int64)
         bad = [s.names[b] for b in body if b not in joints]
@@ -510,7 +512,8 @@ class PoseSpace:
             d = json.loads(s)
             if d.get("format_version") != FORMAT_VERSION:
                 raise ModelError(
-                    f"pose space format version {d.get('format_version')}, expected {FORMAT_VERSION}"
+                    f"pose space format version {d.get('format_version')}, "
+                    f"expected {FORMAT_VERSION}"
                 )
             return cls(
                 Skeleton.from_json(json.dumps(d["skeleton"])),
@@ -553,7 +556,8 @@ def rms_angle_error_deg(
 def geodesic_error_deg(
     space: PoseSpace, x_pred: NDArray[np.float64], x_true: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """Per body joint rotation angle between predicted and true poses: (N, P) x2 -> (N, Jb) degrees."""
+    """Per body joint rotation angle between predicted and true poses: (N, P) x2 -> (N, Jb)
+    degrees."""
     return rotation_angle_deg(space.body_rotations(x_pred), space.body_rotations(x_true))
 
 

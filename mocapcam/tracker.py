@@ -63,11 +63,13 @@ class TrackerConfig:
     consecutive frames. reinit_fraction: fraction of particles drawn afresh from the
     density each frame (the proposal). jump_probability: the model's per-frame probability
     that the pose jumps anywhere (a draw from the training pose prior); fresh particles are
-    importance weighted accordingly, so they take over only when the track is poor. likelihood_power: exponent on p(x | z) in the weights (1 = plain
+    importance weighted accordingly, so they take over only when the track is poor.
+    likelihood_power: exponent on p(x | z) in the weights (1 = plain
     Condensation; < 1 tempers a very peaked density). n_modes: modes reported per frame.
     pose_from: "mode" (weighted mean of the top mode), "particle" (most likely
     particle) or "observation" (the mean of the observation density's component that holds
-    most particle mass: the tracker picks among the per-frame solutions). history_particles / history_frames: particles stored per frame for smooth()
+    most particle mass: the tracker picks among the per-frame solutions).
+    history_particles / history_frames: particles stored per frame for smooth()
     and how many recent frames keep them. smooth_noise_scale: standard-deviation multiplier
     of Q in the smoother's transition (the stored subset is sparser than the filter's
     particle cloud). resampler: resampling scheme. proposal: "prior" (plain Condensation:
@@ -78,7 +80,8 @@ class TrackerConfig:
     "mode" (mean of the stored particles in the Viterbi particle's density component).
     off_frames: the tracker switches off after this many consecutive frames below
     presence_off (coasting on the dynamics meanwhile; at once without a silhouette), so
-    that on/off does not flicker. Front/back (with a pose space): twin_weight: share of each observation
+    that on/off does not flicker. Front/back (with a pose space): twin_weight: share of
+    each observation
     component's weight given to its depth-mirror twin (0.5: the silhouette says nothing about
     front/back; 0 disables twins and travel evidence); heading_kappa: von Mises concentration
     of the heading about the travel direction at full confidence (walkers face where they
@@ -225,7 +228,8 @@ def count_mode_flips(poses: NDArray[np.float64], threshold: float) -> int:
 
 
 def mode_flip_frames(poses: NDArray[np.float64], threshold: float) -> NDArray[np.bool_]:
-    """(T,) boolean: frame t jumps by more than `threshold` from frame t-1 (see count_mode_flips)."""
+    """(T,) boolean: frame t jumps by more than `threshold` from frame t-1 (see
+    count_mode_flips)."""
     x = np.asarray(poses, dtype=np.float64)
     if x.ndim != 2:
         raise ShapeError(f"poses must have shape (T, P), got {x.shape}")
@@ -568,7 +572,8 @@ class CondensationTracker:
         """Travel-direction evidence on each particle's heading, and the branch move: each
         particle swaps to its depth-mirror twin with probability proportional to
         flip_probability * confidence * contrast * (twin's evidence x twin's likelihood),
-        contrast = |cos(heading) cos(travel)| (how far the evidence tells the two apart). Returns the
+        contrast = |cos(heading) cos(travel)| (how far the evidence tells the two apart).
+        Returns the
         per-particle log weight factor (zeros when nothing is known)."""
         n = prop.states.shape[0]
         if not self.resolves_twins:

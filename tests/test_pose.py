@@ -205,7 +205,8 @@ def test_cmu_joints_camera_matches_fk_on_body(cmu: tuple[PoseSpace, list[Motion]
 
 
 def test_pelvis_orientation_follows_the_camera(bandai: tuple[PoseSpace, list[Motion]]) -> None:
-    """The same pose seen from a camera turned 90 deg about the vertical: only the pelvis changes."""
+    """The same pose seen from a camera turned 90 deg about the vertical: only the pelvis
+    changes."""
     space, motions = bandai
     m = motions[0]
     turn = Rotation.from_euler("y", 90, degrees=True).as_matrix()
