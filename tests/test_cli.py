@@ -219,3 +219,19 @@ def test_truncated_video_says_how_many_frames_it_yielded(tmp_path):
     last = r.stderr.strip().splitlines()[-1]
     assert r.returncode == 0, r.stderr
     assert "frames in" in last and "the container announces 360 frames" in last, last
+
+
+@pytest.mark.parametrize(
+    "toml, words",
+    [
+        ("[background]\nvar_threshold = inf\n", ["background.var_threshold", "finite"]),
+        ("[tracker]\nn_particles = 100000000\n", ["tracker.n_particles", "[2, 100000]"]),
+        ("[kpca]\nretained_variance = nan\n", ["kpca.retained_variance", "finite"]),
+    ],
+)
+def test_infinite_and_huge_config_values_are_one_line(tmp_path, capsys, toml, words):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(toml)
+    code = main(["run", "video", "--config", str(cfg), "--no-rerun", "--max-frames", "1"])
+    _one_error_line(capsys, code, *words)
+    assert code == 2
