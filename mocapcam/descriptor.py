@@ -108,9 +108,8 @@ def contour_from_mask(mask: NDArray) -> NDArray[np.float32]:
     Every boundary pixel is kept (CHAIN_APPROX_NONE). An empty mask gives shape (0, 2).
     """
     if not isinstance(mask, np.ndarray) or mask.ndim != 2:
-        raise ShapeError(
-            f"mask must be an array of shape (h, w), got {getattr(mask, 'shape', type(mask).__name__)}"
-        )
+        got = getattr(mask, "shape", type(mask).__name__)
+        raise ShapeError(f"mask must be an array of shape (h, w), got {got}")
     m = mask if mask.dtype == np.uint8 else (mask != 0).astype(np.uint8)
     contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
@@ -346,7 +345,8 @@ class ShapeContextDescriptor:
         return np.bincount(nn.ravel(), weights=w.ravel(), minlength=c.n_centres) / n
 
     def transform_contour(self, contour: NDArray) -> NDArray[np.float64]:
-        """Descriptor of a contour (N, 2) (any coordinates: full-frame or mask pixels); (n_centres,)."""
+        """Descriptor of a contour (N, 2) (any coordinates: full-frame or mask pixels);
+        (n_centres,)."""
         return self._vote(self.contexts(contour))
 
     def transform_mask(self, mask: NDArray) -> NDArray[np.float64]:
@@ -393,7 +393,8 @@ class ShapeContextDescriptor:
             raise ModelError(f"{keys[2]}: not valid JSON ({e})") from None
         if meta.get("format_version") != FORMAT_VERSION:
             raise ModelError(
-                f"{keys[2]}: format version {meta.get('format_version')!r}, expected {FORMAT_VERSION}"
+                f"{keys[2]}: format version {meta.get('format_version')!r}, "
+                f"expected {FORMAT_VERSION}"
             )
         obj = cls(DescriptorConfig(**meta["config"]))
         obj._set(np.asarray(arrays[keys[0]], np.float64), float(np.asarray(arrays[keys[1]])))

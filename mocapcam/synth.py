@@ -297,9 +297,9 @@ def render_views(
     """Render `views_per_frame` random views of each of `frames` of `motion`.
 
     Each view: a camera from sample_camera (camera_cfg, default cfg.camera) around the
-    frame's pelvis and a character drawn uniformly from `bodies`. Returns per-row arrays (N = len(frames) * views): masks (N, h, w),
-    x (N, P), joints_cam (N, J', 3), character (N,), frame (N,), bbox (N, 4), K/R_cw (N,3,3),
-    t (N, 3).
+    frame's pelvis and a character drawn uniformly from `bodies`. Returns per-row arrays
+    (N = len(frames) * views): masks (N, h, w), x (N, P), joints_cam (N, J', 3),
+    character (N,), frame (N,), bbox (N, 4), K/R_cw (N, 3, 3), t (N, 3).
     """
     layout = as_layout(motion.skeleton)
     pos = motion.joint_positions()[frames]  # (F, J, 3) world mm
