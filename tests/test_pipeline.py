@@ -178,7 +178,10 @@ def test_interrupt_leaves_a_recording_that_opens(small_model_path, tmp_path):
     )
     deadline = time.time() + 120
     part = tmp_path / "int.partial.rrd"  # written under this name until the run succeeds
-    while time.time() < deadline and (not part.exists() or part.stat().st_size < 200_000):
+    # past the video asset (logged once when the Rerun sink opens) and a few batches of
+    # frames, so that every sink (the poses writer too) is open when the signal comes
+    enough = DEMO_VIDEO.stat().st_size + 200_000
+    while time.time() < deadline and (not part.exists() or part.stat().st_size < enough):
         time.sleep(0.2)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)

@@ -319,6 +319,8 @@ class RerunSink(SinkBase):
             static=True,
         )
         rec.log("world/hypotheses/labels", rr.Points3D.from_fields(show_labels=True), static=True)
+        for path in ("world/track", "world/hypotheses", "world/smoothed"):  # no joint names
+            rec.log(path, rr.Points3D.from_fields(show_labels=False), static=True)
         series = [
             ("series/presence", "p(human)", PRESENCE_RGB),
             ("series/tracked", "tracker on", TRACKED_RGB),
