@@ -33,7 +33,6 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import ClassVar, Literal
 
 import cv2
@@ -44,13 +43,7 @@ from .config import Interval, Odd, Options, Rule, validate
 from .containers import Silhouette
 from .errors import InputError, ShapeError
 
-__all__ = [
-    "BackgroundConfig",
-    "BackgroundSubtractor",
-    "evaluate_background",
-    "mask_iou",
-    "silhouette_full_mask",
-]
+__all__ = ["BackgroundConfig", "BackgroundSubtractor"]
 
 
 @dataclass(frozen=True)
@@ -73,10 +66,33 @@ class BackgroundConfig:
     var_threshold: float = 16.0
     #: KNN: squared distance threshold of a background match.
     dist2_threshold: float = 400.0
-    #: Let the model mark shadows (127); they are then removed from the foreground.
-    detect_shadows: bool = True
-    #: A pixel darker than the background by at most this ratio (0..1) is a shadow.
+    #: OpenCV's own shadow detector (marks 127, removed from the foreground). Off: it calls
+    #: clothing of the background's hue that is darker than it shadow (a grey coat on a
+    #: light grey wall disappears); `shadow_removal` does the job instead.
+    detect_shadows: bool = False
+    #: OpenCV's detector: a pixel darker than the background by at most this ratio is shadow.
     shadow_threshold: float = 0.5
+    #: Remove cast shadows from the person's blob (`_remove_shadows`): foreground pixels
+    #: darker than the background by a ratio in [shadow_min_ratio, shadow_max_ratio], of
+    #: its chromaticity (per-channel ratios within `shadow_chroma` of their mean), which do
+    #: not hide background texture, lying in the bottom `shadow_band` of the blob's height
+    #: (shadows lie on the floor below / beside the feet) and not enclosed by the person.
+    shadow_removal: bool = True
+    shadow_min_ratio: float = 0.25
+    shadow_max_ratio: float = 0.95
+    shadow_chroma: float = 0.1
+    #: Background gradient (Sobel magnitude, processing scale) that may vanish under a
+    #: shadow pixel before it counts as covered by something (clothing hides the texture,
+    #: a shadow keeps it).
+    shadow_texture: float = 40.0
+    shadow_band: float = 0.35
+    #: Divide each frame by its global brightness gain against the reference background
+    #: (median ratio over a pixel grid) before the model sees it: slow lighting drift.
+    gain_compensation: bool = True
+    #: Frames sampled evenly from a seekable file to estimate the background before the run
+    #: (`prime`: temporal median, then the samples with the person replaced by it): a
+    #: person in view from the first frame. 0 = no priming. Live input is never primed.
+    prime_frames: int = 40
     #: Background learning rate; negative = OpenCV's automatic 1 / min(frames, history).
     learning_rate: float = -1.0
     #: Learning-rate multiplier under the person's dilated mask (0 = frozen there).
@@ -144,6 +160,12 @@ class BackgroundConfig:
         "var_threshold": Interval(0.0, None, "neither"),
         "dist2_threshold": Interval(0.0, None, "neither"),
         "shadow_threshold": Interval(0.0, 1.0, "neither"),
+        "shadow_min_ratio": Interval(0.0, 1.0, "neither"),
+        "shadow_max_ratio": Interval("shadow_min_ratio", 1.0, "neither"),
+        "shadow_chroma": Interval(0.0, 1.0, "right"),
+        "shadow_texture": Interval(0.0, 10_000.0),
+        "shadow_band": Interval(0.0, 1.0),
+        "prime_frames": Interval(0, 1000),
         "learning_rate": (Interval(None, 0.0, "neither"), Interval(0.0, 1.0)),  # < 0: auto
         "person_learning_factor": Interval(0.0, 1.0),
         "update_every": Interval(1, 100),
@@ -191,6 +213,12 @@ def _gradient(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
         cv2.convertScaleAbs(cv2.Sobel(g, cv2.CV_16S, 0, 1)),
     )
     return cv2.dilate(mag, np.ones((3, 3), np.uint8))
+
+
+def _grad32(img: NDArray[np.uint8]) -> NDArray[np.float32]:
+    """Gradient magnitude (Sobel 3x3) of the grey image, float32 (h, w)."""
+    g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1))
 
 
 def _guided_coefficients(
@@ -255,6 +283,9 @@ class BackgroundSubtractor:
         self._scale = 1.0
         self.frames_seen = 0
         self._bg: NDArray[np.uint8] | None = None
+        #: Reference grid of the background (gain compensation) and the last frame's gain.
+        self._ref: NDArray[np.float32] | None = None
+        self.gain = 1.0
 
     @property
     def model(self) -> cv2.BackgroundSubtractor:
@@ -300,10 +331,8 @@ class BackgroundSubtractor:
         """
         self._check(image)
         c = self.cfg
-        small = image
-        if self._scale != 1.0:
-            interp = cv2.INTER_AREA if c.resize_interpolation == "area" else cv2.INTER_LINEAR
-            small = cv2.resize(image, self._small, interpolation=interp)
+        unlit = self._resize(image)
+        small = self._compensate(unlit) if c.gain_compensation else unlit
 
         lr = c.learning_rate
         selective = self.frames_seen >= c.warmup_frames and c.person_learning_factor < 1.0
@@ -313,13 +342,71 @@ class BackgroundSubtractor:
         else:
             raw = self._model.apply(small, learningRate=lr)
             self._learned()
-        blob = self._segment(raw, small if selective else None)
+        blob = self._segment(raw, small, ghosts=selective)
         if selective and (self.frames_seen - c.warmup_frames) % self._update_every == 0:
             self._update(small, blob)
         self.frames_seen += 1
         if blob is not None and c.refine and self._scale != 1.0:
-            return self._refined(blob, small, image)
+            return self._refined(blob, unlit, image)
         return self._silhouette(blob)
+
+    def _resize(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """The frame at the processing scale (the frame itself at scale 1)."""
+        if self._scale == 1.0:
+            return image
+        interp = cv2.INTER_AREA if self.cfg.resize_interpolation == "area" else cv2.INTER_LINEAR
+        return cv2.resize(image, self._small, interpolation=interp)
+
+    def _compensate(self, small: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """Divide the processing-scale frame by its global gain against the reference.
+
+        The gain is the median ratio frame / reference over a grid of every 8th pixel (a
+        person covers too few of them to move the median); the reference is the primed
+        background, else the first frame. Sets `gain`; returns the compensated frame.
+        """
+        grid = small[2::8, 2::8].astype(np.float32) + 1.0
+        if self._ref is None:
+            self._ref = grid
+            return small
+        self.gain = float(np.clip(np.median(grid / self._ref), 0.5, 2.0))
+        if abs(self.gain - 1.0) < 0.01:
+            return small
+        return cv2.convertScaleAbs(small, alpha=1.0 / self.gain)
+
+    def prime(self, frames: Iterable[NDArray[np.uint8]]) -> None:
+        """Estimate the background from frames spread over the whole stream, before the run.
+
+        For seekable files (`mocapcam run video`, the evaluations): frames (H, W, 3) uint8
+        or `Frame`s sampled over the clip (`prime_frames` of them). Their temporal median at
+        the processing scale is the background wherever the person is absent from more than
+        half of them, e.g. someone standing still in view from the first frame who walks
+        off later. The model then learns each sample with the pixels that differ from the
+        median (the person, dilated) replaced by it, so its variances come from real frames;
+        the stream then starts with the selective update (no warm-up). Live input is never
+        primed: the model learns from the first frames and the ghost check removes what a
+        person standing there at the start leaves behind once they move.
+        """
+        imgs = []
+        for f in frames:
+            img = getattr(f, "image", f)
+            self._check(img)
+            imgs.append(self._resize(img))
+        if not imgs:
+            return
+        med = np.median(np.stack(imgs), axis=0).astype(np.uint8)
+        self._ref = med[2::8, 2::8].astype(np.float32) + 1.0
+        grow = _ellipse(7)
+        for k, im in enumerate(imgs):
+            if self.cfg.gain_compensation:
+                im = self._compensate(im)
+            far = (cv2.absdiff(im, med).max(axis=2) > 30).astype(np.uint8)
+            far = cv2.dilate(far, grow)
+            comp = im.copy()
+            np.copyto(comp, med, where=far[:, :, None] > 0)
+            self._model.apply(comp, learningRate=1.0 / (k + 1))
+        self._learned()
+        self.gain = 1.0
+        self.frames_seen = max(self.frames_seen, self.cfg.warmup_frames, len(imgs))
 
     __call__ = apply
 
@@ -397,15 +484,15 @@ class BackgroundSubtractor:
         return cand & (ef < self.cfg.ghost_ratio * eb)
 
     def _segment(
-        self, raw: NDArray[np.uint8], small: NDArray[np.uint8] | None = None
+        self, raw: NDArray[np.uint8], small: NDArray[np.uint8], ghosts: bool = False
     ) -> tuple[NDArray[np.uint8], int, int] | None:
         """Raw model output (0/127/255) -> the filled person mask or None.
 
         Returns (crop, x0, y0): the mask (uint8, 0/255) cropped to the foreground's bounding
         box plus a `_PAD`-pixel margin, with its top-left corner (x0, y0) in the (h, w)
-        processing image; everything outside the crop is background. Connected components,
-        the ghost check and hole filling run on that crop only. `small` (the
-        processing-scale frame) enables the ghost check.
+        processing image; everything outside the crop is background. Shadow removal,
+        connected components, the ghost check (when `ghosts`) and hole filling run on that
+        crop only. small: the processing-scale frame.
         """
         c = self.cfg
         fg = cv2.threshold(raw, 200, 255, cv2.THRESH_BINARY)[1]  # shadows (127) -> 0
@@ -423,6 +510,8 @@ class BackgroundSubtractor:
         x0, y0 = max(bx - pad, 0), max(by - pad, 0)
         roi = (slice(y0, min(by + bh_ + pad, h)), slice(x0, min(bx + bw_ + pad, w)))
         fg = fg[roi]
+        if c.shadow_removal and self.frames_seen > 0:
+            fg = self._remove_shadows(fg, small[roi], self._background()[roi])
         if self._bridge_se is not None:
             fg = self._bridge(fg)
         ltype = cv2.CV_16U if fg.size < 4 * 65535 else cv2.CV_32S  # <= size / 4 blobs
@@ -443,7 +532,7 @@ class BackgroundSubtractor:
             & (aspect >= c.min_aspect)
             & (aspect <= c.max_aspect)
         )
-        if small is not None and c.ghost_ratio > 0 and ok.any():
+        if ghosts and c.ghost_ratio > 0 and ok.any():
             ok &= ~self._ghosts(small, fg, labels, np.concatenate([[False], ok]), roi)[1:]
         if not ok.any():
             return None
@@ -468,6 +557,61 @@ class BackgroundSubtractor:
         if c.fill_holes != "none":
             person = self._fill(person, area[best])
         return person, x0, y0
+
+    def _remove_shadows(
+        self, fg: NDArray[np.uint8], img: NDArray[np.uint8], bg: NDArray[np.uint8]
+    ) -> NDArray[np.uint8]:
+        """Drop the cast shadow from a foreground crop, keeping clothing of the same hue.
+
+        fg: (h, w) uint8 0/255 crop; img, bg: the frame and the background image on the
+        same crop (processing scale). A pixel is shadow when all of these hold:
+        1. photometry: darker than the background by a ratio in [shadow_min_ratio,
+           shadow_max_ratio] with the background's chromaticity (the three channel ratios
+           within `shadow_chroma` of their mean);
+        2. texture: the background's gradient has not vanished there (a shadow keeps the
+           floor's texture, clothing covers it): mean(ratio * |grad B| - |grad I|) over 3x3
+           below `shadow_texture`;
+        3. geometry: in the bottom `shadow_band` of the foreground's height (a shadow on
+           the floor lies below / beside the feet; a grey coat on a grey wall is above);
+        4. not enclosed by the rest of the person (holes of the non-shadow part are
+           clothing, e.g. the lit core of a trouser leg between its darker rims).
+        Only the band's rows are examined. Returns the new (h, w) uint8 crop.
+        """
+        c = self.cfg
+        rows = np.flatnonzero(fg.any(axis=1))
+        top, bot = int(rows[0]), int(rows[-1])
+        y0 = max(int(np.ceil(bot + 1 - c.shadow_band * (bot - top + 1))), 0)
+        band = fg[y0:]
+        if not band.any():
+            return fg
+        I = img[y0:].astype(np.float32) + 1.0
+        B = bg[y0:].astype(np.float32) + 1.0
+        r = I / B
+        rm = r.mean(axis=2)
+        dev = np.abs(r - rm[:, :, None]).max(axis=2)
+        cand = (
+            (band > 0)
+            & (rm >= c.shadow_min_ratio)
+            & (rm <= c.shadow_max_ratio)
+            & (dev <= c.shadow_chroma * rm)
+        )
+        if c.shadow_texture > 0 and cand.any():
+            lost = cv2.blur(rm * _grad32(bg[y0:]) - _grad32(img[y0:]), (3, 3))
+            cand &= lost < c.shadow_texture
+        if not cand.any():
+            return fg
+        core = fg.copy()
+        core[y0:][cand] = 0
+        # pixels of the candidates not reachable from the crop's border through non-core
+        # pixels are enclosed by the person: a zero border makes the whole outside one region
+        outside = np.pad((core == 0).astype(np.uint8), 1, constant_values=1)
+        cv2.floodFill(outside, None, (0, 0), 2)
+        enclosed = outside[1:-1, 1:-1][y0:] != 2
+        out = fg.copy()
+        out[y0:][cand & ~enclosed] = 0
+        if self._open is not None:  # speckle and thin rims left at the shadow's edge
+            out[y0:] = cv2.morphologyEx(out[y0:], cv2.MORPH_OPEN, self._open)
+        return out
 
     def _bridge(self, fg: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """Add the pixels of a closing by `bridge_kernel` that join separate parts of fg.
@@ -623,118 +767,3 @@ class BackgroundSubtractor:
         fx, fy = int(np.floor(x0)), int(np.floor(y0))
         bbox = (fx, fy, min(int(np.ceil(x1)), W) - fx, min(int(np.ceil(y1)), H) - fy)
         return Silhouette(mask=person, scale=self._scale, contour=contour, bbox=bbox, present=True)
-
-
-# ---------------------------------------------------------------------- evaluation
-def silhouette_full_mask(sil: Silhouette, shape: tuple[int, int]) -> NDArray[np.bool_]:
-    """The silhouette's mask resampled to full-frame `shape` (H, W); returns bool (H, W)."""
-    H, W = shape
-    if not sil.present:
-        return np.zeros((H, W), bool)
-    if sil.mask.shape == (H, W):
-        return sil.mask > 127
-    return cv2.resize(sil.mask, (W, H), interpolation=cv2.INTER_LINEAR) > 127
-
-
-def mask_iou(a: NDArray, b: NDArray) -> float:
-    """Intersection over union of two boolean-like masks of the same shape (h, w).
-
-    Two empty masks give 1.0.
-    """
-    if a.shape != b.shape:
-        raise ShapeError(f"masks must have the same shape, got {a.shape} and {b.shape}")
-    a, b = a.astype(bool), b.astype(bool)
-    union = np.count_nonzero(a | b)
-    return 1.0 if union == 0 else float(np.count_nonzero(a & b) / union)
-
-
-def _frames(video: str | Path | Iterable[np.ndarray]) -> Iterable[np.ndarray]:
-    if isinstance(video, (str, Path)):
-        p = Path(video)
-        if not p.is_file():
-            raise InputError(f"{p}: video file not found")
-        try:
-            from .sources import open_source  # the I/O module owns cv2.VideoCapture
-        except ImportError as e:
-            raise InputError(f"{p}: cannot read video files ({e})") from None
-        return (f.image for f in open_source("video", p))
-    return (getattr(f, "image", f) for f in video)
-
-
-def evaluate_background(
-    video: str | Path | Iterable[np.ndarray],
-    truth_masks: NDArray,
-    presence: NDArray,
-    cfg: BackgroundConfig | None = None,
-    mask_shape: tuple[int, int] | None = None,
-    visible_fraction: NDArray | None = None,
-    full_view: float = 0.95,
-) -> dict[str, float]:
-    """Score the background stage against ground truth.
-
-    video: a video path (read with `mocapcam.sources.open_source`) or an iterable of BGR
-    frames (H, W, 3) uint8 / `Frame`s. truth_masks: (T, H, W) person masks (bool or uint8,
-    nonzero = person) at full resolution or at any other (h, w) (predictions are resampled
-    to it), or (T, ceil(h*w/8)) `np.packbits` rows with `mask_shape` = (h, w) (the layout
-    of `mocapcam synth-video` truth files). presence: (T,) bool, the person is in frame.
-
-    visible_fraction: optional (T,) fraction of the person inside the frame; frames with at
-    least `full_view` give `mean_iou_full_view` (frames where only a sliver of the person is
-    in view at an image border are legitimately hard and are usually reported absent).
-
-    Returns mean_iou (over truth-present frames), mean_iou_full_view, min_iou, iou_p10 (10th percentile),
-    false_positive_rate (frames absent in truth but reported present), miss_rate (present
-    in truth, reported absent), n_present, n_absent, n_frames.
-    """
-    truth_masks = np.asarray(truth_masks)
-    presence = np.asarray(presence).astype(bool)
-    if truth_masks.ndim == 2 and mask_shape is not None:  # np.packbits rows (synth truth files)
-        h, w = int(mask_shape[0]), int(mask_shape[1])
-        bits = np.unpackbits(truth_masks.astype(np.uint8), axis=1, count=h * w)
-        truth_masks = bits.reshape(-1, h, w)
-    if truth_masks.ndim != 3:
-        raise ShapeError(f"truth_masks must have shape (T, H, W), got {truth_masks.shape}")
-    if presence.shape != (truth_masks.shape[0],):
-        raise ShapeError(
-            f"presence must have shape ({truth_masks.shape[0]},), got {presence.shape}"
-        )
-    full = (
-        np.ones_like(presence)
-        if visible_fraction is None
-        else np.asarray(visible_fraction) >= full_view
-    )
-    if full.shape != presence.shape:
-        raise ShapeError(f"visible_fraction must have shape {presence.shape}, got {full.shape}")
-    sub = BackgroundSubtractor(cfg)
-    ious: list[float] = []
-    full_ious: list[float] = []
-    fp = miss = 0
-    t = 0
-    for img in _frames(video):
-        if t >= len(presence):
-            break
-        sil = sub.apply(img)
-        if presence[t]:
-            iou = mask_iou(silhouette_full_mask(sil, truth_masks.shape[1:]), truth_masks[t] > 0)
-            ious.append(iou)
-            if full[t]:
-                full_ious.append(iou)
-            miss += int(not sil.present)
-        else:
-            fp += int(sil.present)
-        t += 1
-    if t != len(presence):
-        raise InputError(f"video has {t} frames but the ground truth has {len(presence)}")
-    n_present, n_absent = int(presence.sum()), int((~presence).sum())
-    arr = np.asarray(ious) if ious else np.zeros(0)
-    return {
-        "mean_iou": float(arr.mean()) if arr.size else float("nan"),
-        "mean_iou_full_view": float(np.mean(full_ious)) if full_ious else float("nan"),
-        "min_iou": float(arr.min()) if arr.size else float("nan"),
-        "iou_p10": float(np.percentile(arr, 10)) if arr.size else float("nan"),
-        "false_positive_rate": fp / n_absent if n_absent else float("nan"),
-        "miss_rate": miss / n_present if n_present else float("nan"),
-        "n_present": float(n_present),
-        "n_absent": float(n_absent),
-        "n_frames": float(t),
-    }

@@ -393,6 +393,23 @@ def _add_eval_directions(sub: argparse._SubParsersAction) -> None:
     _common(ed)
 
 
+def _add_eval_background(sub: argparse._SubParsersAction) -> None:
+    eb = _subparser(
+        sub,
+        "eval-background",
+        "background-stage IoU per rendered condition (issue 10.1)",
+        "Render the condition suite (mocapcam/conditions.py: clothing, walls, shadows, "
+        "light, noise, borders, a still start, sizes) and print per condition the mean / "
+        "5th-percentile / min IoU, the false-positive rate on empty frames and the stage's "
+        "ms per frame.",
+    )
+    eb.add_argument("--mocap", type=Path, default=DEFAULT_MOCAP, help="folder of Bandai BVH files")
+    eb.add_argument("--condition", nargs="*", default=None, help="condition names (default: all)")
+    eb.add_argument("--no-encode", action="store_true", help="skip the H.264 round trip")
+    eb.add_argument("--out", type=Path, default=None, help="also write the table to this file")
+    _common(eb, seed=False)
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     b = _subparser(
         sub,
@@ -425,7 +442,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--version", action="version", version=f"mocapcam {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", help="what to do (see below)")
-    for add in (_add_run, _add_export, _add_synth, _add_train, _add_predict, _add_eval, _add_bench):
+    for add in (
+        _add_run,
+        _add_export,
+        _add_synth,
+        _add_train,
+        _add_predict,
+        _add_eval,
+        _add_eval_background,
+        _add_bench,
+    ):
         add(sub)
     _add_eval_directions(sub)
     return ap

@@ -354,6 +354,18 @@ def cmd_eval_track(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval_background(args: argparse.Namespace) -> int:
+    from .conditions import eval_background_report
+
+    text = eval_background_report(
+        args.mocap, args.condition, _config(args).background, encode=not args.no_encode
+    )
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
 def cmd_eval_directions(args: argparse.Namespace) -> int:
     from .directions import evaluate_directions, format_directions, write_json
 

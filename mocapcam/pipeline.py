@@ -176,6 +176,23 @@ class Pipeline:
             joints=joints,
         )
 
+    def prime(self, source: object) -> bool:
+        """Prime the background model from a seekable file source before the run.
+
+        A source with `sample_frames` (a video file) gives `cfg.background.prime_frames`
+        frames spread over the clip, from which the background is estimated (a person in
+        view from the first frame). Live sources have none: nothing happens. Returns True
+        when the model was primed. (Hook of the background stage; called by `process`.)
+        """
+        n = self.cfg.background.prime_frames
+        sample = getattr(source, "sample_frames", None)
+        if n <= 0 or not callable(sample) or self.background.frames_seen > 0:
+            return False
+        frames = sample(n)
+        self.background.prime(frames)
+        return bool(frames)
+
     def process(self, frames: Iterable[Frame]) -> Iterator[FrameResult]:
+        self.prime(frames)
         for frame in frames:
             yield self.step(frame)

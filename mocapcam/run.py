@@ -161,6 +161,7 @@ def run_stream(
     stem = f"camera{spec if spec is not None else 0}" if spec_path is None else spec_path.stem
     gt = GroundTruth.load(truth, model.pose_space) if truth is not None else None
     pipeline = Pipeline(model, cfg, seed=seed)
+    pipeline.prime(source)  # a file: background estimated from the clip before the run
     ctx = RunContext(
         model=model,
         cfg=cfg,

@@ -155,6 +155,34 @@ class VideoSource:
         finally:
             cap.release()
 
+    def sample_frames(self, n: int, span_s: float = 20.0) -> list[NDArray[np.uint8]]:
+        """Up to `n` frames spread evenly over the first `span_s` seconds of the file (all
+        of it when shorter; `max_frames` respected), for a background estimated before the
+        run (`BackgroundSubtractor.prime`). Decodes that span once, sequentially (cheaper
+        than seeking n times in H.264, which decodes from the previous keyframe each time).
+        """
+        span = round(span_s * self.fps)
+        total = self.frame_count or span
+        if self.max_frames is not None:
+            total = min(total, self.max_frames)
+        total = min(total, span)
+        if n <= 0 or total <= 0:
+            return []
+        want = set(np.linspace(0, total - 1, min(n, total)).round().astype(int).tolist())
+        out: list[NDArray[np.uint8]] = []
+        cap = self._open()
+        try:
+            for i in range(total):
+                if not cap.grab():
+                    break
+                if i in want:
+                    ok, image = cap.retrieve()
+                    if ok and image is not None and image.shape[:2] == self.size[::-1]:
+                        out.append(image)
+        finally:
+            cap.release()
+        return out
+
 
 class CameraSource:
     """Frames of a live camera (cv2.VideoCapture(index)); time_ns is monotonic time since opening.

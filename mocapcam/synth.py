@@ -797,7 +797,9 @@ class _FfmpegH264Writer:
     that browsers and the Rerun viewer play as a video asset (OpenCV's own 'mp4v' MPEG-4
     Part 2 is not playable there)."""
 
-    def __init__(self, exe: str, path: Path, fps: float, size: tuple[int, int]) -> None:
+    def __init__(
+        self, exe: str, path: Path, fps: float, size: tuple[int, int], preset: str = "medium"
+    ) -> None:
         import subprocess
 
         w, h = size
@@ -822,7 +824,7 @@ class _FfmpegH264Writer:
                 "-c:v",
                 "libx264",
                 "-preset",
-                "medium",
+                preset,
                 "-crf",
                 "23",
                 "-pix_fmt",
@@ -847,11 +849,13 @@ class _FfmpegH264Writer:
             raise InputError(f"ffmpeg could not encode the video: {err.strip().splitlines()[-1:]}")
 
 
-def _open_writer(path: Path, fps: float, size: tuple[int, int]) -> Any:
+def _open_writer(path: Path, fps: float, size: tuple[int, int], preset: str = "medium") -> Any:
+    """An mp4 writer (`write(frame)`, `release()`): H.264 via ffmpeg (x264 `preset`), else
+    OpenCV's avc1 / mp4v."""
     try:
         import imageio_ffmpeg
 
-        return _FfmpegH264Writer(imageio_ffmpeg.get_ffmpeg_exe(), path, fps, size)
+        return _FfmpegH264Writer(imageio_ffmpeg.get_ffmpeg_exe(), path, fps, size, preset)
     except (ImportError, RuntimeError, OSError):
         pass
     for code in ("avc1", "mp4v"):
@@ -1197,6 +1201,7 @@ def render_frames(
         cam.t,
     )
     empty = np.zeros((cfg.height, cfg.width), np.uint8)
+    noise = _NoiseBank(rng, (cfg.height, cfg.width), cfg.noise_sigma) if cfg.noise_sigma else None
     for f in range(F):
         frame = scene.background.copy()
         mask, visible = empty, 0.0
@@ -1209,14 +1214,49 @@ def render_frames(
                 s = cv2.GaussianBlur(shadow, (0, 0), 1.5).astype(np.float32)
                 frame *= 1.0 - (cfg.shadow_strength / 255.0) * s[..., None]
             img, mask = render_person(plan.pos[f], scene.layout, scene.body, cam)
-            full = int(
-                np.count_nonzero(render_silhouette(plan.pos[f], scene.layout, scene.body, big))
-            )
-            visible = np.count_nonzero(mask) / full if full else 0.0
-            alpha = cv2.GaussianBlur(mask, (3, 3), 0).astype(np.float32)[..., None] / 255.0
-            frame = frame * (1.0 - alpha) + img.astype(np.float32) * alpha
-        frame = frame * light[f] + rng.normal(0.0, cfg.noise_sigma, frame.shape).astype(np.float32)
+            visible = _visible_fraction(mask, plan.pos[f], scene, big)
+            x, y, w, h = cv2.boundingRect(mask)
+            if w:  # composite on the person's box (+2 px for the soft edge) only
+                ys = slice(max(y - 2, 0), y + h + 2)
+                xs = slice(max(x - 2, 0), x + w + 2)
+                a = cv2.GaussianBlur(mask[ys, xs], (3, 3), 0).astype(np.float32)[..., None]
+                a *= np.float32(1.0 / 255.0)
+                frame[ys, xs] += (img[ys, xs].astype(np.float32) - frame[ys, xs]) * a
+        frame *= np.float32(light[f])
+        if noise is not None:
+            frame += noise.draw(rng)
         yield np.clip(frame, 0, 255).astype(np.uint8), mask, visible
+
+
+class _NoiseBank:
+    """Sensor noise frames, cheaply: a few padded fields of Gaussian noise (sigma, rounded
+    to int8) drawn once; each frame takes one of them at a random offset (4 x 33 x 33
+    combinations, so no pattern repeats visibly), all from the video's generator."""
+
+    def __init__(
+        self, rng: np.random.Generator, shape: tuple[int, int], sigma: float, k: int = 4
+    ) -> None:
+        h, w = shape
+        self.shape = shape
+        field = rng.standard_normal((k, h + 32, w + 32, 3), dtype=np.float32) * np.float32(sigma)
+        self.fields = np.clip(np.rint(field), -127, 127).astype(np.int8)
+
+    def draw(self, rng: np.random.Generator) -> NDArray[np.int8]:
+        k = int(rng.integers(len(self.fields)))
+        dy, dx = (int(v) for v in rng.integers(0, 33, 2))
+        h, w = self.shape
+        return self.fields[k, dy : dy + h, dx : dx + w]
+
+
+def _visible_fraction(
+    mask: NDArray[np.uint8], joints: NDArray[np.float64], scene: VideoScene, big: Camera
+) -> float:
+    """Share of the whole-body silhouette inside the frame: 1 when the mask does not touch
+    the image border, else its area over that of a render on a 3x larger canvas."""
+    if not (mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any()):
+        return 1.0 if mask.any() else 0.0
+    full = int(np.count_nonzero(render_silhouette(joints, scene.layout, scene.body, big)))
+    return float(np.count_nonzero(mask) / full) if full else 0.0
 
 
 def video_truth(

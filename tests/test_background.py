@@ -7,13 +7,8 @@ import numpy as np
 import pytest
 from conftest import ROOT, VIDEO
 
-from mocapcam.background import (
-    BackgroundConfig,
-    BackgroundSubtractor,
-    evaluate_background,
-    mask_iou,
-    silhouette_full_mask,
-)
+from mocapcam.background import BackgroundConfig, BackgroundSubtractor
+from mocapcam.conditions import evaluate_background, mask_iou, silhouette_full_mask
 from mocapcam.config import build
 from mocapcam.errors import ConfigError, InputError, ShapeError
 
