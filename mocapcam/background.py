@@ -1,23 +1,32 @@
 """Background subtraction: BGR frames (in order) -> the person's `Silhouette`.
 
 The paper (Agarwal & Triggs 2005, §1) assumes "a single person, segmentable from the
-background"; this stage does that segmentation with OpenCV's adaptive background models
-(MOG2, Zivkovic 2004; or KNN, Zivkovic & van der Heijden 2006), at a reduced processing
-resolution for speed:
+background"; this stage does that segmentation with an adaptive per-pixel background
+model (default "gaussian": one running Gaussian per pixel, learned with
+cv2.accumulateWeighted under a mask; or OpenCV's MOG2, Zivkovic 2004, or KNN, Zivkovic &
+van der Heijden 2006), at a reduced processing resolution for speed:
 
-1. resize the frame to `process_width` pixels wide (aspect kept);
-2. foreground = background model's verdict, shadows (value 127) removed;
-3. morphological opening (speckle noise) then a small closing; a larger "bridging"
-   closing whose added pixels are kept only where they join separate parts (a leg cut
-   across by dark trousers on a dark floor), not where they fill a concavity of one part
-   (between the legs, under an arm);
+0. (`prime`, seekable files only) estimate the background before the run from frames
+   sampled over the clip: their temporal median, so a person in view from the first frame
+   and standing still is not taken for the background (live input: no priming; the model
+   learns from the first frames and the ghost check clears what is left when they move);
+1. resize the frame to `process_width` pixels wide (aspect kept) and divide it by its
+   global brightness gain against the reference background (slow lighting drift);
+2. foreground = background model's verdict (OpenCV's shadow detector is off: it erases
+   clothing of the background's hue that is darker than it);
+3. morphological opening (speckle noise) then a small closing; cast shadows removed
+   (`_remove_shadows`: darker by a ratio, the background's chromaticity and texture, in
+   the bottom of the blob, not enclosed by the person, not part of an upright leg); a
+   larger "bridging" closing whose added pixels are kept only where they join separate
+   parts (a leg cut across by dark trousers on a dark floor), not where they fill a
+   concavity of one part (between the legs, under an arm);
 4. connected components; keep the largest *plausible* blob (area, height, aspect limits);
 5. fill its holes (small ones, or all), take its outer contour in full-frame coordinates
    (steps 3b-6 run on a crop around the foreground's bounding box, with results identical
    to whole-image processing; a frame with no foreground stops after step 3);
 6. update the background model *selectively*: pixels under the (dilated) person mask
-   learn `person_learning_factor` times slower, so a person standing still is not absorbed
-   into the background, while the rest of the scene keeps adapting (light changes);
+   learn `person_learning_factor` times slower (default: not at all), so a person standing
+   still is not absorbed into the background, while the rest of the scene keeps adapting;
 7. (`refine`, when processing below full size) refine the boundary at full resolution:
    a fast guided filter (He & Sun 2015) whose linear coefficients, fitted at the processing
    scale between the person mask and the grey frame, are upsampled to the person's box and
@@ -25,12 +34,16 @@ resolution for speed:
    and its contour and bbox come from that refined mask. Without it the processing-scale
    mask's boundary is about one processing pixel off once upsampled.
 
+The evaluation (IoU against rendered ground truth, the condition suite) is in
+`mocapcam.conditions`.
+
 Empty scene -> ``present=False`` with an all-zero mask; a frame that is almost all
 foreground (a sudden light change, a camera knock) is not a person either.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import ClassVar, Literal
@@ -54,7 +67,10 @@ class BackgroundConfig:
     the processing frame's area or height.
     """
 
-    method: Literal["mog2", "knn"] = "mog2"
+    #: "gaussian": one running Gaussian per pixel (mean and mean absolute deviation, learned
+    #: with cv2.accumulateWeighted under a mask: the selective update costs no second
+    #: pass; ~5x cheaper than MOG2), "mog2" (Zivkovic 2004) or "knn" (OpenCV's models).
+    method: Literal["gaussian", "mog2", "knn"] = "gaussian"
     #: Width of the processing image; the full frame is resized to it (0 = full size).
     process_width: int = 320
     #: "linear" (fast; at a 4x reduction it averages 2x2 of every 4x4 pixels) or "area"
@@ -62,8 +78,13 @@ class BackgroundConfig:
     resize_interpolation: Literal["area", "linear"] = "linear"
     #: Frames of history of the background model.
     history: int = 500
-    #: MOG2: squared Mahalanobis distance threshold of a background match.
+    #: MOG2: squared Mahalanobis distance threshold of a background match; "gaussian": a
+    #: pixel is foreground when its largest channel difference from the mean exceeds
+    #: sqrt(var_threshold) * 1.25 * its mean absolute deviation (1.25 MAD ~ one sigma),
+    #: clipped to [min_difference, max_difference] grey levels.
     var_threshold: float = 16.0
+    min_difference: float = 18.0
+    max_difference: float = 40.0
     #: KNN: squared distance threshold of a background match.
     dist2_threshold: float = 400.0
     #: OpenCV's own shadow detector (marks 127, removed from the foreground). Off: it calls
@@ -152,12 +173,14 @@ class BackgroundConfig:
     #: to the plain upsampled mask.
     refine_eps: float = 0.003
     #: The refined mask is where the filtered mask exceeds this (0..1).
-    refine_threshold: float = 0.5
+    refine_threshold: float = 0.65
 
     constraints: ClassVar[dict[str, Rule]] = {
         "process_width": (Options(0), Interval(32, 8192)),
         "history": Interval(1, 100_000),
         "var_threshold": Interval(0.0, None, "neither"),
+        "min_difference": Interval(0.0, 255.0),
+        "max_difference": Interval("min_difference", 255.0),
         "dist2_threshold": Interval(0.0, None, "neither"),
         "shadow_threshold": Interval(0.0, 1.0, "neither"),
         "shadow_min_ratio": Interval(0.0, 1.0, "neither"),
@@ -215,6 +238,19 @@ def _gradient(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return cv2.dilate(mag, np.ones((3, 3), np.uint8))
 
 
+@functools.lru_cache(maxsize=64)
+def _upright_lines(n: int) -> tuple[NDArray[np.uint8], ...]:
+    """Line structuring elements n pixels tall: upright and leaning 30 degrees each way."""
+    k = round(n * float(np.tan(np.radians(30.0))))
+    out = [np.ones((n, 1), np.uint8)]
+    for sign in (1, -1):
+        se = np.zeros((n, k + 1), np.uint8)
+        xs = np.linspace(0, k, n).round().astype(int)
+        se[np.arange(n), xs if sign > 0 else k - xs] = 1
+        out.append(se)
+    return tuple(out)
+
+
 def _grad32(img: NDArray[np.uint8]) -> NDArray[np.float32]:
     """Gradient magnitude (Sobel 3x3) of the grey image, float32 (h, w)."""
     g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -245,6 +281,89 @@ def _guided_coefficients(
     return box(a), box(b)
 
 
+class _RunningGaussian:
+    """One Gaussian per pixel: mean (h, w, 3) and mean absolute deviation (h, w) of the
+    largest channel difference, float32, learned by exponential forgetting
+    (cv2.accumulateWeighted) only where a mask allows (the selective update)."""
+
+    def __init__(self, cfg: BackgroundConfig) -> None:
+        self.k = 1.25 * float(np.sqrt(cfg.var_threshold))
+        self.lo, self.hi = cfg.min_difference, cfg.max_difference
+        self.mean: NDArray[np.float32] | None = None
+        self.dev: NDArray[np.float32] | None = None
+        self.mean_u8: NDArray[np.uint8] | None = None
+        self._thresh: NDArray[np.uint8] | None = None
+        self._diff: NDArray[np.uint8] | None = None
+
+    def _refresh(self) -> None:
+        assert self.mean is not None and self.dev is not None
+        self.mean_u8 = cv2.convertScaleAbs(self.mean)
+        t = cv2.convertScaleAbs(self.dev, alpha=self.k)
+        self._thresh = cv2.min(cv2.max(t, int(self.lo)), int(self.hi))
+
+    def prime(self, stack: NDArray[np.uint8], tol: int = 25) -> None:
+        """Start from the most lasting value of (S, h, w, 3) samples spread over the clip.
+
+        Per pixel, the sample whose group of agreeing samples (largest channel difference
+        <= tol) spans the longest time (first to last agreeing sample; ties: the largest
+        group) and is steady (agrees in at least half of that span) wins: the scene is seen before, between and after the person's passes, a
+        person standing still or walking through only for a while. The mean of the group
+        is the background, their mean deviation the noise. Except where the first sample's
+        value is seen again in the second half of the samples: there the first sample is
+        the scene (an empty start; a walk towards the camera covers the middle of the
+        picture in most samples, which would defeat a median or a mode).
+        """
+        S = stack.astype(np.int16)
+        k = len(S)
+        best = np.full(S.shape[1:3], -1, np.int32)
+        pick = np.zeros(S.shape[1:3], np.int16)
+        idx = np.arange(k, dtype=np.int32)[:, None, None]
+        for i in range(k):
+            agree = np.abs(S - S[i]).max(axis=3) <= tol  # (k, h, w)
+            first = np.where(agree, idx, k).min(axis=0)
+            last = np.where(agree, idx, -1).max(axis=0)
+            support = agree.sum(axis=0, dtype=np.int32)
+            score = (last - first) * (k + 1) + support
+            # only a steady value (agreeing in at least half of its time span) can be the
+            # scene: a person walking through gives shifting values
+            score[2 * support < last - first + 1] = -1
+            better = score > best
+            best[better] = score[better]
+            pick[better] = i
+        # the first sample is the scene wherever its value is still seen in the second half
+        # of the clip (an empty start); elsewhere something stood there only at the start
+        first_seen_late = (np.abs(S[k // 2 :] - S[0]).max(axis=3) <= tol).any(axis=0)
+        pick[first_seen_late | (best < 0)] = 0
+        mode = np.take_along_axis(S, pick[None, :, :, None].astype(np.intp), axis=0)[0]
+        d = np.abs(S - mode).max(axis=3)
+        close = d <= tol
+        n = np.maximum(close.sum(axis=0), 1)[:, :, None]
+        self.mean = ((S * close[..., None]).sum(axis=0) / n).astype(np.float32)
+        self.dev = ((d * close).sum(axis=0) / n[:, :, 0]).astype(np.float32)
+        self._refresh()
+
+    def detect(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """(h, w) uint8 foreground 0/255 of a frame; the first frame starts the model."""
+        if self.mean is None:
+            self.mean = img.astype(np.float32)
+            self.dev = np.full(img.shape[:2], 4.0, np.float32)
+            self._refresh()
+        d = cv2.absdiff(img, self.mean_u8)
+        b, g, r = cv2.split(d)
+        self._diff = cv2.max(cv2.max(b, g), r)
+        return cv2.compare(self._diff, self._thresh, cv2.CMP_GT)
+
+    def learn(self, img: NDArray[np.uint8], lr: float, protect: NDArray[np.uint8] | None) -> None:
+        """Blend the frame in at rate lr, except under `protect` (255 = keep the model)."""
+        assert self.mean is not None and self.dev is not None and self._diff is not None
+        if lr <= 0:
+            return
+        allow = None if protect is None else cv2.bitwise_not(protect)
+        cv2.accumulateWeighted(img, self.mean, lr, mask=allow)
+        cv2.accumulateWeighted(self._diff, self.dev, lr, mask=allow)
+        self._refresh()
+
+
 class BackgroundSubtractor:
     """Stateful background stage: feed frames in order with `apply`.
 
@@ -272,12 +391,16 @@ class BackgroundSubtractor:
     def reset(self) -> None:
         """Forget the background model and the stream's frame size."""
         c = self.cfg
+        self._model: cv2.BackgroundSubtractor | None = None
         if c.method == "mog2":
             m = cv2.createBackgroundSubtractorMOG2(c.history, c.var_threshold, c.detect_shadows)
-        else:
+            m.setShadowThreshold(c.shadow_threshold)
+            self._model = m
+        elif c.method == "knn":
             m = cv2.createBackgroundSubtractorKNN(c.history, c.dist2_threshold, c.detect_shadows)
-        m.setShadowThreshold(c.shadow_threshold)
-        self._model = m
+            m.setShadowThreshold(c.shadow_threshold)
+            self._model = m
+        self._gauss = _RunningGaussian(c) if c.method == "gaussian" else None
         self._shape: tuple[int, int] | None = None
         self._small: tuple[int, int] = (0, 0)  # (w, h) at processing scale
         self._scale = 1.0
@@ -288,8 +411,8 @@ class BackgroundSubtractor:
         self.gain = 1.0
 
     @property
-    def model(self) -> cv2.BackgroundSubtractor:
-        """The underlying OpenCV background model (e.g. for `getBackgroundImage`)."""
+    def model(self) -> cv2.BackgroundSubtractor | None:
+        """The underlying OpenCV background model (None with method "gaussian")."""
         return self._model
 
     # ------------------------------------------------------------------ checks
@@ -334,8 +457,17 @@ class BackgroundSubtractor:
         unlit = self._resize(image)
         small = self._compensate(unlit) if c.gain_compensation else unlit
 
-        lr = c.learning_rate
         selective = self.frames_seen >= c.warmup_frames and c.person_learning_factor < 1.0
+        if self._gauss is not None:
+            raw = self._gauss.detect(small)
+            blob = self._segment(raw, small, ghosts=selective)
+            self._gauss.learn(small, self._lr(), self._protected(blob) if selective else None)
+            self._learned()
+            self.frames_seen += 1
+            if blob is not None and c.refine and self._scale != 1.0:
+                return self._refined(blob, unlit, image)
+            return self._silhouette(blob)
+        lr = c.learning_rate
         if selective:
             # detection only (no learning), then a learning pass on a composite.
             raw = self._model.apply(small, learningRate=0.0)
@@ -378,11 +510,12 @@ class BackgroundSubtractor:
 
         For seekable files (`mocapcam run video`, the evaluations): frames (H, W, 3) uint8
         or `Frame`s sampled over the clip (`prime_frames` of them). Their temporal median at
-        the processing scale is the background wherever the person is absent from more than
-        half of them, e.g. someone standing still in view from the first frame who walks
-        off later. The model then learns each sample with the pixels that differ from the
-        median (the person, dilated) replaced by it, so its variances come from real frames;
-        the stream then starts with the selective update (no warm-up). Live input is never
+        the processing scale is the reference of the gain compensation; the "gaussian"
+        model starts from their per-pixel most lasting value (`_RunningGaussian.prime`), the
+        scene wherever it is seen over a longer time than the person, e.g. behind someone
+        standing still in view from the first frame who walks off later. (MOG2 / KNN instead learn
+        each sample with the pixels that differ from the median replaced by it.) The stream
+        then starts with the selective update (no warm-up). Live input is never
         primed: the model learns from the first frames and the ghost check removes what a
         person standing there at the start leaves behind once they move.
         """
@@ -393,8 +526,17 @@ class BackgroundSubtractor:
             imgs.append(self._resize(img))
         if not imgs:
             return
-        med = np.median(np.stack(imgs), axis=0).astype(np.uint8)
+        stack = np.stack(imgs)
+        med = np.median(stack, axis=0).astype(np.uint8)
         self._ref = med[2::8, 2::8].astype(np.float32) + 1.0
+        if self._gauss is not None:
+            if self.cfg.gain_compensation:
+                stack = np.stack([self._compensate(im) for im in imgs])
+            self._gauss.prime(stack)
+            self._learned()
+            self.gain = 1.0
+            self.frames_seen = max(self.frames_seen, self.cfg.warmup_frames, len(imgs))
+            return
         grow = _ellipse(7)
         for k, im in enumerate(imgs):
             if self.cfg.gain_compensation:
@@ -445,10 +587,34 @@ class BackgroundSubtractor:
         self._model.apply(comp, learningRate=lr)
         self._learned()
 
+    def _lr(self) -> float:
+        """This frame's learning rate: `learning_rate`, or 1 / min(frames seen + 1, history)."""
+        c = self.cfg
+        if c.learning_rate >= 0:
+            return c.learning_rate
+        return 1.0 / min(self.frames_seen + 1, c.history)
+
+    def _protected(self, blob: tuple[NDArray[np.uint8], int, int] | None) -> NDArray[np.uint8]:
+        """(h, w) uint8 mask, 255 under the person dilated by `protect_dilate` (0 elsewhere)."""
+        w, h = self._small
+        prot = np.zeros((h, w), np.uint8)
+        if blob is None:
+            return prot
+        crop, x0, y0 = blob
+        r = self.cfg.protect_dilate if self._protect is not None else 0
+        ys = slice(max(y0 - r, 0), min(y0 + crop.shape[0] + r, h))
+        xs = slice(max(x0 - r, 0), min(x0 + crop.shape[1] + r, w))
+        prot[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]] = crop
+        if self._protect is not None:
+            prot[ys, xs] = cv2.dilate(prot[ys, xs], self._protect)
+        return prot
+
     def _background(self) -> NDArray[np.uint8]:
         """The model's background image (h, w, 3), cached until the model next learns."""
         if self._bg is None:
-            self._bg = self._model.getBackgroundImage()
+            self._bg = (
+                self._gauss.mean_u8 if self._gauss is not None else self._model.getBackgroundImage()
+            )
         return self._bg
 
     def _learned(self) -> None:
@@ -574,7 +740,8 @@ class BackgroundSubtractor:
         3. geometry: in the bottom `shadow_band` of the foreground's height (a shadow on
            the floor lies below / beside the feet; a grey coat on a grey wall is above);
         4. not enclosed by the rest of the person (holes of the non-shadow part are
-           clothing, e.g. the lit core of a trouser leg between its darker rims).
+           clothing, e.g. the lit core of a trouser leg between its darker rims);
+        5. not part of a tall structure of the band (legs: `_upright_lines` fit in them).
         Only the band's rows are examined. Returns the new (h, w) uint8 crop.
         """
         c = self.cfg
@@ -607,8 +774,14 @@ class BackgroundSubtractor:
         outside = np.pad((core == 0).astype(np.uint8), 1, constant_values=1)
         cv2.floodFill(outside, None, (0, 0), 2)
         enclosed = outside[1:-1, 1:-1][y0:] != 2
+        # legs stand: parts of the band that are tall (a line of 30% of the band's height,
+        # upright or leaning 30 degrees, fits in them) are the person; a cast shadow on the
+        # floor is flat in the image (foreshortened) and fits none
+        tall = np.zeros_like(band)
+        for se in _upright_lines(max(3, int(0.3 * band.shape[0]))):
+            tall |= cv2.morphologyEx(band, cv2.MORPH_OPEN, se)
         out = fg.copy()
-        out[y0:][cand & ~enclosed] = 0
+        out[y0:][cand & ~enclosed & (tall == 0)] = 0
         if self._open is not None:  # speckle and thin rims left at the shadow's edge
             out[y0:] = cv2.morphologyEx(out[y0:], cv2.MORPH_OPEN, self._open)
         return out

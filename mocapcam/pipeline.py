@@ -182,7 +182,8 @@ class Pipeline:
         A source with `sample_frames` (a video file) gives `cfg.background.prime_frames`
         frames spread over the clip, from which the background is estimated (a person in
         view from the first frame). Live sources have none: nothing happens. Returns True
-        when the model was primed. (Hook of the background stage; called by `process`.)
+        when the model was primed. (Hook of the background stage; `run_stream` calls it.
+        Cost: decoding up to 20 s of the file once more, before the first frame.)
         """
         n = self.cfg.background.prime_frames
         sample = getattr(source, "sample_frames", None)
@@ -193,6 +194,5 @@ class Pipeline:
         return bool(frames)
 
     def process(self, frames: Iterable[Frame]) -> Iterator[FrameResult]:
-        self.prime(frames)
         for frame in frames:
             yield self.step(frame)
