@@ -181,7 +181,8 @@ def measure_video(
 ) -> list[dict[str, Any]]:
     """`mask_errors` of the background stage on every frame of a synth-video clip where at
     least `full_view` of the person is in the picture (truth npz with stored masks)."""
-    from .background import BackgroundSubtractor, silhouette_full_mask
+    from .background import BackgroundSubtractor
+    from .conditions import silhouette_full_mask  # moved out of the stage module (issue 13)
     from .sources import open_source
 
     with np.load(truth_npz, allow_pickle=False) as z:
