@@ -23,7 +23,9 @@ Two halves:
   5. the largest component with its holes filled (what the background stage keeps).
 
 The default parameters are the measured statistics of the background stage on rendered
-clips of training characters (docs/results/mask_errors.txt, `python -m mocapcam.augment`).
+clips of training characters (docs/results/mask_errors.json, `python -m mocapcam.augment`);
+`[synth.augment] enabled` is false by default (docs/results/gap.txt: at 4,000 rows it did
+not pay on the pipeline masks).
 """
 
 from __future__ import annotations
@@ -243,7 +245,10 @@ def measure_masks(pairs: Sequence[tuple[NDArray, NDArray]]) -> list[dict[str, An
 class AugmentConfig:
     """[synth.augment]: degrade training silhouettes like the background stage does.
 
-    Lengths are fractions of the silhouette's height H. probability: share of training rows
+    enabled: off by default: at 4,000 training rows it narrowed the clean-to-pipeline gap
+    but did not lower the pipeline error (docs/results/gap.txt); the wider cameras,
+    characters and bodies did. Lengths are fractions of the silhouette's height H.
+    probability: share of training rows
     degraded (the others stay clean). Boundary: offset_mean / offset_std, dilation (> 0) or
     erosion, normal per mask; roughness: std of a smooth random boundary displacement with
     correlation length roughness_scale; blur_max: boundary blur sigma, uniform in
@@ -260,7 +265,7 @@ class AugmentConfig:
     up to border_max of the body's extent (bottom and sides more often than the top).
     """
 
-    enabled: bool = True
+    enabled: bool = False
     probability: float = 0.8
     offset_mean: float = 0.0
     offset_std: float = 0.003

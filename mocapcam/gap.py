@@ -8,7 +8,8 @@ and bodies) should shrink it. `python -m mocapcam.gap` runs:
 
 1. `train_variant`: a moderate dataset (`--max-train` rows) for each variant, "before"
    (the clean training data: 6 original characters, test cameras, no body jitter, no mask
-   augmentation) and "after" (the defaults), and a model trained on each;
+   augmentation), "after" (the wider data of the defaults plus the mask augmentation) and
+   optionally "after-noaug" (the defaults), and a model trained on each;
 2. `test_clips`: synth-video clips of unseen characters walking held-out clips in several
    directions (rendered once, cached in the work folder);
 3. `clip_contours`: per frame with the whole person in view, the clean mask's contour and
@@ -46,8 +47,8 @@ ORIGINAL_TRAIN = ("alex", "bea", "carl", "dana", "emil", "fay")
 
 def variant_config(cfg: Config, variant: str, max_train: int, names: Sequence[str]) -> Config:
     """The synth config of one variant: "before" = clean renders of the original training
-    characters with the test cameras; "after" = cfg's own (augmented) training data;
-    "after-noaug" = "after" without the mask augmentation (its share of the change)."""
+    characters with the test cameras; "after" = cfg's wider training data with the mask
+    augmentation on; "after-noaug" = the same without it (the defaults)."""
     s = cfg.synth
     common: dict[str, Any] = {
         "max_test_a": 0,
@@ -75,8 +76,14 @@ def variant_config(cfg: Config, variant: str, max_train: int, names: Sequence[st
             max_train=max_train,
             **common,
         )
-    else:
-        synth = dataclasses.replace(s, characters=tuple(names), max_train=max_train, **common)
+    else:  # "after": with the mask augmentation (off in the defaults)
+        synth = dataclasses.replace(
+            s,
+            characters=tuple(names),
+            augment=dataclasses.replace(s.augment, enabled=True),
+            max_train=max_train,
+            **common,
+        )
     return dataclasses.replace(cfg, synth=synth)
 
 

@@ -61,8 +61,9 @@ def test_mask_errors_of_a_perfect_and_a_dilated_mask() -> None:
 
 def test_augmentation_is_seeded_and_off_means_unchanged() -> None:
     masks = np.stack([_person()] * 6)
-    a1, p1 = augment_masks(masks, np.random.default_rng(4))
-    a2, p2 = augment_masks(masks, np.random.default_rng(4))
+    on = AugmentConfig(enabled=True)
+    a1, p1 = augment_masks(masks, np.random.default_rng(4), on)
+    a2, p2 = augment_masks(masks, np.random.default_rng(4), on)
     assert np.array_equal(a1, a2) and np.array_equal(p1, p2)
     assert not np.array_equal(a1[p1], masks[p1])
     assert np.array_equal(a1[~p1], masks[~p1])

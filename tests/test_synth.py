@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from conftest import BANDAI
 
+from mocapcam.augment import AugmentConfig
 from mocapcam.bodies import load_bodies, select_bodies
 from mocapcam.camera import CameraConfig
 from mocapcam.config import CONFIG_DIR
@@ -34,6 +35,7 @@ CFG = SynthConfig(
     c_fraction=0.2,
     canvas=(64, 48),
     camera=CameraConfig(width=320, height=240),
+    augment=AugmentConfig(enabled=True),
 )
 
 
