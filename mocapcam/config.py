@@ -288,6 +288,12 @@ def validate(obj: Any) -> None:
             _check_value(rules.get(name), value, name, obj)
 
 
+def _printable(name: object) -> str:
+    """A key as it reads in a one-line message (quoted when it holds a newline or such)."""
+    s = str(name)
+    return s if s.isprintable() and s.strip() == s and s else repr(s)
+
+
 def build(cls: type[T], mapping: dict[str, Any], where: str = "") -> T:
     """Build dataclass `cls` from `mapping`; unknown keys and bad values raise ConfigError
     naming the key, prefixed with `where` (the section)."""
@@ -295,7 +301,8 @@ def build(cls: type[T], mapping: dict[str, Any], where: str = "") -> T:
     prefix = f"{where}." if where else ""
     unknown = sorted(set(mapping) - fields)
     if unknown:
-        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known: {', '.join(sorted(fields))})")
+        known = ", ".join(sorted(fields))
+        raise ConfigError(f"{prefix}{_printable(unknown[0])}: unknown key (known: {known})")
     try:
         return cls(**mapping)
     except ConfigError as e:
@@ -386,7 +393,7 @@ def config_from_dict(mapping: dict[str, Any], source: str = "config") -> Config:
     unknown = sorted(set(mapping) - set(SECTIONS))
     if unknown:
         raise ConfigError(
-            f"{source}: [{unknown[0]}]: unknown section (known: {', '.join(SECTIONS)})"
+            f"{source}: [{_printable(unknown[0])}]: unknown section (known: {', '.join(SECTIONS)})"
         )
     sections = {}
     for name in SECTIONS:
