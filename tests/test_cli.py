@@ -235,3 +235,12 @@ def test_infinite_and_huge_config_values_are_one_line(tmp_path, capsys, toml, wo
     code = main(["run", "video", "--config", str(cfg), "--no-rerun", "--max-frames", "1"])
     _one_error_line(capsys, code, *words)
     assert code == 2
+
+
+@pytest.mark.parametrize("bad", [np.array([["a"] * 100] * 3), np.ones((3, 100), complex)])
+def test_predict_non_numeric_descriptors_is_one_line(tmp_path, capsys, bad):
+    d = tmp_path / "d.npz"
+    np.savez(d, descriptors=bad)
+    code = main(["predict", "--descriptors", str(d), "--out", str(tmp_path / "p.npz")])
+    _one_error_line(capsys, code, "numeric array", str(bad.dtype))
+    assert code == 3 and not (tmp_path / "p.npz").exists()
