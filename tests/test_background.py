@@ -347,7 +347,12 @@ def test_demo_clip_against_truth() -> None:
             person_learning_factor=0.3, fill_holes="all", process_width=213, shadow_removal=False
         ),
         BackgroundConfig(
-            method="mog2", ghost_ratio=0.0, protect_dilate=0, open_kernel=0, update_every=1
+            method="mog2",
+            ghost_ratio=0.0,
+            protect_dilate=0,
+            open_kernel=0,
+            update_every=1,
+            shadow_removal=False,
         ),
     ],
 )  # not KNN: OpenCV's KNN draws from cv::theRNG, so two KNN runs differ anyway
