@@ -306,7 +306,8 @@ class _RunningGaussian:
 
         Per pixel, the sample whose group of agreeing samples (largest channel difference
         <= tol) spans the longest time (first to last agreeing sample; ties: the largest
-        group) and is steady (agrees in at least half of that span) wins: the scene is seen before, between and after the person's passes, a
+        group) and is steady (agrees in at least half of that span) wins: the scene is seen
+        before, between and after the person's passes, a
         person standing still or walking through only for a while. The mean of the group
         is the background, their mean deviation the noise. Except where the first sample's
         value is seen again in the second half of the samples: there the first sample is

@@ -82,7 +82,8 @@ def blas_one_thread() -> int:
 
 
 def transcode(src: Path, dst: Path, height: int) -> None:
-    """`src` scaled to `height` lines, re-encoded as H.264 (as the source is) when ffmpeg is there."""
+    """`src` scaled to `height` lines, re-encoded as H.264 (as the source is) when ffmpeg
+    is there."""
     import cv2
 
     from .synth import _open_writer
@@ -278,7 +279,10 @@ def _training_side(model: PoseModel) -> list[str]:
     return [
         "training side (CPU time, one core):",
         f"  mocap: {len(files)} BVH files, {frames} frames loaded in {t_load:.2f} s",
-        f"  renderer: {n} silhouettes (8 characters, 128x96 canvas) at {n / t_render:.0f} silhouettes/s",
+        (
+            f"  renderer: {n} silhouettes (8 characters, 128x96 canvas) at "
+            f"{n / t_render:.0f} silhouettes/s"
+        ),
         (
             f"  descriptor on rendered masks: {1000 * t_desc:.2f} ms/silhouette "
             f"({len(masks)} masks, {np.mean([np.count_nonzero(x) for x in masks]):.0f} px each)"

@@ -401,17 +401,24 @@ def presence_roc(model: PoseModel, masks: NDArray[np.uint8], seed: int = 0) -> d
 
 def format_table(report: dict[str, Any]) -> str:
     lines = [
-        f"mocapcam eval — dataset {report['dataset']} (sizes {report['sizes']}), model {report['model']}",
         (
-            f"regressor {report['regressor']}, KPCA dims {report['kpca_dims']}, classes/modes {report['modes']}, "
+            f"mocapcam eval — dataset {report['dataset']} (sizes {report['sizes']}), "
+            f"model {report['model']}"
+        ),
+        (
+            f"regressor {report['regressor']}, KPCA dims {report['kpca_dims']}, classes/modes "
+            f"{report['modes']}, "
             f"descriptor {report['descriptor_ms']:.2f} ms/silhouette"
         ),
         "",
         (
-            "RMS = per-frame RMS joint-angle error (deg), averaged over frames; pa = the paper's averaging "
-            "(per-angle RMS over frames, averaged over angles); geo = mean per-joint geodesic error (deg); "
+            "RMS = per-frame RMS joint-angle error (deg), averaged over frames; pa = the paper's "
+            "averaging "
+            "(per-angle RMS over frames, averaged over angles); geo = mean per-joint geodesic "
+            "error (deg); "
             "mm = mean 3D joint error; top = most probable / first answer, b4 = best of the top 4; "
-            "ECE = expected calibration error of the mode probabilities; ms = inference per silhouette."
+            "ECE = expected calibration error of the mode probabilities; ms = inference per "
+            "silhouette."
         ),
         "",
     ]
@@ -433,8 +440,10 @@ def format_table(report: dict[str, Any]) -> str:
                 return (fmt.format(r[key]) if key in r else "-").rjust(w)
 
             lines.append(
-                f"{name:<32}{lab:>4}{f('m1', '{:.0f}', 6)}{f('m2', '{:.0f}', 6)}{f('m3', '{:.0f}', 6)}"
-                f"{f('rms_top', '{:.2f}', 9)}{f('rms_best', '{:.2f}', 10)}{f('pa_top')}{f('pa_best')}"
+                f"{name:<32}{lab:>4}"
+                f"{f('m1', '{:.0f}', 6)}{f('m2', '{:.0f}', 6)}{f('m3', '{:.0f}', 6)}"
+                f"{f('rms_top', '{:.2f}', 9)}{f('rms_best', '{:.2f}', 10)}"
+                f"{f('pa_top')}{f('pa_best')}"
                 f"{f('geo_top')}{f('geo_best')}"
                 f"{f('mm_top', '{:.0f}')}{f('mm_best', '{:.0f}')}{f('ece', '{:.2f}', 6)}"
                 f"{f('ms_per_frame', '{:.3f}', 7)}"
@@ -466,7 +475,8 @@ def _format_small(sm: dict[str, Any] | None) -> list[str]:
         "",
         (
             f"small sets, trained from descriptors alone ({sm['n_train']} training rows, 3D joint "
-            f"targets; {sm['n_test']} test rows per set): mean 3D joint error (mm) top / best of 4; "
+            f"targets; {sm['n_test']} test rows per set): mean 3D joint error (mm) top / best of "
+            "4; "
             f"cross-validated correction chosen: {sm['correction_chosen']:.2f}"
         ),
     ]
@@ -651,12 +661,15 @@ def _plot(path: Path, present, e_track, e_top, e_smooth, reinit) -> None:
 def format_tracking(r: dict[str, Any]) -> str:
     rows = [
         (
-            f"mocapcam eval-track — {r['video']}: {r['frames']} frames, person present in {r['present']}, "
+            f"mocapcam eval-track — {r['video']}: {r['frames']} frames, person present in "
+            f"{r['present']}, "
             f"pipeline {r['pipeline_fps']:.0f} frames/s"
         ),
         (
-            f"tracked while present: {r['tracked_while_present']}/{r['present']}; false detections while "
-            f"absent: {r['false_detections_while_absent']}; re-initialisations: {r['reinitialisations']}"
+            f"tracked while present: {r['tracked_while_present']}/{r['present']}; false "
+            "detections while "
+            f"absent: {r['false_detections_while_absent']}; re-initialisations: "
+            f"{r['reinitialisations']}"
         ),
         (
             f"frames from each re-appearance to tracker on: {r['switch_on_frames']}; "

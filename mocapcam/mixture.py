@@ -206,7 +206,8 @@ def _residual_score(r: object, name: str, n: int | None) -> NDArray[np.float64]:
     a = np.asarray(r, dtype=np.float64).reshape(-1)
     if (n is not None and a.size != n) or not np.all(np.isfinite(a)) or np.any(a < 0):
         raise ShapeError(
-            f"{name} must be {n if n is not None else 'M'} finite values >= 0, got shape {np.shape(r)}"
+            f"{name} must be {n if n is not None else 'M'} finite values >= 0, got shape "
+            f"{np.shape(r)}"
         )
     return -np.log(a + 1e-12)
 
@@ -752,7 +753,8 @@ class MixtureOfRegressors:
             or self.gate_coef_.shape not in ((0, d + 1), (K, d + 1))
         ):
             raise ModelError(
-                f"mixture state: shapes disagree (weights {self.weights_.shape}, means {self.means_.shape}, "
+                f"mixture state: shapes disagree (weights {self.weights_.shape}, means "
+                f"{self.means_.shape}, "
                 f"coef {self.coef_.shape}, noise {self.noise_.shape})"
             )
         self._prepare()

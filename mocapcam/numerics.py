@@ -10,7 +10,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import logsumexp as _scipy_logsumexp
 
 from .errors import ShapeError
 
@@ -158,8 +157,18 @@ def _lloyd(
 def logsumexp(
     a: NDArray[np.float64], axis: int | None = -1, keepdims: bool = False
 ) -> NDArray[np.float64]:
-    """log sum exp of `a` along `axis` (scipy.special.logsumexp)."""
-    return _scipy_logsumexp(a, axis=axis, keepdims=keepdims)
+    """log sum exp of `a` along `axis`; equal to scipy.special.logsumexp to rounding.
+
+    A deliberate copy: scipy's version (array-API dispatch, complex and sign handling) costs
+    ~30 us per call, which is a third of a tracker step that calls it on small arrays several
+    times per frame. This is the plain max-shift form; rows that are all -inf give -inf.
+    """
+    a = np.asarray(a, dtype=float)
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    return out if keepdims else (np.squeeze(out, axis=axis) if axis is not None else out.item())
 
 
 def diag_gauss_logpdf(

@@ -319,13 +319,15 @@ def decode_raw_image(
 ) -> NDArray[np.uint8]:
     """Raw pixel buffer -> BGR uint8 (height, width, 3).
 
-    16-bit images keep their high byte (as cv_bridge), float images are scaled by their maximum. An unknown
-    encoding raises InputError; a buffer too short for height x step raises _BadFrame.
+    16-bit images keep their high byte (as cv_bridge), float images are scaled by their
+    maximum. An unknown encoding raises InputError; a buffer too short for height x step
+    raises _BadFrame.
     """
     enc = encoding.lower()
     if enc not in _RAW_LAYOUTS:
         raise InputError(
-            f"unknown image encoding {encoding!r} on topic {topic} (expected one of {', '.join(_RAW_LAYOUTS)})"
+            f"unknown image encoding {encoding!r} on topic {topic} (expected one of "
+            f"{', '.join(_RAW_LAYOUTS)})"
         )
     bpc, ch = _RAW_LAYOUTS[enc]
     row = width * bpc * ch
@@ -477,7 +479,8 @@ class McapSource:
         self.topics = sorted(topics.values(), key=lambda t: t.topic)
         if not self.topics:
             raise InputError(
-                f"no image topic in {self.path} (expected messages of schema {', '.join(IMAGE_SCHEMAS)})"
+                f"no image topic in {self.path} (expected messages of schema "
+                f"{', '.join(IMAGE_SCHEMAS)})"
             )
         if topic is None:
             if len(self.topics) > 1:

@@ -70,7 +70,9 @@ class TrackerConfig:
     particle) or "observation" (the mean of the observation density's component that holds
     most particle mass: the tracker picks among the per-frame solutions).
     history_particles / history_frames: particles stored per frame for smooth()
-    and how many recent frames keep them. smooth_noise_scale: standard-deviation multiplier
+    and how many recent tracked frames keep them (default 900 = 30 s at 30 fps: a bound on
+    memory, so a long stream costs the same at its end as at its start; frames older than
+    that keep their filtered pose in smooth()). smooth_noise_scale: standard-deviation multiplier
     of Q in the smoother's transition (the stored subset is sparser than the filter's
     particle cloud). resampler: resampling scheme. proposal: "prior" (plain Condensation:
     propagate with the dynamics, weight by p(z | x)) or "optimal" (draw each particle from
@@ -105,7 +107,7 @@ class TrackerConfig:
     n_modes: int = 4
     pose_from: Literal["mode", "particle", "observation"] = "mode"
     history_particles: int = 64
-    history_frames: int = 3000
+    history_frames: int = 900
     smooth_noise_scale: float = 3.0
     resampler: Literal["systematic", "stratified", "residual", "multinomial"] = "systematic"
     proposal: Literal["prior", "optimal"] = "optimal"

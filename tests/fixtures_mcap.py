@@ -232,7 +232,7 @@ def write_rosbag2(
     return folder
 
 
-# --------------------------------------------------------------------------- raw mcap Writer (JSON, no summary)
+# -------------------------------------------------- raw mcap Writer (JSON, no summary)
 
 _JSON_SCHEMAS = {
     "foxglove.CompressedImage": {

@@ -63,11 +63,14 @@ def test_kmeans_with_fewer_distinct_points_than_k() -> None:
     assert set(np.unique(lab)) <= {0, 1, 2} and len(np.unique(lab)) == 2
 
 
-def test_logsumexp_is_scipys() -> None:
+def test_logsumexp_matches_scipys() -> None:
+    # a lean copy of scipy's (see numerics.logsumexp): equal to rounding, -inf rows included
     a = np.random.default_rng(2).normal(size=(40, 6)) * 30
     a[0] = -np.inf
     for axis in (0, 1, None):
-        np.testing.assert_array_equal(logsumexp(a, axis=axis), scipy_logsumexp(a, axis=axis))
+        np.testing.assert_allclose(
+            logsumexp(a, axis=axis), scipy_logsumexp(a, axis=axis), rtol=1e-14, atol=0
+        )
     assert logsumexp(a, axis=1, keepdims=True).shape == (40, 1)
 
 

@@ -1,4 +1,5 @@
-"""RerunSink: write recordings from hand-built FrameResults, verify with `rerun rrd verify`, read back."""
+"""RerunSink: write recordings from hand-built FrameResults, verify with `rerun rrd verify`,
+read back."""
 
 from __future__ import annotations
 
@@ -137,7 +138,8 @@ def rrd_verify(path: Path, check_footers: bool = True) -> subprocess.CompletedPr
 
 
 def entity_rows(path: Path) -> tuple[Counter, dict[str, set[str]]]:
-    """Temporal rows per entity path and the timelines each entity uses, read back with rerun.chunk."""
+    """Temporal rows per entity path and the timelines each entity uses, read back with
+    rerun.chunk."""
     from rerun.chunk import RrdReader
 
     rows: Counter = Counter()

@@ -1,4 +1,5 @@
-"""Video, camera and image-folder sources: frames, clocks, bad input (MCAP: test_mcap_sources.py)."""
+"""Video, camera and image-folder sources: frames, clocks, bad input
+(MCAP: test_mcap_sources.py)."""
 
 from __future__ import annotations
 

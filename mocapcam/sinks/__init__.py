@@ -187,5 +187,6 @@ def check_joints(result: FrameResult, n_joints: int) -> None:
         )
     if tj is not None and np.shape(tj) != (n_joints, 3):
         raise ShapeError(
-            f"FrameResult.track_joints must be an array of shape ({n_joints}, 3), got {np.shape(tj)}"
+            f"FrameResult.track_joints must be an array of shape ({n_joints}, 3), got "
+            f"{np.shape(tj)}"
         )
