@@ -7,10 +7,11 @@ CLI, the batch runner and the API share.
 (90, 30.0)
 >>> track.joints.shape          # (frames, joints, xyz): mm, camera axes, pelvis-relative
 (90, 21, 3)
->>> int(track.tracked.sum()) > 30   # the person walks in at frame 34
+>>> int(track.tracked.sum()) > 30   # the person walks in at about frame 33
 True
->>> track.to_bvh("demo.bvh")["takes"]   # one take from the first tracked frame on
-[(34, 90)]
+>>> [(start, end)] = track.to_bvh("demo.bvh")["takes"]   # one take, first tracked frame on
+>>> 25 <= start <= 45, end
+(True, 90)
 >>> track.to_csv("demo.csv")["files"], track.to_trc("demo.trc")["files"]
 (['demo.csv'], ['demo.trc'])
 

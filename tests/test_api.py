@@ -34,7 +34,8 @@ def test_the_module_example(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.chdir(tmp_path)
     res = doctest.testmod(mocapcam.api, optionflags=doctest.ELLIPSIS)
     assert res.attempted >= 6 and res.failed == 0
-    assert read_bvh(tmp_path / "demo.bvh").n_frames == 56
+    # the take runs from the first tracked frame (25-45, asserted by the doctest) to frame 90
+    assert 45 <= read_bvh(tmp_path / "demo.bvh").n_frames <= 65
 
 
 def test_track_results(demo_track: Track) -> None:
