@@ -112,7 +112,14 @@ def _same(a: dict[str, dict], b: dict[str, dict]) -> None:
     assert a.keys() == b.keys()
     for name, arrays in a.items():
         for k, v in arrays.items():
-            np.testing.assert_array_equal(v, b[name][k], err_msg=f"{name}: {k}")
+            if np.asarray(v).dtype.kind == "f":
+                # worker processes may run BLAS with another thread count than the parent:
+                # float32 outputs agree to rounding, not bit for bit
+                np.testing.assert_allclose(
+                    v, b[name][k], rtol=1e-5, atol=1e-6, equal_nan=True, err_msg=f"{name}: {k}"
+                )
+            else:
+                np.testing.assert_array_equal(v, b[name][k], err_msg=f"{name}: {k}")
 
 
 def test_two_local_processes_equal_the_sequential_run(
