@@ -10,8 +10,7 @@ is the unsmoothed pose (the smoother needs the whole stream).
 from __future__ import annotations
 
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,13 +18,14 @@ from numpy.typing import NDArray
 from .containers import FrameResult
 from .export import frame_geometry
 from .model import PoseModel, atomic_savez
+from .sinks import SinkBase
 
 _ROWS = ("tracked", "hypotheses", "probabilities", "pose", "frame", "time", "presence")
 #: for the exports (mocapcam/export.py): silhouette box and foot point per frame
 _GEOMETRY = ("bbox", "foot")
 
 
-class PosesWriter:
+class PosesWriter(SinkBase):
     """Collects per-frame results (a few hundred bytes a frame) and writes them atomically.
 
     path: the .npz to write (run_stream gives the partial name of an `OutputFile`).
@@ -55,20 +55,6 @@ class PosesWriter:
         self._closed = False
 
     # ------------------------------------------------------------------ sink protocol
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-
     def log(self, r: FrameResult) -> None:
         self.add(r)
         n = len(self.rows["frame"])
