@@ -254,4 +254,5 @@ def test_connect_without_a_viewer_is_one_line_exit_5(tmp_path):
     )
     err = r.stderr.strip().splitlines()
     assert r.returncode == 5, r.stderr
-    assert err == [e for e in err if e.startswith("mocapcam: error: Rerun viewer (--connect")], err
+    assert len(err) == 1 and err[0].startswith("mocapcam: error: --connect "), err
+    assert "no Rerun viewer is listening" in err[0]
