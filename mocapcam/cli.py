@@ -384,6 +384,13 @@ def _add_eval_directions(sub: argparse._SubParsersAction) -> None:
     )
     ed.add_argument("--only", nargs="+", default=(), help="clip names to run (default: all)")
     ed.add_argument(
+        "--suite",
+        choices=("main", "heldout"),
+        default="main",
+        help="main: the 9 clips tuned on; heldout: other directions, characters, camera "
+        "heights and a running clip, never tuned on (default: main)",
+    )
+    ed.add_argument(
         "--reuse-cached",
         action="store_true",
         help="reuse the observations cached beside the clips even if the model or the "

@@ -379,6 +379,7 @@ def cmd_eval_directions(args: argparse.Namespace) -> int:
         tracker_from=args.tracker_from,
         only=args.only,
         reuse_observations="any" if args.reuse_cached else True,
+        suite=args.suite,
     )
     print(format_directions(report))
     if args.out is not None:

@@ -50,6 +50,8 @@ class DirectionClip:
     directions: tuple[float, ...]
     clips: tuple[str, ...]
     character: str
+    elevation: float = 4.0
+    distance: float = 3300.0
 
 
 _WALKS = ("dataset-1_walk_proud_001", "dataset-1_walk_proud_002")
@@ -69,19 +71,44 @@ SUITE: tuple[DirectionClip, ...] = (
     DirectionClip("turning", (0.0, 180.0), _TURNS, "hana"),
 )
 
+#: The held-out suite (contract 4: never looked at while tuning the tracker): other
+#: directions (+-30, +-150, 60, -120), the held-out characters olga and pete (split
+#: "holdout", seen by neither the model nor the main suite), a held-out running clip, and a
+#: higher / farther camera (elevation 12-15 deg instead of 4, distance 4 m instead of 3.3).
+HELDOUT: tuple[DirectionClip, ...] = (
+    DirectionClip("towards-right-30", (30.0,), _WALKS, "olga"),
+    DirectionClip("towards-left-150", (150.0,), _WALKS, "pete"),
+    DirectionClip("away-right-30", (-30.0,), _WALKS, "pete", 12.0, 4000.0),
+    DirectionClip("away-left-150", (-150.0,), _WALKS, "olga", 12.0, 4000.0),
+    DirectionClip("towards-60", (60.0,), _WALKS, "pete", 15.0),
+    DirectionClip("away-120", (-120.0,), _WALKS, "olga", 15.0),
+    DirectionClip("run-towards", (80.0,), ("dataset-1_run_proud_001",), "olga", 12.0, 4000.0),
+    DirectionClip("run-away", (-100.0,), ("dataset-1_run_proud_001",), "pete"),
+    DirectionClip("turning-high", (90.0, -90.0), _TURNS, "pete", 15.0, 4000.0),
+)
+
+#: The suites by name (`mocapcam eval-directions --suite`).
+SUITES: dict[str, tuple[DirectionClip, ...]] = {"main": SUITE, "heldout": HELDOUT}
+
 #: A joint moving more than this between consecutive frames is a jump (mm).
 JUMP_MM = 200.0
 
 
 # ------------------------------------------------------------------------------ 1. clips
-def build_suite(folder: Path, mocap_dir: Path, space: PoseSpace, seed: int = 0) -> list[Path]:
+def build_suite(
+    folder: Path,
+    mocap_dir: Path,
+    space: PoseSpace,
+    seed: int = 0,
+    suite: Sequence[DirectionClip] = SUITE,
+) -> list[Path]:
     """Render the suite's clips into folder (NAME.mp4 + NAME.npz), reusing existing ones.
-    Returns the mp4 paths in SUITE order."""
+    Returns the mp4 paths in suite order."""
     from .synth import SynthVideoConfig, make_synth_video
 
     folder.mkdir(parents=True, exist_ok=True)
     out = []
-    for i, clip in enumerate(SUITE):
+    for i, clip in enumerate(suite):
         mp4, npz = folder / f"{clip.name}.mp4", folder / f"{clip.name}.npz"
         if not (mp4.exists() and npz.exists()):
             paths = [mocap_dir / f"{stem}.bvh" for stem in clip.clips]
@@ -89,7 +116,11 @@ def build_suite(folder: Path, mocap_dir: Path, space: PoseSpace, seed: int = 0) 
             if missing:
                 raise InputError(f"eval-directions: mocap clip not found: {missing[0]}")
             cfg = SynthVideoConfig(
-                character=clip.character, directions=clip.directions, start_empty=True
+                character=clip.character,
+                directions=clip.directions,
+                start_empty=True,
+                elevation=clip.elevation,
+                distance=clip.distance,
             )
             make_synth_video(paths, mp4, npz, cfg=cfg, seed=seed + i, pose_space=space)
         out.append(mp4)
@@ -320,11 +351,13 @@ def score_clip(
     return out
 
 
-def pooled(rows: dict[str, dict[str, Any]]) -> dict[str, Any]:
+def pooled(
+    rows: dict[str, dict[str, Any]], suite: Sequence[DirectionClip] = SUITE
+) -> dict[str, Any]:
     """Overall figures: frame-weighted over the clips."""
     scored = sum(r["scored"] for r in rows.values())
     out: dict[str, Any] = {"scored": scored, "switches": sum(r["switches"] for r in rows.values())}
-    out["passes"] = sum(len(c.clips) for c in SUITE if c.name in rows)
+    out["passes"] = sum(len(c.clips) for c in suite if c.name in rows)
     for name in ("tracker", "smoothed", "top_mode"):
         flips = sum(r[name]["flips"] for r in rows.values())
         err = sum(r[name]["err_sum"] for r in rows.values())
@@ -346,24 +379,29 @@ def evaluate_directions(
     tracker_from: Path | None = None,
     only: Sequence[str] = (),
     reuse_observations: bool | str = True,
+    suite: str = "main",
 ) -> dict[str, Any]:
     """Build (or reuse) the suite in `folder`, observe (or reuse the observations cached
     beside the clips by an earlier run with the same model, configuration and clip; "any":
     whatever is cached, e.g. to compare trackers on the same observations after the
-    pipeline changed), track, score. only: clip names."""
+    pipeline changed), track, score. only: clip names. suite: a key of SUITES."""
     model = PoseModel.load(model_path)
     space = model.pose_space
     if space is None or model.dynamics is None:
         raise InputError("eval-directions needs a model with a skeleton and tracker dynamics")
     mod = load_tracker_module(tracker_from)
-    unknown = [n for n in only if n not in {c.name for c in SUITE}]
+    if suite not in SUITES:
+        raise InputError(f"eval-directions: unknown suite {suite!r} (one of {sorted(SUITES)})")
+    clips = SUITES[suite]
+    unknown = [n for n in only if n not in {c.name for c in clips}]
     if unknown:
         raise InputError(
-            f"eval-directions: unknown clip {unknown[0]!r} (see mocapcam.directions.SUITE)"
+            f"eval-directions: unknown clip {unknown[0]!r} in suite {suite!r} "
+            "(see mocapcam.directions.SUITES)"
         )
-    videos = build_suite(folder, mocap_dir, space, seed)
+    videos = build_suite(folder, mocap_dir, space, seed, clips)
     rows: dict[str, dict[str, Any]] = {}
-    for clip, mp4 in zip(SUITE, videos, strict=True):
+    for clip, mp4 in zip(clips, videos, strict=True):
         if only and clip.name not in only:
             continue
         n = len(np.asarray(load_npz(mp4.with_suffix(".npz"), "ground-truth file")["presence"]))
@@ -379,9 +417,10 @@ def evaluate_directions(
         rows[clip.name] = score_clip(mp4.with_suffix(".npz"), res, obs, space)
     return {
         "tracker": str(tracker_from) if tracker_from else "mocapcam.tracker",
+        "suite": suite,
         "folder": str(folder),
         "clips": rows,
-        "overall": pooled(rows),
+        "overall": pooled(rows, clips),
     }
 
 
@@ -408,7 +447,11 @@ def format_directions(r: dict[str, Any]) -> str:
         f"{'err mm trk':>11}{'smo':>6}{'top':>6}"
         f"{'on/off':>7}{'jumps trk':>10}{'smo':>5}{'top':>5}{'stride trk':>11}{'top':>6}"
     )
-    lines = [f"mocapcam eval-directions — tracker {r['tracker']}, clips in {r['folder']}", "", head]
+    title = (
+        f"mocapcam eval-directions — suite {r.get('suite', 'main')}, tracker {r['tracker']}, "
+        f"clips in {r['folder']}"
+    )
+    lines = [title, "", head]
     for name, c in r["clips"].items():
         t, s, m = c["tracker"], c["smoothed"], c["top_mode"]
         lines.append(

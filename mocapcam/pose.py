@@ -56,22 +56,45 @@ def rotation_to_6d(rot: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def rotation_from_6d(v: NDArray[np.float64]) -> NDArray[np.float64]:
     """(..., 6) -> (..., 3, 3) by Gram-Schmidt (Zhou et al. 2019, eq. 16); any input gives
-    a valid rotation (degenerate columns fall back to the coordinate axes)."""
+    a valid rotation (degenerate columns fall back to the coordinate axes).
+
+    Written out per component (no np.cross / np.linalg.norm): this runs on every particle
+    and hypothesis per frame, where those helpers' per-call overhead was most of the cost."""
     v = np.asarray(v, dtype=np.float64)
-    a1, a2 = v[..., 0:3], v[..., 3:6]
-    n1 = np.linalg.norm(a1, axis=-1, keepdims=True)
-    b1 = np.where(n1 > 1e-12, a1 / np.maximum(n1, 1e-12), np.array([1.0, 0.0, 0.0]))
-    a2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
-    n2 = np.linalg.norm(a2, axis=-1, keepdims=True)
-    # fallback second axis: any unit vector orthogonal to b1
-    alt = np.cross(
-        b1,
-        np.where(np.abs(b1[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])),
-    )
-    alt = alt / np.linalg.norm(alt, axis=-1, keepdims=True)
-    b2 = np.where(n2 > 1e-12, a2 / np.maximum(n2, 1e-12), alt)
-    b3 = np.cross(b1, b2)
-    return np.stack([b1, b2, b3], axis=-1)
+    out = np.empty(v.shape[:-1] + (3, 3))
+    x1, y1, z1 = v[..., 0], v[..., 1], v[..., 2]
+    n1 = np.sqrt(x1 * x1 + y1 * y1 + z1 * z1)
+    degenerate = not bool(np.all(n1 > 1e-12))
+    if degenerate:
+        ok1 = n1 > 1e-12
+        inv = np.where(ok1, 1.0 / np.maximum(n1, 1e-12), 0.0)
+        x1, y1, z1 = np.where(ok1, x1 * inv, 1.0), y1 * inv, z1 * inv
+    else:
+        inv = 1.0 / n1
+        x1, y1, z1 = x1 * inv, y1 * inv, z1 * inv
+    x2, y2, z2 = v[..., 3], v[..., 4], v[..., 5]
+    d = x1 * x2 + y1 * y2 + z1 * z2
+    x2, y2, z2 = x2 - d * x1, y2 - d * y1, z2 - d * z1
+    n2 = np.sqrt(x2 * x2 + y2 * y2 + z2 * z2)
+    if degenerate or not bool(np.all(n2 > 1e-12)):
+        # fallback second axis: any unit vector orthogonal to b1 (b1 x e_x, or b1 x e_y)
+        use_x = np.abs(x1) < 0.9
+        ax, ay, az = np.where(use_x, 0.0, -z1), np.where(use_x, z1, 0.0), np.where(use_x, -y1, x1)
+        na = np.sqrt(ax * ax + ay * ay + az * az)
+        ok2 = n2 > 1e-12
+        inv2 = 1.0 / np.maximum(n2, 1e-12)
+        x2 = np.where(ok2, x2 * inv2, ax / na)
+        y2 = np.where(ok2, y2 * inv2, ay / na)
+        z2 = np.where(ok2, z2 * inv2, az / na)
+    else:
+        inv2 = 1.0 / n2
+        x2, y2, z2 = x2 * inv2, y2 * inv2, z2 * inv2
+    out[..., 0, 0], out[..., 1, 0], out[..., 2, 0] = x1, y1, z1
+    out[..., 0, 1], out[..., 1, 1], out[..., 2, 1] = x2, y2, z2
+    out[..., 0, 2] = y1 * z2 - z1 * y2
+    out[..., 1, 2] = z1 * x2 - x1 * z2
+    out[..., 2, 2] = x1 * y2 - y1 * x2
+    return out
 
 
 def rotation_angle_deg(ra: NDArray[np.float64], rb: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -346,18 +369,51 @@ class PoseSpace:
 
     def joints_camera(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """x (N, P) -> (N, J', 3) mm: `joint_names` in camera axes relative to the pelvis
-        (forward kinematics from the camera-frame pelvis orientation)."""
-        local, pelvis_cam = self.decode(x)
-        n = local.shape[0]
-        idx = self._joint_idx
-        pos = np.zeros((n, len(idx), 3))
-        glob = np.empty((n, len(idx), 3, 3))
-        glob[:, 0] = pelvis_cam
-        for m in range(1, len(idx)):
-            pm = self._parents[m]
-            glob[:, m] = glob[:, pm] @ local[:, idx[m]]
-            pos[:, m] = pos[:, pm] + glob[:, pm] @ self.translations[idx[m]]
+        (forward kinematics from the camera-frame pelvis orientation), one batched step per
+        level of the joint tree (all joints at the same depth below the pelvis at once)."""
+        rb = self.body_rotations(x)
+        n = rb.shape[0]
+        levels, local_rest, body_slot = self._fk_plan()
+        nj = len(self._joint_idx)
+        local = np.empty((n, nj, 3, 3))
+        local[:] = local_rest
+        local[:, body_slot] = rb
+        glob = np.empty((n, nj, 3, 3))
+        pos = np.zeros((n, nj, 3))
+        glob[:, 0] = rb[:, 0]
+        for ms, ps, tr in levels:
+            gp = glob[:, ps]
+            glob[:, ms] = gp @ local[:, ms]
+            pos[:, ms] = pos[:, ps] + (gp @ tr)[..., 0]
         return pos
+
+    def _fk_plan(
+        self,
+    ) -> tuple[
+        list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]],
+        NDArray[np.float64],
+        NDArray[np.int64],
+    ]:
+        """Cached forward-kinematics plan over `joint_names`: per tree level (joints m,
+        their parents, translations (m, 3, 1)); the local rotations of non-body joints
+        (J', 3, 3; mean rotations) and each body joint's slot in joint_names."""
+        cached = self.__dict__.get("_fk_cache")
+        if cached is not None:
+            return cached
+        idx, par = self._joint_idx, self._parents
+        depth = np.zeros(len(idx), np.int64)
+        for m in range(1, len(idx)):
+            depth[m] = depth[par[m]] + 1
+        levels = []
+        for d in range(1, int(depth.max(initial=0)) + 1):
+            ms = np.flatnonzero(depth == d)
+            levels.append((ms, par[ms], self.translations[idx[ms]][:, :, None].copy()))
+        local_rest = self.rest_rot[idx].copy()
+        slot = {int(k): m for m, k in enumerate(idx)}
+        body_slot = np.array([slot[int(k)] for k in self._body_idx], np.int64)
+        plan = (levels, local_rest, body_slot)
+        object.__setattr__(self, "_fk_cache", plan)
+        return plan
 
     # -- the depth-mirror twin ---------------------------------------------------------------
     def _mirror(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
@@ -439,16 +495,54 @@ class PoseSpace:
         about the pelvis) with left and right swapped, so that it is a valid pose of the
         same skeleton: under (near-)orthographic viewing it casts the same silhouette, with
         the heading reflected through the image plane (facing the camera <-> facing away).
-        twin(twin(x)) == x for valid rotations. See :meth:`_mirror`.
+        twin(twin(x)) == x for valid rotations. See :meth:`_mirror`. When every factor of
+        the map is a signed permutation (axis-aligned rigs: Bandai, CMU) the twin is a
+        gather with signs from the Gram-Schmidt rotations (precomputed, one indexing call).
         """
         single = np.asarray(x).ndim == 1
         xx = self._check_x(x)
-        perm, a, b = self._mirror()
         rot = self.body_rotations(xx)  # (N, Jb, 3, 3)
-        out = np.empty_like(rot)
-        out[:, perm] = a[None] @ rot @ b[None]
-        v = rotation_to_6d(out).reshape(xx.shape[0], self.dim)
+        gather = self._twin_gather()
+        if gather is not None:
+            src, sign = gather
+            v = rot.reshape(xx.shape[0], -1)[:, src]
+            v *= sign
+        else:
+            perm, a, b = self._mirror()
+            out = np.empty_like(rot)
+            out[:, perm] = a[None] @ rot @ b[None]
+            v = rotation_to_6d(out).reshape(xx.shape[0], self.dim)
         return v[0] if single else v
+
+    def _twin_gather(self) -> tuple[NDArray[np.int64], NDArray[np.float64]] | None:
+        """Cached (src (P,), sign (P,)) with twin(x)[:, p] = sign[p] * R9[:, src[p]], R9 the
+        body rotations (N, Jb * 9) flattened; None when a factor is not a signed permutation.
+        Column c of A R B is s_b A R[:, k] (k: the row of B's nonzero in column c), row r of
+        A y is s_a y[l] (l: the column of A's nonzero in row r)."""
+        cached = self.__dict__.get("_twin_gather_cache", False)
+        if cached is not False:
+            return cached
+        perm, a, b = self._mirror()
+
+        def signed_perm(m: NDArray[np.float64]) -> bool:
+            r = np.round(m)
+            return bool(np.allclose(m, r) and np.all(np.abs(r).sum(0) == 1))
+
+        result = None
+        if all(signed_perm(m) for m in a) and all(signed_perm(m) for m in b):
+            src = np.zeros(self.dim, np.int64)
+            sign = np.zeros(self.dim)
+            for n in range(len(perm)):
+                la = np.argmax(np.abs(a[n]), axis=1)
+                for c in range(2):
+                    kb = int(np.argmax(np.abs(b[n][:, c])))
+                    for r in range(3):
+                        dst = 6 * perm[n] + 3 * c + r
+                        src[dst] = 9 * n + 3 * la[r] + kb
+                        sign[dst] = np.sign(a[n][r, la[r]]) * np.sign(b[n][kb, c])
+            result = (src, sign)
+        object.__setattr__(self, "_twin_gather_cache", result)
+        return result
 
     def heading(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """The body's heading in the camera frame, x (N, P) -> (N,) radians: the azimuth
@@ -458,8 +552,9 @@ class PoseSpace:
         is pi - heading."""
         xx = self._check_x(x)
         self._mirror()
-        f = rotation_from_6d(xx[:, :6]) @ self._forward_axis
-        return np.arctan2(f[:, 0], f[:, 2])
+        r = rotation_from_6d(xx[:, :6])
+        f = self._forward_axis
+        return np.arctan2(r[:, 0] @ f, r[:, 2] @ f)
 
     def twin_variances(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
         """Diagonal variances (N, P) of pose vectors -> those of their twins (same shape):
