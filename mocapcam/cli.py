@@ -413,6 +413,15 @@ def _add_eval_background(sub: argparse._SubParsersAction) -> None:
     eb.add_argument("--mocap", type=Path, default=DEFAULT_MOCAP, help="folder of Bandai BVH files")
     eb.add_argument("--condition", nargs="*", default=None, help="condition names (default: all)")
     eb.add_argument("--no-encode", action="store_true", help="skip the H.264 round trip")
+    eb.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        help="folder keeping the rendered clips (rendered once, decoded on later runs)",
+    )
+    eb.add_argument(
+        "--live", action="store_true", help="as live input: no background primed from the clip"
+    )
     eb.add_argument("--out", type=Path, default=None, help="also write the table to this file")
     _common(eb, seed=False)
 

@@ -358,7 +358,12 @@ def cmd_eval_background(args: argparse.Namespace) -> int:
     from .conditions import eval_background_report
 
     text = eval_background_report(
-        args.mocap, args.condition, _config(args).background, encode=not args.no_encode
+        args.mocap,
+        args.condition,
+        _config(args).background,
+        encode=not args.no_encode,
+        cache=args.cache,
+        prime=not args.live,
     )
     print(text)
     if args.out:

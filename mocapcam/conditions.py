@@ -22,6 +22,7 @@ The stage itself lives in `mocapcam.background`; this module only renders and sc
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import tempfile
 import time
 from collections.abc import Iterable, Iterator, Sequence
@@ -74,6 +75,11 @@ class Condition:
     clips: tuple[str, ...] = WALKS
     seed: int = 0
     min_visible: float = 0.8
+    #: x264 constant rate factor of the H.264 round trip (23 = synth-video's; larger =
+    #: lower bitrate, more codec artefacts).
+    crf: int = 23
+    #: Held out: not looked at while tuning the stage; reported separately.
+    held_out: bool = False
 
     def config(self) -> SynthVideoConfig:
         return dataclasses.replace(BASE, **self.video)
@@ -201,20 +207,102 @@ def render_condition(
     return render_frames(plan, scene, cfg, rng), plan.n_frames
 
 
-def _h264_round_trip(
-    frames: Iterable[NDArray[np.uint8]], size: tuple[int, int], fps: float, tmp: Path
-) -> Iterator[NDArray[np.uint8]]:
-    """Encode frames as the synth-video mp4 does and decode them again (codec artefacts)."""
-    from .sources import open_source  # the I/O module owns cv2.VideoCapture
-
-    path = tmp / "clip.mp4"
-    writer = _open_writer(path, fps, size, preset="veryfast")
+def _encode(
+    frames: Iterable[NDArray[np.uint8]], size: tuple[int, int], fps: float, path: Path, crf: int
+) -> None:
+    """Encode frames as the synth-video mp4 does (H.264, x264 `crf`) into `path`."""
+    writer = _open_writer(path, fps, size, preset="veryfast", crf=crf)
     try:
         for f in frames:
             writer.write(f)
     finally:
         writer.release()
+
+
+def _decode(path: Path) -> Iterator[NDArray[np.uint8]]:
+    from .sources import open_source  # the I/O module owns cv2.VideoCapture
+
     return (fr.image for fr in open_source("video", path))
+
+
+def _h264_round_trip(
+    frames: Iterable[NDArray[np.uint8]],
+    size: tuple[int, int],
+    fps: float,
+    tmp: Path,
+    crf: int = 23,
+) -> Iterator[NDArray[np.uint8]]:
+    """Encode frames as the synth-video mp4 does and decode them again (codec artefacts)."""
+    path = tmp / "clip.mp4"
+    _encode(frames, size, fps, path, crf)
+    return _decode(path)
+
+
+def _cache_key(cond: Condition, seed: int | None, encode: bool) -> str:
+    """A name for the rendered clip of `cond`: its name and a hash of what renders it."""
+    import hashlib
+
+    from . import __version__
+
+    what = repr((cond.config(), cond.clips, cond.seed if seed is None else seed, encode))
+    what += repr((cond.crf if encode else None, __version__))
+    return f"{cond.name}-{hashlib.sha1(what.encode()).hexdigest()[:12]}"
+
+
+def _rendered(
+    cond: Condition, mocap_dir: str | Path, seed: int | None, encode: bool, cache: Path | None
+) -> tuple[NDArray[np.uint8], NDArray[np.bool_], NDArray[np.float64]]:
+    """(frames (T, H, W, 3) as the stage sees them, truth (T, H, W) bool, visible (T,)).
+
+    cache: a folder keeping each rendered clip (the mp4 after the round trip and an npz of
+    packbits truth masks; uncompressed frames (.npy) without `encode`): a second call with
+    the same condition, seed and package version decodes it instead of rendering.
+    """
+    vcfg = cond.config()
+    H, W = vcfg.height, vcfg.width
+    paths = None
+    if cache is not None:
+        cache = Path(cache)
+        cache.mkdir(parents=True, exist_ok=True)
+        key = _cache_key(cond, seed, encode)
+        paths = (cache / f"{key}.{'mp4' if encode else 'npy'}", cache / f"{key}.npz")
+        if paths[0].is_file() and paths[1].is_file():
+            with np.load(paths[1], allow_pickle=False) as z:
+                truth = np.unpackbits(z["truth"], axis=1, count=H * W).reshape(-1, H, W) > 0
+                visible = z["visible"]
+            frames = (
+                np.stack(list(_decode(paths[0]))) if encode else np.load(paths[0], mmap_mode="r")
+            )
+            if len(frames) != len(truth):
+                raise InputError(
+                    f"{paths[0]}: cached clip has {len(frames)} frames, its truth {len(truth)}"
+                )
+            return np.asarray(frames), truth, visible
+    it, n = render_condition(cond, mocap_dir, seed)
+    truth = np.zeros((n, H, W), bool)
+    visible = np.zeros(n)
+    frames = np.zeros((n, H, W, 3), np.uint8)
+    for t, (img, mask, vis) in enumerate(it):
+        frames[t], truth[t], visible[t] = img, mask > 0, vis
+    with tempfile.TemporaryDirectory(prefix="mocapcam-cond-") as tmp:
+        if encode:
+            mp4 = Path(tmp) / "clip.mp4"
+            _encode(frames, (W, H), vcfg.fps, mp4, cond.crf)
+            frames = np.stack(list(_decode(mp4)))
+            if len(frames) != n:
+                raise InputError(f"condition {cond.name}: decoded {len(frames)} of {n} frames")
+        if paths is not None:  # written beside the target, renamed when complete
+            part = paths[0].with_name(paths[0].name + ".partial")
+            if encode:
+                shutil.copyfile(mp4, part)
+            else:
+                with part.open("wb") as fh:
+                    np.save(fh, frames)
+            partz = paths[1].with_name(paths[1].name + ".partial.npz")
+            np.savez(partz, truth=np.packbits(truth.reshape(n, -1), axis=1), visible=visible)
+            part.replace(paths[0])
+            partz.replace(paths[1])
+    return frames, truth, visible
 
 
 def prime_like_a_file(
@@ -259,39 +347,34 @@ def condition_masks(
     seed: int | None = None,
     encode: bool = True,
     keep_frames: bool = False,
+    cache: str | Path | None = None,
+    prime: bool = True,
 ) -> ConditionClip:
     """Render a condition clip and run the background stage over it (contract 7).
 
     The stage sees the clip as `mocapcam run video` does: as a seekable file (primed with
     the whole clip, `BackgroundSubtractor.prime`) and, with `encode`, after an H.264
     round trip. cfg: the stage's settings (default config); keep_frames: also return the
-    (T, H, W, 3) frames (memory: 0.9 MB per 640x480 frame).
+    (T, H, W, 3) frames (memory: 0.9 MB per 640x480 frame); cache: a folder of rendered
+    clips (`_rendered`); prime: False = as live input (no priming).
     """
     cond = condition(cond) if isinstance(cond, str) else cond
-    it, n = render_condition(cond, mocap_dir, seed)
-    vcfg = cond.config()
-    H, W = vcfg.height, vcfg.width
-    truth = np.zeros((n, H, W), bool)
-    visible = np.zeros(n)
-    frames = np.zeros((n, H, W, 3), np.uint8)
-    for t, (img, mask, vis) in enumerate(it):
-        frames[t], truth[t], visible[t] = img, mask > 0, vis
-    with tempfile.TemporaryDirectory(prefix="mocapcam-cond-") as tmp:
-        if encode:
-            frames = np.stack(list(_h264_round_trip(frames, (W, H), vcfg.fps, Path(tmp))))
-        if len(frames) != n:
-            raise InputError(f"condition {cond.name}: decoded {len(frames)} of {n} frames")
-        sub = BackgroundSubtractor(cfg)
-        prime_like_a_file(sub, frames, vcfg.fps)
-        pipeline = np.zeros((n, H, W), bool)
-        detected = np.zeros(n, bool)
-        spent = 0.0
-        for t in range(n):
-            t0 = time.process_time()
-            sil = sub.apply(frames[t])
-            spent += time.process_time() - t0
-            detected[t] = sil.present
-            pipeline[t] = silhouette_full_mask(sil, (H, W))
+    frames, truth, visible = _rendered(
+        cond, mocap_dir, seed, encode, None if cache is None else Path(cache)
+    )
+    n, H, W = truth.shape
+    sub = BackgroundSubtractor(cfg)
+    if prime:
+        prime_like_a_file(sub, frames, cond.config().fps)
+    pipeline = np.zeros((n, H, W), bool)
+    detected = np.zeros(n, bool)
+    spent = 0.0
+    for t in range(n):
+        t0 = time.process_time()
+        sil = sub.apply(frames[t])
+        spent += time.process_time() - t0
+        detected[t] = sil.present
+        pipeline[t] = silhouette_full_mask(sil, (H, W))
     presence = truth.reshape(n, -1).any(1)
     return ConditionClip(
         name=cond.name,
@@ -451,34 +534,66 @@ def evaluate_conditions(
     *,
     cfg: BackgroundConfig | None = None,
     encode: bool = True,
+    cache: str | Path | None = None,
+    prime: bool = True,
 ) -> list[tuple[Condition, dict[str, float]]]:
-    """Score the background stage on every condition (or the `names` given)."""
+    """Score the background stage on every condition (or the `names` given).
+
+    cache: a folder of rendered clips (rendered once, decoded afterwards); prime: False =
+    as live input (no background estimated from the clip before the run).
+    """
     conds = CONDITIONS if not names else tuple(condition(n) for n in names)
-    return [(c, clip_scores(condition_masks(c, mocap_dir, cfg=cfg, encode=encode))) for c in conds]
+    return [
+        (
+            c,
+            clip_scores(
+                condition_masks(c, mocap_dir, cfg=cfg, encode=encode, cache=cache, prime=prime)
+            ),
+        )
+        for c in conds
+    ]
 
 
-def format_table(rows: Sequence[tuple[Condition, dict[str, float]]]) -> str:
-    """The per-condition table (text): IoU mean / p5 / min, FP rate on empty frames."""
-    head = (
-        f"{'condition':<20} {'size':>9} {'scored':>6} {'mean IoU':>8} {'p5 IoU':>7} "
-        f"{'min IoU':>7} {'miss':>6} {'empty':>5} {'FP rate':>7} {'ms/frame':>8}"
-    )
-    lines = [head, "-" * len(head)]
+def _table_rows(rows: Sequence[tuple[Condition, dict[str, float]]]) -> list[str]:
+    out = []
     for c, r in rows:
         v = c.config()
-        lines.append(
-            f"{c.name:<20} {f'{v.width}x{v.height}':>9} {int(r['n_scored']):>6} "
+        out.append(
+            f"{c.name:<22} {f'{v.width}x{v.height}':>9} {int(r['n_scored']):>6} "
             f"{r['mean_iou']:>8.3f} {r['iou_p5']:>7.3f} {r['min_iou']:>7.3f} "
             f"{r['miss_rate']:>6.1%} {int(r['n_empty']):>5} {r['false_positive_rate']:>7.1%} "
             f"{r['ms_per_frame']:>8.2f}"
         )
     means = np.array([r["mean_iou"] for _, r in rows])
+    mins = np.array([r["min_iou"] for _, r in rows])
     fps = np.array([r["false_positive_rate"] for _, r in rows])
-    lines.append("-" * len(head))
-    lines.append(
-        f"worst condition mean IoU {np.nanmin(means):.3f}; conditions with mean >= 0.9: "
-        f"{int(np.sum(means >= 0.9))}/{len(rows)}; worst FP rate {np.nanmax(fps):.1%}"
+    worst_fp = np.nanmax(fps) if np.isfinite(fps).any() else float("nan")
+    out.append(
+        f"worst mean IoU {np.nanmin(means):.3f}, worst min IoU {np.nanmin(mins):.3f}; "
+        f"mean >= 0.9: {int(np.sum(means >= 0.9))}/{len(rows)}, min >= 0.85: "
+        f"{int(np.sum(mins >= 0.85))}/{len(rows)}; worst FP rate {worst_fp:.1%}"
     )
+    return out
+
+
+def format_table(rows: Sequence[tuple[Condition, dict[str, float]]]) -> str:
+    """The per-condition table (text): IoU mean / p5 / min, FP rate on empty frames; the
+    held-out conditions (not tuned on) in a section of their own."""
+    head = (
+        f"{'condition':<22} {'size':>9} {'scored':>6} {'mean IoU':>8} {'p5 IoU':>7} "
+        f"{'min IoU':>7} {'miss':>6} {'empty':>5} {'FP rate':>7} {'ms/frame':>8}"
+    )
+    lines = [head, "-" * len(head)]
+    for title, part in (
+        ("", [(c, r) for c, r in rows if not c.held_out]),
+        ("held out (not tuned on)", [(c, r) for c, r in rows if c.held_out]),
+    ):
+        if not part:
+            continue
+        if title:
+            lines += [f"-- {title} " + "-" * (len(head) - len(title) - 4)]
+        body = _table_rows(part)
+        lines += body[:-1] + ["-" * len(head), body[-1]]
     return "\n".join(lines)
 
 
@@ -487,16 +602,19 @@ def eval_background_report(
     names: Sequence[str] | None = None,
     cfg: BackgroundConfig | None = None,
     encode: bool = True,
+    cache: str | Path | None = None,
+    prime: bool = True,
 ) -> str:
     """The text `mocapcam eval-background` prints: the table, the settings, the load."""
     import os
 
     t0 = time.perf_counter()
-    rows = evaluate_conditions(mocap_dir, names, cfg=cfg, encode=encode)
+    rows = evaluate_conditions(mocap_dir, names, cfg=cfg, encode=encode, cache=cache, prime=prime)
     load = os.getloadavg()
     return (
         format_table(rows)
         + f"\nframes {'after an H.264 round trip' if encode else 'as rendered (no codec)'}; "
+        f"{'primed from the clip (a file)' if prime else 'not primed (as live input)'}; "
         f"ms/frame = CPU time of the background stage alone (apply), one process; "
         f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
         f"{time.perf_counter() - t0:.0f} s in all"

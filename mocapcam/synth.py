@@ -798,7 +798,13 @@ class _FfmpegH264Writer:
     Part 2 is not playable there)."""
 
     def __init__(
-        self, exe: str, path: Path, fps: float, size: tuple[int, int], preset: str = "medium"
+        self,
+        exe: str,
+        path: Path,
+        fps: float,
+        size: tuple[int, int],
+        preset: str = "medium",
+        crf: int = 23,
     ) -> None:
         import subprocess
 
@@ -826,7 +832,7 @@ class _FfmpegH264Writer:
                 "-preset",
                 preset,
                 "-crf",
-                "23",
+                str(int(crf)),
                 "-pix_fmt",
                 "yuv420p",
                 "-movflags",
@@ -849,13 +855,15 @@ class _FfmpegH264Writer:
             raise InputError(f"ffmpeg could not encode the video: {err.strip().splitlines()[-1:]}")
 
 
-def _open_writer(path: Path, fps: float, size: tuple[int, int], preset: str = "medium") -> Any:
-    """An mp4 writer (`write(frame)`, `release()`): H.264 via ffmpeg (x264 `preset`), else
-    OpenCV's avc1 / mp4v."""
+def _open_writer(
+    path: Path, fps: float, size: tuple[int, int], preset: str = "medium", crf: int = 23
+) -> Any:
+    """An mp4 writer (`write(frame)`, `release()`): H.264 via ffmpeg (x264 `preset`, constant
+    rate factor `crf`: larger = lower bitrate), else OpenCV's avc1 / mp4v."""
     try:
         import imageio_ffmpeg
 
-        return _FfmpegH264Writer(imageio_ffmpeg.get_ffmpeg_exe(), path, fps, size, preset)
+        return _FfmpegH264Writer(imageio_ffmpeg.get_ffmpeg_exe(), path, fps, size, preset, crf)
     except (ImportError, RuntimeError, OSError):
         pass
     for code in ("avc1", "mp4v"):

@@ -85,3 +85,17 @@ def test_video_source_samples_frames_for_priming() -> None:
     frames = src.sample_frames(12)
     assert len(frames) == 12 and all(f.shape == (src.size[1], src.size[0], 3) for f in frames)
     assert not np.array_equal(frames[0], frames[-1])
+
+
+@pytest.mark.parametrize("encode", [False, True])
+def test_cached_clip_is_reused_and_gives_the_same_masks(tmp_path, encode: bool) -> None:
+    cond = Condition("tiny-cache", "test", {**TINY.video, "duration_s": 1.5}, seed=3)
+    a = condition_masks(cond, BANDAI, encode=encode, cache=tmp_path, keep_frames=True)
+    files = sorted(p.name for p in tmp_path.iterdir())
+    assert len(files) == 2 and not any("partial" in f for f in files), files
+    b = condition_masks(cond, BANDAI, encode=encode, cache=tmp_path, keep_frames=True)
+    assert np.array_equal(a.frames, b.frames) and np.array_equal(a.truth, b.truth)
+    assert np.array_equal(a.pipeline, b.pipeline) and np.array_equal(a.visible, b.visible)
+    # another seed is another clip, not the cached one
+    c = condition_masks(cond, BANDAI, encode=encode, cache=tmp_path, seed=9, keep_frames=True)
+    assert len(list(tmp_path.iterdir())) == 4 and not np.array_equal(a.frames, c.frames)
