@@ -135,16 +135,15 @@ def sample_contour(contour: NDArray, n: int) -> NDArray[np.float64]:
 
 
 @lru_cache(maxsize=8)
-def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """Index pairs (i < j) of n points, cached per n."""
-    return np.triu_indices(n, 1)
-
-
-@lru_cache(maxsize=8)
 def _pair_rows(n: int, dim: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
-    """(i * dim, j * dim) of the pairs i < j: each pair's histogram row offsets, cached."""
-    i, j = _pairs(n)
-    return (i * dim).astype(np.int32), (j * dim).astype(np.int32)
+    """Histogram row offsets of the circular pairs (i, i + s mod n), s = 1 .. n // 2, laid
+    out (n // 2, n): i * dim (broadcast, (1, n)) and ((i + s) mod n) * dim ((n // 2, n)).
+    Each unordered pair appears once, except for even n the last row (s = n / 2), where
+    (i, i + n/2) and (i + n/2, i) are the same pair: that row counts one direction only."""
+    h = n // 2
+    i = np.arange(n)
+    s = np.arange(1, h + 1)[:, None]
+    return (i * dim).astype(np.int32)[None, :], (((i + s) % n) * dim).astype(np.int32)
 
 
 @lru_cache(maxsize=8)
@@ -187,6 +186,13 @@ def _angle_bins(
     return lut.take(code), lut_rev.take(code)
 
 
+def _shifted_rows(v2: NDArray[np.float32], rows: int, n: int) -> NDArray[np.float32]:
+    """The read-only view (rows, n) of the doubled vector v2 (2n,) whose row s - 1 is
+    v2[s : s + n] (no copy)."""
+    step = v2.strides[0]
+    return np.ndarray((rows, n), v2.dtype, v2, step, (step, step))
+
+
 def shape_contexts(
     points: NDArray,
     n_radial: int = 5,
@@ -206,26 +212,50 @@ def shape_contexts(
     """
     p = np.asarray(points, np.float32)
     n = p.shape[0]
-    i, j = _pairs(n)
+    half = n // 2
     dim = (n_radial + 1) * n_angular  # one more ring: the pairs out of range, dropped below
     ri, rj = _pair_rows(n, dim)
-    x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
-    dx, dy = x[j] - x[i], y[j] - y[i]  # 1-D gathers: 3x faster than p[j, 0]
+    # every pair once as (i, i + s mod n), s = 1 .. n // 2: strided views of the doubled
+    # coordinates, no gathers; row s - 1 holds p[i + s] - p[i]
+    x2, y2 = np.concatenate([p[:, 0], p[:, 0]]), np.concatenate([p[:, 1], p[:, 1]])
+    dx = _shifted_rows(x2, half, n) - x2[:n]
+    dy = _shifted_rows(y2, half, n) - y2[:n]
     r2 = dx * dx + dy * dy
-    mean_r = 2.0 * float(np.sqrt(r2).sum(dtype=np.float64)) / (n * (n - 1))
+    dist = np.sqrt(r2)
+    total = float(dist.sum(dtype=np.float64))
+    if n % 2 == 0:  # the last row lists its pairs twice
+        total -= 0.5 * float(dist[-1].sum(dtype=np.float64))
+    mean_r = 2.0 * total / (n * (n - 1))
     if mean_r <= 0:
         raise ShapeError("points have zero spread (all coincide)")
     edges = mean_r * np.exp(np.linspace(np.log(r_inner), np.log(r_outer), n_radial + 1)[1:])
     # radial bin = number of edges <= r (n_radial = out of range), compared as squares
-    rb = np.zeros(len(r2), np.int16)
+    rb = np.zeros(r2.shape, np.int16 if dim > 127 else np.int8)
     for e2 in (edges * edges).astype(np.float32):
-        rb += r2 >= e2
+        rb += (r2 >= e2).view(np.int8)
     ab, ab_rev = _angle_bins(dx, dy, n_angular)
-    base = rb * np.int16(n_angular)
-    h = np.bincount(ri + (base + ab), minlength=n * dim)
-    h += np.bincount(rj + (base + ab_rev), minlength=n * dim)
+    rb *= n_angular
+    base = rb
+    h = np.bincount((ri + (base + ab)).ravel(), minlength=n * dim)
+    back = half - (n % 2 == 0)  # rows whose reverse direction is a new pair
+    h += np.bincount((rj[:back] + (base[:back] + ab_rev[:back])).ravel(), minlength=n * dim)
     h = h.reshape(n, n_radial + 1, n_angular)[:, :n_radial].reshape(n, -1)
     return h.astype(np.float64) / (n - 1)
+
+
+def _k_smallest(d: NDArray[np.float32], k: int) -> tuple[NDArray[np.intp], NDArray[np.float32]]:
+    """Columns (n, k) and values (n, k) of the k smallest entries of each row of d (n, m),
+    nearest first, by k rounds of argmin (for small k far cheaper than argpartition's
+    per-row selection). d is overwritten (the picked entries become inf)."""
+    rows = np.arange(d.shape[0])
+    nn = np.empty((d.shape[0], k), np.intp)
+    dk = np.empty((d.shape[0], k), d.dtype)
+    for q in range(k):
+        j = d.argmin(axis=1)
+        nn[:, q] = j
+        dk[:, q] = d[rows, j]
+        d[rows, j] = np.inf
+    return nn, dk
 
 
 # ---------------------------------------------------------------------- descriptor
@@ -337,10 +367,9 @@ class ShapeContextDescriptor:
         n = ctx.shape[0]
         if k == 1:
             return np.bincount(np.argmin(d2, axis=1), minlength=c.n_centres).astype(np.float64) / n
-        nn = np.argpartition(d2, k - 1, axis=1)[:, :k]  # (n, k)
-        dk = np.take_along_axis(d2, nn, axis=1)
+        nn, dk = _k_smallest(d2, k)  # (n, k) each
         # Gaussian weights, shifted by the nearest distance for stability; each context votes 1
-        w = np.exp(-(dk - dk.min(axis=1, keepdims=True)) / (2.0 * self.sigma_**2))
+        w = np.exp((dk - dk[:, :1]) * (-0.5 / self.sigma_**2))
         w /= w.sum(axis=1, keepdims=True)
         return np.bincount(nn.ravel(), weights=w.ravel(), minlength=c.n_centres) / n
 

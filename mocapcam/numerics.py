@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from .errors import ShapeError
 
-__all__ = ["diag_gauss_logpdf", "kmeans", "knn", "logsumexp", "sqdist"]
+__all__ = ["ProjectedKnn", "diag_gauss_logpdf", "kmeans", "knn", "logsumexp", "sqdist"]
 
 
 def sqdist(
@@ -193,3 +193,68 @@ def diag_gauss_logpdf(
     )
     quad = (x * x) @ iv.T - 2.0 * (x @ m_iv.T)
     return const[None, :] - 0.5 * quad
+
+
+class ProjectedKnn:
+    """Exact k nearest neighbours of single queries in a fixed set S (N, D), float32, with a
+    PCA lower bound that prunes most rows before any full distance is computed.
+
+    With P the top-`dims` principal axes of S (mean mu) and, for any row m, p(m) = P (m -
+    mu) and e(m) = |(I - P)(m - mu)|: |q - m|^2 >= |p(q) - p(m)|^2 + (e(q) - e(m))^2 (the
+    projection onto the subspace and the reverse triangle inequality in its complement).
+    A query computes that bound for every row (one (N, dims + 1) product), the full
+    distances of the k rows of smallest bound (an upper bound tau on the k-th distance), then
+    the full distances of the rows whose bound is <= tau only. The answer is the brute-force
+    one (`knn`), up to float32 rounding of ties. For batches of many queries `knn`'s matrix
+    product is faster; `query` switches to it above `batch` rows.
+    """
+
+    def __init__(self, S: NDArray[np.floating], dims: int = 24, batch: int = 16) -> None:
+        S = np.ascontiguousarray(S, dtype=np.float32)
+        if S.ndim != 2 or S.shape[0] == 0:
+            raise ShapeError(f"ProjectedKnn needs rows S (N, D), got {S.shape}")
+        self.S = S
+        self.s2 = np.einsum("ij,ij->i", S, S)
+        self.batch = batch
+        mu = S.mean(axis=0, dtype=np.float64)
+        C = S.astype(np.float64) - mu
+        dims = int(min(dims, S.shape[1]))
+        _, vecs = np.linalg.eigh(C.T @ C)  # ascending eigenvalues
+        self.axes = np.ascontiguousarray(vecs[:, ::-1][:, :dims].T, dtype=np.float32)  # (d, D)
+        self.mu = mu.astype(np.float32)
+        proj = C @ self.axes.T.astype(np.float64)
+        rest = np.sqrt(np.maximum(np.sum(C * C, axis=1) - np.sum(proj * proj, axis=1), 0.0))
+        ext = np.column_stack([proj, rest])
+        self.ext_t = np.ascontiguousarray(ext.T, dtype=np.float32)  # (d + 1, N): q @ ext_t
+        self.ext2 = np.sum(ext * ext, axis=1).astype(np.float32)
+
+    def query(self, Q: NDArray[np.floating], k: int) -> tuple[NDArray[np.float64], NDArray]:
+        """Distances (M, k) float64 and indices (M, k) of the k nearest rows of S for each row
+        of Q (M, D), nearest first."""
+        Q = np.asarray(Q, dtype=np.float32)
+        k = min(k, self.S.shape[0])
+        if Q.shape[0] > self.batch or 2 * k >= self.S.shape[0]:
+            return knn(Q, self.S, k, self.s2)
+        dist = np.empty((Q.shape[0], k))
+        idx = np.empty((Q.shape[0], k), dtype=np.int64)
+        for i, q in enumerate(Q):
+            dist[i], idx[i] = self._one(q, k)
+        return dist, idx
+
+    def _one(self, q: NDArray[np.float32], k: int) -> tuple[NDArray[np.float64], NDArray]:
+        c = q - self.mu
+        qe = np.empty(self.ext_t.shape[0], np.float32)
+        qe[:-1] = self.axes @ c
+        qe[-1] = np.sqrt(max(float(c @ c) - float(qe[:-1] @ qe[:-1]), 0.0))
+        bound = qe @ self.ext_t  # the lower bound on |q - m|^2 of every row, in 2 passes
+        bound *= -2.0
+        bound += self.ext2
+        q2 = float(q @ q)
+        seeds = np.argpartition(bound, k - 1)[:k]
+        tau = float(np.max(self.s2[seeds] - 2.0 * (self.S[seeds] @ q))) + q2
+        # the bound's float32 rounding (about 1e-6 here) must not drop a true neighbour
+        cand = np.flatnonzero(bound <= tau - float(qe @ qe) + 1e-4 + 1e-5 * abs(tau))
+        d2 = self.s2[cand] - 2.0 * (self.S[cand] @ q)
+        part = np.argpartition(d2, k - 1)[:k] if k < cand.size else np.arange(cand.size)
+        o = part[np.argsort(d2[part], kind="stable")]
+        return np.sqrt(np.maximum(d2[o].astype(np.float64) + q2, 0.0)), cand[o]

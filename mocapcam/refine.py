@@ -46,7 +46,7 @@ from .config import Interval, Options, Rule, validate
 from .containers import DensityBatch, PoseDensity
 from .errors import ModelError, NotFittedError, ShapeError
 from .kpca import bhattacharyya_kernel, check_histograms, sqrt_histograms
-from .numerics import knn
+from .numerics import ProjectedKnn, knn
 from .state import config_from_json, read_state, write_state
 
 __all__ = ["RefineConfig", "RefinedMixture"]
@@ -154,8 +154,16 @@ def _fit_kernel_ridge(
 
 def _adaptive_weights(d: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
     """Gaussian neighbour weights (M, k) with bandwidth scale * (5th neighbour distance)."""
-    h = scale * d[:, [min(d.shape[1] - 1, 4)]] + 1e-12
-    return np.exp(-0.5 * (d / h) ** 2)
+    return np.exp(_bandwidth_units(d) / -(scale**2))
+
+
+def _bandwidth_units(d: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(d / h)^2 / 2 (M, k) for neighbour distances d (M, k), h the 5th neighbour's distance:
+    the weights at bandwidth scale * h are exp(-units / scale^2)."""
+    u = d / (d[:, [min(d.shape[1] - 1, 4)]] + 1e-12)
+    u *= u
+    u *= 0.5
+    return u
 
 
 def neighbour_modes(
@@ -173,14 +181,48 @@ def neighbour_modes(
     removed. Returns means (M, n_modes, P), raw mass (M, n_modes) = members' weight sum
     (0 for a mode that found no samples), found (M, n_modes).
     """
-    M, k, P = samples.shape
-    sq = np.sum(samples * samples, axis=-1)  # (M, k)
-    D2 = np.maximum(
-        sq[:, :, None] + sq[:, None, :] - 2.0 * (samples @ samples.transpose(0, 2, 1)), 0.0
-    )
-    G = np.exp(-0.5 * D2 / radius**2)
+    C, mass, found = gram_modes(sample_gram(samples), w, radius, n_modes, iters)
+    return C @ samples, mass, found
+
+
+def sample_gram(samples: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Gram matrices (M, k, k) of the per-query samples (M, k, P), centred per query (every
+    distance below is translation-invariant; centring keeps the cancellation small)."""
+    c = samples - samples.mean(axis=1, keepdims=True)
+    return c @ c.transpose(0, 2, 1)
+
+
+def _gram_sqdist(
+    gram: NDArray[np.float64], diag: NDArray[np.float64], a: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """|x_j - y|^2 (M, k) for y = sum_i a_i x_i (a (M, k) rows summing to 1), from the Gram
+    matrices (M, k, k) and their diagonals (M, k). (Few, small array operations: this runs
+    ~20 times per query at inference.)"""
+    ga = np.matmul(gram, a[:, :, None])[:, :, 0]
+    d2 = (a * ga).sum(axis=1, keepdims=True) + diag
+    d2 -= ga
+    d2 -= ga
+    return np.maximum(d2, 0.0, out=d2)
+
+
+def gram_modes(
+    gram: NDArray[np.float64],
+    w: NDArray[np.float64],
+    radius: float,
+    n_modes: int,
+    iters: int = 2,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """neighbour_modes on the samples' Gram matrices (M, k, k): every mode mean is a convex
+    combination of the samples, so the mean-shift runs on the k combination weights and
+    never touches the P pose dimensions. Returns the weights C (M, n_modes, k) (mode q's
+    mean = C[:, q] @ samples; a row of zeros for a mode that found nothing), the raw mass
+    (M, n_modes) and found (M, n_modes)."""
+    M, k, _ = gram.shape
+    diag = np.ascontiguousarray(np.diagonal(gram, axis1=1, axis2=2))
+    inv = -0.5 / radius**2
+    G = np.exp(inv * np.maximum(diag[:, :, None] + diag[:, None, :] - 2.0 * gram, 0.0))
     alive = np.ones((M, k), dtype=bool)
-    means = np.zeros((M, n_modes, P))
+    C = np.zeros((M, n_modes, k))
     mass = np.zeros((M, n_modes))
     found = np.zeros((M, n_modes), dtype=bool)
     rows = np.arange(M)
@@ -189,24 +231,24 @@ def neighbour_modes(
         if not ok.any():
             break
         wa = w * alive
-        dens = np.einsum("mij,mj->mi", G, wa)
+        dens = np.matmul(G, wa[:, :, None])[:, :, 0]
         dens[~alive] = -1.0
-        seed = np.argmax(dens, axis=1)
+        seed = dens.argmax(axis=1)
         g = G[rows, seed] * wa
-        mu = np.einsum("mk,mkp->mp", g, samples) / np.maximum(g.sum(axis=1, keepdims=True), 1e-300)
+        a = g / np.maximum(g.sum(axis=1, keepdims=True), 1e-300)
         for _ in range(iters):
-            gg = np.exp(-0.5 * np.sum((samples - mu[:, None]) ** 2, axis=-1) / radius**2) * wa
+            gg = np.exp(inv * _gram_sqdist(gram, diag, a))
+            gg *= wa
             s = gg.sum(axis=1, keepdims=True)
-            mu = np.where(
-                s > 1e-300, np.einsum("mk,mkp->mp", gg, samples) / np.maximum(s, 1e-300), mu
-            )
-        member = (np.sum((samples - mu[:, None]) ** 2, axis=-1) < 4.0 * radius**2) & alive
-        member[rows, seed] |= alive[rows, seed]
-        means[:, q] = mu
-        mass[:, q] = np.where(ok, (w * member).sum(axis=1), 0.0)
+            a = np.where(s > 1e-300, gg / np.maximum(s, 1e-300), a)
+        member = _gram_sqdist(gram, diag, a) < 4.0 * radius**2
+        member[rows, seed] = True
+        member &= alive
+        C[:, q] = a * ok[:, None]
+        mass[:, q] = (w * member).sum(axis=1)  # 0 where no sample was left (ok False)
         found[:, q] = ok
         alive &= ~member
-    return means, mass, found
+    return C, mass, found
 
 
 def geometric_median(
@@ -223,6 +265,25 @@ def geometric_median(
         a = w / dist
         y = np.einsum("mk,mkp->mp", a, samples) / a.sum(axis=1, keepdims=True)
     return y
+
+
+def gram_geometric_median(
+    gram: NDArray[np.float64],
+    w: NDArray[np.float64],
+    start: NDArray[np.float64],
+    iters: int = 10,
+) -> NDArray[np.float64]:
+    """geometric_median on the samples' Gram matrices (M, k, k) from a start that is a
+    convex combination start (M, k) of the samples (Weiszfeld's iterates are too): returns
+    the combination weights (M, k) of the median."""
+    diag = np.ascontiguousarray(np.diagonal(gram, axis1=1, axis2=2))
+    a = start
+    for _ in range(iters):
+        b = np.sqrt(_gram_sqdist(gram, diag, a))
+        b += 1e-9
+        np.divide(w, b, out=b)
+        a = b / b.sum(axis=1, keepdims=True)
+    return a
 
 
 def _temper(mass: NDArray[np.float64], T: float | NDArray[np.float64]) -> NDArray[np.float64]:
@@ -504,11 +565,18 @@ class RefinedMixture:
         return np.exp(self.temperature_ + self.temperature_slope_ * u)
 
     def _prepare(self) -> None:
-        # Neighbour search at inference in float32 (half the memory traffic of float64; the
-        # stored memory is float16 anyway); distances come back as float64.
+        """Inference constants, once per fitted or loaded model (issue 11): the neighbour
+        memory as float32 (the stored one is float16 anyway) with its projected-bound exact
+        index, and the kernel basis and the regression and presence coefficients as float32,
+        one matrix product for both (float32 changes r(z) by ~1e-5 of its scale)."""
         self._mem = self.memory_.astype(np.float32)
-        self._mem2 = np.sum(self._mem * self._mem, axis=1)
+        self._index = ProjectedKnn(self._mem)
+        self._mem2 = self._index.s2
         self._res = self.residuals_.astype(np.float64)
+        self._basis32 = np.ascontiguousarray(self.basis_, dtype=np.float32)
+        self._coef32 = np.ascontiguousarray(
+            np.column_stack([self.dual_coef_, self.presence_dual_]), dtype=np.float32
+        )
 
     # ------------------------------------------------------------------ inference
     def _check_fitted(self) -> None:
@@ -548,21 +616,23 @@ class RefinedMixture:
         geometric median (M, P)."""
         cfg = self.cfg
         samples = r[:, None, :] + res
-        w = _adaptive_weights(d, cfg.weight_scale)
-        means, mass, found = neighbour_modes(
-            samples, w, cfg.mode_radius * self.residual_scale_, cfg.n_modes
-        )
-        means = np.where(found[:, :, None], means, fallback[:, None, :])
+        gram = sample_gram(res)  # = the samples' Gram: distances do not see the shift r
+        radius = cfg.mode_radius * self.residual_scale_
+        u = _bandwidth_units(d)
+        C, mass, found = gram_modes(gram, np.exp(u / -(cfg.weight_scale**2)), radius, cfg.n_modes)
         order = np.argsort(-mass, axis=1, kind="stable")  # most massive mode first
-        means = np.take_along_axis(means, order[:, :, None], axis=1)
-        mass = np.take_along_axis(mass, order, axis=1)
-        found = np.take_along_axis(found, order, axis=1)
-        gm = geometric_median(samples, _adaptive_weights(d, cfg.median_scale), means[:, 0])
+        rows = np.arange(len(order))[:, None]
+        C, mass, found = C[rows, order], mass[rows, order], found[rows, order]
+        start = np.where(found[:, :1], C[:, 0], 1.0 / C.shape[2])
+        median = gram_geometric_median(gram, np.exp(u / -(cfg.median_scale**2)), start)
+        both = np.matmul(np.concatenate([C, median[:, None]], axis=1), samples)  # (M, K+1, P)
+        means = np.where(found[:, :, None], both[:, :-1], fallback[:, None, :])
+        gm = both[:, -1]
         # Mode 0 moves toward the geometric median by at most median_step radii, so it stays
         # a point of the most probable mode when the modes are equally heavy.
         step = gm - means[:, 0]
-        lim = cfg.median_step * cfg.mode_radius * self.residual_scale_
-        norm = np.sqrt(np.sum(step * step, axis=1, keepdims=True))
+        lim = cfg.median_step * radius
+        norm = np.sqrt((step * step).sum(axis=1, keepdims=True))
         means[:, 0] += step * np.minimum(1.0, lim / np.maximum(norm, 1e-12))
         return means, mass, found, gm
 
@@ -583,20 +653,27 @@ class RefinedMixture:
 
     def _nearest(self, S: NDArray[np.float64], k: int) -> tuple[NDArray, NDArray]:
         """Distances (M, k) float64 and indices (M, k) of the nearest memory rows."""
-        d, idx = knn(S.astype(np.float32), self._mem, k, self._mem2)
-        return d.astype(np.float64), idx
+        return self._index.query(S, k)
+
+    def _kernel_outputs(
+        self, S: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """r(z) (M, P) and the presence classifier's score (M,) for square-rooted histograms
+        S (M, D), from one float32 kernel row per query."""
+        K = bhattacharyya_kernel(S.astype(np.float32), self._basis32, self.cfg.degree)
+        out = (K @ self._coef32).astype(np.float64)
+        return out[:, :-1] + self.x_mean_, out[:, -1]
 
     def estimate(self, Z: NDArray[np.float64]) -> DensityBatch:
         """p(x | z) and presence for descriptors Z (M, D) (or one (D,)), one neighbour
         search per query: weights (M, K) (rows sum to 1, most massive mode first), means
         (M, K, P), variances (K, P), presence (M,)."""
         S = self._features(Z)
-        K = bhattacharyya_kernel(S, self.basis_, self.cfg.degree)
-        r = K @ self.dual_coef_ + self.x_mean_
+        r, score = self._kernel_outputs(S)
         d, idx = self._nearest(S, self.cfg.n_neighbors)
         means, mass, _, _ = self._modes(self.correction_ * r, self._res[idx], d, r)
         w = _temper(mass, self._temperature(d[:, 0]))
-        return DensityBatch(w, means, self.noise_, self._presence(K, d[:, 0]))
+        return DensityBatch(w, means, self.noise_, self._presence(score, d[:, 0]))
 
     def predict_arrays(
         self, Z: NDArray[np.float64]
@@ -618,12 +695,11 @@ class RefinedMixture:
         sigmoid(presence_coef_ . [1, s(z), d1(z), log d1(z)]) with d1 the Hellinger distance
         to the nearest stored training descriptor and s(z) = k(z, basis_) presence_dual_."""
         S = self._features(Z)
-        K = bhattacharyya_kernel(S, self.basis_, self.cfg.degree)
-        return self._presence(K, self._nearest(S, 1)[0][:, 0])
+        return self._presence(self._kernel_outputs(S)[1], self._nearest(S, 1)[0][:, 0])
 
-    def _presence(self, K: NDArray[np.float64], d1: NDArray[np.float64]) -> NDArray[np.float64]:
-        """presence from the kernel rows K (M, B) and nearest distances d1 (M,)."""
-        return expit(_presence_features(K @ self.presence_dual_, d1) @ self.presence_coef_)
+    def _presence(self, score: NDArray[np.float64], d1: NDArray[np.float64]) -> NDArray[np.float64]:
+        """presence from the kernel classifier's scores (M,) and nearest distances d1 (M,)."""
+        return expit(_presence_features(score, d1) @ self.presence_coef_)
 
     # ------------------------------------------------------------------ persistence
     _ARRAYS = (

@@ -10,7 +10,7 @@ from scipy.stats import multivariate_normal
 
 from mocapcam.errors import ShapeError
 from mocapcam.motion import euler_to_matrix
-from mocapcam.numerics import diag_gauss_logpdf, kmeans, knn, logsumexp, sqdist
+from mocapcam.numerics import ProjectedKnn, diag_gauss_logpdf, kmeans, knn, logsumexp, sqdist
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
@@ -37,6 +37,29 @@ def test_knn_sorted_nearest_first_and_exclusion() -> None:
     excl[:, :2] = False  # only 2 candidates: the rest parked at distance 10
     d3, _ = knn(Q, S, 5, exclude=excl)
     assert np.all(d3[:, 2:] == 10.0)
+
+
+@pytest.mark.parametrize("dims", [1, 4, 12])
+def test_projected_knn_is_the_brute_force_answer(dims: int) -> None:
+    # histogram-like rows (square-rooted, unit norm) with low-dimensional structure, as the
+    # refined model's memory; queries near and far from the rows
+    rng = np.random.default_rng(2)
+    base = rng.random((8, 30))
+    S = np.sqrt(rng.dirichlet(np.ones(8), 3000) @ base + 0.01 * rng.random((3000, 30)))
+    S /= np.linalg.norm(S, axis=1, keepdims=True)
+    Q = np.vstack([S[:5] + 0.01 * rng.normal(size=(5, 30)), np.sqrt(rng.random((5, 30)))])
+    index = ProjectedKnn(S, dims=dims)
+    d_ref, i_ref = knn(Q.astype(np.float32), S.astype(np.float32), 40)
+    for q in range(len(Q)):  # one query at a time: the pruned path
+        d, i = index.query(Q[q : q + 1], 40)
+        # the same neighbours; the order of two at equal distance (to float32 rounding)
+        # may differ
+        assert set(i[0]) == set(i_ref[q])
+        np.testing.assert_allclose(d[0], d_ref[q], atol=1e-5)
+    d, i = index.query(Q, 40)  # above `batch` rows: the brute-force path
+    assert d.shape == (10, 40)
+    with pytest.raises(ShapeError, match="ProjectedKnn"):
+        ProjectedKnn(np.zeros((0, 3)))
 
 
 def test_kmeans_recovers_clusters_and_is_deterministic() -> None:

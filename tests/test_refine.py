@@ -8,7 +8,15 @@ from mocapcam.config import build
 from mocapcam.containers import PoseDensity
 from mocapcam.errors import ConfigError, ModelError, NotFittedError, ShapeError
 from mocapcam.kpca import KernelPCA, KPCAConfig
-from mocapcam.refine import RefineConfig, RefinedMixture, _ece
+from mocapcam.refine import (
+    RefineConfig,
+    RefinedMixture,
+    _ece,
+    geometric_median,
+    gram_geometric_median,
+    neighbour_modes,
+    sample_gram,
+)
 
 V = np.array([1.0, 0.5, -0.3])
 GRID = np.stack(np.meshgrid(np.linspace(-1.2, 1.2, 6), np.linspace(-1.2, 1.2, 6)), -1).reshape(
@@ -239,3 +247,47 @@ def test_presence_rejects_fragments_near_the_human_manifold() -> None:
     Zq, _, _ = two_valued(300, 14)
     assert np.mean(m.presence(Zq) > 0.5) > 0.9
     assert np.mean(m.presence(fragments(Zq)) < 0.5) > 0.9
+
+
+def _direct_modes(samples, w, radius, n_modes, iters=2):
+    """neighbour_modes written in pose space (the definition), one query at a time."""
+    k, P = samples.shape
+    alive = np.ones(k, bool)
+    means, mass = np.zeros((n_modes, P)), np.zeros(n_modes)
+    for q in range(n_modes):
+        if not alive.any():
+            break
+        D2 = np.sum((samples[:, None] - samples[None]) ** 2, axis=2)
+        G = np.exp(-0.5 * D2 / radius**2)
+        dens = np.where(alive, G @ (w * alive), -1.0)
+        seed = int(np.argmax(dens))
+        g = G[seed] * w * alive
+        mu = g @ samples / g.sum()
+        for _ in range(iters):
+            gg = np.exp(-0.5 * np.sum((samples - mu) ** 2, axis=1) / radius**2) * w * alive
+            mu = gg @ samples / gg.sum()
+        member = (np.sum((samples - mu) ** 2, axis=1) < 4 * radius**2) & alive
+        member[seed] = True
+        means[q], mass[q] = mu, w[member].sum()
+        alive &= ~member
+    return means, mass
+
+
+def test_gram_space_modes_and_median_match_the_pose_space_definition() -> None:
+    rng = np.random.default_rng(3)
+    # two or three clusters of 40 samples in 12-D, far from the origin (as r(z) + res)
+    centres = rng.normal(0, 1.0, (3, 12))
+    samples = 5.0 + centres[rng.integers(0, 3, (6, 40))] + 0.2 * rng.normal(size=(6, 40, 12))
+    w = rng.uniform(0.1, 1.0, (6, 40))
+    means, mass, found = neighbour_modes(samples, w, 0.5, 4)
+    assert found.all()
+    for m in range(6):
+        ref_means, ref_mass = _direct_modes(samples[m], w[m], 0.5, 4)
+        np.testing.assert_allclose(mass[m], ref_mass, rtol=1e-9)
+        np.testing.assert_allclose(means[m], ref_means, atol=1e-9)
+    gm = geometric_median(samples, w, means[:, 0])
+    start = np.full((6, 40), 1.0 / 40)
+    a = gram_geometric_median(sample_gram(samples), w, start, iters=50)
+    ref = geometric_median(samples, w, samples.mean(axis=1), iters=50)
+    np.testing.assert_allclose(np.einsum("mk,mkp->mp", a, samples), ref, atol=1e-8)
+    assert gm.shape == (6, 12)
