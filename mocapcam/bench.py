@@ -193,14 +193,18 @@ def _pipeline(path: Path, model: PoseModel, cfg: Config, frames: int, rrd: Path 
             sink.log(r)
             t_sink += time.thread_time() - ts
         n += 1
+    t_smooth = 0.0
     if sink is not None:
         ts = time.thread_time()
-        sink.log_smoothed(pipe.smoothed())
+        smoothed = pipe.smoothed()  # the tracker's smoother (tracker.smooth), once at the end
+        t_smooth = time.thread_time() - ts
+        sink.log_smoothed(smoothed)
         sink.close()
-        t_sink += time.thread_time() - ts
+        t_sink += time.thread_time() - ts - t_smooth
     wall, cpu = clock.stop()
     stages = {"decode": 1000 * decode.get("decode", 0.0) / max(n, 1), **pipe.times.ms_per_frame()}
     if sink is not None:
+        stages["smoother"] = 1000 * t_smooth / max(n, 1)
         stages["rerun sink"] = 1000 * t_sink / max(n, 1)
     stages["other threads"] = max(1000 * cpu / max(n, 1) - sum(stages.values()), 0.0)
     return Measure(n, wall, cpu, stages)
@@ -349,6 +353,8 @@ def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: 
         "of the process, all threads (on one core: the time an idle core would take).",
         "Per-stage figures: CPU time of the main thread; 'other threads' = the rest of the",
         "process CPU time (Rerun's batcher, encoder and file writer, OpenCV's decoder threads).",
+        "smoother = the tracker's offline smoothing (Pipeline.smoothed), once at the end of the",
+        "run, per frame; before it was counted in 'rerun sink'.",
     ]
     return "\n".join(lines)
 

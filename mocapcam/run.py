@@ -388,6 +388,8 @@ def _rerun_factory(outputs: RunOutputs, name: str) -> SinkFactory:
         with _viewer_errors(where, path is not None):
             return _ViewerGuarded(make_sink(path, ctx), where, path is not None)
 
+    viewers = bool(outputs.connect or outputs.spawn or outputs.serve)
+
     def make_sink(path: Path | None, ctx: RunContext) -> Any:
         from .sinks.rerun_sink import RerunSink, config_hash, open_recording
 
@@ -410,6 +412,8 @@ def _rerun_factory(outputs: RunOutputs, name: str) -> SinkFactory:
             top_k=ctx.cfg.run.top_k,
             truth=ctx.truth,
             name=ctx.stem,
+            # a viewer sees the data at least every second; a file takes bigger blocks
+            flush_seconds=1.0 if (viewers or outputs.stdout) else None,
             properties={
                 "source": ctx.source_name,
                 "model": ctx.model_name,

@@ -515,3 +515,26 @@ def test_serve_binds_localhost_and_serves_the_web_viewer(
         sink.log(r)
     rec.mocapcam_serving = None  # a test does not wait for Ctrl-C
     sink.close()
+
+
+@pytest.mark.parametrize("shape", [(480, 854), (720, 1280), (1080, 1920), (200, 321)])
+def test_reduced_mask_samples_like_opencv_nearest(shape: tuple[int, int]) -> None:
+    """The overlay mask equals cv2.resize(INTER_NEAREST) of the full mask (> 0), though only
+    the silhouette's box is read, for integer and non-integer size ratios."""
+    h, w = shape
+    rng = np.random.default_rng(h)
+    mask = np.zeros((h, w), np.uint8)
+    x, y, bw, bh = int(w * 0.3), int(h * 0.2), int(w * 0.15), int(h * 0.6)
+    mask[y : y + bh, x : x + bw] = 255 * (rng.random((bh, bw)) > 0.3)
+    sil = Silhouette(mask, 1.0, np.zeros((0, 2), np.float32), (x, y, bw, bh), True)
+    sink = RerunSink.__new__(RerunSink)
+    sink._mask_index = {}
+    small, scale = sink._reduced_mask(sil)
+    from mocapcam.sinks.rerun_sink import MASK_MAX_WIDTH as w2
+
+    ref = cv2.resize(mask, (w2, max(round(h * w2 / w), 1)), interpolation=cv2.INTER_NEAREST)
+    assert small.shape == ref.shape and scale == pytest.approx(w2 / w)
+    assert np.array_equal(small, (ref > 0).astype(np.uint8))
+    empty = Silhouette(np.zeros((h, w), np.uint8), 1.0, np.zeros((0, 2), np.float32),
+                       (0, 0, 0, 0), False)  # fmt: skip
+    assert not sink._reduced_mask(empty)[0].any()

@@ -38,6 +38,7 @@ __all__ = [
     "check_joints",
     "joint_sides",
     "place_skeleton",
+    "place_skeletons",
 ]
 
 #: Vertical field of view assumed for the camera (degrees) when it is not known.
@@ -66,17 +67,36 @@ def place_skeleton(
     sole, HEAD_MM / SOLE_MM) / box height; the body's centre goes through the box centre.
     A display aid for the 2D overlay (the model estimates no depth); None without a box.
     """
-    x, y, w, h = bbox
-    if h <= 2 or w <= 0 or not np.all(np.isfinite(joints)):
-        return None
-    lo, hi = joints.min(axis=0), joints.max(axis=0)
-    top, bottom = lo[1] - HEAD_MM, hi[1] + SOLE_MM
-    depth = focal_px * (bottom - top) / h
+    off = place_skeletons(np.asarray(joints, np.float64)[None], np.asarray([bbox]), focal_px,
+                          principal)[0]  # fmt: skip
+    return off if np.all(np.isfinite(off)) else None
+
+
+def place_skeletons(
+    joints: NDArray[np.float64],
+    bboxes: NDArray[np.int64],
+    focal_px: float,
+    principal: tuple[float, float],
+) -> NDArray[np.float64]:
+    """`place_skeleton` of B frames at once: joints (B, J, 3), bboxes (B, 4) -> (B, 3)
+    translations, NaN rows where a frame has no box (height <= 2 px) or non-finite joints."""
+    joints = np.asarray(joints, np.float64)
+    box = np.asarray(bboxes, np.float64).reshape(-1, 4)
+    if joints.ndim != 3 or joints.shape[1] == 0:
+        return np.full((len(box), 3), np.nan)
+    x, y, w, h = box.T
+    ok = (h > 2) & (w > 0) & np.all(np.isfinite(joints), axis=(1, 2))
+    lo, hi = joints.min(axis=1), joints.max(axis=1)
+    top, bottom = lo[:, 1] - HEAD_MM, hi[:, 1] + SOLE_MM
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = focal_px * (bottom - top) / h
     cx, cy = principal
     u, v = x + 0.5 * w, y + 0.5 * h
-    centre = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (top + bottom), joints[:, 2].mean()])
-    target = np.array([(u - cx) * depth / focal_px, (v - cy) * depth / focal_px, depth])
-    return target - centre
+    centre = np.stack([0.5 * (lo[:, 0] + hi[:, 0]), 0.5 * (top + bottom), joints[:, :, 2].mean(1)])
+    target = np.stack([(u - cx) * depth / focal_px, (v - cy) * depth / focal_px, depth])
+    out = (target - centre).T
+    out[~ok] = np.nan
+    return out
 
 
 @runtime_checkable

@@ -52,7 +52,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +63,7 @@ import rerun.blueprint as rrb
 from numpy.typing import NDArray
 from rerun.encodings import ImageFormat
 
-from ..containers import FrameResult
+from ..containers import FrameResult, Silhouette
 from ..errors import InputError
 from . import (
     DEFAULT_FOV_DEG,
@@ -73,7 +73,7 @@ from . import (
     check_joints,
     focal_from_fov,
     joint_sides,
-    place_skeleton,
+    place_skeletons,
 )
 
 #: RGB colours of the body sides (paper Fig. 5: right limbs red, left blue).
@@ -156,57 +156,54 @@ class _SkeletonLayout:
         return rr.AnnotationContext(descs)
 
 
-class _Rows:
-    """Rows of one entity buffered for one `rr.send_columns` call (one chunk per send).
+def _send_columns(
+    rec: rr.RecordingStream,
+    entity: str,
+    frames: NDArray[np.int64],
+    times: NDArray[np.int64],
+    epoch: bool,
+    columns: Any,
+) -> None:
+    """One `rr.send_columns` call (one chunk): rows at `frames` (the ``frame`` sequence)
+    and `times` (ns: timestamps when epoch, else durations). Nothing for no rows."""
+    if not len(frames):
+        return
+    t = np.asarray(times, np.int64)
+    indexes = [
+        rr.TimeColumn("frame", sequence=np.asarray(frames, np.int64)),
+        rr.TimeColumn("time", timestamp=t.astype("datetime64[ns]"))
+        if epoch
+        else rr.TimeColumn("time", duration=t.astype("timedelta64[ns]")),
+    ]
+    rec.send_columns(entity, indexes=indexes, columns=columns)
 
-    columns: the archetype's `columns` function. partitioned: each row holds a batch of
-    instances (points, strips) whose per-row counts partition the concatenated arrays;
-    else one instance per row.
-    """
 
-    def __init__(self, entity: str, columns: Callable[..., Any], partitioned: bool) -> None:
-        self.entity = entity
-        self.columns = columns
-        self.partitioned = partitioned
+class _Block:
+    """What `RerunSink.log` keeps of each frame until the next send: plain numbers and
+    references to the result's small arrays (the mask already reduced). `RerunSink._send`
+    turns a block into columns with a few array operations per entity."""
+
+    def __init__(self) -> None:
         self.clear()
 
     def clear(self) -> None:
-        self.frames: list[int] = []
-        self.times: list[int] = []
-        self.lengths: list[int] = []
-        self.data: dict[str, list[Any]] = {}
+        self.frame: list[int] = []
+        self.time: list[int] = []
+        self.jpeg: list[tuple[int, bytes]] = []  # (row, JPEG) without a video asset
+        self.mask: list[tuple[int, NDArray[np.uint8]]] = []  # (row, 0/1 mask) when changed
+        self.mask_scale: list[tuple[int, float]] = []  # (row, scale) when changed
+        self.contour: list[NDArray[np.float32] | None] = []
+        self.track: list[NDArray[np.float64] | None] = []  # (J, 3) when tracked
+        self.hyp: list[NDArray[np.float64] | None] = []  # (k, J, 3)
+        self.probs: list[NDArray[np.float64] | None] = []  # (k,)
+        self.bbox: list[tuple[int, int, int, int]] = []
+        self.presence: list[float] = []  # NaN without an estimate
+        self.solutions: list[float] = []
+        self.tracked: list[float] = []
+        self.error: list[float] = []  # NaN when unknown
 
-    def add(self, frame: int, time_ns: int, n: int = 1, **components: Any) -> None:
-        self.frames.append(frame)
-        self.times.append(time_ns)
-        self.lengths.append(n)
-        for k, v in components.items():
-            self.data.setdefault(k, []).append(v)
-
-    def send(self, rec: rr.RecordingStream, epoch: bool) -> None:
-        if not self.frames:
-            return
-        t = np.asarray(self.times, np.int64)
-        indexes = [
-            rr.TimeColumn("frame", sequence=np.asarray(self.frames, np.int64)),
-            rr.TimeColumn("time", timestamp=t.astype("datetime64[ns]"))
-            if epoch
-            else rr.TimeColumn("time", duration=t.astype("timedelta64[ns]")),
-        ]
-        if self.partitioned:
-            comps = {k: _concat(v) for k, v in self.data.items()}
-            cols = self.columns(**comps).partition(self.lengths)
-        else:
-            cols = self.columns(**{k: v for k, v in self.data.items()})
-        rec.send_columns(self.entity, indexes=indexes, columns=cols)
-        self.clear()
-
-
-def _concat(parts: list[Any]) -> Any:
-    """Rows' instance batches -> one batch: arrays concatenated, lists (strips, labels) chained."""
-    if parts and isinstance(parts[0], list):
-        return [x for p in parts for x in p]
-    return np.concatenate(parts)
+    def __len__(self) -> int:
+        return len(self.frame)
 
 
 def config_hash(cfg: Any) -> str:
@@ -248,7 +245,8 @@ class RerunSink(SinkBase):
         fov_deg: float = DEFAULT_FOV_DEG,
         jpeg_quality: int = 80,
         spacing_mm: float = 900.0,
-        flush_every: int = 30,
+        flush_every: int = 120,
+        flush_seconds: float | None = None,
         send_blueprint: bool = True,
     ) -> None:
         self.rec = recording
@@ -260,6 +258,8 @@ class RerunSink(SinkBase):
         self.jpeg_quality = int(jpeg_quality)
         self.spacing_mm = float(spacing_mm)
         self.flush_every = max(int(flush_every), 1)
+        self.flush_seconds = None if flush_seconds is None else float(flush_seconds)
+        self._last_send = time.monotonic()
         w, h = self.frame_size
         self.focal_px = focal_from_fov(h, fov_deg)
         self.principal = (0.5 * w, 0.5 * h)
@@ -268,19 +268,18 @@ class RerunSink(SinkBase):
         self._epoch: bool | None = None
         self._mask_scale: float | None = None
         self._last_mask: NDArray[np.uint8] | None = None
-        self._placement: dict[int, NDArray[np.float64]] = {}  # frame -> translation (mm)
-        self._placement_last: NDArray[np.float64] | None = None
+        # translation (mm) of the tracked frames' skeletons, per block (for log_smoothed)
+        self._placed: list[tuple[NDArray[np.int64], NDArray[np.float64]]] = []
+        self._placement_last: NDArray[np.float64] = DEFAULT_PLACE
         self._done = False
         self._video_ts: NDArray[np.int64] | None = None
         self._log_static(video_path, name, properties, truth, send_blueprint)
-        self._rows = self._make_rows()
+        self._block = _Block()
+        self._mask_index: dict[tuple[int, int], tuple] = {}
         # per-point arrays of the top_k hypotheses, built once
-        sel, cls, kk = self.layout.sel, self.layout.cls, self.top_k
-        self._hyp_cls = (HYPOTHESIS_CLASS_BASE * np.arange(1, kk + 1)[:, None] + cls).reshape(-1)
-        self._hyp_kp = np.tile(sel, kk)
+        cls, kk = self.layout.cls, self.top_k
+        self._hyp_cls = HYPOTHESIS_CLASS_BASE * np.arange(1, kk + 1)[:, None] + cls  # (K, M)
         self._shift = np.outer(np.arange(1, kk + 1) * self.spacing_mm, [1.0, 0.0, 0.0])
-        self._r_track = np.full(len(sel), 22.0, np.float32)
-        self._r_label = np.ones(kk, np.float32)
 
     # ------------------------------------------------------------------ set-up
     def _log_static(
@@ -349,29 +348,6 @@ class RerunSink(SinkBase):
                 make_default=True,
             )
 
-    def _make_rows(self) -> dict[str, _Rows]:
-        p3 = rr.Points3D.columns
-        rows = {
-            "image": _Rows(
-                "world/camera/image",
-                rr.VideoFrameReference.columns_nanos
-                if self._video_ts is not None
-                else rr.EncodedImage.columns,
-                partitioned=False,
-            ),
-            "mask": _Rows("world/camera/mask", rr.SegmentationImage.columns, False),
-            "mask_scale": _Rows("world/camera/mask", rr.Transform3D.columns, False),
-            "contour": _Rows("world/camera/contour", rr.LineStrips2D.columns, True),
-            "track": _Rows("world/track", p3, True),
-            "hypotheses": _Rows("world/hypotheses", p3, True),
-            "labels": _Rows("world/hypotheses/labels", p3, True),
-        }
-        for name in ("presence", "tracked", "solutions", "error_deg"):
-            rows[name] = _Rows(f"series/{name}", rr.Scalars.columns, False)
-        for k in range(self.top_k):
-            rows[f"p{k}"] = _Rows(f"series/probability/{k}", rr.Scalars.columns, False)
-        return rows
-
     @property
     def uses_video_asset(self) -> bool:
         """True when the camera image is a video asset with per-frame references."""
@@ -379,110 +355,111 @@ class RerunSink(SinkBase):
 
     # ------------------------------------------------------------------ per frame
     def log(self, result: FrameResult) -> None:
-        """Buffer everything about one processed frame; send a batch every flush_every frames."""
+        """Keep what one processed frame shows (`_Block`); send the block as columns every
+        `flush_every` frames (or `flush_seconds`, for a viewer)."""
         if self._done:
             raise InputError("RerunSink is closed")
         t0 = time.perf_counter()
         check_joints(result, len(self.joint_names))
-        fr = result.frame
-        i, t = int(fr.index), int(fr.time_ns)
+        fr, b = result.frame, self._block
+        t = int(fr.time_ns)
         if self._epoch is None:
             self._epoch = t > EPOCH_THRESHOLD_NS
-        self._add_image(result, i, t)
-        self._add_silhouette(result, i, t)
-        self._add_skeletons(result, i, t)
-        self._add_series(result, i, t)
+        b.frame.append(int(fr.index))
+        b.time.append(t)
+        if self._video_ts is None:
+            self._add_jpeg(result)
+        self._add_silhouette(result)
+        self._add_poses(result)
         self.n_logged += 1
-        if self.n_logged % self.flush_every == 0:
+        if len(b) >= self.flush_every or (
+            self.flush_seconds is not None
+            and time.monotonic() - self._last_send >= self.flush_seconds
+        ):
             self._send()
         self.log_seconds += time.perf_counter() - t0
 
     __call__ = log
 
-    def _add_image(self, result: FrameResult, i: int, t: int) -> None:
-        rows = self._rows["image"]
-        if self._video_ts is not None:
-            if i < len(self._video_ts):
-                rows.add(i, t, nanoseconds=int(self._video_ts[i]))
-            return
+    def _add_jpeg(self, result: FrameResult) -> None:
         ok, buf = cv2.imencode(
             ".jpg", result.frame.image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality]
         )
         if ok:
-            rows.add(i, t, blob=buf.tobytes(), media_type="image/jpeg")
+            self._block.jpeg.append((len(self._block) - 1, buf.tobytes()))
 
-    def _add_silhouette(self, result: FrameResult, i: int, t: int) -> None:
-        sil = result.silhouette
+    def _reduced_mask(self, sil: Silhouette) -> tuple[NDArray[np.uint8], float]:
+        """The person's 0/1 mask at most MASK_MAX_WIDTH wide and its scale (mask pixels per
+        frame pixel). A wider mask is sampled as cv2.resize(INTER_NEAREST) would, but only
+        inside the silhouette's box: the rest of a full-frame mask is never read (a mostly
+        untouched 1280x720 array costs more to read than all the rest of the sink)."""
         mask, scale = sil.mask, sil.scale
         h, w = mask.shape[:2]
-        if w > MASK_MAX_WIDTH:  # nearest-neighbour: a 0/255 mask stays binary
-            size = (MASK_MAX_WIDTH, max(round(h * MASK_MAX_WIDTH / w), 1))
-            mask = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
-            scale = sil.scale * MASK_MAX_WIDTH / w
+        if w <= MASK_MAX_WIDTH:
+            return np.greater(mask, 0).view(np.uint8), scale
+        rows, cols, step = self._mask_index.get((h, w)) or self._mask_sampling(h, w)
+        out = np.zeros((len(rows), len(cols)), np.uint8)
+        x, y, bw, bh = sil.bbox
+        if sil.present and bw > 0 and bh > 0:
+            x0, y0 = int(np.floor(x * scale)) - 1, int(np.floor(y * scale)) - 1
+            x1, y1 = int(np.ceil((x + bw) * scale)) + 1, int(np.ceil((y + bh) * scale)) + 1
+            r0, r1 = np.searchsorted(rows, (y0, y1)).tolist()
+            c0, c1 = np.searchsorted(cols, (x0, x1)).tolist()
+            if r1 > r0 and c1 > c0:
+                if step is not None:  # an integer size ratio: a strided view
+                    crop = mask[rows[r0] : rows[r1 - 1] + 1 : step[0],
+                                cols[c0] : cols[c1 - 1] + 1 : step[1]]  # fmt: skip
+                else:
+                    crop = mask[rows[r0:r1]][:, cols[c0:c1]]
+                np.greater(crop, 0, out=out[r0:r1, c0:c1].view(bool))
+        return out, scale * len(cols) / w
+
+    def _mask_sampling(self, h: int, w: int) -> tuple[NDArray, NDArray, tuple[int, int] | None]:
+        """Source rows and columns of the MASK_MAX_WIDTH-wide mask (OpenCV's nearest rule:
+        floor(dst * src / dst_size)) and their steps when evenly spaced, once per shape."""
+        w2 = MASK_MAX_WIDTH
+        h2 = max(round(h * w2 / w), 1)
+        rows = np.minimum(np.floor(np.arange(h2) * (h / h2)).astype(np.int64), h - 1)
+        cols = np.minimum(np.floor(np.arange(w2) * (w / w2)).astype(np.int64), w - 1)
+        dr, dc = np.diff(rows), np.diff(cols)
+        even = dr.size and dc.size and np.all(dr == dr[0]) and np.all(dc == dc[0])
+        step = (int(dr[0]), int(dc[0])) if even and dr[0] > 0 and dc[0] > 0 else None
+        self._mask_index[(h, w)] = (rows, cols, step)
+        return rows, cols, step
+
+    def _add_silhouette(self, result: FrameResult) -> None:
+        sil, b = result.silhouette, self._block
+        row = len(b) - 1
+        mask, scale = self._reduced_mask(sil)
         if scale > 0 and scale != self._mask_scale:
-            self._rows["mask_scale"].add(i, t, scale=[1.0 / scale] * 3)
+            b.mask_scale.append((row, scale))
             self._mask_scale = scale
         last = self._last_mask
         if last is None or last.shape != mask.shape or not np.array_equal(last, mask):
             # unchanged masks (an empty scene, a person standing still) are not re-logged
-            fmt = ImageFormat(width=mask.shape[1], height=mask.shape[0], channel_datatype="U8")
-            self._rows["mask"].add(i, t, buffer=(mask > 0).view(np.uint8).reshape(-1), format=fmt)
-            self._last_mask = mask if mask is not sil.mask else mask.copy()
-        contour = np.asarray(sil.contour, np.float32)
-        if len(contour) >= 2:
-            strip = np.concatenate([contour, contour[:1]], axis=0)
-            self._rows["contour"].add(i, t, 1, strips=[strip])
-        else:
-            self._rows["contour"].add(i, t, 0, strips=[])
+            b.mask.append((row, mask))
+            self._last_mask = mask
+        contour = sil.contour
+        b.contour.append(contour if len(contour) >= 2 else None)
+        b.bbox.append(sil.bbox)
 
-    def _add_skeletons(self, result: FrameResult, i: int, t: int) -> None:
-        sel, cls, m = self.layout.sel, self.layout.cls, len(self.layout.sel)
+    def _add_poses(self, result: FrameResult) -> None:
+        b, est = self._block, result.estimate
         tracked = result.track is not None and result.track.tracked
-        tj = result.track_joints if tracked else None
+        b.track.append(result.track_joints if tracked else None)
+        b.tracked.append(1.0 if tracked else 0.0)
         hj = result.hypotheses_joints
         k = 0 if hj is None else min(int(hj.shape[0]), self.top_k)
-        offset = self._place(tj if tj is not None else (hj[0] if k else None), result)
-        if tj is not None:
-            self._placement[i] = offset
-        # tracker
-        if tj is not None:
-            pts = (np.asarray(tj, np.float32)[sel] + offset.astype(np.float32)).astype(np.float32)
-            self._rows["track"].add(
-                i, t, m, positions=pts, class_ids=cls, keypoint_ids=sel, radii=self._r_track
-            )
+        b.hyp.append(hj[:k] if k else None)
+        b.probs.append(self._probabilities(result, k) if k else None)
+        if est is not None:
+            b.presence.append(float(est.presence))
+            b.solutions.append(float(est.solutions(self.solution_probability)))
         else:
-            self._rows["track"].add(i, t, 0, **_EMPTY_POINTS)
-        # hypotheses in one entity, their labels in another
-        if k:
-            probs = self._probabilities(result, k)
-            pts = np.asarray(hj[:k], np.float32)[:, sel] + (offset + self._shift[:k])[:, None, :]
-            radii = np.repeat(8.0 + 20.0 * np.clip(probs, 0.0, 1.0), m).astype(np.float32)
-            self._rows["hypotheses"].add(
-                i, t, k * m, positions=pts.reshape(-1, 3).astype(np.float32),
-                class_ids=self._hyp_cls[: k * m], keypoint_ids=self._hyp_kp[: k * m], radii=radii,
-            )  # fmt: skip
-            heads = pts[np.arange(k), np.argmin(pts[:, :, 1], axis=1)]
-            heads[:, 1] -= 150.0  # y down: above the head
-            self._rows["labels"].add(
-                i, t, k, positions=heads.astype(np.float32),
-                labels=[f"{j}: p={p:.2f}" for j, p in enumerate(probs.tolist())],
-                radii=self._r_label[:k],
-            )  # fmt: skip
-        else:
-            self._rows["hypotheses"].add(i, t, 0, **_EMPTY_POINTS)
-            self._rows["labels"].add(i, t, 0, **_EMPTY_LABELS)
-
-    def _place(self, ref: NDArray | None, result: FrameResult) -> NDArray[np.float64]:
-        """Translation of this frame's skeletons (place_skeleton, else the last one)."""
-        off = None
-        if ref is not None:
-            off = place_skeleton(
-                np.asarray(ref, np.float64), result.silhouette.bbox, self.focal_px, self.principal
-            )
-        if off is None:
-            return self._placement_last if self._placement_last is not None else DEFAULT_PLACE
-        self._placement_last = off
-        return off
+            b.presence.append(np.nan)
+            b.solutions.append(np.nan)
+        err = result.truth_error_deg
+        b.error.append(float(err) if err is not None else np.nan)
 
     @staticmethod
     def _probabilities(result: FrameResult, k: int) -> NDArray[np.float64]:
@@ -492,25 +469,139 @@ class RerunSink(SinkBase):
             return np.asarray(result.estimate.density.weights[:k], np.float64)
         return np.full(k, np.nan)
 
-    def _add_series(self, result: FrameResult, i: int, t: int) -> None:
-        rows, est = self._rows, result.estimate
-        if est is not None:
-            rows["presence"].add(i, t, scalars=float(est.presence))
-            rows["solutions"].add(i, t, scalars=float(est.solutions(self.solution_probability)))
-        tracked = result.track is not None and result.track.tracked
-        rows["tracked"].add(i, t, scalars=1.0 if tracked else 0.0)
-        if result.truth_error_deg is not None and np.isfinite(result.truth_error_deg):
-            rows["error_deg"].add(i, t, scalars=float(result.truth_error_deg))
-        hj = result.hypotheses_joints
-        k = 0 if hj is None else min(int(hj.shape[0]), self.top_k)
-        for j, p in enumerate(self._probabilities(result, k)):
-            rows[f"p{j}"].add(i, t, scalars=float(p))
-
+    # ------------------------------------------------------------------ per block
     def _send(self) -> None:
-        epoch = bool(self._epoch)
-        for rows in self._rows.values():
-            rows.send(self.rec, epoch)
-        self.rec.flush(timeout_sec=0.0)  # hand the chunks to the sinks, do not wait
+        """The block as one chunk per entity (`rr.send_columns`), then hand them on."""
+        b = self._block
+        if len(b):
+            frames = np.asarray(b.frame, np.int64)
+            times = np.asarray(b.time, np.int64)
+            self._send_images(b, frames, times)
+            self._send_silhouettes(b, frames, times)
+            self._send_skeletons(b, frames, times)
+            self._send_series(b, frames, times)
+            b.clear()
+            self.rec.flush(timeout_sec=0.0)  # hand the chunks to the sinks, do not wait
+        self._last_send = time.monotonic()
+
+    def _columns(self, entity: str, frames: NDArray, times: NDArray, columns: Any) -> None:
+        _send_columns(self.rec, entity, frames, times, bool(self._epoch), columns)
+
+    def _send_images(self, b: _Block, frames: NDArray, times: NDArray) -> None:
+        if self._video_ts is not None:
+            ok = (frames >= 0) & (frames < len(self._video_ts))
+            cols = rr.VideoFrameReference.columns_nanos(self._video_ts[frames[ok]])
+            self._columns("world/camera/image", frames[ok], times[ok], cols)
+        elif b.jpeg:
+            rows = np.asarray([r for r, _ in b.jpeg])
+            cols = rr.EncodedImage.columns(
+                blob=[j for _, j in b.jpeg], media_type=["image/jpeg"] * len(rows)
+            )
+            self._columns("world/camera/image", frames[rows], times[rows], cols)
+
+    def _send_silhouettes(self, b: _Block, frames: NDArray, times: NDArray) -> None:
+        if b.mask_scale:
+            rows = np.asarray([r for r, _ in b.mask_scale])
+            cols = rr.Transform3D.columns(scale=[[1.0 / s] * 3 for _, s in b.mask_scale])
+            self._columns("world/camera/mask", frames[rows], times[rows], cols)
+        if b.mask:
+            rows = np.asarray([r for r, _ in b.mask])
+            fmts = [
+                ImageFormat(width=m.shape[1], height=m.shape[0], channel_datatype="U8")
+                for _, m in b.mask
+            ]
+            cols = rr.SegmentationImage.columns(buffer=[m.reshape(-1) for _, m in b.mask],
+                                                format=fmts)  # fmt: skip
+            self._columns("world/camera/mask", frames[rows], times[rows], cols)
+        strips = [np.concatenate([c, c[:1]]) for c in b.contour if c is not None]
+        lengths = [int(c is not None) for c in b.contour]
+        cols = rr.LineStrips2D.columns(strips=strips).partition(lengths)
+        self._columns("world/camera/contour", frames, times, cols)
+
+    def _placements(self, b: _Block) -> NDArray[np.float64]:
+        """(B, 3) translation of each frame's skeletons: `place_skeletons` of the tracked
+        pose (else the top mode) in the silhouette's box; a frame without one keeps the
+        last placement."""
+        n, j = len(b), len(self.joint_names)
+        ref = np.full((n, j, 3), np.nan)
+        for r, (tj, hj) in enumerate(zip(b.track, b.hyp, strict=True)):
+            if tj is not None:
+                ref[r] = tj
+            elif hj is not None:
+                ref[r] = hj[0]
+        off = place_skeletons(ref, np.asarray(b.bbox), self.focal_px, self.principal)
+        ok = np.all(np.isfinite(off), axis=1)
+        last = np.maximum.accumulate(np.where(ok, np.arange(n), -1))
+        out = np.where((last >= 0)[:, None], off[np.maximum(last, 0)], self._placement_last)
+        self._placement_last = out[-1].copy()
+        return out
+
+    def _send_skeletons(self, b: _Block, frames: NDArray, times: NDArray) -> None:
+        sel, cls, m, kk = self.layout.sel, self.layout.cls, len(self.layout.sel), self.top_k
+        n, j = len(b), len(self.joint_names)
+        off = self._placements(b)
+        # the tracker: M points per tracked frame
+        on = np.asarray([tj is not None for tj in b.track])
+        if on.any():
+            tj = np.stack([x for x in b.track if x is not None])
+            self._placed.append((frames[on], off[on]))
+            pts = (tj[:, sel] + off[on][:, None, :]).astype(np.float32).reshape(-1, 3)
+        else:
+            pts = np.zeros((0, 3), np.float32)
+        nt = int(on.sum())
+        cols = rr.Points3D.columns(
+            positions=pts, class_ids=np.tile(cls, nt), keypoint_ids=np.tile(sel, nt),
+            radii=np.full(nt * m, 22.0, np.float32),
+        ).partition(np.where(on, m, 0))  # fmt: skip
+        self._columns("world/track", frames, times, cols)
+        # the k modes of each frame in one entity, shifted beside the tracked pose
+        ks = np.asarray([0 if h is None else len(h) for h in b.hyp])
+        valid = np.arange(kk)[None, :] < ks[:, None]  # (B, K)
+        hyp = np.full((n, kk, j, 3), np.nan)
+        probs = np.full((n, kk), np.nan)
+        for r, (h, p) in enumerate(zip(b.hyp, b.probs, strict=True)):
+            if h is not None:
+                hyp[r, : len(h)] = h
+                probs[r, : len(p)] = p  # type: ignore[arg-type]
+        pts = hyp[:, :, sel] + (off[:, None, :] + self._shift[None])[:, :, None, :]
+        pts, p, kidx = pts[valid], probs[valid], np.nonzero(valid)[1]  # (V, M, 3), (V,)
+        radii = np.repeat(8.0 + 20.0 * np.clip(p, 0.0, 1.0), m).astype(np.float32)
+        cols = rr.Points3D.columns(
+            positions=pts.reshape(-1, 3).astype(np.float32),
+            class_ids=self._hyp_cls[kidx].reshape(-1), keypoint_ids=np.tile(sel, len(kidx)),
+            radii=radii,
+        ).partition(ks * m)  # fmt: skip
+        self._columns("world/hypotheses", frames, times, cols)
+        # one label above each mode's head (y down)
+        heads = pts[np.arange(len(pts)), np.argmin(pts[:, :, 1], axis=1)] if len(pts) else pts
+        heads = heads.reshape(-1, 3) - [0.0, 150.0, 0.0]
+        cols = rr.Points3D.columns(
+            positions=heads.astype(np.float32),
+            labels=[f"{k}: p={x:.2f}" for k, x in zip(kidx.tolist(), p.tolist(), strict=True)],
+            radii=np.ones(len(kidx), np.float32),
+        ).partition(ks)  # fmt: skip
+        self._columns("world/hypotheses/labels", frames, times, cols)
+
+    def _send_series(self, b: _Block, frames: NDArray, times: NDArray) -> None:
+        def scalars(entity: str, values: list[float] | NDArray) -> None:
+            v = np.asarray(values, np.float64)
+            ok = np.isfinite(v)
+            if ok.any():
+                self._columns(entity, frames[ok], times[ok], rr.Scalars.columns(scalars=v[ok]))
+
+        has = np.isfinite(np.asarray(b.presence))
+        scalars("series/presence", b.presence)
+        scalars("series/tracked", b.tracked)
+        s = np.asarray(b.solutions)
+        s[~has] = np.nan
+        scalars("series/solutions", s)
+        scalars("series/error_deg", b.error)
+        for k in range(self.top_k):
+            v = np.asarray([p[k] if p is not None and len(p) > k else np.nan for p in b.probs])
+            rows = np.asarray([p is not None and len(p) > k for p in b.probs])
+            if rows.any():
+                self._columns(f"series/probability/{k}", frames[rows], times[rows],
+                              rr.Scalars.columns(scalars=v[rows]))  # fmt: skip
 
     # ------------------------------------------------------------------ end of run
     def log_smoothed(self, track: SmoothedTrack) -> None:
@@ -518,20 +609,27 @@ class RerunSink(SinkBase):
         placed like the tracked pose of the same frame."""
         if self._done or track.joints is None or not len(track.frame):
             return
-        sel, cls = self.layout.sel, self.layout.cls
-        rows = _Rows("world/smoothed", rr.Points3D.columns, True)
-        for f, t, j in zip(track.frame.tolist(), track.time_ns.tolist(), track.joints):
-            off = self._placement.get(int(f))
-            if off is None or not np.all(np.isfinite(j)):
-                continue
-            rows.add(
-                int(f), int(t), len(sel), positions=(j[sel] + off).astype(np.float32),
-                class_ids=cls + SMOOTH_CLASS_BASE, keypoint_ids=sel,
-                radii=np.full(len(sel), 14.0, np.float32),
-            )  # fmt: skip
-            if len(rows.frames) >= 1000:
-                rows.send(self.rec, bool(self._epoch))
-        rows.send(self.rec, bool(self._epoch))
+        self._send()  # the last block's placements
+        if not self._placed:
+            return
+        placed_f = np.concatenate([f for f, _ in self._placed])
+        placed_o = np.concatenate([o for _, o in self._placed])
+        order = np.argsort(placed_f, kind="stable")
+        placed_f, placed_o = placed_f[order], placed_o[order]
+        f = np.asarray(track.frame, np.int64)
+        at = np.clip(np.searchsorted(placed_f, f), 0, len(placed_f) - 1)
+        ok = (placed_f[at] == f) & np.all(np.isfinite(track.joints), axis=(1, 2))
+        sel, cls, m = self.layout.sel, self.layout.cls, len(self.layout.sel)
+        idx = np.nonzero(ok)[0]
+        for lo in range(0, len(idx), 1000):
+            r = idx[lo : lo + 1000]
+            pts = track.joints[r][:, sel] + placed_o[at[r]][:, None, :]
+            cols = rr.Points3D.columns(
+                positions=pts.reshape(-1, 3).astype(np.float32),
+                class_ids=np.tile(cls + SMOOTH_CLASS_BASE, len(r)),
+                keypoint_ids=np.tile(sel, len(r)), radii=np.full(len(r) * m, 14.0, np.float32),
+            ).partition(np.full(len(r), m))  # fmt: skip
+            self._columns("world/smoothed", f[r], np.asarray(track.time_ns, np.int64)[r], cols)
 
     def close(self) -> None:
         """Send the last batch, flush everything to the sinks, finish the recording (footer).
@@ -582,19 +680,6 @@ class RerunSink(SinkBase):
 
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise ViewerError(f"Rerun viewer: {msg}") from None
-
-
-_EMPTY_POINTS = {
-    "positions": np.zeros((0, 3), np.float32),
-    "class_ids": np.zeros(0, np.int64),
-    "keypoint_ids": np.zeros(0, np.int64),
-    "radii": np.zeros(0, np.float32),
-}
-_EMPTY_LABELS = {
-    "positions": np.zeros((0, 3), np.float32),
-    "labels": [],
-    "radii": np.zeros(0, np.float32),
-}
 
 
 def default_blueprint(frame_size: tuple[int, int], *, truth: bool = False) -> rrb.Blueprint:
