@@ -255,11 +255,14 @@ def load_tracker_module(path: Path | None) -> ModuleType:
 
 @dataclass
 class Tracked:
-    """Per-frame outputs: tracked (F,), tracker and smoothed poses (F, P) NaN when off."""
+    """Per-frame outputs: tracked (F,), tracker, fixed-lag and smoothed poses (F, P) NaN
+    when off (fixed-lag: each frame as output `fixed_lag` frames later, the live output;
+    a tracker without one: its causal poses)."""
 
     tracked: NDArray[np.bool_]
     track: NDArray[np.float64]
     smooth: NDArray[np.float64]
+    lagged: NDArray[np.float64] | None = None
 
 
 def track(obs: Observations, model: PoseModel, cfg: Config, mod: ModuleType, seed: int) -> Tracked:
@@ -275,7 +278,9 @@ def track(obs: Observations, model: PoseModel, cfg: Config, mod: ModuleType, see
         tracked[i] = st.tracked
         if st.tracked:
             poses[i] = st.pose
-    return Tracked(tracked, poses, np.asarray(tracker.smooth(), dtype=np.float64)[:n])
+    smooth = np.asarray(tracker.smooth(), dtype=np.float64)[:n]
+    lagged = np.asarray(tracker.lagged(), np.float64)[:n] if hasattr(tracker, "lagged") else poses
+    return Tracked(tracked, poses, smooth, np.where(tracked[:, None], lagged, np.nan))
 
 
 def _tracker_config(mod: ModuleType, cfg: Config) -> Any:
@@ -328,9 +333,13 @@ def score_clip(
     out: dict[str, Any] = {"frames": n, "present": int(present.sum()), "scored": int(ok.sum())}
     out["tracked_while_present"] = int(np.sum(res.tracked & present))
     out["switches"] = int(np.sum(res.tracked[1:] != res.tracked[:-1]) + res.tracked[0])
-    jt = space.joints_camera(x_true[ok]) if ok.any() else None
     fl, fr = _feet(space)
-    for name, x in (("tracker", res.track), ("smoothed", res.smooth), ("top_mode", top)):
+    lagged = res.track if res.lagged is None else res.lagged
+    ok &= np.isfinite(lagged[:, 0])
+    out["scored"] = int(ok.sum())
+    jt = space.joints_camera(x_true[ok]) if ok.any() else None
+    outputs = (("tracker", res.track), ("fixed_lag", lagged), ("smoothed", res.smooth))
+    for name, x in (*outputs, ("top_mode", top)):
         if not ok.any():
             out[name] = {"flips": 0, "flip_pct": None, "err_mm": None, "err_sum": 0.0}
             continue
@@ -358,14 +367,22 @@ def pooled(
     scored = sum(r["scored"] for r in rows.values())
     out: dict[str, Any] = {"scored": scored, "switches": sum(r["switches"] for r in rows.values())}
     out["passes"] = sum(len(c.clips) for c in suite if c.name in rows)
-    for name in ("tracker", "smoothed", "top_mode"):
+    for name in ("tracker", "fixed_lag", "smoothed", "top_mode"):
         flips = sum(r[name]["flips"] for r in rows.values())
         err = sum(r[name]["err_sum"] for r in rows.values())
         jumps = sum(r[name].get("jumps", 0) for r in rows.values())
+        stride = [
+            (r[name]["stride_ratio"], r["scored"])
+            for r in rows.values()
+            if "stride_ratio" in r[name]
+        ]
         out[name] = {
             "flip_pct": 100.0 * flips / scored if scored else None,
             "err_mm": err / scored if scored else None,
             "jumps": jumps,
+            "stride_ratio": (
+                sum(v * n for v, n in stride) / sum(n for _, n in stride) if stride else None
+            ),
         }
     return out
 
@@ -436,44 +453,50 @@ def _observation_key(model_path: Path | None, cfg: Config, mp4: Path) -> str:
 
 
 def format_directions(r: dict[str, Any]) -> str:
-    """The table: per clip and overall."""
+    """The table: per clip and overall; trk = causal tracker, lag = fixed-lag smoother (the
+    live output), smo = offline smoother, top = per-frame top mode."""
 
     def f(v: Any, fmt: str = "{:.1f}") -> str:
         return "-" if v is None else fmt.format(v)
 
+    names = ("tracker", "fixed_lag", "smoothed", "top_mode")
     head = (
         f"{'direction':<20}{'frames':>7}{'scored':>7}"
-        f"{'flip% trk':>10}{'smo':>6}{'top':>6}"
-        f"{'err mm trk':>11}{'smo':>6}{'top':>6}"
-        f"{'on/off':>7}{'jumps trk':>10}{'smo':>5}{'top':>5}{'stride trk':>11}{'top':>6}"
+        f"{'flip% trk':>10}{'lag':>6}{'smo':>6}{'top':>6}"
+        f"{'err mm trk':>11}{'lag':>5}{'smo':>5}{'top':>5}"
+        f"{'on/off':>7}{'jumps trk':>10}{'lag':>5}{'smo':>5}{'top':>5}"
+        f"{'stride trk':>11}{'lag':>5}{'smo':>5}{'top':>5}"
     )
     title = (
         f"mocapcam eval-directions — suite {r.get('suite', 'main')}, tracker {r['tracker']}, "
         f"clips in {r['folder']}"
     )
     lines = [title, "", head]
-    for name, c in r["clips"].items():
-        t, s, m = c["tracker"], c["smoothed"], c["top_mode"]
-        lines.append(
-            f"{name:<20}{c['frames']:>7}{c['scored']:>7}"
-            f"{f(t['flip_pct']):>10}{f(s['flip_pct']):>6}{f(m['flip_pct']):>6}"
-            f"{f(t['err_mm'], '{:.0f}'):>11}{f(s['err_mm'], '{:.0f}'):>6}"
-            f"{f(m['err_mm'], '{:.0f}'):>6}"
-            f"{c['switches']:>7}{t.get('jumps', 0):>10}{s.get('jumps', 0):>5}{m.get('jumps', 0):>5}"
-            f"{f(t.get('stride_ratio'), '{:.2f}'):>11}{f(m.get('stride_ratio'), '{:.2f}'):>6}"
+
+    def row(label: str, frames: str, c: dict[str, Any]) -> str:
+        d = [c.get(n, {}) for n in names]
+        return (
+            f"{label:<20}{frames:>7}{c['scored']:>7}"
+            f"{f(d[0].get('flip_pct')):>10}"
+            + "".join(f"{f(x.get('flip_pct')):>6}" for x in d[1:])
+            + f"{f(d[0].get('err_mm'), '{:.0f}'):>11}"
+            + "".join(f"{f(x.get('err_mm'), '{:.0f}'):>5}" for x in d[1:])
+            + f"{c['switches']:>7}{d[0].get('jumps', 0):>10}"
+            + "".join(f"{x.get('jumps', 0):>5}" for x in d[1:])
+            + f"{f(d[0].get('stride_ratio'), '{:.2f}'):>11}"
+            + "".join(f"{f(x.get('stride_ratio'), '{:.2f}'):>5}" for x in d[1:])
         )
+
+    for name, c in r["clips"].items():
+        lines.append(row(name, str(c["frames"]), c))
     o = r["overall"]
-    t, s, m = o["tracker"], o["smoothed"], o["top_mode"]
-    lines.append(
-        f"{'overall':<20}{'':>7}{o['scored']:>7}"
-        f"{f(t['flip_pct']):>10}{f(s['flip_pct']):>6}{f(m['flip_pct']):>6}"
-        f"{f(t['err_mm'], '{:.0f}'):>11}{f(s['err_mm'], '{:.0f}'):>6}{f(m['err_mm'], '{:.0f}'):>6}"
-        f"{o['switches']:>7}{t['jumps']:>10}{s['jumps']:>5}{m['jumps']:>5}"
-    )
+    lines.append(row("overall", "", o))
     lines += [
         "",
         (
-            f"scored = frames with the person in the picture and the tracker on; flip% = pelvis "
+            f"scored = frames with the person in the picture and the tracker on; trk = causal "
+            f"tracker, lag = fixed-lag smoother (live output), smo = offline smoother, top = "
+            f"per-frame top mode; flip% = pelvis "
             f"heading > 90 deg wrong; err = mean 3D joint error (pelvis-centred); on/off = "
             f"tracker switches per clip (ideal: 2 per pass, {o['passes']} passes in all); jumps = "
             f"consecutive scored frames with a joint moving > {JUMP_MM:.0f} mm; stride = mean "

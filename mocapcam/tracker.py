@@ -31,7 +31,6 @@ particle filters"), per tracked segment.
 
 from __future__ import annotations
 
-import itertools
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -87,12 +86,17 @@ class TrackerConfig:
     component's weight given to its depth-mirror twin (0.5: the silhouette says nothing about
     front/back; 0 disables twins and travel evidence); heading_kappa: von Mises concentration
     of the heading about the travel direction at full confidence (walkers face where they
-    go); flip_probability: per-frame probability, at full confidence, that a particle swaps
-    to its twin; travel_window: frames of image trajectory for the travel direction;
+    go); flip_probability: the per-frame hazard that the front/back branch changes (each
+    particle's belief about it leaks towards 1/2 by this much per frame); travel_window:
+    frames of image trajectory for the travel direction;
     travel_speed: ground speed (body heights per second) at which the travel direction's
     confidence is 1/2; focal_fov_deg: the vertical field of view assumed to place the
     person on the ground plane (the depth axis' scale; its sign does not depend on it).
-    seed: default seed.
+    swap_margin: a particle is replaced by its twin once its front/back belief favours the
+    twin by more than this (log-odds; hysteresis against flip-flopping on sideways walks).
+    fixed_lag: frames of delay of the fixed-lag smoother (`fixed_lag()`, the per-frame
+    output for live streams; at least travel_window // 2; 0: the smoother's forward pass
+    runs only in smooth(), at the end). seed: default seed.
     """
 
     n_particles: int = 500
@@ -115,10 +119,12 @@ class TrackerConfig:
     off_frames: int = 8
     twin_weight: float = 0.5
     heading_kappa: float = 2.0
-    flip_probability: float = 0.05
+    flip_probability: float = 0.02
+    swap_margin: float = 3.0
     travel_window: int = 15
     travel_speed: float = 0.25
     focal_fov_deg: float = 50.0
+    fixed_lag: int = 30
     seed: int = 0
 
     constraints: ClassVar[dict[str, Rule]] = {
@@ -139,9 +145,11 @@ class TrackerConfig:
         "twin_weight": Interval(0.0, 1.0, "left"),
         "heading_kappa": Interval(0.0, 1000.0),
         "flip_probability": Interval(0.0, 0.5, "neither"),
+        "swap_margin": Interval(0.0, 100.0),
         "travel_window": Interval(3, 10_000),
         "travel_speed": Interval(0.0, None, "neither"),
         "focal_fov_deg": Interval(5.0, 150.0),
+        "fixed_lag": Interval(0, 100_000),
         "seed": Interval(0, 2**63 - 1),
     }
     #: Stored smoothing history (history_particles x history_frames poses): memory bound.
@@ -352,7 +360,8 @@ class _Proposal:
     """The particles of one frame before weighting: states (N, order, P); lobs (N,) the
     observation term of each weight; lpdf (N,) log p(z | x_t); comp (N, K) per-component
     log-likelihoods; log_corr (N,) importance corrections of fresh draws; fresh: drawn
-    afresh from the density (a (re)start)."""
+    afresh from the density (a (re)start); branch (N,): each particle's front/back belief,
+    log P(the pose is x) - log P(it is twin(x)) (0 for fresh draws; None without twins)."""
 
     states: NDArray[np.float64]
     lobs: NDArray[np.float64]
@@ -360,6 +369,25 @@ class _Proposal:
     comp: NDArray[np.float64]
     log_corr: NDArray[np.float64]
     fresh: bool
+    branch: NDArray[np.float64] | None = None
+
+
+@dataclass
+class _Forward:
+    """The smoother's forward (max-product) pass over the current segment: its frames,
+    back-pointers (one (C,) array per frame after the first), the scores delta (C,) of the
+    latest frame's candidates cand (C, order, P)."""
+
+    frames: deque[int] = field(default_factory=deque)
+    back: deque[NDArray[np.int16]] = field(default_factory=deque)
+    delta: NDArray[np.float64] | None = None
+    cand: NDArray[np.float64] | None = None
+
+    def reset(self) -> None:
+        self.frames, self.back, self.delta, self.cand = deque(), deque(), None, None
+
+    def copy(self) -> _Forward:
+        return _Forward(deque(self.frames), deque(self.back), self.delta, self.cand)
 
 
 class CondensationTracker:
@@ -394,12 +422,18 @@ class CondensationTracker:
         # particles = distinct[parents] (resampling duplicates; dynamics run once per row)
         self._distinct: NDArray[np.float64] | None = None
         self._parents: NDArray[np.intp] | None = None
+        self._branch: NDArray[np.float64] | None = None  # (N,) front/back log-odds
         self.presence_posterior = 0.0
         self.tracking = False
         self.switches = 0  # on/off changes so far
         self._lost_count = 0
         self._off_count = 0
         self._records: list[TrackRecord] = []
+        self._fwd = _Forward()  # the smoother's forward pass (fixed lag / smooth())
+        self._next_fwd = 0  # first frame not yet in the forward pass
+        self._final: dict[int, NDArray[np.float64]] = {}  # finished segments' MAP poses
+        self._lagged: dict[int, NDArray[np.float64]] = {}  # fixed-lag outputs by frame
+        self._last_lagged: tuple[int, NDArray[np.float64]] | None = None
         self._stored: deque[int] = deque()  # frame numbers whose records hold particles
         self._ground: deque[NDArray[np.float64]] = deque(maxlen=self.cfg.travel_window)
 
@@ -443,7 +477,9 @@ class CondensationTracker:
         pose = self._pose(prop, w, modes, mode_comp, density)
         # 8. history (for smooth()) and resampling
         self._append(self._record(prop, w, pose, ground))
-        self._set_particles(prop.states, resample(w, self.rng, self.cfg.resampler))
+        idx = resample(w, self.rng, self.cfg.resampler)
+        self._set_particles(prop.states, idx)
+        self._branch = None if prop.branch is None else prop.branch[idx]
         return TrackState(True, prop.fresh, pose, modes, mode_w, log_lik)
 
     # ------------------------------------------------------------ update phases
@@ -494,7 +530,7 @@ class CondensationTracker:
 
     def _off(self, ground: NDArray[np.float64]) -> TrackState:
         p_dim = self.dynamics.dim
-        self.particles = self._distinct = self._parents = None
+        self.particles = self._distinct = self._parents = self._branch = None
         self._lost_count = 0
         nan = np.full(p_dim, np.nan)
         self._append(TrackRecord(False, False, nan, None, None, ground=ground))
@@ -526,7 +562,8 @@ class CondensationTracker:
         states = self._fresh(density, n)
         comp = component_log_likelihoods(density, states[:, 0])
         lpdf = logsumexp(comp, axis=1)
-        return _Proposal(states, lpdf, lpdf, comp, np.zeros(n), True)
+        branch = np.zeros(n) if self.resolves_twins else None
+        return _Proposal(states, lpdf, lpdf, comp, np.zeros(n), True, branch)
 
     def _fresh(self, density: PoseDensity, n: int) -> NDArray[np.float64]:
         return self.dynamics.init_states(density.sample(n, self.rng), self.rng)
@@ -556,7 +593,11 @@ class CondensationTracker:
             log_corr[where] = self._fresh_correction(
                 prior_mean, states[where, 0], lpdf[where], counts
             )
-        return _Proposal(states, lobs, lpdf, comp, log_corr, False)
+        branch = None
+        if self.resolves_twins:
+            branch = np.zeros(n) if self._branch is None else self._branch.copy()
+            branch[where] = 0.0
+        return _Proposal(states, lobs, lpdf, comp, log_corr, False, branch)
 
     def _lost_test(self, prop: _Proposal, density: PoseDensity) -> float:
         """Mean particle likelihood (log); counts frames whose per-dimension log ratio to
@@ -571,31 +612,44 @@ class CondensationTracker:
         return log_lik
 
     def _front_back(self, prop: _Proposal) -> NDArray[np.float64]:
-        """Travel-direction evidence on each particle's heading, and the branch move: each
-        particle swaps to its depth-mirror twin with probability proportional to
-        flip_probability * confidence * contrast * (twin's evidence x twin's likelihood),
-        contrast = |cos(heading) cos(travel)| (how far the evidence tells the two apart).
-        Returns the
-        per-particle log weight factor (zeros when nothing is known)."""
+        """Front/back as a Rao-Blackwellised binary variable per particle: each particle
+        stands for the pair {x, twin(x)} (the same silhouette) with the belief
+        l = log P(pose = x) - log P(pose = twin(x)), so both branches survive in every
+        particle until the evidence arrives (particle counts would decide it at random and
+        lose the other branch by resampling).
+
+        Per frame: the belief leaks towards 1/2 with the per-frame branch hazard
+        flip_probability, then adds the evidence: the travel direction on the heading
+        (von Mises, heading_evidence) and the observation's own front/back asymmetry
+        (log p(z | twin x) - log p(z | x), zero at twin_weight 0.5). The particle's weight
+        gets the evidence marginalised over its branch. Particles whose belief turns
+        negative are replaced by their twins (belief negated), so that the states always
+        hold each particle's likelier branch. Returns the per-particle log weight factor."""
         n = prop.states.shape[0]
-        if not self.resolves_twins:
+        if not self.resolves_twins or prop.branch is None:
             return np.zeros(n)
-        theta, conf = travel_direction(np.array(self._ground), self.dynamics.fps, self.cfg)
-        if conf <= 0 or self.cfg.heading_kappa == 0:
-            return np.zeros(n)
-        h = self.space.heading(prop.states[:, 0])  # type: ignore[union-attr]
-        e, e_twin = heading_evidence(h, theta, conf * self.cfg.heading_kappa)
-        d_obs = self._twin_log_ratio(prop.comp)
-        # swap only where the evidence tells the twins apart: e - e_twin = 2 kappa conf
-        # cos(h) cos(theta) is ~0 for a sideways walker (its twin's heading is its own)
-        contrast = np.abs(e - e_twin) / (2.0 * self.cfg.heading_kappa * conf)
-        s = self.cfg.flip_probability * conf * contrast
-        keep = np.log1p(-s) + e
-        flip = np.log(np.maximum(s, 1e-300)) + e_twin + self.cfg.likelihood_power * d_obs
-        log_z = np.logaddexp(keep, flip)
-        swap = self.rng.random(n) < np.exp(flip - log_z)
+        cfg = self.cfg
+        theta, conf = travel_direction(np.array(self._ground), self.dynamics.fps, cfg)
+        lp = cfg.likelihood_power
+        d_obs = self._twin_log_ratio(prop.comp)  # log p(z | twin x) - log p(z | x)
+        if conf > 0 and cfg.heading_kappa > 0:
+            h = self.space.heading(prop.states[:, 0])  # type: ignore[union-attr]
+            e, e_twin = heading_evidence(h, theta, conf * cfg.heading_kappa)
+        else:
+            e = e_twin = np.zeros(n)
+        haz = cfg.flip_probability
+        l0 = prop.branch
+        l0 = np.logaddexp(np.log1p(-haz) + l0, np.log(haz)) - np.logaddexp(
+            np.log(haz) + l0, np.log1p(-haz)
+        )
+        there = e_twin + lp * d_obs
+        log_z = np.logaddexp(-np.logaddexp(0.0, -l0) + e, -np.logaddexp(0.0, l0) + there)
+        belief = l0 + e - there
+        swap = belief < -cfg.swap_margin
         if swap.any():
             self._swap_to_twins(prop, swap, d_obs)
+            belief[swap] = -belief[swap]
+        prop.branch = belief
         return log_z
 
     def _twin_log_ratio(self, comp: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -604,6 +658,8 @@ class CondensationTracker:
         their twins (without the twin_weight split), p(x) = (1 - b) A + b B and, the twin
         being an isometry, p(twin x) = (1 - b) B + b A."""
         b = self.cfg.twin_weight
+        if b == 0.5:  # symmetric: the silhouette says nothing about front/back
+            return np.zeros(comp.shape[0])
         k = comp.shape[1] // 2
         log_a = logsumexp(comp[:, :k], axis=1) - np.log1p(-b)
         log_b = logsumexp(comp[:, k:], axis=1) - np.log(b)
@@ -739,6 +795,7 @@ class CondensationTracker:
             while len(self._stored) > self.cfg.history_frames:
                 old = self._stored.popleft()
                 self._records[old] = self._records[old].without_particles()
+        self._advance_smoother()
 
     # ------------------------------------------------------------------ output
     @property
@@ -767,30 +824,134 @@ class CondensationTracker:
         particle subsets and, with a pose space, their depth-mirror twins, with transition
         N(x_t; mean(x_{t-1}, x_{t-2}), (smooth_noise_scale^2) Q) and emission
         likelihood_power * log p(z_t | x_t) + the heading evidence of the travel direction
-        (estimated offline, from a window centred on each frame). So the branch that is
-        consistent over the whole segment wins, also where the evidence came later. NaN rows
-        where the tracker was off; frames whose particles left the history window keep
-        their filtered pose."""
+        (from a window centred on each frame). So the branch that is consistent over the
+        whole segment wins, also where the evidence came later. NaN rows where the tracker
+        was off. The forward (max-product) pass runs during the stream (see fixed_lag);
+        smooth() finishes it for the last frames and backtracks, without changing the
+        tracker's state. Frames whose back-pointers or particles left the history window
+        keep their fixed-lag pose (their filtered pose without a fixed lag)."""
         out = self.filtered().copy()
         if not self._records:
             return out
-        theta, conf = self._offline_travel()
-        seg: list[int] = []
-        for t, r in enumerate(self._records):
-            if r.tracked and r.states is not None and not r.new_segment and seg:
-                seg.append(t)
-                continue
-            if seg:
-                self._viterbi(seg, out, theta, conf)
-            seg = [t] if (r.tracked and r.states is not None) else []
-        if seg:
-            self._viterbi(seg, out, theta, conf)
+        for t, pose in self._final.items():
+            out[t] = pose
+        for t, pose in self._lagged.items():
+            if t not in self._final:
+                out[t] = pose
+        fwd = self._fwd.copy()
+        for f in range(self._next_fwd, len(self._records)):
+            self._forward_step(fwd, f, out)
+        self._backtrack(fwd, out)
         return out
 
-    def _offline_travel(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(T,) travel direction and confidence per frame from a centred window."""
-        ground = np.stack([r.ground for r in self._records])
-        return travel_directions(ground, self.dynamics.fps, self.cfg)
+    def fixed_lag(self) -> tuple[int, NDArray[np.float64]] | None:
+        """The fixed-lag smoother's output after the latest update: (frame number, pose (P,))
+        for the frame `fixed_lag` frames back (the MAP path over the particles and twins
+        given everything seen up to now; NaN pose where the tracker was off there), or
+        None before the first such frame or with fixed_lag = 0."""
+        return self._last_lagged
+
+    def lagged(self) -> NDArray[np.float64]:
+        """(T, P) the fixed-lag outputs of all frames so far, each as output `fixed_lag`
+        frames after it; the last fixed_lag frames (not output yet) as smooth() has them,
+        i.e. what a live stream outputs when it ends."""
+        out = self.smooth()
+        for t, pose in self._lagged.items():
+            out[t] = pose
+        return out
+
+    # -------------------------------------------------------- the smoother's forward pass
+    def _advance_smoother(self) -> None:
+        """After each update: feed the frames whose centred travel window is complete into
+        the forward pass, then output the fixed-lag pose."""
+        if self.cfg.fixed_lag == 0:
+            return
+        half = self.cfg.travel_window // 2
+        last = len(self._records) - 1
+        while self._next_fwd <= last - half:
+            self._forward_step(self._fwd, self._next_fwd, None)
+            self._next_fwd += 1
+        f = last - max(self.cfg.fixed_lag, half)
+        if f < 0:
+            return
+        pose = self._records[f].pose.copy()
+        fwd = self._fwd
+        if fwd.frames and fwd.frames[0] <= f <= fwd.frames[-1]:
+            pose = self._pose_on_path(fwd, f)
+        elif f in self._final:
+            pose = self._final[f].copy()
+        self._lagged[f] = pose
+        while len(self._lagged) > max(self.cfg.history_frames, 1):
+            self._lagged.pop(next(iter(self._lagged)))
+        self._last_lagged = (f, pose)
+
+    def _forward_step(self, fwd: _Forward, f: int, out: NDArray[np.float64] | None) -> None:
+        """One max-product step: frame f's candidates join the current segment (a new
+        segment starts at re-initialisations and after frames without particles; the
+        finished one is backtracked into out, or into self._final when out is None)."""
+        rec = self._records[f]
+        usable = rec.tracked and rec.states is not None
+        joins = usable and not rec.new_segment and bool(fwd.frames) and fwd.frames[-1] == f - 1
+        if not joins and fwd.frames:
+            self._backtrack(fwd, out)
+            fwd.reset()
+        if not usable:
+            return
+        theta, conf = self._travel_at(f)
+        cand, em = self._candidates(rec, theta, conf)
+        if fwd.frames:
+            score = fwd.delta[:, None] + self._smooth_transition(
+                fwd.cand, cand, self.cfg.smooth_noise_scale
+            )
+            arg = np.argmax(score, axis=0)
+            fwd.back.append(arg.astype(np.int16))
+            fwd.delta = score[arg, np.arange(score.shape[1])] + em
+        else:
+            fwd.delta = em
+        fwd.frames.append(f)
+        fwd.cand = cand
+        limit = max(self.cfg.history_frames, 1)
+        while len(fwd.frames) > limit:  # bounded: the oldest frames keep their lagged pose
+            fwd.frames.popleft()
+            fwd.back.popleft()
+
+    def _travel_at(self, f: int) -> tuple[float, float]:
+        """Travel direction and confidence of frame f from the window centred on it."""
+        half = self.cfg.travel_window // 2
+        lo, hi = max(0, f - half), min(len(self._records), f + half + 1)
+        if not np.isfinite(self._records[f].ground[0]):
+            return 0.0, 0.0
+        ground = np.stack([r.ground for r in self._records[lo:hi]])
+        return _travel_fit(ground, self.dynamics.fps, self.cfg.travel_speed)
+
+    def _backtrack(self, fwd: _Forward, out: NDArray[np.float64] | None) -> None:
+        """Write the MAP path of the segment in fwd into out (or into self._final)."""
+        if not fwd.frames:
+            return
+        j = int(np.argmax(fwd.delta))
+        frames = list(fwd.frames)
+        for i in range(len(frames) - 1, -1, -1):
+            pose = self._smoothed_pose(self._records[frames[i]], j)
+            if pose is not None:
+                if out is None:
+                    self._final[frames[i]] = pose
+                else:
+                    out[frames[i]] = pose
+            if i:
+                j = int(fwd.back[i - 1][j])
+        if out is None:
+            while len(self._final) > max(self.cfg.history_frames, 1):
+                self._final.pop(next(iter(self._final)))
+
+    def _pose_on_path(self, fwd: _Forward, f: int) -> NDArray[np.float64]:
+        """Frame f's pose on the MAP path ending at the forward pass's latest frame."""
+        j = int(np.argmax(fwd.delta))
+        i = len(fwd.frames) - 1
+        while fwd.frames[i] > f:
+            j = int(fwd.back[i - 1][j])
+            i -= 1
+        pose = self._smoothed_pose(self._records[f], j)
+        return self._records[f].pose.copy() if pose is None else pose
 
     def _candidates(
         self, rec: TrackRecord, theta: float, conf: float
@@ -808,30 +969,6 @@ class CondensationTracker:
         )
         return np.concatenate([st, tw]), np.concatenate([em + e, em_tw + e_tw])
 
-    def _viterbi(
-        self,
-        frames: list[int],
-        out: NDArray[np.float64],
-        theta: NDArray[np.float64],
-        conf: NDArray[np.float64],
-    ) -> None:
-        """Max-product over the candidates of consecutive frames; writes rows of out."""
-        scale = self.cfg.smooth_noise_scale
-        recs = [self._records[t] for t in frames]
-        cands = [self._candidates(r, theta[t], conf[t]) for r, t in zip(recs, frames, strict=True)]
-        delta = cands[0][1]
-        back = []
-        for (prev, _), (cur, em) in itertools.pairwise(cands):
-            score = delta[:, None] + self._smooth_transition(prev, cur, scale)
-            arg = np.argmax(score, axis=0)
-            back.append(arg)
-            delta = score[arg, np.arange(score.shape[1])] + em
-        j = int(np.argmax(delta))
-        for i in range(len(frames) - 1, -1, -1):
-            out[frames[i]] = self._smoothed_pose(recs[i], cands[i][0], j)
-            if i:
-                j = int(back[i - 1][j])
-
     def _smooth_transition(
         self, prev: NDArray[np.float64], cur: NDArray[np.float64], scale: float
     ) -> NDArray[np.float64]:
@@ -848,17 +985,19 @@ class CondensationTracker:
         cross = dyn.log_transition(prev[:m], cur[m:, 0], scale)
         return np.block([[same, cross], [cross, same]])
 
-    def _smoothed_pose(
-        self, rec: TrackRecord, cand: NDArray[np.float64], j: int
-    ) -> NDArray[np.float64]:
-        """The Viterbi candidate j's pose: itself ("particle"), or the mean of the stored
-        particles in its density component ("mode"; the twin of that mean for a twin)."""
+    def _smoothed_pose(self, rec: TrackRecord, j: int) -> NDArray[np.float64] | None:
+        """Candidate j's pose (j >= M: the twin of stored particle j - M): itself
+        ("particle"), or the mean of the stored particles in its density component ("mode";
+        the twin of that mean for a twin). None when the frame's particles are gone."""
+        if rec.states is None:
+            return None
+        m = rec.states.shape[0]
         if self.cfg.smooth_output == "particle":
-            return cand[j, 0]
-        m = rec.labels.shape[0]  # type: ignore[union-attr]
-        same = rec.labels == rec.labels[j % m]  # type: ignore[index]
-        mean = rec.states[same, 0].astype(np.float64).mean(axis=0)  # type: ignore[index]
-        return self.space.twin(mean) if j >= m else mean  # type: ignore[union-attr]
+            x = rec.states[j % m, 0].astype(np.float64)
+        else:
+            same = rec.labels == rec.labels[j % m]  # type: ignore[index]
+            x = rec.states[same, 0].astype(np.float64).mean(axis=0)
+        return self.space.twin(x) if j >= m else x  # type: ignore[union-attr]
 
 
 def stack_states(states: Sequence[TrackState], n_modes: int) -> dict[str, NDArray]:

@@ -88,9 +88,26 @@ def test_table_formats() -> None:
         }
     }
     row["smoothed"] = dict(row["tracker"])
+    row["fixed_lag"] = dict(row["tracker"], flips=0, flip_pct=0.0)
     row["top_mode"] = dict(row["tracker"], flips=5, flip_pct=50.0)
     rows = {"towards": {"frames": 12, "present": 10, "scored": 10, "switches": 2, **row}}
     rep = {"tracker": "t", "folder": "f", "clips": rows, "overall": pooled(rows)}
     text = format_directions(rep)
-    assert "towards" in text and "overall" in text
+    assert "towards" in text and "overall" in text and "lag" in text
     assert rep["overall"]["top_mode"]["flip_pct"] == 50.0
+    assert rep["overall"]["fixed_lag"]["flip_pct"] == 0.0
+    assert rep["overall"]["tracker"]["stride_ratio"] == 0.9
+
+
+def test_suites_are_disjoint_in_what_they_hold_out() -> None:
+    """The held-out suite shares no (direction, character) with the main one and uses the
+    holdout characters, other camera heights, a running clip (contract 4)."""
+    from mocapcam.directions import HELDOUT, SUITE, SUITES
+
+    assert SUITES["main"] is SUITE and SUITES["heldout"] is HELDOUT
+    main = {(d, c.character) for c in SUITE for d in c.directions}
+    held = {(d, c.character) for c in HELDOUT for d in c.directions}
+    assert not main & held
+    assert {c.character for c in HELDOUT} == {"olga", "pete"}
+    assert any("run" in s for c in HELDOUT for s in c.clips)
+    assert any(c.elevation != 4.0 for c in HELDOUT)

@@ -405,6 +405,11 @@ def test_walk_towards_the_camera_is_tracked_with_the_right_heading():
     assert _flipped(space, pose[settled], x[settled]).mean() <= 0.05
     smooth = tracker.smooth()
     assert _flipped(space, smooth[2:], x[2:]).mean() <= 0.05  # the smoother: from the start
+    # the fixed-lag smoother (the live output, 1 s late): right from the start too
+    lagged = tracker.lagged()
+    assert _flipped(space, lagged[2:], x[2:]).mean() <= 0.05
+    f, pose = tracker.fixed_lag()
+    assert f == len(x) - 1 - tracker.cfg.fixed_lag and np.allclose(pose, lagged[f])
     # without a pose space (no twins, no travel evidence) it follows the likelier twin
     plain = CondensationTracker(model.dynamics, TrackerConfig(), seed=0)
     pose0 = np.stack([plain.update(e, s).pose for e, s in zip(estimates, silhouettes, strict=True)])
