@@ -112,10 +112,8 @@ def run_with_exports(
     dynamics at the source's rate), then the exports {"bvh"|"csv"|"trc"|"c3d": path} from
     the stream's poses (through a temporary `--poses-out` when none is asked for). The
     export paths are checked with the other outputs before the stream starts."""
-    from .atomic import check_outputs
-    from .export import PoseTrack, export_track
-    from .model import load_npz
-    from .run import RunOutputs, run_stream
+    from .atomic import check_outputs, hold_locks
+    from .run import RunOutputs
 
     outputs = outputs if outputs is not None else RunOutputs(rerun=False)
     exports = {k: Path(v) for k, v in (exports or {}).items() if v is not None}
@@ -125,6 +123,25 @@ def run_with_exports(
     spec_path = None if kind == "camera" or spec is None else Path(str(spec))
     labelled = {**outputs.labelled(), **{f"--{k}-out": p for k, p in exports.items()}}
     check_outputs(labelled, [spec_path, run_kw.get("truth"), *run_kw.get("inputs", ())])
+    # the exports are written after the stream: their locks are taken before it starts
+    with hold_locks({f"--{k}-out": p for k, p in exports.items()}):
+        return _run_and_export(kind, spec, outputs, exports, export_options, keep_poses, run_kw)
+
+
+def _run_and_export(
+    kind: str,
+    spec: Any,
+    outputs: Any,
+    exports: dict[str, Path],
+    export_options: Any,
+    keep_poses: bool,
+    run_kw: dict[str, Any],
+) -> RunResult:
+    """The stream, then the exports from its poses (`run_with_exports`)."""
+    from .export import PoseTrack, export_track
+    from .model import load_npz
+    from .run import run_stream
+
     want = bool(exports) or keep_poses
     arrays = None
     with tempfile.TemporaryDirectory(prefix="mocapcam-") as tmp:

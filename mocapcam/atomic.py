@@ -10,6 +10,10 @@ its target and renamed into place only when the run succeeds.
   (`walk.rrd` -> `walk.partial.rrd`: the suffix is kept so that viewers still open it), and
   on a clean exit renames it onto the target. On an error or an interrupt the previous
   target is untouched and the partial file stays under its `.partial` name.
+- `hold_locks({label: target})` takes only the locks, for a command that writes outputs at
+  its end (exports after a run, eval-track's CSV and plot): a second run on the same
+  output is refused at the start, not after the work; the command's own `OutputFile` /
+  `write_atomically` of those targets (same thread) then write under the held lock.
 
 Every failure is an `OutputError` naming the path and the reason (exit code 4).
 """
@@ -21,6 +25,7 @@ import fcntl
 import logging
 import os
 from collections.abc import Callable, Iterable, Mapping
+from contextlib import ExitStack
 from pathlib import Path
 from types import TracebackType
 from typing import Self
@@ -29,7 +34,18 @@ from .errors import OutputError
 
 log = logging.getLogger("mocapcam")
 
-__all__ = ["OutputFile", "check_outputs", "os_error_reason", "partial_path", "write_atomically"]
+__all__ = [
+    "OutputFile",
+    "OutputLock",
+    "check_outputs",
+    "hold_locks",
+    "os_error_reason",
+    "partial_path",
+    "write_atomically",
+]
+
+#: Lock files held by this process: (resolved lock path, thread id) -> [fd, holders].
+_HELD: dict[tuple[Path, int], list[int]] = {}
 
 
 def partial_path(target: str | Path) -> Path:
@@ -96,25 +112,32 @@ def check_outputs(
     return given
 
 
-class OutputFile:
-    """One output file written atomically (see the module docstring).
+class OutputLock:
+    """The lock file beside an output target (`.walk.rrd.lock`): an advisory `flock`, so a
+    second mocapcam run on the same target is refused with one line (naming the holder's
+    pid); the kernel releases it if the process dies. share: writers of the same target
+    in this thread while it is held (`OutputFile`, `write_atomically`) write under it
+    instead of being refused (`hold_locks` around a command that writes at its end)."""
 
-    `path` is where the writer writes (the partial name); `target` the final name.
-    """
-
-    def __init__(self, target: str | Path, label: str = "output") -> None:
+    def __init__(self, target: str | Path, label: str = "output", share: bool = False) -> None:
         self.target = Path(target)
         self.label = label
-        self.path = partial_path(self.target)
         self.lock = lock_path(self.target)
-        self.committed = False
+        self.share = share
+        self._key: tuple[Path, int] | None = None
         self._fd: int | None = None
 
     def describe(self, reason: str) -> str:
         return f"{self.label} {self.target}: {reason}"
 
-    # ------------------------------------------------------------------ lock
-    def _acquire(self) -> None:
+    def __enter__(self) -> Self:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def acquire(self) -> None:
         if self.target.is_dir():
             raise OutputError(self.describe("is a folder (expected a file path)"))
         try:
@@ -125,6 +148,21 @@ class OutputFile:
             raise OutputError(
                 self.describe(f"cannot create its folder ({os_error_reason(e)})")
             ) from None
+        import threading
+
+        key = (self.lock.resolve(), threading.get_ident())
+        held = _HELD.get(key)
+        if held is not None:  # shared by a hold_locks of this thread around the command
+            held[1] += 1
+            self._key = key
+        elif self.share:
+            _HELD[key] = [self._take(), 1]
+            self._key = key
+        else:
+            self._fd = self._take()
+
+    def _take(self) -> int:
+        """The lock file's descriptor, flock'ed (OutputError when another run holds it)."""
         for _ in range(10):
             try:
                 fd = os.open(self.lock, os.O_RDWR | os.O_CREAT, 0o644)
@@ -148,31 +186,70 @@ class OutputFile:
             except FileNotFoundError:
                 same = False
             if same:
-                self._fd = fd
                 try:
                     os.ftruncate(fd, 0)
                     os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
                 except OSError:
                     pass  # the pid is only for the message; a full disk must not stop us here
-                return
+                return fd
             os.close(fd)
         raise OutputError(self.describe(f"cannot take the lock file {self.lock}"))
 
-    def _release(self) -> None:
-        if self._fd is not None:
-            try:
-                self.lock.unlink(missing_ok=True)
-            finally:
-                os.close(self._fd)
-                self._fd = None
+    def release(self) -> None:
+        key, self._key = self._key, None
+        fd, self._fd = self._fd, None
+        held = _HELD.get(key) if key is not None else None
+        if held is not None:
+            held[1] -= 1
+            if held[1] > 0:
+                return
+            del _HELD[key]  # type: ignore[arg-type]
+            fd = held[0]
+        if fd is None:
+            return
+        try:
+            self.lock.unlink(missing_ok=True)
+        finally:
+            os.close(fd)
+
+
+def hold_locks(outputs: Mapping[str, str | Path | None]) -> ExitStack:
+    """An ExitStack holding the `OutputLock` of every given output ({label: path or None})."""
+    stack = ExitStack()
+    try:
+        for label, path in outputs.items():
+            if path is not None:
+                stack.enter_context(OutputLock(path, label, share=True))
+    except BaseException:
+        stack.close()
+        raise
+    return stack
+
+
+class OutputFile:
+    """One output file written atomically (see the module docstring).
+
+    `path` is where the writer writes (the partial name); `target` the final name.
+    """
+
+    def __init__(self, target: str | Path, label: str = "output") -> None:
+        self.target = Path(target)
+        self.label = label
+        self.path = partial_path(self.target)
+        self._lock = OutputLock(self.target, label)
+        self.lock = self._lock.lock
+        self.committed = False
+
+    def describe(self, reason: str) -> str:
+        return f"{self.label} {self.target}: {reason}"
 
     # ------------------------------------------------------------------ life cycle
     def __enter__(self) -> Self:
-        self._acquire()
+        self._lock.acquire()
         try:
             self.path.unlink(missing_ok=True)  # a partial file of an earlier failed run
         except OSError as e:
-            self._release()
+            self._lock.release()
             raise OutputError(
                 self.describe(f"cannot replace {self.path} ({os_error_reason(e)})")
             ) from None
@@ -205,7 +282,7 @@ class OutputFile:
                 else:
                     self.path.unlink(missing_ok=True)
         finally:
-            self._release()
+            self._lock.release()
 
 
 def write_atomically(

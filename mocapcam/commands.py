@@ -8,7 +8,7 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .atomic import check_outputs, write_atomically
+from .atomic import check_outputs, hold_locks, write_atomically
 from .config import DEFAULT_MOCAP, Config, load_config
 from .errors import InputError, UsageError
 from .model import PoseModel
@@ -216,9 +216,12 @@ def cmd_export(args: argparse.Namespace) -> int:
     outs = {k: getattr(args, f"{k}_out") for k in ("bvh", "csv", "trc", "c3d")}
     if not any(outs.values()):
         raise InputError("nothing to export: give --bvh-out, --csv-out, --trc-out or --c3d-out")
-    space = PoseModel.load(args.model).pose_space if args.model is not None else None
-    track = PoseTrack.load(args.poses, space=space)
-    summary = export_track(track, **outs, options=export_options(args))
+    labelled = {f"--{k}-out": v for k, v in outs.items()}
+    check_outputs(labelled, [args.poses, args.model])
+    with hold_locks(labelled):  # a second export to the same file is refused at once
+        space = PoseModel.load(args.model).pose_space if args.model is not None else None
+        track = PoseTrack.load(args.poses, space=space)
+        summary = export_track(track, **outs, options=export_options(args))
     log.info("mocapcam: %s", summary_line(summary))
     return 0
 
@@ -342,14 +345,18 @@ def cmd_eval_track(args: argparse.Namespace) -> int:
     cfg = _config(args)
     video = args.video or DEMO_VIDEO
     truth = args.truth or (DEMO_TRUTH if args.video is None else Path(video).with_suffix(".npz"))
-    report = evaluate_tracking(
-        video,
-        truth,
-        args.model,
-        cfg,
-        out_prefix=args.out,
-        threshold_deg=args.threshold,
-    )
+    prefix = Path(args.out)
+    outs = {"--out (csv)": prefix.with_suffix(".csv"), "--out (png)": prefix.with_suffix(".png")}
+    check_outputs(outs, [video, truth, args.model, args.config])
+    with hold_locks(outs):  # written atomically at the end; a second run is refused now
+        report = evaluate_tracking(
+            video,
+            truth,
+            args.model,
+            cfg,
+            out_prefix=prefix,
+            threshold_deg=args.threshold,
+        )
     print(format_tracking(report))
     return 0
 
@@ -357,6 +364,8 @@ def cmd_eval_track(args: argparse.Namespace) -> int:
 def cmd_eval_background(args: argparse.Namespace) -> int:
     from .conditions import eval_background_report
 
+    if args.out:
+        check_outputs({"--out": args.out}, [args.config, args.cache, args.mocap])
     text = eval_background_report(
         args.mocap,
         args.condition,
@@ -367,13 +376,15 @@ def cmd_eval_background(args: argparse.Namespace) -> int:
     )
     print(text)
     if args.out:
-        Path(args.out).write_text(text + "\n")
+        write_atomically(args.out, lambda p: p.write_text(text + "\n"))
     return 0
 
 
 def cmd_eval_directions(args: argparse.Namespace) -> int:
     from .directions import evaluate_directions, format_directions, write_json
 
+    if args.out is not None:
+        check_outputs({"--out": args.out}, [args.config, args.model, args.clips])
     cfg = _config(args)
     report = evaluate_directions(
         args.clips,
@@ -388,7 +399,7 @@ def cmd_eval_directions(args: argparse.Namespace) -> int:
     )
     print(format_directions(report))
     if args.out is not None:
-        write_json(report, args.out)
+        write_atomically(args.out, lambda p: write_json(report, p))
     return 0
 
 

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .atomic import write_atomically
 from .config import Config, replace
 from .containers import DensityBatch
 from .errors import InputError
@@ -571,8 +572,44 @@ def evaluate_tracking(
         }
 
     out_prefix = Path(out_prefix)
-    out_prefix.parent.mkdir(parents=True, exist_ok=True)
-    with open(out_prefix.with_suffix(".csv"), "w", newline="") as f:
+    # CSV and PNG: written under a partial name and renamed (mocapcam.atomic)
+    write_atomically(
+        out_prefix.with_suffix(".csv"),
+        lambda p: _write_track_csv(p, present, tracked, reinit, e_track, e_top, e_smooth),
+        "--out",
+    )
+    if _can_plot(out_prefix.with_suffix(".png")):
+        write_atomically(
+            out_prefix.with_suffix(".png"),
+            lambda p: _plot(p, present, e_track, e_top, e_smooth, reinit),
+            "--out",
+        )
+    return {
+        "video": str(video),
+        "frames": F,
+        "present": int(present.sum()),
+        "pipeline_fps": fps,
+        "tracked_while_present": int(np.sum(tracked & present)),
+        "false_detections_while_absent": int(np.sum(tracked & ~present)),
+        "reinitialisations": int(reinit.sum()),
+        "recovery_frames": recover,
+        "recovery_threshold_deg": threshold_deg,
+        "switch_on_frames": switch_on,
+        "tracker": summary(e_track, track),
+        "top_mode": summary(e_top, top),
+        "top_mode_on_tracked_frames": summary(
+            np.where(e_track >= 0, e_top, -1.0), np.where(tracked[:, None], top, np.nan)
+        ),
+        "smoothed": summary(e_smooth, smooth),
+        "csv": str(out_prefix.with_suffix(".csv")),
+        "png": str(out_prefix.with_suffix(".png")),
+    }
+
+
+def _write_track_csv(path: Path, present, tracked, reinit, e_track, e_top, e_smooth) -> None:
+    """eval-track's per-frame CSV."""
+    F = len(present)
+    with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(
             [
@@ -597,27 +634,6 @@ def evaluate_tracking(
                     f"{e_smooth[i]:.3f}",
                 ]
             )
-    _plot(out_prefix.with_suffix(".png"), present, e_track, e_top, e_smooth, reinit)
-    return {
-        "video": str(video),
-        "frames": F,
-        "present": int(present.sum()),
-        "pipeline_fps": fps,
-        "tracked_while_present": int(np.sum(tracked & present)),
-        "false_detections_while_absent": int(np.sum(tracked & ~present)),
-        "reinitialisations": int(reinit.sum()),
-        "recovery_frames": recover,
-        "recovery_threshold_deg": threshold_deg,
-        "switch_on_frames": switch_on,
-        "tracker": summary(e_track, track),
-        "top_mode": summary(e_top, top),
-        "top_mode_on_tracked_frames": summary(
-            np.where(e_track >= 0, e_top, -1.0), np.where(tracked[:, None], top, np.nan)
-        ),
-        "smoothed": summary(e_smooth, smooth),
-        "csv": str(out_prefix.with_suffix(".csv")),
-        "png": str(out_prefix.with_suffix(".png")),
-    }
 
 
 def flip_threshold(space: Any) -> float:
@@ -626,17 +642,24 @@ def flip_threshold(space: Any) -> float:
     return 1.2
 
 
-def _plot(path: Path, present, e_track, e_top, e_smooth, reinit) -> None:
-    try:
-        import matplotlib
-    except ImportError:  # an optional extra: the CSV is written, the picture is not
-        import logging
+def _can_plot(path: Path) -> bool:
+    """matplotlib is there (an optional extra: without it the CSV is written, the picture
+    is not, and a warning says so)."""
+    import importlib.util
 
-        logging.getLogger("mocapcam").warning(
-            "mocapcam: %s not drawn: the plot needs matplotlib (pip install 'mocapcam[plots]')",
-            path,
-        )
-        return
+    if importlib.util.find_spec("matplotlib") is not None:
+        return True
+    import logging
+
+    logging.getLogger("mocapcam").warning(
+        "mocapcam: %s not drawn: the plot needs matplotlib (pip install 'mocapcam[plots]')",
+        path,
+    )
+    return False
+
+
+def _plot(path: Path, present, e_track, e_top, e_smooth, reinit) -> None:
+    import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -36,8 +36,6 @@ stops) does not depend on either.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,6 +46,7 @@ from numpy.typing import NDArray
 from scipy.ndimage import median_filter
 from scipy.spatial.transform import Rotation, Slerp
 
+from .atomic import write_atomically
 from .errors import InputError, ShapeError
 from .motion import matrix_to_euler
 from .pose import PoseSpace
@@ -453,24 +452,10 @@ def _forward(local: np.ndarray, root: np.ndarray, offsets: np.ndarray, parents: 
 
 
 # --------------------------------------------------------------------------- writers
-def _atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
-    """write(tmp) to a temporary file beside `path`, then rename it onto `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
-    )
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+def _atomic_write(path: str | Path, write: Callable[[Path], None], label: str) -> Path:
+    """write(partial) under the output's lock, renamed onto `path` on success
+    (`mocapcam.atomic.write_atomically`: an OSError becomes one OutputError line)."""
+    return write_atomically(path, write, label)
 
 
 def _fmt(v: float) -> str:
@@ -555,7 +540,7 @@ def write_bvh(
     for k, (a, b) in enumerate(takes):
         p = path if len(takes) == 1 else path.with_name(f"{path.stem}-take{k + 1:02d}{path.suffix}")
         text = bvh_text(pose, a, b, fps, units)
-        _atomic_write(p, lambda t, s=text: t.write_text(s))
+        _atomic_write(p, lambda t, s=text: t.write_text(s), "--bvh-out")
         out.append((p, a, b))
     return out
 
@@ -583,7 +568,7 @@ def write_csv(path: str | Path, track: PoseTrack, pose: WorldPose) -> Path:
                 ints = [str(int(row[0]))] + [_fmt(row[1])] + [str(int(v)) for v in row[2:4]]
                 f.write(",".join(ints + [_fmt(v) for v in row[4:]]) + "\n")
 
-    return _atomic_write(path, write)
+    return _atomic_write(path, write, "--csv-out")
 
 
 def write_trc(path: str | Path, track: PoseTrack, pose: WorldPose) -> Path:
@@ -605,7 +590,7 @@ def write_trc(path: str | Path, track: PoseTrack, pose: WorldPose) -> Path:
         xyz = "\t".join(_fmt(v) for v in pose.joints[i].ravel())
         lines.append(f"{i + 1}\t{track.time[i] - t0:.6f}\t{xyz}")
     text = "\n".join(lines) + "\n"
-    return _atomic_write(path, lambda t: t.write_text(text))
+    return _atomic_write(path, lambda t: t.write_text(text), "--trc-out")
 
 
 def write_c3d(path: str | Path, track: PoseTrack, pose: WorldPose) -> Path:
@@ -622,7 +607,7 @@ def write_c3d(path: str | Path, track: PoseTrack, pose: WorldPose) -> Path:
     pts = np.ones((4, len(pose.names), track.n_frames))
     pts[:3] = np.transpose(pose.joints, (2, 1, 0))
     c["data"]["points"] = pts
-    return _atomic_write(path, lambda t: c.write(str(t)))
+    return _atomic_write(path, lambda t: c.write(str(t)), "--c3d-out")
 
 
 # -------------------------------------------------------------------------- readers

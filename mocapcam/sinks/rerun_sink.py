@@ -729,6 +729,8 @@ def default_blueprint(frame_size: tuple[int, int], *, truth: bool = False) -> rr
 GRPC_PORT, WEB_PORT = 9876, 9090
 #: Seconds to wait for a spawned viewer to listen.
 SPAWN_WAIT_S = 10.0
+#: Seconds a spawned viewer must stay alive once it listens (a window it cannot open).
+SPAWN_GRACE_S = 1.5
 
 
 def _listening(host: str, port: int, timeout: float = 1.0) -> bool:
@@ -782,18 +784,72 @@ def _spawn_viewer(rec: rr.RecordingStream, port: int) -> None:
             "view in a browser, or --out FILE.rrd and open it later"
         )
     if not _listening("127.0.0.1", port, 0.2):
+        _launch_viewer(port)
+
+
+def _viewer_command() -> list[str]:
+    """The `rerun` viewer of this Python environment (else the one on PATH)."""
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).with_name("rerun")
+    if beside.is_file():
+        return [str(beside)]
+    found = shutil.which("rerun")
+    return [found] if found else [sys.executable, "-m", "rerun"]
+
+
+def _launch_viewer(port: int) -> None:
+    """`rerun --port PORT` as a detached child whose output goes to a temporary file, not to
+    our terminal: when it exits before listening (a display that cannot be opened), its
+    first error line is in the ViewerError, and nothing else is printed."""
+    import subprocess
+    import tempfile
+
+    from ..errors import ViewerError
+
+    cmd = [*_viewer_command(), "--port", str(port), "--memory-limit", "75%"]
+    # the child keeps its own descriptor of the (unlinked) file: never our terminal
+    with tempfile.TemporaryFile() as out:
         try:
-            rec.spawn(port=port, connect=False)
-        except Exception as e:  # noqa: BLE001 - the SDK reports a failed start in many ways
+            proc = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=out, start_new_session=True
+            )
+        except OSError as e:
             raise ViewerError(f"--spawn: the Rerun viewer could not be started ({e})") from None
         deadline = time.monotonic() + SPAWN_WAIT_S
-        while not _listening("127.0.0.1", port, 0.2):
-            if time.monotonic() > deadline:
+        grace = None  # the viewer listens before it opens its window: it may still fail
+        while grace is None or time.monotonic() < grace:
+            code = proc.poll()
+            if grace is None and _listening("127.0.0.1", port, 0.2):
+                grace = time.monotonic() + SPAWN_GRACE_S
+                continue
+            if code is not None:
+                out.seek(0)
+                why = _first_error_line(out.read().decode(errors="replace"))
                 raise ViewerError(
-                    f"--spawn: the Rerun viewer did not start listening on port {port} "
-                    f"within {SPAWN_WAIT_S:.0f} s (no display, or no `rerun` viewer installed?)"
+                    f"--spawn: the Rerun viewer exited ({why}); use --serve to view in a "
+                    "browser, or --out FILE.rrd"
+                )
+            if grace is None and time.monotonic() > deadline:
+                proc.terminate()
+                raise ViewerError(
+                    f"--spawn: the Rerun viewer did not start listening on port {port} within "
+                    f"{SPAWN_WAIT_S:.0f} s; use --serve to view in a browser, or --out FILE.rrd"
                 )
             time.sleep(0.2)
+
+
+def _first_error_line(text: str) -> str:
+    """The most telling line of a viewer's output (the last part of an 'Error: ...' line)."""
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    errs = [ln for ln in lines if "error" in ln.lower()] or lines
+    if not errs:
+        return "no output"
+    line = errs[0]
+    if ": " in line and "winit" in line.lower():
+        line = line.rsplit(": ", 1)[-1]  # 'Error: winit ... mod.rs:788: Failed to open ...'
+    return line[:200]
 
 
 def _serve(bind: str, grpc_port: int, web_port: int, memory_limit: str) -> tuple[Any, str]:
