@@ -27,12 +27,16 @@ class RunConfig:
     solution_probability: modes above this count as 'solutions' (paper Fig. 4: 0.1).
     track: run the Condensation tracker (needs a model with dynamics).
     recordings_dir: where recordings go by default.
+    decode_thread: `mocapcam run` decodes in a thread beside the processing (a few frames
+    ahead, `sources.Prefetched`): less wall time when a second core is free, the same
+    CPU time.
     """
 
     top_k: int = 4
     solution_probability: float = 0.1
     track: bool = True
     recordings_dir: str = "recordings"
+    decode_thread: bool = True
 
     constraints: ClassVar[dict[str, Rule]] = {
         "top_k": Interval(1, 32),

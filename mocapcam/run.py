@@ -5,7 +5,8 @@ is the body of `mocapcam run`, shared by the CLI, the batch runner and the Pytho
 Its phases:
 
 1. `check_outputs`: refuse outputs that are inputs or that clash, before anything opens;
-2. open the source and read its first frame (the image size the sinks need);
+2. open the source and read its first frame (the image size the sinks need); start the
+   decode thread (`[run] decode_thread`) and prime the background (files);
 3. enter every sink in one `ExitStack`: each output file through an `OutputFile` (a lock
    beside it, written under its `.partial` name, renamed when the run succeeds);
 4. stream: pipeline -> ground-truth error (optional) -> every sink -> progress;
@@ -147,7 +148,7 @@ def run_stream(
     """
     from .api import model_at_fps, stream_fps
     from .pipeline import Pipeline
-    from .sources import open_source
+    from .sources import Prefetched, open_source
     from .truth import GroundTruth
 
     spec_path = None if source_kind == "camera" or spec is None else Path(str(spec))
@@ -161,25 +162,27 @@ def run_stream(
     stem = f"camera{spec if spec is not None else 0}" if spec_path is None else spec_path.stem
     gt = GroundTruth.load(truth, model.pose_space) if truth is not None else None
     pipeline = Pipeline(model, cfg, seed=seed)
-    pipeline.prime(source)  # a file: background estimated from the clip before the run
-    ctx = RunContext(
-        model=model,
-        cfg=cfg,
-        pipeline=pipeline,
-        source=source,
-        frame_size=(first.image.shape[1], first.image.shape[0]),
-        stem=stem,
-        video_path=str(spec_path) if source_kind == "video" else None,
-        truth=gt is not None,
-        source_name=f"{source_kind} {spec if spec is not None else ''}".strip(),
-        model_name=str(model_path) if model_path is not None else "bundled default model",
-    )
-    total = getattr(source, "frame_count", 0) or None
-    if max_frames:
-        total = min(total or max_frames, max_frames)
-    t0 = time.perf_counter()
-    kept: list[FrameResult] | None = [] if keep_results else None
-    with ExitStack() as stack:
+    with ExitStack() as stack:  # the first entered closes last
+        if cfg.run.decode_thread:  # started now, it also decodes ahead while priming runs
+            frames = stack.enter_context(Prefetched(frames))
+        pipeline.prime(source)  # a file: background estimated from the clip before the run
+        ctx = RunContext(
+            model=model,
+            cfg=cfg,
+            pipeline=pipeline,
+            source=source,
+            frame_size=(first.image.shape[1], first.image.shape[0]),
+            stem=stem,
+            video_path=str(spec_path) if source_kind == "video" else None,
+            truth=gt is not None,
+            source_name=f"{source_kind} {spec if spec is not None else ''}".strip(),
+            model_name=str(model_path) if model_path is not None else "bundled default model",
+        )
+        total = getattr(source, "frame_count", 0) or None
+        if max_frames:
+            total = min(total or max_frames, max_frames)
+        t0 = time.perf_counter()
+        kept: list[FrameResult] | None = [] if keep_results else None
         sinks = _enter_sinks(stack, outputs, ctx, recording_name)
         bar = stack.enter_context(_Progress(total, stem, progress))
         n, tracked = _stream(pipeline.process(frames), gt, sinks, bar, kept)

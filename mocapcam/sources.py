@@ -32,7 +32,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import cv2
 import numpy as np
@@ -711,3 +711,81 @@ def _open_source(
             raise InputError("mcap: a file or rosbag2 folder path is required")
         return McapSource(path_or_index, topic, max_frames=max_frames)  # type: ignore[arg-type]
     raise InputError(f"unknown source kind {kind!r} (expected one of {', '.join(SOURCE_KINDS)})")
+
+
+# ------------------------------------------------------------------------ decode thread
+class _Raised:
+    """An exception of the decode thread, re-raised where the consumer reached it."""
+
+    def __init__(self, exc: BaseException) -> None:
+        self.exc = exc
+
+
+_END = object()
+
+
+class Prefetched:
+    """Frames of `frames` read ahead by a thread beside the processing (`depth` at most),
+    started when it is made: decoding (OpenCV releases the GIL) overlaps with the pipeline
+    (and with the background priming) on a second core, so the wall time per frame tends
+    to max(decode, processing) instead of their sum; the CPU time stays the same (plus a
+    little queue traffic). An error of the source is raised in the consumer after the
+    frames before it. `close()` (or leaving its `with` block) stops the thread."""
+
+    def __init__(self, frames: Any, depth: int = 4) -> None:
+        import queue
+        import threading
+
+        self._q: queue.Queue = queue.Queue(max(int(depth), 1))
+        self._stop = threading.Event()
+        self._done = False
+        self._thread = threading.Thread(
+            target=self._read, args=(frames,), name="mocapcam-decode", daemon=True
+        )
+        self._thread.start()
+
+    def _put(self, item: object) -> bool:
+        import queue
+
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _read(self, frames: Any) -> None:
+        try:
+            for f in frames:
+                if not self._put(f):
+                    return
+            self._put(_END)
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer
+            self._put(_Raised(e))
+
+    def __iter__(self) -> Iterator[Frame]:
+        return self
+
+    def __next__(self) -> Frame:
+        if self._done:
+            raise StopIteration
+        item = self._q.get()
+        if item is _END:
+            self._done = True
+            raise StopIteration
+        if isinstance(item, _Raised):
+            self._done = True
+            raise item.exc
+        return item
+
+    def close(self) -> None:
+        self._done = True
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -145,3 +145,61 @@ def test_truncated_video_says_what_it_yielded(tmp_path: Path) -> None:
     )
     whole = VideoSource(full, max_frames=10)
     assert len(list(whole)) == 10 and not whole.truncated and whole.shortfall() is None
+
+
+# ------------------------------------------------------------------ decode thread
+def test_prefetched_keeps_order_and_raises_where_the_source_failed() -> None:
+    from mocapcam.sources import Prefetched
+
+    def frames():
+        yield from range(7)
+        raise InputError("damaged after 7 frames")
+
+    got = []
+    with Prefetched(frames(), depth=2) as pre, pytest.raises(InputError, match="after 7"):
+        for x in pre:
+            got.append(x)  # noqa: PERF402 - the frames before the error are kept
+    assert got == list(range(7))
+
+
+def test_prefetched_stops_its_thread_when_the_consumer_stops() -> None:
+    import threading
+
+    from mocapcam.sources import Prefetched
+
+    read = []
+
+    def endless():
+        i = 0
+        while True:
+            read.append(i)
+            yield i
+            i += 1
+
+    with Prefetched(endless(), depth=3) as pre:
+        assert [next(pre) for _ in range(5)] == list(range(5))
+    assert not any(t.name == "mocapcam-decode" and t.is_alive() for t in threading.enumerate())
+    assert len(read) <= 5 + 3 + 1  # read ahead by at most `depth` (+ the one being put)
+
+
+def test_run_with_and_without_the_decode_thread_gives_the_same_results() -> None:
+    import dataclasses
+
+    from mocapcam.commands import DEMO_VIDEO
+    from mocapcam.config import load_config, replace
+    from mocapcam.run import run_stream
+
+    cfg = load_config(None)
+    out = []
+    for on in (True, False):
+        c = dataclasses.replace(cfg, run=replace(cfg.run, "run", decode_thread=on))
+        s = run_stream("video", DEMO_VIDEO, model=None, cfg=c, seed=0, max_frames=40,
+                       keep_results=True)  # fmt: skip
+        assert s.frames == 40
+        out.append(s.results)
+    for a, b in zip(*out, strict=True):
+        assert a.frame.index == b.frame.index and np.array_equal(a.frame.image, b.frame.image)
+        assert (a.track is None) == (b.track is None)
+        if a.track is not None:
+            assert a.track.tracked == b.track.tracked
+            np.testing.assert_array_equal(a.track.pose, b.track.pose)
