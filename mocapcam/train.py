@@ -210,11 +210,24 @@ def border_cut_masks(
 def presence_negatives(
     descriptor: Any, masks_of: Any, n: int, canvas: tuple[int, int], rng: np.random.Generator
 ) -> NDArray[np.float64]:
-    """Descriptors of non-people for calibrating presence: 500 non-human blobs and up to 1000
-    fragments of the dataset's own masks (head and arms, torso pieces, legs, sides)."""
+    """Descriptors of non-people for calibrating presence: 500 non-human blobs, up to 1000
+    fragments of the dataset's own masks (head and arms, torso pieces, legs, sides) and 300
+    histograms no silhouette makes (ood_histograms: the presence classifier extrapolates,
+    and without them the uniform histogram scored p(human) 0.996)."""
     pick = np.sort(rng.choice(n, size=min(n, 1000), replace=False))
     frags, _ = fragment_masks(list(masks_of(pick)), rng)
-    return descriptor.transform_masks(negative_masks(rng, 500, canvas) + frags)
+    Z = descriptor.transform_masks(negative_masks(rng, 500, canvas) + frags)
+    return np.vstack([Z, ood_histograms(rng, 100, descriptor.dim)[:300]])
+
+
+def ood_histograms(rng: np.random.Generator, n: int, dim: int) -> NDArray[np.float64]:
+    """Histograms (1 + 3n, dim) far from any silhouette's: the uniform one, Dirichlet(1) and
+    Dirichlet(0.3) draws, and the uniform one mixed half-and-half with a Dirichlet(1) draw."""
+    u = np.full((1, dim), 1.0 / dim)
+    d1 = rng.dirichlet(np.ones(dim), n)
+    d3 = rng.dirichlet(0.3 * np.ones(dim), n)
+    mix = 0.5 * u + 0.5 * rng.dirichlet(np.ones(dim), n)
+    return np.vstack([u, d1, d3, mix])
 
 
 def fit_regressor(
@@ -377,7 +390,14 @@ def train_from_dataset(
     pick = np.sort(rng.choice(n, size=min(n, cfg.train.codebook_silhouettes), replace=False))
     descriptor = ShapeContextDescriptor(cfg.descriptor).fit(list(ds.masks(pick)))
     t1 = time.perf_counter()
-    Z = describe_dataset(descriptor, ds.masks, n, progress=progress, desc="train: descriptors")
+    Z = describe_dataset(
+        descriptor,
+        ds.masks,
+        n,
+        progress=progress,
+        desc="train: descriptors",
+        cache=descriptor_cache(descriptor, Path(dataset_dir) / "train.npz"),
+    )
     t2 = time.perf_counter()
     Zneg = presence_negatives(descriptor, ds.masks, n, ds.canvas, rng)
     regressor, timing = fit_regressor(
