@@ -166,9 +166,9 @@ def format_report(rep: dict[str, Any]) -> str:
         "presence p(human) per source (issue 10.5): AUC = positives (clean renders, whole",
         "pipeline masks, the same cut by a border) vs negatives (fragments of the pipeline",
         "masks, the stage's own fragments with IoU < 0.4, non-human blobs); AUCfr = the same",
-        "without the blobs; then the fraction with p >= presence_on "
-        f"({thr}) per kind: clean, whole, border-cut (positives), ambiguous (0.4 <= IoU < "
-        "0.75), stage fragments, all fragments (negatives).",
+        f"without the blobs; then the fraction with p >= presence_on ({thr}) per kind:",
+        "clean, whole, border-cut (positives), ambiguous (0.4 <= IoU < 0.75), stage",
+        "fragments, all fragments (negatives).",
         "",
         hdr,
         "-" * len(hdr),
@@ -192,11 +192,15 @@ def format_report(rep: dict[str, Any]) -> str:
     ood = rep["ood"]
     lines += [
         "",
-        f"non-human blobs: {len(blobs)}, p >= {thr}: {np.mean(blobs >= thr):.3f}, "
-        f"mean p {blobs.mean():.3f}",
-        f"out-of-distribution histograms: uniform p = {rep['uniform']:.3f}; {len(ood)} "
-        f"(uniform, Dirichlet(1), Dirichlet(0.3), half uniform): p >= {thr}: "
-        f"{np.mean(ood >= thr):.3f}, max p {ood.max():.3f}",
+        (
+            f"non-human blobs: {len(blobs)}, p >= {thr}: {np.mean(blobs >= thr):.3f}, "
+            f"mean p {blobs.mean():.3f}"
+        ),
+        (
+            f"out-of-distribution histograms: uniform p = {rep['uniform']:.3f}; {len(ood)} "
+            f"(uniform, Dirichlet(1), Dirichlet(0.3), half uniform): p >= {thr}: "
+            f"{np.mean(ood >= thr):.3f}, max p {ood.max():.3f}"
+        ),
     ]
     return "\n".join(lines)
 
