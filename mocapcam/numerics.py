@@ -164,10 +164,15 @@ def logsumexp(
     times per frame. This is the plain max-shift form; rows that are all -inf give -inf.
     """
     a = np.asarray(a, dtype=float)
-    m = np.max(a, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
+    m = a.max(axis=axis, keepdims=True)
+    if not np.isfinite(m).all():  # rows of -inf (or inf): shift those by 0 instead
+        m = np.where(np.isfinite(m), m, 0.0)
+    e = a - m
+    np.exp(e, out=e)
+    s = e.sum(axis=axis, keepdims=True)
     with np.errstate(divide="ignore"):
-        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+        out = np.log(s, out=s)
+    out += m
     return out if keepdims else (np.squeeze(out, axis=axis) if axis is not None else out.item())
 
 

@@ -21,7 +21,7 @@ Self-(re)initialisation:
 
 Proposal: plain Condensation ("prior": propagate, weight by p(z | x)) or, the default, the
 "optimal" proposal for a Gaussian-mixture observation (each particle drawn from its
-dynamics prior times the mixture, weighted by the predictive likelihood), which keeps 500
+dynamics prior times the mixture, weighted by the predictive likelihood), which keeps 200
 particles accurate in ~100 dimensions where plain Condensation lags the observations.
 
 :meth:`CondensationTracker.smooth` runs Viterbi over a stored subset of the particles
@@ -76,7 +76,7 @@ class TrackerConfig:
     particle cloud). resampler: resampling scheme. proposal: "prior" (plain Condensation:
     propagate with the dynamics, weight by p(z | x)) or "optimal" (draw each particle from
     its dynamics prior times the observation mixture, weight by the predictive likelihood;
-    far better in ~100 dimensions with 500 particles; the proposal uses diag(Q)).
+    far better in ~100 dimensions with 200 particles; the proposal uses diag(Q)).
     smooth_output: what smooth() returns per frame: "particle" (the Viterbi particle) or
     "mode" (mean of the stored particles in the Viterbi particle's density component).
     off_frames: the tracker switches off after this many consecutive frames below
@@ -99,7 +99,7 @@ class TrackerConfig:
     runs only in smooth(), at the end). seed: default seed.
     """
 
-    n_particles: int = 500
+    n_particles: int = 200
     presence_on: float = 0.6
     presence_off: float = 0.4
     presence_switch: float = 0.1
@@ -110,7 +110,7 @@ class TrackerConfig:
     likelihood_power: float = 1.0
     n_modes: int = 4
     pose_from: Literal["mode", "particle", "observation"] = "mode"
-    history_particles: int = 64
+    history_particles: int = 32
     history_frames: int = 900
     smooth_noise_scale: float = 3.0
     resampler: Literal["systematic", "stratified", "residual", "multinomial"] = "systematic"
@@ -981,8 +981,8 @@ class CondensationTracker:
         if not self.resolves_twins or prev.shape[0] % 2 or cur.shape[0] != prev.shape[0]:
             return dyn.log_transition(prev, cur[:, 0], scale)
         m = prev.shape[0] // 2
-        same = dyn.log_transition(prev[:m], cur[:m, 0], scale)
-        cross = dyn.log_transition(prev[:m], cur[m:, 0], scale)
+        lt = dyn.log_transition(prev[:m], cur[:, 0], scale)  # (M, 2M): [same | cross]
+        same, cross = lt[:, :m], lt[:, m:]
         return np.block([[same, cross], [cross, same]])
 
     def _smoothed_pose(self, rec: TrackRecord, j: int) -> NDArray[np.float64] | None:

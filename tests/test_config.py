@@ -141,7 +141,9 @@ def test_huge_sizes_name_the_key():
     with pytest.raises(ConfigError, match=r"tracker\.n_particles: must be in \[2, 100000\]"):
         config_from_dict({"tracker": {"n_particles": 10**9}})
     with pytest.raises(ConfigError, match="history_particles . history_frames"):
-        config_from_dict({"tracker": {"history_particles": 500, "history_frames": 1_000_000}})
+        config_from_dict(
+            {"tracker": {"n_particles": 500, "history_particles": 500, "history_frames": 1_000_000}}
+        )
 
 
 def test_cross_field_rule_shows_the_other_value():
