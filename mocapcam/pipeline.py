@@ -187,15 +187,26 @@ class Pipeline:
         frames spread over the clip, from which the background is estimated (a person in
         view from the first frame). Live sources have none: nothing happens. Returns True
         when the model was primed. (Hook of the background stage; `run_stream` calls it.
-        Cost: decoding up to 20 s of the file once more, before the first frame.)
+        Cost: decoding up to 20 s of the file once more, before the first frame, and the
+        background's own estimate from the samples.)
         """
         n = self.cfg.background.prime_frames
-        sample = getattr(source, "sample_frames", None)
+        sample = getattr(source, "iter_sample_frames", None) or getattr(
+            source, "sample_frames", None
+        )
         if n <= 0 or not callable(sample) or self.background.frames_seen > 0:
             return False
-        frames = sample(n)
-        self.background.prime(frames)
-        return bool(frames)
+        seen = 0
+
+        def counted(frames: Iterable) -> Iterator:
+            nonlocal seen
+            for f in frames:
+                seen += 1
+                yield f
+
+        # one full-size frame at a time: the background keeps them at its processing scale
+        self.background.prime(counted(sample(n)))
+        return seen > 0
 
     def process(self, frames: Iterable[Frame]) -> Iterator[FrameResult]:
         for frame in frames:

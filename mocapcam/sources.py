@@ -160,28 +160,34 @@ class VideoSource:
         of it when shorter; `max_frames` respected), for a background estimated before the
         run (`BackgroundSubtractor.prime`). Decodes that span once, sequentially (cheaper
         than seeking n times in H.264, which decodes from the previous keyframe each time).
+        `iter_sample_frames` yields the same frames one at a time (bounded memory).
         """
+        return list(self.iter_sample_frames(n, span_s))
+
+    def iter_sample_frames(self, n: int, span_s: float = 20.0) -> Iterator[NDArray[np.uint8]]:
+        """`sample_frames` as a generator: a consumer that reduces each frame as it comes
+        (the background's priming resizes it to its processing scale) never holds n
+        full-size frames (40 at 720p = 110 MB)."""
         span = round(span_s * self.fps)
         total = self.frame_count or span
         if self.max_frames is not None:
             total = min(total, self.max_frames)
         total = min(total, span)
         if n <= 0 or total <= 0:
-            return []
+            return
         want = set(np.linspace(0, total - 1, min(n, total)).round().astype(int).tolist())
-        out: list[NDArray[np.uint8]] = []
+        last = max(want)
         cap = self._open()
         try:
-            for i in range(total):
-                if not cap.grab():
+            for i in range(last + 1):
+                if not cap.grab():  # grab: decoded, but not converted to BGR
                     break
                 if i in want:
                     ok, image = cap.retrieve()
                     if ok and image is not None and image.shape[:2] == self.size[::-1]:
-                        out.append(image)
+                        yield image
         finally:
             cap.release()
-        return out
 
 
 class CameraSource:

@@ -203,3 +203,14 @@ def test_run_with_and_without_the_decode_thread_gives_the_same_results() -> None
         if a.track is not None:
             assert a.track.tracked == b.track.tracked
             np.testing.assert_array_equal(a.track.pose, b.track.pose)
+
+
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_iter_sample_frames_is_sample_frames_one_at_a_time() -> None:
+    src = VideoSource(VIDEO, max_frames=90)
+    listed = src.sample_frames(7)
+    lazy = src.iter_sample_frames(7)
+    assert not isinstance(lazy, list)
+    got = list(lazy)
+    assert len(got) == len(listed) == 7
+    assert all(np.array_equal(a, b) for a, b in zip(got, listed, strict=True))
