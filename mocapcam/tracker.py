@@ -370,6 +370,7 @@ class _Proposal:
     log_corr: NDArray[np.float64]
     fresh: bool
     branch: NDArray[np.float64] | None = None
+    heading: NDArray[np.float64] | None = None
 
 
 @dataclass
@@ -436,6 +437,10 @@ class CondensationTracker:
         self._last_lagged: tuple[int, NDArray[np.float64]] | None = None
         self._stored: deque[int] = deque()  # frame numbers whose records hold particles
         self._ground: deque[NDArray[np.float64]] = deque(maxlen=self.cfg.travel_window)
+        #: (frame, (theta, conf)) of the last frames' causal travel directions
+        self._travel_log: deque[tuple[int, tuple[float, float]]] = deque(
+            maxlen=self.cfg.travel_window // 2 + 2
+        )
 
     @property
     def resolves_twins(self) -> bool:
@@ -629,9 +634,10 @@ class CondensationTracker:
         if not self.resolves_twins or prop.branch is None:
             return np.zeros(n)
         cfg = self.cfg
-        theta, conf = travel_direction(np.array(self._ground), self.dynamics.fps, cfg)
+        theta, conf = self._travel_now()
         lp = cfg.likelihood_power
         d_obs = self._twin_log_ratio(prop.comp)  # log p(z | twin x) - log p(z | x)
+        h = None
         if conf > 0 and cfg.heading_kappa > 0:
             h = self.space.heading(prop.states[:, 0])  # type: ignore[union-attr]
             e, e_twin = heading_evidence(h, theta, conf * cfg.heading_kappa)
@@ -649,7 +655,9 @@ class CondensationTracker:
         if swap.any():
             self._swap_to_twins(prop, swap, d_obs)
             belief[swap] = -belief[swap]
-        prop.branch = belief
+            if h is not None:
+                h[swap] = np.pi - h[swap]  # the twin's heading
+        prop.branch, prop.heading = belief, h
         return log_z
 
     def _twin_log_ratio(self, comp: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -712,7 +720,10 @@ class CondensationTracker:
         twin_em = heading = None
         if self.resolves_twins:
             twin_em = (em + self._twin_log_ratio(prop.comp[sub])).astype(np.float32)
-            heading = self.space.heading(st[:, 0]).astype(np.float32)  # type: ignore[union-attr]
+            if prop.heading is not None:
+                heading = prop.heading[sub].astype(np.float32)
+            else:
+                heading = self.space.heading(st[:, 0]).astype(np.float32)  # type: ignore[union-attr]
         labels = np.argmax(prop.comp[sub], axis=1).astype(np.int16)
         return TrackRecord(
             True,
@@ -915,12 +926,28 @@ class CondensationTracker:
             fwd.frames.popleft()
             fwd.back.popleft()
 
+    def _travel_now(self) -> tuple[float, float]:
+        """The latest frame's travel direction from the recent window (computed once per
+        frame: the causal filter and, travel_window // 2 frames later, the smoother use it)."""
+        t = len(self._records)  # the frame being updated (its record is not appended yet)
+        if self._travel_log and self._travel_log[-1][0] == t:
+            return self._travel_log[-1][1]
+        tc = travel_direction(np.array(self._ground), self.dynamics.fps, self.cfg)
+        self._travel_log.append((t, tc))
+        return tc
+
     def _travel_at(self, f: int) -> tuple[float, float]:
-        """Travel direction and confidence of frame f from the window centred on it."""
+        """Travel direction and confidence of frame f from the window centred on it: the
+        causal estimate of frame f + travel_window // 2 when that window is the same one
+        (an odd travel_window, not cut by the stream's end), else fitted here."""
         half = self.cfg.travel_window // 2
         lo, hi = max(0, f - half), min(len(self._records), f + half + 1)
         if not np.isfinite(self._records[f].ground[0]):
             return 0.0, 0.0
+        if self.cfg.travel_window % 2 and hi == f + half + 1:
+            for t, tc in self._travel_log:
+                if t == f + half:
+                    return tc
         ground = np.stack([r.ground for r in self._records[lo:hi]])
         return _travel_fit(ground, self.dynamics.fps, self.cfg.travel_speed)
 
