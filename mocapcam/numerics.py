@@ -259,6 +259,9 @@ class ProjectedKnn:
         tau = float(np.max(self.s2[seeds] - 2.0 * (self.S[seeds] @ q))) + q2
         # the bound's float32 rounding (about 1e-6 here) must not drop a true neighbour
         cand = np.flatnonzero(bound <= tau - float(qe @ qe) + 1e-4 + 1e-5 * abs(tau))
+        if cand.size < k:  # cannot happen unless rounding beat the slack: the full search
+            d, i = knn(q[None], self.S, k, self.s2)
+            return d[0], i[0]
         d2 = self.s2[cand] - 2.0 * (self.S[cand] @ q)
         part = np.argpartition(d2, k - 1)[:k] if k < cand.size else np.arange(cand.size)
         o = part[np.argsort(d2[part], kind="stable")]
