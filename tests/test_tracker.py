@@ -434,3 +434,24 @@ def test_on_off_does_not_flicker_on_presence_dips(dynamics):
     ]
     tracker, states = _run(dynamics, ests)
     assert tracker.switches == 1 and all(s.tracked for s in states[3:])
+
+
+def test_branch_belief_waits_for_late_travel_evidence():
+    """No usable box for the first 60 frames (no travel direction yet): each particle keeps
+    both branches in its belief, so once the evidence arrives the causal tracker is on the
+    right branch within a second, whatever it showed before."""
+    from mocapcam.containers import Silhouette
+    from mocapcam.model import PoseModel
+
+    model = PoseModel.load()
+    space = model.pose_space
+    x, estimates, silhouettes = _walk_towards_camera(space)
+    blind = Silhouette(
+        np.zeros((360, 640), np.uint8), 1.0, np.zeros((0, 2), np.float32), (0, 0, 10, 10), True
+    )  # touches the border: no ground position
+    silhouettes = [blind] * 60 + silhouettes[60:]
+    tracker = CondensationTracker(model.dynamics, TrackerConfig(), seed=0, space=space)
+    pose = np.stack([tracker.update(e, s).pose for e, s in zip(estimates, silhouettes)])
+    late = np.arange(60 + 15 + 30, len(x))  # travel window filled, then a second
+    assert _flipped(space, pose[late], x[late]).mean() <= 0.05
+    assert _flipped(space, tracker.smooth()[late], x[late]).mean() <= 0.05
