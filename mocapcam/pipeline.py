@@ -18,6 +18,9 @@ from .config import Config, Interval, Rule, validate
 from .containers import Frame, FrameResult, SmoothedTrack
 from .model import PoseModel
 
+#: Poses per forward-kinematics call of `Pipeline.joints` (bounded temporaries).
+JOINTS_BLOCK = 512
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -104,14 +107,18 @@ class Pipeline:
         self.with_joints = bool(joints) and self.space is not None
 
     def joints(self, x: NDArray[np.float64]) -> NDArray[np.float64] | None:
-        """(..., P) pose vectors -> (..., J, 3) camera-frame mm joints (NaN rows stay NaN)."""
+        """(..., P) pose vectors -> (..., J, 3) camera-frame mm joints (NaN rows stay NaN).
+        Forward kinematics in blocks of JOINTS_BLOCK poses: its temporaries (~5 KB per pose)
+        stay bounded for a whole smoothed trajectory (10,000 frames at once: +67 MB)."""
         if self.space is None:
             return None
         flat = x.reshape(-1, x.shape[-1])
         ok = np.all(np.isfinite(flat), axis=1)
         out = np.full((flat.shape[0], len(self.space.joint_names), 3), np.nan)
-        if ok.any():
-            out[ok] = self.space.joints_camera(flat[ok])
+        rows = np.flatnonzero(ok)
+        for lo in range(0, len(rows), JOINTS_BLOCK):
+            r = rows[lo : lo + JOINTS_BLOCK]
+            out[r] = self.space.joints_camera(flat[r])
         return out.reshape(*x.shape[:-1], len(self.space.joint_names), 3)
 
     def step(self, frame: Frame) -> FrameResult:
