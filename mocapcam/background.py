@@ -7,14 +7,19 @@ cv2.accumulateWeighted under a mask; or OpenCV's MOG2, Zivkovic 2004, or KNN, Zi
 van der Heijden 2006), at a reduced processing resolution for speed:
 
 0. (`prime`, seekable files only) estimate the background before the run from frames
-   sampled over the clip: their temporal median, so a person in view from the first frame
-   and standing still is not taken for the background (live input: no priming; the model
-   learns from the first frames and the ghost check clears what is left when they move);
+   sampled over the clip: per pixel the most lasting value, then a ghost check on the
+   samples (`_unghost`) takes out a person who stood still long enough to win there, so
+   a person in view from the first frame and standing still is not taken for the
+   background (live input: no priming; the model learns from the first frames, a person
+   standing still there from frame 0 is not found until they move, and the ghost check
+   keeps what they leave behind from being reported);
 1. resize the frame to `process_width` pixels wide (aspect kept) and divide it by its
    global brightness gain against the reference background (slow lighting drift);
 2. foreground = background model's verdict (OpenCV's shadow detector is off: it erases
    clothing of the background's hue that is darker than it);
-3. morphological opening (speckle noise) then a small closing; cast shadows removed
+3. morphological opening (speckle noise); ("gaussian") hysteresis: weaker differences
+   connected to the foreground join it (`_hysteresis`: clothing close to the wall's
+   colour); a small closing; cast shadows removed
    (`_remove_shadows`: darker by a ratio, the background's chromaticity and texture, in
    the bottom of the blob, not enclosed by the person, not part of an upright leg); a
    larger "bridging" closing whose added pixels are kept only where they join separate
@@ -85,6 +90,12 @@ class BackgroundConfig:
     var_threshold: float = 16.0
     min_difference: float = 18.0
     max_difference: float = 40.0
+    #: "gaussian" only: hysteresis (Canny's two thresholds). Pixels whose difference, their
+    #: own and its 3x3 mean, exceeds `weak_ratio` times their threshold join the foreground
+    #: where they connect to it: clothing a little darker or lighter than the wall behind it
+    #: (a coat's lit patch, a trouser leg on a floor of its grey) is found when the rest of
+    #: the person is, while noise alone never starts a blob. 0 = one threshold.
+    weak_ratio: float = 0.5
     #: KNN: squared distance threshold of a background match.
     dist2_threshold: float = 400.0
     #: OpenCV's own shadow detector (marks 127, removed from the foreground). Off: it calls
@@ -181,6 +192,7 @@ class BackgroundConfig:
         "var_threshold": Interval(0.0, None, "neither"),
         "min_difference": Interval(0.0, 255.0),
         "max_difference": Interval("min_difference", 255.0),
+        "weak_ratio": Interval(0.0, 1.0),
         "dist2_threshold": Interval(0.0, None, "neither"),
         "shadow_threshold": Interval(0.0, 1.0, "neither"),
         "shadow_min_ratio": Interval(0.0, 1.0, "neither"),
@@ -535,6 +547,8 @@ class BackgroundSubtractor:
                 stack = np.stack([self._compensate(im) for im in imgs])
             self._gauss.prime(stack)
             self._learned()
+            if self.cfg.ghost_ratio > 0:
+                self._unghost(stack)
             self.gain = 1.0
             self.frames_seen = max(self.frames_seen, self.cfg.warmup_frames, len(imgs))
             return
@@ -552,6 +566,44 @@ class BackgroundSubtractor:
         self.frames_seen = max(self.frames_seen, self.cfg.warmup_frames, len(imgs))
 
     __call__ = apply
+
+    def _unghost(self, stack: NDArray[np.uint8]) -> None:
+        """Take out of the primed background what was only a person standing still.
+
+        A person in view from the first frame who stands still for a good part of the clip
+        can win the primed background where they stood (their value lasts as long as the
+        scene's). Each sample is then compared with the model: a blob whose boundary has
+        weaker image gradients in the sample than in the model image (`ghost_ratio`, as
+        `_ghosts` at run time) is the person's outline left in the model while the
+        sample shows the scene; the model there (dilated by `protect_dilate`) takes the
+        sample's values. stack: (S, h, w, 3) uint8 samples at the processing scale.
+        """
+        g = self._gauss
+        assert g is not None
+        full = (slice(None), slice(None))
+        grow = self._protect
+        for img in stack:
+            g.detect(img)
+            fg = cv2.compare(g._diff, g._thresh, cv2.CMP_GT)
+            if self._open is not None:
+                fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, self._open)
+            n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, 8, cv2.CV_32S)
+            if n <= 1:
+                continue
+            h, w = fg.shape
+            big = stats[:, cv2.CC_STAT_AREA] >= self.cfg.min_area_fraction * h * w
+            big[0] = False
+            if not big.any():
+                continue
+            ghost = self._ghosts(img, fg, labels, big, full)
+            if not ghost.any():
+                continue
+            where = ghost.astype(np.uint8)[labels] * 255
+            if grow is not None:
+                where = cv2.dilate(where, grow)
+            np.copyto(g.mean, img.astype(np.float32), where=where[:, :, None] > 0)
+            g._refresh()
+            self._learned()
 
     def _update(
         self, small: NDArray[np.uint8], blob: tuple[NDArray[np.uint8], int, int] | None
@@ -667,8 +719,6 @@ class BackgroundSubtractor:
             fg = cv2.medianBlur(fg, c.median_blur)
         if self._open is not None:
             fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, self._open)
-        if self._close is not None:
-            fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, self._close)
         bx, by, bw_, bh_ = cv2.boundingRect(fg)  # of the nonzero pixels
         if bw_ == 0:
             return None  # no foreground at all
@@ -677,6 +727,10 @@ class BackgroundSubtractor:
         x0, y0 = max(bx - pad, 0), max(by - pad, 0)
         roi = (slice(y0, min(by + bh_ + pad, h)), slice(x0, min(bx + bw_ + pad, w)))
         fg = fg[roi]
+        if self._gauss is not None and c.weak_ratio > 0:
+            fg = self._hysteresis(fg, roi)
+        if self._close is not None:
+            fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, self._close)
         if c.shadow_removal and self.frames_seen > 0:
             fg = self._remove_shadows(fg, small[roi], self._background()[roi])
         if self._bridge_se is not None:
@@ -724,6 +778,35 @@ class BackgroundSubtractor:
         if c.fill_holes != "none":
             person = self._fill(person, area[best])
         return person, x0, y0
+
+    def _hysteresis(self, fg: NDArray[np.uint8], roi: tuple[slice, slice]) -> NDArray[np.uint8]:
+        """Grow the (opened) foreground crop into the weak pixels connected to it.
+
+        fg: (h, w) uint8 0/255, the `roi` crop of the processing image. Weak: the pixel's
+        largest channel difference from the model and its 3x3 mean both exceed
+        `weak_ratio` times its threshold (the mean keeps a strong edge from spilling a
+        pixel outwards, the pixel's own value keeps noise from adding up). The connected
+        pieces of (foreground | weak) that hold a foreground pixel are kept; the growth
+        reaches at most the crop's margin beyond the foreground's box.
+        """
+        g = self._gauss
+        assert g is not None and g._diff is not None and g._thresh is not None
+        d = g._diff[roi]
+        lo = cv2.multiply(g._thresh[roi], self.cfg.weak_ratio, dtype=cv2.CV_8U)
+        weak = cv2.bitwise_and(
+            cv2.compare(d, lo, cv2.CMP_GT), cv2.compare(cv2.blur(d, (3, 3)), lo, cv2.CMP_GT)
+        )
+        both = cv2.bitwise_or(weak, fg)
+        n, lab = cv2.connectedComponents(both, connectivity=8, ltype=cv2.CV_32S)
+        if n <= 1:
+            return fg
+        keep = np.zeros(n, np.uint8)
+        keep[lab[fg > 0]] = 255
+        keep[0] = 0
+        # what the weak pixels add, without the rims 1-2 pixels thin that a blurred edge
+        # leaves around the person (the added regions that matter are parts of clothing)
+        added = cv2.morphologyEx(cv2.subtract(keep[lab], fg), cv2.MORPH_OPEN, _SQUARE3)
+        return cv2.bitwise_or(fg, added)
 
     def _remove_shadows(
         self, fg: NDArray[np.uint8], img: NDArray[np.uint8], bg: NDArray[np.uint8]

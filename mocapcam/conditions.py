@@ -41,6 +41,7 @@ from .synth import SynthVideoConfig, _open_writer, prepare_video, render_frames
 
 __all__ = [
     "CONDITIONS",
+    "HELD_OUT",
     "Condition",
     "ConditionClip",
     "condition_masks",
@@ -175,6 +176,64 @@ CONDITIONS: tuple[Condition, ...] = (
         seed=14,
     ),
 )
+
+
+#: Held out (issue 10.1, contract 4): conditions the stage was not tuned on, reported apart.
+#: Other clothing / wall colours, a second wall pattern, other motions, a darker room,
+#: another camera distance and height, a lower video bitrate.
+HELD_OUT: tuple[Condition, ...] = (
+    Condition(
+        "held-blue-wall-hue",
+        "clothes of a blue brick wall's own hue, diagonal walks, hana",
+        {
+            "clothing": "wall",
+            "wall_colour": (150, 110, 80),
+            "character": "hana",
+            "directions": (135.0, -45.0),
+        },
+        seed=101,
+        held_out=True,
+    ),
+    Condition(
+        "held-dark-room",
+        "a room at 45% exposure (same sensor noise), own clothes, running / dashing",
+        {"exposure": 0.45, "noise_sigma": 3.0},
+        clips=("dataset-1_run_proud_001", "dataset-1_dash_proud_001"),
+        seed=102,
+        held_out=True,
+    ),
+    Condition(
+        "held-near-high",
+        "camera higher (20 degrees down) and nearer (2.4 m), grey clothes on light grey",
+        {**_GREY, "distance": 2400.0, "elevation": 20.0, "directions": (30.0, -150.0)},
+        seed=103,
+        held_out=True,
+    ),
+    Condition(
+        "held-panels-low-bitrate",
+        "board-panel wall, cast shadows, H.264 at crf 34 (a low bitrate)",
+        {"wall": "panels", "shadow_strength": 0.4, "character": "hana"},
+        seed=104,
+        crf=34,
+        held_out=True,
+    ),
+    Condition(
+        "held-panels-far-720p",
+        "1280x720, board-panel wall, person far (4.5 m), walking back and sideways",
+        {
+            "width": 1280,
+            "height": 720,
+            "wall": "panels",
+            "distance": 4500.0,
+            "directions": (-90.0, 180.0),
+            "duration_s": 6.0,
+        },
+        clips=("dataset-1_walk-back_proud_001", "dataset-1_walk_proud_002"),
+        seed=105,
+        held_out=True,
+    ),
+)
+CONDITIONS = CONDITIONS + HELD_OUT
 
 
 def condition(name: str) -> Condition:

@@ -668,10 +668,12 @@ class SynthVideoConfig:
 
     Conditions: `clothing` = "own" (the character's colours), "grey", "black", "white" or
     "wall" (the wall's own colour, 15% darker: the same hue as the background); `wall` =
-    "textured" (bricks, boxes, texture) or "plain"; `wall_colour` (B, G, R), empty = drawn
+    "textured" (bricks, boxes, texture), "panels" (vertical boards with grain, a shelf and
+    boxes) or "plain"; `wall_colour` (B, G, R), empty = drawn
     from the seed; `shadow_strength` > 0 casts the person's shadow on the floor from a
     directional light (the floor gets that much darker inside it; not in the masks);
-    noise_sigma: sensor noise (grey levels); light_amplitude / light_period_s: slow global
+    exposure: the whole scene's brightness factor (< 1: a darker room; the sensor noise
+    stays); noise_sigma: sensor noise (grey levels); light_amplitude / light_period_s: slow global
     lighting drift. store_masks: include the per-frame ground-truth masks (packbits) in
     the truth file.
     """
@@ -692,9 +694,10 @@ class SynthVideoConfig:
     start_still_s: float = 0.0
     duration_s: float = 0.0
     clothing: Literal["own", "grey", "black", "white", "wall"] = "own"
-    wall: Literal["textured", "plain"] = "textured"
+    wall: Literal["textured", "plain", "panels"] = "textured"
     wall_colour: tuple[int, ...] = ()
     shadow_strength: float = 0.0
+    exposure: float = 1.0
     noise_sigma: float = 2.0
     light_amplitude: float = 0.05
     light_period_s: float = 6.0
@@ -716,6 +719,7 @@ class SynthVideoConfig:
         "duration_s": Interval(0.0, 86_400.0),  # 0 = no cap
         "wall_colour": Each(Interval(0, 255)),
         "shadow_strength": Interval(0.0, 1.0, "left"),
+        "exposure": Interval(0.05, 4.0),
         "noise_sigma": Interval(0.0, 50.0),
         "light_amplitude": Interval(0.0, 0.5, "left"),
         "light_period_s": Interval(0.0, 86_400.0, "right"),
@@ -740,11 +744,13 @@ def textured_background(
     *,
     plain: bool = False,
     wall_colour: Sequence[float] | None = None,
+    pattern: str = "bricks",
 ) -> NDArray[np.uint8]:
     """A static indoor-like scene (H, W, 3) BGR: a wall meeting the floor at image row
     `horizon` (default about 2/3 down). Textured: a brick wall, boxes standing on the floor,
     multi-scale texture; plain: one flat wall colour and floor with a gentle light ramp and
-    a faint grain. wall_colour: (B, G, R) of the wall (None: drawn from rng)."""
+    a faint grain. wall_colour: (B, G, R) of the wall (None: drawn from rng); pattern:
+    "bricks" or "panels" (vertical boards of varying shade with a wood grain, a shelf)."""
     img = np.zeros((height, width, 3), np.float32)
     if horizon is None:
         horizon = int(height * rng.uniform(0.62, 0.7))
@@ -755,7 +761,9 @@ def textured_background(
         wall = np.asarray(wall_colour, float)
     img[:horizon] = wall
     img[horizon:] = floor
-    if not plain:
+    if not plain and pattern == "panels":
+        _panels_and_shelf(img, wall, horizon, rng)
+    elif not plain:
         _bricks_and_boxes(img, wall, horizon, rng)
     ramp = np.linspace(1.08, 0.9, width, dtype=np.float32)[None, :, None]
     img *= ramp
@@ -765,6 +773,32 @@ def textured_background(
             6.0 / s**0.3
         )
     return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _panels_and_shelf(
+    img: NDArray[np.float32], wall: NDArray[np.float64], horizon: int, rng: np.random.Generator
+) -> None:
+    """Paint vertical boards with a grain on the wall (rows above `horizon`), a shelf and
+    2 boxes on the floor."""
+    height, width = img.shape[:2]
+    x = 0
+    while x < width:
+        bw = int(rng.uniform(0.04, 0.09) * width)
+        shade = rng.uniform(0.8, 1.15)
+        grain = 1.0 + 0.06 * np.sin(
+            np.arange(horizon, dtype=np.float32)[:, None] / rng.uniform(3, 9)
+            + rng.uniform(0, 6.3, bw)[None, :]
+        )
+        img[:horizon, x : x + bw] = (wall * shade)[None, None, :] * grain[:, : width - x, None]
+        img[:horizon, x : x + 1] *= 0.6  # the gap between boards
+        x += bw
+    y = int(rng.uniform(0.25, 0.4) * horizon)
+    x0 = int(rng.uniform(0, 0.5) * width)
+    cv2.rectangle(img, (x0, y), (x0 + width // 3, y + max(3, height // 60)), (60, 70, 90), -1)
+    for _ in range(2):
+        w, h = int(rng.uniform(0.08, 0.2) * width), int(rng.uniform(0.1, 0.25) * height)
+        bx, by = int(rng.uniform(0, width - w)), int(horizon + rng.uniform(0, 0.04) * height - h)
+        cv2.rectangle(img, (bx, by), (bx + w, by + h), rng.uniform(30, 220, 3).tolist(), -1)
 
 
 def _bricks_and_boxes(
@@ -1178,7 +1212,13 @@ def build_scene(
     horizon = round(cam.project(np.array([[0.0, 0.0, -cfg.wall_distance]]))[0, 1])
     wall = cfg.wall_colour if cfg.wall_colour else None
     bg = textured_background(
-        cfg.width, cfg.height, rng, horizon, plain=cfg.wall == "plain", wall_colour=wall
+        cfg.width,
+        cfg.height,
+        rng,
+        horizon,
+        plain=cfg.wall == "plain",
+        wall_colour=wall,
+        pattern="panels" if cfg.wall == "panels" else "bricks",
     )
     top = int(np.clip(horizon, cfg.height // 4, cfg.height - 4))
     wall_mean = bg[: max(top - 1, 1)].reshape(-1, 3).mean(0)
@@ -1230,7 +1270,7 @@ def render_frames(
                 a = cv2.GaussianBlur(mask[ys, xs], (3, 3), 0).astype(np.float32)[..., None]
                 a *= np.float32(1.0 / 255.0)
                 frame[ys, xs] += (img[ys, xs].astype(np.float32) - frame[ys, xs]) * a
-        frame *= np.float32(light[f])
+        frame *= np.float32(light[f] * cfg.exposure)
         if noise is not None:
             frame += noise.draw(rng)
         yield np.clip(frame, 0, 255).astype(np.uint8), mask, visible

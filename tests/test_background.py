@@ -146,7 +146,9 @@ def test_still_person_not_absorbed(seq) -> None:
             ious.append(mask_iou(silhouette_full_mask(sil, truth.shape[1:]), truth[t]))
     assert min(ious) > 0.85, min(ious)
     # without the selective update (factor 1) the still person fades into the background
-    sub = BackgroundSubtractor(BackgroundConfig(history=100, person_learning_factor=1.0))
+    # (one threshold: the hysteresis would keep the fading person's remains a while longer)
+    cfg = BackgroundConfig(history=100, person_learning_factor=1.0, weak_ratio=0.0)
+    sub = BackgroundSubtractor(cfg)
     late = []
     for t, f in enumerate(frames[:150]):
         sil = sub.apply(f)
@@ -485,3 +487,68 @@ def test_gain_compensation_follows_lighting_drift(seq) -> None:
     ]
     r = evaluate_background(drift, truth, presence, prime=drift[::5])
     assert r["mean_iou"] > 0.9 and r["false_positive_rate"] == 0.0, r
+
+
+def test_priming_takes_a_long_still_start_out_of_the_background() -> None:
+    """Still for 100 of 180 frames: her value lasts longer in the samples than the scene's
+    behind her, so the primed model first holds her; the ghost check on the samples (where
+    she has gone, the model's edges are not in the image) takes her out again."""
+    rng = np.random.default_rng(6)
+    bg = _background(rng)
+    cloth = np.clip(rng.normal([40, 60, 150], 8, (H, W, 3)), 0, 255).astype(np.uint8)
+    xs = np.concatenate(
+        [W * 0.4 + 2 * np.sin(np.arange(100) / 9), np.linspace(W * 0.4, W + 60, 30)]
+    )
+    xs = np.concatenate([xs, np.full(50, -100.0)])
+    frames, truth = [], []
+    for t, x in enumerate(xs):
+        m = (
+            _person_mask(x, 0.02 * t if t < 100 else 0.35 * t)
+            if x > -90
+            else np.zeros((H, W), bool)
+        )
+        img = np.where(m[:, :, None], cloth, bg).astype(np.float32) + rng.normal(0, 3, (H, W, 3))
+        frames.append(np.clip(img, 0, 255).astype(np.uint8))
+        truth.append(m)
+    primed = _run(frames, prime=True)
+    assert min(mask_iou(primed[t], truth[t]) for t in range(100)) > 0.85
+    assert not any(p.any() for p in primed[135:])
+    # without the ghost check the model keeps her where she stood
+    kept = _run(frames, BackgroundConfig(ghost_ratio=0.0), prime=True)
+    assert np.mean([mask_iou(kept[t], truth[t]) for t in range(100)]) < 0.5
+
+
+def test_hysteresis_finds_clothing_close_to_the_wall() -> None:
+    """A torso only 12 grey levels off the wall (below `min_difference`) is found with the
+    rest of the person (head, arms, legs strongly different); the same faint change alone,
+    with nobody there, starts no blob."""
+    rng = np.random.default_rng(7)
+    bg = np.full((H, W, 3), 150, np.uint8)
+    frames, people, torsos = [], [], []
+    for t in range(60):
+        x = 60 + 4 * t
+        person = _person_mask(x, 0.35 * t) if t >= 20 else np.zeros((H, W), bool)
+        torso = np.zeros((H, W), np.uint8)
+        if t >= 20:
+            cv2.ellipse(torso, (x, 95), (15, 32), 0, 0, 360, 1, -1)
+        img = np.where(person[:, :, None], 40, bg).astype(np.float32)
+        img[torso > 0] = 138  # the torso: 12 darker than the wall
+        img += rng.normal(0, 2, img.shape)
+        frames.append(np.clip(img, 0, 255).astype(np.uint8))
+        people.append(person)
+        torsos.append(torso > 0)
+    got = _run(frames)
+    found = [np.count_nonzero(g & s) / np.count_nonzero(s) for g, s in zip(got[25:], torsos[25:])]
+    assert np.mean(found) > 0.75, np.round(found, 2)  # all but a rim one pixel thin
+    one = _run(frames, BackgroundConfig(weak_ratio=0.0))
+    assert (
+        np.mean(
+            [np.count_nonzero(g & s) / np.count_nonzero(s) for g, s in zip(one[25:], torsos[25:])]
+        )
+        < 0.5
+    )
+    faint = [
+        np.where(s[:, :, None], 138, f).astype(np.uint8)
+        for f, s in zip(frames[:20] * 2, torsos[20:60])
+    ]
+    assert not any(g.any() for g in _run(frames[:20] + faint)[20:])

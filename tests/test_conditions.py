@@ -52,7 +52,18 @@ def test_conditions_render_deterministically_from_a_seed() -> None:
     assert ma[:9].sum() == 0 and ma[12:].any()  # empty start, then the person
 
 
+def test_panel_wall_and_dark_room_render_deterministically() -> None:
+    """The held-out conditions' new settings: a board-panel wall, a darker room."""
+    dark = Condition("tiny-dark", "test", {**TINY.video, "wall": "panels", "exposure": 0.45})
+    a, ma, _ = _frames(dark, n=12)
+    b, mb, _ = _frames(dark, n=12)
+    assert np.array_equal(a, b) and np.array_equal(ma, mb)
+    lit, _, _ = _frames(Condition("tiny-lit", "test", {**TINY.video, "wall": "panels"}), n=12)
+    assert a.mean() < 0.6 * lit.mean()  # the same scene at 45% exposure (+ the same noise)
+
+
 def test_every_preset_is_valid_and_named_once() -> None:
+    assert sum(c.held_out for c in CONDITIONS) >= 3  # reported apart, not tuned on
     names = [c.name for c in CONDITIONS]
     assert len(set(names)) == len(names) >= 12
     sizes = {(c.config().width, c.config().height) for c in CONDITIONS}
