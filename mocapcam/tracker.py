@@ -891,9 +891,7 @@ class CondensationTracker:
             pose = self._pose_on_path(fwd, f)
         elif f in self._final:
             pose = self._final[f].copy()
-        self._lagged[f] = pose
-        while len(self._lagged) > max(self.cfg.history_frames, 1):
-            self._lagged.pop(next(iter(self._lagged)))
+        self._lagged[f] = pose  # P floats per frame, like the filtered poses
         self._last_lagged = (f, pose)
 
     def _forward_step(self, fwd: _Forward, f: int, out: NDArray[np.float64] | None) -> None:
@@ -966,9 +964,6 @@ class CondensationTracker:
                     out[frames[i]] = pose
             if i:
                 j = int(fwd.back[i - 1][j])
-        if out is None:
-            while len(self._final) > max(self.cfg.history_frames, 1):
-                self._final.pop(next(iter(self._final)))
 
     def _pose_on_path(self, fwd: _Forward, f: int) -> NDArray[np.float64]:
         """Frame f's pose on the MAP path ending at the forward pass's latest frame."""
