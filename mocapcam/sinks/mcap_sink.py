@@ -359,7 +359,11 @@ class McapSink(SinkBase):
 
     def _write_silhouette(self, result: FrameResult, t: int, stamp: Timestamp) -> None:
         sil = result.silhouette
-        mask = np.ascontiguousarray(np.where(sil.mask > 0, 255, 0).astype(np.uint8))
+        m = np.ascontiguousarray(sil.mask)
+        if m.dtype != np.uint8:
+            m = np.greater(m, 0).astype(np.uint8)
+        # person 255, else 0 (one pass in OpenCV; np.where made an int64 copy of the frame)
+        mask = cv2.threshold(m, 0, 255, cv2.THRESH_BINARY)[1]
         img = RawImage(
             timestamp=stamp,
             frame_id=self.frame_id,
