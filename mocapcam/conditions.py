@@ -618,7 +618,7 @@ def _table_rows(rows: Sequence[tuple[Condition, dict[str, float]]]) -> list[str]
     for c, r in rows:
         v = c.config()
         out.append(
-            f"{c.name:<22} {f'{v.width}x{v.height}':>9} {int(r['n_scored']):>6} "
+            f"{c.name:<24} {f'{v.width}x{v.height}':>9} {int(r['n_scored']):>6} "
             f"{r['mean_iou']:>8.3f} {r['iou_p5']:>7.3f} {r['min_iou']:>7.3f} "
             f"{r['miss_rate']:>6.1%} {int(r['n_empty']):>5} {r['false_positive_rate']:>7.1%} "
             f"{r['ms_per_frame']:>8.2f}"
@@ -639,7 +639,7 @@ def format_table(rows: Sequence[tuple[Condition, dict[str, float]]]) -> str:
     """The per-condition table (text): IoU mean / p5 / min, FP rate on empty frames; the
     held-out conditions (not tuned on) in a section of their own."""
     head = (
-        f"{'condition':<22} {'size':>9} {'scored':>6} {'mean IoU':>8} {'p5 IoU':>7} "
+        f"{'condition':<24} {'size':>9} {'scored':>6} {'mean IoU':>8} {'p5 IoU':>7} "
         f"{'min IoU':>7} {'miss':>6} {'empty':>5} {'FP rate':>7} {'ms/frame':>8}"
     )
     lines = [head, "-" * len(head)]
