@@ -280,10 +280,10 @@ def test_gram_space_modes_and_median_match_the_pose_space_definition() -> None:
     samples = 5.0 + centres[rng.integers(0, 3, (6, 40))] + 0.2 * rng.normal(size=(6, 40, 12))
     w = rng.uniform(0.1, 1.0, (6, 40))
     means, mass, found = neighbour_modes(samples, w, 0.5, 4)
-    assert found.all()
     for m in range(6):
         ref_means, ref_mass = _direct_modes(samples[m], w[m], 0.5, 4)
         np.testing.assert_allclose(mass[m], ref_mass, rtol=1e-9)
+        np.testing.assert_array_equal(found[m], ref_mass > 0)  # a 4th mode may find nothing
         np.testing.assert_allclose(means[m], ref_means, atol=1e-9)
     gm = geometric_median(samples, w, means[:, 0])
     start = np.full((6, 40), 1.0 / 40)
