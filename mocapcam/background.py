@@ -293,6 +293,12 @@ def _guided_coefficients(
     return box(a), box(b)
 
 
+def _agrees(a: NDArray[np.uint8], b: NDArray[np.uint8], tol: int) -> NDArray[np.bool_]:
+    """(h, w) True where two (h, w, 3) uint8 images differ by <= tol in every channel."""
+    d = cv2.absdiff(a, b)
+    return cv2.max(cv2.max(d[:, :, 0], d[:, :, 1]), d[:, :, 2]) <= tol
+
+
 class _RunningGaussian:
     """One Gaussian per pixel: mean (h, w, 3) and mean absolute deviation (h, w) of the
     largest channel difference, float32, learned by exponential forgetting
@@ -330,12 +336,13 @@ class _RunningGaussian:
         k = len(S)
         best = np.full(S.shape[1:3], -1, np.int32)
         pick = np.zeros(S.shape[1:3], np.int16)
-        idx = np.arange(k, dtype=np.int32)[:, None, None]
+        agree = np.empty((k, *S.shape[1:3]), bool)
         for i in range(k):
-            agree = np.abs(S - S[i]).max(axis=3) <= tol  # (k, h, w)
-            first = np.where(agree, idx, k).min(axis=0)
-            last = np.where(agree, idx, -1).max(axis=0)
-            support = agree.sum(axis=0, dtype=np.int32)
+            for j in range(k):  # (k, h, w); sample i agrees with itself
+                agree[j] = _agrees(stack[i], stack[j], tol)
+            first = agree.argmax(axis=0).astype(np.int32)
+            last = (k - 1) - agree[::-1].argmax(axis=0).astype(np.int32)
+            support = np.count_nonzero(agree, axis=0).astype(np.int32)
             score = (last - first) * (k + 1) + support
             # only a steady value (agreeing in at least half of its time span) can be the
             # scene: a person walking through gives shifting values

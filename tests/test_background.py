@@ -552,3 +552,41 @@ def test_hysteresis_finds_clothing_close_to_the_wall() -> None:
         for f, s in zip(frames[:20] * 2, torsos[20:60])
     ]
     assert not any(g.any() for g in _run(frames[:20] + faint)[20:])
+
+
+def _prime_reference(stack: np.ndarray, tol: int = 25) -> tuple[np.ndarray, np.ndarray]:
+    """The most lasting value per pixel, written the plain way (int16 broadcasts)."""
+    S = stack.astype(np.int16)
+    k = len(S)
+    best = np.full(S.shape[1:3], -1)
+    pick = np.zeros(S.shape[1:3], np.intp)
+    idx = np.arange(k)[:, None, None]
+    for i in range(k):
+        agree = np.abs(S - S[i]).max(axis=3) <= tol
+        first = np.where(agree, idx, k).min(axis=0)
+        last = np.where(agree, idx, -1).max(axis=0)
+        support = agree.sum(axis=0)
+        score = (last - first) * (k + 1) + support
+        score[2 * support < last - first + 1] = -1
+        better = score > best
+        best[better], pick[better] = score[better], i
+    late = (np.abs(S[k // 2 :] - S[0]).max(axis=3) <= tol).any(axis=0)
+    pick[late | (best < 0)] = 0
+    mode = np.take_along_axis(S, pick[None, :, :, None], axis=0)[0]
+    d = np.abs(S - mode).max(axis=3)
+    close = d <= tol
+    n = np.maximum(close.sum(axis=0), 1)
+    return (S * close[..., None]).sum(axis=0) / n[..., None], (d * close).sum(axis=0) / n
+
+
+def test_primed_background_equals_the_plain_most_lasting_value():
+    from mocapcam.background import _RunningGaussian
+
+    rng = np.random.default_rng(3)
+    stack = (rng.integers(0, 256, (12, 17, 23, 3)) // 20 * 20).astype(np.uint8)
+    stack[5:9, 4:10, 6:15] = 200  # something standing still for a while
+    g = _RunningGaussian(BackgroundConfig())
+    g.prime(stack)
+    mean, dev = _prime_reference(stack)
+    np.testing.assert_allclose(g.mean, mean, atol=1e-4)
+    np.testing.assert_allclose(g.dev, dev, atol=1e-4)
