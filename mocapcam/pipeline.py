@@ -190,7 +190,7 @@ class Pipeline:
     def prime(self, source: object) -> bool:
         """Prime the background model from a seekable file source before the run.
 
-        A source with `sample_frames` (a video file) gives `cfg.background.prime_frames`
+        A source with `iter_sample_frames` (a video file) gives `cfg.background.prime_frames`
         frames spread over the clip, from which the background is estimated (a person in
         view from the first frame). Live sources have none: nothing happens. Returns True
         when the model was primed. (Hook of the background stage; `run_stream` calls it.
@@ -198,9 +198,7 @@ class Pipeline:
         background's own estimate from the samples.)
         """
         n = self.cfg.background.prime_frames
-        sample = getattr(source, "iter_sample_frames", None) or getattr(
-            source, "sample_frames", None
-        )
+        sample = getattr(source, "iter_sample_frames", None)
         if n <= 0 or not callable(sample) or self.background.frames_seen > 0:
             return False
         seen = 0
