@@ -166,3 +166,37 @@ def test_without_skeleton_and_bad_args(tmp_path: Path) -> None:
         McapSink(tmp_path)
     with pytest.raises(InputError, match="is closed"):
         sink.log(r)
+
+
+def test_lagged_topic_at_the_frames_it_belongs_to(tmp_path: Path) -> None:
+    """A fixed-lag pose arriving with a later frame is written at its own frame's time,
+    placed like that frame's skeletons; the file stays readable in log-time order."""
+    import dataclasses
+
+    from mocapcam.containers import LaggedPose
+    from mocapcam.sinks.mcap_sink import TOPIC_LAGGED
+
+    n, lag = 9, 3
+    results = synthetic_results(synthetic_frames(n))
+    with_lag = []
+    for r in results:
+        f = r.frame.index - lag
+        lp = None
+        if f >= 2:
+            src = results[f]
+            lp = LaggedPose(f, src.frame.time_ns, np.zeros(12), src.track_joints)
+        with_lag.append(dataclasses.replace(r, lagged=lp))
+    out = tmp_path / "lag.mcap"
+    with McapSink(out, joint_names=JOINTS, parents=PARENTS, image=False) as sink:
+        for r in with_lag:
+            sink.log(r)
+    msgs = _read(out)
+    lagged = [m for m in msgs if m[0] == TOPIC_LAGGED]
+    assert [m[2] for m in lagged] == [results[f].frame.time_ns for f in range(2, n - lag)]
+    track = {m[2]: m[3] for m in msgs if m[0] == TOPIC_SKELETONS}
+    for _, _, t, upd in lagged:
+        (e,) = upd.entities
+        ref = next(x for x in track[t].entities if x.id == "track")
+        got = [(s.pose.position.x, s.pose.position.y, s.pose.position.z) for s in e.spheres]
+        want = [(s.pose.position.x, s.pose.position.y, s.pose.position.z) for s in ref.spheres]
+        np.testing.assert_allclose(got, want)

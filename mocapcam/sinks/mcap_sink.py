@@ -17,6 +17,10 @@ Topics (log_time = publish_time = `Frame.time_ns`, the source's clock; header ti
                            with one sphere per joint, a LINE_LIST of bones (right limbs red,
                            left blue) and a text "k: p=0.62" above the head; entities that
                            disappear are deleted.
+    /mocapcam/lagged       foxglove.SceneUpdate: entity "lagged", the fixed-lag smoother's
+                           pose of the frame `[tracker] fixed_lag` frames back, written with
+                           the later frame at the time of the frame it belongs to (so its
+                           log times run `fixed_lag` frames behind the other topics').
     /mocapcam/smoothed     foxglove.SceneUpdate: the smoothed trajectory, written at the end
                            (`log_smoothed`), one message per tracked frame at its time.
     /mocapcam/mask         foxglove.RawImage mono8 (person 255) at the background stage's scale.
@@ -78,6 +82,7 @@ TOPIC_IMAGE = "/mocapcam/image"
 TOPIC_CALIBRATION = "/mocapcam/calibration"
 TOPIC_TF = "/tf"
 TOPIC_SMOOTHED = "/mocapcam/smoothed"
+TOPIC_LAGGED = "/mocapcam/lagged"
 TOPIC_SKELETONS = "/mocapcam/skeletons"
 TOPIC_MASK = "/mocapcam/mask"
 TOPIC_CONTOUR = "/mocapcam/contour"
@@ -87,6 +92,7 @@ TOPIC_STATUS = "/mocapcam/status"
 #: world = R @ camera, i.e. x_w = z_c, y_w = -x_c, z_w = -y_c; as a quaternion (x, y, z, w).
 CAMERA_IN_WORLD_XYZW = (-0.5, 0.5, -0.5, 0.5)
 _SMOOTH_RGBA = {0: (0.5, 1.0, 0.5, 1.0), 1: (0.25, 0.8, 0.25, 1.0), 2: (0.25, 0.65, 0.8, 1.0)}
+_LAG_RGBA = {0: (1.0, 0.9, 0.35, 1.0), 1: (1.0, 0.7, 0.15, 1.0), 2: (0.75, 0.9, 0.35, 1.0)}
 _SIDE_RGBA = {0: (0.75, 0.75, 0.75, 1.0), 1: (0.9, 0.16, 0.16, 1.0), 2: (0.16, 0.35, 0.92, 1.0)}
 _STATUS_SCHEMA = {
     "type": "object",
@@ -169,6 +175,7 @@ class McapSink(SinkBase):
             (TOPIC_TF, FrameTransform),
             (TOPIC_SKELETONS, SceneUpdate),
             (TOPIC_SMOOTHED, SceneUpdate),
+            (TOPIC_LAGGED, SceneUpdate),
             (TOPIC_MASK, RawImage),
             (TOPIC_CONTOUR, ImageAnnotations),
         ):
@@ -281,6 +288,7 @@ class McapSink(SinkBase):
         if self.with_image:
             self._write_camera(result, t, stamp)
         self._write_skeletons(result, t, stamp)
+        self._write_lagged(result)
         self._write_silhouette(result, t, stamp)
         self._write_status(result, t)
         self._seq += 1
@@ -356,6 +364,18 @@ class McapSink(SinkBase):
             SceneUpdate(deletions=deletions, entities=entities).SerializeToString(),
             t,
         )
+
+    def _write_lagged(self, result: FrameResult) -> None:
+        """The fixed-lag pose that came with this frame, at its own frame's time and place."""
+        lag = result.lagged
+        if lag is None or lag.joints is None or not np.all(np.isfinite(lag.joints)):
+            return
+        off = self._placement.get(int(lag.frame))
+        if off is None:
+            return
+        t = int(lag.time_ns)
+        e = self._skeleton_entity("lagged", lag.joints, off, _stamp(t), "fixed-lag", _LAG_RGBA)
+        self._write(TOPIC_LAGGED, SceneUpdate(entities=[e]).SerializeToString(), t)
 
     def _write_silhouette(self, result: FrameResult, t: int, stamp: Timestamp) -> None:
         sil = result.silhouette
