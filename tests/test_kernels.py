@@ -1,0 +1,74 @@
+"""The compiled per-frame kernels (mocapcam.kernels) against the NumPy formulations they
+replace, on real inputs: the shared walking clip's silhouettes through the bundled model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import VIDEO
+
+from mocapcam import descriptor as D
+from mocapcam.config import load_config
+from mocapcam.errors import ShapeError
+from mocapcam.model import PoseModel
+
+pytestmark = pytest.mark.skipif(not VIDEO.is_file(), reason="shared clip not available")
+
+
+@pytest.fixture(scope="module")
+def model() -> PoseModel:
+    return PoseModel.load()
+
+
+@pytest.fixture(scope="module")
+def clip(model):
+    """The pipeline's per-frame results on the first 90 frames of the shared clip (primed
+    background, bundled model, tracker with joints)."""
+    from mocapcam.pipeline import Pipeline
+    from mocapcam.sources import open_source
+
+    pipe = Pipeline(model, load_config(None), seed=0, joints=True)
+    pipe.prime(open_source("video", str(VIDEO), max_frames=90))
+    results = list(pipe.process(open_source("video", str(VIDEO), max_frames=90)))
+    assert sum(r.silhouette.present for r in results) > 40
+    return results
+
+
+@pytest.fixture(scope="module")
+def contours(clip):
+    return [r.silhouette.contour for r in clip if r.silhouette.present]
+
+
+# ---------------------------------------------------------------------- descriptor
+def test_sample_contour_equals_np_interp(contours):
+    for c in contours:
+        assert np.array_equal(D.sample_contour(c, 200), D.sample_contour_numpy(c, 200))
+    odd = contours[0][::7]  # another length, fewer points than samples
+    assert np.array_equal(D.sample_contour(odd, 301), D.sample_contour_numpy(odd, 301))
+    with pytest.raises(ShapeError, match="zero length"):
+        D.sample_contour(np.ones((20, 2), np.float32), 50)
+
+
+@pytest.mark.parametrize("n", [200, 201])
+def test_shape_contexts_equal_numpy(contours, n):
+    for c in contours[::3]:
+        p = D.sample_contour(c, n)
+        assert np.array_equal(D.shape_contexts(p), D.shape_contexts_numpy(p))
+    with pytest.raises(ShapeError, match="zero spread"):
+        D.shape_contexts(np.ones((30, 2)))
+
+
+def test_vote_equals_numpy_to_float32_rounding(model, contours):
+    d = model.descriptor
+    worst = 0.0
+    for c in contours:
+        ctx = d.contexts(c)
+        fast, ref = d._vote(ctx), d._vote_numpy(ctx)
+        assert fast.sum() == pytest.approx(1.0, abs=1e-6)  # float32 weights
+        worst = max(worst, float(np.abs(fast - ref).max()))
+    assert worst < 1e-6  # float32 distances summed in another order: ~1e-8 seen
+    # hard quantisation (one neighbour) is exact
+    hard = D.ShapeContextDescriptor(D.DescriptorConfig(soft_neighbours=1))
+    hard._set(d.centres_, d.sigma_)
+    ctx = d.contexts(contours[0])
+    assert np.array_equal(hard._vote(ctx), hard._vote_numpy(ctx))
