@@ -78,6 +78,7 @@ class Pipeline:
         self, model: PoseModel, cfg: Config, seed: int | None = None, joints: bool = True
     ) -> None:
         from .background import BackgroundSubtractor
+        from .synthesis import Synthesis
         from .tracker import CondensationTracker
 
         if model.descriptor is None:
@@ -93,6 +94,11 @@ class Pipeline:
         self.tracker = (
             CondensationTracker(model.dynamics, cfg.tracker, seed=seed, space=model.pose_space)
             if cfg.run.track and model.dynamics is not None
+            else None
+        )
+        self.synthesis = (
+            Synthesis(model.pose_space, cfg.synthesis)
+            if cfg.synthesis.enabled and model.pose_space is not None
             else None
         )
         self.times = StageTimes()
@@ -141,6 +147,10 @@ class Pipeline:
             estimate = self.model.estimate_descriptors(z[None])[0]
             t1 = clock()
             self.times.add("model", t1 - t2)
+            if self.synthesis is not None:  # analysis by synthesis: modes vs the silhouette
+                estimate = self.synthesis.reweight(estimate, sil)
+                t2, t1 = t1, clock()
+                self.times.add("synthesis", t1 - t2)
             self._last_contour, self._last_estimate = sil.contour, estimate
         track = None
         if self.tracker is not None:
