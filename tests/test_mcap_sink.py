@@ -200,3 +200,23 @@ def test_lagged_topic_at_the_frames_it_belongs_to(tmp_path: Path) -> None:
         got = [(s.pose.position.x, s.pose.position.y, s.pose.position.z) for s in e.spheres]
         want = [(s.pose.position.x, s.pose.position.y, s.pose.position.z) for s in ref.spheres]
         np.testing.assert_allclose(got, want)
+
+
+def test_display_contour_stays_on_the_silhouette_boundary() -> None:
+    """The drawn contour keeps every boundary pixel within CONTOUR_TOLERANCE_PX of it, with
+    far fewer points than the pixel contour of a person-sized blob."""
+    import cv2
+
+    from mocapcam.sinks.mcap_sink import CONTOUR_TOLERANCE_PX, display_contour
+
+    mask = np.zeros((720, 400), np.uint8)
+    cv2.ellipse(mask, (200, 360), (60, 300), 0, 0, 360, 255, -1)
+    cv2.rectangle(mask, (90, 200), (310, 230), 255, -1)  # arms
+    cs, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    xy = cs[0][:, 0, :].astype(np.float32)
+    poly = display_contour(xy)
+    assert len(poly) < len(xy) / 5
+    dist = [abs(cv2.pointPolygonTest(poly.astype(np.float32), (float(x), float(y)), True))
+            for x, y in xy]  # fmt: skip
+    assert max(dist) <= CONTOUR_TOLERANCE_PX + 1e-3
+    assert display_contour(xy[:2]).shape == (2, 2)

@@ -527,17 +527,18 @@ def test_reduced_mask_samples_like_opencv_nearest(shape: tuple[int, int]) -> Non
     x, y, bw, bh = int(w * 0.3), int(h * 0.2), int(w * 0.15), int(h * 0.6)
     mask[y : y + bh, x : x + bw] = 255 * (rng.random((bh, bw)) > 0.3)
     sil = Silhouette(mask, 1.0, np.zeros((0, 2), np.float32), (x, y, bw, bh), True)
-    sink = RerunSink.__new__(RerunSink)
-    sink._mask_index = {}
-    small, scale = sink._reduced_mask(sil)
+    from mocapcam.sinks import MaskReducer
     from mocapcam.sinks.rerun_sink import MASK_MAX_WIDTH as w2
+
+    reduce = MaskReducer(w2)
+    small, scale = reduce(sil)
 
     ref = cv2.resize(mask, (w2, max(round(h * w2 / w), 1)), interpolation=cv2.INTER_NEAREST)
     assert small.shape == ref.shape and scale == pytest.approx(w2 / w)
     assert np.array_equal(small, (ref > 0).astype(np.uint8))
     empty = Silhouette(np.zeros((h, w), np.uint8), 1.0, np.zeros((0, 2), np.float32),
                        (0, 0, 0, 0), False)  # fmt: skip
-    assert not sink._reduced_mask(empty)[0].any()
+    assert not reduce(empty)[0].any()
 
 
 def test_fixed_lag_poses_are_logged_at_their_own_frames(tmp_path: Path) -> None:

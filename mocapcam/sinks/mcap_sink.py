@@ -23,7 +23,8 @@ Topics (log_time = publish_time = `Frame.time_ns`, the source's clock; header ti
                            log times run `fixed_lag` frames behind the other topics').
     /mocapcam/smoothed     foxglove.SceneUpdate: the smoothed trajectory, written at the end
                            (`log_smoothed`), one message per tracked frame at its time.
-    /mocapcam/mask         foxglove.RawImage mono8 (person 255) at the background stage's scale.
+    /mocapcam/mask         foxglove.RawImage mono8 (person 255), at most `image_max_width` pixels
+                           wide (nearest-neighbour samples of the stage's mask).
     /mocapcam/contour      foxglove.ImageAnnotations: the silhouette contour (LINE_LOOP) in
                            /mocapcam/image's pixels, to overlay on the camera image.
     /mocapcam/status       JSON (jsonschema): frame, presence, tracked, reinitialised,
@@ -64,12 +65,14 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
+from numpy.typing import NDArray
 
 from ..containers import FrameResult
 from ..errors import InputError
 from . import (
     DEFAULT_FOV_DEG,
     DEFAULT_PLACE,
+    MaskReducer,
     SinkBase,
     SmoothedTrack,
     check_joints,
@@ -106,6 +109,21 @@ _STATUS_SCHEMA = {
         "truth_error_deg": {"type": ["number", "null"]},
     },
 }
+
+
+#: Largest distance (image pixels) of the drawn contour from the silhouette's contour.
+CONTOUR_TOLERANCE_PX = 0.75
+
+
+def display_contour(xy: NDArray[np.float32]) -> NDArray[np.float64]:
+    """A closed contour (N, 2) with the points a drawing does not need dropped: the
+    Douglas-Peucker polygon (cv2.approxPolyDP) within CONTOUR_TOLERANCE_PX of it. A
+    full-resolution contour has a point per boundary pixel (about 1,500 for a person 600
+    pixels tall), each a protobuf message here; the polygon has about a tenth of them."""
+    if len(xy) < 3:
+        return np.asarray(xy, np.float64).reshape(-1, 2)
+    poly = cv2.approxPolyDP(np.ascontiguousarray(xy, np.float32), CONTOUR_TOLERANCE_PX, True)
+    return poly.reshape(-1, 2).astype(np.float64)
 
 
 def _stamp(t_ns: int) -> Timestamp:
@@ -147,6 +165,7 @@ class McapSink(SinkBase):
         self.joint_radius_m = float(joint_radius_m)
         self.with_image = bool(image)
         self.image_max_width = int(image_max_width)
+        self._reduce_mask = MaskReducer(self.image_max_width)
         self.jpeg_quality = int(jpeg_quality)
         self.fov_deg = float(fov_deg)
         self._size: tuple[int, int] | None = None
@@ -379,11 +398,10 @@ class McapSink(SinkBase):
 
     def _write_silhouette(self, result: FrameResult, t: int, stamp: Timestamp) -> None:
         sil = result.silhouette
-        m = np.ascontiguousarray(sil.mask)
-        if m.dtype != np.uint8:
-            m = np.greater(m, 0).astype(np.uint8)
-        # person 255, else 0 (one pass in OpenCV; np.where made an int64 copy of the frame)
-        mask = cv2.threshold(m, 0, 255, cv2.THRESH_BINARY)[1]
+        # person 255, else 0, at most image_max_width wide (a full-resolution mask through
+        # zstd was most of this sink's cost and of the file)
+        mask, _ = self._reduce_mask(sil)
+        mask *= 255
         img = RawImage(
             timestamp=stamp,
             frame_id=self.frame_id,
@@ -394,7 +412,9 @@ class McapSink(SinkBase):
             data=mask.tobytes(),
         )
         self._write(TOPIC_MASK, img.SerializeToString(), t)
-        xy = np.asarray(sil.contour, np.float64) * (self._img_scale if self.with_image else 1.0)
+        xy = display_contour(
+            np.asarray(sil.contour, np.float32) * (self._img_scale if self.with_image else 1.0)
+        )
         pts = [Point2(x=x, y=y) for x, y in xy.tolist()]
         ann = ImageAnnotations(
             points=[

@@ -67,11 +67,12 @@ import rerun.blueprint as rrb
 from numpy.typing import NDArray
 from rerun.encodings import ImageFormat
 
-from ..containers import FrameResult, LaggedPose, Silhouette
+from ..containers import FrameResult, LaggedPose
 from ..errors import InputError
 from . import (
     DEFAULT_FOV_DEG,
     DEFAULT_PLACE,
+    MaskReducer,
     SinkBase,
     SmoothedTrack,
     check_joints,
@@ -289,7 +290,7 @@ class RerunSink(SinkBase):
         self._video_ts: NDArray[np.int64] | None = None
         self._log_static(video_path, name, properties, truth, send_blueprint)
         self._block = _Block()
-        self._mask_index: dict[tuple[int, int], tuple] = {}
+        self._reduce_mask = MaskReducer(MASK_MAX_WIDTH)
         # per-point arrays of the top_k hypotheses, built once
         cls, kk = self.layout.cls, self.top_k
         self._hyp_cls = HYPOTHESIS_CLASS_BASE * np.arange(1, kk + 1)[:, None] + cls  # (K, M)
@@ -402,49 +403,10 @@ class RerunSink(SinkBase):
         if ok:
             self._block.jpeg.append((len(self._block) - 1, buf.tobytes()))
 
-    def _reduced_mask(self, sil: Silhouette) -> tuple[NDArray[np.uint8], float]:
-        """The person's 0/1 mask at most MASK_MAX_WIDTH wide and its scale (mask pixels per
-        frame pixel). A wider mask is sampled as cv2.resize(INTER_NEAREST) would, but only
-        inside the silhouette's box: the rest of a full-frame mask is never read (a mostly
-        untouched 1280x720 array costs more to read than all the rest of the sink)."""
-        mask, scale = sil.mask, sil.scale
-        h, w = mask.shape[:2]
-        if w <= MASK_MAX_WIDTH:
-            return np.greater(mask, 0).view(np.uint8), scale
-        rows, cols, step = self._mask_index.get((h, w)) or self._mask_sampling(h, w)
-        out = np.zeros((len(rows), len(cols)), np.uint8)
-        x, y, bw, bh = sil.bbox
-        if sil.present and bw > 0 and bh > 0:
-            x0, y0 = int(np.floor(x * scale)) - 1, int(np.floor(y * scale)) - 1
-            x1, y1 = int(np.ceil((x + bw) * scale)) + 1, int(np.ceil((y + bh) * scale)) + 1
-            r0, r1 = np.searchsorted(rows, (y0, y1)).tolist()
-            c0, c1 = np.searchsorted(cols, (x0, x1)).tolist()
-            if r1 > r0 and c1 > c0:
-                if step is not None:  # an integer size ratio: a strided view
-                    crop = mask[rows[r0] : rows[r1 - 1] + 1 : step[0],
-                                cols[c0] : cols[c1 - 1] + 1 : step[1]]  # fmt: skip
-                else:
-                    crop = mask[rows[r0:r1]][:, cols[c0:c1]]
-                np.greater(crop, 0, out=out[r0:r1, c0:c1].view(bool))
-        return out, scale * len(cols) / w
-
-    def _mask_sampling(self, h: int, w: int) -> tuple[NDArray, NDArray, tuple[int, int] | None]:
-        """Source rows and columns of the MASK_MAX_WIDTH-wide mask (OpenCV's nearest rule:
-        floor(dst * src / dst_size)) and their steps when evenly spaced, once per shape."""
-        w2 = MASK_MAX_WIDTH
-        h2 = max(round(h * w2 / w), 1)
-        rows = np.minimum(np.floor(np.arange(h2) * (h / h2)).astype(np.int64), h - 1)
-        cols = np.minimum(np.floor(np.arange(w2) * (w / w2)).astype(np.int64), w - 1)
-        dr, dc = np.diff(rows), np.diff(cols)
-        even = dr.size and dc.size and np.all(dr == dr[0]) and np.all(dc == dc[0])
-        step = (int(dr[0]), int(dc[0])) if even and dr[0] > 0 and dc[0] > 0 else None
-        self._mask_index[(h, w)] = (rows, cols, step)
-        return rows, cols, step
-
     def _add_silhouette(self, result: FrameResult) -> None:
         sil, b = result.silhouette, self._block
         row = len(b) - 1
-        mask, scale = self._reduced_mask(sil)
+        mask, scale = self._reduce_mask(sil)
         if scale > 0 and scale != self._mask_scale:
             b.mask_scale.append((row, scale))
             self._mask_scale = scale
