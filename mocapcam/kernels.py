@@ -240,3 +240,300 @@ def soft_vote(ctx, centres_t, c2, k, coef):  # pragma: no cover - compiled
     for c in range(m):
         h[c] /= n
     return h
+
+
+# ---------------------------------------------------------------------- model (refine.py)
+@njit(**_OPTS)
+def _gram_sqdist(gram, diag, a, ga, out):  # pragma: no cover - compiled
+    """refine._gram_sqdist for one query: |x_j - sum_i a_i x_i|^2 (k,) into out (ga: the
+    product gram a; the loops run along the rows of the symmetric gram: they vectorise)."""
+    k = a.shape[0]
+    ga[:] = 0.0
+    for j in range(k):
+        aj = a[j]
+        for i in range(k):
+            ga[i] += gram[j, i] * aj
+    aga = 0.0
+    for i in range(k):
+        aga += a[i] * ga[i]
+    for i in range(k):
+        v = aga + diag[i] - ga[i] - ga[i]
+        out[i] = max(0.0, v)
+
+
+@njit(
+    "Tuple((float64[:, :, ::1], float64[:, ::1]))(float64[:, ::1], float64[:, ::1], "
+    "int64[:, ::1], float64[:, ::1], float64[:, ::1], float64, float64, float64, float64, "
+    "int64, int64)",
+    **_OPTS,
+)
+def refined_modes(
+    r, residuals, idx, d, fallback, radius, weight_scale, median_scale, median_step, n_modes, iters
+):  # pragma: no cover - compiled
+    """refine.RefinedMixture._modes for M queries, from the memory's residuals (N, P) and
+    each query's neighbour indices idx (M, k) and distances d (M, k): the samples r + res
+    (r (M, P) = correction * r(z)), greedy weighted mean-shift modes on their centred Gram
+    matrix (gram_modes), the weighted geometric median (gram_geometric_median) and the top
+    mode's step toward it. Returns means (M, n_modes, P) (unfound modes at fallback (M,
+    P)) and the raw mass (M, n_modes), most massive first (stable order). float64 like the
+    NumPy formulation; sums run in another order (results equal to ~1e-12)."""
+    M, k = idx.shape
+    P = residuals.shape[1]
+    means = np.empty((M, n_modes, P))
+    mass_out = np.zeros((M, n_modes))
+    res = np.empty((k, P))
+    cen_t = np.empty((P, k))
+    mu = np.empty(P)
+    step = np.empty(P)
+    gram = np.empty((k, k))
+    G = np.empty((k, k))
+    diag = np.empty(k)
+    w = np.empty(k)
+    wm = np.empty(k)
+    wa = np.empty(k)
+    alive = np.empty(k, np.bool_)
+    member = np.empty(k, np.bool_)
+    a = np.empty(k)
+    ga = np.empty(k)
+    d2 = np.empty(k)
+    dens = np.empty(k)
+    C = np.empty((n_modes, k))
+    mass = np.empty(n_modes)
+    found = np.empty(n_modes, np.bool_)
+    order = np.empty(n_modes, np.int64)
+    inv = -0.5 / radius**2
+    r4 = 4.0 * radius**2
+    iw = -(weight_scale**2)
+    im = -(median_scale**2)
+    for m in range(M):
+        # the samples' residuals, centred, and their Gram matrix
+        for j in range(k):
+            res[j] = residuals[idx[m, j]]
+        mu[:] = 0.0
+        for j in range(k):
+            for p in range(P):
+                mu[p] += res[j, p]
+        for p in range(P):
+            mu[p] /= k
+        for j in range(k):
+            for p in range(P):
+                cen_t[p, j] = res[j, p] - mu[p]
+        gram[:] = 0.0
+        for i in range(k):  # innermost along j: vectorises
+            for p in range(P):
+                c = cen_t[p, i]
+                for j in range(k):
+                    gram[i, j] += c * cen_t[p, j]
+        for i in range(k):
+            diag[i] = gram[i, i]
+        for i in range(k):
+            for j in range(k):
+                v = diag[i] + diag[j] - 2.0 * gram[i, j]
+                G[i, j] = np.exp(inv * (max(0.0, v)))
+        # neighbour weights (adaptive bandwidth: the 5th neighbour's distance)
+        h = d[m, min(k - 1, 4)] + 1e-12
+        for j in range(k):
+            u = d[m, j] / h
+            u *= u
+            u *= 0.5
+            w[j] = np.exp(u / iw)
+            wm[j] = np.exp(u / im)
+        # greedy modes
+        for j in range(k):
+            alive[j] = True
+        C[:] = 0.0
+        mass[:] = 0.0
+        found[:] = False
+        for q in range(n_modes):
+            any_alive = False
+            for j in range(k):
+                any_alive |= alive[j]
+            if not any_alive:
+                break
+            for j in range(k):
+                wa[j] = w[j] if alive[j] else 0.0
+            dens[:] = 0.0
+            for j in range(k):  # G symmetric: dens = G wa along G's rows
+                wj = wa[j]
+                for i in range(k):
+                    dens[i] += G[j, i] * wj
+            seed = -1
+            best = 0.0
+            for i in range(k):
+                s = dens[i] if alive[i] else -1.0
+                if seed < 0 or s > best:
+                    seed = i
+                    best = s
+            s = 0.0
+            for j in range(k):
+                a[j] = G[seed, j] * wa[j]
+                s += a[j]
+            s = max(s, 1e-300)
+            for j in range(k):
+                a[j] /= s
+            for _ in range(iters):
+                _gram_sqdist(gram, diag, a, ga, d2)
+                s = 0.0
+                for j in range(k):
+                    d2[j] = np.exp(inv * d2[j]) * wa[j]
+                    s += d2[j]
+                if s > 1e-300:
+                    for j in range(k):
+                        a[j] = d2[j] / s
+            _gram_sqdist(gram, diag, a, ga, d2)
+            s = 0.0
+            for j in range(k):
+                member[j] = (d2[j] < r4 or j == seed) and alive[j]
+                if member[j]:
+                    s += w[j]
+                    alive[j] = False
+            for j in range(k):
+                C[q, j] = a[j]
+            mass[q] = s
+            found[q] = True
+        # most massive first (stable)
+        for q in range(n_modes):
+            order[q] = q
+        for q in range(1, n_modes):
+            o = order[q]
+            pos = q
+            while pos > 0 and mass[order[pos - 1]] < mass[o]:
+                order[pos] = order[pos - 1]
+                pos -= 1
+            order[pos] = o
+        # the weighted geometric median, from the top mode (or the plain mean)
+        if found[order[0]]:
+            for j in range(k):
+                a[j] = C[order[0], j]
+        else:
+            for j in range(k):
+                a[j] = 1.0 / k
+        for _ in range(10):
+            _gram_sqdist(gram, diag, a, ga, d2)
+            s = 0.0
+            for j in range(k):
+                d2[j] = wm[j] / (np.sqrt(d2[j]) + 1e-9)
+                s += d2[j]
+            for j in range(k):
+                a[j] = d2[j] / s
+        # means: convex combinations of the samples r + res (innermost along p)
+        for q in range(n_modes):
+            o = order[q]
+            mass_out[m, q] = mass[o]
+            if found[o]:
+                means[m, q] = 0.0
+                for j in range(k):
+                    c = C[o, j]
+                    for p in range(P):
+                        means[m, q, p] += c * (r[m, p] + res[j, p])
+            else:
+                means[m, q] = fallback[m]
+        # the top mode moves toward the median by at most median_step radii
+        step[:] = 0.0
+        for j in range(k):
+            c = a[j]
+            for p in range(P):
+                step[p] += c * (r[m, p] + res[j, p])
+        nrm = 0.0
+        for p in range(P):
+            step[p] -= means[m, 0, p]
+            nrm += step[p] * step[p]
+        f = min(1.0, median_step * radius / max(np.sqrt(nrm), 1e-12))
+        for p in range(P):
+            means[m, 0, p] += step[p] * f
+    return means, mass_out
+
+
+# ---------------------------------------------------------------------- nearest neighbours
+@njit(**_OPTS)
+def _full_d2(S, s2, q, n):  # pragma: no cover - compiled
+    """|S_n|^2 - 2 S_n . q (float32, 4 partial sums) for row n."""
+    D = S.shape[1]
+    a0 = a1 = a2 = a3 = np.float32(0.0)
+    j = 0
+    while j + 4 <= D:
+        a0 += S[n, j] * q[j]
+        a1 += S[n, j + 1] * q[j + 1]
+        a2 += S[n, j + 2] * q[j + 2]
+        a3 += S[n, j + 3] * q[j + 3]
+        j += 4
+    while j < D:
+        a0 += S[n, j] * q[j]
+        j += 1
+    return s2[n] - np.float32(2.0) * ((a0 + a1) + (a2 + a3))
+
+
+@njit(
+    "Tuple((float64[::1], int64[::1]))(float32[::1], float32[::1], float32[:, ::1], "
+    "float32[:, ::1], float32[::1], float32[:, ::1], float32[::1], int64)",
+    **_OPTS,
+)
+def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - compiled
+    """numerics.ProjectedKnn's exact single query in one loop: the PCA lower bound of every
+    row's squared distance (ext2 - 2 qe . ext), an upper bound tau on the k-th distance
+    from the full distances of the rows of smallest bound in 4k blocks (the k-th smallest
+    of those), the full distances of the rows whose bound is <= tau only, and their k
+    smallest, sorted by (distance, row). float32 like the NumPy formulation (sums in
+    another order: distances equal to float32 rounding). Returns distances (k,) float64 and
+    rows (k,); rows[0] = -1 when the bound's rounding left fewer than k candidates (the
+    caller then searches all rows)."""
+    N, D = S.shape
+    nd = axes.shape[0]
+    c = np.empty(D, np.float32)
+    cc = np.float32(0.0)
+    q2 = np.float32(0.0)
+    for j in range(D):
+        c[j] = q[j] - mu[j]
+        cc += c[j] * c[j]
+        q2 += q[j] * q[j]
+    qe = np.empty(nd + 1, np.float32)
+    pp = np.float32(0.0)
+    for a in range(nd):
+        s = np.float32(0.0)
+        for j in range(D):
+            s += axes[a, j] * c[j]
+        qe[a] = s
+        pp += s * s
+    qe[nd] = np.float32(np.sqrt(max(np.float64(cc) - np.float64(pp), 0.0)))
+    qq = np.float64(pp) + np.float64(qe[nd]) * np.float64(qe[nd])
+    bound = np.empty(N, np.float32)
+    bound[:] = ext2
+    for a in range(nd + 1):
+        f = np.float32(-2.0) * qe[a]
+        for n in range(N):
+            bound[n] += f * ext_t[a, n]
+    # seeds: the row of smallest bound in each of 4k blocks; tau from their full distances
+    nb = min(4 * k, N)
+    size = N // nb
+    seed_d = np.empty(nb, np.float32)
+    for b in range(nb):
+        lo = b * size
+        hi = lo + size if b < nb - 1 else N
+        bi = lo
+        bv = bound[lo]
+        for n in range(lo + 1, hi):
+            if bound[n] < bv:
+                bv = bound[n]
+                bi = n
+        seed_d[b] = _full_d2(S, s2, q, bi)
+    tau = np.float64(np.sort(seed_d)[k - 1]) + np.float64(q2)
+    lim = np.float32(tau - qq + 1e-4 + 1e-5 * abs(tau))
+    cand = np.empty(N, np.int64)
+    nc = 0
+    for n in range(N):  # branch-free compaction
+        cand[nc] = n
+        nc += np.int64(bound[n] <= lim)
+    dist = np.empty(k)
+    rows = np.empty(k, np.int64)
+    if nc < k:
+        rows[0] = -1
+        return dist, rows
+    d2 = np.empty(nc, np.float32)
+    for i in range(nc):
+        d2[i] = _full_d2(S, s2, q, cand[i])
+    o = np.argsort(d2, kind="mergesort")  # stable: ties by row
+    for i in range(k):
+        v = np.float64(d2[o[i]]) + np.float64(q2)
+        dist[i] = np.sqrt(max(0.0, v))
+        rows[i] = cand[o[i]]
+    return dist, rows

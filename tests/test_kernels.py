@@ -11,6 +11,7 @@ from mocapcam import descriptor as D
 from mocapcam.config import load_config
 from mocapcam.errors import ShapeError
 from mocapcam.model import PoseModel
+from mocapcam.numerics import knn
 
 pytestmark = pytest.mark.skipif(not VIDEO.is_file(), reason="shared clip not available")
 
@@ -72,3 +73,37 @@ def test_vote_equals_numpy_to_float32_rounding(model, contours):
     hard._set(d.centres_, d.sigma_)
     ctx = d.contexts(contours[0])
     assert np.array_equal(hard._vote(ctx), hard._vote_numpy(ctx))
+
+
+# ---------------------------------------------------------------------- model
+@pytest.fixture(scope="module")
+def descriptors(model, contours):
+    return np.stack([model.descriptor.transform_contour(c) for c in contours])
+
+
+def test_projected_knn_equals_numpy_to_float32_rounding(model, descriptors):
+    reg = model.regressor
+    index = reg._index
+    S = reg._features(descriptors).astype(np.float32)
+    for q in S:
+        d0, i0 = index._one_numpy(q, 40)
+        d1, i1 = index._one(q, 40)
+        assert np.allclose(d1, d0, rtol=0, atol=1e-5)
+        # rows may differ only where two distances tie to float32 rounding
+        full = np.sqrt(np.maximum(index.s2 - 2.0 * (index.S @ q) + q @ q, 0.0))
+        for a, b in zip(i0, i1, strict=True):
+            assert a == b or abs(full[a] - full[b]) < 1e-5
+    # the kernel against the brute-force search
+    d2, _ = index.query(S[:1], 40)
+    d3, _ = knn(S[:1], index.S, 40, index.s2)
+    assert np.allclose(d2, d3, rtol=0, atol=1e-5)
+
+
+def test_estimate_modes_equal_numpy(model, descriptors):
+    reg = model.regressor
+    for Z in (descriptors[:1], descriptors[7:8], descriptors):  # one row (per frame), a batch
+        fast, ref = reg.estimate(Z), reg.estimate_numpy(Z)
+        assert np.allclose(fast.means, ref.means, rtol=0, atol=1e-9)
+        assert np.allclose(fast.weights, ref.weights, rtol=0, atol=1e-12)
+        assert np.array_equal(fast.presence, ref.presence)
+        assert np.array_equal(fast.variances, ref.variances)
