@@ -84,7 +84,7 @@ class SynthesisConfig:
     top_k: int = 4
     canvas_height: int = 64
     distance: float = 4000.0
-    prior_power: float = 0.849
+    prior_power: float = 0.848
     iou_gain: float = 3.46
 
     constraints: ClassVar[dict[str, Rule]] = {
@@ -483,12 +483,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{np.where(s1 > s0, et, e0).mean():.1f} mm"
     )
     d = data.get("test_a", data[splits[0]])
-    ms = time_hook(syn, model, d.masks(np.arange(min(200, len(d)))))
-    print(
-        f"\ncost: Synthesis.reweight {ms:.3f} ms/frame CPU (one core; top-{cfg.top_k}, "
-        f"{syn.canvas[0]}x{syn.canvas[1]} canvas, {min(200, len(d))} frames of {d.split}; "
-        f"load {os.getloadavg()[0]:.1f})"
-    )
+    n = min(200, len(d))
+    print(f"\ncost: Synthesis.reweight, ms/frame CPU (one core; {n} frames of {d.split})")
+    for top_k, height in ((cfg.top_k, cfg.canvas_height), (2, 32), (1, 32)):
+        c = dataclasses.replace(syn.cfg, top_k=top_k, canvas_height=height)
+        ms = time_hook(Synthesis(space, c, body=syn.body), model, d.masks(np.arange(n)))
+        print(f"  top-{top_k}, canvas {height} px tall: {ms:.3f} (load {os.getloadavg()[0]:.1f})")
     return 0
 
 
