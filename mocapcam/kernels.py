@@ -537,3 +537,69 @@ def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - com
         dist[i] = np.sqrt(max(0.0, v))
         rows[i] = cand[o[i]]
     return dist, rows
+
+
+# ---------------------------------------------------------------------- joints (pose.py)
+@njit(
+    "float64[:, :, ::1](float64[:, ::1], int64[::1], int64[::1], float64[:, ::1], "
+    "float64[:, :, ::1])",
+    **_OPTS,
+)
+def joints_fk(x, body_slot, parents, trans, rest):  # pragma: no cover - compiled
+    """pose.PoseSpace.joints_camera: pose vectors x (N, 6 Jb) -> joints (N, J', 3): each
+    body joint's 6-D rotation to a matrix (rotation_from_6d's Gram-Schmidt and its
+    fallbacks), then forward kinematics down the joint list (parents[m] < m; joint 0 the
+    pelvis at the origin, its rotation the camera-frame orientation; non-body joints at
+    their rest rotation; trans (J', 3) each joint's offset from its parent). The same
+    float64 operations as the NumPy formulation."""
+    N = x.shape[0]
+    nb = body_slot.shape[0]
+    nj = parents.shape[0]
+    out = np.zeros((N, nj, 3))
+    local = np.empty((nj, 3, 3))
+    glob = np.empty((nj, 3, 3))
+    for n in range(N):
+        local[:] = rest
+        for b in range(nb):
+            L = local[body_slot[b]]
+            o = 6 * b
+            x1, y1, z1 = x[n, o], x[n, o + 1], x[n, o + 2]
+            n1 = np.sqrt(x1 * x1 + y1 * y1 + z1 * z1)
+            if n1 > 1e-12:
+                inv = 1.0 / n1
+                x1, y1, z1 = x1 * inv, y1 * inv, z1 * inv
+            else:
+                x1, y1, z1 = 1.0, y1 * 0.0, z1 * 0.0
+            x2, y2, z2 = x[n, o + 3], x[n, o + 4], x[n, o + 5]
+            d = x1 * x2 + y1 * y2 + z1 * z2
+            x2, y2, z2 = x2 - d * x1, y2 - d * y1, z2 - d * z1
+            n2 = np.sqrt(x2 * x2 + y2 * y2 + z2 * z2)
+            if n2 > 1e-12:
+                inv2 = 1.0 / n2
+                x2, y2, z2 = x2 * inv2, y2 * inv2, z2 * inv2
+            else:  # any unit vector orthogonal to b1 (b1 x e_x, or b1 x e_y)
+                if abs(x1) < 0.9:
+                    ax, ay, az = 0.0, z1, -y1
+                else:
+                    ax, ay, az = -z1, 0.0, x1
+                na = np.sqrt(ax * ax + ay * ay + az * az)
+                x2, y2, z2 = ax / na, ay / na, az / na
+            L[0, 0], L[1, 0], L[2, 0] = x1, y1, z1
+            L[0, 1], L[1, 1], L[2, 1] = x2, y2, z2
+            L[0, 2] = y1 * z2 - z1 * y2
+            L[1, 2] = z1 * x2 - x1 * z2
+            L[2, 2] = x1 * y2 - y1 * x2
+        glob[0] = local[0]
+        for m in range(1, nj):
+            p = parents[m]
+            for i in range(3):
+                t = 0.0
+                for k in range(3):
+                    t += glob[p, i, k] * trans[m, k]
+                out[n, m, i] = out[n, p, i] + t
+                for j in range(3):
+                    s = 0.0
+                    for k in range(3):
+                        s += glob[p, i, k] * local[m, k, j]
+                    glob[m, i, j] = s
+    return out

@@ -107,3 +107,19 @@ def test_estimate_modes_equal_numpy(model, descriptors):
         assert np.allclose(fast.weights, ref.weights, rtol=0, atol=1e-12)
         assert np.array_equal(fast.presence, ref.presence)
         assert np.array_equal(fast.variances, ref.variances)
+
+
+# ---------------------------------------------------------------------- joints
+def test_joints_equal_numpy(model, clip):
+    space = model.pose_space
+    poses = [r.estimate.density.means for r in clip if r.estimate is not None]
+    poses += [r.track.pose[None] for r in clip if r.track is not None and r.track.tracked]
+    x = np.concatenate(poses)
+    assert len(x) > 100
+    assert np.allclose(space.joints_camera(x), space.joints_camera_numpy(x), rtol=0, atol=1e-9)
+    # degenerate 6-D rotations take the same fallbacks (zero columns, parallel columns)
+    odd = x[:3].copy()
+    odd[0, :6] = 0.0
+    odd[1, 6:9] = odd[1, 9:12]
+    odd[2, 12:18] = [1.0, 0.0, 0.0, 2.0, 0.0, 0.0]
+    assert np.allclose(space.joints_camera(odd), space.joints_camera_numpy(odd), rtol=0, atol=1e-9)
