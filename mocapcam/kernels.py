@@ -540,6 +540,60 @@ def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - com
 
 
 # ---------------------------------------------------------------------- joints (pose.py)
+@njit(**_OPTS)
+def _rotation_6d(x, n, o, R):  # pragma: no cover - compiled
+    """pose.rotation_from_6d of x[n, o : o + 6] into R (3, 3): Gram-Schmidt with its
+    fallbacks (a zero first column -> e_x; a second column parallel to the first -> any
+    unit vector orthogonal to it), the same float64 operations."""
+    x1, y1, z1 = x[n, o], x[n, o + 1], x[n, o + 2]
+    n1 = np.sqrt(x1 * x1 + y1 * y1 + z1 * z1)
+    if n1 > 1e-12:
+        inv = 1.0 / n1
+        x1, y1, z1 = x1 * inv, y1 * inv, z1 * inv
+    else:
+        x1, y1, z1 = 1.0, y1 * 0.0, z1 * 0.0
+    x2, y2, z2 = x[n, o + 3], x[n, o + 4], x[n, o + 5]
+    d = x1 * x2 + y1 * y2 + z1 * z2
+    x2, y2, z2 = x2 - d * x1, y2 - d * y1, z2 - d * z1
+    n2 = np.sqrt(x2 * x2 + y2 * y2 + z2 * z2)
+    if n2 > 1e-12:
+        inv2 = 1.0 / n2
+        x2, y2, z2 = x2 * inv2, y2 * inv2, z2 * inv2
+    else:  # b1 x e_x, or b1 x e_y
+        if abs(x1) < 0.9:
+            ax, ay, az = 0.0, z1, -y1
+        else:
+            ax, ay, az = -z1, 0.0, x1
+        na = np.sqrt(ax * ax + ay * ay + az * az)
+        x2, y2, z2 = ax / na, ay / na, az / na
+    R[0, 0], R[1, 0], R[2, 0] = x1, y1, z1
+    R[0, 1], R[1, 1], R[2, 1] = x2, y2, z2
+    R[0, 2] = y1 * z2 - z1 * y2
+    R[1, 2] = z1 * x2 - x1 * z2
+    R[2, 2] = x1 * y2 - y1 * x2
+
+
+@njit("float64[:, ::1](float64[:, ::1], int64[::1], float64[::1])", **_OPTS)
+def twin_gather(x, src, sign):  # pragma: no cover - compiled
+    """pose.PoseSpace.twin for axis-aligned rigs: every body joint's 6-D rotation to a
+    matrix, then out[:, i] = rotations.flat[:, src[i]] * sign[i] (flat index joint * 9 +
+    row * 3 + column)."""
+    N, P = x.shape
+    nb = P // 6
+    out = np.empty((N, src.shape[0]))
+    flat = np.empty(nb * 9)
+    R = np.empty((3, 3))
+    for n in range(N):
+        for b in range(nb):
+            _rotation_6d(x, n, 6 * b, R)
+            for i in range(3):
+                for c in range(3):
+                    flat[9 * b + 3 * i + c] = R[i, c]
+        for i in range(src.shape[0]):
+            out[n, i] = flat[src[i]] * sign[i]
+    return out
+
+
 @njit(
     "float64[:, :, ::1](float64[:, ::1], int64[::1], int64[::1], float64[:, ::1], "
     "float64[:, :, ::1])",
@@ -561,34 +615,7 @@ def joints_fk(x, body_slot, parents, trans, rest):  # pragma: no cover - compile
     for n in range(N):
         local[:] = rest
         for b in range(nb):
-            L = local[body_slot[b]]
-            o = 6 * b
-            x1, y1, z1 = x[n, o], x[n, o + 1], x[n, o + 2]
-            n1 = np.sqrt(x1 * x1 + y1 * y1 + z1 * z1)
-            if n1 > 1e-12:
-                inv = 1.0 / n1
-                x1, y1, z1 = x1 * inv, y1 * inv, z1 * inv
-            else:
-                x1, y1, z1 = 1.0, y1 * 0.0, z1 * 0.0
-            x2, y2, z2 = x[n, o + 3], x[n, o + 4], x[n, o + 5]
-            d = x1 * x2 + y1 * y2 + z1 * z2
-            x2, y2, z2 = x2 - d * x1, y2 - d * y1, z2 - d * z1
-            n2 = np.sqrt(x2 * x2 + y2 * y2 + z2 * z2)
-            if n2 > 1e-12:
-                inv2 = 1.0 / n2
-                x2, y2, z2 = x2 * inv2, y2 * inv2, z2 * inv2
-            else:  # any unit vector orthogonal to b1 (b1 x e_x, or b1 x e_y)
-                if abs(x1) < 0.9:
-                    ax, ay, az = 0.0, z1, -y1
-                else:
-                    ax, ay, az = -z1, 0.0, x1
-                na = np.sqrt(ax * ax + ay * ay + az * az)
-                x2, y2, z2 = ax / na, ay / na, az / na
-            L[0, 0], L[1, 0], L[2, 0] = x1, y1, z1
-            L[0, 1], L[1, 1], L[2, 1] = x2, y2, z2
-            L[0, 2] = y1 * z2 - z1 * y2
-            L[1, 2] = z1 * x2 - x1 * z2
-            L[2, 2] = x1 * y2 - y1 * x2
+            _rotation_6d(x, n, 6 * b, local[body_slot[b]])
         glob[0] = local[0]
         for m in range(1, nj):
             p = parents[m]
@@ -603,3 +630,105 @@ def joints_fk(x, body_slot, parents, trans, rest):  # pragma: no cover - compile
                         s += glob[p, i, k] * local[m, k, j]
                     glob[m, i, j] = s
     return out
+
+
+# ---------------------------------------------------------------------- tracker
+@njit(
+    "float64[:, ::1](float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[::1])",
+    **_OPTS,
+)
+def diag_gauss_mixture(x, means, variances, weights):  # pragma: no cover - compiled
+    """numerics.diag_gauss_logpdf: log(w_k N(x_i; mu_k, diag(v_k))) (N, K) for x (N, P),
+    means and variances (K, P), weights (K,), summed directly (not expanded into products:
+    equal to rounding, without the expansion's cancellation). Innermost along K: the K
+    sums run in vector lanes."""
+    N, P = x.shape
+    K = means.shape[0]
+    out = np.empty((N, K))
+    mt = np.empty((P, K))
+    it = np.empty((P, K))
+    const = np.empty(K)
+    for k in range(K):
+        c = np.log(max(weights[k], 1e-300))
+        s = 0.0
+        for p in range(P):
+            s += np.log(2 * np.pi * variances[k, p])
+            mt[p, k] = means[k, p]
+            it[p, k] = 1.0 / variances[k, p]
+        const[k] = c - 0.5 * s
+    acc = np.empty(K)
+    for i in range(N):
+        acc[:] = 0.0
+        for p in range(P):
+            xp = x[i, p]
+            for k in range(K):
+                d = xp - mt[p, k]
+                acc[k] += d * d * it[p, k]
+        for k in range(K):
+            out[i, k] = const[k] - 0.5 * acc[k]
+    return out
+
+
+@njit(
+    "Tuple((float64[:, ::1], float64[::1]))(float64[:, ::1], float64[::1], float64[:, ::1], "
+    "float64[:, ::1], float64[::1], int64[::1], float64[::1], float64[:, ::1])",
+    **_OPTS,
+)
+def optimal_draws(prior_mean, q, means, variances, weights, parents, u, e):  # pragma: no cover
+    """tracker.optimal_proposal from its random draws: u (N,) uniforms (the component) and
+    e (N, P) standard normals (the draw), particle i's prior mean prior_mean[parents[i]]
+    (U, P). The predictive log-likelihoods pred (U, K) = log w_k N(mu_k; m, diag(q + V_k))
+    once per distinct row, their log-sum-exp and responsibilities; component k_i = the
+    number of cumulative responsibilities below u_i times their total; x_i = (s_k / q) m +
+    s_k mu_k / V_k + sqrt(s_k) e_i with s_k = 1 / (1 / q + 1 / V_k). Returns x (N, P) and
+    log_pred (N,)."""
+    U, P = prior_mean.shape
+    K = means.shape[0]
+    N = parents.shape[0]
+    vq = np.empty((K, P))
+    for k in range(K):
+        for p in range(P):
+            vq[k, p] = q[p] + variances[k, p]
+    pred = diag_gauss_mixture(prior_mean, means, vq, weights)
+    lse = np.empty(U)
+    resp = np.empty((U, K))
+    for j in range(U):
+        m = pred[j, 0]
+        for k in range(1, K):
+            m = max(m, pred[j, k])
+        if not np.isfinite(m):
+            m = 0.0
+        s = 0.0
+        for k in range(K):
+            s += np.exp(pred[j, k] - m)
+        lse[j] = np.log(s) + m
+        for k in range(K):
+            resp[j, k] = np.exp(pred[j, k] - lse[j])
+    gain = np.empty((K, P))
+    offset = np.empty((K, P))
+    sd = np.empty((K, P))
+    for k in range(K):
+        for p in range(P):
+            iq = 1.0 / q[p]
+            s = 1.0 / (iq + 1.0 / variances[k, p])
+            gain[k, p] = s * iq
+            offset[k, p] = s * means[k, p] / variances[k, p]
+            sd[k, p] = np.sqrt(s)
+    x = np.empty((N, P))
+    log_pred = np.empty(N)
+    cum = np.empty(K)
+    for i in range(N):
+        j = parents[i]
+        log_pred[i] = lse[j]
+        c = 0.0
+        for k in range(K):
+            c += resp[j, k]
+            cum[k] = c
+        t = u[i] * cum[K - 1]
+        kk = 0
+        for k in range(K):
+            kk += np.int64(cum[k] < t)
+        kk = min(kk, K - 1)
+        for p in range(P):
+            x[i, p] = (gain[kk, p] * prior_mean[j, p] + offset[kk, p]) + e[i, p] * sd[kk, p]
+    return x, log_pred

@@ -372,7 +372,7 @@ class PoseSpace:
         """x (N, P) -> (N, J', 3) mm: `joint_names` in camera axes relative to the pelvis
         (forward kinematics from the camera-frame pelvis orientation), in one compiled loop
         (kernels.joints_fk; `joints_camera_numpy` is the NumPy formulation)."""
-        x = np.ascontiguousarray(self._check_x(x), dtype=np.float64)
+        x = np.require(self._check_x(x), np.float64, ("C", "W"))
         parents, trans, rest, body_slot = self._fk_arrays()
         return kernels.joints_fk(x, body_slot, parents, trans, rest)
 
@@ -531,6 +531,17 @@ class PoseSpace:
         the map is a signed permutation (axis-aligned rigs: Bandai, CMU) the twin is a
         gather with signs from the Gram-Schmidt rotations (precomputed, one indexing call).
         """
+        single = np.asarray(x).ndim == 1
+        xx = self._check_x(x)
+        gather = self._twin_gather()
+        if gather is not None:  # one compiled loop (kernels.twin_gather)
+            v = kernels.twin_gather(np.require(xx, np.float64, ("C", "W")), *gather)
+            return v[0] if single else v
+        return self.twin_numpy(x)
+
+    def twin_numpy(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """`twin` by NumPy array operations: the reference formulation of the kernel (and
+        the general path when a factor is not a signed permutation)."""
         single = np.asarray(x).ndim == 1
         xx = self._check_x(x)
         rot = self.body_rotations(xx)  # (N, Jb, 3, 3)

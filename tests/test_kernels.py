@@ -8,10 +8,13 @@ import pytest
 from conftest import VIDEO
 
 from mocapcam import descriptor as D
+from mocapcam import tracker as T
 from mocapcam.config import load_config
 from mocapcam.errors import ShapeError
 from mocapcam.model import PoseModel
 from mocapcam.numerics import knn
+from mocapcam.pose import PoseSpace
+from mocapcam.tracker import CondensationTracker
 
 pytestmark = pytest.mark.skipif(not VIDEO.is_file(), reason="shared clip not available")
 
@@ -123,3 +126,70 @@ def test_joints_equal_numpy(model, clip):
     odd[1, 6:9] = odd[1, 9:12]
     odd[2, 12:18] = [1.0, 0.0, 0.0, 2.0, 0.0, 0.0]
     assert np.allclose(space.joints_camera(odd), space.joints_camera_numpy(odd), rtol=0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------- tracker
+def test_twin_equals_numpy(model, clip):
+    space = model.pose_space
+    x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
+    assert np.array_equal(space.twin(x), space.twin_numpy(x))
+    assert np.array_equal(space.twin(x[0]), space.twin_numpy(x[0]))
+
+
+def _observations(model, clip):
+    """The tracker's observation mixtures (the model's modes and their twins) on the clip."""
+    tracker = CondensationTracker(model.dynamics, space=model.pose_space)
+    return [tracker._observation(r.estimate.density) for r in clip if r.estimate is not None]
+
+
+def test_component_log_likelihoods_equal_numpy(model, clip):
+    rng = np.random.default_rng(0)
+    for dens in _observations(model, clip)[::5]:
+        x = dens.sample(200, rng)
+        fast = T.component_log_likelihoods(dens, x)
+        # the direct sum in float64 (what the kernel computes, in another order)
+        v = dens.variances[None]
+        direct = np.log(dens.weights) - 0.5 * np.sum(
+            np.log(2 * np.pi * v) + (x[:, None] - dens.means[None]) ** 2 / v, axis=2
+        )
+        assert np.allclose(fast, direct, rtol=1e-12, atol=1e-9)
+        # the matrix-product expansion loses ~1e-6 to cancellation (variances down to 1e-9)
+        ref = T.component_log_likelihoods_numpy(dens, x)
+        assert np.allclose(fast, ref, rtol=0, atol=1e-5)
+
+
+def test_optimal_proposal_same_draws_same_states(model, clip):
+    dyn = model.dynamics
+    rng = np.random.default_rng(1)
+    for i, dens in enumerate(_observations(model, clip)[::5]):
+        prior = dens.sample(120, rng) + rng.normal(0, 0.05, (120, dyn.dim))
+        parents = np.sort(rng.integers(0, 120, 200)) if i % 2 else None
+        seed = int(rng.integers(1 << 30))
+        a = T.optimal_proposal(prior, dyn.noise_var, dens, np.random.default_rng(seed), parents)
+        b = T.optimal_proposal_numpy(
+            prior, dyn.noise_var, dens, np.random.default_rng(seed), parents
+        )
+        assert np.allclose(a[0], b[0], rtol=0, atol=1e-9)
+        assert np.allclose(a[1], b[1], rtol=1e-10, atol=1e-8)
+
+
+def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
+    """The whole tracker on the clip's estimates: the kernels and the NumPy formulations
+    give the same track from the same seed."""
+    cfg = load_config(None).tracker
+
+    def run():
+        tr = CondensationTracker(model.dynamics, cfg, seed=0, space=model.pose_space)
+        states = [tr.update(r.estimate, r.silhouette) for r in clip]
+        return np.stack([s.pose for s in states]), tr.smooth()
+
+    fast, fast_smooth = run()
+    monkeypatch.setattr(T, "optimal_proposal", T.optimal_proposal_numpy)
+    monkeypatch.setattr(T, "component_log_likelihoods", T.component_log_likelihoods_numpy)
+    monkeypatch.setattr(PoseSpace, "twin", PoseSpace.twin_numpy)
+    ref, ref_smooth = run()
+    tracked = np.isfinite(ref[:, 0])
+    assert tracked.sum() > 40
+    assert np.array_equal(np.isfinite(fast[:, 0]), tracked)
+    assert np.allclose(fast[tracked], ref[tracked], rtol=0, atol=1e-6)
+    assert np.allclose(fast_smooth[tracked], ref_smooth[tracked], rtol=0, atol=1e-5)
