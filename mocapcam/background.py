@@ -31,7 +31,8 @@ van der Heijden 2006), at a reduced processing resolution for speed:
    to whole-image processing; a frame with no foreground stops after step 3);
 6. update the background model *selectively*: pixels under the (dilated) person mask
    learn `person_learning_factor` times slower (default: not at all), so a person standing
-   still is not absorbed into the background, while the rest of the scene keeps adapting;
+   still is not absorbed into the background, while the rest of the scene keeps adapting
+   (after the warm-up on every `update_every`-th frame, at that many times the rate);
 7. (`refine`, when processing below full size) refine the boundary at full resolution:
    a fast guided filter (He & Sun 2015) whose linear coefficients, fitted at the processing
    scale between the person mask and the grey frame, are upsampled to the person's box and
@@ -40,7 +41,11 @@ van der Heijden 2006), at a reduced processing resolution for speed:
    mask's boundary is about one processing pixel off once upsampled.
 
 The evaluation (IoU against rendered ground truth, the condition suite) is in
-`mocapcam.conditions`.
+`mocapcam.conditions`. Speed (issue 11.1): the steps after the resize work on small crops,
+where the ~2-10 us cost of each OpenCV / NumPy call, not the pixels, sets the time; the
+shadow removal's per-pixel tests are compiled (numba, `_shadow_photometry`,
+`_shadow_texture`, equal to their `*_numpy` formulations), and calls that cannot change the
+result are skipped (no bridging closing for one part, no second labelling for one blob).
 
 Empty scene -> ``present=False`` with an all-zero mask; a frame that is almost all
 foreground (a sudden light change, a camera knock) is not a person either.
@@ -49,12 +54,13 @@ foreground (a sudden light change, a camera knock) is not a person either.
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
 import cv2
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from .config import Interval, Odd, Options, Rule, validate
@@ -80,7 +86,7 @@ class BackgroundConfig:
     process_width: int = 320
     #: "linear" (fast; at a 4x reduction it averages 2x2 of every 4x4 pixels) or "area"
     #: (averages all pixels: less sensor noise, ~3x slower).
-    resize_interpolation: Literal["area", "linear"] = "linear"
+    resize_interpolation: Literal["area", "linear", "nearest"] = "linear"
     #: Frames of history of the background model.
     history: int = 500
     #: MOG2: squared Mahalanobis distance threshold of a background match; "gaussian": a
@@ -130,8 +136,11 @@ class BackgroundConfig:
     #: Learning-rate multiplier under the person's dilated mask (0 = frozen there).
     person_learning_factor: float = 0.0
     #: The selective update runs every `update_every` frames with the learning rate scaled
-    #: by the same factor (each update costs a second pass of the model). MOG2 only: KNN's
-    #: sample-replacement schedule breaks when updates are skipped, so KNN uses 1.
+    #: by the same factor (each update costs a second pass of the model; "gaussian": the
+    #: model learns, and the gain of `gain_compensation` is measured, on those frames only:
+    #: half the cost of the model's upkeep for a background that changes slowly). MOG2 and
+    #: "gaussian": KNN's sample-replacement schedule breaks when updates are skipped, so
+    #: KNN uses 1.
     update_every: int = 2
     #: Frames at the start during which the whole image learns at the full rate.
     warmup_frames: int = 10
@@ -250,6 +259,116 @@ def _gradient(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return cv2.dilate(mag, np.ones((3, 3), np.uint8))
 
 
+_NJIT = {"cache": True, "nogil": True, "boundscheck": False}
+
+
+@njit(
+    "Tuple((uint8[:, ::1], float32[:, ::1]))"
+    "(uint8[:, :, ::1], uint8[:, :, ::1], uint8[:, ::1], float64, float64, float64)",
+    **_NJIT,
+)
+def _shadow_photometry(img, bg, fg, lo, hi, chroma):  # pragma: no cover - compiled
+    """`_remove_shadows` condition 1 in one pass: (cand, rm), cand 255 where fg is set and
+    the frame is darker than the background by a mean channel ratio rm in [lo, hi] with
+    each channel's ratio within chroma * rm of it; rm (h, w) float32. Ratios of the values
+    plus 1, in float32 (as the NumPy formulation `_shadow_photometry_numpy`)."""
+    h, w = fg.shape
+    cand = np.zeros((h, w), np.uint8)
+    rm = np.empty((h, w), np.float32)
+    one, third = np.float32(1.0), np.float32(1.0 / 3.0)
+    lo32, hi32, ch32 = np.float32(lo), np.float32(hi), np.float32(chroma)
+    for y in range(h):
+        for x in range(w):
+            r0 = (np.float32(img[y, x, 0]) + one) / (np.float32(bg[y, x, 0]) + one)
+            r1 = (np.float32(img[y, x, 1]) + one) / (np.float32(bg[y, x, 1]) + one)
+            r2 = (np.float32(img[y, x, 2]) + one) / (np.float32(bg[y, x, 2]) + one)
+            m = (r0 + r1 + r2) * third
+            rm[y, x] = m
+            if fg[y, x] == 0 or m < lo32 or m > hi32:
+                continue
+            dev = max(abs(r0 - m), abs(r1 - m), abs(r2 - m))
+            if dev <= ch32 * m:
+                cand[y, x] = 255
+    return cand, rm
+
+
+@njit(inline="always", **_NJIT)
+def _r101(i, n):  # pragma: no cover - compiled
+    """Index i of an axis of length n with OpenCV's default border (reflect-101)."""
+    if i < 0:
+        return -i
+    if i >= n:
+        return 2 * n - 2 - i
+    return i
+
+
+@njit(inline="always", **_NJIT)
+def _sobel_mag(g, ym, y, yp, xm, x, xp):  # pragma: no cover - compiled
+    """|Sobel 3x3| of g at (y, x), float32, from its neighbours' rows and columns."""
+    a, b, c = np.float32(g[ym, xm]), np.float32(g[ym, x]), np.float32(g[ym, xp])
+    d, f = np.float32(g[y, xm]), np.float32(g[y, xp])
+    p, q, r = np.float32(g[yp, xm]), np.float32(g[yp, x]), np.float32(g[yp, xp])
+    gx = (c - a) + np.float32(2.0) * (f - d) + (r - p)
+    gy = (p - a) + np.float32(2.0) * (q - b) + (r - c)
+    return np.sqrt(gx * gx + gy * gy)
+
+
+@njit("void(uint8[:, ::1], uint8[:, ::1], float32[:, ::1], uint8[:, ::1], float64)", **_NJIT)
+def _shadow_texture(gi, gb, rm, cand, texture):  # pragma: no cover - compiled
+    """`_remove_shadows` condition 2 in one pass: clear cand (in place) where the 3x3 mean
+    of rm * |grad gb| - |grad gi| (Sobel 3x3 magnitudes of the grey frame gi and background
+    gb, float32; OpenCV's reflect-101 borders) is >= texture (`_shadow_texture_numpy`)."""
+    h, w = cand.shape
+    lost = np.empty((h, w), np.float32)
+    for y in range(h):
+        ym, yp = _r101(y - 1, h), _r101(y + 1, h)
+        for x in range(w):
+            xm, xp = _r101(x - 1, w), _r101(x + 1, w)
+            lost[y, x] = rm[y, x] * _sobel_mag(gb, ym, y, yp, xm, x, xp) - _sobel_mag(
+                gi, ym, y, yp, xm, x, xp
+            )
+    ninth, t32 = np.float32(1.0 / 9.0), np.float32(texture)
+    for y in range(h):
+        for x in range(w):
+            if cand[y, x] == 0:
+                continue
+            s = np.float32(0.0)
+            for v in range(y - 1, y + 2):
+                for u in range(x - 1, x + 2):
+                    s += lost[_r101(v, h), _r101(u, w)]
+            if s * ninth >= t32:
+                cand[y, x] = 0
+
+
+def _shadow_texture_numpy(
+    gi: NDArray[np.uint8],
+    gb: NDArray[np.uint8],
+    rm: NDArray[np.float32],
+    cand: NDArray[np.uint8],
+    texture: float,
+) -> NDArray[np.uint8]:
+    """The OpenCV formulation of `_shadow_texture` (its reference in the tests): the new
+    cand."""
+
+    def mag(g: NDArray[np.uint8]) -> NDArray[np.float32]:
+        return cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1))
+
+    lost = cv2.blur(rm * mag(gb) - mag(gi), (3, 3))
+    return cv2.bitwise_and(cand, cv2.compare(lost, texture, cv2.CMP_LT))
+
+
+def _shadow_photometry_numpy(
+    img: NDArray[np.uint8], bg: NDArray[np.uint8], fg: NDArray[np.uint8], lo, hi, chroma
+) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+    """The NumPy formulation of `_shadow_photometry` (its reference in the tests)."""
+    r = (img.astype(np.float32) + np.float32(1.0)) / (bg.astype(np.float32) + np.float32(1.0))
+    rm = (r[:, :, 0] + r[:, :, 1] + r[:, :, 2]) * np.float32(1.0 / 3.0)
+    dev = np.abs(r - rm[:, :, None]).max(axis=2)
+    ok = (fg > 0) & (rm >= np.float32(lo)) & (rm <= np.float32(hi))
+    ok &= dev <= np.float32(chroma) * rm
+    return ok.astype(np.uint8) * 255, rm
+
+
 @functools.lru_cache(maxsize=64)
 def _upright_lines(n: int) -> tuple[NDArray[np.uint8], ...]:
     """Line structuring elements n pixels tall: upright and leaning 30 degrees each way."""
@@ -263,12 +382,6 @@ def _upright_lines(n: int) -> tuple[NDArray[np.uint8], ...]:
     return tuple(out)
 
 
-def _grad32(img: NDArray[np.uint8]) -> NDArray[np.float32]:
-    """Gradient magnitude (Sobel 3x3) of the grey image, float32 (h, w)."""
-    g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    return cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1))
-
-
 def _guided_coefficients(
     guide: NDArray[np.uint8], p: NDArray[np.uint8], r: int, eps: float
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
@@ -278,19 +391,22 @@ def _guided_coefficients(
     a = cov(I, p) / (var(I) + eps), b = mean(p) - a * mean(I); the filter output is
     q = mean(a) * I + mean(b). guide, p: (h, w) uint8 (scaled to 0..1). Returns
     (mean(a), mean(b)), float32 (h, w) each; computing them on a subsampled image and
-    upsampling them is the "fast guided filter" (He & Sun 2015).
+    upsampling them is the "fast guided filter" (He & Sun 2015). Computed on the 0..255
+    values as they are (eps scaled by 255^2: the same a, and b and q in 0..255 units),
+    the box means straight from uint8 (cv2.boxFilter / sqrBoxFilter to float32).
     """
     k = (2 * r + 1, 2 * r + 1)
-    I = guide.astype(np.float32) * np.float32(1.0 / 255.0)
-    P = p.astype(np.float32) * np.float32(1.0 / 255.0)
-
-    def box(x: NDArray[np.float32]) -> NDArray[np.float32]:
-        return cv2.boxFilter(x, -1, k, borderType=cv2.BORDER_REFLECT)
-
-    mI, mP = box(I), box(P)
-    a = (box(I * P) - mI * mP) / (box(I * I) - mI * mI + np.float32(eps))
-    b = mP - a * mI
-    return box(a), box(b)
+    f32, refl = cv2.CV_32F, cv2.BORDER_REFLECT
+    mI = cv2.boxFilter(guide, f32, k, borderType=refl)
+    mP = cv2.boxFilter(p, f32, k, borderType=refl)
+    cov = cv2.boxFilter(cv2.multiply(guide, p, dtype=f32), -1, k, borderType=refl)
+    var = cv2.sqrBoxFilter(guide, f32, k, borderType=refl)
+    cov -= mI * mP
+    var -= mI * mI
+    var += np.float32(eps * 255.0 * 255.0)
+    a = np.divide(cov, var, out=cov)
+    mP -= a * mI  # b
+    return cv2.boxFilter(a, -1, k, borderType=refl), cv2.boxFilter(mP, -1, k, borderType=refl)
 
 
 def _agrees(a: NDArray[np.uint8], b: NDArray[np.uint8], tol: int) -> NDArray[np.bool_]:
@@ -373,14 +489,31 @@ class _RunningGaussian:
         self._diff = cv2.max(cv2.max(b, g), r)
         return cv2.compare(self._diff, self._thresh, cv2.CMP_GT)
 
-    def learn(self, img: NDArray[np.uint8], lr: float, protect: NDArray[np.uint8] | None) -> None:
-        """Blend the frame in at rate lr, except under `protect` (255 = keep the model)."""
+    def learn(
+        self,
+        img: NDArray[np.uint8],
+        lr: float,
+        protect: tuple[NDArray[np.uint8], slice, slice] | None,
+    ) -> None:
+        """Blend the frame in at rate lr, except under `protect`: (mask, rows, cols), a box
+        of the image and its mask (255 = keep the model there).
+
+        The whole image is blended without a mask and the protected pixels of the box are
+        then put back (the same values as accumulateWeighted under a mask, which is ~3x
+        slower than without one).
+        """
         assert self.mean is not None and self.dev is not None and self._diff is not None
         if lr <= 0:
             return
-        allow = None if protect is None else cv2.bitwise_not(protect)
-        cv2.accumulateWeighted(img, self.mean, lr, mask=allow)
-        cv2.accumulateWeighted(self._diff, self.dev, lr, mask=allow)
+        if protect is not None:
+            prot, ys, xs = protect
+            keep = cv2.compare(prot, 0, cv2.CMP_GT)
+            mean0, dev0 = self.mean[ys, xs].copy(), self.dev[ys, xs].copy()
+        cv2.accumulateWeighted(img, self.mean, lr)
+        cv2.accumulateWeighted(self._diff, self.dev, lr)
+        if protect is not None:
+            cv2.copyTo(mean0, keep, self.mean[ys, xs])
+            cv2.copyTo(dev0, keep, self.dev[ys, xs])
         self._refresh()
 
 
@@ -401,7 +534,7 @@ class BackgroundSubtractor:
         # crop margin: the ghost check's band (_PAD) and the bridging closing with a zero
         # border (its dilation reaches k // 2 beyond the foreground, the erosion as far again)
         self._pad = self.cfg.bridge_kernel if self._bridge_se is not None else 0
-        self._update_every = self.cfg.update_every if self.cfg.method == "mog2" else 1
+        self._update_every = self.cfg.update_every if self.cfg.method != "knn" else 1
         self._protect = (
             _ellipse(2 * self.cfg.protect_dilate + 1) if self.cfg.protect_dilate > 0 else None
         )
@@ -474,15 +607,20 @@ class BackgroundSubtractor:
         """
         self._check(image)
         c = self.cfg
-        unlit = self._resize(image)
-        small = self._compensate(unlit) if c.gain_compensation else unlit
-
         selective = self.frames_seen >= c.warmup_frames and c.person_learning_factor < 1.0
+        # "gaussian": after the warm-up the model learns on every `update_every`-th frame
+        k = self._update_every if selective else 1
+        learns = (self.frames_seen - c.warmup_frames) % k == 0
+        unlit = self._resize(image)
+        small = self._compensate(unlit, measure=learns) if c.gain_compensation else unlit
+
         if self._gauss is not None:
             raw = self._gauss.detect(small)
             blob = self._segment(raw, small, ghosts=selective)
-            self._gauss.learn(small, self._lr(), self._protected(blob) if selective else None)
-            self._learned()
+            if learns:
+                lr = min(1.0, self._lr() * k)
+                self._gauss.learn(small, lr, self._protected(blob) if selective else None)
+                self._learned()
             self.frames_seen += 1
             if blob is not None and c.refine and self._scale != 1.0:
                 return self._refined(blob, unlit, image)
@@ -506,21 +644,27 @@ class BackgroundSubtractor:
         """The frame at the processing scale (the frame itself at scale 1)."""
         if self._scale == 1.0:
             return image
-        interp = cv2.INTER_AREA if self.cfg.resize_interpolation == "area" else cv2.INTER_LINEAR
+        interp = {"area": cv2.INTER_AREA, "linear": cv2.INTER_LINEAR, "nearest": cv2.INTER_NEAREST}[
+            self.cfg.resize_interpolation
+        ]
         return cv2.resize(image, self._small, interpolation=interp)
 
-    def _compensate(self, small: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    def _compensate(self, small: NDArray[np.uint8], measure: bool = True) -> NDArray[np.uint8]:
         """Divide the processing-scale frame by its global gain against the reference.
 
         The gain is the median ratio frame / reference over a grid of every 8th pixel (a
         person covers too few of them to move the median); the reference is the primed
-        background, else the first frame. Sets `gain`; returns the compensated frame.
+        background, else the first frame. Sets `gain` (measured when `measure`, else the
+        last one is kept: a slow drift); returns the compensated frame.
         """
-        grid = small[2::8, 2::8].astype(np.float32) + 1.0
         if self._ref is None:
-            self._ref = grid
+            self._ref = small[2::8, 2::8].astype(np.float32) + 1.0
             return small
-        self.gain = float(np.clip(np.median(grid / self._ref), 0.5, 2.0))
+        if measure:
+            grid = small[2::8, 2::8].astype(np.float32)
+            grid += 1.0
+            grid /= self._ref
+            self.gain = float(np.clip(np.median(grid), 0.5, 2.0))
         if abs(self.gain - 1.0) < 0.01:
             return small
         return cv2.convertScaleAbs(small, alpha=1.0 / self.gain)
@@ -654,20 +798,25 @@ class BackgroundSubtractor:
             return c.learning_rate
         return 1.0 / min(self.frames_seen + 1, c.history)
 
-    def _protected(self, blob: tuple[NDArray[np.uint8], int, int] | None) -> NDArray[np.uint8]:
-        """(h, w) uint8 mask, 255 under the person dilated by `protect_dilate` (0 elsewhere)."""
-        w, h = self._small
-        prot = np.zeros((h, w), np.uint8)
+    def _protected(
+        self, blob: tuple[NDArray[np.uint8], int, int] | None
+    ) -> tuple[NDArray[np.uint8], slice, slice] | None:
+        """The person dilated by `protect_dilate` on the box that holds it: (mask (bh, bw)
+        uint8, 255 = protected; its rows and columns in the processing image), or None
+        (no person: nothing protected)."""
         if blob is None:
-            return prot
+            return None
+        w, h = self._small
         crop, x0, y0 = blob
         r = self.cfg.protect_dilate if self._protect is not None else 0
         ys = slice(max(y0 - r, 0), min(y0 + crop.shape[0] + r, h))
         xs = slice(max(x0 - r, 0), min(x0 + crop.shape[1] + r, w))
-        prot[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]] = crop
-        if self._protect is not None:
-            prot[ys, xs] = cv2.dilate(prot[ys, xs], self._protect)
-        return prot
+        if r == 0:
+            return crop, ys, xs
+        prot = np.zeros((ys.stop - ys.start, xs.stop - xs.start), np.uint8)
+        cy, cx = y0 - ys.start, x0 - xs.start
+        prot[cy : cy + crop.shape[0], cx : cx + crop.shape[1]] = crop
+        return cv2.dilate(prot, self._protect), ys, xs
 
     def _background(self) -> NDArray[np.uint8]:
         """The model's background image (h, w, 3), cached until the model next learns."""
@@ -721,7 +870,8 @@ class BackgroundSubtractor:
         crop only. small: the processing-scale frame.
         """
         c = self.cfg
-        fg = cv2.threshold(raw, 200, 255, cv2.THRESH_BINARY)[1]  # shadows (127) -> 0
+        # shadows (127) -> 0 ("gaussian": already 0/255)
+        fg = raw if self._gauss is not None else cv2.threshold(raw, 200, 255, cv2.THRESH_BINARY)[1]
         if c.median_blur > 1:
             fg = cv2.medianBlur(fg, c.median_blur)
         if self._open is not None:
@@ -742,12 +892,13 @@ class BackgroundSubtractor:
             fg = self._remove_shadows(fg, small[roi], self._background()[roi])
         if self._bridge_se is not None:
             fg = self._bridge(fg)
-        ltype = cv2.CV_16U if fg.size < 4 * 65535 else cv2.CV_32S  # <= size / 4 blobs
-        n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
-            fg, 8, ltype, cv2.CCL_DEFAULT
-        )
+        n, labels = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
         if n <= 1:
             return None
+        if n == 2:  # one blob (the common case): its stats without a second labelling
+            stats = np.array([[0, 0, 0, 0, 0], [*cv2.boundingRect(fg), cv2.countNonZero(fg)]])
+        else:
+            n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, 8, cv2.CV_32S)
         st = stats[1:]
         area = st[:, cv2.CC_STAT_AREA].astype(np.float64)
         bw = st[:, cv2.CC_STAT_WIDTH].astype(np.float64)
@@ -781,7 +932,8 @@ class BackgroundSubtractor:
                 & (area >= c.merge_min_fraction * area[best])
             )
             keep[1:][near] = 255
-        person = keep[labels]  # (crop) uint8 0/255
+        # (crop) uint8 0/255; every blob kept (one blob): fg itself
+        person = fg.copy() if keep[1:].all() else keep[labels]
         if c.fill_holes != "none":
             person = self._fill(person, area[best])
         return person, x0, y0
@@ -833,46 +985,60 @@ class BackgroundSubtractor:
         4. not enclosed by the rest of the person (holes of the non-shadow part are
            clothing, e.g. the lit core of a trouser leg between its darker rims);
         5. not part of a tall structure of the band (legs: `_upright_lines` fit in them).
-        Only the band's rows are examined. Returns the new (h, w) uint8 crop.
+        Only the band's rows are examined, and of the photometry and texture only the box
+        of the band's foreground (with the 2 pixels of context its 3x3 filters read).
+        Returns the new (h, w) uint8 crop.
         """
         c = self.cfg
-        rows = np.flatnonzero(fg.any(axis=1))
-        top, bot = int(rows[0]), int(rows[-1])
-        y0 = max(int(np.ceil(bot + 1 - c.shadow_band * (bot - top + 1))), 0)
+        h, w = fg.shape
+        _, top, _, fh = cv2.boundingRect(fg)
+        y0 = max(int(np.ceil(top + fh - c.shadow_band * fh)), 0)
         band = fg[y0:]
-        if not band.any():
+        bx, by, bw, bh = cv2.boundingRect(band)
+        if bw == 0:
             return fg
-        I = img[y0:].astype(np.float32) + 1.0
-        B = bg[y0:].astype(np.float32) + 1.0
-        r = I / B
-        rm = r.mean(axis=2)
-        dev = np.abs(r - rm[:, :, None]).max(axis=2)
-        cand = (
-            (band > 0)
-            & (rm >= c.shadow_min_ratio)
-            & (rm <= c.shadow_max_ratio)
-            & (dev <= c.shadow_chroma * rm)
+        # the box: from the band's top row (its border as before), 2 pixels beyond the rest
+        ys = slice(y0, min(y0 + by + bh + 2, h))
+        xs = slice(max(bx - 2, 0), min(bx + bw + 2, w))
+        cand, rm = _shadow_photometry(
+            np.ascontiguousarray(img[ys, xs]),
+            np.ascontiguousarray(bg[ys, xs]),
+            np.ascontiguousarray(fg[ys, xs]),
+            c.shadow_min_ratio,
+            c.shadow_max_ratio,
+            c.shadow_chroma,
         )
-        if c.shadow_texture > 0 and cand.any():
-            lost = cv2.blur(rm * _grad32(bg[y0:]) - _grad32(img[y0:]), (3, 3))
-            cand &= lost < c.shadow_texture
-        if not cand.any():
+        if c.shadow_texture > 0 and cv2.countNonZero(cand):
+            grey = cv2.COLOR_BGR2GRAY
+            _shadow_texture(
+                cv2.cvtColor(img[ys, xs], grey),
+                cv2.cvtColor(bg[ys, xs], grey),
+                rm,
+                cand,
+                c.shadow_texture,
+            )
+        if not cv2.countNonZero(cand):
             return fg
         core = fg.copy()
-        core[y0:][cand] = 0
+        core[ys, xs] = cv2.subtract(core[ys, xs], cand)
         # pixels of the candidates not reachable from the crop's border through non-core
-        # pixels are enclosed by the person: a zero border makes the whole outside one region
-        outside = np.pad((core == 0).astype(np.uint8), 1, constant_values=1)
-        cv2.floodFill(outside, None, (0, 0), 2)
-        enclosed = outside[1:-1, 1:-1][y0:] != 2
-        # legs stand: parts of the band that are tall (a line of 30% of the band's height,
-        # upright or leaning 30 degrees, fits in them) are the person; a cast shadow on the
-        # floor is flat in the image (foreshortened) and fits none
-        tall = np.zeros_like(band)
-        for se in _upright_lines(max(3, int(0.3 * band.shape[0]))):
-            tall |= cv2.morphologyEx(band, cv2.MORPH_OPEN, se)
+        # pixels are enclosed by the person: a border of non-core makes the outside one region
+        outside = cv2.copyMakeBorder(
+            cv2.bitwise_not(core), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=255
+        )
+        cv2.floodFill(outside, None, (0, 0), 128)
+        drop = cv2.bitwise_and(cand, cv2.compare(outside[1:-1, 1:-1][ys, xs], 128, cv2.CMP_EQ))
         out = fg.copy()
-        out[y0:][cand & ~enclosed & (tall == 0)] = 0
+        if cv2.countNonZero(drop):
+            # legs stand: parts of the band that are tall (a line of 30% of the band's
+            # height, upright or leaning 30 degrees, fits in them) are the person; a cast
+            # shadow on the floor is flat in the image (foreshortened) and fits none
+            tall = None
+            for se in _upright_lines(max(3, int(0.3 * band.shape[0]))):
+                op = cv2.morphologyEx(band, cv2.MORPH_OPEN, se)
+                tall = op if tall is None else cv2.bitwise_or(tall, op, dst=tall)
+            drop = cv2.subtract(drop, tall[ys.start - y0 : ys.stop - y0, xs])
+            out[ys, xs] = cv2.subtract(out[ys, xs], drop)
         if self._open is not None:  # speckle and thin rims left at the shadow's edge
             out[y0:] = cv2.morphologyEx(out[y0:], cv2.MORPH_OPEN, self._open)
         return out
@@ -885,14 +1051,14 @@ class BackgroundSubtractor:
         fg is a bridge (a limb cut across) and is kept, others (concavities of one part,
         e.g. between the legs) are not. Returns the new (h, w) uint8 mask.
         """
+        ns, lab_s = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
+        if ns <= 2:  # a single part: nothing to join
+            return fg
         big = cv2.morphologyEx(
             fg, cv2.MORPH_CLOSE, self._bridge_se, borderType=cv2.BORDER_CONSTANT, borderValue=0
         )
         add = cv2.subtract(big, fg)
-        if not add.any():
-            return fg
-        ns, lab_s = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
-        if ns <= 2:  # a single part: nothing to join
+        if not cv2.countNonZero(add):
             return fg
         nd, lab_d = cv2.connectedComponents(add, connectivity=8, ltype=cv2.CV_32S)
         # (part, piece) label pairs of 8-neighbours: shift the piece labels by each offset
@@ -914,19 +1080,36 @@ class BackgroundSubtractor:
         return cv2.bitwise_or(fg, bridge[lab_d])
 
     def _fill(self, person: NDArray[np.uint8], blob_area: float) -> NDArray[np.uint8]:
-        c = self.cfg
+        """Fill the holes of a 0/255 mask (in place; `fill_holes`); returns it."""
         contours, hier = cv2.findContours(person, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
         if hier is None:
             return person
-        hier = hier[0]
-        holes = [i for i in np.flatnonzero(hier[:, 3] >= 0)]
+        holes = np.flatnonzero(hier[0][:, 3] >= 0)
+        if holes.size:
+            self._fill_holes(person, holes, contours, blob_area)
+        return person
+
+    def _fill_holes(
+        self,
+        person: NDArray[np.uint8],
+        holes: Iterable[int],
+        contours: Sequence[NDArray[np.int32]],
+        blob_area: float,
+        offset: tuple[int, int] = (0, 0),
+    ) -> None:
+        """Draw the hole contours `holes` (indices into `contours`, drawn at `offset`) filled
+        into `person`: all, or ("small") those of area < max_hole_fraction * blob_area."""
+        c = self.cfg
         if c.fill_holes == "small":
             holes = [
                 i for i in holes if cv2.contourArea(contours[i]) < c.max_hole_fraction * blob_area
             ]
+        else:
+            holes = list(holes)
         if holes:
-            cv2.drawContours(person, [contours[i] for i in holes], -1, 255, thickness=cv2.FILLED)
-        return person
+            cv2.drawContours(
+                person, [contours[i] for i in holes], -1, 255, thickness=cv2.FILLED, offset=offset
+            )
 
     def _full_mask(self, blob: tuple[NDArray[np.uint8], int, int]) -> NDArray[np.uint8]:
         """The (h, w) processing-scale mask of a `_segment` result."""
@@ -973,21 +1156,29 @@ class BackgroundSubtractor:
         )
         size = (X1 - X0, Y1 - Y0)
         flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-        ma *= np.float32(1.0 / 255.0)  # the full-res guide stays in 0..255
         A = cv2.warpAffine(ma, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
         B = cv2.warpAffine(mb, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
         guide = cv2.cvtColor(image[Y0:Y1, X0:X1], cv2.COLOR_BGR2GRAY)
         q = cv2.multiply(guide, A, dtype=cv2.CV_32F)
-        q += B
-        person = cv2.compare(q, c.refine_threshold, cv2.CMP_GT)  # uint8 0/255
-        if c.fill_holes != "none":
-            person = self._fill(person, float(cv2.countNonZero(person)))
-        contours, _ = cv2.findContours(
-            person, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(X0, Y0)
+        q += B  # in 0..255 units
+        person = cv2.compare(q, 255.0 * c.refine_threshold, cv2.CMP_GT)  # uint8 0/255
+        # one contour pass: the outer contours (full-frame coordinates) and the holes
+        contours, hier = cv2.findContours(
+            person, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE, offset=(X0, Y0)
         )
         if not contours:
             return self._silhouette(None)
-        big = max(contours, key=cv2.contourArea)
+        top = hier[0][:, 3] < 0
+        if c.fill_holes != "none" and not top.all():
+            self._fill_holes(
+                person,
+                [k for k in np.flatnonzero(~top)],
+                contours,
+                float(cv2.countNonZero(person)),
+                (-X0, -Y0),
+            )
+        outer = [contours[k] for k in np.flatnonzero(top)]
+        big = max(outer, key=cv2.contourArea) if len(outer) > 1 else outer[0]
         full = np.zeros((H, W), np.uint8)
         full[Y0:Y1, X0:X1] = person
         rx, ry, rw, rh = cv2.boundingRect(person)

@@ -590,3 +590,72 @@ def test_primed_background_equals_the_plain_most_lasting_value():
     mean, dev = _prime_reference(stack)
     np.testing.assert_allclose(g.mean, mean, atol=1e-4)
     np.testing.assert_allclose(g.dev, dev, atol=1e-4)
+
+
+# ---------------------------------------------------------------- issue 11.1: speed
+def test_shadow_kernels_equal_their_reference_formulation() -> None:
+    """The compiled photometry and texture tests of the shadow removal give the same masks
+    (and ratios) as their NumPy / OpenCV formulations, borders included."""
+    from mocapcam.background import (
+        _shadow_photometry,
+        _shadow_photometry_numpy,
+        _shadow_texture,
+        _shadow_texture_numpy,
+    )
+
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(3, 50, 2))
+        bg = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        dark = rng.uniform(0.2, 1.1, (h, w, 1)) * rng.uniform(0.9, 1.1, (h, w, 3))
+        img = np.clip(bg * dark, 0, 255).astype(np.uint8)
+        fg = (rng.random((h, w)) > 0.3).astype(np.uint8) * 255
+        cand, rm = _shadow_photometry(img, bg, fg, 0.25, 0.95, 0.1)
+        cand_ref, rm_ref = _shadow_photometry_numpy(img, bg, fg, 0.25, 0.95, 0.1)
+        np.testing.assert_array_equal(rm, rm_ref)
+        np.testing.assert_array_equal(cand, cand_ref)
+        assert cand.any()
+        gi = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        gb = cv2.cvtColor(bg, cv2.COLOR_BGR2GRAY)
+        ref = _shadow_texture_numpy(gi, gb, rm, cand, 40.0)
+        _shadow_texture(gi, gb, rm, cand, 40.0)  # in place
+        np.testing.assert_array_equal(cand, ref)
+
+
+def test_protected_learning_equals_the_masked_update() -> None:
+    """The model learns the whole image and puts the protected box back: the values of
+    cv2.accumulateWeighted under the complementary mask (to float rounding)."""
+    from mocapcam.background import _RunningGaussian
+
+    rng = np.random.default_rng(4)
+    frames = rng.integers(0, 256, (3, 60, 80, 3), dtype=np.uint8)
+    g = _RunningGaussian(BackgroundConfig())
+    g.detect(frames[0])
+    mean, dev = g.mean.copy(), g.dev.copy()
+    g.detect(frames[1])
+    prot = np.zeros((20, 30), np.uint8)
+    cv2.circle(prot, (15, 10), 8, 255, -1)
+    ys, xs = slice(25, 45), slice(40, 70)
+    g.learn(frames[1], 0.2, (prot, ys, xs))
+    allow = np.full((60, 80), 255, np.uint8)
+    allow[ys, xs] = cv2.bitwise_not(prot)
+    cv2.accumulateWeighted(frames[1], mean, 0.2, mask=allow)
+    cv2.accumulateWeighted(g._diff, dev, 0.2, mask=allow)
+    np.testing.assert_allclose(g.mean, mean, atol=1e-4)
+    np.testing.assert_allclose(g.dev, dev, atol=1e-4)
+    inside = prot > 0
+    assert np.array_equal(g.mean[ys, xs][inside], frames[0][ys, xs][inside].astype(np.float32))
+
+
+def test_gaussian_learns_every_update_every_frames(seq) -> None:
+    """After the warm-up the "gaussian" model learns on every `update_every`-th frame only
+    (at that many times the rate); during the warm-up on every frame."""
+    frames, _, _ = seq
+    sub = BackgroundSubtractor(BackgroundConfig(update_every=3, warmup_frames=4))
+    changed = []
+    for f in frames[:16]:
+        before = sub._gauss.mean.copy() if sub._gauss.mean is not None else None
+        sub.apply(f)
+        changed.append(before is None or not np.array_equal(before, sub._gauss.mean))
+    assert changed[:4] == [True] * 4
+    assert changed[4:] == [(k % 3 == 0) for k in range(12)], changed
