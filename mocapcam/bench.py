@@ -294,7 +294,48 @@ def _training_side(model: PoseModel) -> list[str]:
     ]
 
 
-def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: int = 400) -> str:
+#: Frames of the warm-up recording before the measured rows.
+WARMUP_FRAMES = 40
+
+
+def _command_table(commands: list[tuple[str, Measure, Measure, Measure]]) -> str:
+    """The whole command on a long stream: its fixed cost (start-up, model load, priming,
+    closing: the 1-frame command) and its per-frame rate after it."""
+    n = commands[0][2].frames
+    hdr = (
+        f"{'input':<6} {'frames':>6} {'1-frame':>8} {'N-frame':>8} {'decode':>7} "
+        f"{'command':>8} {'ratio':>6} {'steady':>7} {'ratio':>7}"
+    )
+    out = [
+        f"whole command on the clip looped to {n} frames (stream copy), CPU seconds / fps:",
+        hdr,
+        (
+            f"{'':<6} {'':>6} {'cmd s':>8} {'cmd s':>8} {'fps':>7} {'fps':>8} {'cmd':>6} "
+            f"{'fps':>7} {'steady':>7}"
+        ),
+        "-" * len(hdr),
+    ]
+    for label, one, many, dec in commands:
+        steady = (many.frames - 1) / max(many.cpu_s - one.cpu_s, 1e-9)
+        out.append(
+            f"{label:<6} {many.frames:>6} {one.cpu_s:>8.2f} {many.cpu_s:>8.2f} "
+            f"{dec.cpu_fps:>7.0f} {many.cpu_fps:>8.0f} {many.cpu_fps / dec.cpu_fps:>6.2f} "
+            f"{steady:>7.0f} {steady / dec.cpu_fps:>7.2f}"
+        )
+    out.append(
+        "1-frame = `mocapcam run video` with --max-frames 1 (imports, model load, priming, "
+        "closing); steady = (N - 1) / (N-frame - 1-frame): the rate once started."
+    )
+    return "\n".join(out)
+
+
+def run_bench(
+    video: Path | None,
+    model_path: Path | None,
+    cfg: Config,
+    frames: int = 400,
+    command_frames: int = 2000,
+) -> str:
     one_core()
     video = Path(video) if video is not None else SHARED_VIDEO
     model = PoseModel.load(model_path)
@@ -319,12 +360,25 @@ def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: 
         v480 = Path(tmp) / "480p.mp4"
         transcode(video, v480, 480)
         lines.insert(1, f"inputs: 720p = {_codec(video)}, 480p = {_codec(v480)} (transcoded once)")
+        # one-time costs of the first recording in a process (Rerun's threads and encoders
+        # starting, first calls): paid once per run of `mocapcam run`, not per frame
+        warm = _pipeline(video, model, cfg, WARMUP_FRAMES, Path(tmp) / "warm.rrd")
+        steady = _pipeline(video, model, cfg, WARMUP_FRAMES, Path(tmp) / "warm2.rrd")
+        once = max(warm.cpu_s - steady.cpu_s, 0.0)
+        commands = []
         for label, path in (("720p", video), ("480p", v480)):
             rrd = Path(tmp) / f"{label}.rrd"
             dec = _decode_only(path, frames)
             bare = _pipeline(path, model, cfg, frames, None)
             full = _pipeline(path, model, cfg, frames, rrd)
             cmd = _whole_command(path, frames, Path(tmp) / f"{label}-cmd.rrd")
+            if command_frames > frames:
+                looped = Path(tmp) / f"{label}-loop.mp4"
+                looped_video(path, looped, command_frames)
+                one = _whole_command(looped, 1, Path(tmp) / f"{label}-one.rrd")
+                many = _whole_command(looped, command_frames, Path(tmp) / f"{label}-many.rrd")
+                dec_long = _decode_only(looped, command_frames)
+                commands.append((label, one, many, dec_long))
             for clock, get in (("wall", "fps"), ("cpu", "cpu_fps")):
                 d, p, f, c = (getattr(m, get) for m in (dec, bare, full, cmd))
                 lines.append(
@@ -340,6 +394,13 @@ def run_bench(video: Path | None, model_path: Path | None, cfg: Config, frames: 
             )
     lines.append("")
     lines.extend(stage_lines)
+    lines.append(
+        f"first recording in a process: +{once:.2f} s CPU once ({WARMUP_FRAMES}-frame run "
+        f"{warm.cpu_s:.2f} s, the same run again {steady.cpu_s:.2f} s; warmed up before the "
+        "rows above)"
+    )
+    if commands:
+        lines += ["", _command_table(commands)]
     lines.append("")
     lines.extend(_training_side(model))
     lines.append("")

@@ -438,6 +438,14 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     _model(b)
     b.add_argument("--frames", type=int, default=400, help="frames per measurement")
     b.add_argument(
+        "--command-frames",
+        type=int,
+        default=2000,
+        metavar="N",
+        help="also time the whole command on the clip looped to N frames, and its fixed "
+        "start-up cost (0 = skip)",
+    )
+    b.add_argument(
         "--long",
         type=int,
         default=None,

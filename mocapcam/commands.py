@@ -411,5 +411,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
             raise UsageError(f"--long must be at least 2000 frames, got {args.long}")
         print(run_long(args.video, args.model, args.long))
         return 0
-    print(run_bench(args.video, args.model, _config(args), frames=args.frames))
+    print(
+        run_bench(
+            args.video,
+            args.model,
+            _config(args),
+            frames=args.frames,
+            command_frames=args.command_frames,
+        )
+    )
     return 0

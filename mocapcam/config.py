@@ -40,6 +40,7 @@ if TYPE_CHECKING:
     from .pipeline import RunConfig
     from .refine import RefineConfig
     from .synth import SynthConfig, SynthVideoConfig
+    from .synthesis import SynthesisConfig
     from .tracker import TrackerConfig
     from .train import TrainConfig
 
@@ -348,6 +349,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "synth_video": ("mocapcam.synth", "SynthVideoConfig"),
     "train": ("mocapcam.train", "TrainConfig"),
     "run": ("mocapcam.pipeline", "RunConfig"),
+    "synthesis": ("mocapcam.synthesis", "SynthesisConfig"),
 }
 
 
@@ -373,6 +375,7 @@ class Config:
     synth_video: SynthVideoConfig
     train: TrainConfig
     run: RunConfig
+    synthesis: SynthesisConfig
 
     def to_dict(self) -> dict[str, Any]:
         return {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}

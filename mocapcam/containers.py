@@ -198,12 +198,27 @@ class TrackState:
 
 
 @dataclass(frozen=True)
+class LaggedPose:
+    """The fixed-lag smoother's pose of an earlier frame, output with a later one (live
+    streams: `TrackerConfig.fixed_lag` frames late, the branch consistent with what came
+    after). frame / time_ns: of the frame it belongs to; pose (P,); joints (J, 3) mm, camera
+    frame, pelvis-relative, or None when the pipeline computes no joints."""
+
+    frame: int
+    time_ns: int
+    pose: NDArray[np.float64]
+    joints: NDArray[np.float64] | None = None
+
+
+@dataclass(frozen=True)
 class FrameResult:
     """Everything the sinks need about one processed frame.
 
     hypotheses_joints: (K, J, 3) 3D joints (mm, camera frame, pelvis-relative) of the top-K
     modes, with probabilities (K,). track_joints: (J, 3) of the tracker's pose, or None.
     truth_error_deg: RMS joint-angle error against ground truth when it is known.
+    lagged: the fixed-lag smoother's pose of an earlier frame, new with this one (None
+    before the first lag and where the tracker was off at that frame).
     """
 
     frame: Frame
@@ -215,6 +230,7 @@ class FrameResult:
     track_joints: NDArray[np.float64] | None = None
     truth_error_deg: float | None = None
     extras: dict = field(default_factory=dict)
+    lagged: LaggedPose | None = None
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernels
 from .config import Interval, Rule, validate
 from .errors import ModelError, NotFittedError, ShapeError
 from .numerics import kmeans, sqdist
@@ -121,8 +122,19 @@ def contour_from_mask(mask: NDArray) -> NDArray[np.float32]:
 def sample_contour(contour: NDArray, n: int) -> NDArray[np.float64]:
     """n points at equal arc-length steps along the closed polygon `contour` (N, 2); (n, 2).
 
-    Starts at contour[0]; vectorised linear interpolation on the cumulative arc length.
+    Starts at contour[0]; linear interpolation on the cumulative arc length (one compiled
+    loop, kernels.sample_contour; `sample_contour_numpy` is the same with np.interp).
     """
+    c = np.ascontiguousarray(contour, np.float64)
+    out = kernels.sample_contour(c, int(n))
+    if n and np.isnan(out[0, 0]) and np.all(np.isfinite(c)):
+        raise ShapeError("contour has zero length (all points coincide)")
+    return out
+
+
+def sample_contour_numpy(contour: NDArray, n: int) -> NDArray[np.float64]:
+    """`sample_contour` with NumPy (vectorised np.interp on the cumulative arc length): the
+    reference formulation of the kernel (tests/test_kernels.py)."""
     c = np.asarray(contour, np.float64)
     closed = np.vstack([c, c[:1]])
     seg = np.sqrt(np.sum(np.diff(closed, axis=0) ** 2, axis=1))
@@ -193,6 +205,12 @@ def _shifted_rows(v2: NDArray[np.float32], rows: int, n: int) -> NDArray[np.floa
     return np.ndarray((rows, n), v2.dtype, v2, step, (step, step))
 
 
+@lru_cache(maxsize=8)
+def _radial_factors(n_radial: int, r_inner: float, r_outer: float) -> NDArray[np.float64]:
+    """The ring edges (n_radial,) in units of the mean pairwise distance."""
+    return np.exp(np.linspace(np.log(r_inner), np.log(r_outer), n_radial + 1)[1:])
+
+
 def shape_contexts(
     points: NDArray,
     n_radial: int = 5,
@@ -201,6 +219,32 @@ def shape_contexts(
     r_outer: float = 3.0,
 ) -> NDArray[np.float64]:
     """Log-polar shape contexts of n points (n, 2) -> (n, n_radial * n_angular).
+
+    Belongie et al. 2002 eq. (1), as `shape_contexts_numpy` (which documents it): for
+    n_angular divisible by 4 in one compiled loop over the pairs
+    (kernels.shape_context_counts: the same float32 arithmetic and bins, the same counts),
+    else with NumPy.
+    """
+    if n_angular % 4:
+        return shape_contexts_numpy(points, n_radial, n_angular, r_inner, r_outer)
+    p = np.ascontiguousarray(points, np.float32)
+    slopes, lut, lut_rev = _angle_tables(n_angular)
+    radial = _radial_factors(n_radial, float(r_inner), float(r_outer))
+    out = kernels.shape_context_counts(p, n_radial, n_angular, radial, slopes, lut, lut_rev)
+    if np.isnan(out[0, 0]):
+        raise ShapeError("points have zero spread (all coincide)")
+    return out
+
+
+def shape_contexts_numpy(
+    points: NDArray,
+    n_radial: int = 5,
+    n_angular: int = 12,
+    r_inner: float = 0.125,
+    r_outer: float = 3.0,
+) -> NDArray[np.float64]:
+    """Log-polar shape contexts of n points (n, 2) -> (n, n_radial * n_angular), NumPy (the
+    reference formulation of the kernel, tests/test_kernels.py).
 
     Belongie et al. 2002 eq. (1): h_i(k) = #{q != p_i : (q - p_i) in bin(k)}, with radii
     normalised by the mean pairwise distance (Agarwal & Triggs 2006 §3.1) and counts
@@ -272,6 +316,7 @@ class ShapeContextDescriptor:
         self.sigma_: float | None = None
         self._c2: NDArray[np.float32] | None = None
         self._centres32: NDArray[np.float32] | None = None
+        self._centres32_t: NDArray[np.float32] | None = None
 
     @property
     def dim(self) -> int:
@@ -351,10 +396,28 @@ class ShapeContextDescriptor:
         self.sigma_ = float(sigma)
         self._centres32 = self.centres_.astype(np.float32)
         self._c2 = np.einsum("ij,ij->i", self._centres32, self._centres32)
+        self._centres32_t = np.ascontiguousarray(self._centres32.T)
 
     # ------------------------------------------------------------------ transforms
     def _vote(self, ctx: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Soft vector quantisation of contexts (n, 60) -> histogram (n_centres,) summing to 1."""
+        """Soft vector quantisation of contexts (n, 60) -> histogram (n_centres,) summing to 1:
+        the float32 squared distances to the centres, the k nearest centres and their
+        Gaussian votes in one compiled loop (kernels.soft_vote; `_vote_numpy` is the NumPy
+        formulation, equal to float32 rounding)."""
+        if self.centres_ is None:
+            raise NotFittedError(
+                "ShapeContextDescriptor is not fitted: call fit() or from_arrays() first"
+            )
+        return kernels.soft_vote(
+            ctx,
+            self._centres32_t,
+            self._c2,
+            self.cfg.soft_neighbours,
+            np.float32(-0.5 / self.sigma_**2),
+        )
+
+    def _vote_numpy(self, ctx: NDArray[np.float64]) -> NDArray[np.float64]:
+        """`_vote` with NumPy calls only: the reference formulation of the kernel."""
         if self.centres_ is None:
             raise NotFittedError(
                 "ShapeContextDescriptor is not fitted: call fit() or from_arrays() first"

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernels
 from .errors import ShapeError
 
 __all__ = ["ProjectedKnn", "diag_gauss_logpdf", "kmeans", "knn", "logsumexp", "sqdist"]
@@ -247,6 +248,18 @@ class ProjectedKnn:
         return dist, idx
 
     def _one(self, q: NDArray[np.float32], k: int) -> tuple[NDArray[np.float64], NDArray]:
+        """One query in one compiled loop (kernels.projected_knn); `_one_numpy` is the same
+        search with NumPy calls (distances equal to float32 rounding)."""
+        dist, idx = kernels.projected_knn(
+            np.ascontiguousarray(q), self.mu, self.axes, self.ext_t, self.ext2, self.S, self.s2, k
+        )
+        if idx[0] < 0:  # cannot happen unless rounding beat the slack: the full search
+            d, i = knn(q[None], self.S, k, self.s2)
+            return d[0], i[0]
+        return dist, idx
+
+    def _one_numpy(self, q: NDArray[np.float32], k: int) -> tuple[NDArray[np.float64], NDArray]:
+        """`_one` with NumPy calls: the reference formulation of the kernel."""
         c = q - self.mu
         qe = np.empty(self.ext_t.shape[0], np.float32)
         qe[:-1] = self.axes @ c

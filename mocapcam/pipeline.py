@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import Config, Interval, Rule, validate
-from .containers import Frame, FrameResult, SmoothedTrack
+from .containers import Frame, FrameResult, LaggedPose, SmoothedTrack
 from .model import PoseModel
 
 #: Poses per forward-kinematics call of `Pipeline.joints` (bounded temporaries).
@@ -78,6 +78,7 @@ class Pipeline:
         self, model: PoseModel, cfg: Config, seed: int | None = None, joints: bool = True
     ) -> None:
         from .background import BackgroundSubtractor
+        from .synthesis import Synthesis
         from .tracker import CondensationTracker
 
         if model.descriptor is None:
@@ -95,6 +96,11 @@ class Pipeline:
             if cfg.run.track and model.dynamics is not None
             else None
         )
+        self.synthesis = (
+            Synthesis(model.pose_space, cfg.synthesis)
+            if cfg.synthesis.enabled and model.pose_space is not None
+            else None
+        )
         self.times = StageTimes()
         self._last_contour: NDArray[np.float32] | None = None
         self._last_estimate = None
@@ -103,6 +109,7 @@ class Pipeline:
         self.clock = time.perf_counter
         self._index: list[int] = []  # frame index and time of each tracker update
         self._time_ns: list[int] = []
+        self._lag_seen = -1  # the tracker update whose fixed-lag pose was output last
         self.space = model.pose_space
         self.with_joints = bool(joints) and self.space is not None
 
@@ -140,15 +147,21 @@ class Pipeline:
             estimate = self.model.estimate_descriptors(z[None])[0]
             t1 = clock()
             self.times.add("model", t1 - t2)
+            if self.synthesis is not None:  # analysis by synthesis: modes vs the silhouette
+                estimate = self.synthesis.reweight(estimate, sil)
+                t2, t1 = t1, clock()
+                self.times.add("synthesis", t1 - t2)
             self._last_contour, self._last_estimate = sil.contour, estimate
         track = None
         if self.tracker is not None:
             track = self.tracker.update(estimate, sil)
             self._index.append(frame.index)
             self._time_ns.append(frame.time_ns)
+        lag_pose = self._new_lagged()
         t3 = clock()
         self.times.add("tracker", t3 - t1)
         hyp_j = probs = track_j = None
+        lagged = None
         k = 0
         if estimate is not None:
             k = min(self.cfg.run.top_k, len(estimate.density.weights))
@@ -159,15 +172,33 @@ class Pipeline:
             tracked = track is not None and track.tracked
             if tracked:
                 poses.append(track.pose[None])  # type: ignore[union-attr]
+            if lag_pose is not None:
+                poses.append(lag_pose[2][None])
             if poses:
                 j = self.joints(np.concatenate(poses) if len(poses) > 1 else poses[0])
                 if estimate is not None:
                     hyp_j = j[:k]  # type: ignore[index]
                 if tracked:
-                    track_j = j[-1]  # type: ignore[index]
+                    track_j = j[k if estimate is not None else 0]  # type: ignore[index]
+                if lag_pose is not None:
+                    lagged = LaggedPose(*lag_pose, joints=j[-1])  # type: ignore[index]
             self.times.add("joints", clock() - t3)
+        elif lag_pose is not None:
+            lagged = LaggedPose(*lag_pose)
         self.times.frames += 1
-        return FrameResult(frame, sil, estimate, track, hyp_j, probs, track_j)
+        return FrameResult(frame, sil, estimate, track, hyp_j, probs, track_j, lagged=lagged)
+
+    def _new_lagged(self) -> tuple[int, int, NDArray[np.float64]] | None:
+        """(frame index, time_ns, pose) of the tracker's fixed-lag output when this update
+        gave a new one for a frame where the tracker was on, else None."""
+        lag = self.tracker.fixed_lag() if self.tracker is not None else None
+        if lag is None or lag[0] <= self._lag_seen:
+            return None
+        f, pose = lag
+        self._lag_seen = f
+        if not np.all(np.isfinite(pose)):
+            return None
+        return self._index[f], self._time_ns[f], np.asarray(pose, np.float64)
 
     def _same_contour(self, contour: NDArray[np.float32]) -> bool:
         last = self._last_contour

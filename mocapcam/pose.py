@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernels
 from .errors import InputError, ModelError, ShapeError
 from .motion import Motion, Skeleton, euler_to_matrix, matrix_to_euler, project_to_rotation
 
@@ -369,8 +370,39 @@ class PoseSpace:
 
     def joints_camera(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """x (N, P) -> (N, J', 3) mm: `joint_names` in camera axes relative to the pelvis
-        (forward kinematics from the camera-frame pelvis orientation), one batched step per
-        level of the joint tree (all joints at the same depth below the pelvis at once)."""
+        (forward kinematics from the camera-frame pelvis orientation), in one compiled loop
+        (kernels.joints_fk; `joints_camera_numpy` is the NumPy formulation)."""
+        x = np.require(self._check_x(x), np.float64, ("C", "W"))
+        parents, trans, rest, body_slot = self._fk_arrays()
+        return kernels.joints_fk(x, body_slot, parents, trans, rest)
+
+    def _fk_arrays(
+        self,
+    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+        """The kernel's plan (cached): parents (J',) in joint_names, offsets (J', 3), rest
+        rotations (J', 3, 3), each body joint's slot (Jb,)."""
+        cached = self.__dict__.get("_fk_arrays_cache")
+        if cached is not None:
+            return cached
+        _, local_rest, body_slot = self._fk_plan()
+        idx, par = self._joint_idx, self._parents
+        if np.any(np.asarray(par[1:]) >= np.arange(1, len(idx))) or body_slot[0] != 0:
+            raise ModelError("pose space joints must list each parent before its children")
+        trans = np.ascontiguousarray(self.translations[idx], dtype=np.float64)
+        trans[0] = 0.0
+        arrays = (
+            np.ascontiguousarray(par, dtype=np.int64),
+            trans,
+            np.ascontiguousarray(local_rest, dtype=np.float64),
+            np.ascontiguousarray(body_slot, dtype=np.int64),
+        )
+        object.__setattr__(self, "_fk_arrays_cache", arrays)
+        return arrays
+
+    def joints_camera_numpy(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """`joints_camera` by NumPy array operations, one batched step per level of the joint
+        tree (all joints at the same depth below the pelvis at once): the reference
+        formulation of the kernel."""
         rb = self.body_rotations(x)
         n = rb.shape[0]
         levels, local_rest, body_slot = self._fk_plan()
@@ -499,6 +531,17 @@ class PoseSpace:
         the map is a signed permutation (axis-aligned rigs: Bandai, CMU) the twin is a
         gather with signs from the Gram-Schmidt rotations (precomputed, one indexing call).
         """
+        single = np.asarray(x).ndim == 1
+        xx = self._check_x(x)
+        gather = self._twin_gather()
+        if gather is not None:  # one compiled loop (kernels.twin_gather)
+            v = kernels.twin_gather(np.require(xx, np.float64, ("C", "W")), *gather)
+            return v[0] if single else v
+        return self.twin_numpy(x)
+
+    def twin_numpy(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """`twin` by NumPy array operations: the reference formulation of the kernel (and
+        the general path when a factor is not a signed permutation)."""
         single = np.asarray(x).ndim == 1
         xx = self._check_x(x)
         rot = self.body_rotations(xx)  # (N, Jb, 3, 3)

@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import expit
 
+from . import kernels
 from .config import Interval, Options, Rule, validate
 from .containers import DensityBatch, PoseDensity
 from .errors import ModelError, NotFittedError, ShapeError
@@ -667,7 +668,31 @@ class RefinedMixture:
     def estimate(self, Z: NDArray[np.float64]) -> DensityBatch:
         """p(x | z) and presence for descriptors Z (M, D) (or one (D,)), one neighbour
         search per query: weights (M, K) (rows sum to 1, most massive mode first), means
-        (M, K, P), variances (K, P), presence (M,)."""
+        (M, K, P), variances (K, P), presence (M,). The modes in one compiled loop
+        (kernels.refined_modes; `estimate_numpy` is the NumPy formulation)."""
+        S = self._features(Z)
+        r, score = self._kernel_outputs(S)
+        d, idx = self._nearest(S, self.cfg.n_neighbors)
+        cfg = self.cfg
+        means, mass = kernels.refined_modes(
+            self.correction_ * r,
+            self._res,
+            np.ascontiguousarray(idx, dtype=np.int64),
+            np.ascontiguousarray(d, dtype=np.float64),
+            r,
+            cfg.mode_radius * self.residual_scale_,
+            cfg.weight_scale,
+            cfg.median_scale,
+            cfg.median_step,
+            cfg.n_modes,
+            2,
+        )
+        w = _temper(mass, self._temperature(d[:, 0]))
+        return DensityBatch(w, means, self.noise_, self._presence(score, d[:, 0]))
+
+    def estimate_numpy(self, Z: NDArray[np.float64]) -> DensityBatch:
+        """`estimate` with the modes by NumPy array operations (`_modes`, as the fit's
+        calibration computes them): the reference formulation of the kernel."""
         S = self._features(Z)
         r, score = self._kernel_outputs(S)
         d, idx = self._nearest(S, self.cfg.n_neighbors)

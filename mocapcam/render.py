@@ -571,6 +571,33 @@ def render_silhouette_canvas(
     return m[0], b[0]
 
 
+def contour_canvas(
+    contour: NDArray[np.float32],
+    canvas: tuple[int, int] = (128, 96),
+    fill: float = 0.94,
+    *,
+    pad: float = 0.0,
+    bits: int = 3,
+) -> NDArray[np.uint8]:
+    """An observed outline (N, 2) x, y (any pixel units) filled into a canvas (h, w) the way
+    :func:`render_silhouettes_canvas` places a rendered body: its bounding box, grown by
+    `pad` on every side (0.5 source px for a contour through the outer pixels' centres),
+    scaled uniformly to fill `fill` of the canvas in its limiting dimension and centred.
+    Returns (h, w) uint8 person = 255 (all zero for fewer than 3 points)."""
+    hc, wc = canvas
+    out = np.zeros((hc, wc), np.uint8)
+    c = np.asarray(contour, np.float64).reshape(-1, 2)
+    if len(c) < 3:
+        return out
+    lo, hi = c.min(0) - pad, c.max(0) + pad
+    wh = np.maximum(hi - lo, 1e-3)
+    s = fill * min(hc / wh[1], wc / wh[0])
+    off = (0.5 * (wc - s * wh[0]) - s * lo[0], 0.5 * (hc - s * wh[1]) - s * lo[1])
+    q = np.rint((c * s + np.asarray(off)) * float(1 << bits)).astype(np.int32)
+    cv2.fillPoly(out, [q], 255, cv2.LINE_8, bits)
+    return out
+
+
 def _shade(colour: tuple[int, int, int], f: float) -> tuple[int, int, int]:
     return tuple(int(np.clip(c * f, 0, 255)) for c in colour)  # type: ignore[return-value]
 

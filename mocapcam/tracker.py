@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, ClassVar, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernels
 from .config import Interval, Rule, check, validate
 from .containers import PoseDensity, PoseEstimate, Silhouette, TrackState
 from .dynamics import Dynamics
@@ -173,6 +174,22 @@ def component_log_likelihoods(density: PoseDensity, x: NDArray[np.float64]) -> N
     Expanded into matrix products: sum_p (x - mu)^2 / v = x^2 @ (1/v)^T - 2 x @ (mu/v)^T
     + sum mu^2 / v, O(N K P) flops in BLAS instead of an (N, K, P) temporary.
     """
+    return kernels.diag_gauss_mixture(
+        _c(x), _c(density.means), _c(density.variances), _c(density.weights)
+    )
+
+
+def _c(a: NDArray) -> NDArray[np.float64]:
+    """a as a writeable C-contiguous float64 array (the kernels' signatures); no copy when
+    it is one already."""
+    return np.require(a, np.float64, ("C", "W"))
+
+
+def component_log_likelihoods_numpy(
+    density: PoseDensity, x: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """`component_log_likelihoods` as matrix products (numerics.diag_gauss_logpdf): the
+    reference formulation of the kernel."""
     return diag_gauss_logpdf(x, density.means, density.variances, density.weights)
 
 
@@ -196,7 +213,33 @@ def optimal_proposal(
     parents: optional (N,) indices into the rows of prior_mean (then (U, P), the distinct
     prior means after resampling): particle i has prior mean prior_mean[parents[i]]; the
     predictive likelihoods are computed once per distinct row.
+
+    One compiled loop (kernels.optimal_draws) after the same random draws as
+    `optimal_proposal_numpy` (N uniforms, then N x P normals): the same states to rounding.
     """
+    n = prior_mean.shape[0] if parents is None else parents.shape[0]
+    u = rng.random(n)
+    e = rng.standard_normal((n, prior_mean.shape[1]))
+    return kernels.optimal_draws(
+        _c(prior_mean),
+        _c(noise_var),
+        _c(density.means),
+        _c(density.variances),
+        _c(density.weights),
+        np.arange(n, dtype=np.int64) if parents is None else parents.astype(np.int64),
+        u,
+        e,
+    )
+
+
+def optimal_proposal_numpy(
+    prior_mean: NDArray[np.float64],
+    noise_var: NDArray[np.float64],
+    density: PoseDensity,
+    rng: np.random.Generator,
+    parents: NDArray[np.intp] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """`optimal_proposal` by NumPy array operations: the reference formulation."""
     var_k = density.variances
     pred = diag_gauss_logpdf(prior_mean, density.means, noise_var[None, :] + var_k, density.weights)
     log_pred = logsumexp(pred, axis=1)

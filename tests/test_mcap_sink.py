@@ -166,3 +166,57 @@ def test_without_skeleton_and_bad_args(tmp_path: Path) -> None:
         McapSink(tmp_path)
     with pytest.raises(InputError, match="is closed"):
         sink.log(r)
+
+
+def test_lagged_topic_at_the_frames_it_belongs_to(tmp_path: Path) -> None:
+    """A fixed-lag pose arriving with a later frame is written at its own frame's time,
+    placed like that frame's skeletons; the file stays readable in log-time order."""
+    import dataclasses
+
+    from mocapcam.containers import LaggedPose
+    from mocapcam.sinks.mcap_sink import TOPIC_LAGGED
+
+    n, lag = 9, 3
+    results = synthetic_results(synthetic_frames(n))
+    with_lag = []
+    for r in results:
+        f = r.frame.index - lag
+        lp = None
+        if f >= 2:
+            src = results[f]
+            lp = LaggedPose(f, src.frame.time_ns, np.zeros(12), src.track_joints)
+        with_lag.append(dataclasses.replace(r, lagged=lp))
+    out = tmp_path / "lag.mcap"
+    with McapSink(out, joint_names=JOINTS, parents=PARENTS, image=False) as sink:
+        for r in with_lag:
+            sink.log(r)
+    msgs = _read(out)
+    lagged = [m for m in msgs if m[0] == TOPIC_LAGGED]
+    assert [m[2] for m in lagged] == [results[f].frame.time_ns for f in range(2, n - lag)]
+    track = {m[2]: m[3] for m in msgs if m[0] == TOPIC_SKELETONS}
+    for _, _, t, upd in lagged:
+        (e,) = upd.entities
+        ref = next(x for x in track[t].entities if x.id == "track")
+        got = [(s.pose.position.x, s.pose.position.y, s.pose.position.z) for s in e.spheres]
+        want = [(s.pose.position.x, s.pose.position.y, s.pose.position.z) for s in ref.spheres]
+        np.testing.assert_allclose(got, want)
+
+
+def test_display_contour_stays_on_the_silhouette_boundary() -> None:
+    """The drawn contour keeps every boundary pixel within CONTOUR_TOLERANCE_PX of it, with
+    far fewer points than the pixel contour of a person-sized blob."""
+    import cv2
+
+    from mocapcam.sinks.mcap_sink import CONTOUR_TOLERANCE_PX, display_contour
+
+    mask = np.zeros((720, 400), np.uint8)
+    cv2.ellipse(mask, (200, 360), (60, 300), 0, 0, 360, 255, -1)
+    cv2.rectangle(mask, (90, 200), (310, 230), 255, -1)  # arms
+    cs, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    xy = cs[0][:, 0, :].astype(np.float32)
+    poly = display_contour(xy)
+    assert len(poly) < len(xy) / 5
+    dist = [abs(cv2.pointPolygonTest(poly.astype(np.float32), (float(x), float(y)), True))
+            for x, y in xy]  # fmt: skip
+    assert max(dist) <= CONTOUR_TOLERANCE_PX + 1e-3
+    assert display_contour(xy[:2]).shape == (2, 2)

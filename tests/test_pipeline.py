@@ -233,3 +233,36 @@ def test_unchanged_silhouette_reuses_the_estimate(monkeypatch):
     assert all(r.estimate is results[0].estimate for r in results)
     fresh = orig(model.descriptor.transform_contour(still.contour)[None])[0]
     np.testing.assert_allclose(results[3].estimate.density.means, fresh.density.means)
+
+
+def test_fixed_lag_pose_comes_with_the_frame_lag_frames_later():
+    """Each FrameResult carries the fixed-lag smoother's pose of the frame `lag` updates back
+    (where the tracker was on there), with its joints, as the tracker output it."""
+    from mocapcam.config import load_config
+    from mocapcam.containers import Frame
+    from mocapcam.model import PoseModel
+    from mocapcam.pipeline import Pipeline
+
+    cfg = load_config(None)
+    pipe = Pipeline(PoseModel.load(), cfg, seed=0)
+    frames = [Frame(index=10 + i, time_ns=i * 40_000_000, image=img) for i, img in enumerate(
+        demo_frames(150)
+    )]  # fmt: skip
+    results = list(pipe.process(frames))
+    lag = max(cfg.tracker.fixed_lag, cfg.tracker.travel_window // 2)
+    got = [(i, r.lagged) for i, r in enumerate(results) if r.lagged is not None]
+    assert len(got) > 50  # the person walks through most of the clip
+    final = pipe.tracker.lagged()
+    for i, lp in got:
+        assert lp.frame == 10 + i - lag and lp.time_ns == (i - lag) * 40_000_000
+        assert results[i - lag].track.tracked
+        np.testing.assert_allclose(lp.pose, final[i - lag])
+        np.testing.assert_allclose(lp.joints, pipe.joints(lp.pose[None])[0])
+    # the track joints are still the tracker's own pose (the lagged pose is another row)
+    r = next(r for _, r in ((i, results[i]) for i, _ in got) if r.track.tracked)
+    np.testing.assert_allclose(r.track_joints, pipe.joints(r.track.pose[None])[0])
+
+
+def test_demo_recording_shows_the_fixed_lag_pose(demo_run):
+    rows, _, _ = entity_rows(demo_run / "demo.rrd")
+    assert 0 < rows["/world/lagged"] <= rows["/world/track"]

@@ -527,14 +527,53 @@ def test_reduced_mask_samples_like_opencv_nearest(shape: tuple[int, int]) -> Non
     x, y, bw, bh = int(w * 0.3), int(h * 0.2), int(w * 0.15), int(h * 0.6)
     mask[y : y + bh, x : x + bw] = 255 * (rng.random((bh, bw)) > 0.3)
     sil = Silhouette(mask, 1.0, np.zeros((0, 2), np.float32), (x, y, bw, bh), True)
-    sink = RerunSink.__new__(RerunSink)
-    sink._mask_index = {}
-    small, scale = sink._reduced_mask(sil)
+    from mocapcam.sinks import MaskReducer
     from mocapcam.sinks.rerun_sink import MASK_MAX_WIDTH as w2
+
+    reduce = MaskReducer(w2)
+    small, scale = reduce(sil)
 
     ref = cv2.resize(mask, (w2, max(round(h * w2 / w), 1)), interpolation=cv2.INTER_NEAREST)
     assert small.shape == ref.shape and scale == pytest.approx(w2 / w)
     assert np.array_equal(small, (ref > 0).astype(np.uint8))
     empty = Silhouette(np.zeros((h, w), np.uint8), 1.0, np.zeros((0, 2), np.float32),
                        (0, 0, 0, 0), False)  # fmt: skip
-    assert not sink._reduced_mask(empty)[0].any()
+    assert not reduce(empty)[0].any()
+
+
+def test_fixed_lag_poses_are_logged_at_their_own_frames(tmp_path: Path) -> None:
+    """A fixed-lag pose arriving with frame t for frame t - lag is logged at frame t - lag,
+    placed where that frame's skeleton was, also across a block boundary."""
+    import dataclasses
+
+    from rerun.chunk import RrdReader
+
+    from mocapcam.containers import LaggedPose
+
+    n, lag = 30, 7
+    results = synthetic_results(synthetic_frames(n))
+    with_lag = []
+    for r in results:
+        f = r.frame.index - lag
+        lagged = None
+        if f >= 2:  # the tracker is on from frame 2
+            lagged = LaggedPose(f, f * 33_333_333, np.zeros(12), stick_figure(f / 4) + 5.0)
+        with_lag.append(dataclasses.replace(r, lagged=lagged))
+    out = tmp_path / "lag.rrd"
+    sink = _write(out, with_lag, flush_every=10)
+    assert rrd_verify(out).returncode == 0
+    m = len(sink.layout.sel)
+    assert instance_counts(out, "/world/lagged") == [m] * (n - lag - 2)
+    # each lagged skeleton sits 5 mm off the tracked skeleton of its own frame
+    pos: dict[str, dict[int, np.ndarray]] = {"/world/lagged": {}, "/world/track": {}}
+    for chunk in RrdReader(out).stream():
+        if chunk.is_static or chunk.entity_path not in pos:
+            continue
+        rb = chunk.to_record_batch()
+        col = rb.column(next(c for c in rb.schema.names if c.endswith(":positions")))
+        for f, x in zip(rb.column("frame").to_pylist(), col.to_pylist(), strict=True):
+            if x:
+                pos[chunk.entity_path][f] = np.asarray(x)
+    assert sorted(pos["/world/lagged"]) == list(range(2, n - lag))
+    for f, p in pos["/world/lagged"].items():
+        np.testing.assert_allclose(p, pos["/world/track"][f] + 5.0, atol=1e-3)

@@ -17,9 +17,14 @@ Topics (log_time = publish_time = `Frame.time_ns`, the source's clock; header ti
                            with one sphere per joint, a LINE_LIST of bones (right limbs red,
                            left blue) and a text "k: p=0.62" above the head; entities that
                            disappear are deleted.
+    /mocapcam/lagged       foxglove.SceneUpdate: entity "lagged", the fixed-lag smoother's
+                           pose of the frame `[tracker] fixed_lag` frames back, written with
+                           the later frame at the time of the frame it belongs to (so its
+                           log times run `fixed_lag` frames behind the other topics').
     /mocapcam/smoothed     foxglove.SceneUpdate: the smoothed trajectory, written at the end
                            (`log_smoothed`), one message per tracked frame at its time.
-    /mocapcam/mask         foxglove.RawImage mono8 (person 255) at the background stage's scale.
+    /mocapcam/mask         foxglove.RawImage mono8 (person 255), at most `image_max_width` pixels
+                           wide (nearest-neighbour samples of the stage's mask).
     /mocapcam/contour      foxglove.ImageAnnotations: the silhouette contour (LINE_LOOP) in
                            /mocapcam/image's pixels, to overlay on the camera image.
     /mocapcam/status       JSON (jsonschema): frame, presence, tracked, reinitialised,
@@ -60,12 +65,14 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
+from numpy.typing import NDArray
 
 from ..containers import FrameResult
 from ..errors import InputError
 from . import (
     DEFAULT_FOV_DEG,
     DEFAULT_PLACE,
+    MaskReducer,
     SinkBase,
     SmoothedTrack,
     check_joints,
@@ -78,6 +85,7 @@ TOPIC_IMAGE = "/mocapcam/image"
 TOPIC_CALIBRATION = "/mocapcam/calibration"
 TOPIC_TF = "/tf"
 TOPIC_SMOOTHED = "/mocapcam/smoothed"
+TOPIC_LAGGED = "/mocapcam/lagged"
 TOPIC_SKELETONS = "/mocapcam/skeletons"
 TOPIC_MASK = "/mocapcam/mask"
 TOPIC_CONTOUR = "/mocapcam/contour"
@@ -87,6 +95,7 @@ TOPIC_STATUS = "/mocapcam/status"
 #: world = R @ camera, i.e. x_w = z_c, y_w = -x_c, z_w = -y_c; as a quaternion (x, y, z, w).
 CAMERA_IN_WORLD_XYZW = (-0.5, 0.5, -0.5, 0.5)
 _SMOOTH_RGBA = {0: (0.5, 1.0, 0.5, 1.0), 1: (0.25, 0.8, 0.25, 1.0), 2: (0.25, 0.65, 0.8, 1.0)}
+_LAG_RGBA = {0: (1.0, 0.9, 0.35, 1.0), 1: (1.0, 0.7, 0.15, 1.0), 2: (0.75, 0.9, 0.35, 1.0)}
 _SIDE_RGBA = {0: (0.75, 0.75, 0.75, 1.0), 1: (0.9, 0.16, 0.16, 1.0), 2: (0.16, 0.35, 0.92, 1.0)}
 _STATUS_SCHEMA = {
     "type": "object",
@@ -100,6 +109,21 @@ _STATUS_SCHEMA = {
         "truth_error_deg": {"type": ["number", "null"]},
     },
 }
+
+
+#: Largest distance (image pixels) of the drawn contour from the silhouette's contour.
+CONTOUR_TOLERANCE_PX = 0.75
+
+
+def display_contour(xy: NDArray[np.float32]) -> NDArray[np.float64]:
+    """A closed contour (N, 2) with the points a drawing does not need dropped: the
+    Douglas-Peucker polygon (cv2.approxPolyDP) within CONTOUR_TOLERANCE_PX of it. A
+    full-resolution contour has a point per boundary pixel (about 1,500 for a person 600
+    pixels tall), each a protobuf message here; the polygon has about a tenth of them."""
+    if len(xy) < 3:
+        return np.asarray(xy, np.float64).reshape(-1, 2)
+    poly = cv2.approxPolyDP(np.ascontiguousarray(xy, np.float32), CONTOUR_TOLERANCE_PX, True)
+    return poly.reshape(-1, 2).astype(np.float64)
 
 
 def _stamp(t_ns: int) -> Timestamp:
@@ -141,6 +165,7 @@ class McapSink(SinkBase):
         self.joint_radius_m = float(joint_radius_m)
         self.with_image = bool(image)
         self.image_max_width = int(image_max_width)
+        self._reduce_mask = MaskReducer(self.image_max_width)
         self.jpeg_quality = int(jpeg_quality)
         self.fov_deg = float(fov_deg)
         self._size: tuple[int, int] | None = None
@@ -169,6 +194,7 @@ class McapSink(SinkBase):
             (TOPIC_TF, FrameTransform),
             (TOPIC_SKELETONS, SceneUpdate),
             (TOPIC_SMOOTHED, SceneUpdate),
+            (TOPIC_LAGGED, SceneUpdate),
             (TOPIC_MASK, RawImage),
             (TOPIC_CONTOUR, ImageAnnotations),
         ):
@@ -281,6 +307,7 @@ class McapSink(SinkBase):
         if self.with_image:
             self._write_camera(result, t, stamp)
         self._write_skeletons(result, t, stamp)
+        self._write_lagged(result)
         self._write_silhouette(result, t, stamp)
         self._write_status(result, t)
         self._seq += 1
@@ -357,13 +384,24 @@ class McapSink(SinkBase):
             t,
         )
 
+    def _write_lagged(self, result: FrameResult) -> None:
+        """The fixed-lag pose that came with this frame, at its own frame's time and place."""
+        lag = result.lagged
+        if lag is None or lag.joints is None or not np.all(np.isfinite(lag.joints)):
+            return
+        off = self._placement.get(int(lag.frame))
+        if off is None:
+            return
+        t = int(lag.time_ns)
+        e = self._skeleton_entity("lagged", lag.joints, off, _stamp(t), "fixed-lag", _LAG_RGBA)
+        self._write(TOPIC_LAGGED, SceneUpdate(entities=[e]).SerializeToString(), t)
+
     def _write_silhouette(self, result: FrameResult, t: int, stamp: Timestamp) -> None:
         sil = result.silhouette
-        m = np.ascontiguousarray(sil.mask)
-        if m.dtype != np.uint8:
-            m = np.greater(m, 0).astype(np.uint8)
-        # person 255, else 0 (one pass in OpenCV; np.where made an int64 copy of the frame)
-        mask = cv2.threshold(m, 0, 255, cv2.THRESH_BINARY)[1]
+        # person 255, else 0, at most image_max_width wide (a full-resolution mask through
+        # zstd was most of this sink's cost and of the file)
+        mask, _ = self._reduce_mask(sil)
+        mask *= 255
         img = RawImage(
             timestamp=stamp,
             frame_id=self.frame_id,
@@ -374,7 +412,9 @@ class McapSink(SinkBase):
             data=mask.tobytes(),
         )
         self._write(TOPIC_MASK, img.SerializeToString(), t)
-        xy = np.asarray(sil.contour, np.float64) * (self._img_scale if self.with_image else 1.0)
+        xy = display_contour(
+            np.asarray(sil.contour, np.float32) * (self._img_scale if self.with_image else 1.0)
+        )
         pts = [Point2(x=x, y=y) for x, y in xy.tolist()]
         ann = ImageAnnotations(
             points=[

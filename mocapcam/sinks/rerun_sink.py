@@ -27,6 +27,10 @@ Entity tree (static = logged once, without time)::
                                  100k + side), the k-th shifted (k + 1) * spacing_mm along x
                                  so that they stand beside the tracked pose; radius by p
     /world/hypotheses/labels     rr.Points3D, one labelled point above each head: "k: p=0.62"
+    /world/lagged                rr.Points3D: the fixed-lag smoother's pose (classes 20-22),
+                                 logged with the frame `[tracker] fixed_lag` frames later at
+                                 the time of the frame it belongs to: a live viewer sees the
+                                 front/back-consistent pose about 1 s late beside the causal one
     /world/smoothed              rr.Points3D: the smoothed trajectory, logged once at the end
                                  (`log_smoothed`) over the frames where the tracker was on
     /series/presence             rr.Scalars: p(human) of the silhouette's descriptor
@@ -63,11 +67,12 @@ import rerun.blueprint as rrb
 from numpy.typing import NDArray
 from rerun.encodings import ImageFormat
 
-from ..containers import FrameResult, Silhouette
+from ..containers import FrameResult, LaggedPose
 from ..errors import InputError
 from . import (
     DEFAULT_FOV_DEG,
     DEFAULT_PLACE,
+    MaskReducer,
     SinkBase,
     SmoothedTrack,
     check_joints,
@@ -80,6 +85,7 @@ from . import (
 CENTRE_RGB, RIGHT_RGB, LEFT_RGB = (190, 190, 190), (230, 40, 40), (40, 90, 235)
 TRACK_RGB = ((255, 255, 255), (255, 120, 60), (80, 200, 255))
 SMOOTH_RGB = ((120, 255, 120), (60, 200, 60), (60, 160, 200))
+LAG_RGB = ((255, 230, 90), (255, 180, 40), (190, 230, 90))
 MASK_RGBA = (255, 200, 0, 110)
 #: Distinct colours of the series that share the probabilities panel.
 PRESENCE_RGB, TRACKED_RGB = (40, 160, 60), (120, 120, 120)
@@ -102,6 +108,10 @@ EPOCH_THRESHOLD_NS = 10**17
 HYPOTHESIS_CLASS_BASE = 100
 #: Classes of the smoothed trajectory.
 SMOOTH_CLASS_BASE = 10
+#: Classes of the fixed-lag smoother's poses.
+LAG_CLASS_BASE = 20
+#: Placements (frame -> skeleton translation) kept for the fixed-lag poses of earlier frames.
+RECENT_PLACEMENTS = 4096
 
 
 class _SkeletonLayout:
@@ -134,9 +144,11 @@ class _SkeletonLayout:
         }
 
     def annotation_context(self, joint_names: Sequence[str], top_k: int) -> rr.AnnotationContext:
-        """Classes: 0-2 tracker, 10-12 smoothed, 100k + 0-2 the k-th hypothesis."""
+        """Classes: 0-2 tracker, 10-12 smoothed, 20-22 fixed-lag, 100k + 0-2 the k-th
+        hypothesis."""
         kps = [rr.AnnotationInfo(id=i, label=n) for i, n in enumerate(joint_names)]
         groups = [(0, TRACK_RGB, "track"), (SMOOTH_CLASS_BASE, SMOOTH_RGB, "smoothed")]
+        groups.append((LAG_CLASS_BASE, LAG_RGB, "fixed-lag"))
         groups += [
             (HYPOTHESIS_CLASS_BASE * (k + 1), (CENTRE_RGB, RIGHT_RGB, LEFT_RGB), f"solution {k}")
             for k in range(top_k)
@@ -201,6 +213,7 @@ class _Block:
         self.solutions: list[float] = []
         self.tracked: list[float] = []
         self.error: list[float] = []  # NaN when unknown
+        self.lagged: list[LaggedPose] = []  # fixed-lag poses of earlier frames, with joints
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -271,11 +284,13 @@ class RerunSink(SinkBase):
         # translation (mm) of the tracked frames' skeletons, per block (for log_smoothed)
         self._placed: list[tuple[NDArray[np.int64], NDArray[np.float64]]] = []
         self._placement_last: NDArray[np.float64] = DEFAULT_PLACE
+        # the last RECENT_PLACEMENTS frames' translations, for their fixed-lag poses
+        self._recent: dict[int, NDArray[np.float64]] = {}
         self._done = False
         self._video_ts: NDArray[np.int64] | None = None
         self._log_static(video_path, name, properties, truth, send_blueprint)
         self._block = _Block()
-        self._mask_index: dict[tuple[int, int], tuple] = {}
+        self._reduce_mask = MaskReducer(MASK_MAX_WIDTH)
         # per-point arrays of the top_k hypotheses, built once
         cls, kk = self.layout.cls, self.top_k
         self._hyp_cls = HYPOTHESIS_CLASS_BASE * np.arange(1, kk + 1)[:, None] + cls  # (K, M)
@@ -318,7 +333,7 @@ class RerunSink(SinkBase):
             static=True,
         )
         rec.log("world/hypotheses/labels", rr.Points3D.from_fields(show_labels=True), static=True)
-        for path in ("world/track", "world/hypotheses", "world/smoothed"):  # no joint names
+        for path in ("world/track", "world/hypotheses", "world/lagged", "world/smoothed"):
             rec.log(path, rr.Points3D.from_fields(show_labels=False), static=True)
         series = [
             ("series/presence", "p(human)", PRESENCE_RGB),
@@ -388,49 +403,10 @@ class RerunSink(SinkBase):
         if ok:
             self._block.jpeg.append((len(self._block) - 1, buf.tobytes()))
 
-    def _reduced_mask(self, sil: Silhouette) -> tuple[NDArray[np.uint8], float]:
-        """The person's 0/1 mask at most MASK_MAX_WIDTH wide and its scale (mask pixels per
-        frame pixel). A wider mask is sampled as cv2.resize(INTER_NEAREST) would, but only
-        inside the silhouette's box: the rest of a full-frame mask is never read (a mostly
-        untouched 1280x720 array costs more to read than all the rest of the sink)."""
-        mask, scale = sil.mask, sil.scale
-        h, w = mask.shape[:2]
-        if w <= MASK_MAX_WIDTH:
-            return np.greater(mask, 0).view(np.uint8), scale
-        rows, cols, step = self._mask_index.get((h, w)) or self._mask_sampling(h, w)
-        out = np.zeros((len(rows), len(cols)), np.uint8)
-        x, y, bw, bh = sil.bbox
-        if sil.present and bw > 0 and bh > 0:
-            x0, y0 = int(np.floor(x * scale)) - 1, int(np.floor(y * scale)) - 1
-            x1, y1 = int(np.ceil((x + bw) * scale)) + 1, int(np.ceil((y + bh) * scale)) + 1
-            r0, r1 = np.searchsorted(rows, (y0, y1)).tolist()
-            c0, c1 = np.searchsorted(cols, (x0, x1)).tolist()
-            if r1 > r0 and c1 > c0:
-                if step is not None:  # an integer size ratio: a strided view
-                    crop = mask[rows[r0] : rows[r1 - 1] + 1 : step[0],
-                                cols[c0] : cols[c1 - 1] + 1 : step[1]]  # fmt: skip
-                else:
-                    crop = mask[rows[r0:r1]][:, cols[c0:c1]]
-                np.greater(crop, 0, out=out[r0:r1, c0:c1].view(bool))
-        return out, scale * len(cols) / w
-
-    def _mask_sampling(self, h: int, w: int) -> tuple[NDArray, NDArray, tuple[int, int] | None]:
-        """Source rows and columns of the MASK_MAX_WIDTH-wide mask (OpenCV's nearest rule:
-        floor(dst * src / dst_size)) and their steps when evenly spaced, once per shape."""
-        w2 = MASK_MAX_WIDTH
-        h2 = max(round(h * w2 / w), 1)
-        rows = np.minimum(np.floor(np.arange(h2) * (h / h2)).astype(np.int64), h - 1)
-        cols = np.minimum(np.floor(np.arange(w2) * (w / w2)).astype(np.int64), w - 1)
-        dr, dc = np.diff(rows), np.diff(cols)
-        even = dr.size and dc.size and np.all(dr == dr[0]) and np.all(dc == dc[0])
-        step = (int(dr[0]), int(dc[0])) if even and dr[0] > 0 and dc[0] > 0 else None
-        self._mask_index[(h, w)] = (rows, cols, step)
-        return rows, cols, step
-
     def _add_silhouette(self, result: FrameResult) -> None:
         sil, b = result.silhouette, self._block
         row = len(b) - 1
-        mask, scale = self._reduced_mask(sil)
+        mask, scale = self._reduce_mask(sil)
         if scale > 0 and scale != self._mask_scale:
             b.mask_scale.append((row, scale))
             self._mask_scale = scale
@@ -460,6 +436,9 @@ class RerunSink(SinkBase):
             b.solutions.append(np.nan)
         err = result.truth_error_deg
         b.error.append(float(err) if err is not None else np.nan)
+        lag = result.lagged
+        if lag is not None and lag.joints is not None and np.all(np.isfinite(lag.joints)):
+            b.lagged.append(lag)
 
     @staticmethod
     def _probabilities(result: FrameResult, k: int) -> NDArray[np.float64]:
@@ -540,6 +519,7 @@ class RerunSink(SinkBase):
         sel, cls, m, kk = self.layout.sel, self.layout.cls, len(self.layout.sel), self.top_k
         n, j = len(b), len(self.joint_names)
         off = self._placements(b)
+        self._send_lagged(b, frames, off)
         # the tracker: M points per tracked frame
         on = np.asarray([tj is not None for tj in b.track])
         if on.any():
@@ -581,6 +561,29 @@ class RerunSink(SinkBase):
             radii=np.ones(len(kidx), np.float32),
         ).partition(ks)  # fmt: skip
         self._columns("world/hypotheses/labels", frames, times, cols)
+
+    def _send_lagged(self, b: _Block, frames: NDArray, off: NDArray[np.float64]) -> None:
+        """The block's fixed-lag poses at their own frames' indices, placed where those
+        frames' skeletons were (frames older than RECENT_PLACEMENTS: the latest placement)."""
+        recent = self._recent
+        for f, o in zip(frames.tolist(), off, strict=True):
+            recent[f] = o
+        while len(recent) > RECENT_PLACEMENTS:
+            del recent[next(iter(recent))]
+        if not b.lagged:
+            return
+        sel, cls, m = self.layout.sel, self.layout.cls, len(self.layout.sel)
+        n = len(b.lagged)
+        lf = np.asarray([x.frame for x in b.lagged], np.int64)
+        lt = np.asarray([x.time_ns for x in b.lagged], np.int64)
+        lo = np.stack([recent.get(int(f), self._placement_last) for f in lf])
+        pts = np.stack([x.joints[sel] for x in b.lagged]) + lo[:, None, :]  # type: ignore[index]
+        cols = rr.Points3D.columns(
+            positions=pts.reshape(-1, 3).astype(np.float32),
+            class_ids=np.tile(cls + LAG_CLASS_BASE, n), keypoint_ids=np.tile(sel, n),
+            radii=np.full(n * m, 16.0, np.float32),
+        ).partition(np.full(n, m))  # fmt: skip
+        self._columns("world/lagged", lf, lt, cols)
 
     def _send_series(self, b: _Block, frames: NDArray, times: NDArray) -> None:
         def scalars(entity: str, values: list[float] | NDArray) -> None:

@@ -1,0 +1,734 @@
+"""Compiled per-frame kernels (numba, issue 11.1): the pose stack's hot loops in few calls.
+
+The per-frame stages (descriptor, model, tracker, joints) work on small arrays, where the
+~1-5 us overhead of each NumPy call, not the arithmetic, sets the cost. Each kernel here
+fuses one stage's many small array operations into one compiled loop with the same float
+semantics as the NumPy formulation it replaces (float32 where that one is float32, the
+same summation order where a result is compared with a threshold), so its outputs equal
+the NumPy ones to float rounding; tests/test_kernels.py checks each against it on real
+model inputs.
+
+All kernels are compiled ahead of their first call from explicit signatures, with
+``cache=True`` (the machine code is stored beside this file, or in numba's user cache
+directory when that is not writable): the first import on a machine compiles (a few
+seconds, once), later imports load the cache (tens of milliseconds).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["sample_contour", "shape_context_counts", "soft_vote"]
+
+_OPTS = {"cache": True, "fastmath": False, "nogil": True, "boundscheck": False}
+
+
+# ---------------------------------------------------------------------- descriptor
+@njit("float64[:, ::1](float64[:, ::1], int64)", **_OPTS)
+def sample_contour(c, n):  # pragma: no cover - compiled
+    """descriptor.sample_contour: n points at equal arc-length steps along the closed
+    polygon c (N, 2) float64, np.interp's formula (slope * (t - s_j) + y_j, the end
+    point's value at or past the last knot). A zero-length contour gives NaN rows (the
+    caller raises)."""
+    m = c.shape[0]
+    s = np.empty(m + 1)
+    s[0] = 0.0
+    for i in range(m):
+        j = i + 1 if i + 1 < m else 0
+        dx = c[j, 0] - c[i, 0]
+        dy = c[j, 1] - c[i, 1]
+        s[i + 1] = s[i] + np.sqrt(dx * dx + dy * dy)
+    total = s[m]
+    out = np.empty((n, 2))
+    if total <= 0:
+        out[:] = np.nan
+        return out
+    step = total / n
+    j = 0
+    for q in range(n):
+        t = q * step
+        while j < m and s[j + 1] <= t:  # j: the last knot with s[j] <= t
+            j += 1
+        j1 = j + 1 if j + 1 < m else 0  # the closed polygon's point j + 1
+        for a in range(2):
+            y0 = c[j, a] if j < m else c[0, a]
+            if j == m or s[j] == t:
+                out[q, a] = y0
+                continue
+            y1 = c[j1, a]
+            slope = (y1 - y0) / (s[j + 1] - s[j])
+            v = slope * (t - s[j]) + y0
+            if np.isnan(v):
+                v = slope * (t - s[j + 1]) + y1
+                if np.isnan(v) and y0 == y1:
+                    v = y0
+            out[q, a] = v
+    return out
+
+
+@njit(
+    "float64[:, ::1](float32[:, ::1], int64, int64, float64[::1], float32[::1], int16[::1], "
+    "int16[::1])",
+    **_OPTS,
+)
+def shape_context_counts(p, n_radial, n_angular, radial, slopes, lut, lut_rev):  # pragma: no cover
+    """descriptor.shape_contexts for n_angular divisible by 4: (n, n_radial * n_angular)
+    counts / (n - 1), every unordered pair (i, i + s mod n), s = 1 .. n // 2, once, in
+    float32 like `shape_contexts_numpy` (the same bins: the same counts, but for a pair
+    within float rounding of a ring edge, as the mean distance's float64 sum runs in
+    another order); radial = exp of the log-spaced ring edges (n_radial,) (times the mean
+    pairwise distance here); slopes, lut, lut_rev: descriptor._angle_tables.
+    Per shift s, one branch-free (vectorisable) loop computes the pairs' bin codes and a
+    second one counts them: data-dependent branches and scattered increments in one loop
+    cost ~4x more. An all-coincident point set gives a NaN first entry (the caller
+    raises)."""
+    n = p.shape[0]
+    half = n // 2
+    dim = n_radial * n_angular
+    out = np.zeros((n, dim))
+    x2 = np.empty(2 * n, np.float32)  # doubled coordinates: j = i + s without a wrap
+    y2 = np.empty(2 * n, np.float32)
+    for i in range(n):
+        x2[i] = x2[i + n] = p[i, 0]
+        y2[i] = y2[i + n] = p[i, 1]
+    # the mean pairwise distance: float32 distances, float64 sums
+    dl = np.empty(n, np.float32)
+    acc = np.zeros(8)
+    total = 0.0
+    for s in range(1, half + 1):
+        for i in range(n):
+            dx = x2[i + s] - x2[i]
+            dy = y2[i + s] - y2[i]
+            dl[i] = np.sqrt(dx * dx + dy * dy)
+        acc[:] = 0.0  # 8 partial sums (a sequential float64 sum is latency bound)
+        for i0 in range(0, n - 7, 8):
+            for u in range(8):
+                acc[u] += dl[i0 + u]
+        row = 0.0
+        for i in range(n - n % 8, n):
+            row += dl[i]
+        for u in range(8):
+            row += acc[u]
+        total += 0.5 * row if (s == half and n % 2 == 0) else row  # that row lists pairs twice
+    mean_r = 2.0 * total / (n * (n - 1))
+    if not mean_r > 0:
+        out[0, 0] = np.nan
+        return out
+    e2 = np.empty(n_radial, np.float32)
+    for b in range(n_radial):
+        e = mean_r * radial[b]
+        e2[b] = np.float32(e * e)
+    q = np.int32(n_angular // 4)
+    eps = np.float32(1e-6)
+    back = half - (1 if n % 2 == 0 else 0)  # shifts whose reverse direction is a new pair
+    # column of code = ring * n_angular + angle code, forward and reverse direction; ring
+    # n_radial (out of range) goes to a spare last column. int16 counts (n, dim + 1): the
+    # table stays in the L1 cache (the scattered increments are the loop's cost)
+    wide = (n_radial + 1) * n_angular
+    fwd = np.empty(wide, np.int64)
+    rev = np.empty(wide, np.int64)
+    for r in range(n_radial + 1):
+        for a in range(n_angular):
+            fwd[r * n_angular + a] = r * n_angular + lut[a] if r < n_radial else dim
+            rev[r * n_angular + a] = r * n_angular + lut_rev[a] if r < n_radial else dim
+    counts = np.zeros((n, dim + 1), np.int16)
+    code = np.empty(n, np.int32)
+    r2 = np.empty(n, np.float32)
+    adx = np.empty(n, np.float32)
+    ady = np.empty(n, np.float32)
+    na = np.int32(n_angular)
+    for s in range(1, half + 1):
+        # loops over the n pairs of this shift innermost: they vectorise
+        for i in range(n):
+            dx = x2[i + s] - x2[i]
+            dy = y2[i + s] - y2[i]
+            r2[i] = dx * dx + dy * dy
+            c = np.int32(dx - eps * dy < 0) + np.int32(2) * np.int32(dy + eps * dx < 0)
+            code[i] = c * q
+            adx[i] = abs(dx)
+            ady[i] = abs(dy)
+        for t in range(slopes.shape[0]):
+            st = slopes[t]
+            for i in range(n):
+                code[i] += np.int32(ady[i] >= adx[i] * st)
+        for b in range(n_radial):
+            eb = e2[b]
+            for i in range(n):
+                code[i] += na * np.int32(r2[i] >= eb)
+        for i in range(n):
+            counts[i, fwd[code[i]]] += 1
+        if s <= back:
+            for i in range(n - s):
+                counts[i + s, rev[code[i]]] += 1
+            for i in range(n - s, n):
+                counts[i + s - n, rev[code[i]]] += 1
+    inv = np.float64(n - 1)
+    for i in range(n):
+        for b in range(dim):
+            out[i, b] = counts[i, b] / inv
+    return out
+
+
+@njit("float64[::1](float64[:, ::1], float32[:, ::1], float32[::1], int64, float32)", **_OPTS)
+def soft_vote(ctx, centres_t, c2, k, coef):  # pragma: no cover - compiled
+    """descriptor.ShapeContextDescriptor._vote: contexts ctx (n, D) (as float32) against
+    the codebook centres_t (D, K) float32 (transposed) with squared norms c2 (K,): float32
+    squared distances |x|^2 + |c|^2 - 2 x.c (clipped at 0), each row's k nearest centres
+    (ties: the lower index first, as k rounds of argmin), float32 Gaussian weights
+    exp((d - d_min) * coef) normalised to 1, accumulated in float64 in row order, / n.
+    Equal to `_vote_numpy` to float32 rounding (its product is OpenCV's gemm)."""
+    n, dim = ctx.shape
+    m = centres_t.shape[1]
+    h = np.zeros(m)
+    x = np.empty(dim, np.float32)
+    dot = np.empty(m, np.float32)
+    dist = np.empty(m, np.float32)
+    cand = np.empty(m + 1, np.int64)
+    size = m // k
+    top = np.empty(k, np.float32)
+    nn = np.empty(k, np.int64)
+    w = np.empty(k, np.float32)
+    for i in range(n):
+        x2 = np.float32(0.0)
+        for d in range(dim):
+            x[d] = np.float32(ctx[i, d])
+            x2 += x[d] * x[d]
+        dot[:] = 0.0
+        for d in range(dim):
+            xd = x[d]
+            if xd != 0:
+                for c in range(m):
+                    dot[c] += xd * centres_t[d, c]
+        for c in range(m):  # branch-free: vectorises
+            v = x2 + c2[c] - np.float32(2.0) * dot[c]
+            dist[c] = v if v > 0 else np.float32(0.0)
+        # the k smallest, sorted by (distance, index), without data-dependent branches
+        # over all m (their mispredictions were the cost): the largest of the minima of k
+        # blocks bounds the k-th smallest from above; the few entries <= that bound are
+        # compacted branch-free, then insertion-sorted
+        bound = np.float32(-np.inf)
+        for b in range(k):
+            lo = b * size
+            hi = lo + size if b < k - 1 else m
+            bm = dist[lo]
+            for c in range(lo + 1, hi):
+                v = dist[c]
+                bm = min(bm, v)
+            bound = max(bound, bm)
+        nc = 0
+        for c in range(m):
+            cand[nc] = c
+            nc += np.int64(dist[c] <= bound)
+        for r in range(nc):
+            c = cand[r]
+            v = dist[c]
+            pos = r
+            while pos > 0 and dist[cand[pos - 1]] > v:  # stable: equal values keep order
+                cand[pos] = cand[pos - 1]
+                pos -= 1
+            cand[pos] = c
+        for r in range(k):
+            nn[r] = cand[r]
+            top[r] = dist[cand[r]]
+        tot = np.float32(0.0)
+        for r in range(k):
+            w[r] = np.exp((top[r] - top[0]) * coef)
+            tot += w[r]
+        for r in range(k):
+            h[nn[r]] += np.float64(w[r] / tot)
+    for c in range(m):
+        h[c] /= n
+    return h
+
+
+# ---------------------------------------------------------------------- model (refine.py)
+@njit(**_OPTS)
+def _gram_sqdist(gram, diag, a, ga, out):  # pragma: no cover - compiled
+    """refine._gram_sqdist for one query: |x_j - sum_i a_i x_i|^2 (k,) into out (ga: the
+    product gram a; the loops run along the rows of the symmetric gram: they vectorise)."""
+    k = a.shape[0]
+    ga[:] = 0.0
+    for j in range(k):
+        aj = a[j]
+        for i in range(k):
+            ga[i] += gram[j, i] * aj
+    aga = 0.0
+    for i in range(k):
+        aga += a[i] * ga[i]
+    for i in range(k):
+        v = aga + diag[i] - ga[i] - ga[i]
+        out[i] = max(0.0, v)
+
+
+@njit(
+    "Tuple((float64[:, :, ::1], float64[:, ::1]))(float64[:, ::1], float64[:, ::1], "
+    "int64[:, ::1], float64[:, ::1], float64[:, ::1], float64, float64, float64, float64, "
+    "int64, int64)",
+    **_OPTS,
+)
+def refined_modes(
+    r, residuals, idx, d, fallback, radius, weight_scale, median_scale, median_step, n_modes, iters
+):  # pragma: no cover - compiled
+    """refine.RefinedMixture._modes for M queries, from the memory's residuals (N, P) and
+    each query's neighbour indices idx (M, k) and distances d (M, k): the samples r + res
+    (r (M, P) = correction * r(z)), greedy weighted mean-shift modes on their centred Gram
+    matrix (gram_modes), the weighted geometric median (gram_geometric_median) and the top
+    mode's step toward it. Returns means (M, n_modes, P) (unfound modes at fallback (M,
+    P)) and the raw mass (M, n_modes), most massive first (stable order). float64 like the
+    NumPy formulation; sums run in another order (results equal to ~1e-12)."""
+    M, k = idx.shape
+    P = residuals.shape[1]
+    means = np.empty((M, n_modes, P))
+    mass_out = np.zeros((M, n_modes))
+    res = np.empty((k, P))
+    cen_t = np.empty((P, k))
+    mu = np.empty(P)
+    step = np.empty(P)
+    gram = np.empty((k, k))
+    G = np.empty((k, k))
+    diag = np.empty(k)
+    w = np.empty(k)
+    wm = np.empty(k)
+    wa = np.empty(k)
+    alive = np.empty(k, np.bool_)
+    member = np.empty(k, np.bool_)
+    a = np.empty(k)
+    ga = np.empty(k)
+    d2 = np.empty(k)
+    dens = np.empty(k)
+    C = np.empty((n_modes, k))
+    mass = np.empty(n_modes)
+    found = np.empty(n_modes, np.bool_)
+    order = np.empty(n_modes, np.int64)
+    inv = -0.5 / radius**2
+    r4 = 4.0 * radius**2
+    iw = -(weight_scale**2)
+    im = -(median_scale**2)
+    for m in range(M):
+        # the samples' residuals, centred, and their Gram matrix
+        for j in range(k):
+            res[j] = residuals[idx[m, j]]
+        mu[:] = 0.0
+        for j in range(k):
+            for p in range(P):
+                mu[p] += res[j, p]
+        for p in range(P):
+            mu[p] /= k
+        for j in range(k):
+            for p in range(P):
+                cen_t[p, j] = res[j, p] - mu[p]
+        gram[:] = 0.0
+        for i in range(k):  # innermost along j: vectorises
+            for p in range(P):
+                c = cen_t[p, i]
+                for j in range(k):
+                    gram[i, j] += c * cen_t[p, j]
+        for i in range(k):
+            diag[i] = gram[i, i]
+        for i in range(k):
+            for j in range(k):
+                v = diag[i] + diag[j] - 2.0 * gram[i, j]
+                G[i, j] = np.exp(inv * (max(0.0, v)))
+        # neighbour weights (adaptive bandwidth: the 5th neighbour's distance)
+        h = d[m, min(k - 1, 4)] + 1e-12
+        for j in range(k):
+            u = d[m, j] / h
+            u *= u
+            u *= 0.5
+            w[j] = np.exp(u / iw)
+            wm[j] = np.exp(u / im)
+        # greedy modes
+        for j in range(k):
+            alive[j] = True
+        C[:] = 0.0
+        mass[:] = 0.0
+        found[:] = False
+        for q in range(n_modes):
+            any_alive = False
+            for j in range(k):
+                any_alive |= alive[j]
+            if not any_alive:
+                break
+            for j in range(k):
+                wa[j] = w[j] if alive[j] else 0.0
+            dens[:] = 0.0
+            for j in range(k):  # G symmetric: dens = G wa along G's rows
+                wj = wa[j]
+                for i in range(k):
+                    dens[i] += G[j, i] * wj
+            seed = -1
+            best = 0.0
+            for i in range(k):
+                s = dens[i] if alive[i] else -1.0
+                if seed < 0 or s > best:
+                    seed = i
+                    best = s
+            s = 0.0
+            for j in range(k):
+                a[j] = G[seed, j] * wa[j]
+                s += a[j]
+            s = max(s, 1e-300)
+            for j in range(k):
+                a[j] /= s
+            for _ in range(iters):
+                _gram_sqdist(gram, diag, a, ga, d2)
+                s = 0.0
+                for j in range(k):
+                    d2[j] = np.exp(inv * d2[j]) * wa[j]
+                    s += d2[j]
+                if s > 1e-300:
+                    for j in range(k):
+                        a[j] = d2[j] / s
+            _gram_sqdist(gram, diag, a, ga, d2)
+            s = 0.0
+            for j in range(k):
+                member[j] = (d2[j] < r4 or j == seed) and alive[j]
+                if member[j]:
+                    s += w[j]
+                    alive[j] = False
+            for j in range(k):
+                C[q, j] = a[j]
+            mass[q] = s
+            found[q] = True
+        # most massive first (stable)
+        for q in range(n_modes):
+            order[q] = q
+        for q in range(1, n_modes):
+            o = order[q]
+            pos = q
+            while pos > 0 and mass[order[pos - 1]] < mass[o]:
+                order[pos] = order[pos - 1]
+                pos -= 1
+            order[pos] = o
+        # the weighted geometric median, from the top mode (or the plain mean)
+        if found[order[0]]:
+            for j in range(k):
+                a[j] = C[order[0], j]
+        else:
+            for j in range(k):
+                a[j] = 1.0 / k
+        for _ in range(10):
+            _gram_sqdist(gram, diag, a, ga, d2)
+            s = 0.0
+            for j in range(k):
+                d2[j] = wm[j] / (np.sqrt(d2[j]) + 1e-9)
+                s += d2[j]
+            for j in range(k):
+                a[j] = d2[j] / s
+        # means: convex combinations of the samples r + res (innermost along p)
+        for q in range(n_modes):
+            o = order[q]
+            mass_out[m, q] = mass[o]
+            if found[o]:
+                means[m, q] = 0.0
+                for j in range(k):
+                    c = C[o, j]
+                    for p in range(P):
+                        means[m, q, p] += c * (r[m, p] + res[j, p])
+            else:
+                means[m, q] = fallback[m]
+        # the top mode moves toward the median by at most median_step radii
+        step[:] = 0.0
+        for j in range(k):
+            c = a[j]
+            for p in range(P):
+                step[p] += c * (r[m, p] + res[j, p])
+        nrm = 0.0
+        for p in range(P):
+            step[p] -= means[m, 0, p]
+            nrm += step[p] * step[p]
+        f = min(1.0, median_step * radius / max(np.sqrt(nrm), 1e-12))
+        for p in range(P):
+            means[m, 0, p] += step[p] * f
+    return means, mass_out
+
+
+# ---------------------------------------------------------------------- nearest neighbours
+@njit(**_OPTS)
+def _full_d2(S, s2, q, n):  # pragma: no cover - compiled
+    """|S_n|^2 - 2 S_n . q (float32, 4 partial sums) for row n."""
+    D = S.shape[1]
+    a0 = a1 = a2 = a3 = np.float32(0.0)
+    j = 0
+    while j + 4 <= D:
+        a0 += S[n, j] * q[j]
+        a1 += S[n, j + 1] * q[j + 1]
+        a2 += S[n, j + 2] * q[j + 2]
+        a3 += S[n, j + 3] * q[j + 3]
+        j += 4
+    while j < D:
+        a0 += S[n, j] * q[j]
+        j += 1
+    return s2[n] - np.float32(2.0) * ((a0 + a1) + (a2 + a3))
+
+
+@njit(
+    "Tuple((float64[::1], int64[::1]))(float32[::1], float32[::1], float32[:, ::1], "
+    "float32[:, ::1], float32[::1], float32[:, ::1], float32[::1], int64)",
+    **_OPTS,
+)
+def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - compiled
+    """numerics.ProjectedKnn's exact single query in one loop: the PCA lower bound of every
+    row's squared distance (ext2 - 2 qe . ext), an upper bound tau on the k-th distance
+    from the full distances of the rows of smallest bound in 4k blocks (the k-th smallest
+    of those), the full distances of the rows whose bound is <= tau only, and their k
+    smallest, sorted by (distance, row). float32 like the NumPy formulation (sums in
+    another order: distances equal to float32 rounding). Returns distances (k,) float64 and
+    rows (k,); rows[0] = -1 when the bound's rounding left fewer than k candidates (the
+    caller then searches all rows)."""
+    N, D = S.shape
+    nd = axes.shape[0]
+    c = np.empty(D, np.float32)
+    cc = np.float32(0.0)
+    q2 = np.float32(0.0)
+    for j in range(D):
+        c[j] = q[j] - mu[j]
+        cc += c[j] * c[j]
+        q2 += q[j] * q[j]
+    qe = np.empty(nd + 1, np.float32)
+    pp = np.float32(0.0)
+    for a in range(nd):
+        s = np.float32(0.0)
+        for j in range(D):
+            s += axes[a, j] * c[j]
+        qe[a] = s
+        pp += s * s
+    qe[nd] = np.float32(np.sqrt(max(np.float64(cc) - np.float64(pp), 0.0)))
+    qq = np.float64(pp) + np.float64(qe[nd]) * np.float64(qe[nd])
+    bound = np.empty(N, np.float32)
+    bound[:] = ext2
+    for a in range(nd + 1):
+        f = np.float32(-2.0) * qe[a]
+        for n in range(N):
+            bound[n] += f * ext_t[a, n]
+    # seeds: the row of smallest bound in each of 4k blocks; tau from their full distances
+    nb = min(4 * k, N)
+    size = N // nb
+    seed_d = np.empty(nb, np.float32)
+    for b in range(nb):
+        lo = b * size
+        hi = lo + size if b < nb - 1 else N
+        bi = lo
+        bv = bound[lo]
+        for n in range(lo + 1, hi):
+            if bound[n] < bv:
+                bv = bound[n]
+                bi = n
+        seed_d[b] = _full_d2(S, s2, q, bi)
+    tau = np.float64(np.sort(seed_d)[k - 1]) + np.float64(q2)
+    lim = np.float32(tau - qq + 1e-4 + 1e-5 * abs(tau))
+    cand = np.empty(N, np.int64)
+    nc = 0
+    for n in range(N):  # branch-free compaction
+        cand[nc] = n
+        nc += np.int64(bound[n] <= lim)
+    dist = np.empty(k)
+    rows = np.empty(k, np.int64)
+    if nc < k:
+        rows[0] = -1
+        return dist, rows
+    d2 = np.empty(nc, np.float32)
+    for i in range(nc):
+        d2[i] = _full_d2(S, s2, q, cand[i])
+    o = np.argsort(d2, kind="mergesort")  # stable: ties by row
+    for i in range(k):
+        v = np.float64(d2[o[i]]) + np.float64(q2)
+        dist[i] = np.sqrt(max(0.0, v))
+        rows[i] = cand[o[i]]
+    return dist, rows
+
+
+# ---------------------------------------------------------------------- joints (pose.py)
+@njit(**_OPTS)
+def _rotation_6d(x, n, o, R):  # pragma: no cover - compiled
+    """pose.rotation_from_6d of x[n, o : o + 6] into R (3, 3): Gram-Schmidt with its
+    fallbacks (a zero first column -> e_x; a second column parallel to the first -> any
+    unit vector orthogonal to it), the same float64 operations."""
+    x1, y1, z1 = x[n, o], x[n, o + 1], x[n, o + 2]
+    n1 = np.sqrt(x1 * x1 + y1 * y1 + z1 * z1)
+    if n1 > 1e-12:
+        inv = 1.0 / n1
+        x1, y1, z1 = x1 * inv, y1 * inv, z1 * inv
+    else:
+        x1, y1, z1 = 1.0, y1 * 0.0, z1 * 0.0
+    x2, y2, z2 = x[n, o + 3], x[n, o + 4], x[n, o + 5]
+    d = x1 * x2 + y1 * y2 + z1 * z2
+    x2, y2, z2 = x2 - d * x1, y2 - d * y1, z2 - d * z1
+    n2 = np.sqrt(x2 * x2 + y2 * y2 + z2 * z2)
+    if n2 > 1e-12:
+        inv2 = 1.0 / n2
+        x2, y2, z2 = x2 * inv2, y2 * inv2, z2 * inv2
+    else:  # b1 x e_x, or b1 x e_y
+        if abs(x1) < 0.9:
+            ax, ay, az = 0.0, z1, -y1
+        else:
+            ax, ay, az = -z1, 0.0, x1
+        na = np.sqrt(ax * ax + ay * ay + az * az)
+        x2, y2, z2 = ax / na, ay / na, az / na
+    R[0, 0], R[1, 0], R[2, 0] = x1, y1, z1
+    R[0, 1], R[1, 1], R[2, 1] = x2, y2, z2
+    R[0, 2] = y1 * z2 - z1 * y2
+    R[1, 2] = z1 * x2 - x1 * z2
+    R[2, 2] = x1 * y2 - y1 * x2
+
+
+@njit("float64[:, ::1](float64[:, ::1], int64[::1], float64[::1])", **_OPTS)
+def twin_gather(x, src, sign):  # pragma: no cover - compiled
+    """pose.PoseSpace.twin for axis-aligned rigs: every body joint's 6-D rotation to a
+    matrix, then out[:, i] = rotations.flat[:, src[i]] * sign[i] (flat index joint * 9 +
+    row * 3 + column)."""
+    N, P = x.shape
+    nb = P // 6
+    out = np.empty((N, src.shape[0]))
+    flat = np.empty(nb * 9)
+    R = np.empty((3, 3))
+    for n in range(N):
+        for b in range(nb):
+            _rotation_6d(x, n, 6 * b, R)
+            for i in range(3):
+                for c in range(3):
+                    flat[9 * b + 3 * i + c] = R[i, c]
+        for i in range(src.shape[0]):
+            out[n, i] = flat[src[i]] * sign[i]
+    return out
+
+
+@njit(
+    "float64[:, :, ::1](float64[:, ::1], int64[::1], int64[::1], float64[:, ::1], "
+    "float64[:, :, ::1])",
+    **_OPTS,
+)
+def joints_fk(x, body_slot, parents, trans, rest):  # pragma: no cover - compiled
+    """pose.PoseSpace.joints_camera: pose vectors x (N, 6 Jb) -> joints (N, J', 3): each
+    body joint's 6-D rotation to a matrix (rotation_from_6d's Gram-Schmidt and its
+    fallbacks), then forward kinematics down the joint list (parents[m] < m; joint 0 the
+    pelvis at the origin, its rotation the camera-frame orientation; non-body joints at
+    their rest rotation; trans (J', 3) each joint's offset from its parent). The same
+    float64 operations as the NumPy formulation."""
+    N = x.shape[0]
+    nb = body_slot.shape[0]
+    nj = parents.shape[0]
+    out = np.zeros((N, nj, 3))
+    local = np.empty((nj, 3, 3))
+    glob = np.empty((nj, 3, 3))
+    for n in range(N):
+        local[:] = rest
+        for b in range(nb):
+            _rotation_6d(x, n, 6 * b, local[body_slot[b]])
+        glob[0] = local[0]
+        for m in range(1, nj):
+            p = parents[m]
+            for i in range(3):
+                t = 0.0
+                for k in range(3):
+                    t += glob[p, i, k] * trans[m, k]
+                out[n, m, i] = out[n, p, i] + t
+                for j in range(3):
+                    s = 0.0
+                    for k in range(3):
+                        s += glob[p, i, k] * local[m, k, j]
+                    glob[m, i, j] = s
+    return out
+
+
+# ---------------------------------------------------------------------- tracker
+@njit(
+    "float64[:, ::1](float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[::1])",
+    **_OPTS,
+)
+def diag_gauss_mixture(x, means, variances, weights):  # pragma: no cover - compiled
+    """numerics.diag_gauss_logpdf: log(w_k N(x_i; mu_k, diag(v_k))) (N, K) for x (N, P),
+    means and variances (K, P), weights (K,), summed directly (not expanded into products:
+    equal to rounding, without the expansion's cancellation). Innermost along K: the K
+    sums run in vector lanes."""
+    N, P = x.shape
+    K = means.shape[0]
+    out = np.empty((N, K))
+    mt = np.empty((P, K))
+    it = np.empty((P, K))
+    const = np.empty(K)
+    for k in range(K):
+        c = np.log(max(weights[k], 1e-300))
+        s = 0.0
+        for p in range(P):
+            s += np.log(2 * np.pi * variances[k, p])
+            mt[p, k] = means[k, p]
+            it[p, k] = 1.0 / variances[k, p]
+        const[k] = c - 0.5 * s
+    acc = np.empty(K)
+    for i in range(N):
+        acc[:] = 0.0
+        for p in range(P):
+            xp = x[i, p]
+            for k in range(K):
+                d = xp - mt[p, k]
+                acc[k] += d * d * it[p, k]
+        for k in range(K):
+            out[i, k] = const[k] - 0.5 * acc[k]
+    return out
+
+
+@njit(
+    "Tuple((float64[:, ::1], float64[::1]))(float64[:, ::1], float64[::1], float64[:, ::1], "
+    "float64[:, ::1], float64[::1], int64[::1], float64[::1], float64[:, ::1])",
+    **_OPTS,
+)
+def optimal_draws(prior_mean, q, means, variances, weights, parents, u, e):  # pragma: no cover
+    """tracker.optimal_proposal from its random draws: u (N,) uniforms (the component) and
+    e (N, P) standard normals (the draw), particle i's prior mean prior_mean[parents[i]]
+    (U, P). The predictive log-likelihoods pred (U, K) = log w_k N(mu_k; m, diag(q + V_k))
+    once per distinct row, their log-sum-exp and responsibilities; component k_i = the
+    number of cumulative responsibilities below u_i times their total; x_i = (s_k / q) m +
+    s_k mu_k / V_k + sqrt(s_k) e_i with s_k = 1 / (1 / q + 1 / V_k). Returns x (N, P) and
+    log_pred (N,)."""
+    U, P = prior_mean.shape
+    K = means.shape[0]
+    N = parents.shape[0]
+    vq = np.empty((K, P))
+    for k in range(K):
+        for p in range(P):
+            vq[k, p] = q[p] + variances[k, p]
+    pred = diag_gauss_mixture(prior_mean, means, vq, weights)
+    lse = np.empty(U)
+    resp = np.empty((U, K))
+    for j in range(U):
+        m = pred[j, 0]
+        for k in range(1, K):
+            m = max(m, pred[j, k])
+        if not np.isfinite(m):
+            m = 0.0
+        s = 0.0
+        for k in range(K):
+            s += np.exp(pred[j, k] - m)
+        lse[j] = np.log(s) + m
+        for k in range(K):
+            resp[j, k] = np.exp(pred[j, k] - lse[j])
+    gain = np.empty((K, P))
+    offset = np.empty((K, P))
+    sd = np.empty((K, P))
+    for k in range(K):
+        for p in range(P):
+            iq = 1.0 / q[p]
+            s = 1.0 / (iq + 1.0 / variances[k, p])
+            gain[k, p] = s * iq
+            offset[k, p] = s * means[k, p] / variances[k, p]
+            sd[k, p] = np.sqrt(s)
+    x = np.empty((N, P))
+    log_pred = np.empty(N)
+    cum = np.empty(K)
+    for i in range(N):
+        j = parents[i]
+        log_pred[i] = lse[j]
+        c = 0.0
+        for k in range(K):
+            c += resp[j, k]
+            cum[k] = c
+        t = u[i] * cum[K - 1]
+        kk = 0
+        for k in range(K):
+            kk += np.int64(cum[k] < t)
+        kk = min(kk, K - 1)
+        for p in range(P):
+            x[i, p] = (gain[kk, p] * prior_mean[j, p] + offset[kk, p]) + e[i, p] * sd[kk, p]
+    return x, log_pred

@@ -1,0 +1,195 @@
+"""The compiled per-frame kernels (mocapcam.kernels) against the NumPy formulations they
+replace, on real inputs: the shared walking clip's silhouettes through the bundled model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import VIDEO
+
+from mocapcam import descriptor as D
+from mocapcam import tracker as T
+from mocapcam.config import load_config
+from mocapcam.errors import ShapeError
+from mocapcam.model import PoseModel
+from mocapcam.numerics import knn
+from mocapcam.pose import PoseSpace
+from mocapcam.tracker import CondensationTracker
+
+pytestmark = pytest.mark.skipif(not VIDEO.is_file(), reason="shared clip not available")
+
+
+@pytest.fixture(scope="module")
+def model() -> PoseModel:
+    return PoseModel.load()
+
+
+@pytest.fixture(scope="module")
+def clip(model):
+    """The pipeline's per-frame results on the first 90 frames of the shared clip (primed
+    background, bundled model, tracker with joints)."""
+    from mocapcam.pipeline import Pipeline
+    from mocapcam.sources import open_source
+
+    pipe = Pipeline(model, load_config(None), seed=0, joints=True)
+    pipe.prime(open_source("video", str(VIDEO), max_frames=90))
+    results = list(pipe.process(open_source("video", str(VIDEO), max_frames=90)))
+    assert sum(r.silhouette.present for r in results) > 40
+    return results
+
+
+@pytest.fixture(scope="module")
+def contours(clip):
+    return [r.silhouette.contour for r in clip if r.silhouette.present]
+
+
+# ---------------------------------------------------------------------- descriptor
+def test_sample_contour_equals_np_interp(contours):
+    for c in contours:
+        assert np.array_equal(D.sample_contour(c, 200), D.sample_contour_numpy(c, 200))
+    odd = contours[0][::7]  # another length, fewer points than samples
+    assert np.array_equal(D.sample_contour(odd, 301), D.sample_contour_numpy(odd, 301))
+    with pytest.raises(ShapeError, match="zero length"):
+        D.sample_contour(np.ones((20, 2), np.float32), 50)
+
+
+@pytest.mark.parametrize("n", [200, 201])
+def test_shape_contexts_equal_numpy(contours, n):
+    for c in contours[::3]:
+        p = D.sample_contour(c, n)
+        assert np.array_equal(D.shape_contexts(p), D.shape_contexts_numpy(p))
+    with pytest.raises(ShapeError, match="zero spread"):
+        D.shape_contexts(np.ones((30, 2)))
+
+
+def test_vote_equals_numpy_to_float32_rounding(model, contours):
+    d = model.descriptor
+    worst = 0.0
+    for c in contours:
+        ctx = d.contexts(c)
+        fast, ref = d._vote(ctx), d._vote_numpy(ctx)
+        assert fast.sum() == pytest.approx(1.0, abs=1e-6)  # float32 weights
+        worst = max(worst, float(np.abs(fast - ref).max()))
+    assert worst < 1e-6  # float32 distances summed in another order: ~1e-8 seen
+    # hard quantisation (one neighbour) is exact
+    hard = D.ShapeContextDescriptor(D.DescriptorConfig(soft_neighbours=1))
+    hard._set(d.centres_, d.sigma_)
+    ctx = d.contexts(contours[0])
+    assert np.array_equal(hard._vote(ctx), hard._vote_numpy(ctx))
+
+
+# ---------------------------------------------------------------------- model
+@pytest.fixture(scope="module")
+def descriptors(model, contours):
+    return np.stack([model.descriptor.transform_contour(c) for c in contours])
+
+
+def test_projected_knn_equals_numpy_to_float32_rounding(model, descriptors):
+    reg = model.regressor
+    index = reg._index
+    S = reg._features(descriptors).astype(np.float32)
+    for q in S:
+        d0, i0 = index._one_numpy(q, 40)
+        d1, i1 = index._one(q, 40)
+        assert np.allclose(d1, d0, rtol=0, atol=1e-5)
+        # rows may differ only where two distances tie to float32 rounding
+        full = np.sqrt(np.maximum(index.s2 - 2.0 * (index.S @ q) + q @ q, 0.0))
+        for a, b in zip(i0, i1, strict=True):
+            assert a == b or abs(full[a] - full[b]) < 1e-5
+    # the kernel against the brute-force search
+    d2, _ = index.query(S[:1], 40)
+    d3, _ = knn(S[:1], index.S, 40, index.s2)
+    assert np.allclose(d2, d3, rtol=0, atol=1e-5)
+
+
+def test_estimate_modes_equal_numpy(model, descriptors):
+    reg = model.regressor
+    for Z in (descriptors[:1], descriptors[7:8], descriptors):  # one row (per frame), a batch
+        fast, ref = reg.estimate(Z), reg.estimate_numpy(Z)
+        assert np.allclose(fast.means, ref.means, rtol=0, atol=1e-9)
+        assert np.allclose(fast.weights, ref.weights, rtol=0, atol=1e-12)
+        assert np.array_equal(fast.presence, ref.presence)
+        assert np.array_equal(fast.variances, ref.variances)
+
+
+# ---------------------------------------------------------------------- joints
+def test_joints_equal_numpy(model, clip):
+    space = model.pose_space
+    poses = [r.estimate.density.means for r in clip if r.estimate is not None]
+    poses += [r.track.pose[None] for r in clip if r.track is not None and r.track.tracked]
+    x = np.concatenate(poses)
+    assert len(x) > 100
+    assert np.allclose(space.joints_camera(x), space.joints_camera_numpy(x), rtol=0, atol=1e-9)
+    # degenerate 6-D rotations take the same fallbacks (zero columns, parallel columns)
+    odd = x[:3].copy()
+    odd[0, :6] = 0.0
+    odd[1, 6:9] = odd[1, 9:12]
+    odd[2, 12:18] = [1.0, 0.0, 0.0, 2.0, 0.0, 0.0]
+    assert np.allclose(space.joints_camera(odd), space.joints_camera_numpy(odd), rtol=0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------- tracker
+def test_twin_equals_numpy(model, clip):
+    space = model.pose_space
+    x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
+    assert np.array_equal(space.twin(x), space.twin_numpy(x))
+    assert np.array_equal(space.twin(x[0]), space.twin_numpy(x[0]))
+
+
+def _observations(model, clip):
+    """The tracker's observation mixtures (the model's modes and their twins) on the clip."""
+    tracker = CondensationTracker(model.dynamics, space=model.pose_space)
+    return [tracker._observation(r.estimate.density) for r in clip if r.estimate is not None]
+
+
+def test_component_log_likelihoods_equal_numpy(model, clip):
+    rng = np.random.default_rng(0)
+    for dens in _observations(model, clip)[::5]:
+        x = dens.sample(200, rng)
+        fast = T.component_log_likelihoods(dens, x)
+        # the direct sum in float64 (what the kernel computes, in another order)
+        v = dens.variances[None]
+        direct = np.log(dens.weights) - 0.5 * np.sum(
+            np.log(2 * np.pi * v) + (x[:, None] - dens.means[None]) ** 2 / v, axis=2
+        )
+        assert np.allclose(fast, direct, rtol=1e-12, atol=1e-9)
+        # the matrix-product expansion loses ~1e-6 to cancellation (variances down to 1e-9)
+        ref = T.component_log_likelihoods_numpy(dens, x)
+        assert np.allclose(fast, ref, rtol=0, atol=1e-5)
+
+
+def test_optimal_proposal_same_draws_same_states(model, clip):
+    dyn = model.dynamics
+    rng = np.random.default_rng(1)
+    for i, dens in enumerate(_observations(model, clip)[::5]):
+        prior = dens.sample(120, rng) + rng.normal(0, 0.05, (120, dyn.dim))
+        parents = np.sort(rng.integers(0, 120, 200)) if i % 2 else None
+        seed = int(rng.integers(1 << 30))
+        a = T.optimal_proposal(prior, dyn.noise_var, dens, np.random.default_rng(seed), parents)
+        b = T.optimal_proposal_numpy(
+            prior, dyn.noise_var, dens, np.random.default_rng(seed), parents
+        )
+        assert np.allclose(a[0], b[0], rtol=0, atol=1e-9)
+        assert np.allclose(a[1], b[1], rtol=1e-10, atol=1e-8)
+
+
+def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
+    """The whole tracker on the clip's estimates: the kernels and the NumPy formulations
+    give the same track from the same seed."""
+    cfg = load_config(None).tracker
+
+    def run():
+        tr = CondensationTracker(model.dynamics, cfg, seed=0, space=model.pose_space)
+        states = [tr.update(r.estimate, r.silhouette) for r in clip]
+        return np.stack([s.pose for s in states]), tr.smooth()
+
+    fast, fast_smooth = run()
+    monkeypatch.setattr(T, "optimal_proposal", T.optimal_proposal_numpy)
+    monkeypatch.setattr(T, "component_log_likelihoods", T.component_log_likelihoods_numpy)
+    monkeypatch.setattr(PoseSpace, "twin", PoseSpace.twin_numpy)
+    ref, ref_smooth = run()
+    tracked = np.isfinite(ref[:, 0])
+    assert tracked.sum() > 40
+    assert np.array_equal(np.isfinite(fast[:, 0]), tracked)
+    assert np.allclose(fast[tracked], ref[tracked], rtol=0, atol=1e-6)
+    assert np.allclose(fast_smooth[tracked], ref_smooth[tracked], rtol=0, atol=1e-5)
