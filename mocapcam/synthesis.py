@@ -28,6 +28,10 @@ which leg is in front. Refining the top mode by local search on the overlap rais
 than its depth-mirror twin does in 91% of rows, but the model's top mode only in 55%: the
 modes are not precise enough for the overlap to tell front from back. Cost: ~2.7 ms/frame
 (CPU, one core, top-4 at 64x48), against a model-stage budget of 0.3. Hence off by default.
+With the hook on, `mocapcam eval-directions` (tracker seeds 0-3, overall 3D joint error):
+main suite tracker 137.5 -> 135.0 mm, fixed-lag 140.3 -> 137.0, but the held-out suite
+tracker 135.8 -> 140.0, fixed-lag 135.3 -> 140.5; the per-frame top mode 153 -> 156 and
+156 -> 160 mm in both.
 
 `python -m mocapcam.synthesis` fits the gains and prints the figures: top-1 and best-of-k
 3D joint error (mm) before / after on the test splits of a `mocapcam synth` dataset, and
