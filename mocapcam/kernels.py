@@ -732,3 +732,44 @@ def optimal_draws(prior_mean, q, means, variances, weights, parents, u, e):  # p
         for p in range(P):
             x[i, p] = (gain[kk, p] * prior_mean[j, p] + offset[kk, p]) + e[i, p] * sd[kk, p]
     return x, log_pred
+
+
+@njit("float64(float64[:, ::1], float64[:, ::1], float64[::1])", **_OPTS)
+def log_expected_density(means, variances, weights):  # pragma: no cover - compiled
+    """tracker.log_expected_density: log sum_jk w_j w_k N(mu_j; mu_k, V_j + V_k) of a
+    diagonal Gaussian mixture (K, P)."""
+    K, P = means.shape
+    lw = np.empty(K)
+    for k in range(K):
+        lw[k] = np.log(max(weights[k], 1e-300))
+    terms = np.empty(K * K)
+    for j in range(K):
+        for k in range(K):
+            s = 0.0
+            for p in range(P):
+                v = variances[j, p] + variances[k, p]
+                d = means[j, p] - means[k, p]
+                s += d * d / v + np.log(2 * np.pi * v)
+            terms[j * K + k] = -0.5 * s + lw[j] + lw[k]
+    m = terms.max()
+    if not np.isfinite(m):
+        m = 0.0
+    s = 0.0
+    for t in range(K * K):
+        s += np.exp(terms[t] - m)
+    return np.log(s) + m
+
+
+@njit("float64[::1](float64[:, ::1], float64[::1])", **_OPTS)
+def heading(x, f):  # pragma: no cover - compiled
+    """pose.PoseSpace.heading: atan2(R[0] . f, R[2] . f) of the pelvis rotation (the first
+    6-D block of each row of x (N, P)), f the forward axis (3,)."""
+    N = x.shape[0]
+    out = np.empty(N)
+    R = np.empty((3, 3))
+    for n in range(N):
+        _rotation_6d(x, n, 0, R)
+        a = R[0, 0] * f[0] + R[0, 1] * f[1] + R[0, 2] * f[2]
+        b = R[2, 0] * f[0] + R[2, 1] * f[1] + R[2, 2] * f[2]
+        out[n] = np.arctan2(a, b)
+    return out

@@ -595,6 +595,12 @@ class PoseSpace:
         is pi - heading."""
         xx = self._check_x(x)
         self._mirror()
+        return kernels.heading(np.require(xx, np.float64, ("C", "W")), self._forward_axis)
+
+    def heading_numpy(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """`heading` by NumPy array operations: the reference formulation of the kernel."""
+        xx = self._check_x(x)
+        self._mirror()
         r = rotation_from_6d(xx[:, :6])
         f = self._forward_axis
         return np.arctan2(r[:, 0] @ f, r[:, 2] @ f)

@@ -265,7 +265,15 @@ def optimal_proposal_numpy(
 def log_expected_density(density: PoseDensity) -> float:
     """log E_{x~p}[p(x)] = log integral p(x)^2 dx for the diagonal Gaussian mixture:
     sum_jk w_j w_k N(mu_j; mu_k, V_j + V_k). The typical mean likelihood of particles that
-    are distributed like the density itself."""
+    are distributed like the density itself. One compiled loop
+    (kernels.log_expected_density; `log_expected_density_numpy` with NumPy)."""
+    return float(
+        kernels.log_expected_density(_c(density.means), _c(density.variances), _c(density.weights))
+    )
+
+
+def log_expected_density_numpy(density: PoseDensity) -> float:
+    """`log_expected_density` by NumPy array operations: the reference formulation."""
     v = density.variances[:, None, :] + density.variances[None, :, :]  # (K, K, P)
     d = density.means[:, None, :] - density.means[None, :, :]
     lg = -0.5 * np.sum(d * d / v + np.log(2 * np.pi * v), axis=2)

@@ -129,11 +129,12 @@ def test_joints_equal_numpy(model, clip):
 
 
 # ---------------------------------------------------------------------- tracker
-def test_twin_equals_numpy(model, clip):
+def test_twin_and_heading_equal_numpy(model, clip):
     space = model.pose_space
     x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
     assert np.array_equal(space.twin(x), space.twin_numpy(x))
     assert np.array_equal(space.twin(x[0]), space.twin_numpy(x[0]))
+    assert np.allclose(space.heading(x), space.heading_numpy(x), rtol=0, atol=1e-12)
 
 
 def _observations(model, clip):
@@ -156,6 +157,12 @@ def test_component_log_likelihoods_equal_numpy(model, clip):
         # the matrix-product expansion loses ~1e-6 to cancellation (variances down to 1e-9)
         ref = T.component_log_likelihoods_numpy(dens, x)
         assert np.allclose(fast, ref, rtol=0, atol=1e-5)
+
+
+def test_log_expected_density_equals_numpy(model, clip):
+    for dens in _observations(model, clip)[::3]:
+        fast, ref = T.log_expected_density(dens), T.log_expected_density_numpy(dens)
+        assert fast == pytest.approx(ref, rel=1e-12, abs=1e-9)
 
 
 def test_optimal_proposal_same_draws_same_states(model, clip):
@@ -186,7 +193,9 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     fast, fast_smooth = run()
     monkeypatch.setattr(T, "optimal_proposal", T.optimal_proposal_numpy)
     monkeypatch.setattr(T, "component_log_likelihoods", T.component_log_likelihoods_numpy)
+    monkeypatch.setattr(T, "log_expected_density", T.log_expected_density_numpy)
     monkeypatch.setattr(PoseSpace, "twin", PoseSpace.twin_numpy)
+    monkeypatch.setattr(PoseSpace, "heading", PoseSpace.heading_numpy)
     ref, ref_smooth = run()
     tracked = np.isfinite(ref[:, 0])
     assert tracked.sum() > 40
