@@ -773,3 +773,92 @@ def heading(x, f):  # pragma: no cover - compiled
         b = R[2, 0] * f[0] + R[2, 1] * f[1] + R[2, 2] * f[2]
         out[n] = np.arctan2(a, b)
     return out
+
+
+# ---------------------------------------------------------------------- model, one row
+@njit(
+    "Tuple((int64, float64[::1], float64[::1]))(float64[::1], float32[:, ::1], float32[:, ::1], "
+    "int64)",
+    **_OPTS,
+)
+def refined_head(z, basis_t, coef, degree):  # pragma: no cover - compiled
+    """RefinedMixture's per-query front for one descriptor z (D,): the histogram checks
+    (status 1: a NaN or inf entry, 2: a negative one; the caller raises), the square-rooted
+    unit-sum histogram s (D,), and the float32 kernel row k_b = (s . basis_b)^degree
+    against the basis (given transposed, (D, B)) times the coefficients (B, P + 1) (the
+    regression's dual coefficients and the presence classifier's): (P + 1,) float64.
+    float32 operands like the NumPy formulation, summed in float64 (BLAS's float32 sums
+    over the 3000 basis rows carry ~1e-5 relative error; these are closer to the float64
+    result)."""
+    D = z.shape[0]
+    B = basis_t.shape[1]
+    C = coef.shape[1]
+    s = np.empty(D)
+    out = np.zeros(C)
+    tot = 0.0
+    for d in range(D):
+        v = z[d]
+        if not np.isfinite(v):
+            return 1, s, out
+        if v < 0:
+            return 2, s, out
+        tot += v
+    inv = 1.0 / tot if tot > 0 else 1.0
+    for d in range(D):
+        s[d] = np.sqrt(z[d] * inv)
+    g = np.zeros(B)  # float64 sums of float32 products: no worse than BLAS's float32
+    for d in range(D):  # innermost along the basis: vectorises
+        sd = np.float32(s[d])
+        if sd != 0:
+            for b in range(B):
+                g[b] += sd * basis_t[d, b]
+    acc = np.zeros(C)
+    for b in range(B):
+        base = np.float32(g[b])
+        kb = np.float32(1.0)
+        p = degree
+        while p:  # kb = g^degree by repeated squaring
+            if p & 1:
+                kb *= base
+            base *= base
+            p >>= 1
+        kb64 = np.float64(kb)
+        for c in range(C):
+            acc[c] += kb64 * coef[b, c]
+    for c in range(C):
+        out[c] = acc[c]
+    return 0, s, out
+
+
+@njit(
+    "Tuple((float64[:, ::1], float64[::1]))(float64[:, ::1], float64[::1], float64[::1], "
+    "float64, float64, float64, float64, float64, float64[::1])",
+    **_OPTS,
+)
+def refined_tail(mass, d1, score, t0, slope, d_ref, u_lo, u_hi, coef):  # pragma: no cover
+    """RefinedMixture.estimate's last step per query: the mode probabilities mass^(1/T)
+    normalised (refine._temper; zero mass stays zero), T = exp(t0 + slope * u) with u =
+    log(max(d1, 1e-12) / d_ref) clipped to [u_lo, u_hi] (_temperature), and the presence
+    sigmoid(coef . [1, score, d1, log(max(d1, 1e-6))]) (_presence). Returns weights (M, K)
+    and presence (M,)."""
+    M, K = mass.shape
+    w = np.empty((M, K))
+    pres = np.empty(M)
+    for m in range(M):
+        u = np.log(max(d1[m], 1e-12) / d_ref)
+        u = min(max(u, u_lo), u_hi)
+        T = np.exp(t0 + slope * u)
+        top = -np.inf
+        for k in range(K):
+            w[m, k] = np.log(mass[m, k]) / T if mass[m, k] > 0 else -np.inf
+            top = max(top, w[m, k])
+        s = 0.0
+        for k in range(K):
+            w[m, k] = np.exp(w[m, k] - top)
+            s += w[m, k]
+        for k in range(K):
+            w[m, k] /= s
+        a = coef[0] + score[m] * coef[1] + d1[m] * coef[2]
+        a += np.log(max(d1[m], 1e-6)) * coef[3]
+        pres[m] = 1.0 / (1.0 + np.exp(-a))
+    return w, pres

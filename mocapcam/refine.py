@@ -575,6 +575,7 @@ class RefinedMixture:
         self._mem2 = self._index.s2
         self._res = self.residuals_.astype(np.float64)
         self._basis32 = np.ascontiguousarray(self.basis_, dtype=np.float32)
+        self._basis32_t = np.ascontiguousarray(self._basis32.T)
         self._coef32 = np.ascontiguousarray(
             np.column_stack([self.dual_coef_, self.presence_dual_]), dtype=np.float32
         )
@@ -669,9 +670,17 @@ class RefinedMixture:
         """p(x | z) and presence for descriptors Z (M, D) (or one (D,)), one neighbour
         search per query: weights (M, K) (rows sum to 1, most massive mode first), means
         (M, K, P), variances (K, P), presence (M,). The modes in one compiled loop
-        (kernels.refined_modes; `estimate_numpy` is the NumPy formulation)."""
-        S = self._features(Z)
-        r, score = self._kernel_outputs(S)
+        (kernels.refined_modes; `estimate_numpy` is the NumPy formulation); one row (a
+        frame's descriptor) with its checks, features and kernel row in one more
+        (kernels.refined_head)."""
+        self._check_fitted()
+        Z1 = np.asarray(Z)
+        D = self.basis_.shape[1]
+        if Z1.dtype == np.float64 and Z1.shape in ((D,), (1, D)):
+            S, r, score = self._head_one(Z1.reshape(-1))
+        else:
+            S = self._features(Z)
+            r, score = self._kernel_outputs(S)
         d, idx = self._nearest(S, self.cfg.n_neighbors)
         cfg = self.cfg
         means, mass = kernels.refined_modes(
@@ -687,12 +696,35 @@ class RefinedMixture:
             cfg.n_modes,
             2,
         )
-        w = _temper(mass, self._temperature(d[:, 0]))
-        return DensityBatch(w, means, self.noise_, self._presence(score, d[:, 0]))
+        w, presence = kernels.refined_tail(
+            mass,
+            np.ascontiguousarray(d[:, 0]),
+            np.ascontiguousarray(score, dtype=np.float64),
+            self.temperature_,
+            self.temperature_slope_,
+            self.distance_ref_,
+            float(self.u_range_[0]),
+            float(self.u_range_[1]),
+            np.ascontiguousarray(self.presence_coef_, dtype=np.float64),
+        )
+        return DensityBatch(w, means, self.noise_, presence)
+
+    def _head_one(
+        self, z: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """S (1, D), r(z) (1, P) and the presence score (1,) of one descriptor (D,) float64;
+        the errors of check_histograms."""
+        status, s, out = kernels.refined_head(
+            np.ascontiguousarray(z), self._basis32_t, self._coef32, self.cfg.degree
+        )
+        if status:
+            check_histograms(z, "Z", self.basis_.shape[1])  # raises the one-line error
+        return s[None], (out[:-1] + self.x_mean_)[None], out[-1:]
 
     def estimate_numpy(self, Z: NDArray[np.float64]) -> DensityBatch:
-        """`estimate` with the modes by NumPy array operations (`_modes`, as the fit's
-        calibration computes them): the reference formulation of the kernel."""
+        """`estimate` by NumPy array operations (the kernel row as one float32 product, the
+        modes by `_modes` as the fit's calibration computes them): the reference
+        formulation of the kernels."""
         S = self._features(Z)
         r, score = self._kernel_outputs(S)
         d, idx = self._nearest(S, self.cfg.n_neighbors)

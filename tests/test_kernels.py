@@ -11,6 +11,7 @@ from mocapcam import descriptor as D
 from mocapcam import tracker as T
 from mocapcam.config import load_config
 from mocapcam.errors import ShapeError
+from mocapcam.kpca import bhattacharyya_kernel
 from mocapcam.model import PoseModel
 from mocapcam.numerics import knn
 from mocapcam.pose import PoseSpace
@@ -102,14 +103,40 @@ def test_projected_knn_equals_numpy_to_float32_rounding(model, descriptors):
     assert np.allclose(d2, d3, rtol=0, atol=1e-5)
 
 
-def test_estimate_modes_equal_numpy(model, descriptors):
+def test_estimate_equals_numpy(model, descriptors):
     reg = model.regressor
-    for Z in (descriptors[:1], descriptors[7:8], descriptors):  # one row (per frame), a batch
-        fast, ref = reg.estimate(Z), reg.estimate_numpy(Z)
-        assert np.allclose(fast.means, ref.means, rtol=0, atol=1e-9)
-        assert np.allclose(fast.weights, ref.weights, rtol=0, atol=1e-12)
-        assert np.array_equal(fast.presence, ref.presence)
-        assert np.array_equal(fast.variances, ref.variances)
+    # a batch: the modes and the tail kernels against the NumPy formulation
+    fast, ref = reg.estimate(descriptors), reg.estimate_numpy(descriptors)
+    assert np.allclose(fast.means, ref.means, rtol=0, atol=1e-9)
+    assert np.allclose(fast.weights, ref.weights, rtol=0, atol=1e-12)
+    assert np.allclose(fast.presence, ref.presence, rtol=0, atol=1e-12)
+    assert np.array_equal(fast.variances, ref.variances)
+    # one row (a frame): also the kernel row, float32 operands summed in float64
+    for z in descriptors[::4]:
+        one, ref = reg.estimate(z[None]), reg.estimate_numpy(z[None])
+        assert np.allclose(one.means, ref.means, rtol=0, atol=1e-4)
+        assert np.allclose(one.weights, ref.weights, rtol=0, atol=1e-4)
+        assert np.allclose(one.presence, ref.presence, rtol=0, atol=1e-4)  # its score: 3e-5
+
+
+def test_kernel_row_is_closer_to_float64_than_blas_float32(model, descriptors):
+    reg = model.regressor
+    S = reg._features(descriptors)
+    coef = np.column_stack([reg.dual_coef_, reg.presence_dual_])
+    exact = bhattacharyya_kernel(S, reg.basis_, reg.cfg.degree) @ coef
+    r32, s32 = reg._kernel_outputs(S)
+    blas = np.column_stack([r32 - reg.x_mean_, s32])
+    one = np.stack([np.append(*[a[0] for a in reg._head_one(z)[1:]]) for z in descriptors])
+    one[:, :-1] -= reg.x_mean_
+    assert np.abs(one - exact).max() < 2e-5
+    assert np.abs(one - exact).max() <= np.abs(blas - exact).max()
+    bad = descriptors[0].copy()
+    bad[3] = np.nan
+    with pytest.raises(ShapeError, match="NaN or inf"):
+        reg.estimate(bad[None])
+    bad[3] = -1.0
+    with pytest.raises(ShapeError, match="non-negative"):
+        reg.estimate(bad)
 
 
 # ---------------------------------------------------------------------- joints
