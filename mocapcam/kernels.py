@@ -101,7 +101,8 @@ def shape_context_counts(p, n_radial, n_angular, radial, slopes, lut, lut_rev): 
             dx = x2[i + s] - x2[i]
             dy = y2[i + s] - y2[i]
             dl[i] = np.sqrt(dx * dx + dy * dy)
-        acc[:] = 0.0  # 8 partial sums (a sequential float64 sum is latency bound)
+        for u in range(8):  # 8 partial sums (a sequential float64 sum is latency bound)
+            acc[u] = 0.0
         for i0 in range(0, n - 7, 8):
             for u in range(8):
                 acc[u] += dl[i0 + u]
@@ -194,7 +195,8 @@ def soft_vote(ctx, centres_t, c2, k, coef):  # pragma: no cover - compiled
         for d in range(dim):
             x[d] = np.float32(ctx[i, d])
             x2 += x[d] * x[d]
-        dot[:] = 0.0
+        for c in range(m):
+            dot[c] = 0.0
         for d in range(dim):
             xd = x[d]
             if xd != 0:
@@ -248,7 +250,8 @@ def _gram_sqdist(gram, diag, a, ga, out):  # pragma: no cover - compiled
     """refine._gram_sqdist for one query: |x_j - sum_i a_i x_i|^2 (k,) into out (ga: the
     product gram a; the loops run along the rows of the symmetric gram: they vectorise)."""
     k = a.shape[0]
-    ga[:] = 0.0
+    for i in range(k):
+        ga[i] = 0.0
     for j in range(k):
         aj = a[j]
         for i in range(k):
@@ -308,8 +311,11 @@ def refined_modes(
     for m in range(M):
         # the samples' residuals, centred, and their Gram matrix
         for j in range(k):
-            res[j] = residuals[idx[m, j]]
-        mu[:] = 0.0
+            row = idx[m, j]
+            for p in range(P):
+                res[j, p] = residuals[row, p]
+        for p in range(P):
+            mu[p] = 0.0
         for j in range(k):
             for p in range(P):
                 mu[p] += res[j, p]
@@ -318,7 +324,9 @@ def refined_modes(
         for j in range(k):
             for p in range(P):
                 cen_t[p, j] = res[j, p] - mu[p]
-        gram[:] = 0.0
+        for i in range(k):
+            for j in range(k):
+                gram[i, j] = 0.0
         for i in range(k):  # innermost along j: vectorises
             for p in range(P):
                 c = cen_t[p, i]
@@ -341,9 +349,11 @@ def refined_modes(
         # greedy modes
         for j in range(k):
             alive[j] = True
-        C[:] = 0.0
-        mass[:] = 0.0
-        found[:] = False
+        for q in range(n_modes):
+            mass[q] = 0.0
+            found[q] = False
+            for j in range(k):
+                C[q, j] = 0.0
         for q in range(n_modes):
             any_alive = False
             for j in range(k):
@@ -352,7 +362,8 @@ def refined_modes(
                 break
             for j in range(k):
                 wa[j] = w[j] if alive[j] else 0.0
-            dens[:] = 0.0
+            for i in range(k):
+                dens[i] = 0.0
             for j in range(k):  # G symmetric: dens = G wa along G's rows
                 wj = wa[j]
                 for i in range(k):
@@ -421,15 +432,18 @@ def refined_modes(
             o = order[q]
             mass_out[m, q] = mass[o]
             if found[o]:
-                means[m, q] = 0.0
+                for p in range(P):
+                    means[m, q, p] = 0.0
                 for j in range(k):
                     c = C[o, j]
                     for p in range(P):
                         means[m, q, p] += c * (r[m, p] + res[j, p])
             else:
-                means[m, q] = fallback[m]
+                for p in range(P):
+                    means[m, q, p] = fallback[m, p]
         # the top mode moves toward the median by at most median_step radii
-        step[:] = 0.0
+        for p in range(P):
+            step[p] = 0.0
         for j in range(k):
             c = a[j]
             for p in range(P):
@@ -445,6 +459,33 @@ def refined_modes(
 
 
 # ---------------------------------------------------------------------- nearest neighbours
+@njit(**_OPTS)
+def _kth_smallest(values, k):  # pragma: no cover - compiled
+    """The k-th smallest (k >= 1) of values (n,): Hoare's quickselect on a copy, middle
+    pivot (np.sort takes seconds to compile)."""
+    a = values.copy()
+    lo, hi, t = 0, a.shape[0] - 1, k - 1
+    while lo < hi:
+        pivot = a[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if t <= j:
+            hi = j
+        elif t >= i:
+            lo = i
+        else:
+            break
+    return a[t]
+
+
 @njit(**_OPTS)
 def _full_d2(S, s2, q, n):  # pragma: no cover - compiled
     """|S_n|^2 - 2 S_n . q (float32, 4 partial sums) for row n."""
@@ -497,7 +538,8 @@ def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - com
     qe[nd] = np.float32(np.sqrt(max(np.float64(cc) - np.float64(pp), 0.0)))
     qq = np.float64(pp) + np.float64(qe[nd]) * np.float64(qe[nd])
     bound = np.empty(N, np.float32)
-    bound[:] = ext2
+    for n in range(N):
+        bound[n] = ext2[n]
     for a in range(nd + 1):
         f = np.float32(-2.0) * qe[a]
         for n in range(N):
@@ -516,7 +558,7 @@ def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - com
                 bv = bound[n]
                 bi = n
         seed_d[b] = _full_d2(S, s2, q, bi)
-    tau = np.float64(np.sort(seed_d)[k - 1]) + np.float64(q2)
+    tau = np.float64(_kth_smallest(seed_d, k)) + np.float64(q2)
     lim = np.float32(tau - qq + 1e-4 + 1e-5 * abs(tau))
     cand = np.empty(N, np.int64)
     nc = 0
@@ -531,7 +573,22 @@ def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - com
     d2 = np.empty(nc, np.float32)
     for i in range(nc):
         d2[i] = _full_d2(S, s2, q, cand[i])
-    o = np.argsort(d2, kind="mergesort")  # stable: ties by row
+    # the k smallest, sorted by (distance, row): those <= the k-th smallest, in row order,
+    # insertion-sorted (stable)
+    kth = _kth_smallest(d2, k)
+    o = np.empty(nc, np.int64)
+    no = 0
+    for i in range(nc):
+        o[no] = i
+        no += np.int64(d2[i] <= kth)
+    for i in range(1, no):
+        c = o[i]
+        v = d2[c]
+        pos = i
+        while pos > 0 and d2[o[pos - 1]] > v:
+            o[pos] = o[pos - 1]
+            pos -= 1
+        o[pos] = c
     for i in range(k):
         v = np.float64(d2[o[i]]) + np.float64(q2)
         dist[i] = np.sqrt(max(0.0, v))
@@ -613,10 +670,15 @@ def joints_fk(x, body_slot, parents, trans, rest):  # pragma: no cover - compile
     local = np.empty((nj, 3, 3))
     glob = np.empty((nj, 3, 3))
     for n in range(N):
-        local[:] = rest
+        for m in range(nj):
+            for i in range(3):
+                for j in range(3):
+                    local[m, i, j] = rest[m, i, j]
         for b in range(nb):
             _rotation_6d(x, n, 6 * b, local[body_slot[b]])
-        glob[0] = local[0]
+        for i in range(3):
+            for j in range(3):
+                glob[0, i, j] = local[0, i, j]
         for m in range(1, nj):
             p = parents[m]
             for i in range(3):
@@ -658,7 +720,8 @@ def diag_gauss_mixture(x, means, variances, weights):  # pragma: no cover - comp
         const[k] = c - 0.5 * s
     acc = np.empty(K)
     for i in range(N):
-        acc[:] = 0.0
+        for k in range(K):
+            acc[k] = 0.0
         for p in range(P):
             xp = x[i, p]
             for k in range(K):
