@@ -319,8 +319,9 @@ def evaluate_small_sets(
     --descriptors`: ~2,000 rows of 100-D histograms, 3D joint positions as targets): rows
     drawn from the training split, targets the pelvis-relative camera-frame joints (J*3,
     mm); tested on n_test rows of each test split. Mean 3D joint error (mm) of the top and
-    best-of-4 answers for the refined model (cross-validated correction and the old fixed
-    0.7), the paper's mixture, nearest neighbours and kernel ridge."""
+    best-of-4 answers for the refined model (cross-validated correction, the old fixed 0.7,
+    and without the top mode's fallback toward the regression), the paper's mixture,
+    nearest neighbours and kernel ridge."""
     from .baselines import KernelRidge, NearestNeighbour
     from .model import make_regressor
 
@@ -336,6 +337,9 @@ def evaluate_small_sets(
         ),
         "refined, correction 0.7": make_regressor(
             "refined", cfg.with_section("refine", correction=0.7)
+        ),
+        "refined, fallback off": make_regressor(
+            "refined", cfg.with_section("refine", correction="auto", fallback="off")
         ),
         "paper mixture": make_regressor("mixture", cfg),
     }
@@ -363,8 +367,21 @@ def evaluate_small_sets(
         e = err(kr.predict(Z[s][t])[:, None], Xt)[:, 0]
         res["kernel ridge"] = (float(e.mean()), float(e.mean()))
         out["sets"][lab] = res
-    out["correction_chosen"] = float(fitted["refined, correction auto"].correction_)
+    auto = fitted["refined, correction auto"]
+    out["correction_chosen"] = float(auto.correction_)
+    out["fallback_chosen"] = _fallback_name(auto.fallback_)
     return out
+
+
+def _fallback_name(coef: NDArray[np.float64]) -> str:
+    """The refined model's fitted top-mode fallback in words."""
+    from .refine import FALLBACK_OFF, FALLBACK_REGRESSION
+
+    if tuple(coef) == FALLBACK_OFF:
+        return "none (the mode)"
+    if tuple(coef) == FALLBACK_REGRESSION:
+        return "the regression"
+    return f"beta = sigmoid({coef[0]:.2f} + {coef[1]:.2f} log(d1 / d_ref))"
 
 
 def presence_roc(model: PoseModel, masks: NDArray[np.uint8], seed: int = 0) -> dict[str, Any]:
@@ -478,7 +495,8 @@ def _format_small(sm: dict[str, Any] | None) -> list[str]:
             f"small sets, trained from descriptors alone ({sm['n_train']} training rows, 3D joint "
             f"targets; {sm['n_test']} test rows per set): mean 3D joint error (mm) top / best of "
             "4; "
-            f"cross-validated correction chosen: {sm['correction_chosen']:.2f}"
+            f"cross-validated correction chosen: {sm['correction_chosen']:.2f}; top-mode "
+            f"fallback: {sm.get('fallback_chosen', '-')}"
         ),
     ]
     sets = list(sm["sets"])

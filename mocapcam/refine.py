@@ -20,6 +20,13 @@ inference -- and is more accurate:
 4. The most probable mode is moved toward the weighted geometric median of all samples
    (the Bayes-optimal point under the per-frame RMS error), by at most median_step radii,
    so it hedges toward the other modes but stays inside its own.
+   It then falls back toward the regression: top = r(z) + beta (mode - r(z)) with
+   beta = sigmoid(a + b log(d1 / d_ref)), b <= 0, fitted on the held-out calibration queries
+   (other clips' neighbours) to minimise the top answer's error (issue 10.6), or simply
+   beta = 0 (the regression) or 1 (the mode) unless the fit clearly beats both there. The
+   neighbour modes memorise the training motions; where they do not beat the regressor on
+   held-out clips (novel motion, e.g. CMU clips for a Bandai-trained model) or far from the
+   training descriptors, the top answer is the regressor's own estimate.
 5. Presence: a logistic in the Hellinger distance to the nearest training descriptor,
    calibrated on held-out folds (or against descriptors of non-human blobs).
 
@@ -60,8 +67,11 @@ class RefineConfig:
     """Settings of the refined (kernel regressor + neighbour modes) model.
 
     degree: Bhattacharyya polynomial kernel exponent (paper §3: 6).
-    max_basis: kernel ridge basis size (a seeded random subset of the training set).
-    alpha: kernel ridge weight, scale-free as baselines.KernelRidgeConfig.alpha.
+    max_basis: kernel ridge basis size (a seeded random subset of the training set). 6000:
+      on the 15k-row synth set the held-out-clip error falls with the basis (3000 -> 4500:
+      23.07 -> 22.96 deg) and the top answer is the regression where the modes do not pay.
+    alpha: kernel ridge weight, scale-free as baselines.KernelRidgeConfig.alpha (2e-3: the
+      smallest held-out-clip error of 1e-3, 2e-3, 4e-3 at 3000 and 4500 basis functions).
     n_neighbors: training neighbours that vote for the modes of one query.
     weight_scale: neighbour weight exp(-d^2 / 2h^2) with h = weight_scale * the distance to
       the 5th neighbour (adaptive bandwidth) for the mode probabilities.
@@ -72,6 +82,10 @@ class RefineConfig:
     mode_radius: pose-space mean-shift radius, as a fraction of the RMS norm of the training
       residuals (so it is unit-free: angles, 6-D rotations or mm).
     n_modes: modes returned per query (n_classes_).
+    fallback: "auto" = the top mode is r(z) + beta(d1) (mode - r(z)), beta a logistic in
+      log d1 (non-increasing) fitted on held-out calibration queries, or 0 or 1 when the
+      fit does not clearly beat them, so the top answer is the regressor's where the
+      neighbour modes do not pay on held-out clips; "off" = the top mode as found (beta = 1).
     residuals: "in_sample" (x_i - r(z_i) under the final regressor: the samples are the
       neighbours' poses moved by r(z) - r(z_i), so the regressor's own estimation noise
       cancels) or "out_of_fold" (x_i - r_oof(z_i), honest test-time errors).
@@ -88,14 +102,15 @@ class RefineConfig:
     """
 
     degree: int = 6
-    max_basis: int = 3000
-    alpha: float = 1e-3
+    max_basis: int = 6000
+    alpha: float = 2e-3
     n_neighbors: int = 40
     weight_scale: float = 1.0
     median_scale: float = 0.5
     mode_radius: float = 0.36
     median_step: float = 2.0
     n_modes: int = 4
+    fallback: Literal["auto", "off"] = "auto"
     residuals: Literal["in_sample", "out_of_fold"] = "in_sample"
     correction: float | Literal["auto"] = "auto"
     n_folds: int = 4
@@ -332,6 +347,29 @@ class _Calibration:
 
 #: neighbour corrections tried by correction = "auto"
 CORRECTION_GRID = (0.0, 0.25, 0.5, 0.7, 0.85, 1.0)
+#: fallback coefficients (a, b) of beta = 1 (no fallback: fallback = "off", or a model
+#: saved before the fallback existed)
+FALLBACK_OFF = (40.0, 0.0)
+#: fallback coefficients of beta = 0: the top answer is the regression r(z)
+FALLBACK_REGRESSION = (-40.0, 0.0)
+#: points along r(z) -> top mode at which the fallback fit evaluates each query's error
+FALLBACK_STEPS = 21
+
+
+def _clearly_below(e: NDArray[np.float64], ref: NDArray[np.float64]) -> bool:
+    """Is the mean of the paired errors e (C,) below that of ref (C,) by more than two
+    standard errors of the differences?"""
+    diff = e - ref
+    return bool(diff.mean() < -2.0 * diff.std() / np.sqrt(len(diff)))
+
+
+def _fallback_weight(
+    coef: NDArray[np.float64], d1: NDArray[np.float64], d_ref: float
+) -> NDArray[np.float64]:
+    """beta (M,) = sigmoid(a + b log(d1 / d_ref)) for nearest distances d1 (M,): the share of
+    the top mode's offset from the regression that is kept (b <= 0: less far from the
+    training descriptors; an exact training descriptor keeps it all)."""
+    return expit(coef[0] + coef[1] * np.log(np.maximum(d1, 1e-12) / d_ref))
 
 
 class RefinedMixture:
@@ -344,7 +382,8 @@ class RefinedMixture:
     Fitted state: basis_ (B, D), dual_coef_ (B, P), x_mean_ (P,), memory_ (N', D) float16
     square-rooted descriptors, residuals_ (N', P) float16 (x_i - correction_ r(z_i)),
     correction_, temperature_, temperature_slope_, noise_ (K, P), presence_coef_ (4,),
-    presence_dual_ (B,), residual_scale_, distance_ref_, u_range_ (2,).
+    presence_dual_ (B,), residual_scale_, distance_ref_, u_range_ (2,), fallback_ (2,) (the
+    top mode's fallback toward r(z): beta = sigmoid(a + b log(d1 / distance_ref_))).
     """
 
     name = "refined"
@@ -398,11 +437,14 @@ class RefinedMixture:
         mem_S = S[plan.keep]
         s2 = np.sum(mem_S * mem_S, axis=1)
         d, idx = self._calibration_neighbours(S[plan.cal], mem_S, s2, plan, gid)
+        self.distance_ref_ = float(max(np.median(d[:, 0]), 1e-12))
         # 4. the neighbour correction (cross-validated when "auto"), the queries' modes
-        #    under it, and which mode was right
+        #    under it with the top mode's fallback toward r(z), and which mode was right
         calib = _Calibration(X[plan.keep], r_mem, idx, plan.fold[plan.cal], r_cal, d, X[plan.cal])
         self.correction_ = self._choose_correction(calib, error_fn)
-        Hc, mass, best = self._calibration_modes(calib, self.correction_, error_fn)
+        Hc, mass, best, self.fallback_ = self._calibration_modes(
+            calib, self.correction_, error_fn, fallback=True
+        )
         # 5. mode probabilities (temperature), per-rank noise, presence
         self._fit_temperature(mass, best, d[:, 0])
         self._fit_rank_noise(Hc, X[plan.cal], best)
@@ -469,13 +511,67 @@ class RefinedMixture:
         return knn(Q, mem_S, self.cfg.n_neighbors, s2, exclude)
 
     def _calibration_modes(
-        self, c: _Calibration, lam: float, error_fn: ErrorFn | None
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
-        """The calibration queries' modes (C, K, P), raw masses (C, K) and best mode (C,)
-        under the neighbour correction lam."""
+        self, c: _Calibration, lam: float, error_fn: ErrorFn | None, fallback: bool = False
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+        """The calibration queries' modes (C, K, P), raw masses (C, K), best mode (C,) and
+        the top mode's fallback coefficients (2,) under the neighbour correction lam; the
+        fallback is fitted and applied only when `fallback` (else FALLBACK_OFF: the
+        correction is chosen on the modes as found, once, not per fallback fit)."""
         res_nb = _neighbour_residuals(c.X_mem, c.r_mem, c.idx, c.query_fold, lam)
-        H, mass, _, _ = self._modes(lam * c.r_cal, res_nb, c.d, c.r_cal)
-        return H, mass, _best_modes(H, c.X_cal, error_fn)
+        H, mass, _, _ = self._modes(lam * c.r_cal, res_nb, c.d, c.r_cal, np.ones(len(c.d)))
+        coef = np.array(FALLBACK_OFF)
+        if fallback:
+            coef = self._fit_fallback(H[:, 0], c.r_cal, c.X_cal, c.d[:, 0], error_fn)
+            beta = _fallback_weight(coef, c.d[:, 0], self.distance_ref_)
+            H[:, 0] = c.r_cal + beta[:, None] * (H[:, 0] - c.r_cal)
+        return H, mass, _best_modes(H, c.X_cal, error_fn), coef
+
+    def _fit_fallback(
+        self,
+        top: NDArray[np.float64],
+        r: NDArray[np.float64],
+        X: NDArray[np.float64],
+        d1: NDArray[np.float64],
+        error_fn: ErrorFn | None,
+    ) -> NDArray[np.float64]:
+        """Coefficients (a, b) of beta = sigmoid(a + b log(d1 / distance_ref_)), b <= 0, that
+        minimise the mean error of r + beta (top - r) against the truth X (C, P) over the
+        held-out queries (top modes top (C, P), their regressions r (C, P), nearest distances
+        d1 (C,)); FALLBACK_OFF with fallback = "off". The error is error_fn's, by default
+        the Euclidean distance (not squared: the top answer is scored by its RMS error, and a
+        squared error would always favour the conditional mean over a mode). Grid search;
+        each query's error is interpolated along the segment r -> top from FALLBACK_STEPS
+        points. The fitted (a, b) is kept only where it clearly beats both beta = 1 and
+        beta = 0 (FALLBACK_REGRESSION), see below."""
+        if self.cfg.fallback == "off":
+            return np.array(FALLBACK_OFF)
+        n = FALLBACK_STEPS - 1
+        steps = np.linspace(0.0, 1.0, n + 1)
+        E = _errors(r[:, None, :] + steps[None, :, None] * (top - r)[:, None, :], X, error_fn)
+        if error_fn is None:
+            E = np.sqrt(E)  # the Euclidean distance, as the RMS errors are scored
+        rows = np.arange(len(d1))
+        best, best_err = np.array(FALLBACK_OFF), np.inf
+        for a in (FALLBACK_REGRESSION[0], *np.linspace(-6.0, 6.0, 25), FALLBACK_OFF[0]):
+            for b in np.linspace(0.0, -8.0, 17):
+                t = _fallback_weight(np.array([a, b]), d1, self.distance_ref_) * n
+                lo = np.minimum(t.astype(np.int64), n - 1)
+                f = t - lo
+                e = (1 - f) * E[rows, lo] + f * E[rows, lo + 1]
+                if e.mean() < best_err - 1e-12:
+                    best, best_err, best_e = np.array([a, b]), float(e.mean()), e
+                if a in (FALLBACK_REGRESSION[0], FALLBACK_OFF[0]):
+                    break  # b does not matter at beta = 0 or 1
+        # The simplest answer the held-out rows support: the fit only if it clearly beats both
+        # the mode as found (beta = 1) and the regression (beta = 0); else the regression if
+        # it clearly beats the mode; else the mode (a tie, e.g. two equally likely branches,
+        # keeps a real mode). "Clearly": by 2 standard errors of the paired differences.
+        e_mode, e_reg = E[:, -1], E[:, 0]
+        if _clearly_below(best_e, e_mode) and _clearly_below(best_e, e_reg):
+            return best
+        if _clearly_below(e_reg, e_mode):
+            return np.array(FALLBACK_REGRESSION)
+        return np.array(FALLBACK_OFF)
 
     def _choose_correction(self, c: _Calibration, error_fn: ErrorFn | None) -> float:
         """cfg.correction, or for "auto" the value of CORRECTION_GRID whose held-out modes
@@ -485,7 +581,7 @@ class RefinedMixture:
             return float(self.cfg.correction)
         scores = []
         for lam in CORRECTION_GRID:
-            H, _, best = self._calibration_modes(c, lam, error_fn)
+            H, _, best, _ = self._calibration_modes(c, lam, error_fn)
             err = _errors(H, c.X_cal, error_fn)
             rows = np.arange(len(best))
             scores.append(float(np.mean(err[:, 0]) + np.mean(err[rows, best])))
@@ -506,7 +602,6 @@ class RefinedMixture:
     ) -> None:
         """temperature_, temperature_slope_ (log T = a + b log(d1 / distance_ref_)) fitted
         on the calibration queries' raw mode masses and best modes."""
-        self.distance_ref_ = float(max(np.median(d1), 1e-12))
         u = np.log(np.maximum(d1, 1e-12) / self.distance_ref_)
         self.u_range_ = np.quantile(u, [0.01, 0.99])
         self.temperature_, self.temperature_slope_ = _fit_temperature(
@@ -611,11 +706,13 @@ class RefinedMixture:
         res: NDArray[np.float64],
         d: NDArray[np.float64],
         fallback: NDArray[np.float64],
+        beta: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
         """Modes of the samples r (M, P) + res (M, k, P) (r = correction * r(z), res =
         x_i - correction * r(z_i)), neighbour distances d (M, k): means (M, K, P) (unfound
         modes at `fallback` (M, P), the regression), raw mass (M, K), found, the samples'
-        geometric median (M, P)."""
+        geometric median (M, P). The top mode is then fallback + beta (top - fallback),
+        beta (M,) by default the fitted fallback weight of d[:, 0]."""
         cfg = self.cfg
         samples = r[:, None, :] + res
         gram = sample_gram(res)  # = the samples' Gram: distances do not see the shift r
@@ -636,7 +733,24 @@ class RefinedMixture:
         lim = cfg.median_step * radius
         norm = np.sqrt((step * step).sum(axis=1, keepdims=True))
         means[:, 0] += step * np.minimum(1.0, lim / np.maximum(norm, 1e-12))
+        self._fall_back(means[:, 0], fallback, d[:, 0], beta)
         return means, mass, found, gm
+
+    def _fall_back(
+        self,
+        top: NDArray[np.float64],
+        r: NDArray[np.float64],
+        d1: NDArray[np.float64],
+        beta: NDArray[np.float64] | None = None,
+    ) -> None:
+        """top (M, P) <- r + beta (top - r) in place: the top modes' fallback toward the
+        regressions r (M, P), beta (M,) by default the fitted weight of the nearest
+        distances d1 (M,)."""
+        if beta is None:
+            beta = _fallback_weight(self.fallback_, d1, self.distance_ref_)
+        top -= r
+        top *= beta[:, None]
+        top += r
 
     def _features(self, Z: object) -> NDArray[np.float64]:
         self._check_fitted()
@@ -696,6 +810,7 @@ class RefinedMixture:
             cfg.n_modes,
             2,
         )
+        self._fall_back(means[:, 0], r, d[:, 0])
         w, presence = kernels.refined_tail(
             mass,
             np.ascontiguousarray(d[:, 0]),
@@ -769,6 +884,7 @@ class RefinedMixture:
         "u_range_",
         "presence_coef_",
         "presence_dual_",
+        "fallback_",
     )
     _SCALARS = (
         "correction_",
@@ -789,6 +905,9 @@ class RefinedMixture:
         cls, arrays: Mapping[str, np.ndarray], prefix: str = "refine."
     ) -> RefinedMixture:
         """Inverse of to_arrays. Missing, non-finite or inconsistent arrays raise ModelError."""
+        arrays = dict(arrays)
+        # a model saved before the top mode's fallback existed: none (its behaviour then)
+        arrays.setdefault(prefix + "fallback", np.array(FALLBACK_OFF))
         st = read_state(arrays, prefix, (*cls._ARRAYS, *cls._SCALARS, "config"), "refined model")
         self = cls(config_from_json(RefineConfig, st.pop("config"), "refined model"))
         for k in cls._ARRAYS:
@@ -816,6 +935,7 @@ class RefinedMixture:
             "u_range": (self.u_range_, (2,)),
             "presence_coef": (self.presence_coef_, (4,)),
             "presence_dual": (self.presence_dual_, (B,)),
+            "fallback": (self.fallback_, (2,)),
         }
         for name, (a, shape) in want.items():
             if a.shape != shape:

@@ -25,9 +25,16 @@ GRID = np.stack(np.meshgrid(np.linspace(-1.2, 1.2, 6), np.linspace(-1.2, 1.2, 6)
 #: small and fast; a stronger ridge than the default, since the 300-function basis would
 #: otherwise fit the random branch signs of the toy problems
 SMALL = RefineConfig(max_basis=300, n_folds=3, max_calibration=600, n_neighbors=30, alpha=1e-2)
-#: the same with the top mode at its own mean (no hedging toward the geometric median)
+#: the same with the top mode at its own mean (no hedging toward the geometric median, no
+#: fallback toward the regression)
 MODES = RefineConfig(
-    max_basis=300, n_folds=3, max_calibration=600, n_neighbors=30, alpha=1e-2, median_step=0.0
+    max_basis=300,
+    n_folds=3,
+    max_calibration=600,
+    n_neighbors=30,
+    alpha=1e-2,
+    median_step=0.0,
+    fallback="off",
 )
 
 
@@ -291,3 +298,59 @@ def test_gram_space_modes_and_median_match_the_pose_space_definition() -> None:
     ref = geometric_median(samples, w, samples.mean(axis=1), iters=50)
     np.testing.assert_allclose(np.einsum("mk,mkp->mp", a, samples), ref, atol=1e-8)
     assert gm.shape == (6, 12)
+
+
+def noisy_neighbours(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A smooth unimodal mapping plus a large per-row offset that the descriptor does not
+    show: a neighbour's offset says nothing about the query's (as the neighbour modes of a
+    motion the training set does not hold)."""
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(-1, 1, (n, 2))
+    X = branch(t) + 0.6 * rng.standard_normal((n, 3))
+    return histograms(t, rng), X, branch(t)
+
+
+def test_top_mode_falls_back_to_the_regression_where_neighbours_do_not_pay() -> None:
+    """Issue 10.6: where the neighbour modes lose to r(z) on held-out rows, the fitted
+    fallback keeps the top answer at the regression (never worse than it, beyond noise);
+    fallback "off" keeps the mode as found, which is worse here."""
+    from dataclasses import replace
+
+    from mocapcam.refine import FALLBACK_OFF
+
+    Z, X, _ = noisy_neighbours(1500, 3)
+    Zq, _, clean = noisy_neighbours(400, 4)
+    auto = RefinedMixture(SMALL).fit(Z, X)
+    off = RefinedMixture(replace(SMALL, fallback="off")).fit(Z, X)
+    assert off.fallback_.tolist() == list(FALLBACK_OFF)
+    assert auto.fallback_.tolist() != list(FALLBACK_OFF)
+    r = auto.regress(Zq)
+    top_auto = auto.estimate(Zq).means[:, 0]
+    top_off = off.estimate(Zq).means[:, 0]
+    e_r = np.linalg.norm(r - clean, axis=1).mean()
+    e_auto = np.linalg.norm(top_auto - clean, axis=1).mean()
+    e_off = np.linalg.norm(top_off - clean, axis=1).mean()
+    assert e_auto < e_off
+    assert e_auto < 1.05 * e_r
+    # the other modes are untouched
+    np.testing.assert_allclose(
+        auto.estimate(Zq).means[:, 1:], off.estimate(Zq).means[:, 1:], atol=1e-9
+    )
+
+
+def test_no_fallback_where_the_modes_pay(fitted) -> None:
+    """The two-valued mapping: the (hedged) top mode is as good as the regression's average
+    of the branches on held-out rows, so it stays a mode (no clear gain, no fallback)."""
+    from mocapcam.refine import FALLBACK_OFF
+
+    assert fitted[0].fallback_.tolist() == list(FALLBACK_OFF)
+
+
+def test_model_saved_before_the_fallback_loads_without_it(fitted) -> None:
+    m, Z, _ = fitted
+    arrays = {k: v for k, v in m.to_arrays("refine.").items() if k != "refine.fallback"}
+    old = RefinedMixture.from_arrays(arrays, "refine.")
+    from mocapcam.refine import FALLBACK_OFF
+
+    assert old.fallback_.tolist() == list(FALLBACK_OFF)
+    assert old.estimate(Z[:5]).means.shape == m.estimate(Z[:5]).means.shape
