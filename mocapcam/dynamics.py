@@ -24,6 +24,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernels
 from .config import Interval, Options, Rule, check, replace, validate
 from .errors import ModelError, ShapeError
 from .numerics import diag_gauss_logpdf
@@ -381,10 +382,27 @@ class Dynamics:
     def log_transition_from_mean(
         self, mu: NDArray[np.float64], x_next: NDArray[np.float64], scale: float = 1.0
     ) -> NDArray[np.float64]:
-        """As :meth:`log_transition` with the predicted means mu (M, P) given -> (M, N)."""
+        """As :meth:`log_transition` with the predicted means mu (M, P) given -> (M, N).
+        One compiled call (kernels.log_transition: BLAS products, fused element-wise
+        steps; `log_transition_from_mean_numpy` is the NumPy formulation)."""
         x = np.asarray(x_next, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.dim:
             raise ShapeError(f"x_next must have shape (N, {self.dim}), got {x.shape}")
+        w = ("C", "W")
+        return kernels.log_transition(
+            np.require(mu, np.float64, w),
+            np.require(x, np.float64, w),
+            np.require(self._dinv, np.float64, w),
+            np.require(self._u, np.float64, w),
+            self._logdet,
+            float(scale),
+        )
+
+    def log_transition_from_mean_numpy(
+        self, mu: NDArray[np.float64], x_next: NDArray[np.float64], scale: float = 1.0
+    ) -> NDArray[np.float64]:
+        """`log_transition_from_mean` by NumPy array operations: the reference formulation."""
+        x = np.asarray(x_next, dtype=np.float64)
         dinv, u = self._dinv, self._u
         mu_w, x_w = mu * dinv, x * dinv
         mu_u, x_u = mu @ u, x @ u  # (M, r), (N, r)

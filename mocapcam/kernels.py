@@ -925,3 +925,53 @@ def refined_tail(mass, d1, score, t0, slope, d_ref, u_lo, u_hi, coef):  # pragma
         a += np.log(max(d1[m], 1e-6)) * coef[3]
         pres[m] = 1.0 / (1.0 + np.exp(-a))
     return w, pres
+
+
+@njit(
+    "float64[:, ::1](float64[:, ::1], float64[:, ::1], float64[::1], float64[:, ::1], float64, "
+    "float64)",
+    **_OPTS,
+)
+def log_transition(mu, x, dinv, u, logdet, scale):  # pragma: no cover - compiled
+    """dynamics.Dynamics.log_transition_from_mean: log N(x_j; mu_i, scale^2 Q) (M, N) with
+    Q^-1 = diag(dinv) - u u^T (Woodbury): the same expansion qa + qb - 2 cross (clipped at
+    0), its three products by BLAS (np.dot), the element-wise rest in loops (the NumPy
+    version's ~14 array operations)."""
+    M, P = mu.shape
+    N = x.shape[0]
+    r = u.shape[1]
+    muw = np.empty((M, P))
+    qa = np.empty(M)
+    for i in range(M):
+        s = 0.0
+        for p in range(P):
+            a = mu[i, p] * dinv[p]
+            muw[i, p] = a
+            s += a * mu[i, p]
+        qa[i] = s
+    muu = np.dot(mu, u)
+    xu = np.dot(x, u)
+    cross = np.dot(muw, np.ascontiguousarray(x.T))
+    cross_u = np.dot(muu, np.ascontiguousarray(xu.T))
+    qb = np.empty(N)
+    for j in range(N):
+        s = 0.0
+        for p in range(P):
+            s += x[j, p] * dinv[p] * x[j, p]
+        t = 0.0
+        for c in range(r):
+            t += xu[j, c] * xu[j, c]
+        qb[j] = s - t
+    for i in range(M):
+        t = 0.0
+        for c in range(r):
+            t += muu[i, c] * muu[i, c]
+        qa[i] -= t
+    s2 = scale * scale
+    const = logdet + P * np.log(2 * np.pi * s2)
+    out = np.empty((M, N))
+    for i in range(M):
+        for j in range(N):
+            m = qa[i] + qb[j] - 2.0 * (cross[i, j] - cross_u[i, j])
+            out[i, j] = -0.5 * (max(m, 0.0) / s2 + const)
+    return out

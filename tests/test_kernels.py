@@ -10,6 +10,7 @@ from conftest import VIDEO
 from mocapcam import descriptor as D
 from mocapcam import tracker as T
 from mocapcam.config import load_config
+from mocapcam.dynamics import Dynamics
 from mocapcam.errors import ShapeError
 from mocapcam.kpca import bhattacharyya_kernel
 from mocapcam.model import PoseModel
@@ -186,6 +187,16 @@ def test_component_log_likelihoods_equal_numpy(model, clip):
         assert np.allclose(fast, ref, rtol=0, atol=1e-5)
 
 
+def test_log_transition_equals_numpy(model, clip):
+    dyn = model.dynamics
+    x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
+    for mu, nxt, scale in ((x[:150], x[150:160], 1.0), (x[:32], x[32:96], 3.0)):
+        mu = dyn.mean(mu[:, None])
+        fast = dyn.log_transition_from_mean(mu, nxt, scale)
+        ref = dyn.log_transition_from_mean_numpy(mu, nxt, scale)
+        assert np.allclose(fast, ref, rtol=1e-12, atol=1e-7)
+
+
 def test_log_expected_density_equals_numpy(model, clip):
     for dens in _observations(model, clip)[::3]:
         fast, ref = T.log_expected_density(dens), T.log_expected_density_numpy(dens)
@@ -223,6 +234,9 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     monkeypatch.setattr(T, "log_expected_density", T.log_expected_density_numpy)
     monkeypatch.setattr(PoseSpace, "twin", PoseSpace.twin_numpy)
     monkeypatch.setattr(PoseSpace, "heading", PoseSpace.heading_numpy)
+    monkeypatch.setattr(
+        Dynamics, "log_transition_from_mean", Dynamics.log_transition_from_mean_numpy
+    )
     ref, ref_smooth = run()
     tracked = np.isfinite(ref[:, 0])
     assert tracked.sum() > 40
