@@ -21,7 +21,8 @@ van der Heijden 2006), at a reduced processing resolution for speed:
    connected to the foreground join it (`_hysteresis`: clothing close to the wall's
    colour); a small closing; cast shadows removed
    (`_remove_shadows`: darker by a ratio, the background's chromaticity and texture, in
-   the bottom of the blob, not enclosed by the person, not part of an upright leg); a
+   the bottom of the blob, not enclosed by the person, beyond the downward reach of the
+   legs, or of the shadow's own ratio and joined to the part beyond it); a
    larger "bridging" closing whose added pixels are kept only where they join separate
    parts (a leg cut across by dark trousers on a dark floor), not where they fill a
    concavity of one part (between the legs, under an arm);
@@ -53,7 +54,6 @@ foreground (a sudden light change, a camera knock) is not a person either.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import ClassVar, Literal
@@ -124,6 +124,15 @@ class BackgroundConfig:
     #: a shadow keeps it).
     shadow_texture: float = 40.0
     shadow_band: float = 0.35
+    #: Legs come down from the body: band pixels reached from the band's top row going
+    #: down through the foreground, at most this many pixels sideways per row (1 = legs
+    #: leaning up to 45 degrees), are the person; a cast shadow spreads sideways along the
+    #: floor from the feet, beyond that reach.
+    shadow_leg_spread: int = 1
+    #: Candidates within this of the shadow's own darkening ratio (the median over the
+    #: candidates beyond the legs' reach) and joined to those are the same shadow, also
+    #: where the legs' reach covers them (between the legs, under a coat). 0 = off.
+    shadow_same_ratio: float = 0.06
     #: Divide each frame by its global brightness gain against the reference background
     #: (median ratio over a pixel grid) before the model sees it: slow lighting drift.
     gain_compensation: bool = True
@@ -209,6 +218,8 @@ class BackgroundConfig:
         "shadow_chroma": Interval(0.0, 1.0, "right"),
         "shadow_texture": Interval(0.0, 10_000.0),
         "shadow_band": Interval(0.0, 1.0),
+        "shadow_leg_spread": Interval(0, 100),
+        "shadow_same_ratio": Interval(0.0, 1.0),
         "prime_frames": Interval(0, 1000),
         "learning_rate": (Interval(None, 0.0, "neither"), Interval(0.0, 1.0)),  # < 0: auto
         "person_learning_factor": Interval(0.0, 1.0),
@@ -357,6 +368,27 @@ def _shadow_texture_numpy(
     return cv2.bitwise_and(cand, cv2.compare(lost, texture, cv2.CMP_LT))
 
 
+@njit("uint8[:, ::1](uint8[:, ::1], int64)", **_NJIT)
+def _descend(band, spread):  # pragma: no cover - compiled
+    """(h, w) uint8, 255 where the pixels of band (h, w) uint8 are reached from its top
+    row going down one row at a time and at most `spread` pixels sideways per row through
+    band's pixels (a cone of reach below each pixel of the top row)."""
+    h, w = band.shape
+    out = np.zeros((h, w), np.uint8)
+    for x in range(w):
+        if band[0, x]:
+            out[0, x] = 255
+    for y in range(1, h):
+        for x in range(w):
+            if band[y, x] == 0:
+                continue
+            for u in range(max(0, x - spread), min(w, x + spread + 1)):
+                if out[y - 1, u]:
+                    out[y, x] = 255
+                    break
+    return out
+
+
 def _shadow_photometry_numpy(
     img: NDArray[np.uint8], bg: NDArray[np.uint8], fg: NDArray[np.uint8], lo, hi, chroma
 ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
@@ -367,19 +399,6 @@ def _shadow_photometry_numpy(
     ok = (fg > 0) & (rm >= np.float32(lo)) & (rm <= np.float32(hi))
     ok &= dev <= np.float32(chroma) * rm
     return ok.astype(np.uint8) * 255, rm
-
-
-@functools.lru_cache(maxsize=64)
-def _upright_lines(n: int) -> tuple[NDArray[np.uint8], ...]:
-    """Line structuring elements n pixels tall: upright and leaning 30 degrees each way."""
-    k = round(n * float(np.tan(np.radians(30.0))))
-    out = [np.ones((n, 1), np.uint8)]
-    for sign in (1, -1):
-        se = np.zeros((n, k + 1), np.uint8)
-        xs = np.linspace(0, k, n).round().astype(int)
-        se[np.arange(n), xs if sign > 0 else k - xs] = 1
-        out.append(se)
-    return tuple(out)
 
 
 def _guided_coefficients(
@@ -984,7 +1003,15 @@ class BackgroundSubtractor:
            the floor lies below / beside the feet; a grey coat on a grey wall is above);
         4. not enclosed by the rest of the person (holes of the non-shadow part are
            clothing, e.g. the lit core of a trouser leg between its darker rims);
-        5. not part of a tall structure of the band (legs: `_upright_lines` fit in them).
+        5. beyond the legs' reach: not reached from the band's top row going down with at
+           most `shadow_leg_spread` pixels sideways per row (`_descend`): legs come down
+           from the body, a cast shadow spreads sideways along the floor from the feet;
+        6. or, within the reach, a pixel of condition 1-4 whose ratio is within
+           `shadow_same_ratio` of the shadow's (the median ratio of the pixels of 1-5)
+           and that is joined (8-connected, through such pixels) to those: the same
+           shadow where the reach covers it (between the legs, under a coat's hem); a
+           same-hue trouser leg beside it differs in ratio (it is not darkened by the
+           same amount everywhere) or is not joined to it.
         Only the band's rows are examined, and of the photometry and texture only the box
         of the band's foreground (with the 2 pixels of context its 3x3 filters read).
         Returns the new (h, w) uint8 crop.
@@ -1030,14 +1057,25 @@ class BackgroundSubtractor:
         drop = cv2.bitwise_and(cand, cv2.compare(outside[1:-1, 1:-1][ys, xs], 128, cv2.CMP_EQ))
         out = fg.copy()
         if cv2.countNonZero(drop):
-            # legs stand: parts of the band that are tall (a line of 30% of the band's
-            # height, upright or leaning 30 degrees, fits in them) are the person; a cast
-            # shadow on the floor is flat in the image (foreshortened) and fits none
-            tall = None
-            for se in _upright_lines(max(3, int(0.3 * band.shape[0]))):
-                op = cv2.morphologyEx(band, cv2.MORPH_OPEN, se)
-                tall = op if tall is None else cv2.bitwise_or(tall, op, dst=tall)
-            drop = cv2.subtract(drop, tall[ys.start - y0 : ys.stop - y0, xs])
+            # legs come down from the body: what the band's top row reaches going down
+            # (`shadow_leg_spread` pixels sideways per row) is the person; a cast shadow
+            # spreads along the floor from the feet, further sideways than that
+            legs = _descend(np.ascontiguousarray(band), c.shadow_leg_spread)
+            reach = drop  # candidates reachable from outside the person
+            drop = cv2.subtract(drop, legs[ys.start - y0 : ys.stop - y0, xs])
+            if c.shadow_same_ratio > 0 and cv2.countNonZero(drop) >= 20:
+                # the shadow's own ratio (the sure part: beside the feet): candidates of
+                # that ratio joined to it are the same shadow (between the legs, under a coat)
+                rs = float(np.median(rm[drop > 0]))
+                like = cv2.bitwise_and(
+                    reach, cv2.inRange(rm, rs - c.shadow_same_ratio, rs + c.shadow_same_ratio)
+                )
+                like = cv2.bitwise_or(like, drop)
+                n, lab = cv2.connectedComponents(like, connectivity=8, ltype=cv2.CV_32S)
+                keep = np.zeros(n, np.uint8)
+                keep[lab[drop > 0]] = 255
+                keep[0] = 0
+                drop = keep[lab]
             out[ys, xs] = cv2.subtract(out[ys, xs], drop)
         if self._open is not None:  # speckle and thin rims left at the shadow's edge
             out[y0:] = cv2.morphologyEx(out[y0:], cv2.MORPH_OPEN, self._open)

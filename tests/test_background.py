@@ -341,8 +341,8 @@ def test_demo_clip_against_truth() -> None:
 @pytest.mark.parametrize(
     "cfg",
     [
-        # the shadow removal's upright-leg test (line openings up to 30% of the blob's
-        # bottom band tall) sees the crop's edge: exactness is claimed without it
+        # the shadow removal's legs' reach (from the top of the blob's bottom band) and
+        # shadow ratio see the crop's edge: exactness is claimed without it
         BackgroundConfig(shadow_removal=False),
         BackgroundConfig(method="mog2", shadow_removal=False),
         BackgroundConfig(
@@ -386,10 +386,12 @@ def _plain_scene(h: int = H, w: int = W) -> np.ndarray:
     return img
 
 
-def _same_hue_frames(shadow: bool, seed: int = 0):
+def _same_hue_frames(shadow: bool, seed: int = 0, shadow_dx: float = 45.0):
     """Empty frames, then a person in clothes of the wall's hue 15-40% darker (the lit core
     and the darker rim of each body part) walking across; with `shadow`, a soft cast
-    shadow (floor 50% darker) beside the feet. Returns (frames, person masks, shadow masks)."""
+    shadow (floor 50% darker) beside the feet (its centre `shadow_dx` pixels to the
+    right of the person's: 0 = under the person, between the legs too). Returns (frames,
+    person masks, shadow masks)."""
     rng = np.random.default_rng(seed)
     bg = _plain_scene()
     frames, people, shadows = [], [], []
@@ -399,7 +401,7 @@ def _same_hue_frames(shadow: bool, seed: int = 0):
         s = np.zeros((H, W), np.uint8)
         if shadow and m.any():
             foot = int(np.flatnonzero(m.any(1))[-1])
-            cv2.ellipse(s, (round(x + 45), foot - 4), (55, 7), -8, 0, 360, 255, -1)
+            cv2.ellipse(s, (round(x + shadow_dx), foot - 4), (55, 7), -8, 0, 360, 255, -1)
             s[m] = 0
             a = cv2.GaussianBlur(s, (0, 0), 1.5).astype(np.float32)[..., None] / 255.0
             img *= 1.0 - 0.5 * a
@@ -449,6 +451,26 @@ def test_rendered_cast_shadow_removed_clothing_kept() -> None:
         )
         > 0.5
     )
+
+
+def test_cast_shadow_between_the_legs_removed_same_hue_legs_kept() -> None:
+    """A cast shadow centred under the person (between the feet and both sides of them):
+    the legs' downward reach covers the part between the legs, the shadow's own ratio
+    takes it out; the legs, of the floor's hue and darker than it, stay. (The upright-leg
+    test before it kept 24% of this shadow, up to 46% in a frame, IoU 0.896.)"""
+    frames, people, shadows = _same_hue_frames(shadow=True, shadow_dx=0.0)
+    got = _run(frames)
+    ious = [mask_iou(g, m) for g, m in zip(got[25:], people[25:])]
+    in_shadow = [
+        np.count_nonzero(g & s) / max(np.count_nonzero(s), 1)
+        for g, s in zip(got[25:], shadows[25:])
+    ]
+    assert np.mean(ious) > 0.93 and min(ious) > 0.88, np.round(ious, 2)
+    assert np.mean(in_shadow) < 0.05 and max(in_shadow) < 0.15, np.round(in_shadow, 2)
+    # the same-ratio step is what takes the part between the legs out
+    kept = _run(frames, BackgroundConfig(shadow_same_ratio=0.0))
+    assert np.mean([np.count_nonzero(g & s) / max(np.count_nonzero(s), 1)
+                    for g, s in zip(kept[25:], shadows[25:])]) > np.mean(in_shadow)  # fmt: skip
 
 
 def test_priming_finds_a_person_still_from_frame_0() -> None:
