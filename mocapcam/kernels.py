@@ -975,3 +975,46 @@ def log_transition(mu, x, dinv, u, logdet, scale):  # pragma: no cover - compile
             m = qa[i] + qb[j] - 2.0 * (cross[i, j] - cross_u[i, j])
             out[i, j] = -0.5 * (max(m, 0.0) / s2 + const)
     return out
+
+
+@njit(**_OPTS)
+def _logaddexp(x, y):  # pragma: no cover - compiled
+    """np.logaddexp's formula (npy_logaddexp)."""
+    if x == y:
+        return x + np.log(2.0)
+    t = x - y
+    if t > 0:
+        return x + np.log1p(np.exp(-t))
+    if t <= 0:
+        return y + np.log1p(np.exp(t))
+    return t
+
+
+@njit(
+    "Tuple((float64[::1], float64[::1]))(float64[::1], float64[::1], float64[::1], float64, "
+    "float64, float64, float64)",
+    **_OPTS,
+)
+def front_back(branch, heading, d_obs, theta, kappa, hazard, power):  # pragma: no cover
+    """CondensationTracker._front_back's arithmetic per particle: the branch belief l (N,)
+    leaks towards 1/2 with the per-frame hazard, the heading evidence kappa cos(h - theta)
+    and its twin's -kappa cos(h + theta) (heading (N,); empty: no evidence), the
+    observation's front/back term power * d_obs; returns the log weight factor log z (N,)
+    and the new belief (N,). np.logaddexp's formula throughout."""
+    n = branch.shape[0]
+    log_z = np.empty(n)
+    belief = np.empty(n)
+    a = np.log1p(-hazard)
+    b = np.log(hazard)
+    has_h = heading.shape[0] == n
+    for i in range(n):
+        l0 = _logaddexp(a + branch[i], b) - _logaddexp(b + branch[i], a)
+        e = 0.0
+        e_twin = 0.0
+        if has_h:
+            e = kappa * np.cos(heading[i] - theta)
+            e_twin = -kappa * np.cos(heading[i] + theta)
+        there = e_twin + power * d_obs[i]
+        log_z[i] = _logaddexp(-_logaddexp(0.0, -l0) + e, -_logaddexp(0.0, l0) + there)
+        belief[i] = l0 + e - there
+    return log_z, belief

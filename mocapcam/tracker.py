@@ -382,6 +382,29 @@ def heading_evidence(
     return kappa * np.cos(heading - theta), -kappa * np.cos(heading + theta)
 
 
+def front_back_numpy(
+    branch: NDArray[np.float64],
+    heading: NDArray[np.float64],
+    d_obs: NDArray[np.float64],
+    theta: float,
+    kappa: float,
+    hazard: float,
+    power: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """kernels.front_back by NumPy array operations (log z, belief; heading empty: no
+    heading evidence): the reference formulation of the kernel."""
+    if heading.shape[0] == branch.shape[0]:
+        e, e_twin = heading_evidence(heading, theta, kappa)
+    else:
+        e = e_twin = np.zeros(branch.shape[0])
+    l0 = np.logaddexp(np.log1p(-hazard) + branch, np.log(hazard)) - np.logaddexp(
+        np.log(hazard) + branch, np.log1p(-hazard)
+    )
+    there = e_twin + power * d_obs
+    log_z = np.logaddexp(-np.logaddexp(0.0, -l0) + e, -np.logaddexp(0.0, l0) + there)
+    return log_z, l0 + e - there
+
+
 @dataclass(frozen=True)
 class TrackRecord:
     """One frame of history. states (M, order, P) float32, emission (M,) float32 (log p(z | x)),
@@ -691,17 +714,17 @@ class CondensationTracker:
         h = None
         if conf > 0 and cfg.heading_kappa > 0:
             h = self.space.heading(prop.states[:, 0])  # type: ignore[union-attr]
-            e, e_twin = heading_evidence(h, theta, conf * cfg.heading_kappa)
-        else:
-            e = e_twin = np.zeros(n)
-        haz = cfg.flip_probability
-        l0 = prop.branch
-        l0 = np.logaddexp(np.log1p(-haz) + l0, np.log(haz)) - np.logaddexp(
-            np.log(haz) + l0, np.log1p(-haz)
+        # the belief update and the evidence in one compiled loop (kernels.front_back;
+        # front_back_numpy is the NumPy formulation)
+        log_z, belief = kernels.front_back(
+            _c(prop.branch),
+            np.zeros(0) if h is None else _c(h),
+            _c(d_obs),
+            float(theta),
+            float(conf * cfg.heading_kappa),
+            cfg.flip_probability,
+            float(lp),
         )
-        there = e_twin + lp * d_obs
-        log_z = np.logaddexp(-np.logaddexp(0.0, -l0) + e, -np.logaddexp(0.0, l0) + there)
-        belief = l0 + e - there
         swap = belief < -cfg.swap_margin
         if swap.any():
             self._swap_to_twins(prop, swap, d_obs)

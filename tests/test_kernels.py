@@ -8,6 +8,7 @@ import pytest
 from conftest import VIDEO
 
 from mocapcam import descriptor as D
+from mocapcam import kernels
 from mocapcam import tracker as T
 from mocapcam.config import load_config
 from mocapcam.dynamics import Dynamics
@@ -187,6 +188,18 @@ def test_component_log_likelihoods_equal_numpy(model, clip):
         assert np.allclose(fast, ref, rtol=0, atol=1e-5)
 
 
+def test_front_back_equals_numpy():
+    rng = np.random.default_rng(3)
+    branch = np.concatenate([rng.normal(0, 4, 190), [0.0, 50.0, -50.0, 1e-9, 0, 0, 0, 0, 0, 0]])
+    h = rng.uniform(-np.pi, np.pi, 200)
+    d_obs = rng.normal(0, 2, 200)
+    for heading in (h, np.zeros(0)):
+        fast = kernels.front_back(branch, heading, d_obs, 0.7, 1.3, 0.02, 1.0)
+        ref = T.front_back_numpy(branch, heading, d_obs, 0.7, 1.3, 0.02, 1.0)
+        for a, b in zip(fast, ref, strict=True):
+            assert np.allclose(a, b, rtol=1e-13, atol=1e-13)
+
+
 def test_log_transition_equals_numpy(model, clip):
     dyn = model.dynamics
     x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
@@ -234,6 +247,7 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     monkeypatch.setattr(T, "log_expected_density", T.log_expected_density_numpy)
     monkeypatch.setattr(PoseSpace, "twin", PoseSpace.twin_numpy)
     monkeypatch.setattr(PoseSpace, "heading", PoseSpace.heading_numpy)
+    monkeypatch.setattr(kernels, "front_back", T.front_back_numpy)
     monkeypatch.setattr(
         Dynamics, "log_transition_from_mean", Dynamics.log_transition_from_mean_numpy
     )
