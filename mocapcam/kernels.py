@@ -1018,3 +1018,49 @@ def front_back(branch, heading, d_obs, theta, kappa, hazard, power):  # pragma: 
         log_z[i] = _logaddexp(-_logaddexp(0.0, -l0) + e, -_logaddexp(0.0, l0) + there)
         belief[i] = l0 + e - there
     return log_z, belief
+
+
+@njit("UniTuple(float64, 2)(float64[:, ::1], float64, float64)", **_OPTS)
+def travel_fit(ground, fps, speed0):  # pragma: no cover - compiled
+    """tracker._travel_fit: the least-squares ground velocity over the window ground (W, 2)
+    (rows with a NaN skipped; fewer than max(5, W // 2) usable rows: (0, 0)) -> (direction
+    atan2(v_x, v_z), confidence speed^2 / (speed^2 + speed0^2 + 4 se^2))."""
+    W = ground.shape[0]
+    n = 0
+    st = 0.0
+    for t in range(W):
+        if np.isfinite(ground[t, 0]) and np.isfinite(ground[t, 1]):
+            n += 1
+            st += t
+    if n < max(5, W // 2):
+        return 0.0, 0.0
+    tm = st / n
+    gm0 = 0.0
+    gm1 = 0.0
+    for t in range(W):
+        if np.isfinite(ground[t, 0]) and np.isfinite(ground[t, 1]):
+            gm0 += ground[t, 0]
+            gm1 += ground[t, 1]
+    gm0 /= n
+    gm1 /= n
+    sxx = 0.0
+    v0 = 0.0
+    v1 = 0.0
+    for t in range(W):
+        if np.isfinite(ground[t, 0]) and np.isfinite(ground[t, 1]):
+            tc = t - tm
+            sxx += tc * tc
+            v0 += tc * (ground[t, 0] - gm0)
+            v1 += tc * (ground[t, 1] - gm1)
+    v0 /= sxx
+    v1 /= sxx
+    ss = 0.0
+    for t in range(W):
+        if np.isfinite(ground[t, 0]) and np.isfinite(ground[t, 1]):
+            tc = t - tm
+            r0 = ground[t, 0] - gm0 - tc * v0
+            r1 = ground[t, 1] - gm1 - tc * v1
+            ss += r0 * r0 + r1 * r1
+    se2 = ss / max(n - 2, 1) / sxx * fps * fps
+    speed2 = (v0 * v0 + v1 * v1) * fps * fps
+    return np.arctan2(v0, v1), speed2 / (speed2 + speed0 * speed0 + 4.0 * se2)

@@ -334,7 +334,16 @@ def ground_position(silhouette: Silhouette | None, fov_deg: float) -> NDArray[np
 def _travel_fit(ground: NDArray[np.float64], fps: float, speed0: float) -> tuple[float, float]:
     """Least-squares ground velocity over a window ground (W, 2) (NaN rows skipped) ->
     (direction atan2(v_x, v_z) radians, confidence in [0, 1)): speed^2 / (speed^2 +
-    speed0^2 + 4 se^2), speeds in body heights per second, se the velocity's standard error."""
+    speed0^2 + 4 se^2), speeds in body heights per second, se the velocity's standard error.
+    One compiled loop (kernels.travel_fit; `_travel_fit_numpy` the NumPy formulation)."""
+    theta, conf = kernels.travel_fit(_c(ground), float(fps), float(speed0))
+    return float(theta), float(conf)
+
+
+def _travel_fit_numpy(
+    ground: NDArray[np.float64], fps: float, speed0: float
+) -> tuple[float, float]:
+    """`_travel_fit` by NumPy array operations: the reference formulation."""
     ok = np.all(np.isfinite(ground), axis=1)
     if ok.sum() < max(5, len(ground) // 2):
         return 0.0, 0.0
@@ -1078,8 +1087,11 @@ class CondensationTracker:
             return dyn.log_transition(prev, cur[:, 0], scale)
         m = prev.shape[0] // 2
         lt = dyn.log_transition(prev[:m], cur[:, 0], scale)  # (M, 2M): [same | cross]
-        same, cross = lt[:, :m], lt[:, m:]
-        return np.block([[same, cross], [cross, same]])
+        out = np.empty((2 * m, 2 * m))  # np.block's checks cost more than the copies
+        out[:m] = lt
+        out[m:, :m] = lt[:, m:]
+        out[m:, m:] = lt[:, :m]
+        return out
 
     def _smoothed_pose(self, rec: TrackRecord, j: int) -> NDArray[np.float64] | None:
         """Candidate j's pose (j >= M: the twin of stored particle j - M): itself

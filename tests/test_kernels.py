@@ -200,6 +200,15 @@ def test_front_back_equals_numpy():
             assert np.allclose(a, b, rtol=1e-13, atol=1e-13)
 
 
+def test_travel_fit_equals_numpy(clip):
+    g = np.stack([T.ground_position(r.silhouette, 50.0) for r in clip])
+    assert np.isfinite(g[:, 0]).sum() > 40
+    windows = [g[t : t + 15] for t in range(len(g) - 15)] + [g[:4], np.full((15, 2), np.nan)]
+    for w in windows:
+        fast, ref = T._travel_fit(w, 30.0, 0.25), T._travel_fit_numpy(w, 30.0, 0.25)
+        assert fast == pytest.approx(ref, rel=1e-9, abs=1e-12)
+
+
 def test_log_transition_equals_numpy(model, clip):
     dyn = model.dynamics
     x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
@@ -248,6 +257,7 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     monkeypatch.setattr(PoseSpace, "twin", PoseSpace.twin_numpy)
     monkeypatch.setattr(PoseSpace, "heading", PoseSpace.heading_numpy)
     monkeypatch.setattr(kernels, "front_back", T.front_back_numpy)
+    monkeypatch.setattr(T, "_travel_fit", T._travel_fit_numpy)
     monkeypatch.setattr(
         Dynamics, "log_transition_from_mean", Dynamics.log_transition_from_mean_numpy
     )
