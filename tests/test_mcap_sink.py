@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
-from test_rerun_sink import JOINTS, PARENTS, synthetic_frames, synthetic_results
+from test_rerun_sink import JOINTS, PARENTS, synthetic_frames, synthetic_results, with_lagged
 
 from mocapcam.errors import InputError
 from mocapcam.sinks import Sink, place_skeleton
@@ -171,21 +171,11 @@ def test_without_skeleton_and_bad_args(tmp_path: Path) -> None:
 def test_lagged_topic_at_the_frames_it_belongs_to(tmp_path: Path) -> None:
     """A fixed-lag pose arriving with a later frame is written at its own frame's time,
     placed like that frame's skeletons; the file stays readable in log-time order."""
-    import dataclasses
-
-    from mocapcam.containers import LaggedPose
     from mocapcam.sinks.mcap_sink import TOPIC_LAGGED
 
     n, lag = 9, 3
     results = synthetic_results(synthetic_frames(n))
-    with_lag = []
-    for r in results:
-        f = r.frame.index - lag
-        lp = None
-        if f >= 2:
-            src = results[f]
-            lp = LaggedPose(f, src.frame.time_ns, np.zeros(12), src.track_joints)
-        with_lag.append(dataclasses.replace(r, lagged=lp))
+    with_lag = with_lagged(results, lag, lambda f: results[f].track_joints)
     out = tmp_path / "lag.mcap"
     with McapSink(out, joint_names=JOINTS, parents=PARENTS, image=False) as sink:
         for r in with_lag:

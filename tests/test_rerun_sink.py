@@ -173,6 +173,24 @@ def instance_counts(path: Path, entity: str, component: str = "positions") -> li
     return [n for _, n in sorted(rows)]
 
 
+def with_lagged(results: list[FrameResult], lag: int, joints_of) -> list[FrameResult]:
+    """`results` with frame t carrying a fixed-lag pose of frame t - lag (joints_of(t - lag))
+    wherever the tracker was on there (synthetic_results: from frame 2)."""
+    import dataclasses
+
+    from mocapcam.containers import LaggedPose
+
+    out = []
+    for r in results:
+        f = r.frame.index - lag
+        lp = None
+        if f >= 2:
+            t = results[f].frame.time_ns
+            lp = LaggedPose(f, t, np.zeros(12), joints_of(f))
+        out.append(dataclasses.replace(r, lagged=lp))
+    return out
+
+
 def _write(path: Path, results: list[FrameResult], **kw) -> RerunSink:
     rec = open_recording("mocapcam_test", out_path=path)
     h, w = results[0].frame.image.shape[:2]
@@ -544,21 +562,11 @@ def test_reduced_mask_samples_like_opencv_nearest(shape: tuple[int, int]) -> Non
 def test_fixed_lag_poses_are_logged_at_their_own_frames(tmp_path: Path) -> None:
     """A fixed-lag pose arriving with frame t for frame t - lag is logged at frame t - lag,
     placed where that frame's skeleton was, also across a block boundary."""
-    import dataclasses
-
     from rerun.chunk import RrdReader
-
-    from mocapcam.containers import LaggedPose
 
     n, lag = 30, 7
     results = synthetic_results(synthetic_frames(n))
-    with_lag = []
-    for r in results:
-        f = r.frame.index - lag
-        lagged = None
-        if f >= 2:  # the tracker is on from frame 2
-            lagged = LaggedPose(f, f * 33_333_333, np.zeros(12), stick_figure(f / 4) + 5.0)
-        with_lag.append(dataclasses.replace(r, lagged=lagged))
+    with_lag = with_lagged(results, lag, lambda f: stick_figure(f / 4) + 5.0)
     out = tmp_path / "lag.rrd"
     sink = _write(out, with_lag, flush_every=10)
     assert rrd_verify(out).returncode == 0
