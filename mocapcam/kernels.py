@@ -1064,3 +1064,39 @@ def travel_fit(ground, fps, speed0):  # pragma: no cover - compiled
     se2 = ss / max(n - 2, 1) / sxx * fps * fps
     speed2 = (v0 * v0 + v1 * v1) * fps * fps
     return np.arctan2(v0, v1), speed2 / (speed2 + speed0 * speed0 + 4.0 * se2)
+
+
+@njit(
+    "float64[::1](float64[:, ::1], float64[::1], float64[::1], float64[::1], float64, float64)",
+    **_OPTS,
+)
+def fresh_correction(lt, counts, log_j, log_q, eps, f):  # pragma: no cover - compiled
+    """CondensationTracker._fresh_correction after the transition terms lt (U, m): log pi
+    = log sum_u counts_u exp(lt_u) - log sum counts (the previous particles' mixture; a
+    max-shifted log-sum-exp per column), then log of ((1 - eps) pi + eps J) / ((1 - f) pi
+    + f q) relative to (1 - eps) / (1 - f), np.logaddexp's formula (log_j = log J(x),
+    log_q = log p(x | z), (m,))."""
+    U, m = lt.shape
+    out = np.empty(m)
+    lc = np.empty(U)
+    tot = 0.0
+    for u in range(U):
+        lc[u] = np.log(counts[u])
+        tot += counts[u]
+    ltot = np.log(tot)
+    a, b = np.log1p(-eps), np.log(eps)
+    c, d = np.log1p(-f), np.log(f)
+    for j in range(m):
+        top = -np.inf
+        for u in range(U):
+            top = max(top, lt[u, j] + lc[u])
+        if not np.isfinite(top):
+            top = 0.0
+        s = 0.0
+        for u in range(U):
+            s += np.exp(lt[u, j] + lc[u] - top)
+        log_pi = np.log(s) + top - ltot
+        num = _logaddexp(a + log_pi, b + log_j[j])
+        den = _logaddexp(c + log_pi, d + log_q[j])
+        out[j] = num - den - (a - c)
+    return out

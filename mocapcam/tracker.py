@@ -856,6 +856,26 @@ class CondensationTracker:
         """
         eps, f = self.cfg.jump_probability, self.cfg.reinit_fraction
         lt = self.dynamics.log_transition_from_mean(prior_mean, x)  # (U, m)
+        n_prior = lt.shape[0]
+        return kernels.fresh_correction(
+            lt,
+            np.ones(n_prior) if counts is None else counts.astype(np.float64),
+            _c(self.dynamics.log_pose_prior(x)),
+            _c(log_q),
+            float(eps),
+            float(f),
+        )
+
+    def _fresh_correction_numpy(
+        self,
+        prior_mean: NDArray[np.float64],
+        x: NDArray[np.float64],
+        log_q: NDArray[np.float64],
+        counts: NDArray[np.intp] | None = None,
+    ) -> NDArray[np.float64]:
+        """`_fresh_correction` by NumPy array operations: the reference formulation."""
+        eps, f = self.cfg.jump_probability, self.cfg.reinit_fraction
+        lt = self.dynamics.log_transition_from_mean(prior_mean, x)  # (U, m)
         if counts is None:
             log_pi = logsumexp(lt, axis=0) - np.log(lt.shape[0])
         else:

@@ -209,6 +209,19 @@ def test_travel_fit_equals_numpy(clip):
         assert fast == pytest.approx(ref, rel=1e-9, abs=1e-12)
 
 
+def test_fresh_correction_equals_numpy(model, clip):
+    tracker = CondensationTracker(model.dynamics, space=model.pose_space)
+    rng = np.random.default_rng(5)
+    for dens in _observations(model, clip)[::6]:
+        prior = model.dynamics.mean(dens.sample(150, rng)[:, None])
+        x = dens.sample(10, rng)
+        log_q = T.component_log_likelihoods(dens, x).max(axis=1)
+        for counts in (None, rng.integers(1, 4, 150)):
+            fast = tracker._fresh_correction(prior, x, log_q, counts)
+            ref = tracker._fresh_correction_numpy(prior, x, log_q, counts)
+            assert np.allclose(fast, ref, rtol=1e-10, atol=1e-9)
+
+
 def test_log_transition_equals_numpy(model, clip):
     dyn = model.dynamics
     x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
@@ -258,6 +271,9 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     monkeypatch.setattr(PoseSpace, "heading", PoseSpace.heading_numpy)
     monkeypatch.setattr(kernels, "front_back", T.front_back_numpy)
     monkeypatch.setattr(T, "_travel_fit", T._travel_fit_numpy)
+    monkeypatch.setattr(
+        CondensationTracker, "_fresh_correction", CondensationTracker._fresh_correction_numpy
+    )
     monkeypatch.setattr(
         Dynamics, "log_transition_from_mean", Dynamics.log_transition_from_mean_numpy
     )
