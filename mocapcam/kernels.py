@@ -1100,3 +1100,56 @@ def fresh_correction(lt, counts, log_j, log_q, eps, f):  # pragma: no cover - co
         den = _logaddexp(c + log_pi, d + log_q[j])
         out[j] = num - den - (a - c)
     return out
+
+
+@njit(
+    "Tuple((float64[:, ::1], float64[::1], int64[::1]))(float64[:, ::1], float64[::1], "
+    "float64[:, ::1], int64)",
+    **_OPTS,
+)
+def particle_modes(x, w, comp, n_modes):  # pragma: no cover - compiled
+    """CondensationTracker._modes: particles x (N, P) with weights w (N,) clustered by
+    their most responsible component (first argmax of comp (N, K)); the clusters' masses
+    (weights summed in particle order), the n_modes heaviest with mass > 0 (stable
+    order), their weighted means and renormalised masses. Returns modes (M, P), weights
+    (M,), components (M,)."""
+    N, P = x.shape
+    K = comp.shape[1]
+    lab = np.empty(N, np.int64)
+    mass = np.zeros(K)
+    for i in range(N):
+        best = 0
+        for k in range(1, K):
+            if comp[i, k] > comp[i, best]:
+                best = k
+        lab[i] = best
+        mass[best] += w[i]
+    order = np.empty(K, np.int64)
+    for k in range(K):  # stable sort by decreasing mass
+        pos = k
+        while pos > 0 and mass[order[pos - 1]] < mass[k]:
+            order[pos] = order[pos - 1]
+            pos -= 1
+        order[pos] = k
+    M = 0
+    while M < min(n_modes, K) and mass[order[M]] > 0:
+        M += 1
+    modes = np.zeros((M, P))
+    mw = np.empty(M)
+    comps = np.empty(M, np.int64)
+    tot = 0.0
+    for q in range(M):
+        comps[q] = order[q]
+        mw[q] = mass[order[q]]
+        tot += mw[q]
+    for i in range(N):
+        for q in range(M):
+            if lab[i] == comps[q]:
+                wi = w[i]
+                for p in range(P):
+                    modes[q, p] += wi * x[i, p]
+    for q in range(M):
+        for p in range(P):
+            modes[q, p] /= mw[q]
+        mw[q] /= tot
+    return modes, mw, comps

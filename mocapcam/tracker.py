@@ -890,7 +890,14 @@ class CondensationTracker:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
         """Cluster particles x (N, P) with weights w (N,) by their most responsible density
         component (argmax of comp (N, K)); weighted mean per cluster; top n_modes by weight,
-        renormalised. Returns modes (M, P), weights (M,), and each mode's component index (M,)."""
+        renormalised. Returns modes (M, P), weights (M,), and each mode's component index (M,).
+        One compiled loop (kernels.particle_modes; `_modes_numpy` the NumPy formulation)."""
+        return kernels.particle_modes(_c(x), _c(w), _c(comp), self.cfg.n_modes)
+
+    def _modes_numpy(
+        self, x: NDArray[np.float64], w: NDArray[np.float64], comp: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+        """`_modes` by NumPy array operations: the reference formulation."""
         k = comp.shape[1]
         lab = np.argmax(comp, axis=1)
         mass = np.bincount(lab, weights=w, minlength=k)

@@ -222,6 +222,20 @@ def test_fresh_correction_equals_numpy(model, clip):
             assert np.allclose(fast, ref, rtol=1e-10, atol=1e-9)
 
 
+def test_particle_modes_equal_numpy(model, clip):
+    tracker = CondensationTracker(model.dynamics, space=model.pose_space)
+    rng = np.random.default_rng(6)
+    for dens in _observations(model, clip)[::6]:
+        x = dens.sample(200, rng)
+        comp = T.component_log_likelihoods(dens, x)
+        w = rng.dirichlet(np.ones(200))
+        w[:20] = 0.0  # particles of no weight
+        fast, ref = tracker._modes(x, w, comp), tracker._modes_numpy(x, w, comp)
+        assert np.allclose(fast[0], ref[0], rtol=0, atol=1e-12)
+        assert np.allclose(fast[1], ref[1], rtol=0, atol=1e-14)
+        assert np.array_equal(fast[2], ref[2])
+
+
 def test_log_transition_equals_numpy(model, clip):
     dyn = model.dynamics
     x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
@@ -271,6 +285,7 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     monkeypatch.setattr(PoseSpace, "heading", PoseSpace.heading_numpy)
     monkeypatch.setattr(kernels, "front_back", T.front_back_numpy)
     monkeypatch.setattr(T, "_travel_fit", T._travel_fit_numpy)
+    monkeypatch.setattr(CondensationTracker, "_modes", CondensationTracker._modes_numpy)
     monkeypatch.setattr(
         CondensationTracker, "_fresh_correction", CondensationTracker._fresh_correction_numpy
     )
