@@ -32,6 +32,10 @@ from .model import PoseModel
 SPLIT_LABELS = {"test_a": "A", "test_b": "B", "c": "C", "test_d": "D", "test_e": "E"}
 #: table names of the model.REGRESSORS entries
 REGRESSOR_LABELS = {"refined": "refined", "mixture": "paper mixture"}
+#: [refine] settings of issue 10.6 (per-frame accuracy: the top answer below kernel ridge on
+#: every set), not the default: the tracker does worse on them (see refine.RefineConfig)
+REFINE_PER_FRAME = {"max_basis": 6000, "alpha": 2e-3, "fallback": "auto", "correction": "auto"}
+_REFINE_PER_FRAME_TEXT = "max_basis 6000, alpha 2e-3, fallback auto"
 PAPER = {"A": (62, 28, 10, 6.14, 4.84), "B": (65, 28, 6, 7.40, 5.37), "C": (72, 23, 5, 6.14, 4.55)}
 
 
@@ -320,8 +324,8 @@ def evaluate_small_sets(
     drawn from the training split, targets the pelvis-relative camera-frame joints (J*3,
     mm); tested on n_test rows of each test split. Mean 3D joint error (mm) of the top and
     best-of-4 answers for the refined model (cross-validated correction, the old fixed 0.7,
-    and without the top mode's fallback toward the regression), the paper's mixture,
-    nearest neighbours and kernel ridge."""
+    and REFINE_PER_FRAME: the top mode's fallback toward the regression), the paper's
+    mixture, nearest neighbours and kernel ridge."""
     from .baselines import KernelRidge, NearestNeighbour
     from .model import make_regressor
 
@@ -338,8 +342,8 @@ def evaluate_small_sets(
         "refined, correction 0.7": make_regressor(
             "refined", cfg.with_section("refine", correction=0.7)
         ),
-        "refined, fallback off": make_regressor(
-            "refined", cfg.with_section("refine", correction="auto", fallback="off")
+        "refined, 10.6 config": make_regressor(
+            "refined", cfg.with_section("refine", **REFINE_PER_FRAME)
         ),
         "paper mixture": make_regressor("mixture", cfg),
     }
@@ -369,7 +373,7 @@ def evaluate_small_sets(
         out["sets"][lab] = res
     auto = fitted["refined, correction auto"]
     out["correction_chosen"] = float(auto.correction_)
-    out["fallback_chosen"] = _fallback_name(auto.fallback_)
+    out["fallback_chosen"] = _fallback_name(fitted["refined, 10.6 config"].fallback_)
     return out
 
 
@@ -495,8 +499,9 @@ def _format_small(sm: dict[str, Any] | None) -> list[str]:
             f"small sets, trained from descriptors alone ({sm['n_train']} training rows, 3D joint "
             f"targets; {sm['n_test']} test rows per set): mean 3D joint error (mm) top / best of "
             "4; "
-            f"cross-validated correction chosen: {sm['correction_chosen']:.2f}; top-mode "
-            f"fallback: {sm.get('fallback_chosen', '-')}"
+            f"cross-validated correction chosen: {sm['correction_chosen']:.2f}; 10.6 config "
+            f"(refine {_REFINE_PER_FRAME_TEXT}) top-mode fallback: "
+            f"{sm.get('fallback_chosen', '-')}"
         ),
     ]
     sets = list(sm["sets"])

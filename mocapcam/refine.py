@@ -67,11 +67,14 @@ class RefineConfig:
     """Settings of the refined (kernel regressor + neighbour modes) model.
 
     degree: Bhattacharyya polynomial kernel exponent (paper §3: 6).
-    max_basis: kernel ridge basis size (a seeded random subset of the training set). 6000:
-      on the 15k-row synth set the held-out-clip error falls with the basis (3000 -> 4500:
-      23.07 -> 22.96 deg) and the top answer is the regression where the modes do not pay.
-    alpha: kernel ridge weight, scale-free as baselines.KernelRidgeConfig.alpha (2e-3: the
-      smallest held-out-clip error of 1e-3, 2e-3, 4e-3 at 3000 and 4500 basis functions).
+    max_basis: kernel ridge basis size (a seeded random subset of the training set).
+    alpha: kernel ridge weight, scale-free as baselines.KernelRidgeConfig.alpha.
+    (Issue 10.6, per-frame accuracy: max_basis 6000, alpha 2e-3, fallback "auto" put the top
+    answer below kernel ridge on every `mocapcam eval` set, D included (the 15k-row synth
+    set: held-out-clip error 23.07 -> 22.96 deg from 3000 to 4500 basis functions, alpha
+    2e-3 the best of 1e-3, 2e-3, 4e-3), but the tracker does worse on those estimates
+    (eval-directions joint error +5 mm on both suites) and the model costs +0.1 ms/frame:
+    not the default.)
     n_neighbors: training neighbours that vote for the modes of one query.
     weight_scale: neighbour weight exp(-d^2 / 2h^2) with h = weight_scale * the distance to
       the 5th neighbour (adaptive bandwidth) for the mode probabilities.
@@ -85,7 +88,8 @@ class RefineConfig:
     fallback: "auto" = the top mode is r(z) + beta(d1) (mode - r(z)), beta a logistic in
       log d1 (non-increasing) fitted on held-out calibration queries, or 0 or 1 when the
       fit does not clearly beat them, so the top answer is the regressor's where the
-      neighbour modes do not pay on held-out clips; "off" = the top mode as found (beta = 1).
+      neighbour modes do not pay on held-out clips; "off" = the top mode as found (beta = 1;
+      the default: the tracker wants the modes as found, see above).
     residuals: "in_sample" (x_i - r(z_i) under the final regressor: the samples are the
       neighbours' poses moved by r(z) - r(z_i), so the regressor's own estimation noise
       cancels) or "out_of_fold" (x_i - r_oof(z_i), honest test-time errors).
@@ -102,15 +106,15 @@ class RefineConfig:
     """
 
     degree: int = 6
-    max_basis: int = 6000
-    alpha: float = 2e-3
+    max_basis: int = 3000
+    alpha: float = 1e-3
     n_neighbors: int = 40
     weight_scale: float = 1.0
     median_scale: float = 0.5
     mode_radius: float = 0.36
     median_step: float = 2.0
     n_modes: int = 4
-    fallback: Literal["auto", "off"] = "auto"
+    fallback: Literal["auto", "off"] = "off"
     residuals: Literal["in_sample", "out_of_fold"] = "in_sample"
     correction: float | Literal["auto"] = "auto"
     n_folds: int = 4

@@ -54,7 +54,7 @@ def test_eval_table_on_a_small_dataset(small_model_path, small_dataset, small_co
     assert "presence p(human)" in text and "small sets" in text
     small = report["small_sets"]["sets"]
     assert set(small) == labels
-    assert all("refined, fallback off" in res for res in small.values())
+    assert all("refined, 10.6 config" in res for res in small.values())
     assert "top-mode fallback: " + report["small_sets"]["fallback_chosen"] in text
     for res in small.values():
         for top, best in res.values():

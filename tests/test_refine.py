@@ -320,8 +320,9 @@ def test_top_mode_falls_back_to_the_regression_where_neighbours_do_not_pay() -> 
 
     Z, X, _ = noisy_neighbours(1500, 3)
     Zq, _, clean = noisy_neighbours(400, 4)
-    auto = RefinedMixture(SMALL).fit(Z, X)
-    off = RefinedMixture(replace(SMALL, fallback="off")).fit(Z, X)
+    auto = RefinedMixture(replace(SMALL, fallback="auto")).fit(Z, X)
+    off = RefinedMixture(SMALL).fit(Z, X)
+    assert SMALL.fallback == "off"  # the default
     assert off.fallback_.tolist() == list(FALLBACK_OFF)
     assert auto.fallback_.tolist() != list(FALLBACK_OFF)
     r = auto.regress(Zq)
@@ -341,9 +342,13 @@ def test_top_mode_falls_back_to_the_regression_where_neighbours_do_not_pay() -> 
 def test_no_fallback_where_the_modes_pay(fitted) -> None:
     """The two-valued mapping: the (hedged) top mode is as good as the regression's average
     of the branches on held-out rows, so it stays a mode (no clear gain, no fallback)."""
+    from dataclasses import replace
+
     from mocapcam.refine import FALLBACK_OFF
 
-    assert fitted[0].fallback_.tolist() == list(FALLBACK_OFF)
+    _, Z, X = fitted
+    auto = RefinedMixture(replace(SMALL, fallback="auto")).fit(Z, X)
+    assert auto.fallback_.tolist() == list(FALLBACK_OFF)
 
 
 def test_model_saved_before_the_fallback_loads_without_it(fitted) -> None:
