@@ -751,6 +751,8 @@ class RefinedMixture:
         regressions r (M, P), beta (M,) by default the fitted weight of the nearest
         distances d1 (M,)."""
         if beta is None:
+            if self.fallback_[0] >= FALLBACK_OFF[0] and self.fallback_[1] == 0.0:
+                return  # beta = 1: the modes as found, bit for bit (and no cost)
             beta = _fallback_weight(self.fallback_, d1, self.distance_ref_)
         top -= r
         top *= beta[:, None]
