@@ -595,7 +595,10 @@ class PoseSpace:
         is pi - heading."""
         xx = self._check_x(x)
         self._mirror()
-        return kernels.heading(np.require(xx, np.float64, ("C", "W")), self._forward_axis)
+        w = ("C", "W")
+        return kernels.heading(
+            np.require(xx, np.float64, w), np.require(self._forward_axis, np.float64, w)
+        )
 
     def heading_numpy(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """`heading` by NumPy array operations: the reference formulation of the kernel."""

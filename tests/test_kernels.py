@@ -298,3 +298,32 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     assert np.array_equal(np.isfinite(fast[:, 0]), tracked)
     assert np.allclose(fast[tracked], ref[tracked], rtol=0, atol=1e-6)
     assert np.allclose(fast_smooth[tracked], ref_smooth[tracked], rtol=0, atol=1e-5)
+
+
+# ---------------------------------------------------------------------- inputs
+def test_read_only_inputs(model, clip, descriptors):
+    """The kernels' signatures take writeable C arrays: read-only inputs (memory maps,
+    frozen buffers) are copied by the wrappers, not refused."""
+
+    def frozen(a):
+        a = np.array(a)
+        a.setflags(write=False)
+        return a
+
+    contour = frozen(np.asarray(clip[10].silhouette.contour, np.float64))
+    assert np.array_equal(
+        model.descriptor.transform_contour(contour),
+        model.descriptor.transform_contour(contour.copy()),
+    )
+    z = frozen(descriptors[0])
+    a, b = model.estimate_descriptors(z[None])[0], model.estimate_descriptors(z.copy()[None])[0]
+    assert np.array_equal(a.density.means, b.density.means)
+    x = frozen(np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None]))
+    space = model.pose_space
+    assert np.array_equal(space.joints_camera(x), space.joints_camera(x.copy()))
+    assert np.array_equal(space.twin(x), space.twin(x.copy()))
+    assert np.array_equal(space.heading(x), space.heading(x.copy()))
+    q = frozen(model.regressor._features(descriptors[:1]).astype(np.float32))
+    assert np.array_equal(
+        model.regressor._index.query(q, 40)[1], model.regressor._index.query(q.copy(), 40)[1]
+    )
