@@ -180,6 +180,7 @@ def _pipeline(path: Path, model: PoseModel, cfg: Config, frames: int, rrd: Path 
     source = open_source("video", str(path), max_frames=frames)
     # forward kinematics (FrameResult joints) only when a sink consumes them
     pipe = Pipeline(model, cfg, seed=0, joints=rrd is not None)
+    pipe.prime(source)  # as `mocapcam run video` does before the stream (not timed here)
     pipe.clock = time.thread_time
     decode: dict[str, float] = {}
     clock = _Clock()
