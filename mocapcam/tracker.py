@@ -19,6 +19,12 @@ Self-(re)initialisation:
   particles is replaced by fresh draws from the current mixture, importance weighted
   against a small per-frame jump probability (so they take over only from a poor track).
 
+Heading (with a pose space): each particle carries its front/back belief (the
+depth-mirror twin), the travel direction on the ground plane weighs the heading (walkers
+face where they go), and the dynamics include a jump that turns the pose to face the
+travel direction (`heading_jump`), so that a heading the observation misses for seconds
+(sideways walks) is still proposed.
+
 Proposal: plain Condensation ("prior": propagate, weight by p(z | x)) or, the default, the
 "optimal" proposal for a Gaussian-mixture observation (each particle drawn from its
 dynamics prior times the mixture, weighted by the predictive likelihood), which keeps 200
@@ -31,6 +37,7 @@ particle filters"), per tracked segment.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -87,7 +94,12 @@ class TrackerConfig:
     component's weight given to its depth-mirror twin (0.5: the silhouette says nothing about
     front/back; 0 disables twins and travel evidence); heading_kappa: von Mises concentration
     of the heading about the travel direction at full confidence (walkers face where they
-    go); flip_probability: the per-frame hazard that the front/back branch changes (each
+    go; the causal filter's confidence is capped by how steady the direction has been, see
+    _travel_steady); heading_jump: the dynamics' per-frame probability, at full travel confidence,
+    that a particle's pose turns (root yaw) to face the travel direction (the proposal
+    draws such jumps at the same rate, so the weights stay exact; 0 disables them: then
+    a heading the observation keeps missing is never among the particles);
+    flip_probability: the per-frame hazard that the front/back branch changes (each
     particle's belief about it leaks towards 1/2 by this much per frame); travel_window:
     frames of image trajectory for the travel direction;
     travel_speed: ground speed (body heights per second) at which the travel direction's
@@ -119,7 +131,8 @@ class TrackerConfig:
     smooth_output: Literal["mode", "particle"] = "mode"
     off_frames: int = 8
     twin_weight: float = 0.5
-    heading_kappa: float = 2.0
+    heading_kappa: float = 6.0
+    heading_jump: float = 0.05
     flip_probability: float = 0.02
     swap_margin: float = 3.0
     travel_window: int = 15
@@ -145,6 +158,7 @@ class TrackerConfig:
         "off_frames": Interval(1, 100_000),
         "twin_weight": Interval(0.0, 1.0, "left"),
         "heading_kappa": Interval(0.0, 1000.0),
+        "heading_jump": Interval(0.0, 1.0, "left"),
         "flip_probability": Interval(0.0, 0.5, "neither"),
         "swap_margin": Interval(0.0, 100.0),
         "travel_window": Interval(3, 10_000),
@@ -380,6 +394,21 @@ def travel_directions(
             lo, hi = max(0, t - half), min(n, t + half + 1)
             theta[t], conf[t] = _travel_fit(ground[lo:hi], fps, cfg.travel_speed)
     return theta, conf
+
+
+def turn_heading(x: NDArray[np.float64], delta: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Pose vectors x (N, P) (or states (N, order, P)) with the root turned about the
+    camera's vertical (y) axis by delta (N,) radians: the first 6 entries are the root's
+    6-D rotation in the camera frame (two columns, each rotated by R_y(delta)), so
+    PoseSpace.heading grows by exactly delta; the body's local rotations are unchanged."""
+    out = np.array(x, dtype=np.float64, copy=True)
+    d = np.asarray(delta, dtype=np.float64).reshape((-1,) + (1,) * (out.ndim - 2))
+    c, s = np.cos(d), np.sin(d)
+    for o in (0, 3):
+        a, b = out[..., o].copy(), out[..., o + 2].copy()
+        out[..., o] = c * a + s * b
+        out[..., o + 2] = c * b - s * a
+    return out
 
 
 def heading_evidence(
@@ -662,11 +691,12 @@ class CondensationTracker:
         cfg, dyn, n = self.cfg, self.dynamics, self.cfg.n_particles
         parents = self._parents
         prior_mean = dyn.mean(self._distinct)  # (U, P), one row per distinct particle
+        prev, means, rows, jump = self._heading_jumps(prior_mean)
         if cfg.proposal == "optimal":
-            x, log_pred = optimal_proposal(prior_mean, dyn.noise_var, density, self.rng, parents)
-            states = dyn.advance(self.particles, x)
+            x, log_pred = optimal_proposal(means, dyn.noise_var, density, self.rng, rows)
+            states = dyn.advance(prev, x)
         else:
-            states = dyn.step_from_mean(self.particles, prior_mean[parents], self.rng)
+            states = dyn.step_from_mean(prev, means[rows], self.rng)
         m = round(cfg.reinit_fraction * n)
         where = self.rng.choice(n, size=m, replace=False) if m else np.zeros(0, np.intp)
         states[where] = self._fresh(density, m)
@@ -685,7 +715,41 @@ class CondensationTracker:
         if self.resolves_twins:
             branch = np.zeros(n) if self._branch is None else self._branch.copy()
             branch[where] = 0.0
+            branch[jump] = 0.0
         return _Proposal(states, lobs, lpdf, comp, log_corr, False, branch)
+
+    def _heading_jumps(
+        self, prior_mean: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp], NDArray[np.intp]]:
+        """The dynamics' re-orientation jump: with probability heading_jump x the travel
+        confidence per particle and frame, the previous pose is turned (root yaw, every
+        time slice of the state) to face the travel direction before the AR step. The
+        proposal draws the jumps with the prior's own probability, so the importance
+        weights need no correction; the observation and the heading evidence then weigh
+        the turned particles against the others. So a heading the observation keeps
+        missing (sideways walks) is among the particles for the weights to find.
+        Returns the previous states (N, order, P), the prior means (U + J, P), each
+        particle's row in them (N,) and the turned particles (J,)."""
+        # (the fresh draws' importance correction keeps the jump-free prior: the jump's
+        # share of it is at most heading_jump)
+        cfg, n, parents = self.cfg, self.cfg.n_particles, self._parents
+        none = np.zeros(0, np.intp)
+        if not self.resolves_twins or cfg.heading_jump == 0:
+            return self.particles, prior_mean, parents, none  # type: ignore[return-value]
+        theta, conf = self._travel_steady()
+        p = cfg.heading_jump * conf
+        if p <= 0:
+            return self.particles, prior_mean, parents, none  # type: ignore[return-value]
+        jump = np.flatnonzero(self.rng.random(n) < p)
+        if not jump.size:
+            return self.particles, prior_mean, parents, none  # type: ignore[return-value]
+        prev = self.particles.copy()  # type: ignore[union-attr]
+        h = self.space.heading(prev[jump, 0])  # type: ignore[union-attr]
+        prev[jump] = turn_heading(prev[jump], theta - h)
+        means = np.concatenate([prior_mean, self.dynamics.mean(prev[jump])])
+        rows = parents.copy()  # type: ignore[union-attr]
+        rows[jump] = prior_mean.shape[0] + np.arange(jump.size)
+        return prev, means, rows, jump
 
     def _lost_test(self, prop: _Proposal, density: PoseDensity) -> float:
         """Mean particle likelihood (log); counts frames whose per-dimension log ratio to
@@ -717,7 +781,7 @@ class CondensationTracker:
         if not self.resolves_twins or prop.branch is None:
             return np.zeros(n)
         cfg = self.cfg
-        theta, conf = self._travel_now()
+        theta, conf = self._travel_steady()
         lp = cfg.likelihood_power
         d_obs = self._twin_log_ratio(prop.comp)  # log p(z | twin x) - log p(z | x)
         h = None
@@ -1043,6 +1107,25 @@ class CondensationTracker:
         tc = travel_direction(np.array(self._ground), self.dynamics.fps, self.cfg)
         self._travel_log.append((t, tc))
         return tc
+
+    def _travel_steady(self) -> tuple[float, float]:
+        """The causal filter's travel direction: the latest estimate (theta, conf), its
+        confidence capped by how steady the direction has been, min(conf, mean of
+        conf_j max(0, cos(theta_j - theta)) over the frames j of the last
+        travel_window // 2 + 1 that have an estimate). The causal window lags a turn by
+        half its length and swings on noisy ground positions (a high camera); a strong
+        heading_kappa would then hold the old direction or chase the noise. The smoother
+        keeps the plain estimate of its centred window (_travel_at)."""
+        theta, conf = self._travel_now()
+        if conf <= 0:
+            return theta, conf
+        t, half = len(self._records), self.cfg.travel_window // 2
+        agree = [
+            c * max(0.0, math.cos(th - theta))
+            for f, (th, c) in self._travel_log
+            if f >= t - half and c > 0
+        ]  # holds the latest frame's own estimate (conf > 0): never empty
+        return theta, min(conf, sum(agree) / len(agree))
 
     def _travel_at(self, f: int) -> tuple[float, float]:
         """Travel direction and confidence of frame f from the window centred on it: the

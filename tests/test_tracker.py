@@ -416,6 +416,78 @@ def test_walk_towards_the_camera_is_tracked_with_the_right_heading():
     assert _flipped(space, pose0[settled], x[settled]).mean() > 0.5
 
 
+def _walk_sideways(space, frames: int = 150, wrong_deg: float = 115.0, seed: int = 0):
+    """A Bandai walk across the picture (travel along camera +x, 6 m away, level camera
+    f = 386 px, 640x360): truth x (T, P), and per frame a PoseEstimate whose likelier
+    component is the truth with the root turned by wrong_deg about the vertical (the
+    regressor's sideways failure: neither facing left nor right), the other the truth;
+    the first 20 frames hold the wrong one only. Root variances broad, as the model's."""
+    from conftest import BANDAI
+
+    from mocapcam.containers import Silhouette
+    from mocapcam.motion import load_motion
+    from mocapcam.tracker import turn_heading
+
+    walk = load_motion(BANDAI / "dataset-1_walk_normal_001.bvh")
+    pel = walk.joint_positions()[:, walk.skeleton.index(space.pelvis)]
+    d = pel[-1] - pel[0]
+    yaw = np.arctan2(d[0], d[2]) - np.pi / 2  # travel onto world +X
+    c, s = np.cos(yaw), np.sin(yaw)
+    r_cw = np.diag([1.0, -1.0, -1.0]) @ np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
+    x = space.encode(walk, r_cw)[:frames]
+    along = (pel[:frames] - pel[0]) @ (d / np.linalg.norm(d))  # mm travelled
+    rng = np.random.default_rng(seed)
+    wrong = turn_heading(x, np.full(frames, np.radians(wrong_deg)))
+    var = np.full(space.dim, 0.03**2)
+    var[:6] = 0.05
+    f, depth = 386.0, 6000.0
+    estimates, silhouettes = [], []
+    for t in range(frames):
+        if t < 20:
+            w, means = np.ones(1), wrong[t : t + 1]
+        else:
+            w, means = np.array([0.6, 0.4]), np.stack([wrong[t], x[t]])
+        means = means + rng.normal(0, 0.03, means.shape)
+        dens = PoseDensity(w, means, np.broadcast_to(var, means.shape).copy())
+        estimates.append(PoseEstimate(dens, 0.95, np.zeros(2)))
+        h = f * 1700.0 / depth * (1 + rng.normal(0, 0.01))
+        u = 320.0 + f * (along[t] - 3000.0) / depth
+        bbox = (round(u - 0.15 * h), round(300.0 - h), round(0.3 * h), round(h))
+        silhouettes.append(
+            Silhouette(
+                np.zeros((360, 640), np.uint8), 1.0, np.zeros((0, 2), np.float32), bbox, True
+            )
+        )
+    return x, estimates, silhouettes
+
+
+def test_sideways_walk_turns_to_its_travel_direction():
+    """Issue 10.2, sideways: the observation's likelier mode faces 115 degrees off and the
+    particles never reach the right heading by the dynamics' small steps; the heading jump
+    (particles turned to face the travel direction) puts it among them, and the weights
+    keep it. Without the jump the tracker stays on the wrong heading."""
+    from mocapcam.model import PoseModel
+
+    model = PoseModel.load()
+    space = model.pose_space
+    x, estimates, silhouettes = _walk_sideways(space)
+    settled = np.arange(50, len(x))  # travel window filled, then a second
+    top = np.stack([e.density.means[0] for e in estimates])
+    assert _flipped(space, top[settled], x[settled]).all()  # the top mode is always wrong
+    out = {}
+    for jump in (0.0, TrackerConfig().heading_jump):
+        tracker = CondensationTracker(
+            model.dynamics, TrackerConfig(heading_jump=jump), seed=0, space=space
+        )
+        states = [tracker.update(e, s) for e, s in zip(estimates, silhouettes, strict=True)]
+        assert all(s.tracked for s in states[2:]) and tracker.switches == 1
+        pose = np.stack([s.pose for s in states])
+        out[jump] = (pose, tracker.lagged(), tracker.smooth())
+    assert _flipped(space, out[0.0][0][settled], x[settled]).mean() > 0.5
+    for y in out[TrackerConfig().heading_jump]:  # tracker, fixed-lag, smoothed
+        assert _flipped(space, y[settled], x[settled]).mean() <= 0.05
+
+
 def test_on_off_does_not_flicker_on_presence_dips(dynamics):
     """A clean walk whose presence drops to 0.12 on a fifth of the frames (issue 10.5):
     one switch on, none off."""
