@@ -125,7 +125,7 @@ def sample_contour(contour: NDArray, n: int) -> NDArray[np.float64]:
     Starts at contour[0]; linear interpolation on the cumulative arc length (one compiled
     loop, kernels.sample_contour; `sample_contour_numpy` is the same with np.interp).
     """
-    c = np.require(contour, np.float64, ("C", "W"))  # the kernel's signature: writeable C
+    c = kernels.arg(contour, np.float64)  # the kernel's signature: writeable C
     out = kernels.sample_contour(c, int(n))
     if n and np.isnan(out[0, 0]) and np.all(np.isfinite(c)):
         raise ShapeError("contour has zero length (all points coincide)")
@@ -227,7 +227,7 @@ def shape_contexts(
     """
     if n_angular % 4:
         return shape_contexts_numpy(points, n_radial, n_angular, r_inner, r_outer)
-    p = np.require(points, np.float32, ("C", "W"))
+    p = kernels.arg(points, np.float32)
     slopes, lut, lut_rev = _angle_tables(n_angular)
     radial = _radial_factors(n_radial, float(r_inner), float(r_outer))
     out = kernels.shape_context_counts(p, n_radial, n_angular, radial, slopes, lut, lut_rev)

@@ -388,12 +388,11 @@ class Dynamics:
         x = np.asarray(x_next, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.dim:
             raise ShapeError(f"x_next must have shape (N, {self.dim}), got {x.shape}")
-        w = ("C", "W")
         return kernels.log_transition(
-            np.require(mu, np.float64, w),
-            np.require(x, np.float64, w),
-            np.require(self._dinv, np.float64, w),
-            np.require(self._u, np.float64, w),
+            kernels.arg(mu, np.float64),
+            kernels.arg(x, np.float64),
+            kernels.arg(self._dinv, np.float64),
+            kernels.arg(self._u, np.float64),
             self._logdet,
             float(scale),
         )

@@ -19,9 +19,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["sample_contour", "shape_context_counts", "soft_vote"]
+__all__ = ["arg", "sample_contour", "shape_context_counts", "soft_vote"]
 
 _OPTS = {"cache": True, "fastmath": False, "nogil": True, "boundscheck": False}
+
+
+def arg(a, dtype) -> np.ndarray:
+    """a as the kernels' signatures take it: a writeable C-contiguous array of dtype; a
+    itself when it is one already (checked in ~0.3 us, where np.require's general path
+    costs ~4 us: a frame passes ~40 arrays to kernels), else a copy (read-only inputs,
+    views, other dtypes)."""
+    if type(a) is np.ndarray and a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.require(a, dtype, ("C", "W"))
 
 
 # ---------------------------------------------------------------------- descriptor

@@ -216,7 +216,7 @@ class ProjectedKnn:
     """
 
     def __init__(self, S: NDArray[np.floating], dims: int = 24, batch: int = 16) -> None:
-        S = np.require(S, np.float32, ("C", "W"))  # the kernel's signature: writeable C
+        S = kernels.arg(S, np.float32)  # the kernel's signature: writeable C
         if S.ndim != 2 or S.shape[0] == 0:
             raise ShapeError(f"ProjectedKnn needs rows S (N, D), got {S.shape}")
         self.S = S
@@ -251,7 +251,7 @@ class ProjectedKnn:
         """One query in one compiled loop (kernels.projected_knn); `_one_numpy` is the same
         search with NumPy calls (distances equal to float32 rounding)."""
         dist, idx = kernels.projected_knn(
-            np.require(q, np.float32, ("C", "W")),
+            kernels.arg(q, np.float32),
             self.mu,
             self.axes,
             self.ext_t,

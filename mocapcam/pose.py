@@ -372,7 +372,7 @@ class PoseSpace:
         """x (N, P) -> (N, J', 3) mm: `joint_names` in camera axes relative to the pelvis
         (forward kinematics from the camera-frame pelvis orientation), in one compiled loop
         (kernels.joints_fk; `joints_camera_numpy` is the NumPy formulation)."""
-        x = np.require(self._check_x(x), np.float64, ("C", "W"))
+        x = kernels.arg(self._check_x(x), np.float64)
         parents, trans, rest, body_slot = self._fk_arrays()
         return kernels.joints_fk(x, body_slot, parents, trans, rest)
 
@@ -535,7 +535,7 @@ class PoseSpace:
         xx = self._check_x(x)
         gather = self._twin_gather()
         if gather is not None:  # one compiled loop (kernels.twin_gather)
-            v = kernels.twin_gather(np.require(xx, np.float64, ("C", "W")), *gather)
+            v = kernels.twin_gather(kernels.arg(xx, np.float64), *gather)
             return v[0] if single else v
         return self.twin_numpy(x)
 
@@ -595,9 +595,8 @@ class PoseSpace:
         is pi - heading."""
         xx = self._check_x(x)
         self._mirror()
-        w = ("C", "W")
         return kernels.heading(
-            np.require(xx, np.float64, w), np.require(self._forward_axis, np.float64, w)
+            kernels.arg(xx, np.float64), kernels.arg(self._forward_axis, np.float64)
         )
 
     def heading_numpy(self, x: NDArray[np.float64]) -> NDArray[np.float64]:

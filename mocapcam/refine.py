@@ -806,8 +806,8 @@ class RefinedMixture:
         means, mass = kernels.refined_modes(
             self.correction_ * r,
             self._res,
-            np.require(idx, np.int64, ("C", "W")),
-            np.require(d, np.float64, ("C", "W")),
+            kernels.arg(idx, np.int64),
+            kernels.arg(d, np.float64),
             r,
             cfg.mode_radius * self.residual_scale_,
             cfg.weight_scale,
@@ -819,14 +819,14 @@ class RefinedMixture:
         self._fall_back(means[:, 0], r, d[:, 0])
         w, presence = kernels.refined_tail(
             mass,
-            np.require(d[:, 0], np.float64, ("C", "W")),
-            np.require(score, np.float64, ("C", "W")),
+            kernels.arg(d[:, 0], np.float64),
+            kernels.arg(score, np.float64),
             self.temperature_,
             self.temperature_slope_,
             self.distance_ref_,
             float(self.u_range_[0]),
             float(self.u_range_[1]),
-            np.require(self.presence_coef_, np.float64, ("C", "W")),
+            kernels.arg(self.presence_coef_, np.float64),
         )
         return DensityBatch(w, means, self.noise_, presence)
 
@@ -836,7 +836,7 @@ class RefinedMixture:
         """S (1, D), r(z) (1, P) and the presence score (1,) of one descriptor (D,) float64;
         the errors of check_histograms."""
         status, s, out = kernels.refined_head(
-            np.require(z, np.float64, ("C", "W")), self._basis32_t, self._coef32, self.cfg.degree
+            kernels.arg(z, np.float64), self._basis32_t, self._coef32, self.cfg.degree
         )
         if status:
             check_histograms(z, "Z", self.basis_.shape[1])  # raises the one-line error

@@ -196,7 +196,7 @@ def component_log_likelihoods(density: PoseDensity, x: NDArray[np.float64]) -> N
 def _c(a: NDArray) -> NDArray[np.float64]:
     """a as a writeable C-contiguous float64 array (the kernels' signatures); no copy when
     it is one already."""
-    return np.require(a, np.float64, ("C", "W"))
+    return kernels.arg(a, np.float64)
 
 
 def component_log_likelihoods_numpy(

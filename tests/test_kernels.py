@@ -327,3 +327,17 @@ def test_read_only_inputs(model, clip, descriptors):
     assert np.array_equal(
         model.regressor._index.query(q, 40)[1], model.regressor._index.query(q.copy(), 40)[1]
     )
+
+
+def test_arg_passes_ready_arrays_through_and_copies_the_rest():
+    """kernels.arg: the same object when it already is a writeable C array of the dtype,
+    else a writeable C copy of the values (read-only, a strided view, another dtype)."""
+    a = np.arange(12.0).reshape(3, 4)
+    assert kernels.arg(a, np.float64) is a
+    frozen = a.copy()
+    frozen.flags.writeable = False
+    for bad in (frozen, a[:, ::2], a.astype(np.float32), a.tolist()):
+        out = kernels.arg(bad, np.float64)
+        assert out is not bad and out.dtype == np.float64
+        assert out.flags.c_contiguous and out.flags.writeable
+        np.testing.assert_array_equal(out, np.asarray(bad, np.float64))
