@@ -93,6 +93,10 @@ SUITES: dict[str, tuple[DirectionClip, ...]] = {"main": SUITE, "heldout": HELDOU
 #: A joint moving more than this between consecutive frames is a jump (mm).
 JUMP_MM = 200.0
 
+#: Part of the observation cache key: how `observe` runs the pipeline ("primed": the
+#: background estimated from the clip before the stream, as `mocapcam run video` does).
+OBSERVE_VERSION = "primed"
+
 
 # ------------------------------------------------------------------------------ 1. clips
 def build_suite(
@@ -146,7 +150,9 @@ def observe(video: Path, model: PoseModel, cfg: Config, n_frames: int) -> Observ
     pipe = Pipeline(model, no_track, joints=False)
     est: list[PoseEstimate | None] = []
     sil: list[Silhouette | None] = []
-    for r in pipe.process(open_source("video", str(video))):
+    source = open_source("video", str(video))
+    pipe.prime(source)  # a file: the background estimated from the clip, as `run video` does
+    for r in pipe.process(source):
         if r.frame.index >= n_frames:
             break
         est.append(r.estimate)
@@ -442,12 +448,18 @@ def evaluate_directions(
 
 
 def _observation_key(model_path: Path | None, cfg: Config, mp4: Path) -> str:
-    """What the observations depend on: the model file, the configuration, the clip."""
+    """What the observations depend on: the model file, the configuration (without the
+    tracker's and the training-only sections, and without [synthesis] while it is off), the
+    clip, and how `observe` runs the pipeline (OBSERVE_VERSION)."""
     from .model import BUNDLED_MODEL
 
     m = Path(model_path) if model_path is not None else BUNDLED_MODEL
     parts = [str(m.resolve()), str(m.stat().st_mtime_ns), str(mp4.stat().st_mtime_ns)]
-    d = {k: v for k, v in cfg.to_dict().items() if k != "tracker"}
+    parts.append(OBSERVE_VERSION)
+    skip = {"tracker", "synth", "synth_video", "train"}
+    if not getattr(cfg.synthesis, "enabled", False):
+        skip.add("synthesis")
+    d = {k: v for k, v in cfg.to_dict().items() if k not in skip}
     parts.append(json.dumps(d, default=str, sort_keys=True))
     return "|".join(parts)
 

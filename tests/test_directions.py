@@ -111,3 +111,40 @@ def test_suites_are_disjoint_in_what_they_hold_out() -> None:
     assert {c.character for c in HELDOUT} == {"olga", "pete"}
     assert any("run" in s for c in HELDOUT for s in c.clips)
     assert any(c.elevation != 4.0 for c in HELDOUT)
+
+
+def test_observation_key_follows_what_the_observations_depend_on(tmp_path) -> None:
+    """The cache key changes with the background's configuration, not with the tracker's,
+    the training sections or a disabled [synthesis] section."""
+    from mocapcam.config import load_config
+    from mocapcam.directions import _observation_key
+
+    mp4 = tmp_path / "clip.mp4"
+    mp4.write_bytes(b"x")
+    cfg = load_config(None)
+    key = _observation_key(None, cfg, mp4)
+    for same in (
+        cfg.with_section("tracker", heading_kappa=9.0),
+        cfg.with_section("train", seed=7),
+        cfg.with_section("synthesis", iou_gain=1.0),
+    ):
+        assert _observation_key(None, same, mp4) == key
+    for other in (
+        cfg.with_section("background", min_difference=19.0),
+        cfg.with_section("synthesis", enabled=True),
+    ):
+        assert _observation_key(None, other, mp4) != key
+
+
+def test_observe_primes_the_background_like_run_video(monkeypatch) -> None:
+    """eval-directions observes a clip as `mocapcam run video` runs it: primed first."""
+    from mocapcam import directions
+    from mocapcam.commands import DEMO_VIDEO
+    from mocapcam.config import load_config
+    from mocapcam.pipeline import Pipeline
+
+    primed = []
+    orig = Pipeline.prime
+    monkeypatch.setattr(Pipeline, "prime", lambda self, src: primed.append(1) or orig(self, src))
+    obs = directions.observe(DEMO_VIDEO, PoseModel.load(), load_config(None), 5)
+    assert primed == [1] and len(obs.estimates) == 5
