@@ -110,8 +110,6 @@ HYPOTHESIS_CLASS_BASE = 100
 SMOOTH_CLASS_BASE = 10
 #: Classes of the fixed-lag smoother's poses.
 LAG_CLASS_BASE = 20
-#: Placements (frame -> skeleton translation) kept for the fixed-lag poses of earlier frames.
-RECENT_PLACEMENTS = 4096
 
 
 class _SkeletonLayout:
@@ -281,11 +279,10 @@ class RerunSink(SinkBase):
         self._epoch: bool | None = None
         self._mask_scale: float | None = None
         self._last_mask: NDArray[np.uint8] | None = None
-        # translation (mm) of the tracked frames' skeletons, per block (for log_smoothed)
+        # translation (mm) of the tracked frames' skeletons, per block, frames ascending
+        # (for log_smoothed and the fixed-lag poses)
         self._placed: list[tuple[NDArray[np.int64], NDArray[np.float64]]] = []
         self._placement_last: NDArray[np.float64] = DEFAULT_PLACE
-        # the last RECENT_PLACEMENTS frames' translations, for their fixed-lag poses
-        self._recent: dict[int, NDArray[np.float64]] = {}
         self._done = False
         self._video_ts: NDArray[np.int64] | None = None
         self._log_static(video_path, name, properties, truth, send_blueprint)
@@ -519,7 +516,6 @@ class RerunSink(SinkBase):
         sel, cls, m, kk = self.layout.sel, self.layout.cls, len(self.layout.sel), self.top_k
         n, j = len(b), len(self.joint_names)
         off = self._placements(b)
-        self._send_lagged(b, frames, off)
         # the tracker: M points per tracked frame
         on = np.asarray([tj is not None for tj in b.track])
         if on.any():
@@ -528,6 +524,7 @@ class RerunSink(SinkBase):
             pts = (tj[:, sel] + off[on][:, None, :]).astype(np.float32).reshape(-1, 3)
         else:
             pts = np.zeros((0, 3), np.float32)
+        self._send_lagged(b)
         nt = int(on.sum())
         cols = rr.Points3D.columns(
             positions=pts, class_ids=np.tile(cls, nt), keypoint_ids=np.tile(sel, nt),
@@ -562,21 +559,31 @@ class RerunSink(SinkBase):
         ).partition(ks)  # fmt: skip
         self._columns("world/hypotheses/labels", frames, times, cols)
 
-    def _send_lagged(self, b: _Block, frames: NDArray, off: NDArray[np.float64]) -> None:
+    def _placed_at(self, frames: NDArray[np.int64]) -> NDArray[np.float64]:
+        """(F, 3) the translations the tracked skeletons of these frames were placed with
+        (`_placed`, searched from the latest block back: a fixed-lag pose is a few blocks
+        late at most); the latest placement for a frame not found."""
+        out = np.tile(self._placement_last, (len(frames), 1))
+        todo = np.ones(len(frames), bool)
+        for pf, po in reversed(self._placed):
+            if not todo.any():
+                break
+            at = np.clip(np.searchsorted(pf, frames), 0, len(pf) - 1)
+            hit = todo & (pf[at] == frames)
+            out[hit] = po[at[hit]]
+            todo &= ~hit
+        return out
+
+    def _send_lagged(self, b: _Block) -> None:
         """The block's fixed-lag poses at their own frames' indices, placed where those
-        frames' skeletons were (frames older than RECENT_PLACEMENTS: the latest placement)."""
-        recent = self._recent
-        for f, o in zip(frames.tolist(), off, strict=True):
-            recent[f] = o
-        while len(recent) > RECENT_PLACEMENTS:
-            del recent[next(iter(recent))]
+        frames' tracked skeletons were (the lagged frames are tracked ones)."""
         if not b.lagged:
             return
         sel, cls, m = self.layout.sel, self.layout.cls, len(self.layout.sel)
         n = len(b.lagged)
         lf = np.asarray([x.frame for x in b.lagged], np.int64)
         lt = np.asarray([x.time_ns for x in b.lagged], np.int64)
-        lo = np.stack([recent.get(int(f), self._placement_last) for f in lf])
+        lo = self._placed_at(lf)
         pts = np.stack([x.joints[sel] for x in b.lagged]) + lo[:, None, :]  # type: ignore[index]
         cols = rr.Points3D.columns(
             positions=pts.reshape(-1, 3).astype(np.float32),
