@@ -234,7 +234,7 @@ def _whole_command(path: Path, frames: int, out: Path) -> Measure:
     import subprocess
     import sys
 
-    entry = "import sys; from mocapcam.cli import main; sys.exit(main(sys.argv[1:]))"
+    entry = "from mocapcam.cli import entry; entry()"  # what the installed `mocapcam` runs
     cmd = [sys.executable, "-c", entry, "run", "video", str(path), "--out", str(out)]
     cmd += ["--max-frames", str(frames), "--quiet"]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}

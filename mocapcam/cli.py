@@ -537,5 +537,27 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
+def entry() -> None:
+    """The `mocapcam` command: `main`, then the process ends without the interpreter's
+    teardown.
+
+    By the time `main` returns every output is complete and renamed into place (the
+    sinks flush and close their files and connections, `--poses-out` is written, the
+    lock files are gone), so the teardown has nothing left to do for the user, yet it
+    costs about 0.4 s of CPU on every run (freeing numba's compiled code and LLVM,
+    stopping Rerun's threads): a fifth of a short run's start-up and shutdown. `main`
+    itself returns normally, for tests and the API."""
+    import logging
+
+    code = main()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed pipe: nothing more can be written
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -43,8 +43,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import median_filter
-from scipy.spatial.transform import Rotation, Slerp
 
 from .atomic import write_atomically
 from .errors import InputError, ShapeError
@@ -246,6 +244,8 @@ def _smooth_valid(values: NDArray[np.float64], ok: NDArray[np.bool_], window: in
     """Median filter over the valid entries only (in order), NaN elsewhere."""
     out = np.full_like(values, np.nan)
     if ok.any():
+        from scipy.ndimage import median_filter  # here: ~80 ms to import, for exports only
+
         out[ok] = median_filter(values[ok], size=max(1, min(window, int(ok.sum()))), mode="nearest")
     return out
 
@@ -429,6 +429,8 @@ def _fill_gaps(local: np.ndarray, root: np.ndarray, ok: NDArray[np.bool_]) -> np
     if not gap.any():
         return gap
     q = np.flatnonzero(gap)
+    from scipy.spatial.transform import Rotation, Slerp
+
     for j in range(local.shape[1]):
         slerp = Slerp(have.astype(float), Rotation.from_matrix(local[have, j]))
         local[q, j] = slerp(q.astype(float)).as_matrix()

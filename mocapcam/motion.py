@@ -36,7 +36,6 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation, Slerp
 
 from .errors import InputError, MotionFormatError, ShapeError
 
@@ -60,6 +59,8 @@ def euler_to_matrix(order: str, angles_deg: NDArray[np.float64]) -> NDArray[np.f
     if not order:
         return np.broadcast_to(np.eye(3), lead + (3, 3)).copy()
     flat = a.reshape(-1, len(order))
+    from scipy.spatial.transform import Rotation  # here: ~50 ms to import, not used by `run`
+
     return Rotation.from_euler(order.upper(), flat, degrees=True).as_matrix().reshape(lead + (3, 3))
 
 
@@ -90,6 +91,8 @@ def matrix_to_euler(order: str, rot: NDArray[np.float64]) -> NDArray[np.float64]
         return np.zeros(lead + (0,))
     full, keep = _complete_order(order)
     flat = rot.reshape(-1, 3, 3)
+    from scipy.spatial.transform import Rotation
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # gimbal lock: scipy picks one of the solutions
         ang = Rotation.from_matrix(flat).as_euler(full, degrees=True)
@@ -888,6 +891,8 @@ def resample(motion: Motion, fps: float) -> Motion:
     rot = motion.local_rotations()
     f, j = rot.shape[:2]
     keys = np.arange(f)
+    from scipy.spatial.transform import Rotation, Slerp
+
     rot_out = np.stack(
         [Slerp(keys, Rotation.from_matrix(rot[:, k]))(t).as_matrix() for k in range(j)], axis=1
     )

@@ -244,3 +244,28 @@ def test_predict_non_numeric_descriptors_is_one_line(tmp_path, capsys, bad):
     code = main(["predict", "--descriptors", str(d), "--out", str(tmp_path / "p.npz")])
     _one_error_line(capsys, code, "numeric array", str(bad.dtype))
     assert code == 3 and not (tmp_path / "p.npz").exists()
+
+
+def test_the_command_skips_the_teardown_yet_leaves_every_output_complete(tmp_path):
+    """`python -m mocapcam.cli` (and the installed `mocapcam`) end through `cli.entry`,
+    which exits without the interpreter's teardown: the recording, the MCAP log and the
+    poses must be complete by then, and the exit code is main's."""
+    from mcap.reader import make_reader
+    from test_rerun_sink import rrd_verify
+
+    rrd, mcap, poses = tmp_path / "o.rrd", tmp_path / "o.mcap", tmp_path / "o.npz"
+    r = run_cli(
+        "run", "video", "--max-frames", "12", "--out", str(rrd), "--mcap-out", str(mcap),
+        "--poses-out", str(poses), "--quiet",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert rrd_verify(rrd).returncode == 0
+    with open(mcap, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count > 12
+    with np.load(poses) as z:
+        assert len(z["frame"]) == 12
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.mcap", "o.npz", "o.rrd"]
+    bad = run_cli("run", "video", str(tmp_path / "nope.mp4"), "--no-rerun")
+    assert bad.returncode == 3 and bad.stderr.strip().startswith("mocapcam: error:")
+    assert len(bad.stderr.strip().splitlines()) == 1
