@@ -437,6 +437,7 @@ def _long_child(path: Path, frames: int, rrd: Path, model_path: str | None) -> d
     blas_one_thread()
     source = open_source("video", str(path), max_frames=frames)
     pipe = Pipeline(model, cfg, seed=0)
+    pipe.prime(source)  # as `mocapcam run video` does before the stream (not timed here)
     sink = _rerun_sink(rrd, model, cfg, path, source.size)
     wall, cpu = [], []
     w0, c0 = time.perf_counter(), time.process_time()
