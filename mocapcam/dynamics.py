@@ -297,6 +297,12 @@ class Dynamics:
         self._logdet = float(np.sum(np.log(d)) + logdet_core)
         self._noise_var = np.sum(lf**2, axis=1) + d
         self._noise_var.flags.writeable = False
+        # log_pose_prior's kernel arguments: the prior as a one-component mixture
+        self._prior_args = (
+            np.array(self.pose_mean_[None], dtype=np.float64),
+            np.array(self.pose_var_[None], dtype=np.float64),
+            np.ones(1),
+        )
 
     # ----------------------------------------------------------------- use
     @property
@@ -423,7 +429,14 @@ class Dynamics:
         return float(np.sqrt(np.mean((y - pred) ** 2)))
 
     def log_pose_prior(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """log N(x; pose_mean_, diag(pose_var_)) for x (N, P) -> (N,): the broad pose prior."""
+        """log N(x; pose_mean_, diag(pose_var_)) for x (N, P) -> (N,): the broad pose prior.
+        One compiled call (kernels.diag_gauss_mixture, summed directly; the NumPy
+        formulation is `log_pose_prior_numpy`)."""
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        return kernels.diag_gauss_mixture(kernels.arg(x, np.float64), *self._prior_args)[:, 0]
+
+    def log_pose_prior_numpy(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """`log_pose_prior` by NumPy array operations (matrix products): the reference."""
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
         return diag_gauss_logpdf(x, self.pose_mean_[None], self.pose_var_[None])[:, 0]
 

@@ -1163,3 +1163,183 @@ def particle_modes(x, w, comp, n_modes):  # pragma: no cover - compiled
             modes[q, p] /= mw[q]
         mw[q] /= tot
     return modes, mw, comps
+
+
+# ------------------------------------------------------------- tracker, fused steps
+@njit(**_OPTS)
+def _row_lse(a, i):  # pragma: no cover - compiled
+    """numerics.logsumexp of row i of a (N, K): max-shifted (shift 0 for a non-finite
+    max), sequential sum."""
+    K = a.shape[1]
+    m = a[i, 0]
+    for k in range(1, K):
+        m = max(m, a[i, k])
+    if not np.isfinite(m):
+        m = 0.0
+    s = 0.0
+    for k in range(K):
+        s += np.exp(a[i, k] - m)
+    return np.log(s) + m
+
+
+@njit(
+    "Tuple((float64[:, ::1], float64[::1]))(float64[:, ::1], float64[:, ::1], float64[:, ::1], "
+    "float64[::1])",
+    **_OPTS,
+)
+def mixture_terms(x, means, variances, weights):  # pragma: no cover - compiled
+    """diag_gauss_mixture's component terms comp (N, K) and their log-sum-exp per row
+    (log p(x_i), (N,)) in one call (tracker.component_log_likelihoods + logsumexp)."""
+    comp = diag_gauss_mixture(x, means, variances, weights)
+    N = x.shape[0]
+    lse = np.empty(N)
+    for i in range(N):
+        lse[i] = _row_lse(comp, i)
+    return comp, lse
+
+
+@njit(
+    "float64[:, ::1](float64[::1], float64[:, ::1], float64[:, ::1], float64[::1], "
+    "float64[:, ::1])",
+    **_OPTS,
+)
+def mixture_draws(weights, means, variances, u, e):  # pragma: no cover - compiled
+    """containers.PoseDensity.sample from its random draws: the components as
+    Generator.choice(K, p=weights / sum) picks them from u (n,) (the cumulative sum of p
+    divided by its last entry, searchsorted side="right"), then means[k] + e * sqrt(V_k)
+    with e (n, P) standard normals."""
+    K, P = means.shape
+    n = u.shape[0]
+    tot = 0.0
+    for k in range(K):
+        tot += weights[k]
+    cdf = np.empty(K)
+    c = 0.0
+    for k in range(K):
+        c += weights[k] / tot
+        cdf[k] = c
+    last = cdf[K - 1]
+    for k in range(K):
+        cdf[k] = cdf[k] / last
+    out = np.empty((n, P))
+    for i in range(n):
+        kk = 0
+        while kk < K and cdf[kk] <= u[i]:
+            kk += 1
+        for p in range(P):
+            out[i, p] = means[kk, p] + e[i, p] * np.sqrt(variances[kk, p])
+    return out
+
+
+@njit(
+    "Tuple((float64[:, ::1], float64[:, ::1], float64[::1], float64[::1]))(float64[:, ::1], "
+    "float64[::1], float64[:, ::1], float64[:, ::1], float64[::1], int64[::1], float64[::1], "
+    "float64[:, ::1], int64[::1], float64[:, ::1])",
+    **_OPTS,
+)
+def optimal_step(prior, q, means, variances, weights, rows, u, e, where, fresh):  # pragma: no cover
+    """CondensationTracker._propose's arithmetic with the optimal proposal, from its random
+    draws: optimal_draws (prior means prior (U, P); x (N, P), log_pred), rows `where`
+    replaced by the fresh draws fresh (m, P), the component terms comp (N, K) and log
+    p(x_i) (lpdf, (N,)) of every particle, and the observation term lobs (log_pred; lpdf
+    for the fresh rows)."""
+    x, lobs = optimal_draws(prior, q, means, variances, weights, rows, u, e)
+    P = x.shape[1]
+    for j in range(where.shape[0]):
+        for p in range(P):
+            x[where[j], p] = fresh[j, p]
+    comp, lpdf = mixture_terms(x, means, variances, weights)
+    for j in range(where.shape[0]):
+        lobs[where[j]] = lpdf[where[j]]
+    return x, comp, lpdf, lobs
+
+
+@njit("float64(float64[::1])", **_OPTS)
+def mean_log(v):  # pragma: no cover - compiled
+    """tracker._mean_log: log mean exp(v) (max-shifted, sequential sum)."""
+    n = v.shape[0]
+    m = v[0]
+    for i in range(1, n):
+        m = max(m, v[i])
+    if not np.isfinite(m):
+        m = 0.0
+    s = 0.0
+    for i in range(n):
+        s += np.exp(v[i] - m)
+    return np.log(s) + m - np.log(n)
+
+
+@njit("float64[::1](float64[::1], float64[::1], float64[::1], float64)", **_OPTS)
+def particle_weights(lobs, log_corr, log_front, power):  # pragma: no cover - compiled
+    """tracker._normalise(power * lobs + log_corr + log_front): exp(logw - max), summing to 1
+    (the update's weights; log_front empty: none)."""
+    n = lobs.shape[0]
+    has_f = log_front.shape[0] == n
+    w = np.empty(n)
+    for i in range(n):
+        w[i] = power * lobs[i] + log_corr[i]
+        if has_f:
+            w[i] = w[i] + log_front[i]
+    m = w[0]
+    for i in range(1, n):
+        m = max(m, w[i])
+    s = 0.0
+    for i in range(n):
+        w[i] = np.exp(w[i] - m)
+        s += w[i]
+    for i in range(n):
+        w[i] /= s
+    return w
+
+
+@njit("int64[::1](float64[::1], float64, int64)", **_OPTS)
+def systematic(w, u0, n):  # pragma: no cover - compiled
+    """resampling.systematic_resample for weights w (N,) (finite, >= 0, positive sum: the
+    offset u0: positions (u0 + i) / n against the normalised cumulative sum (its last bin
+    closed at 1), the first bin above each (side="right"). Weights with a negative or
+    non-finite entry or no positive sum give an empty array (the caller raises)."""
+    N = w.shape[0]
+    tot = 0.0
+    for i in range(N):
+        if not (w[i] >= 0 and np.isfinite(w[i])):
+            return np.empty(0, np.int64)
+        tot += w[i]
+    if not (tot > 0 and np.isfinite(tot)):
+        return np.empty(0, np.int64)
+    cdf = np.empty(N)
+    c = 0.0
+    for i in range(N):
+        c += w[i] / tot
+        cdf[i] = c
+    cdf[N - 1] = 1.0
+    out = np.empty(n, np.int64)
+    j = 0
+    for i in range(n):
+        pos = (u0 + i) / n
+        while j < N and cdf[j] <= pos:
+            j += 1
+        out[i] = min(j, N - 1)
+    return out
+
+
+@njit("Tuple((float64[:, :, ::1], int64[::1]))(float64[:, :, ::1], int64[::1])", **_OPTS)
+def distinct_rows(states, idx):  # pragma: no cover - compiled
+    """CondensationTracker._set_particles for sorted indices idx (N,): the distinct rows
+    states[unique idx] (U, order, P) and each index's position among them (N,)."""
+    N = idx.shape[0]
+    parents = np.empty(N, np.int64)
+    U = 0
+    for i in range(N):
+        if i == 0 or idx[i] != idx[i - 1]:
+            U += 1
+        parents[i] = U - 1
+    O, P = states.shape[1], states.shape[2]
+    out = np.empty((U, O, P))
+    u = -1
+    for i in range(N):
+        if i == 0 or idx[i] != idx[i - 1]:
+            u += 1
+            for o in range(O):
+                for p in range(P):
+                    out[u, o, p] = states[idx[i], o, p]
+    return out, parents

@@ -193,6 +193,16 @@ def component_log_likelihoods(density: PoseDensity, x: NDArray[np.float64]) -> N
     )
 
 
+def _mixture_terms(
+    density: PoseDensity, x: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """component_log_likelihoods (N, K) and their log-sum-exp per particle, log p(x_i)
+    (N,), in one compiled call (kernels.mixture_terms)."""
+    return kernels.mixture_terms(
+        _c(x), _c(density.means), _c(density.variances), _c(density.weights)
+    )
+
+
 def _c(a: NDArray) -> NDArray[np.float64]:
     """a as a writeable C-contiguous float64 array (the kernels' signatures); no copy when
     it is one already."""
@@ -213,6 +223,7 @@ def optimal_proposal(
     density: PoseDensity,
     rng: np.random.Generator,
     parents: NDArray[np.intp] | None = None,
+    out: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Draw x_i from p(x | x_{t-1}^i, z_t) and return the predictive log-likelihoods.
 
@@ -230,20 +241,35 @@ def optimal_proposal(
 
     One compiled loop (kernels.optimal_draws) after the same random draws as
     `optimal_proposal_numpy` (N uniforms, then N x P normals): the same states to rounding.
+    out: an optional (N, P) float64 buffer the normals are drawn into (the same values).
     """
-    n = prior_mean.shape[0] if parents is None else parents.shape[0]
-    u = rng.random(n)
-    e = rng.standard_normal((n, prior_mean.shape[1]))
+    u, e = _optimal_randoms(prior_mean, rng, parents, out)
     return kernels.optimal_draws(
         _c(prior_mean),
         _c(noise_var),
         _c(density.means),
         _c(density.variances),
         _c(density.weights),
-        np.arange(n, dtype=np.int64) if parents is None else parents.astype(np.int64),
+        np.arange(u.shape[0], dtype=np.int64) if parents is None else parents.astype(np.int64),
         u,
         e,
     )
+
+
+def _optimal_randoms(
+    prior_mean: NDArray[np.float64],
+    rng: np.random.Generator,
+    parents: NDArray[np.intp] | None,
+    out: NDArray[np.float64] | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The optimal proposal's random draws: N uniforms, then N x P standard normals (into
+    out when it has that shape: drawing into a kept buffer spares a 150 kB allocation)."""
+    n = prior_mean.shape[0] if parents is None else parents.shape[0]
+    u = rng.random(n)
+    shape = (n, prior_mean.shape[1])
+    if out is not None and out.shape == shape:
+        return u, rng.standard_normal(out=out)
+    return u, rng.standard_normal(shape)
 
 
 def optimal_proposal_numpy(
@@ -274,6 +300,43 @@ def optimal_proposal_numpy(
     e *= sd[k]
     x += e
     return x, log_pred
+
+
+class _Draws:
+    """Given random draws posing as a Generator (random(n) -> u, standard_normal(shape) ->
+    e): the NumPy formulations of the fused kernels replayed on the kernels' inputs."""
+
+    def __init__(self, u: NDArray[np.float64], e: NDArray[np.float64]) -> None:
+        self.u, self.e = u, e
+
+    def random(self, n: int) -> NDArray[np.float64]:
+        return self.u[:n]
+
+    def standard_normal(self, shape: tuple[int, int]) -> NDArray[np.float64]:
+        return self.e.reshape(shape).copy()
+
+
+def optimal_step_numpy(
+    prior_mean: NDArray[np.float64],
+    q: NDArray[np.float64],
+    means: NDArray[np.float64],
+    variances: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    rows: NDArray[np.int64],
+    u: NDArray[np.float64],
+    e: NDArray[np.float64],
+    where: NDArray[np.int64],
+    fresh: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], ...]:
+    """kernels.optimal_step by NumPy array operations (optimal_proposal_numpy on the same
+    draws, the fresh rows, the component terms and their log-sum-exp): the reference."""
+    dens = PoseDensity(weights, means, variances)
+    x, lobs = optimal_proposal_numpy(prior_mean, q, dens, _Draws(u, e), rows)  # type: ignore[arg-type]
+    x[where] = fresh
+    comp = component_log_likelihoods_numpy(dens, x)
+    lpdf = logsumexp(comp, axis=1)
+    lobs[where] = lpdf[where]
+    return x, comp, lpdf, lobs
 
 
 def log_expected_density(density: PoseDensity) -> float:
@@ -316,12 +379,13 @@ def mode_flip_frames(poses: NDArray[np.float64], threshold: float) -> NDArray[np
 
 
 def _mean_log(log_values: NDArray[np.float64]) -> float:
-    """log mean exp(log_values)."""
+    """log mean exp(log_values) (the NumPy formulation of kernels.mean_log)."""
     return float(logsumexp(log_values, axis=0) - np.log(len(log_values)))
 
 
 def _normalise(logw: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Weights from log weights, summing to 1."""
+    """Weights from log weights, summing to 1 (the NumPy formulation of
+    kernels.particle_weights)."""
     w = np.exp(logw - logw.max())
     return w / w.sum()
 
@@ -526,11 +590,14 @@ class CondensationTracker:
         if space is not None and space.dim != dynamics.dim:
             raise ShapeError(f"space must have P={dynamics.dim} like the dynamics, got {space.dim}")
         self.space = space
+        # kept buffers: diag(Q) as the kernels take it (the dynamics' copy is read-only),
+        # and the proposal's N x P normals
+        self._noise_var = np.array(dynamics.noise_var, dtype=np.float64)
+        self._normals = np.empty((self.cfg.n_particles, dynamics.dim))
         self.reset()
 
     def reset(self) -> None:
         """Forget particles and history; keep the random stream."""
-        self.particles: NDArray[np.float64] | None = None  # (N, order, P)
         # the distinct particles behind self.particles: (U, order, P) and (N,) indices with
         # particles = distinct[parents] (resampling duplicates; dynamics run once per row)
         self._distinct: NDArray[np.float64] | None = None
@@ -553,6 +620,7 @@ class CondensationTracker:
         self._travel_log: deque[tuple[int, tuple[float, float]]] = deque(
             maxlen=self.cfg.travel_window // 2 + 2
         )
+        self._steady: tuple[int, tuple[float, float]] | None = None  # (frame, _travel_steady)
 
     @property
     def resolves_twins(self) -> bool:
@@ -582,20 +650,23 @@ class CondensationTracker:
         log_lik = self._lost_test(prop, estimate.density)
         if not prop.fresh and self._lost_count >= self.cfg.lost_frames:
             prop = self._fresh_proposal(density)
-            log_lik = _mean_log(prop.lobs)
+            log_lik = float(kernels.mean_log(prop.lobs))
         if prop.fresh:
             self._lost_count = 0
         # 6. front/back: travel direction on the heading; particles may swap to their twin
         log_front = self._front_back(prop)
         # 7. weights, modes and the pose
-        logw = self.cfg.likelihood_power * prop.lobs + prop.log_corr + log_front
-        w = _normalise(logw)
+        # w ~ exp(likelihood_power * lobs + log_corr + log_front), normalised (one call)
+        w = kernels.particle_weights(prop.lobs, prop.log_corr, log_front, self.cfg.likelihood_power)
         modes, mode_w, mode_comp = self._modes(prop.states[:, 0], w, prop.comp)
         pose = self._pose(prop, w, modes, mode_comp, density)
         # 8. history (for smooth()) and resampling
         self._append(self._record(prop, w, pose, ground))
-        idx = resample(w, self.rng, self.cfg.resampler)
-        self._set_particles(prop.states, idx)
+        if self.cfg.resampler == "systematic":
+            idx = self._systematic(w, w.shape[0])
+        else:
+            idx = resample(w, self.rng, self.cfg.resampler)
+        self._set_particles(prop.states, idx, ordered=self.cfg.resampler == "systematic")
         self._branch = None if prop.branch is None else prop.branch[idx]
         return TrackState(True, prop.fresh, pose, modes, mode_w, log_lik)
 
@@ -647,7 +718,7 @@ class CondensationTracker:
 
     def _off(self, ground: NDArray[np.float64]) -> TrackState:
         p_dim = self.dynamics.dim
-        self.particles = self._distinct = self._parents = self._branch = None
+        self._distinct = self._parents = self._branch = None
         self._lost_count = 0
         nan = np.full(p_dim, np.nan)
         self._append(TrackRecord(False, False, nan, None, None, ground=ground))
@@ -677,12 +748,23 @@ class CondensationTracker:
     def _fresh_proposal(self, density: PoseDensity) -> _Proposal:
         n = self.cfg.n_particles
         states = self._fresh(density, n)
-        comp = component_log_likelihoods(density, states[:, 0])
-        lpdf = logsumexp(comp, axis=1)
+        comp, lpdf = _mixture_terms(density, states[:, 0])
         branch = np.zeros(n) if self.resolves_twins else None
         return _Proposal(states, lpdf, lpdf, comp, np.zeros(n), True, branch)
 
     def _fresh(self, density: PoseDensity, n: int) -> NDArray[np.float64]:
+        """n states drawn from the density: PoseDensity.sample's random draws (the
+        components as Generator.choice(K, p=...) picks them: n uniforms; then n x P
+        normals) in one compiled loop (kernels.mixture_draws), the same values."""
+        u = self.rng.random(n)
+        e = self.rng.standard_normal((n, density.means.shape[1]))
+        x = kernels.mixture_draws(
+            _c(density.weights), _c(density.means), _c(density.variances), u, e
+        )
+        return self.dynamics.init_states(x, self.rng)
+
+    def _fresh_numpy(self, density: PoseDensity, n: int) -> NDArray[np.float64]:
+        """`_fresh` with PoseDensity.sample: the reference formulation."""
         return self.dynamics.init_states(density.sample(n, self.rng), self.rng)
 
     def _propose(self, density: PoseDensity) -> _Proposal:
@@ -692,19 +774,38 @@ class CondensationTracker:
         parents = self._parents
         prior_mean = dyn.mean(self._distinct)  # (U, P), one row per distinct particle
         prev, means, rows, jump = self._heading_jumps(prior_mean)
-        if cfg.proposal == "optimal":
-            x, log_pred = optimal_proposal(means, dyn.noise_var, density, self.rng, rows)
-            states = dyn.advance(prev, x)
-        else:
-            states = dyn.step_from_mean(prev, means[rows], self.rng)
         m = round(cfg.reinit_fraction * n)
-        where = self.rng.choice(n, size=m, replace=False) if m else np.zeros(0, np.intp)
-        states[where] = self._fresh(density, m)
-        comp = component_log_likelihoods(density, states[:, 0])
-        lpdf = logsumexp(comp, axis=1)
-        # per-particle observation term: p(z | x_i), or p(z | x_{t-1}^i) for optimal draws
-        lobs = lpdf.copy() if cfg.proposal == "prior" else log_pred
-        lobs[where] = lpdf[where]
+        if cfg.proposal == "optimal":
+            # the random draws in the reference order (optimal_proposal's uniforms and
+            # normals, the replaced particles, their fresh draws), then one compiled call
+            # (kernels.optimal_step): the draws, the fresh rows, p(z | x) and its components
+            u, e = _optimal_randoms(means, self.rng, rows, self._normals)
+            where = self.rng.choice(n, size=m, replace=False) if m else np.zeros(0, np.intp)
+            fresh = self._fresh(density, m)
+            x, comp, lpdf, lobs = kernels.optimal_step(
+                _c(means),
+                self._noise_var,
+                _c(density.means),
+                _c(density.variances),
+                _c(density.weights),
+                kernels.arg(rows, np.int64),
+                u,
+                e,
+                kernels.arg(where, np.int64),
+                _c(fresh[:, 0]),
+            )
+            if dyn.order == 1:
+                states = x[:, None, :]
+            else:
+                states = dyn.advance(self.particles if prev is None else prev, x)
+                states[where] = fresh
+        else:
+            prev = self.particles if prev is None else prev
+            states = dyn.step_from_mean(prev, means[rows], self.rng)
+            where = self.rng.choice(n, size=m, replace=False) if m else np.zeros(0, np.intp)
+            states[where] = self._fresh(density, m)
+            comp, lpdf = _mixture_terms(density, states[:, 0])
+            lobs = lpdf.copy()  # per-particle observation term: p(z | x_i)
         log_corr = np.zeros(n)
         if m:
             counts = np.bincount(parents)
@@ -720,7 +821,7 @@ class CondensationTracker:
 
     def _heading_jumps(
         self, prior_mean: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp], NDArray[np.intp]]:
+    ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64], NDArray[np.intp], NDArray[np.intp]]:
         """The dynamics' re-orientation jump: with probability heading_jump x the travel
         confidence per particle and frame, the previous pose is turned (root yaw, every
         time slice of the state) to face the travel direction before the AR step. The
@@ -728,22 +829,23 @@ class CondensationTracker:
         weights need no correction; the observation and the heading evidence then weigh
         the turned particles against the others. So a heading the observation keeps
         missing (sideways walks) is among the particles for the weights to find.
-        Returns the previous states (N, order, P), the prior means (U + J, P), each
-        particle's row in them (N,) and the turned particles (J,)."""
+        Returns the previous states (N, order, P; None when none turned: self.particles),
+        the prior means (U + J, P), each particle's row in them (N,) and the turned
+        particles (J,)."""
         # (the fresh draws' importance correction keeps the jump-free prior: the jump's
         # share of it is at most heading_jump)
         cfg, n, parents = self.cfg, self.cfg.n_particles, self._parents
         none = np.zeros(0, np.intp)
         if not self.resolves_twins or cfg.heading_jump == 0:
-            return self.particles, prior_mean, parents, none  # type: ignore[return-value]
+            return None, prior_mean, parents, none  # type: ignore[return-value]
         theta, conf = self._travel_steady()
         p = cfg.heading_jump * conf
         if p <= 0:
-            return self.particles, prior_mean, parents, none  # type: ignore[return-value]
+            return None, prior_mean, parents, none  # type: ignore[return-value]
         jump = np.flatnonzero(self.rng.random(n) < p)
         if not jump.size:
-            return self.particles, prior_mean, parents, none  # type: ignore[return-value]
-        prev = self.particles.copy()  # type: ignore[union-attr]
+            return None, prior_mean, parents, none  # type: ignore[return-value]
+        prev = self.particles  # a gathered copy  # type: ignore[union-attr]
         h = self.space.heading(prev[jump, 0])  # type: ignore[union-attr]
         prev[jump] = turn_heading(prev[jump], theta - h)
         means = np.concatenate([prior_mean, self.dynamics.mean(prev[jump])])
@@ -756,7 +858,7 @@ class CondensationTracker:
         the density's own E_p[p] is below -lost_log_ratio. E_p[p] of the model's density
         (without the twins, 4x cheaper): the twinned mixture's lies within a factor 2 of it,
         log 2 / P per dimension against lost_log_ratio."""
-        log_lik = _mean_log(prop.lobs)
+        log_lik = float(kernels.mean_log(prop.lobs))
         if not prop.fresh:
             ratio = (log_lik - log_expected_density(density)) / self.dynamics.dim
             low = ratio < -self.cfg.lost_log_ratio
@@ -861,7 +963,7 @@ class CondensationTracker:
         cfg = self.cfg
         if cfg.history_frames == 0:
             return TrackRecord(True, prop.fresh, pose, None, None, ground=ground)
-        sub = systematic_resample(w, self.rng, n=cfg.history_particles)
+        sub = self._systematic(w, cfg.history_particles)
         st = prop.states[sub]
         em = prop.lpdf[sub]
         twin_em = heading = None
@@ -884,8 +986,35 @@ class CondensationTracker:
             ground,
         )
 
-    def _set_particles(self, states: NDArray[np.float64], idx: NDArray[np.intp]) -> None:
-        """particles = states[idx] (N, order, P), with the distinct rows and their parents."""
+    def _systematic(self, w: NDArray[np.float64], n: int) -> NDArray[np.int64]:
+        """systematic_resample(w, self.rng, n=n): the same offset draw and indices, in one
+        compiled call (kernels.systematic); weights it refuses go to systematic_resample,
+        which raises."""
+        u0 = self.rng.random()
+        idx = kernels.systematic(w, u0, n)
+        if idx.shape[0] != n:
+            return systematic_resample(w, u=u0, n=n)
+        return idx
+
+    def _systematic_numpy(self, w: NDArray[np.float64], n: int) -> NDArray[np.intp]:
+        """`_systematic` by resampling.systematic_resample: the reference formulation."""
+        return systematic_resample(w, self.rng, n=n)
+
+    @property
+    def particles(self) -> NDArray[np.float64] | None:
+        """The particles (N, order, P) (a gathered copy of the distinct rows), None when off."""
+        if self._distinct is None:
+            return None
+        return self._distinct[self._parents]
+
+    def _set_particles(
+        self, states: NDArray[np.float64], idx: NDArray[np.intp], ordered: bool = False
+    ) -> None:
+        """particles = states[idx] (N, order, P), kept as the distinct rows and their
+        parents. ordered: idx is known to be sorted (systematic resampling)."""
+        if ordered and idx.size > 1:
+            self._distinct, self._parents = kernels.distinct_rows(_c(states), idx)
+            return
         idx = np.asarray(idx)
         if idx.size > 1 and np.all(idx[1:] >= idx[:-1]):  # sorted (all but multinomial)
             new = np.empty(idx.shape, bool)
@@ -896,7 +1025,6 @@ class CondensationTracker:
             distinct, parents = np.unique(idx, return_inverse=True)
         self._distinct = states[distinct]
         self._parents = parents
-        self.particles = self._distinct[parents]
 
     def _fresh_correction(
         self,
@@ -1115,17 +1243,26 @@ class CondensationTracker:
         travel_window // 2 + 1 that have an estimate). The causal window lags a turn by
         half its length and swings on noisy ground positions (a high camera); a strong
         heading_kappa would then hold the old direction or chase the noise. The smoother
-        keeps the plain estimate of its centred window (_travel_at)."""
+        keeps the plain estimate of its centred window (_travel_at). Computed once per
+        frame (the jumps and the front/back step both ask)."""
+        t = len(self._records)
+        if self._steady is not None and self._steady[0] == t:
+            return self._steady[1]
         theta, conf = self._travel_now()
-        if conf <= 0:
-            return theta, conf
+        if conf > 0:
+            conf = self._steady_conf(theta, conf)
+        self._steady = (t, (theta, conf))
+        return theta, conf
+
+    def _steady_conf(self, theta: float, conf: float) -> float:
+        """_travel_steady's cap on the latest confidence conf (> 0) at direction theta."""
         t, half = len(self._records), self.cfg.travel_window // 2
         agree = [
             c * max(0.0, math.cos(th - theta))
             for f, (th, c) in self._travel_log
             if f >= t - half and c > 0
         ]  # holds the latest frame's own estimate (conf > 0): never empty
-        return theta, min(conf, sum(agree) / len(agree))
+        return min(conf, sum(agree) / len(agree))
 
     def _travel_at(self, f: int) -> tuple[float, float]:
         """Travel direction and confidence of frame f from the window centred on it: the

@@ -11,6 +11,7 @@ from mocapcam import descriptor as D
 from mocapcam import kernels
 from mocapcam import tracker as T
 from mocapcam.config import load_config
+from mocapcam.containers import PoseDensity
 from mocapcam.dynamics import Dynamics
 from mocapcam.errors import ShapeError
 from mocapcam.kpca import bhattacharyya_kernel
@@ -267,6 +268,94 @@ def test_optimal_proposal_same_draws_same_states(model, clip):
         assert np.allclose(a[1], b[1], rtol=1e-10, atol=1e-8)
 
 
+def test_optimal_step_equals_numpy(model, clip):
+    """The fused proposal step (draws, fresh rows, component terms, log p) against the
+    NumPy formulations replayed on the same draws."""
+    dyn = model.dynamics
+    rng = np.random.default_rng(2)
+    q = np.array(dyn.noise_var)
+    for i, dens in enumerate(_observations(model, clip)[::5]):
+        prior = dens.sample(120, rng) + rng.normal(0, 0.05, (120, dyn.dim))
+        rows = np.sort(rng.integers(0, 120, 200)) if i % 2 else np.arange(120)
+        u, e = rng.random(rows.size), rng.standard_normal((rows.size, dyn.dim))
+        where = rng.choice(rows.size, 10, replace=False)
+        fresh = dens.sample(10, rng)
+        args = (prior, q, dens.means, dens.variances, dens.weights, rows, u, e, where, fresh)
+        fast, ref = kernels.optimal_step(*args), T.optimal_step_numpy(*args)
+        assert np.array_equal(fast[0][where], fresh)
+        assert np.allclose(fast[0], ref[0], rtol=0, atol=1e-9)
+        for a, b in zip(fast[1:], ref[1:], strict=True):  # comp, lpdf, lobs
+            assert np.allclose(a, b, rtol=0, atol=1e-5)  # the expansion's cancellation
+        comp, lpdf = T._mixture_terms(dens, fast[0])
+        assert np.array_equal(comp, fast[1]) and np.array_equal(lpdf, fast[2])
+        assert np.allclose(lpdf, T.logsumexp(comp, axis=1), rtol=1e-14, atol=1e-12)
+
+
+def test_fresh_draws_are_density_sample_draws(model, clip):
+    """kernels.mixture_draws after the tracker's own draws = PoseDensity.sample from the
+    same seed (the same random stream: the components as Generator.choice picks them)."""
+    tracker = CondensationTracker(model.dynamics, space=model.pose_space)
+    for i, dens in enumerate(_observations(model, clip)[::4]):
+        for n in (0, 1, 10, 200):
+            tracker.rng = np.random.default_rng(i)
+            a = tracker._fresh(dens, n)
+            after_a = tracker.rng.random()
+            tracker.rng = np.random.default_rng(i)
+            b = tracker._fresh_numpy(dens, n)
+            assert np.array_equal(a, b) and tracker.rng.random() == after_a
+    one = PoseDensity(np.ones(1), dens.means[:1], dens.variances[:1])
+    tracker.rng = np.random.default_rng(9)
+    a = tracker._fresh(one, 5)
+    tracker.rng = np.random.default_rng(9)
+    assert np.array_equal(a, tracker._fresh_numpy(one, 5))
+
+
+def test_resampling_kernels_equal_numpy(model, clip):
+    """The systematic indices, the distinct rows, the weights and the mean likelihood of
+    the compiled steps against resampling.systematic_resample and the NumPy formulations."""
+    tracker = CondensationTracker(model.dynamics, space=model.pose_space)
+    rng = np.random.default_rng(4)
+    for dens in _observations(model, clip)[::4]:
+        x = dens.sample(200, rng)
+        comp = T.component_log_likelihoods(dens, x)
+        lobs = T.logsumexp(comp, axis=1)
+        corr = np.where(rng.random(200) < 0.05, rng.normal(0, 3, 200), 0.0)
+        front = rng.normal(0, 1, 200)
+        for f in (front, np.zeros(0)):
+            w = kernels.particle_weights(lobs, corr, f, 0.8)
+            ref = T._normalise(0.8 * lobs + corr + (f if f.size else 0.0))
+            assert np.allclose(w, ref, rtol=1e-12, atol=1e-300)
+        assert kernels.mean_log(lobs) == pytest.approx(T._mean_log(lobs), rel=1e-13)
+        for n in (200, 32, 1):
+            seed = int(rng.integers(1 << 30))
+            tracker.rng = np.random.default_rng(seed)
+            a = tracker._systematic(w, n)
+            tracker.rng = np.random.default_rng(seed)
+            assert np.array_equal(a, tracker._systematic_numpy(w, n))
+        states = x[:, None, :]
+        idx = tracker._systematic(w, 200)
+        d, par = kernels.distinct_rows(states, idx)
+        assert np.array_equal(d[par], states[idx]) and len(d) == len(np.unique(idx))
+    bad = w.copy()
+    bad[3] = np.nan
+    with pytest.raises(ShapeError, match="finite"):
+        tracker._systematic(bad, 10)
+    with pytest.raises(ShapeError, match="positive sum"):
+        tracker._systematic(np.zeros(5), 10)
+
+
+def test_log_pose_prior_equals_numpy(model, clip):
+    dyn = model.dynamics
+    x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
+    fast = dyn.log_pose_prior(x)
+    v = dyn.pose_var_
+    direct = -0.5 * np.sum(np.log(2 * np.pi * v) + (x - dyn.pose_mean_) ** 2 / v, axis=1)
+    assert np.allclose(fast, direct, rtol=1e-12, atol=1e-9)
+    # the matrix-product expansion loses ~1e-7 to cancellation (small pose variances)
+    assert np.allclose(fast, dyn.log_pose_prior_numpy(x), rtol=0, atol=1e-5)
+    assert dyn.log_pose_prior(x[0]).shape == (1,)
+
+
 def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     """The whole tracker on the clip's estimates: the kernels and the NumPy formulations
     give the same track from the same seed."""
@@ -292,6 +381,28 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     monkeypatch.setattr(
         Dynamics, "log_transition_from_mean", Dynamics.log_transition_from_mean_numpy
     )
+    monkeypatch.setattr(Dynamics, "log_pose_prior", Dynamics.log_pose_prior_numpy)
+    # the fused steps: proposal, fresh draws, weights, resampling, distinct rows
+    monkeypatch.setattr(kernels, "optimal_step", T.optimal_step_numpy)
+
+    def mixture_terms(dens, x):
+        comp = T.component_log_likelihoods_numpy(dens, x)
+        return comp, T.logsumexp(comp, axis=1)
+
+    def distinct_rows(states, idx):
+        rows, parents = np.unique(idx, return_inverse=True)
+        return states[rows], parents
+
+    monkeypatch.setattr(T, "_mixture_terms", mixture_terms)
+    monkeypatch.setattr(CondensationTracker, "_fresh", CondensationTracker._fresh_numpy)
+    monkeypatch.setattr(CondensationTracker, "_systematic", CondensationTracker._systematic_numpy)
+    monkeypatch.setattr(kernels, "mean_log", T._mean_log)
+    monkeypatch.setattr(
+        kernels,
+        "particle_weights",
+        lambda lobs, corr, f, p: T._normalise(p * lobs + corr + (f if f.size else 0.0)),
+    )
+    monkeypatch.setattr(kernels, "distinct_rows", distinct_rows)
     ref, ref_smooth = run()
     tracked = np.isfinite(ref[:, 0])
     assert tracked.sum() > 40
