@@ -44,9 +44,10 @@ van der Heijden 2006), at a reduced processing resolution for speed:
 The evaluation (IoU against rendered ground truth, the condition suite) is in
 `mocapcam.conditions`. Speed (issue 11.1): the steps after the resize work on small crops,
 where the ~2-10 us cost of each OpenCV / NumPy call, not the pixels, sets the time; the
-shadow removal's per-pixel tests are compiled (numba, `_shadow_photometry`,
-`_shadow_texture`, equal to their `*_numpy` formulations), and calls that cannot change the
-result are skipped (no bridging closing for one part, no second labelling for one blob).
+shadow removal's per-pixel tests and the full-res refinement are compiled (numba,
+`_shadow_photometry`, `_shadow_texture`, `_refine_mask`, equal to their NumPy / OpenCV
+formulations), and calls that cannot change the result are skipped (no bridging closing
+for one part, no second labelling for one blob).
 
 Empty scene -> ``present=False`` with an all-zero mask; a frame that is almost all
 foreground (a sudden light change, a camera knock) is not a person either.
@@ -426,6 +427,195 @@ def _guided_coefficients(
     a = np.divide(cov, var, out=cov)
     mP -= a * mI  # b
     return cv2.boxFilter(a, -1, k, borderType=refl), cv2.boxFilter(mP, -1, k, borderType=refl)
+
+
+@njit(inline="always", **_NJIT)
+def _reflect(i, n):  # pragma: no cover - compiled
+    """Index i of an axis of length n with OpenCV's BORDER_REFLECT (fedcba|abcdef|fedcba)."""
+    if n == 1:
+        return 0
+    while i < 0 or i >= n:
+        i = -i - 1 if i < 0 else 2 * n - 1 - i
+    return i
+
+
+@njit(inline="always", **_NJIT)
+def _grey(b, g, r):  # pragma: no cover - compiled
+    """cv2.COLOR_BGR2GRAY of one uint8 pixel (OpenCV's 15-bit fixed point; equal)."""
+    return (np.int32(b) * 3735 + np.int32(g) * 19235 + np.int32(r) * 9798 + 16384) >> 15
+
+
+@njit(**_NJIT)
+def _box_sum(q, r):  # pragma: no cover - compiled
+    """Sums of q (h, w) over (2r+1)^2 windows with BORDER_REFLECT (cv2.boxFilter without
+    the normalisation), in q's dtype: running sums down the columns, then each row's window
+    sums on the row padded by reflection (both loops run along contiguous rows)."""
+    h, w = q.shape
+    k = 2 * r + 1
+    col = np.zeros(w, q.dtype)
+    for d in range(-r, r + 1):
+        row = q[_reflect(d, h)]
+        for x in range(w):
+            col[x] += row[x]
+    pad = np.empty(w + 2 * r, q.dtype)
+    out = np.zeros((h, w), q.dtype)
+    for y in range(h):
+        if y > 0:
+            add, sub = q[_reflect(y + r, h)], q[_reflect(y - r - 1, h)]
+            for x in range(w):
+                col[x] += add[x] - sub[x]
+        for x in range(w):
+            pad[r + x] = col[x]
+        for j in range(r):
+            pad[r - 1 - j] = col[_reflect(-1 - j, w)]
+            pad[r + w + j] = col[_reflect(w + j, w)]
+        o = out[y]
+        for d in range(k):
+            for x in range(w):
+                o[x] += pad[x + d]
+    return out
+
+
+@njit(
+    "Tuple((uint8[:, ::1], int64, int64, int64, int64, int64, int64, int64))"
+    "(uint8[:, ::1], int64, int64, uint8[:, ::1], uint8[:, ::1], float64, int64, float64,"
+    " float64)",
+    **_NJIT,
+)
+def _refine_mask(crop, ox, oy, small, image, s, r, eps, thr):  # pragma: no cover - compiled
+    """`BackgroundSubtractor._refined`'s mask in one call (its OpenCV formulation:
+    `_refine_mask_opencv`): the guided-filter coefficients of the person crop (ch, cw)
+    uint8 0/255 at (ox, oy) against the grey processing-scale BGR frame `small` (h, 3w)
+    (window sums in int32, exact; coefficients in float64), bilinearly upsampled
+    (separably: along the rows onto the full-res columns, then between two rows;
+    replicated borders) onto the full-res box around the person and applied to the grey
+    full-res BGR frame `image` (H, 3W) (both images as 2-D rows of B, G, R bytes: ~3x
+    faster to read than (h, w, 3) arrays in compiled loops); s = processing / full scale.
+    Returns (person (Y1 - Y0, X1 - X0) uint8 0/255, X0, Y0, and the person's bounding box
+    rx, ry, rw, rh in the box and its pixel count); the crop must hold a foreground pixel."""
+    ch, cw = crop.shape
+    H, W = image.shape[0], image.shape[1] // 3
+    I = np.empty((ch, cw), np.int32)
+    P = np.empty((ch, cw), np.int32)
+    for y in range(ch):
+        row, src = crop[y], small[oy + y, 3 * ox : 3 * (ox + cw)]
+        for x in range(cw):
+            I[y, x] = _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2])
+            P[y, x] = 255 if row[x] else 0
+    sI, sP, sIP, sII = _box_sum(I, r), _box_sum(P, r), _box_sum(I * P, r), _box_sum(I * I, r)
+    n = 1.0 / ((2 * r + 1) * (2 * r + 1))
+    e = eps * 255.0 * 255.0
+    a = np.empty((ch, cw))
+    b = np.empty((ch, cw))
+    for y in range(ch):
+        for x in range(cw):
+            mi, mp = sI[y, x] * n, sP[y, x] * n
+            ay = (sIP[y, x] * n - mi * mp) / (sII[y, x] * n - mi * mi + e)
+            a[y, x] = ay
+            b[y, x] = mp - ay * mi
+    ma, mb = _box_sum(a, r), _box_sum(b, r)
+    # the person's box in the crop (rows and columns holding foreground)
+    by0, by1, bx0, bx1 = ch, -1, cw, -1
+    for y in range(ch):
+        row = crop[y]
+        for x in range(cw):
+            if row[x]:
+                by0, by1 = min(by0, y), y
+                bx0, bx1 = min(bx0, x), max(bx1, x)
+    inv = 1.0 / s
+    m = int(np.ceil(2 * inv)) + 1  # the upsampled mask reaches <= 1 small pixel out
+    X0 = max(int(np.floor((ox + bx0) * inv)) - m, 0)
+    Y0 = max(int(np.floor((oy + by0) * inv)) - m, 0)
+    X1 = min(int(np.ceil((ox + bx1 + 1) * inv)) + m, W)
+    Y1 = min(int(np.ceil((oy + by1 + 1) * inv)) + m, H)
+    bw, bh = X1 - X0, Y1 - Y0
+    # along the rows: every crop row's coefficients at the box's columns (pixel centres:
+    # small = (full + 0.5) * s - 0.5, in crop coordinates)
+    hA = np.empty((ch, bw))
+    hB = np.empty((ch, bw))
+    for x in range(bw):
+        u = (X0 + x + 0.5) * s - 0.5 - ox
+        f = np.floor(u)
+        c0, c1 = min(max(int(f), 0), cw - 1), min(max(int(f) + 1, 0), cw - 1)
+        w1 = (u - f) * n  # n: the window sums' normalisation
+        w0 = n - w1
+        for y in range(ch):
+            hA[y, x] = ma[y, c0] * w0 + ma[y, c1] * w1
+            hB[y, x] = mb[y, c0] * w0 + mb[y, c1] * w1
+    t = 255.0 * thr
+    person = np.empty((bh, bw), np.uint8)
+    cols = np.zeros(bw, np.uint8)
+    ry0, ry1, area = bh, -1, 0
+    for y in range(bh):
+        v = (Y0 + y + 0.5) * s - 0.5 - oy
+        f = np.floor(v)
+        r0, r1 = min(max(int(f), 0), ch - 1), min(max(int(f) + 1, 0), ch - 1)
+        fy = v - f
+        a0, a1, b0, b1 = hA[r0], hA[r1], hB[r0], hB[r1]
+        src, out = image[Y0 + y, 3 * X0 : 3 * X1], person[y]
+        cnt = 0
+        for x in range(bw):
+            A = a0[x] * (1.0 - fy) + a1[x] * fy
+            B = b0[x] * (1.0 - fy) + b1[x] * fy
+            o = (
+                np.uint8(255)
+                if _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2]) * A + B > t
+                else np.uint8(0)
+            )
+            out[x] = o
+            cnt += o
+        if cnt:
+            cnt //= 255
+            area += cnt
+            ry0, ry1 = min(ry0, y), y
+            for x in range(bw):
+                cols[x] |= out[x]
+    if area == 0:
+        return person, X0, Y0, 0, 0, 0, 0, 0
+    rx0, rx1 = 0, bw - 1
+    while not cols[rx0]:
+        rx0 += 1
+    while not cols[rx1]:
+        rx1 -= 1
+    return person, X0, Y0, rx0, ry0, rx1 - rx0 + 1, ry1 - ry0 + 1, area
+
+
+def _refine_mask_opencv(
+    crop: NDArray[np.uint8],
+    ox: int,
+    oy: int,
+    small: NDArray[np.uint8],
+    image: NDArray[np.uint8],
+    s: float,
+    r: int,
+    eps: float,
+    thr: float,
+) -> tuple[NDArray[np.uint8], int, int, NDArray[np.float32]]:
+    """The OpenCV formulation of `_refine_mask` (its reference in the tests): (person, X0,
+    Y0, q), q the filter's output (0..255 units) on the box, float32."""
+    H, W = image.shape[:2]
+    inv = 1.0 / s
+    ch, cw = crop.shape
+    g_small = cv2.cvtColor(small[oy : oy + ch, ox : ox + cw], cv2.COLOR_BGR2GRAY)
+    ma, mb = _guided_coefficients(g_small, crop, r, eps)
+    bx, by, bw, bh = cv2.boundingRect(crop)
+    m = int(np.ceil(2 * inv)) + 1
+    X0 = max(int(np.floor((ox + bx) * inv)) - m, 0)
+    Y0 = max(int(np.floor((oy + by) * inv)) - m, 0)
+    X1 = min(int(np.ceil((ox + bx + bw) * inv)) + m, W)
+    Y1 = min(int(np.ceil((oy + by + bh) * inv)) + m, H)
+    M = np.array(
+        [[s, 0.0, (X0 + 0.5) * s - 0.5 - ox], [0.0, s, (Y0 + 0.5) * s - 0.5 - oy]],
+        np.float64,
+    )
+    size = (X1 - X0, Y1 - Y0)
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    A = cv2.warpAffine(ma, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+    B = cv2.warpAffine(mb, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+    guide = cv2.cvtColor(image[Y0:Y1, X0:X1], cv2.COLOR_BGR2GRAY)
+    q = cv2.multiply(guide, A, dtype=cv2.CV_32F)
+    q += B  # in 0..255 units
+    return cv2.compare(q, 255.0 * thr, cv2.CMP_GT), X0, Y0, q
 
 
 def _agrees(a: NDArray[np.uint8], b: NDArray[np.uint8], tol: int) -> NDArray[np.bool_]:
@@ -1171,35 +1361,27 @@ class BackgroundSubtractor:
         upsampled onto the full-res box around the person (pixel centres:
         small = (full + 0.5) * scale - 0.5) and applied to the full-res grey frame `image`;
         the person is where the result exceeds `refine_threshold`. Only that box is
-        processed at full resolution.
+        processed at full resolution, in one compiled call (`_refine_mask`; ~20 OpenCV
+        calls in its formulation `_refine_mask_opencv`).
         """
         c = self.cfg
         crop, ox, oy = blob
         H, W = self._shape  # type: ignore[misc]
-        s = self._scale
-        inv = 1.0 / s
-        ch, cw = crop.shape
-        g_small = cv2.cvtColor(small[oy : oy + ch, ox : ox + cw], cv2.COLOR_BGR2GRAY)
         r = c.refine_radius if c.refine_radius > 0 else 2
-        ma, mb = _guided_coefficients(g_small, crop, r, c.refine_eps)
-        bx, by, bw, bh = cv2.boundingRect(crop)
-        m = int(np.ceil(2 * inv)) + 1  # the upsampled mask reaches <= 1 small pixel out
-        X0 = max(int(np.floor((ox + bx) * inv)) - m, 0)
-        Y0 = max(int(np.floor((oy + by) * inv)) - m, 0)
-        X1 = min(int(np.ceil((ox + bx + bw) * inv)) + m, W)
-        Y1 = min(int(np.ceil((oy + by + bh) * inv)) + m, H)
-        M = np.array(
-            [[s, 0.0, (X0 + 0.5) * s - 0.5 - ox], [0.0, s, (Y0 + 0.5) * s - 0.5 - oy]],
-            np.float64,
+        H3, h3 = (H, 3 * W), (small.shape[0], 3 * small.shape[1])
+        person, X0, Y0, rx, ry, rw, rh, area = _refine_mask(
+            crop,
+            ox,
+            oy,
+            small.reshape(h3),
+            image.reshape(H3),
+            self._scale,
+            r,
+            c.refine_eps,
+            c.refine_threshold,
         )
-        size = (X1 - X0, Y1 - Y0)
-        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-        A = cv2.warpAffine(ma, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
-        B = cv2.warpAffine(mb, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
-        guide = cv2.cvtColor(image[Y0:Y1, X0:X1], cv2.COLOR_BGR2GRAY)
-        q = cv2.multiply(guide, A, dtype=cv2.CV_32F)
-        q += B  # in 0..255 units
-        person = cv2.compare(q, 255.0 * c.refine_threshold, cv2.CMP_GT)  # uint8 0/255
+        if area == 0:
+            return self._silhouette(None)
         # one contour pass: the outer contours (full-frame coordinates) and the holes
         contours, hier = cv2.findContours(
             person, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE, offset=(X0, Y0)
@@ -1212,14 +1394,13 @@ class BackgroundSubtractor:
                 person,
                 [k for k in np.flatnonzero(~top)],
                 contours,
-                float(cv2.countNonZero(person)),
+                float(area),
                 (-X0, -Y0),
             )
         outer = [contours[k] for k in np.flatnonzero(top)]
         big = max(outer, key=cv2.contourArea) if len(outer) > 1 else outer[0]
         full = np.zeros((H, W), np.uint8)
-        full[Y0:Y1, X0:X1] = person
-        rx, ry, rw, rh = cv2.boundingRect(person)
+        full[Y0 : Y0 + person.shape[0], X0 : X0 + person.shape[1]] = person
         return Silhouette(
             mask=full,
             scale=1.0,

@@ -681,3 +681,38 @@ def test_gaussian_learns_every_update_every_frames(seq) -> None:
         changed.append(before is None or not np.array_equal(before, sub._gauss.mean))
     assert changed[:4] == [True] * 4
     assert changed[4:] == [(k % 3 == 0) for k in range(12)], changed
+
+
+def test_refine_kernel_equals_its_opencv_formulation() -> None:
+    """The compiled full-res refinement (`_refine_mask`: guided-filter coefficients,
+    bilinear upsampling, the threshold, box and bbox in one call) gives the mask of its
+    OpenCV formulation (boxFilter, warpAffine, cvtColor...) wherever the latter's filter
+    output is not within float rounding of the threshold, at a 4x and a 2.67x reduction,
+    at the frame's borders too."""
+    from mocapcam.background import _refine_mask, _refine_mask_opencv
+
+    rng = np.random.default_rng(5)
+    for k in range(30):
+        H_, W_ = (720, 1280) if k % 2 == 0 else (480, 854)
+        w = 320
+        h = round(H_ * w / W_)
+        image = cv2.GaussianBlur(rng.integers(0, 256, (H_, W_, 3), dtype=np.uint8), (7, 7), 2)
+        small = cv2.resize(image, (w, h), interpolation=cv2.INTER_LINEAR)
+        ch, cw = (int(v) for v in rng.integers(8, 60, 2))
+        ox = int(rng.integers(0, w - cw + 1)) if k % 5 else 0  # at the left border
+        oy = int(rng.integers(0, h - ch + 1)) if k % 7 else h - ch  # at the bottom
+        crop = np.zeros((ch, cw), np.uint8)
+        cv2.ellipse(crop, (cw // 2, ch // 2), (cw // 3, ch // 2), 10, 0, 360, 255, -1)
+        crop[rng.random((ch, cw)) > 0.9] ^= 255  # ragged edges and holes
+        s = w / W_
+        args = (s, 2, 0.003, 0.65)
+        person, X0, Y0, rx, ry, rw, rh, area = _refine_mask(
+            crop, ox, oy, small.reshape(h, -1), image.reshape(H_, -1), *args
+        )
+        ref, X0r, Y0r, q = _refine_mask_opencv(crop, ox, oy, small, image, *args)
+        assert (X0, Y0) == (X0r, Y0r) and person.shape == ref.shape
+        differ = person != ref
+        assert not (differ & (np.abs(q - 255 * 0.65) > 0.01)).any()
+        assert differ.mean() < 1e-3
+        assert area == cv2.countNonZero(person) > 0
+        assert (rx, ry, rw, rh) == cv2.boundingRect(person)
