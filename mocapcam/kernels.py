@@ -1343,3 +1343,99 @@ def distinct_rows(states, idx):  # pragma: no cover - compiled
                 for p in range(P):
                     out[u, o, p] = states[idx[i], o, p]
     return out, parents
+
+
+@njit("float64[:, :, ::1](float64[:, :, ::1], float64, float64[::1])", **_OPTS)
+def turn_to_heading(states, theta, f):  # pragma: no cover - compiled
+    """tracker.turn_heading(states, theta - PoseSpace.heading(states[:, 0])): states (J,
+    order, P) with the root turned about the camera's y axis to face theta (every time
+    slice by the same angle; f the forward axis (3,))."""
+    J, O, P = states.shape
+    out = states.copy()
+    R = np.empty((3, 3))
+    x0 = np.empty((1, P))
+    for j in range(J):
+        for p in range(P):
+            x0[0, p] = states[j, 0, p]
+        _rotation_6d(x0, 0, 0, R)
+        a = R[0, 0] * f[0] + R[0, 1] * f[1] + R[0, 2] * f[2]
+        b = R[2, 0] * f[0] + R[2, 1] * f[1] + R[2, 2] * f[2]
+        d = theta - np.arctan2(a, b)
+        c, s = np.cos(d), np.sin(d)
+        for o in range(O):
+            for k in (0, 3):
+                va, vb = states[j, o, k], states[j, o, k + 2]
+                out[j, o, k] = c * va + s * vb
+                out[j, o, k + 2] = c * vb - s * va
+    return out
+
+
+@njit(
+    "Tuple((float64[:, :, ::1], float64[::1]))(float32[:, :, ::1], float32[::1], float32[::1], "
+    "float32[::1], int64[::1], float64[::1], float64, float64, float64)",
+    **_OPTS,
+)
+def smoother_candidates(states, em0, em1, h, src, sign, theta, kappa, power):  # pragma: no cover
+    """CondensationTracker._candidates with twins: the stored particles (M, order, P)
+    float32 as float64, then their twins (twin_gather's src, sign), and their emissions
+    power * em0 + kappa cos(h - theta), power * em1 - kappa cos(h + theta) (em0, em1 the
+    stored emissions and twin emissions, heading h (M,)). Returns candidates (2M, order,
+    P), emissions (2M,)."""
+    M, O, P = states.shape
+    cand = np.empty((2 * M, O, P))
+    flat = np.empty((M * O, P))
+    for m in range(M):
+        for o in range(O):
+            for p in range(P):
+                v = np.float64(states[m, o, p])
+                cand[m, o, p] = v
+                flat[m * O + o, p] = v
+    tw = twin_gather(flat, src, sign)
+    for m in range(M):
+        for o in range(O):
+            for p in range(P):
+                cand[M + m, o, p] = tw[m * O + o, p]
+    em = np.empty(2 * M)
+    for m in range(M):
+        hm = np.float64(h[m])
+        em[m] = power * np.float64(em0[m]) + kappa * np.cos(hm - theta)
+        em[M + m] = power * np.float64(em1[m]) + -kappa * np.cos(hm + theta)
+    return cand, em
+
+
+@njit(
+    "Tuple((int64[::1], float64[::1]))(float64[:, ::1], float64[:, ::1], float64[::1], "
+    "float64[:, ::1], float64, float64, float64[::1], float64[::1], boolean)",
+    **_OPTS,
+)
+def max_product(mu, x, dinv, u, logdet, scale, delta, em, mirrored):  # pragma: no cover
+    """One step of the smoother's max-product pass (CondensationTracker._forward_step): the
+    transition log N(x_j; mu_i, scale^2 Q) (log_transition; mirrored: mu holds the first
+    half of the previous candidates only and the matrix is [[T, T x], [T x, T]] with T x
+    the cross half), score_ij = delta_i + T_ij, the first argmax over i per candidate j
+    (np.argmax: a NaN wins) and the new scores score[arg_j, j] + em_j."""
+    lt = log_transition(mu, x, dinv, u, logdet, scale)
+    C = x.shape[0]
+    Cp = delta.shape[0]
+    m = C // 2
+    arg = np.empty(C, np.int64)
+    out = np.empty(C)
+    for j in range(C):
+        best = -1
+        bv = 0.0
+        for i in range(Cp):
+            if mirrored and i >= m:
+                jj = j + m if j < m else j - m
+                v = delta[i] + lt[i - m, jj]
+            else:
+                v = delta[i] + lt[i, j]
+            if np.isnan(v):
+                best = i
+                bv = v
+                break
+            if best < 0 or v > bv:
+                best = i
+                bv = v
+        arg[j] = best
+        out[j] = bv + em[j]
+    return arg, out

@@ -829,9 +829,9 @@ class CondensationTracker:
         weights need no correction; the observation and the heading evidence then weigh
         the turned particles against the others. So a heading the observation keeps
         missing (sideways walks) is among the particles for the weights to find.
-        Returns the previous states (N, order, P; None when none turned: self.particles),
-        the prior means (U + J, P), each particle's row in them (N,) and the turned
-        particles (J,)."""
+        Returns the previous states (N, order, P; None for self.particles, or at order 1
+        where the new states do not hold them), the prior means (U + J, P), each particle's
+        row in them (N,) and the turned particles (J,)."""
         # (the fresh draws' importance correction keeps the jump-free prior: the jump's
         # share of it is at most heading_jump)
         cfg, n, parents = self.cfg, self.cfg.n_particles, self._parents
@@ -845,13 +845,30 @@ class CondensationTracker:
         jump = np.flatnonzero(self.rng.random(n) < p)
         if not jump.size:
             return None, prior_mean, parents, none  # type: ignore[return-value]
-        prev = self.particles  # a gathered copy  # type: ignore[union-attr]
-        h = self.space.heading(prev[jump, 0])  # type: ignore[union-attr]
-        prev[jump] = turn_heading(prev[jump], theta - h)
-        means = np.concatenate([prior_mean, self.dynamics.mean(prev[jump])])
+        turned = self._turn(self._distinct[self._parents[jump]], theta)  # type: ignore[index]
+        prev = None  # order 1: the new states do not hold the previous pose
+        if self.dynamics.order > 1:
+            prev = self.particles  # a gathered copy
+            prev[jump] = turned  # type: ignore[index]
+        means = np.concatenate([prior_mean, self.dynamics.mean(turned)])
         rows = parents.copy()  # type: ignore[union-attr]
         rows[jump] = prior_mean.shape[0] + np.arange(jump.size)
         return prev, means, rows, jump
+
+    def _turn(self, states: NDArray[np.float64], theta: float) -> NDArray[np.float64]:
+        """states (J, order, P) turned to face theta (turn_heading by theta minus their
+        heading); one compiled call (kernels.turn_to_heading) when the space's forward
+        axis is known."""
+        sp = self.space
+        if sp is not None and sp.dim >= 6:
+            sp._mirror()  # sets the forward axis
+            f = kernels.arg(sp._forward_axis, np.float64)
+            return kernels.turn_to_heading(_c(states), float(theta), f)
+        return turn_heading(states, theta - sp.heading(states[:, 0]))  # type: ignore[union-attr]
+
+    def _turn_numpy(self, states: NDArray[np.float64], theta: float) -> NDArray[np.float64]:
+        """`_turn` by turn_heading and PoseSpace.heading: the reference formulation."""
+        return turn_heading(states, theta - self.space.heading(states[:, 0]))  # type: ignore[union-attr]
 
     def _lost_test(self, prop: _Proposal, density: PoseDensity) -> float:
         """Mean particle likelihood (log); counts frames whose per-dimension log ratio to
@@ -1211,12 +1228,8 @@ class CondensationTracker:
         theta, conf = self._travel_at(f)
         cand, em = self._candidates(rec, theta, conf)
         if fwd.frames:
-            score = fwd.delta[:, None] + self._smooth_transition(
-                fwd.cand, cand, self.cfg.smooth_noise_scale
-            )
-            arg = np.argmax(score, axis=0)
+            arg, fwd.delta = self._max_product(fwd.cand, cand, fwd.delta, em)  # type: ignore[arg-type]
             fwd.back.append(arg.astype(np.int16))
-            fwd.delta = score[arg, np.arange(score.shape[1])] + em
         else:
             fwd.delta = em
         fwd.frames.append(f)
@@ -1305,11 +1318,72 @@ class CondensationTracker:
         pose = self._smoothed_pose(self._records[f], j)
         return self._records[f].pose.copy() if pose is None else pose
 
+    def _max_product(
+        self,
+        prev: NDArray[np.float64],
+        cur: NDArray[np.float64],
+        delta: NDArray[np.float64],
+        em: NDArray[np.float64],
+    ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """One max-product step from the previous candidates prev (C', order, P) with scores
+        delta (C',) to the current ones cur (C, order, P) with emissions em (C,): the best
+        predecessor of each (C,) and the new scores (C,). The transition of
+        _smooth_transition (mirror-symmetric with twins) and the arg-max in one compiled
+        call (kernels.max_product); `_max_product_numpy` is the NumPy formulation."""
+        dyn = self.dynamics
+        mirrored = not (
+            not self.resolves_twins or prev.shape[0] % 2 or cur.shape[0] != prev.shape[0]
+        )
+        mu = dyn.mean(prev[: prev.shape[0] // 2] if mirrored else prev)
+        return kernels.max_product(
+            mu,
+            _c(cur[:, 0]),
+            dyn._dinv,
+            dyn._u,
+            dyn._logdet,
+            float(self.cfg.smooth_noise_scale),
+            delta,
+            em,
+            mirrored,
+        )
+
+    def _max_product_numpy(
+        self,
+        prev: NDArray[np.float64],
+        cur: NDArray[np.float64],
+        delta: NDArray[np.float64],
+        em: NDArray[np.float64],
+    ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        """`_max_product` by NumPy array operations: the reference formulation."""
+        score = delta[:, None] + self._smooth_transition(prev, cur, self.cfg.smooth_noise_scale)
+        arg = np.argmax(score, axis=0)
+        return arg, score[arg, np.arange(score.shape[1])] + em
+
     def _candidates(
         self, rec: TrackRecord, theta: float, conf: float
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """One frame's smoother candidates: states (C, order, P) and emissions (C,): the
-        stored particles and, with a pose space, their twins (heading evidence added)."""
+        stored particles and, with a pose space, their twins (heading evidence added; one
+        compiled call, kernels.smoother_candidates, for axis-aligned rigs)."""
+        if self.resolves_twins and rec.heading is not None:
+            gather = self.space._twin_gather()  # type: ignore[union-attr]
+            if gather is not None:
+                return kernels.smoother_candidates(
+                    rec.states,  # type: ignore[arg-type]
+                    rec.emission,  # type: ignore[arg-type]
+                    rec.emission_twin,  # type: ignore[arg-type]
+                    rec.heading,
+                    *gather,
+                    float(theta),
+                    float(conf * self.cfg.heading_kappa),
+                    float(self.cfg.likelihood_power),
+                )
+        return self._candidates_numpy(rec, theta, conf)
+
+    def _candidates_numpy(
+        self, rec: TrackRecord, theta: float, conf: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """`_candidates` by NumPy array operations: the reference formulation."""
         st = rec.states.astype(np.float64)  # type: ignore[union-attr]
         em = self.cfg.likelihood_power * rec.emission.astype(np.float64)  # type: ignore[union-attr]
         if not self.resolves_twins or rec.heading is None:

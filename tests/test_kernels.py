@@ -344,6 +344,38 @@ def test_resampling_kernels_equal_numpy(model, clip):
         tracker._systematic(np.zeros(5), 10)
 
 
+def test_turn_and_smoother_steps_equal_numpy(model, clip):
+    """The heading jump's turn, the smoother's candidates and its max-product step against
+    their NumPy formulations, on the tracker's own records of the clip."""
+    cfg = load_config(None).tracker
+    tracker = CondensationTracker(model.dynamics, cfg, seed=0, space=model.pose_space)
+    for r in clip:
+        tracker.update(r.estimate, r.silhouette)
+    recs = [rec for rec in tracker.history if rec.states is not None and rec.heading is not None]
+    assert len(recs) > 30
+    rng = np.random.default_rng(8)
+    prev = None
+    for rec in recs:
+        st = rec.states.astype(np.float64)
+        theta = float(rng.uniform(-np.pi, np.pi))
+        fast, ref = tracker._turn(st, theta), tracker._turn_numpy(st, theta)
+        assert np.allclose(fast, ref, rtol=0, atol=1e-12)
+        assert np.allclose(model.pose_space.heading(fast[:, 0]), theta, atol=1e-9)
+        conf = float(rng.uniform(0, 1))
+        cand, em = tracker._candidates(rec, theta, conf)
+        cand0, em0 = tracker._candidates_numpy(rec, theta, conf)
+        assert np.array_equal(cand, cand0)
+        assert np.allclose(em, em0, rtol=1e-14, atol=1e-12)
+        if prev is not None:
+            delta = rng.normal(0, 50, prev.shape[0])
+            for p, c in ((prev, cand), (prev[:-1], cand)):  # twin-mirrored, plain
+                a, da = tracker._max_product(p, c, delta[: len(p)], em)
+                b, db = tracker._max_product_numpy(p, c, delta[: len(p)], em)
+                assert np.array_equal(a, b)
+                assert np.allclose(da, db, rtol=1e-12, atol=1e-8)
+        prev = cand
+
+
 def test_log_pose_prior_equals_numpy(model, clip):
     dyn = model.dynamics
     x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
@@ -403,6 +435,9 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
         lambda lobs, corr, f, p: T._normalise(p * lobs + corr + (f if f.size else 0.0)),
     )
     monkeypatch.setattr(kernels, "distinct_rows", distinct_rows)
+    monkeypatch.setattr(CondensationTracker, "_turn", CondensationTracker._turn_numpy)
+    monkeypatch.setattr(CondensationTracker, "_candidates", CondensationTracker._candidates_numpy)
+    monkeypatch.setattr(CondensationTracker, "_max_product", CondensationTracker._max_product_numpy)
     ref, ref_smooth = run()
     tracked = np.isfinite(ref[:, 0])
     assert tracked.sum() > 40
