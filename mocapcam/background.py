@@ -325,6 +325,83 @@ def _sobel_mag(g, ym, y, yp, xm, x, xp):  # pragma: no cover - compiled
     return np.sqrt(gx * gx + gy * gy)
 
 
+@njit(inline="always", **_NJIT)
+def _grey(b, g, r):  # pragma: no cover - compiled
+    """cv2.COLOR_BGR2GRAY of one uint8 pixel (OpenCV's 15-bit fixed point; equal)."""
+    return (np.int32(b) * 3735 + np.int32(g) * 19235 + np.int32(r) * 9798 + 16384) >> 15
+
+
+@njit(**_NJIT)
+def _grad_crop(img, oy, ox, h, w):  # pragma: no cover - compiled
+    """`_gradient` of the (h, w) crop at (oy, ox) of the BGR image img (h, 3w rows):
+    saturated |Sobel dx| + |Sobel dy| of the grey crop (reflect-101 at the crop's borders),
+    dilated 3x3 (within the crop); (h, w) int32. Padded copies keep the loops free of
+    border tests (vectorised)."""
+    g = np.empty((h + 2, w + 2), np.int32)
+    for y in range(h):
+        row, gy = img[oy + y, 3 * ox : 3 * (ox + w)], g[y + 1]
+        for x in range(w):
+            gy[x + 1] = _grey(row[3 * x], row[3 * x + 1], row[3 * x + 2])
+        gy[0], gy[w + 1] = gy[_r101(-1, w) + 1], gy[_r101(w, w) + 1]
+    g[0], g[h + 1] = g[_r101(-1, h) + 1], g[_r101(h, h) + 1]
+    m = np.zeros((h + 2, w + 2), np.int32)  # 0 around: no effect on the dilation's max
+    for y in range(h):
+        a, b, c, o = g[y], g[y + 1], g[y + 2], m[y + 1]
+        for x in range(w):
+            gx = a[x + 2] - a[x] + 2 * (b[x + 2] - b[x]) + c[x + 2] - c[x]
+            gy = c[x] - a[x] + 2 * (c[x + 1] - a[x + 1]) + c[x + 2] - a[x + 2]
+            o[x + 1] = min(min(abs(gx), 255) + min(abs(gy), 255), 255)
+    r = np.empty((h + 2, w), np.int32)
+    for y in range(h + 2):
+        a, o = m[y], r[y]
+        for x in range(w):
+            o[x] = max(max(a[x], a[x + 1]), a[x + 2])
+    out = np.empty((h, w), np.int32)
+    for y in range(h):
+        a, b, c, o = r[y], r[y + 1], r[y + 2], out[y]
+        for x in range(w):
+            o[x] = max(max(a[x], b[x]), c[x])
+    return out
+
+
+@njit(
+    "UniTuple(float64[::1], 2)"
+    "(uint8[:, ::1], uint8[:, ::1], int64, int64, uint8[:, ::1], int32[:, ::1], uint8[::1])",
+    **_NJIT,
+)
+def _ghost_energies(img, bg, oy, ox, fg, labels, cand):  # pragma: no cover - compiled
+    """The ghost check's boundary sums in one call (`_ghost_energies_opencv`): per label,
+    the sums over its boundary pixels (labels (h, w) of the fg crop at (oy, ox), with cand
+    set, with a 0 among their 3x3 neighbours in the crop: the fg part of the 3x3
+    morphological gradient) of `_gradient` of the crop of the frame img and of the
+    background bg ((h, 3w) BGR rows each; `_grad_crop`). Returns (E_f, E_b), (len(cand),)
+    float64."""
+    h, w = fg.shape
+    n = cand.shape[0]
+    ef, eb = np.zeros(n), np.zeros(n)
+    # boundary: fg pixels with a 0 among their 3x3 neighbours in the crop (255 around)
+    f = np.full((h + 2, w + 2), 255, np.uint8)
+    for y in range(h):
+        f[y + 1, 1 : w + 1] = fg[y]
+    lo = np.empty((h, w), np.uint8)
+    for y in range(h):
+        a, b, c, o = f[y], f[y + 1], f[y + 2], lo[y]
+        for x in range(w):
+            o[x] = min(
+                min(min(a[x], a[x + 1]), min(a[x + 2], b[x])),
+                min(b[x + 2], min(c[x], min(c[x + 1], c[x + 2]))),
+            )
+    gf = _grad_crop(img, oy, ox, h, w)
+    gb = _grad_crop(bg, oy, ox, h, w)
+    for y in range(h):
+        for x in range(w):
+            lab = labels[y, x]
+            if fg[y, x] and lo[y, x] == 0 and cand[lab]:
+                ef[lab] += gf[y, x]
+                eb[lab] += gb[y, x]
+    return ef, eb
+
+
 @njit("void(uint8[:, ::1], uint8[:, ::1], float32[:, ::1], uint8[:, ::1], float64)", **_NJIT)
 def _shadow_texture(gi, gb, rm, cand, texture):  # pragma: no cover - compiled
     """`_remove_shadows` condition 2 in one pass: clear cand (in place) where the 3x3 mean
@@ -437,12 +514,6 @@ def _reflect(i, n):  # pragma: no cover - compiled
     while i < 0 or i >= n:
         i = -i - 1 if i < 0 else 2 * n - 1 - i
     return i
-
-
-@njit(inline="always", **_NJIT)
-def _grey(b, g, r):  # pragma: no cover - compiled
-    """cv2.COLOR_BGR2GRAY of one uint8 pixel (OpenCV's 15-bit fixed point; equal)."""
-    return (np.int32(b) * 3735 + np.int32(g) * 19235 + np.int32(r) * 9798 + 16384) >> 15
 
 
 @njit(**_NJIT)
@@ -622,6 +693,24 @@ def _agrees(a: NDArray[np.uint8], b: NDArray[np.uint8], tol: int) -> NDArray[np.
     """(h, w) True where two (h, w, 3) uint8 images differ by <= tol in every channel."""
     d = cv2.absdiff(a, b)
     return cv2.max(cv2.max(d[:, :, 0], d[:, :, 1]), d[:, :, 2]) <= tol
+
+
+def _ghost_energies_opencv(
+    img: NDArray[np.uint8],
+    bg: NDArray[np.uint8],
+    fg: NDArray[np.uint8],
+    labels: NDArray[np.int32],
+    cand: NDArray[np.bool_],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The OpenCV formulation of `_ghost_energies` (its reference in the tests); img, bg:
+    the (h, w, 3) crops themselves."""
+    band = cv2.morphologyEx(fg, cv2.MORPH_GRADIENT, _SQUARE3) > 0
+    lab = labels[band]
+    keep = cand[lab]
+    lab = lab[keep]
+    n = cand.shape[0]
+    ef, eb = (np.bincount(lab, weights=_gradient(im)[band][keep], minlength=n) for im in (img, bg))
+    return ef, eb
 
 
 class _RunningGaussian:
@@ -1054,16 +1143,19 @@ class BackgroundSubtractor:
         in the model, not in the scene). fg and labels are the `roi` crop (at least
         `_PAD` pixels around every foreground pixel) of the processing-scale image `small`;
         the gradients are computed on that crop only (exact: the band lies at least 2
-        pixels inside it, beyond the reach of the Sobel and dilation borders).
+        pixels inside it, beyond the reach of the Sobel and dilation borders), in one
+        compiled call (`_ghost_energies`).
         """
-        band = cv2.morphologyEx(fg, cv2.MORPH_GRADIENT, _SQUARE3) > 0
-        lab = labels[band]
-        keep = cand[lab]
-        lab = lab[keep]
-        n = cand.shape[0]
-        ef, eb = (
-            np.bincount(lab, weights=_gradient(img[roi])[band][keep], minlength=n)
-            for img in (small, self._background())
+        bg = self._background()
+        h = small.shape[0]
+        ef, eb = _ghost_energies(
+            small.reshape(h, -1),
+            bg.reshape(h, -1),
+            roi[0].start or 0,
+            roi[1].start or 0,
+            np.ascontiguousarray(fg),
+            labels,
+            cand.view(np.uint8),
         )
         return cand & (ef < self.cfg.ghost_ratio * eb)
 

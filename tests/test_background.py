@@ -716,3 +716,33 @@ def test_refine_kernel_equals_its_opencv_formulation() -> None:
         assert differ.mean() < 1e-3
         assert area == cv2.countNonZero(person) > 0
         assert (rx, ry, rw, rh) == cv2.boundingRect(person)
+
+
+def test_ghost_kernel_equals_its_opencv_formulation() -> None:
+    """The compiled ghost check (`_ghost_energies`: boundary band, gradients of the frame
+    and the background at its pixels only, per-label sums) equals its OpenCV formulation
+    (morphological gradient, Sobel, dilation, bincount) on crops inside and at the border
+    of the image."""
+    from mocapcam.background import _ghost_energies, _ghost_energies_opencv
+
+    rng = np.random.default_rng(6)
+    for k in range(40):
+        h, w = 90, 160
+        img = cv2.GaussianBlur(rng.integers(0, 256, (h, w, 3), dtype=np.uint8), (3, 3), 1)
+        bg = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        ch, cw = (int(v) for v in rng.integers(5, 60, 2))
+        y0 = int(rng.integers(0, h - ch + 1)) if k % 3 else 0
+        x0 = int(rng.integers(0, w - cw + 1)) if k % 4 else w - cw
+        fg = (rng.random((ch, cw)) > 0.45).astype(np.uint8) * 255
+        fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+        n, labels = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
+        cand = rng.random(n) > 0.3
+        cand[0] = False
+        roi = (slice(y0, y0 + ch), slice(x0, x0 + cw))
+        ef, eb = _ghost_energies(
+            img.reshape(h, -1), bg.reshape(h, -1), y0, x0, fg, labels, cand.view(np.uint8)
+        )
+        ef_ref, eb_ref = _ghost_energies_opencv(img[roi], bg[roi], fg, labels, cand)
+        np.testing.assert_array_equal(ef, ef_ref)
+        np.testing.assert_array_equal(eb, eb_ref)
+        assert k % 3 == 0 or ef[cand].sum() > 0 or not cand.any()
