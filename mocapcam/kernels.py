@@ -1439,3 +1439,79 @@ def max_product(mu, x, dinv, u, logdet, scale, delta, em, mirrored):  # pragma: 
         arg[j] = best
         out[j] = bv + em[j]
     return arg, out
+
+
+@njit(
+    "Tuple((float64[::1], float64[::1], float64[::1]))(float64[:, :, ::1], float64[:, ::1], "
+    "float64[::1], float64[::1], float64[::1], float64, float64, float64, float64, float64, "
+    "boolean, float64[::1], int64[::1], float64[::1])",
+    **_OPTS,
+)
+def front_back_swap(
+    states, comp, lpdf, branch, d_obs, theta, kappa, hazard, power, margin, with_h, f, src, sign
+):  # pragma: no cover - compiled
+    """CondensationTracker._front_back in one loop: each particle's heading (with_h; the
+    `heading` kernel's arithmetic on states[:, 0], forward axis f), the `front_back`
+    belief update and evidence, and the particles whose new belief is below -margin
+    swapped to their twins in place (every time slice: twin_gather's src, sign; their
+    component terms comp (N, 2K) rolled by K, lpdf += d_obs, belief negated, heading pi -
+    h). Returns log z (N,), the beliefs (N,), the headings (N,; empty without with_h)."""
+    N, O, P = states.shape
+    K2 = comp.shape[1]
+    k = K2 // 2
+    h = np.empty(N if with_h else 0)
+    R = np.empty((3, 3))
+    row = np.empty((1, P))
+    for i in range(N):
+        if with_h:
+            for p in range(P):
+                row[0, p] = states[i, 0, p]
+            _rotation_6d(row, 0, 0, R)
+            a = R[0, 0] * f[0] + R[0, 1] * f[1] + R[0, 2] * f[2]
+            b = R[2, 0] * f[0] + R[2, 1] * f[1] + R[2, 2] * f[2]
+            h[i] = np.arctan2(a, b)
+    log_z, belief = front_back(branch, h, d_obs, theta, kappa, hazard, power)
+    tmp = np.empty(K2)
+    for i in range(N):
+        if belief[i] < -margin:
+            tw = twin_gather(states[i], src, sign)
+            for o in range(O):
+                for p in range(P):
+                    states[i, o, p] = tw[o, p]
+            for c in range(K2):
+                tmp[c] = comp[i, c]
+            for c in range(K2):
+                comp[i, c] = tmp[(c + k) % K2]
+            lpdf[i] += d_obs[i]
+            belief[i] = -belief[i]
+            if with_h:
+                h[i] = np.pi - h[i]
+    return log_z, belief, h
+
+
+@njit(
+    "Tuple((float32[:, :, ::1], float32[::1], int16[::1]))(float64[:, :, ::1], float64[::1], "
+    "float64[:, ::1], int64[::1])",
+    **_OPTS,
+)
+def record_subset(states, lpdf, comp, sub):  # pragma: no cover - compiled
+    """CondensationTracker._record's subset: states[sub] and lpdf[sub] as float32 and each
+    kept particle's most responsible component (the first argmax of comp[sub]) as int16."""
+    M = sub.shape[0]
+    O, P = states.shape[1], states.shape[2]
+    K = comp.shape[1]
+    st = np.empty((M, O, P), np.float32)
+    em = np.empty(M, np.float32)
+    lab = np.empty(M, np.int16)
+    for m in range(M):
+        i = sub[m]
+        for o in range(O):
+            for p in range(P):
+                st[m, o, p] = np.float32(states[i, o, p])
+        em[m] = np.float32(lpdf[i])
+        best = 0
+        for c in range(1, K):
+            if comp[i, c] > comp[i, best]:
+                best = c
+        lab[m] = np.int16(best)
+    return st, em, lab

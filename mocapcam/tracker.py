@@ -895,10 +895,45 @@ class CondensationTracker:
         (log p(z | twin x) - log p(z | x), zero at twin_weight 0.5). The particle's weight
         gets the evidence marginalised over its branch. Particles whose belief turns
         negative are replaced by their twins (belief negated), so that the states always
-        hold each particle's likelier branch. Returns the per-particle log weight factor."""
+        hold each particle's likelier branch. Returns the per-particle log weight factor.
+
+        The headings, the belief update, the evidence and the swaps in one compiled loop
+        (kernels.front_back_swap) for axis-aligned rigs; `_front_back_numpy` is the NumPy
+        formulation (and the general path)."""
         n = prop.states.shape[0]
         if not self.resolves_twins or prop.branch is None:
             return np.zeros(n)
+        sp, cfg = self.space, self.cfg
+        gather = sp._twin_gather()  # type: ignore[union-attr]
+        arrays = (prop.states, prop.comp, prop.lpdf)
+        in_place = all(kernels.arg(a, np.float64) is a for a in arrays)
+        if gather is None or not in_place:
+            return self._front_back_numpy(prop)
+        theta, conf = self._travel_steady()
+        d_obs = self._twin_log_ratio(prop.comp)  # log p(z | twin x) - log p(z | x)
+        with_h = conf > 0 and cfg.heading_kappa > 0
+        sp._mirror()  # type: ignore[union-attr]  # sets the forward axis
+        log_z, belief, h = kernels.front_back_swap(
+            prop.states,
+            prop.comp,
+            prop.lpdf,
+            _c(prop.branch),
+            _c(d_obs),
+            float(theta),
+            float(conf * cfg.heading_kappa),
+            cfg.flip_probability,
+            float(cfg.likelihood_power),
+            float(cfg.swap_margin),
+            bool(with_h),
+            kernels.arg(sp._forward_axis, np.float64),  # type: ignore[union-attr]
+            *gather,
+        )
+        prop.branch, prop.heading = belief, (h if with_h else None)
+        return log_z
+
+    def _front_back_numpy(self, prop: _Proposal) -> NDArray[np.float64]:
+        """`_front_back` by NumPy array operations and the per-step kernels: the reference
+        formulation."""
         cfg = self.cfg
         theta, conf = self._travel_steady()
         lp = cfg.likelihood_power
@@ -981,27 +1016,21 @@ class CondensationTracker:
         if cfg.history_frames == 0:
             return TrackRecord(True, prop.fresh, pose, None, None, ground=ground)
         sub = self._systematic(w, cfg.history_particles)
-        st = prop.states[sub]
-        em = prop.lpdf[sub]
+        # the subset's float32 states and emissions and their labels in one compiled call
+        st32, em32, labels = kernels.record_subset(
+            _c(prop.states), _c(prop.lpdf), _c(prop.comp), sub
+        )
         twin_em = heading = None
         if self.resolves_twins:
-            twin_em = (em + self._twin_log_ratio(prop.comp[sub])).astype(np.float32)
+            if cfg.twin_weight == 0.5:  # _twin_log_ratio is 0
+                twin_em = em32.copy()
+            else:
+                twin_em = (prop.lpdf[sub] + self._twin_log_ratio(prop.comp[sub])).astype(np.float32)
             if prop.heading is not None:
                 heading = prop.heading[sub].astype(np.float32)
             else:
-                heading = self.space.heading(st[:, 0]).astype(np.float32)  # type: ignore[union-attr]
-        labels = np.argmax(prop.comp[sub], axis=1).astype(np.int16)
-        return TrackRecord(
-            True,
-            prop.fresh,
-            pose,
-            st.astype(np.float32),
-            em.astype(np.float32),
-            labels,
-            twin_em,
-            heading,
-            ground,
-        )
+                heading = self.space.heading(prop.states[sub, 0]).astype(np.float32)  # type: ignore[union-attr]
+        return TrackRecord(True, prop.fresh, pose, st32, em32, labels, twin_em, heading, ground)
 
     def _systematic(self, w: NDArray[np.float64], n: int) -> NDArray[np.int64]:
         """systematic_resample(w, self.rng, n=n): the same offset draw and indices, in one

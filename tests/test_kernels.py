@@ -376,6 +376,51 @@ def test_turn_and_smoother_steps_equal_numpy(model, clip):
         prev = cand
 
 
+def test_front_back_and_record_equal_numpy(model, clip, monkeypatch):
+    """The fused front/back step (headings, beliefs, swaps to twins in place) and the
+    history subset against their NumPy formulations, on every proposal of the clip."""
+    import copy
+
+    cfg = load_config(None).tracker
+    tracker = CondensationTracker(model.dynamics, cfg, seed=0, space=model.pose_space)
+    fast_fb, fast_rec = tracker._front_back, tracker._record
+    seen = {"frames": 0, "swaps": 0}
+
+    def front_back(prop):
+        ref = copy.deepcopy(prop)
+        before = prop.states.copy()
+        out = fast_fb(prop)
+        expect = tracker._front_back_numpy(ref)
+        assert np.allclose(out, expect, rtol=1e-13, atol=1e-12)
+        assert np.allclose(prop.branch, ref.branch, rtol=1e-13, atol=1e-12)
+        assert np.array_equal(prop.states, ref.states)
+        assert np.array_equal(prop.comp, ref.comp) and np.array_equal(prop.lpdf, ref.lpdf)
+        if ref.heading is None:
+            assert prop.heading is None
+        else:
+            assert np.allclose(prop.heading, ref.heading, rtol=0, atol=1e-12)
+        seen["frames"] += 1
+        seen["swaps"] += int(np.any(prop.states != before))
+        return out
+
+    def record(prop, w, pose, ground):
+        state = tracker.rng.bit_generator.state
+        rec = fast_rec(prop, w, pose, ground)
+        tracker.rng.bit_generator.state = state
+        sub = T.systematic_resample(w, tracker.rng, n=cfg.history_particles)
+        assert np.array_equal(rec.states, prop.states[sub].astype(np.float32))
+        assert np.array_equal(rec.emission, prop.lpdf[sub].astype(np.float32))
+        assert np.array_equal(rec.labels, np.argmax(prop.comp[sub], axis=1).astype(np.int16))
+        assert np.array_equal(rec.emission_twin, rec.emission)  # twin_weight 0.5
+        return rec
+
+    monkeypatch.setattr(tracker, "_front_back", front_back)
+    monkeypatch.setattr(tracker, "_record", record)
+    for r in clip:
+        tracker.update(r.estimate, r.silhouette)
+    assert seen["frames"] > 30 and seen["swaps"] > 3
+
+
 def test_log_pose_prior_equals_numpy(model, clip):
     dyn = model.dynamics
     x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
@@ -425,6 +470,10 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
         rows, parents = np.unique(idx, return_inverse=True)
         return states[rows], parents
 
+    def record_subset(states, lpdf, comp, sub):
+        lab = np.argmax(comp[sub], axis=1).astype(np.int16)
+        return states[sub].astype(np.float32), lpdf[sub].astype(np.float32), lab
+
     monkeypatch.setattr(T, "_mixture_terms", mixture_terms)
     monkeypatch.setattr(CondensationTracker, "_fresh", CondensationTracker._fresh_numpy)
     monkeypatch.setattr(CondensationTracker, "_systematic", CondensationTracker._systematic_numpy)
@@ -438,6 +487,8 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     monkeypatch.setattr(CondensationTracker, "_turn", CondensationTracker._turn_numpy)
     monkeypatch.setattr(CondensationTracker, "_candidates", CondensationTracker._candidates_numpy)
     monkeypatch.setattr(CondensationTracker, "_max_product", CondensationTracker._max_product_numpy)
+    monkeypatch.setattr(CondensationTracker, "_front_back", CondensationTracker._front_back_numpy)
+    monkeypatch.setattr(kernels, "record_subset", record_subset)
     ref, ref_smooth = run()
     tracked = np.isfinite(ref[:, 0])
     assert tracked.sum() > 40
