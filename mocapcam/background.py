@@ -467,6 +467,107 @@ def _descend(band, spread):  # pragma: no cover - compiled
     return out
 
 
+@njit(
+    "uint8[:, ::1](uint8[:, ::1], uint8[:, ::1], uint8[:, ::1], int64, int64, int64, int64,"
+    " float64)",
+    **_NJIT,
+)
+def _hysteresis(fg, diff, thresh, y0, x0, h, w, ratio):  # pragma: no cover - compiled
+    """`BackgroundSubtractor._hysteresis` in one call (its OpenCV formulation:
+    `_hysteresis_opencv`) on the (h, w) crop at (y0, x0) of the processing-scale fg, diff
+    and thresh images: weak = diff > lo and its 3x3 mean (reflect-101, rounded) > lo,
+    lo = round(ratio * thresh); the weak pixels 8-connected through weak pixels to fg
+    (a flood fill from fg), opened 3x3 (outside the crop ignored), joined to fg. The loops
+    run along rows sliced to the crop, without branches (vectorised), but the flood's."""
+    lut = np.empty(256, np.int32)  # lo and the 3x3 sum's bound: mean > lo <=> sum > 9 lo + 4
+    for t in range(256):
+        lut[t] = min(int(np.rint(t * ratio)), 255)
+    lo = np.empty((h, w), np.int32)
+    d = np.empty((h + 2, w + 2), np.int32)  # diff, reflect-101 border
+    for y in range(h):
+        trow, drow = thresh[y0 + y, x0 : x0 + w], diff[y0 + y, x0 : x0 + w]
+        ly, dy = lo[y], d[y + 1, 1 : w + 1]
+        for x in range(w):
+            ly[x] = lut[trow[x]]
+            dy[x] = drow[x]
+        d[y + 1, 0], d[y + 1, w + 1] = d[y + 1, _r101(-1, w) + 1], d[y + 1, _r101(w, w) + 1]
+    d[0], d[h + 1] = d[_r101(-1, h) + 1], d[_r101(h, h) + 1]
+    # state bits: 1 weak, 2 fg; 0 around the crop
+    st = np.zeros((h + 2, w + 2), np.uint8)
+    for y in range(h):
+        a, b, c, f, l = d[y], d[y + 1], d[y + 2], fg[y0 + y, x0 : x0 + w], lo[y]
+        o = st[y + 1, 1 : w + 1]
+        for x in range(w):
+            s9 = (
+                a[x] + a[x + 1] + a[x + 2] + b[x] + b[x + 1] + b[x + 2] + c[x] + c[x + 1] + c[x + 2]
+            )
+            weak = (b[x + 1] > l[x]) & (s9 > 9 * l[x] + 4)
+            o[x] = np.uint8(weak) | (np.uint8(f[x] > 0) << 1)
+    # joined (bit 4): weak, not fg, 8-adjacent to fg; then the flood through weak pixels
+    stack = np.empty(h * w, np.int64)
+    top = 0
+    for y in range(1, h + 1):
+        a, b, c = st[y - 1], st[y], st[y + 1]
+        for x in range(1, w + 1):
+            if b[x] == 1:
+                nb = a[x - 1] | a[x] | a[x + 1] | b[x - 1] | b[x + 1] | c[x - 1] | c[x] | c[x + 1]
+                if nb & 2:
+                    b[x] = 5
+                    stack[top] = y * (w + 2) + x
+                    top += 1
+    while top:
+        top -= 1
+        y, x = divmod(stack[top], w + 2)
+        for v in range(y - 1, y + 2):
+            for u in range(x - 1, x + 2):
+                if st[v, u] == 1:
+                    st[v, u] = 5
+                    stack[top] = v * (w + 2) + u
+                    top += 1
+    # the joined pixels opened 3x3: erosion (outside the crop counts as set), dilation
+    add = np.ones((h + 2, w + 2), np.uint8)
+    for y in range(h):
+        i, o = st[y + 1, 1 : w + 1], add[y + 1, 1 : w + 1]
+        for x in range(w):
+            o[x] = i[x] >> 2
+    er = np.zeros((h + 2, w + 2), np.uint8)
+    for y in range(h):
+        a, b, c, o = add[y], add[y + 1], add[y + 2], er[y + 1, 1 : w + 1]
+        for x in range(w):
+            o[x] = (
+                a[x] & a[x + 1] & a[x + 2] & b[x] & b[x + 1] & b[x + 2] & c[x] & c[x + 1] & c[x + 2]
+            )
+    out = np.empty((h, w), np.uint8)
+    for y in range(h):
+        a, b, c, o, f = er[y], er[y + 1], er[y + 2], out[y], fg[y0 + y, x0 : x0 + w]
+        for x in range(w):
+            m = a[x] | a[x + 1] | a[x + 2] | b[x] | b[x + 1] | b[x + 2] | c[x] | c[x + 1] | c[x + 2]
+            o[x] = (m | np.uint8(f[x] > 0)) * np.uint8(255)
+    return out
+
+
+def _hysteresis_opencv(
+    fg: NDArray[np.uint8], d: NDArray[np.uint8], thresh: NDArray[np.uint8], ratio: float
+) -> NDArray[np.uint8]:
+    """The OpenCV formulation of `_hysteresis` (its reference in the tests); fg, d, thresh:
+    the crops themselves."""
+    lo = cv2.multiply(thresh, ratio, dtype=cv2.CV_8U)
+    weak = cv2.bitwise_and(
+        cv2.compare(d, lo, cv2.CMP_GT), cv2.compare(cv2.blur(d, (3, 3)), lo, cv2.CMP_GT)
+    )
+    both = cv2.bitwise_or(weak, fg)
+    n, lab = cv2.connectedComponents(both, connectivity=8, ltype=cv2.CV_32S)
+    if n <= 1:
+        return fg
+    keep = np.zeros(n, np.uint8)
+    keep[lab[fg > 0]] = 255
+    keep[0] = 0
+    # what the weak pixels add, without the rims 1-2 pixels thin that a blurred edge
+    # leaves around the person (the added regions that matter are parts of clothing)
+    added = cv2.morphologyEx(cv2.subtract(keep[lab], fg), cv2.MORPH_OPEN, _SQUARE3)
+    return cv2.bitwise_or(fg, added)
+
+
 def _shadow_photometry_numpy(
     img: NDArray[np.uint8], bg: NDArray[np.uint8], fg: NDArray[np.uint8], lo, hi, chroma
 ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
@@ -1184,9 +1285,10 @@ class BackgroundSubtractor:
         pad = max(_PAD, self._pad)
         x0, y0 = max(bx - pad, 0), max(by - pad, 0)
         roi = (slice(y0, min(by + bh_ + pad, h)), slice(x0, min(bx + bw_ + pad, w)))
-        fg = fg[roi]
         if self._gauss is not None and c.weak_ratio > 0:
             fg = self._hysteresis(fg, roi)
+        else:
+            fg = fg[roi]
         if self._close is not None:
             fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, self._close)
         if c.shadow_removal and self.frames_seen > 0:
@@ -1242,7 +1344,8 @@ class BackgroundSubtractor:
     def _hysteresis(self, fg: NDArray[np.uint8], roi: tuple[slice, slice]) -> NDArray[np.uint8]:
         """Grow the (opened) foreground crop into the weak pixels connected to it.
 
-        fg: (h, w) uint8 0/255, the `roi` crop of the processing image. Weak: the pixel's
+        fg: (H, W) uint8 0/255, the opened foreground of the processing image; the `roi`
+        crop of it is grown and returned, in one compiled call (`_hysteresis`). Weak: the pixel's
         largest channel difference from the model and its 3x3 mean both exceed
         `weak_ratio` times its threshold (the mean keeps a strong edge from spilling a
         pixel outwards, the pixel's own value keeps noise from adding up). The connected
@@ -1251,22 +1354,17 @@ class BackgroundSubtractor:
         """
         g = self._gauss
         assert g is not None and g._diff is not None and g._thresh is not None
-        d = g._diff[roi]
-        lo = cv2.multiply(g._thresh[roi], self.cfg.weak_ratio, dtype=cv2.CV_8U)
-        weak = cv2.bitwise_and(
-            cv2.compare(d, lo, cv2.CMP_GT), cv2.compare(cv2.blur(d, (3, 3)), lo, cv2.CMP_GT)
+        ys, xs = roi
+        return _hysteresis(
+            fg,
+            g._diff,
+            g._thresh,
+            ys.start,
+            xs.start,
+            ys.stop - ys.start,
+            xs.stop - xs.start,
+            self.cfg.weak_ratio,
         )
-        both = cv2.bitwise_or(weak, fg)
-        n, lab = cv2.connectedComponents(both, connectivity=8, ltype=cv2.CV_32S)
-        if n <= 1:
-            return fg
-        keep = np.zeros(n, np.uint8)
-        keep[lab[fg > 0]] = 255
-        keep[0] = 0
-        # what the weak pixels add, without the rims 1-2 pixels thin that a blurred edge
-        # leaves around the person (the added regions that matter are parts of clothing)
-        added = cv2.morphologyEx(cv2.subtract(keep[lab], fg), cv2.MORPH_OPEN, _SQUARE3)
-        return cv2.bitwise_or(fg, added)
 
     def _remove_shadows(
         self, fg: NDArray[np.uint8], img: NDArray[np.uint8], bg: NDArray[np.uint8]

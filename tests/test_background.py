@@ -746,3 +746,34 @@ def test_ghost_kernel_equals_its_opencv_formulation() -> None:
         np.testing.assert_array_equal(ef, ef_ref)
         np.testing.assert_array_equal(eb, eb_ref)
         assert k % 3 == 0 or ef[cand].sum() > 0 or not cand.any()
+
+
+def test_hysteresis_kernel_equals_its_opencv_formulation() -> None:
+    """The compiled hysteresis (`_hysteresis`: weak pixels, the flood fill from the
+    foreground, the opening of what it adds) equals its OpenCV formulation (blur, compare,
+    connectedComponents, a lookup table, morphologyEx) on crops inside and at the border of
+    the image, for two ratios."""
+    from mocapcam.background import _hysteresis, _hysteresis_opencv
+
+    rng = np.random.default_rng(7)
+    grown = 0
+    for k in range(40):
+        h, w = 90, 160
+        diff = cv2.GaussianBlur(rng.integers(0, 60, (h, w), dtype=np.uint8), (5, 5), 2)
+        diff = cv2.add(diff, rng.integers(0, 25, (h, w), dtype=np.uint8))
+        thresh = rng.integers(18, 41, (h, w), dtype=np.uint8)
+        fg = np.zeros((h, w), np.uint8)
+        cv2.ellipse(
+            fg, (int(rng.integers(0, w)), int(rng.integers(0, h))), (12, 25), 0, 0, 360, 255, -1
+        )
+        fg[diff > 50] = 255
+        ch, cw = (int(v) for v in rng.integers(5, 80, 2))
+        y0 = int(rng.integers(0, h - ch + 1)) if k % 3 else 0
+        x0 = int(rng.integers(0, w - cw + 1)) if k % 4 else w - cw
+        ratio = 0.5 if k % 2 else 0.37
+        out = _hysteresis(fg, diff, thresh, y0, x0, ch, cw, ratio)
+        roi = (slice(y0, y0 + ch), slice(x0, x0 + cw))
+        ref = _hysteresis_opencv(fg[roi], diff[roi], thresh[roi], ratio)
+        np.testing.assert_array_equal(out, ref)
+        grown += int(np.count_nonzero(out) > np.count_nonzero(fg[roi]))
+    assert grown > 10  # the weak pixels did join
