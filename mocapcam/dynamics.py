@@ -329,10 +329,14 @@ class Dynamics:
             raise ShapeError(f"states must have shape (N, {self.order}, {self.dim}), got {s.shape}")
         return s
 
-    def mean(self, states: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Deterministic part A x_{t-1} (+ B x_{t-2}) + c for states (N, order, P) -> (N, P)."""
+    def mean(
+        self, states: NDArray[np.float64], out: NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
+        """Deterministic part A x_{t-1} (+ B x_{t-2}) + c for states (N, order, P) -> (N, P)
+        (into out (N, P) when given: the same products, no allocation)."""
         s = self._check_states(states)
-        out = s[:, 0] @ self.coefs_[0].T + self.offset_
+        out = np.matmul(s[:, 0], self.coefs_[0].T, out=out)
+        out += self.offset_
         if self.order == 2:
             out += s[:, 1] @ self.coefs_[1].T
         return out

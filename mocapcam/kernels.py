@@ -1515,3 +1515,37 @@ def record_subset(states, lpdf, comp, sub):  # pragma: no cover - compiled
                 best = c
         lab[m] = np.int16(best)
     return st, em, lab
+
+
+@njit(
+    "Tuple((float64[::1], float64[:, ::1], float64[:, ::1]))(float64[::1], float64[:, ::1], "
+    "float64[:, ::1], float64, int64[::1], float64[::1], int64[::1], boolean[::1])",
+    **_OPTS,
+)
+def twin_mixture(weights, means, variances, b, src, sign, vsrc, from_mean):  # pragma: no cover
+    """CondensationTracker._observation: the mixture (K components) and its depth-mirror
+    twins -> 2K components: weights (1 - b) w, b w; means and twin_gather(means) (src,
+    sign); variances and PoseSpace.twin_variances (the gather vsrc, or for the entries
+    from_mean the mean of the source joint's 6 variances)."""
+    K, P = means.shape
+    w = np.empty(2 * K)
+    mu = np.empty((2 * K, P))
+    v = np.empty((2 * K, P))
+    tw = twin_gather(means, src, sign)
+    for k in range(K):
+        w[k] = (1 - b) * weights[k]
+        w[K + k] = b * weights[k]
+        for p in range(P):
+            mu[k, p] = means[k, p]
+            mu[K + k, p] = tw[k, p]
+            v[k, p] = variances[k, p]
+        for p in range(P):
+            if from_mean[p]:
+                j = vsrc[p] // 6
+                s = 0.0
+                for c in range(6):
+                    s += variances[k, 6 * j + c]
+                v[K + k, p] = s / 6
+            else:
+                v[K + k, p] = variances[k, vsrc[p]]
+    return w, mu, v

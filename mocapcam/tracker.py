@@ -594,6 +594,7 @@ class CondensationTracker:
         # and the proposal's N x P normals
         self._noise_var = np.array(dynamics.noise_var, dtype=np.float64)
         self._normals = np.empty((self.cfg.n_particles, dynamics.dim))
+        self._means = np.empty((2 * self.cfg.n_particles, dynamics.dim))
         self.reset()
 
     def reset(self) -> None:
@@ -739,6 +740,28 @@ class CondensationTracker:
             return density
         b = self.cfg.twin_weight
         sp = self.space
+        gather = sp._twin_gather()  # type: ignore[union-attr]
+        if gather is not None:  # one compiled call (kernels.twin_mixture)
+            vsrc, from_mean = sp._twin_variance_map()  # type: ignore[union-attr]
+            return PoseDensity(
+                *kernels.twin_mixture(
+                    _c(density.weights),
+                    _c(density.means),
+                    _c(density.variances),
+                    float(b),
+                    *gather,
+                    vsrc,
+                    from_mean,
+                )
+            )
+        return self._observation_numpy(density)
+
+    def _observation_numpy(self, density: PoseDensity) -> PoseDensity:
+        """`_observation` by NumPy array operations: the reference formulation."""
+        if not self.resolves_twins:
+            return density
+        b = self.cfg.twin_weight
+        sp = self.space
         return PoseDensity(
             np.concatenate([(1 - b) * density.weights, b * density.weights]),
             np.concatenate([density.means, sp.twin(density.means)]),  # type: ignore[union-attr]
@@ -772,7 +795,10 @@ class CondensationTracker:
         reinit_fraction by fresh draws, importance weighted (see _fresh_correction)."""
         cfg, dyn, n = self.cfg, self.dynamics, self.cfg.n_particles
         parents = self._parents
-        prior_mean = dyn.mean(self._distinct)  # (U, P), one row per distinct particle
+        # (U, P), one row per distinct particle, into the kept buffer's first rows (the
+        # heading jumps' means follow them there)
+        u = self._distinct.shape[0]  # type: ignore[union-attr]
+        prior_mean = dyn.mean(self._distinct, out=self._means[:u])
         prev, means, rows, jump = self._heading_jumps(prior_mean)
         m = round(cfg.reinit_fraction * n)
         if cfg.proposal == "optimal":
@@ -850,7 +876,12 @@ class CondensationTracker:
         if self.dynamics.order > 1:
             prev = self.particles  # a gathered copy
             prev[jump] = turned  # type: ignore[index]
-        means = np.concatenate([prior_mean, self.dynamics.mean(turned)])
+        u, j = prior_mean.shape[0], jump.size
+        if prior_mean.base is self._means and u + j <= self._means.shape[0]:
+            means = self._means[: u + j]  # prior_mean is its first u rows
+            self.dynamics.mean(turned, out=self._means[u : u + j])
+        else:
+            means = np.concatenate([prior_mean, self.dynamics.mean(turned)])
         rows = parents.copy()  # type: ignore[union-attr]
         rows[jump] = prior_mean.shape[0] + np.arange(jump.size)
         return prev, means, rows, jump

@@ -421,6 +421,24 @@ def test_front_back_and_record_equal_numpy(model, clip, monkeypatch):
     assert seen["frames"] > 30 and seen["swaps"] > 3
 
 
+def test_observation_and_means_equal_numpy(model, clip):
+    """The twinned observation mixture (kernels.twin_mixture) against PoseSpace.twin and
+    twin_variances; Dynamics.mean into a buffer gives the same values as without."""
+    tracker = CondensationTracker(model.dynamics, space=model.pose_space)
+    for r in clip:
+        if r.estimate is not None:
+            a = tracker._observation(r.estimate.density)
+            b = tracker._observation_numpy(r.estimate.density)
+            assert np.array_equal(a.weights, b.weights)
+            assert np.array_equal(a.means, b.means)
+            assert np.allclose(a.variances, b.variances, rtol=1e-15, atol=0)
+    dyn = model.dynamics
+    x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
+    buf = np.full((len(x) + 5, dyn.dim), np.nan)
+    out = dyn.mean(x[:, None], out=buf[: len(x)])
+    assert out.base is buf and np.array_equal(out, dyn.mean(x[:, None]))
+
+
 def test_log_pose_prior_equals_numpy(model, clip):
     dyn = model.dynamics
     x = np.concatenate([r.estimate.density.means for r in clip if r.estimate is not None])
@@ -489,6 +507,7 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     monkeypatch.setattr(CondensationTracker, "_max_product", CondensationTracker._max_product_numpy)
     monkeypatch.setattr(CondensationTracker, "_front_back", CondensationTracker._front_back_numpy)
     monkeypatch.setattr(kernels, "record_subset", record_subset)
+    monkeypatch.setattr(CondensationTracker, "_observation", CondensationTracker._observation_numpy)
     ref, ref_smooth = run()
     tracked = np.isfinite(ref[:, 0])
     assert tracked.sum() > 40
