@@ -796,6 +796,44 @@ def _agrees(a: NDArray[np.uint8], b: NDArray[np.uint8], tol: int) -> NDArray[np.
     return cv2.max(cv2.max(d[:, :, 0], d[:, :, 1]), d[:, :, 2]) <= tol
 
 
+@njit("UniTuple(uint8[:, ::1], 3)(uint8[:, ::1], float64, uint8[:, ::1], uint8[:, ::1])", **_NJIT)
+def _detect(img, alpha, mean, thresh):  # pragma: no cover - compiled
+    """`_RunningGaussian.detect` of the frame divided by its gain in one pass (the OpenCV
+    formulation: `_detect_opencv`): img, mean (h, 3w) BGR rows (the frame, the model's
+    mean as uint8), thresh (h, w). Returns (the frame scaled by alpha (rounded, saturated;
+    alpha = 1: img itself), the largest channel difference (h, w), the foreground 0/255)."""
+    h, w = thresh.shape
+    scaled = alpha != 1.0
+    out = np.empty_like(img) if scaled else img
+    diff = np.empty((h, w), np.uint8)
+    fg = np.empty((h, w), np.uint8)
+    a = np.float32(alpha)
+    ad = np.empty(3 * w, np.uint8)  # |frame - mean| of a row's bytes
+    for y in range(h):
+        src, m, o, t, dr, fr = img[y], mean[y], out[y], thresh[y], diff[y], fg[y]
+        if scaled:
+            for i in range(3 * w):
+                o[i] = np.uint8(min(np.rint(np.float32(src[i]) * a), np.float32(255.0)))
+        for i in range(3 * w):
+            p, q = o[i], m[i]
+            ad[i] = max(p, q) - min(p, q)
+        for x in range(w):
+            d = max(max(ad[3 * x], ad[3 * x + 1]), ad[3 * x + 2])
+            dr[x] = d
+            fr[x] = np.uint8(255) * np.uint8(d > t[x])
+    return out, diff, fg
+
+
+def _detect_opencv(
+    img: NDArray[np.uint8], alpha: float, mean: NDArray[np.uint8], thresh: NDArray[np.uint8]
+) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]:
+    """The OpenCV formulation of `_detect` (its reference in the tests); (h, w, 3) images."""
+    small = img if alpha == 1.0 else cv2.convertScaleAbs(img, alpha=alpha)
+    b, g, r = cv2.split(cv2.absdiff(small, mean))
+    diff = cv2.max(cv2.max(b, g), r)
+    return small, diff, cv2.compare(diff, thresh, cv2.CMP_GT)
+
+
 def _ghost_energies_opencv(
     img: NDArray[np.uint8],
     bg: NDArray[np.uint8],
@@ -887,6 +925,21 @@ class _RunningGaussian:
         b, g, r = cv2.split(d)
         self._diff = cv2.max(cv2.max(b, g), r)
         return cv2.compare(self._diff, self._thresh, cv2.CMP_GT)
+
+    def detect_scaled(
+        self, img: NDArray[np.uint8], alpha: float
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+        """`detect` of img scaled by alpha (the gain compensation; 1 = as is) in one
+        compiled pass (`_detect`): (the scaled frame, its foreground)."""
+        if self.mean is None:
+            small = img if alpha == 1.0 else cv2.convertScaleAbs(img, alpha=alpha)
+            return small, self.detect(small)
+        assert self.mean_u8 is not None and self._thresh is not None
+        h = img.shape[0]
+        out, self._diff, fg = _detect(
+            img.reshape(h, -1), alpha, self.mean_u8.reshape(h, -1), self._thresh
+        )
+        return out.reshape(img.shape), fg
 
     def learn(
         self,
@@ -1011,10 +1064,9 @@ class BackgroundSubtractor:
         k = self._update_every if selective else 1
         learns = (self.frames_seen - c.warmup_frames) % k == 0
         unlit = self._resize(image)
-        small = self._compensate(unlit, measure=learns) if c.gain_compensation else unlit
-
         if self._gauss is not None:
-            raw = self._gauss.detect(small)
+            alpha = self._alpha(unlit, measure=learns) if c.gain_compensation else 1.0
+            small, raw = self._gauss.detect_scaled(unlit, alpha)
             blob = self._segment(raw, small, ghosts=selective)
             if learns:
                 lr = min(1.0, self._lr() * k)
@@ -1024,6 +1076,7 @@ class BackgroundSubtractor:
             if blob is not None and c.refine and self._scale != 1.0:
                 return self._refined(blob, unlit, image)
             return self._silhouette(blob)
+        small = self._compensate(unlit, measure=learns) if c.gain_compensation else unlit
         lr = c.learning_rate
         if selective:
             # detection only (no learning), then a learning pass on a composite.
@@ -1056,17 +1109,23 @@ class BackgroundSubtractor:
         background, else the first frame. Sets `gain` (measured when `measure`, else the
         last one is kept: a slow drift); returns the compensated frame.
         """
+        alpha = self._alpha(small, measure)
+        return small if alpha == 1.0 else cv2.convertScaleAbs(small, alpha=alpha)
+
+    def _alpha(self, small: NDArray[np.uint8], measure: bool = True) -> float:
+        """The factor `_compensate` scales the frame by: 1 / `gain`, or 1 (the first frame,
+        a gain within 1% of 1)."""
         if self._ref is None:
             self._ref = small[2::8, 2::8].astype(np.float32) + 1.0
-            return small
+            return 1.0
         if measure:
             grid = small[2::8, 2::8].astype(np.float32)
             grid += 1.0
             grid /= self._ref
             self.gain = float(np.clip(np.median(grid), 0.5, 2.0))
         if abs(self.gain - 1.0) < 0.01:
-            return small
-        return cv2.convertScaleAbs(small, alpha=1.0 / self.gain)
+            return 1.0
+        return 1.0 / self.gain
 
     def prime(self, frames: Iterable[NDArray[np.uint8]]) -> None:
         """Estimate the background from frames spread over the whole stream, before the run.

@@ -777,3 +777,23 @@ def test_hysteresis_kernel_equals_its_opencv_formulation() -> None:
         np.testing.assert_array_equal(out, ref)
         grown += int(np.count_nonzero(out) > np.count_nonzero(fg[roi]))
     assert grown > 10  # the weak pixels did join
+
+
+def test_detect_kernel_equals_its_opencv_formulation() -> None:
+    """The compiled detection (`_detect`: the gain's scaling, the largest channel
+    difference from the model's mean, its threshold in one pass) equals its OpenCV
+    formulation (convertScaleAbs, absdiff, split, max, compare), scaled or not, and the
+    stage's frames come out the same through either."""
+    from mocapcam.background import _detect, _detect_opencv
+
+    rng = np.random.default_rng(8)
+    for alpha in (1.0, 1.0 / 1.37, 1.0 / 0.81, 0.5, 2.0):
+        h, w = int(rng.integers(10, 50)), int(rng.integers(10, 70))
+        img = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        mean = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        thresh = rng.integers(18, 41, (h, w), dtype=np.uint8)
+        got = _detect(img.reshape(h, -1), alpha, mean.reshape(h, -1), thresh)
+        ref = _detect_opencv(img, alpha, mean, thresh)
+        for a, b in zip(got, ref):
+            np.testing.assert_array_equal(a.reshape(b.shape), b)
+        assert 0 < np.count_nonzero(ref[2]) < h * w
