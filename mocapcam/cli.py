@@ -385,10 +385,11 @@ def _add_eval_directions(sub: argparse._SubParsersAction) -> None:
     ed.add_argument("--only", nargs="+", default=(), help="clip names to run (default: all)")
     ed.add_argument(
         "--suite",
-        choices=("main", "heldout"),
+        choices=("main", "heldout", "fresh"),
         default="main",
         help="main: the 9 clips tuned on; heldout: other directions, characters, camera "
-        "heights and a running clip, never tuned on (default: main)",
+        "heights and a running clip, never tuned on; fresh: a third suite (other "
+        "characters, CMU and held-out Bandai clips, bent turning walks) (default: main)",
     )
     ed.add_argument(
         "--reuse-cached",

@@ -34,17 +34,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .bodies import BodyModel
 from .config import Config
 from .containers import PoseEstimate, Silhouette
 from .errors import InputError
 from .model import PoseModel, load_npz
+from .motion import Motion, forward_kinematics
 from .pose import PoseSpace, joint_error_mm, mirror_name
 
 
 @dataclass(frozen=True)
 class DirectionClip:
-    """One clip of the suite: name, walking azimuths (SynthVideoConfig.directions), Bandai
-    clip stems (one pass each) and character."""
+    """One clip of the suite: name, walking azimuths (SynthVideoConfig.directions), mocap
+    clip stems (one pass each: a Bandai BVH stem, or "cmu:NAME" for a CMU ASF/AMC clip
+    retargeted to the model's skeleton) and character. bends: degrees each pass is turned
+    through over its length (pass i: bends[i % len]; `bend_motion`), empty = none."""
 
     name: str
     directions: tuple[float, ...]
@@ -52,6 +56,7 @@ class DirectionClip:
     character: str
     elevation: float = 4.0
     distance: float = 3300.0
+    bends: tuple[float, ...] = ()
 
 
 _WALKS = ("dataset-1_walk_proud_001", "dataset-1_walk_proud_002")
@@ -87,8 +92,62 @@ HELDOUT: tuple[DirectionClip, ...] = (
     DirectionClip("turning-high", (90.0, -90.0), _TURNS, "pete", 15.0, 4000.0),
 )
 
+#: Characters of the fresh suite only (not in configs/bodies: no training set, test set or
+#: other suite renders them).
+FRESH_BODIES: tuple[BodyModel, ...] = (
+    # tall slim man, knee-length coat, short hair
+    BodyModel(
+        "quinn",
+        split="holdout",
+        height_scale=1.1,
+        build="slim",
+        shoulder_width=130.0,
+        coat_length=0.45,
+        coat_thickness=30.0,
+        top_colour=(60, 140, 150),
+        bottom_colour=(40, 50, 90),
+        hair_colour=(50, 70, 100),
+    ),
+    # short heavy woman, loose flared trousers, hair in a bun (volume, no length)
+    BodyModel(
+        "rosa",
+        split="holdout",
+        height_scale=0.86,
+        build="heavy",
+        pelvis_width=180.0,
+        waist_width=150.0,
+        trousers_loose=40.0,
+        hair_volume=45.0,
+        top_colour=(200, 200, 210),
+        bottom_colour=(150, 60, 40),
+        hair_colour=(30, 50, 80),
+    ),
+)
+
+_CMU_WALK = ("cmu:35_01",) * 3
+_DASH = ("dataset-1_dash_proud_001",)
+
+#: The fresh suite (looked at once, after the tracker change was chosen): directions,
+#: camera heights and distances, characters (FRESH_BODIES) and mocap clips that neither
+#: other suite uses: the CMU walk 35_01 (another actor and mocap corpus, retargeted; three
+#: passes per clip, it is 3 s long), the held-out Bandai dash (a sprint), and turning walks
+#: made by bending the CMU walk through +-100 degrees.
+FRESH: tuple[DirectionClip, ...] = (
+    DirectionClip("towards-75", (75.0,), _CMU_WALK, "quinn", 8.0, 3600.0),
+    DirectionClip("away-95", (-95.0,), _CMU_WALK, "rosa", 20.0, 3000.0),
+    DirectionClip("diag-towards-115", (115.0,), _CMU_WALK, "rosa", 0.0, 3300.0),
+    DirectionClip("diag-away-60", (-60.0,), _CMU_WALK, "quinn", 25.0, 3800.0),
+    DirectionClip("diag-away-140", (-140.0,), _CMU_WALK, "rosa", 8.0, 4500.0),
+    DirectionClip("sideways-10", (10.0,), _CMU_WALK, "quinn", 20.0, 3000.0),
+    DirectionClip("sideways-170", (170.0,), _CMU_WALK, "rosa", 0.0, 3800.0),
+    DirectionClip("dash-towards-100", (100.0, -80.0), _DASH * 2, "quinn", 8.0, 4500.0),
+    DirectionClip(
+        "turning-bent", (20.0, 160.0), ("cmu:35_01",) * 2, "quinn", 20.0, 3600.0, (100.0, -100.0)
+    ),
+)
+
 #: The suites by name (`mocapcam eval-directions --suite`).
-SUITES: dict[str, tuple[DirectionClip, ...]] = {"main": SUITE, "heldout": HELDOUT}
+SUITES: dict[str, tuple[DirectionClip, ...]] = {"main": SUITE, "heldout": HELDOUT, "fresh": FRESH}
 
 #: A joint moving more than this between consecutive frames is a jump (mm).
 JUMP_MM = 200.0
@@ -107,7 +166,7 @@ def build_suite(
     suite: Sequence[DirectionClip] = SUITE,
 ) -> list[Path]:
     """Render the suite's clips into folder (NAME.mp4 + NAME.npz), reusing existing ones.
-    Returns the mp4 paths in suite order."""
+    Returns the mp4 paths in suite order. CMU stems are read from mocap_dir/../cmu."""
     from .synth import SynthVideoConfig, make_synth_video
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -115,7 +174,7 @@ def build_suite(
     for i, clip in enumerate(suite):
         mp4, npz = folder / f"{clip.name}.mp4", folder / f"{clip.name}.npz"
         if not (mp4.exists() and npz.exists()):
-            paths = [mocap_dir / f"{stem}.bvh" for stem in clip.clips]
+            paths = [_clip_path(mocap_dir, stem) for stem in clip.clips]
             missing = [str(p) for p in paths if not p.exists()]
             if missing:
                 raise InputError(f"eval-directions: mocap clip not found: {missing[0]}")
@@ -126,9 +185,117 @@ def build_suite(
                 elevation=clip.elevation,
                 distance=clip.distance,
             )
-            make_synth_video(paths, mp4, npz, cfg=cfg, seed=seed + i, pose_space=space)
+            if any(s.startswith("cmu:") for s in clip.clips) or clip.bends:
+                _make_from_motions(clip, paths, mp4, npz, cfg, seed + i, space)
+            else:
+                bodies = _all_bodies() if clip.character in _fresh_names() else None
+                make_synth_video(
+                    paths, mp4, npz, cfg=cfg, seed=seed + i, pose_space=space, bodies=bodies
+                )
         out.append(mp4)
     return out
+
+
+def _fresh_names() -> set[str]:
+    return {b.name for b in FRESH_BODIES}
+
+
+def _all_bodies() -> list[BodyModel]:
+    from .bodies import load_bodies
+
+    return [*load_bodies(), *FRESH_BODIES]
+
+
+def _clip_path(mocap_dir: Path, stem: str) -> Path:
+    if stem.startswith("cmu:"):
+        return mocap_dir.parent / "cmu" / f"{stem[4:]}.amc"
+    return mocap_dir / f"{stem}.bvh"
+
+
+def bend_motion(motion: Motion, degrees: float, pelvis: str) -> Motion:
+    """The motion turned through `degrees` about the vertical (Y up) at a constant rate over
+    its length: each frame's body is yawed by the angle reached so far and the pelvis's
+    step from the previous frame is turned by it too, so a straight walk becomes an arc
+    (the feet slide by a few mm per frame at 100 degrees over 3 s). pelvis: the joint
+    that travels (its translation is set; joint 0, the root, takes the yaw)."""
+    sk = motion.skeleton
+    local = sk.local_rotations_from_channels(motion.channels)
+    trans = sk.translations_from_channels(motion.channels)
+    pos = motion.joint_positions()
+    F = len(local)
+    top, pel = 0, sk.names.index(pelvis)
+    theta = np.radians(degrees) * np.arange(F) / max(F - 1, 1)
+    c, s = np.cos(theta), np.sin(theta)
+    R = np.zeros((F, 3, 3))
+    R[:, 0, 0], R[:, 0, 2], R[:, 1, 1], R[:, 2, 0], R[:, 2, 2] = c, s, 1.0, -s, c
+    step = np.diff(pos[:, pel], axis=0, prepend=pos[:1, pel])
+    new_pel = pos[0, pel] + np.cumsum(np.einsum("fij,fj->fi", R, step), axis=0)
+    local = local.copy()
+    # yaw the whole body about the top joint's origin, then put the pelvis on the arc
+    local[:, top] = R @ local[:, top]
+    parent = sk.parents[pel]
+    if parent < 0:
+        trans[:, pel] = new_pel
+    else:  # the pelvis's translation in its parent's frame that puts it on the arc
+        ppos, glob = forward_kinematics(sk, local, trans[:, 0], trans)
+        d = new_pel - ppos[:, parent]
+        trans[:, pel] = np.einsum("fji,fj->fi", glob[:, parent], d)
+    ch = sk.channels_from_local_rotations(local, trans)
+    return Motion(sk, ch, motion.frame_rate, f"{motion.name}-bent{degrees:+.0f}")
+
+
+def _make_from_motions(
+    clip: DirectionClip,
+    paths: Sequence[Path],
+    mp4: Path,
+    npz: Path,
+    cfg: Any,
+    seed: int,
+    space: PoseSpace,
+) -> None:
+    """`make_synth_video`'s phases on motions read here: CMU clips retargeted to the model's
+    skeleton (`retarget.retarget`), passes bent by clip.bends."""
+    from .bodies import select_bodies
+    from .motion import load_motion, resample
+    from .render import as_layout
+    from .retarget import retarget
+    from .synth import (
+        _open_writer,
+        build_scene,
+        plan_passes,
+        render_frames,
+        video_camera,
+        video_truth,
+    )
+
+    motions = []
+    for k, (stem, p) in enumerate(zip(clip.clips, paths, strict=True)):
+        m = load_motion(p)
+        m = m if abs(m.frame_rate - cfg.fps) < 1e-6 else resample(m, cfg.fps)
+        if stem.startswith("cmu:"):
+            m = retarget(m, space, name=stem[4:])
+        if clip.bends:
+            m = bend_motion(m, clip.bends[k % len(clip.bends)], space.pelvis)
+        motions.append(m)
+    sk = motions[0].skeleton
+    if any(m.skeleton.names != sk.names for m in motions):
+        raise InputError(f"eval-directions: the clips of {clip.name} have different skeletons")
+    body = select_bodies(_all_bodies(), names=[cfg.character])[0]
+    rng = np.random.default_rng(seed)
+    cam = video_camera(cfg, body)
+    plan = plan_passes(motions, cfg, cam, body, sk.names.index(space.pelvis), rng)
+    scene = build_scene(cfg, cam, body, as_layout(sk), rng)
+    masks = np.zeros((plan.n_frames, cfg.height, cfg.width), np.uint8)
+    visible = np.zeros(plan.n_frames)
+    writer = _open_writer(mp4, cfg.fps, (cfg.width, cfg.height))
+    try:
+        for f, (frame, mask, vis) in enumerate(render_frames(plan, scene, cfg, rng)):
+            writer.write(frame)
+            masks[f], visible[f] = mask, vis
+    finally:
+        writer.release()
+    meta = {"seed": seed, "mocap": [str(p) for p in paths], "bends": list(clip.bends)}
+    np.savez_compressed(npz, **video_truth(plan, masks, visible, scene, space, sk, cfg, meta))
 
 
 # ------------------------------------------------------------------------------ 2. observe

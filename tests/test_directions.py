@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from mocapcam.containers import PoseDensity, PoseEstimate, Silhouette
@@ -148,3 +150,74 @@ def test_observe_primes_the_background_like_run_video(monkeypatch) -> None:
     monkeypatch.setattr(Pipeline, "prime", lambda self, src: primed.append(1) or orig(self, src))
     obs = directions.observe(DEMO_VIDEO, PoseModel.load(), load_config(None), 5)
     assert primed == [1] and len(obs.estimates) == 5
+
+
+def test_fresh_suite_uses_nothing_the_other_suites_use() -> None:
+    """The third suite (--suite fresh): at least 8 clips with towards, away, diagonals,
+    sideways and turning walks; its directions, camera placements, characters and mocap
+    clips appear in neither other suite, its characters in no configs/bodies split."""
+    from mocapcam.bodies import load_bodies
+    from mocapcam.directions import FRESH, FRESH_BODIES, HELDOUT, SUITES
+
+    assert SUITES["fresh"] is FRESH and len(FRESH) >= 8
+    others = (*SUITE, *HELDOUT)
+    assert not {d for c in FRESH for d in c.directions} & {d for c in others for d in c.directions}
+    assert not {s for c in FRESH for s in c.clips} & {s for c in others for s in c.clips}
+    assert not {(c.elevation, c.distance) for c in FRESH} & {
+        (c.elevation, c.distance) for c in others
+    }
+    names = {b.name for b in FRESH_BODIES}
+    assert {c.character for c in FRESH} == names
+    assert not names & {b.name for b in load_bodies()} and not names & {c.character for c in others}
+    azimuths = [d for c in FRESH for d in c.directions]
+    for lo, hi in ((60, 120), (-120, -60), (100, 160), (-160, -20), (-30, 30)):
+        assert any(lo <= d <= hi for d in azimuths), (lo, hi)  # towards, away, diagonals, sideways
+    assert any(c.bends for c in FRESH)  # turning
+
+
+def test_bend_motion_turns_a_walk_through_the_angle() -> None:
+    """A straight walk bent through 100 degrees: the pelvis heading and its direction of
+    travel turn by 100 degrees over the clip, the path length is kept."""
+    from mocapcam.config import DEFAULT_MOCAP
+    from mocapcam.directions import bend_motion
+    from mocapcam.motion import load_motion, resample
+
+    space = PoseModel.load().pose_space
+    m = resample(load_motion(DEFAULT_MOCAP / "dataset-1_walk_proud_001.bvh"), 30.0).slice(0, 120)
+    b = bend_motion(m, 100.0, space.pelvis)
+    pel = m.skeleton.names.index(space.pelvis)
+
+    def travel(x):  # ground-plane direction of the pelvis over a second, degrees
+        d = x[30:, pel] - x[:-30, pel]
+        return np.degrees(np.unwrap(np.arctan2(d[:, 0], d[:, 2])))
+
+    p0, p1 = m.joint_positions(), b.joint_positions()
+    turned = travel(p1) - travel(p0)
+    assert abs((turned[-1] - turned[0]) - 100.0 * 89 / 119) < 10.0  # frames 15 -> 104
+    steps = lambda p: np.linalg.norm(np.diff(p[:, pel], axis=0), axis=1)
+    np.testing.assert_allclose(steps(p1), steps(p0), atol=1e-6)
+
+
+def test_fresh_clip_render_is_deterministic(tmp_path) -> None:
+    """A fresh-suite clip (CMU walk retargeted and bent) renders the same twice."""
+    from mocapcam.config import DEFAULT_MOCAP
+    from mocapcam.directions import FRESH, _clip_path, _make_from_motions
+    from mocapcam.synth import SynthVideoConfig
+
+    space = PoseModel.load().pose_space
+    clip = next(c for c in FRESH if c.bends)
+    paths = [_clip_path(DEFAULT_MOCAP, s) for s in clip.clips[:1]]
+    clip = replace(clip, clips=clip.clips[:1])
+    cfg = SynthVideoConfig(
+        character=clip.character, width=160, height=96, directions=clip.directions,
+        start_empty=True, elevation=clip.elevation, distance=clip.distance, store_masks=False,
+    )  # fmt: skip
+    truths = []
+    for k in range(2):
+        mp4, npz = tmp_path / f"{k}.mp4", tmp_path / f"{k}.npz"
+        _make_from_motions(clip, paths, mp4, npz, cfg, 5, space)
+        truths.append(np.load(npz))
+    assert truths[0]["presence"].sum() > 20
+    assert (tmp_path / "0.mp4").read_bytes() == (tmp_path / "1.mp4").read_bytes()
+    for key in ("channels", "presence", "visible_fraction", "pelvis_cam"):
+        np.testing.assert_array_equal(truths[0][key], truths[1][key])
