@@ -606,6 +606,95 @@ def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - com
     return dist, rows
 
 
+@njit(
+    "Tuple((float64[::1], int64[::1]))(float32[::1], float32[::1], float32[:, ::1], "
+    "int16[:, ::1], float32[::1], float32[::1], float64, float32[:, ::1], float32[::1], int64)",
+    **_OPTS,
+)
+def projected_knn_q(q, mu, axes, ext_q, scale, ext2, delta, S, s2, k):  # pragma: no cover
+    """projected_knn with the rows' projections stored as int16 (ext_q (d + 1, N), value
+    ext_q * scale per component: half the bytes of the pass that reads all N rows, the
+    stage's cost when the caches are cold). The bound then holds for the quantised
+    projections ext', within delta (the largest |ext - ext'|, a row's rounding) of the
+    exact ones: |qe - ext'| <= |qe - ext| + delta <= sqrt(tau) + delta keeps every true
+    neighbour among the candidates; their full distances are the same float32 ones as
+    projected_knn's, so is the answer (ext2: |ext'|^2 per row)."""
+    N, D = S.shape
+    nd = axes.shape[0]
+    c = np.empty(D, np.float32)
+    cc = np.float32(0.0)
+    q2 = np.float32(0.0)
+    for j in range(D):
+        c[j] = q[j] - mu[j]
+        cc += c[j] * c[j]
+        q2 += q[j] * q[j]
+    qe = np.empty(nd + 1, np.float32)
+    pp = np.float32(0.0)
+    for a in range(nd):
+        s = np.float32(0.0)
+        for j in range(D):
+            s += axes[a, j] * c[j]
+        qe[a] = s
+        pp += s * s
+    qe[nd] = np.float32(np.sqrt(max(np.float64(cc) - np.float64(pp), 0.0)))
+    qq = np.float64(pp) + np.float64(qe[nd]) * np.float64(qe[nd])
+    bound = np.empty(N, np.float32)
+    for n in range(N):
+        bound[n] = ext2[n]
+    for a in range(nd + 1):
+        f = np.float32(-2.0) * qe[a] * scale[a]
+        for n in range(N):
+            bound[n] += f * np.float32(ext_q[a, n])
+    nb = min(4 * k, N)
+    size = N // nb
+    seed_d = np.empty(nb, np.float32)
+    for b in range(nb):
+        lo = b * size
+        hi = lo + size if b < nb - 1 else N
+        bi = lo
+        bv = bound[lo]
+        for n in range(lo + 1, hi):
+            if bound[n] < bv:
+                bv = bound[n]
+                bi = n
+        seed_d[b] = _full_d2(S, s2, q, bi)
+    tau = np.float64(_kth_smallest(seed_d, k)) + np.float64(q2)
+    reach = np.sqrt(max(tau, 0.0)) + delta
+    lim = np.float32(reach * reach - qq + 1e-4 + 1e-5 * abs(tau))
+    cand = np.empty(N, np.int32)
+    nc = 0
+    for n in range(N):  # branch-free compaction
+        cand[nc] = n
+        nc += np.int64(bound[n] <= lim)
+    dist = np.empty(k)
+    rows = np.empty(k, np.int64)
+    if nc < k:
+        rows[0] = -1
+        return dist, rows
+    d2 = np.empty(nc, np.float32)
+    for i in range(nc):
+        d2[i] = _full_d2(S, s2, q, cand[i])
+    kth = _kth_smallest(d2, k)
+    o = np.empty(nc, np.int64)
+    no = 0
+    for i in range(nc):
+        o[no] = i
+        no += np.int64(d2[i] <= kth)
+    for i in range(1, no):
+        ci = o[i]
+        v = d2[ci]
+        pos = i
+        while pos > 0 and d2[o[pos - 1]] > v:
+            o[pos] = o[pos - 1]
+            pos -= 1
+        o[pos] = ci
+    for i in range(k):
+        v = np.float64(d2[o[i]]) + np.float64(q2)
+        dist[i] = np.sqrt(max(0.0, v))
+        rows[i] = cand[o[i]]
+    return dist, rows
+
+
 # ---------------------------------------------------------------------- joints (pose.py)
 @njit(**_OPTS)
 def _rotation_6d(x, n, o, R):  # pragma: no cover - compiled

@@ -233,6 +233,15 @@ class ProjectedKnn:
         ext = np.column_stack([proj, rest])
         self.ext_t = np.ascontiguousarray(ext.T, dtype=np.float32)  # (d + 1, N): q @ ext_t
         self.ext2 = np.sum(ext * ext, axis=1).astype(np.float32)
+        # the single query's pass over all rows reads them as int16 (half the bytes: the
+        # search's cost when the caches are cold): ext' = ext_q * scale, within delta of ext
+        top = np.abs(ext).max(axis=0)
+        self.ext_scale = np.where(top > 0, top / 32767.0, 1.0).astype(np.float32)
+        ext_q = np.round(ext / self.ext_scale.astype(np.float64))
+        self.ext_q = np.ascontiguousarray(np.clip(ext_q, -32767, 32767).T, dtype=np.int16)
+        ext_qf = self.ext_q.T.astype(np.float64) * self.ext_scale.astype(np.float64)
+        self.ext2_q = np.sum(ext_qf * ext_qf, axis=1).astype(np.float32)
+        self.ext_delta = float(np.sqrt(np.max(np.sum((ext - ext_qf) ** 2, axis=1))))
 
     def query(self, Q: NDArray[np.floating], k: int) -> tuple[NDArray[np.float64], NDArray]:
         """Distances (M, k) float64 and indices (M, k) of the k nearest rows of S for each row
@@ -248,14 +257,17 @@ class ProjectedKnn:
         return dist, idx
 
     def _one(self, q: NDArray[np.float32], k: int) -> tuple[NDArray[np.float64], NDArray]:
-        """One query in one compiled loop (kernels.projected_knn); `_one_numpy` is the same
-        search with NumPy calls (distances equal to float32 rounding)."""
-        dist, idx = kernels.projected_knn(
+        """One query in one compiled loop (kernels.projected_knn_q: the bound from the int16
+        projections); `_one_numpy` is the same search with NumPy calls (distances equal to
+        float32 rounding)."""
+        dist, idx = kernels.projected_knn_q(
             kernels.arg(q, np.float32),
             self.mu,
             self.axes,
-            self.ext_t,
-            self.ext2,
+            self.ext_q,
+            self.ext_scale,
+            self.ext2_q,
+            self.ext_delta,
             self.S,
             self.s2,
             k,

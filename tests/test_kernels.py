@@ -100,6 +100,12 @@ def test_projected_knn_equals_numpy_to_float32_rounding(model, descriptors):
         full = np.sqrt(np.maximum(index.s2 - 2.0 * (index.S @ q) + q @ q, 0.0))
         for a, b in zip(i0, i1, strict=True):
             assert a == b or abs(full[a] - full[b]) < 1e-5
+        # the int16 projections' search is the float32 one's (the same candidates' distances)
+        d4, i4 = kernels.projected_knn(
+            q, index.mu, index.axes, index.ext_t, index.ext2, index.S, index.s2, 40
+        )
+        assert np.array_equal(i1, i4) and np.array_equal(d1, d4)
+    assert 0 < index.ext_delta < 1e-3
     # the kernel against the brute-force search
     d2, _ = index.query(S[:1], 40)
     d3, _ = knn(S[:1], index.S, 40, index.s2)
