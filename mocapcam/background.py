@@ -618,33 +618,38 @@ def _reflect(i, n):  # pragma: no cover - compiled
 
 
 @njit(**_NJIT)
-def _box_sum(q, r):  # pragma: no cover - compiled
-    """Sums of q (h, w) over (2r+1)^2 windows with BORDER_REFLECT (cv2.boxFilter without
-    the normalisation), in q's dtype: running sums down the columns, then each row's window
-    sums on the row padded by reflection (both loops run along contiguous rows)."""
-    h, w = q.shape
+def _box_sum(q, r, c):  # pragma: no cover - compiled
+    """Sums over (2r+1)^2 windows with BORDER_REFLECT (cv2.boxFilter without the
+    normalisation) of each of the c channels of q (h, w * c) (interleaved: several images
+    in one pass, longer rows), in q's dtype: running sums down the columns, then each
+    row's window sums on the row padded by reflection (loops along contiguous rows)."""
+    h, wc = q.shape
+    w = wc // c
     k = 2 * r + 1
-    col = np.zeros(w, q.dtype)
+    col = np.zeros(wc, q.dtype)
     for d in range(-r, r + 1):
         row = q[_reflect(d, h)]
-        for x in range(w):
-            col[x] += row[x]
-    pad = np.empty(w + 2 * r, q.dtype)
-    out = np.zeros((h, w), q.dtype)
+        for i in range(wc):
+            col[i] += row[i]
+    pad = np.empty((w + 2 * r) * c, q.dtype)
+    out = np.zeros((h, wc), q.dtype)
     for y in range(h):
         if y > 0:
             add, sub = q[_reflect(y + r, h)], q[_reflect(y - r - 1, h)]
-            for x in range(w):
-                col[x] += add[x] - sub[x]
-        for x in range(w):
-            pad[r + x] = col[x]
+            for i in range(wc):
+                col[i] += add[i] - sub[i]
+        mid = pad[r * c : r * c + wc]
+        for i in range(wc):
+            mid[i] = col[i]
         for j in range(r):
-            pad[r - 1 - j] = col[_reflect(-1 - j, w)]
-            pad[r + w + j] = col[_reflect(w + j, w)]
+            for ch in range(c):
+                pad[(r - 1 - j) * c + ch] = col[_reflect(-1 - j, w) * c + ch]
+                pad[(r + w + j) * c + ch] = col[_reflect(w + j, w) * c + ch]
         o = out[y]
         for d in range(k):
-            for x in range(w):
-                o[x] += pad[x + d]
+            pd = pad[d * c : d * c + wc]
+            for i in range(wc):
+                o[i] += pd[i]
     return out
 
 
@@ -667,25 +672,26 @@ def _refine_mask(crop, ox, oy, small, image, s, r, eps, thr):  # pragma: no cove
     rx, ry, rw, rh in the box and its pixel count); the crop must hold a foreground pixel."""
     ch, cw = crop.shape
     H, W = image.shape[0], image.shape[1] // 3
-    I = np.empty((ch, cw), np.int32)
-    P = np.empty((ch, cw), np.int32)
+    # I, P, I * P, I * I interleaved: their window sums in one pass
+    Q = np.empty((ch, 4 * cw), np.int32)
     for y in range(ch):
-        row, src = crop[y], small[oy + y, 3 * ox : 3 * (ox + cw)]
+        row, src, qy = crop[y], small[oy + y, 3 * ox : 3 * (ox + cw)], Q[y]
         for x in range(cw):
-            I[y, x] = _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2])
-            P[y, x] = 255 if row[x] else 0
-    sI, sP, sIP, sII = _box_sum(I, r), _box_sum(P, r), _box_sum(I * P, r), _box_sum(I * I, r)
+            i = _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2])
+            p = np.int32(255) if row[x] else np.int32(0)
+            qy[4 * x], qy[4 * x + 1], qy[4 * x + 2], qy[4 * x + 3] = i, p, i * p, i * i
+    S = _box_sum(Q, r, 4)
     n = 1.0 / ((2 * r + 1) * (2 * r + 1))
     e = eps * 255.0 * 255.0
-    a = np.empty((ch, cw))
-    b = np.empty((ch, cw))
+    ab = np.empty((ch, 2 * cw))  # a, b interleaved
     for y in range(ch):
+        sy, oy_ = S[y], ab[y]
         for x in range(cw):
-            mi, mp = sI[y, x] * n, sP[y, x] * n
-            ay = (sIP[y, x] * n - mi * mp) / (sII[y, x] * n - mi * mi + e)
-            a[y, x] = ay
-            b[y, x] = mp - ay * mi
-    ma, mb = _box_sum(a, r), _box_sum(b, r)
+            mi, mp = sy[4 * x] * n, sy[4 * x + 1] * n
+            ay = (sy[4 * x + 2] * n - mi * mp) / (sy[4 * x + 3] * n - mi * mi + e)
+            oy_[2 * x] = ay
+            oy_[2 * x + 1] = mp - ay * mi
+    mab = _box_sum(ab, r, 2)
     # the person's box in the crop (rows and columns holding foreground)
     by0, by1, bx0, bx1 = ch, -1, cw, -1
     for y in range(ch):
@@ -703,41 +709,46 @@ def _refine_mask(crop, ox, oy, small, image, s, r, eps, thr):  # pragma: no cove
     bw, bh = X1 - X0, Y1 - Y0
     # along the rows: every crop row's coefficients at the box's columns (pixel centres:
     # small = (full + 0.5) * s - 0.5, in crop coordinates)
-    hA = np.empty((ch, bw))
-    hB = np.empty((ch, bw))
+    c0 = np.empty(bw, np.int64)
+    c1 = np.empty(bw, np.int64)
+    w0 = np.empty(bw)
+    w1 = np.empty(bw)
     for x in range(bw):
         u = (X0 + x + 0.5) * s - 0.5 - ox
         f = np.floor(u)
-        c0, c1 = min(max(int(f), 0), cw - 1), min(max(int(f) + 1, 0), cw - 1)
-        w1 = (u - f) * n  # n: the window sums' normalisation
-        w0 = n - w1
-        for y in range(ch):
-            hA[y, x] = ma[y, c0] * w0 + ma[y, c1] * w1
-            hB[y, x] = mb[y, c0] * w0 + mb[y, c1] * w1
-    t = 255.0 * thr
+        c0[x], c1[x] = min(max(int(f), 0), cw - 1), min(max(int(f) + 1, 0), cw - 1)
+        w1[x] = (u - f) * n  # n: the window sums' normalisation
+        w0[x] = n - w1[x]
+    hA = np.empty((ch, bw), np.float32)
+    hB = np.empty((ch, bw), np.float32)
+    for y in range(ch):
+        rab, oa, ob = mab[y], hA[y], hB[y]
+        for x in range(bw):
+            j0, j1 = 2 * c0[x], 2 * c1[x]
+            oa[x] = rab[j0] * w0[x] + rab[j1] * w1[x]
+            ob[x] = rab[j0 + 1] * w0[x] + rab[j1 + 1] * w1[x]
+    t = np.float32(255.0 * thr)
     person = np.empty((bh, bw), np.uint8)
     cols = np.zeros(bw, np.uint8)
+    g = np.empty(bw, np.int32)
     ry0, ry1, area = bh, -1, 0
     for y in range(bh):
         v = (Y0 + y + 0.5) * s - 0.5 - oy
         f = np.floor(v)
         r0, r1 = min(max(int(f), 0), ch - 1), min(max(int(f) + 1, 0), ch - 1)
-        fy = v - f
+        fy = np.float32(v - f)
+        gy = np.float32(1.0) - fy
         a0, a1, b0, b1 = hA[r0], hA[r1], hB[r0], hB[r1]
         src, out = image[Y0 + y, 3 * X0 : 3 * X1], person[y]
+        for x in range(bw):
+            g[x] = _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2])
         cnt = 0
         for x in range(bw):
-            A = a0[x] * (1.0 - fy) + a1[x] * fy
-            B = b0[x] * (1.0 - fy) + b1[x] * fy
-            o = (
-                np.uint8(255)
-                if _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2]) * A + B > t
-                else np.uint8(0)
-            )
-            out[x] = o
+            q = np.float32(g[x]) * (a0[x] * gy + a1[x] * fy) + (b0[x] * gy + b1[x] * fy)
+            o = np.uint8(q > t)
+            out[x] = o * np.uint8(255)
             cnt += o
         if cnt:
-            cnt //= 255
             area += cnt
             ry0, ry1 = min(ry0, y), y
             for x in range(bw):
