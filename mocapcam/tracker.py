@@ -105,6 +105,13 @@ class TrackerConfig:
     travel_speed: ground speed (body heights per second) at which the travel direction's
     confidence is 1/2; focal_fov_deg: the vertical field of view assumed to place the
     person on the ground plane (the depth axis' scale; its sign does not depend on it).
+    cut_width: a box cut by the left or right image border still places the person (a
+    walker coming in at the side: the box height holds), its centre taken cut_width / 2
+    box heights inside its inner edge (the body's box width / height, median 0.41 on the
+    main direction suite; 0: cut boxes place nobody, as before). height_drop: a box more
+    than this fraction lower than the highest of the last 3 places nobody (the mask lost
+    the feet or the legs; the height is not the person's), nor does a box cut at the side
+    that is more than this fraction higher than the lowest of the last 3 (still coming in).
     swap_margin: a particle is replaced by its twin once its front/back belief favours the
     twin by more than this (log-odds; hysteresis against flip-flopping on sideways walks).
     fixed_lag: frames of delay of the fixed-lag smoother (`fixed_lag()`, the per-frame
@@ -138,6 +145,8 @@ class TrackerConfig:
     travel_window: int = 15
     travel_speed: float = 0.25
     focal_fov_deg: float = 50.0
+    cut_width: float = 0.4
+    height_drop: float = 0.12
     fixed_lag: int = 30
     seed: int = 0
 
@@ -164,6 +173,8 @@ class TrackerConfig:
         "travel_window": Interval(3, 10_000),
         "travel_speed": Interval(0.0, None, "neither"),
         "focal_fov_deg": Interval(5.0, 150.0),
+        "cut_width": Interval(0.0, 2.0),
+        "height_drop": Interval(0.0, 1.0, "right"),
         "fixed_lag": Interval(0, 100_000),
         "seed": Interval(0, 2**63 - 1),
     }
@@ -391,22 +402,43 @@ def _normalise(logw: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 # ------------------------------------------------------------ front/back evidence
-def ground_position(silhouette: Silhouette | None, fov_deg: float) -> NDArray[np.float64]:
+def ground_position(
+    silhouette: Silhouette | None, fov_deg: float, cut_width: float = 0.0
+) -> NDArray[np.float64]:
     """The person's position on the ground plane in body heights, (2,) = (x, z) in camera
     axes, from the silhouette's bounding box: depth z = f / h (h the box height in pixels,
     f from the vertical field of view fov_deg), lateral x = (u - c_x) / h at the foot point
-    u. NaN when there is no silhouette or its box touches the image border (cut off: the
-    height is not the person's)."""
+    u. A box cut by the left or the right image border only (a person walking in or out at
+    the side) keeps the person's height, so z holds; its inner edge is the body's far
+    edge, so u = that edge -+ cut_width / 2 * h (cut_width: the body's box width / height;
+    0: such boxes are unusable). NaN when there is no silhouette, or its box touches the
+    top or the bottom border or both sides (the height is not the person's)."""
     nan = np.full(2, np.nan)
     if silhouette is None or not silhouette.present:
         return nan
     x, y, w, h = silhouette.bbox
-    img_h = silhouette.mask.shape[0] / silhouette.scale
-    img_w = silhouette.mask.shape[1] / silhouette.scale
-    if h < 8 or x <= 1 or y <= 1 or x + w >= img_w - 2 or y + h >= img_h - 2:
+    img_h, img_w = _image_size(silhouette)
+    left, right = _side_cut(silhouette)
+    if h < 8 or y <= 1 or y + h >= img_h - 2 or (left and right):
         return nan
+    u = x + 0.5 * w
+    if left or right:
+        if cut_width <= 0:
+            return nan
+        u = x + w - 0.5 * cut_width * h if left else x + 0.5 * cut_width * h
     f = 0.5 * img_h / np.tan(np.radians(fov_deg) / 2)
-    return np.array([(x + 0.5 * w - 0.5 * img_w) / h, f / h])
+    return np.array([(u - 0.5 * img_w) / h, f / h])
+
+
+def _image_size(silhouette: Silhouette) -> tuple[float, float]:
+    """(height, width) of the image the silhouette's box lives in (pixels)."""
+    return silhouette.mask.shape[0] / silhouette.scale, silhouette.mask.shape[1] / silhouette.scale
+
+
+def _side_cut(silhouette: Silhouette) -> tuple[bool, bool]:
+    """Whether the silhouette's box touches the left / the right image border."""
+    x, _, w, _ = silhouette.bbox
+    return x <= 1, x + w >= _image_size(silhouette)[1] - 2
 
 
 def _travel_fit(ground: NDArray[np.float64], fps: float, speed0: float) -> tuple[float, float]:
@@ -617,6 +649,7 @@ class CondensationTracker:
         self._last_lagged: tuple[int, NDArray[np.float64]] | None = None
         self._stored: deque[int] = deque()  # frame numbers whose records hold particles
         self._ground: deque[NDArray[np.float64]] = deque(maxlen=self.cfg.travel_window)
+        self._heights: deque[int] = deque(maxlen=3)  # the last box heights (pixels)
         #: (frame, (theta, conf)) of the last frames' causal travel directions
         self._travel_log: deque[tuple[int, tuple[float, float]]] = deque(
             maxlen=self.cfg.travel_window // 2 + 2
@@ -680,8 +713,22 @@ class CondensationTracker:
 
     def _observe_ground(self, silhouette: Silhouette | None) -> NDArray[np.float64]:
         """The person's ground-plane position from the silhouette, kept for the travel
-        direction (see :func:`ground_position`); NaN when unusable."""
-        g = ground_position(silhouette, self.cfg.focal_fov_deg)
+        direction (see :func:`ground_position`); NaN when unusable, also when the box is
+        more than height_drop lower than the highest of the last 3 frames' boxes (feet or
+        legs lost by the mask: a false step towards or away from the camera), and for a
+        box cut at the side that follows none or is more than height_drop higher than the
+        lowest of the last 3 (a person coming in at the side shows a hand or a shoulder
+        first: the height grows as the body comes in, a false step towards the camera)."""
+        g = ground_position(silhouette, self.cfg.focal_fov_deg, self.cfg.cut_width)
+        if silhouette is None or not silhouette.present:
+            self._heights.clear()
+        else:
+            h, last, drop = silhouette.bbox[3], self._heights, self.cfg.height_drop
+            if last and h < (1 - drop) * max(last):
+                g = np.full(2, np.nan)  # the mask lost the feet: not the person's height
+            elif any(_side_cut(silhouette)) and (not last or h > (1 + drop) * min(last)):
+                g = np.full(2, np.nan)  # coming in at the side: not all of the height yet
+            last.append(h)
         self._ground.append(g)
         return g
 

@@ -527,3 +527,80 @@ def test_branch_belief_waits_for_late_travel_evidence():
     late = np.arange(60 + 15 + 30, len(x))  # travel window filled, then a second
     assert _flipped(space, pose[late], x[late]).mean() <= 0.05
     assert _flipped(space, tracker.smooth()[late], x[late]).mean() <= 0.05
+
+
+def _entering_at_the_side(silhouettes, shift: float = 150.0):
+    """The boxes moved `shift` pixels left and cut by the left image border (a walker
+    coming into the picture at the side); None while nothing is in the picture."""
+    from mocapcam.containers import Silhouette
+
+    out = []
+    for s in silhouettes:
+        x, y, w, h = s.bbox
+        x = round(x - shift)
+        if x + w <= 3:
+            out.append(None)
+            continue
+        w, x = (w + x, 0) if x < 0 else (w, x)
+        out.append(Silhouette(s.mask, s.scale, s.contour, (x, y, w, h), True))
+    return out
+
+
+def test_a_walker_coming_in_at_the_side_is_placed_on_the_ground_at_once():
+    """Issue 10.2: the box of a person coming in at the side is cut by the border but keeps
+    the person's height, so it places the person (its centre cut_width / 2 heights inside
+    the inner edge): the travel direction is known while the walker comes in, and the
+    heading is right once the whole body is in the picture, not travel_window / 2 frames
+    and the heading jump later (cut_width = 0: cut boxes place nobody)."""
+    from mocapcam.model import PoseModel
+
+    model = PoseModel.load()
+    space = model.pose_space
+    x, estimates, silhouettes = _walk_sideways(space, frames=170)
+    # from frame 20 on: the likelier mode faces 115 degrees off, the other is right
+    x, estimates = x[20:], estimates[20:]
+    silhouettes = _entering_at_the_side(silhouettes[20:], shift=200.0)
+    first = next(i for i, s in enumerate(silhouettes) if s is not None)
+    inside = next(i for i, s in enumerate(silhouettes) if s is not None and s.bbox[0] > 1)
+    assert first >= 3 and inside - first >= 10  # ten frames of cut boxes
+    after = np.arange(inside, inside + 7)
+    for seed in (0, 1):
+        flips, confs = {}, {}
+        for cut_width in (TrackerConfig().cut_width, 0.0):
+            cfg = TrackerConfig(cut_width=cut_width)
+            tracker = CondensationTracker(model.dynamics, cfg, seed=seed, space=space)
+            pose = []
+            for t, (e, s) in enumerate(zip(estimates, silhouettes, strict=True)):
+                pose.append(tracker.update(e, s).pose)
+                if t == inside:
+                    theta, confs[cut_width] = tracker._travel_steady()
+                    if confs[cut_width] > 0:  # travel along camera +x: heading +90 degrees
+                        assert abs(np.degrees(theta) - 90.0) < 25.0
+            flips[cut_width] = _flipped(space, np.stack(pose)[after], x[after]).mean()
+        assert confs[TrackerConfig().cut_width] > 0.5 and confs[0.0] == 0.0
+        assert flips[TrackerConfig().cut_width] <= 0.15 and flips[0.0] >= 0.8
+
+
+def test_boxes_that_are_not_the_persons_height_place_nobody():
+    """A box whose height drops by more than height_drop (the mask lost the feet) and a
+    box cut at the side whose height grows (a body coming into the picture: a hand, then
+    a shoulder) place nobody on the ground; steady boxes do, cut at the side too."""
+    from mocapcam.containers import Silhouette
+    from mocapcam.model import PoseModel
+
+    model = PoseModel.load()
+    tracker = CondensationTracker(model.dynamics, TrackerConfig(), space=model.pose_space)
+
+    def place(x, w, h):
+        box = (x, 300 - h, w, h)
+        sil = Silhouette(
+            np.zeros((360, 640), np.uint8), 1.0, np.zeros((0, 2), np.float32), box, True
+        )
+        return bool(np.isfinite(tracker._observe_ground(sil)).all())
+
+    assert [place(300, 40, h) for h in (120, 121, 100, 119, 122)] == [True, True, False, True, True]
+    tracker.reset()
+    heights = (60, 80, 105, 118, 120, 121, 120, 122)
+    assert [place(0, 20 + 5 * k, h) for k, h in enumerate(heights)] == [False] * 6 + [True] * 2
+    assert place(600, 40, 120)  # x + w = 640: cut at the right border, steady height
+    assert not place(0, 640, 120)  # both borders
