@@ -568,6 +568,171 @@ def _hysteresis_opencv(
     return cv2.bitwise_or(fg, added)
 
 
+@njit(
+    "Tuple((uint8[:, ::1], boolean))(uint8[:, ::1], uint8[:, ::1], uint8[:, ::1], int64, int64,"
+    " float64, float64, float64, float64, float64, int64, float64)",
+    **_NJIT,
+)
+def _shadows(fg, img, bg, oy, ox, lo, hi, chroma, texture, band, spread, same):  # pragma: no cover
+    """`BackgroundSubtractor._remove_shadows` but its final opening in one call (the
+    OpenCV formulation: `BackgroundSubtractor._remove_shadows_opencv`): fg (h, w) the
+    crop at (oy, ox) of the processing-scale frame img and background bg ((H, 3W) BGR
+    rows). The photometry, texture and leg kernels as there; the enclosure test a 4-connected
+    flood from the crop's border through non-core pixels (cv2.floodFill), the same-ratio
+    growth a flood from the sure shadow through like pixels (8-connected: the components
+    of cv2.connectedComponents that hold it). Returns (the new (h, w) crop, whether the
+    opening is due: there were candidates; else the crop is fg itself)."""
+    h, w = fg.shape
+    top, bot = h, -1
+    for y in range(h):
+        row = fg[y]
+        for x in range(w):
+            if row[x]:
+                top, bot = min(top, y), y
+                break
+    if bot < 0:
+        return fg, False
+    fh = bot - top + 1
+    y0 = max(int(np.ceil(top + fh - band * fh)), 0)
+    by0, by1, bx0, bx1 = h, -1, w, -1  # the band's foreground box
+    for y in range(y0, h):
+        row = fg[y]
+        for x in range(w):
+            if row[x]:
+                by0, by1 = min(by0, y), y
+                bx0, bx1 = min(bx0, x), max(bx1, x)
+    if by1 < 0:
+        return fg, False
+    ys0, ys1 = y0, min(by1 + 3, h)
+    xs0, xs1 = max(bx0 - 2, 0), min(bx1 + 3, w)
+    hb, wb = ys1 - ys0, xs1 - xs0
+    ib = np.empty((hb, wb, 3), np.uint8)
+    bb = np.empty((hb, wb, 3), np.uint8)
+    fb = np.empty((hb, wb), np.uint8)
+    for y in range(hb):
+        ri, rb = img[oy + ys0 + y], bg[oy + ys0 + y]
+        for x in range(wb):
+            k = 3 * (ox + xs0 + x)
+            for c in range(3):
+                ib[y, x, c] = ri[k + c]
+                bb[y, x, c] = rb[k + c]
+            fb[y, x] = fg[ys0 + y, xs0 + x]
+    cand, rm = _shadow_photometry(ib, bb, fb, lo, hi, chroma)
+    n = 0
+    for y in range(hb):
+        for x in range(wb):
+            n += cand[y, x] > 0
+    if texture > 0 and n:
+        gi = np.empty((hb, wb), np.uint8)
+        gb = np.empty((hb, wb), np.uint8)
+        for y in range(hb):
+            for x in range(wb):
+                gi[y, x] = _grey(ib[y, x, 0], ib[y, x, 1], ib[y, x, 2])
+                gb[y, x] = _grey(bb[y, x, 0], bb[y, x, 1], bb[y, x, 2])
+        _shadow_texture(gi, gb, rm, cand, texture)
+        n = 0
+        for y in range(hb):
+            for x in range(wb):
+                n += cand[y, x] > 0
+    if n == 0:
+        return fg, False
+    # enclosure: non-core pixels (not fg, or a candidate) 4-connected to the crop's border
+    free = np.empty((h, w), np.uint8)  # 1 non-core, 2 reached from the border
+    for y in range(h):
+        for x in range(w):
+            free[y, x] = 0 if fg[y, x] else 1
+    for y in range(hb):
+        for x in range(wb):
+            if cand[y, x]:
+                free[ys0 + y, xs0 + x] = 1
+    stack = np.empty(h * w, np.int64)
+    top = 0
+    for y in range(h):
+        for x in range(w):
+            if (y == 0 or y == h - 1 or x == 0 or x == w - 1) and free[y, x] == 1:
+                free[y, x] = 2
+                stack[top] = y * w + x
+                top += 1
+    while top:
+        top -= 1
+        y, x = divmod(stack[top], w)
+        if y > 0 and free[y - 1, x] == 1:
+            free[y - 1, x] = 2
+            stack[top] = (y - 1) * w + x
+            top += 1
+        if y < h - 1 and free[y + 1, x] == 1:
+            free[y + 1, x] = 2
+            stack[top] = (y + 1) * w + x
+            top += 1
+        if x > 0 and free[y, x - 1] == 1:
+            free[y, x - 1] = 2
+            stack[top] = y * w + x - 1
+            top += 1
+        if x < w - 1 and free[y, x + 1] == 1:
+            free[y, x + 1] = 2
+            stack[top] = y * w + x + 1
+            top += 1
+    drop = np.zeros((hb, wb), np.uint8)
+    nd = 0
+    for y in range(hb):
+        for x in range(wb):
+            if cand[y, x] and free[ys0 + y, xs0 + x] == 2:
+                drop[y, x] = 255
+                nd += 1
+    if nd == 0:
+        return fg.copy(), True
+    legs = _descend(fg[y0:], spread)
+    reach = drop.copy()
+    nd = 0
+    for y in range(hb):
+        for x in range(wb):
+            if drop[y, x] and legs[ys0 - y0 + y, xs0 + x]:
+                drop[y, x] = 0
+            nd += drop[y, x] > 0
+    if same > 0 and nd >= 20:
+        vals = np.empty(nd, np.float32)
+        i = 0
+        for y in range(hb):
+            for x in range(wb):
+                if drop[y, x]:
+                    vals[i] = rm[y, x]
+                    i += 1
+        vals.sort()
+        if nd % 2:
+            rs = np.float64(vals[nd // 2])
+        else:
+            rs = np.float64((vals[nd // 2 - 1] + vals[nd // 2]) / np.float32(2.0))
+        l32, h32 = np.float32(rs - same), np.float32(rs + same)
+        # like (1): reach pixels of the shadow's ratio; the flood from drop (2) through them
+        st = np.zeros((hb + 2, wb + 2), np.uint8)
+        for y in range(hb):
+            for x in range(wb):
+                if drop[y, x]:
+                    st[y + 1, x + 1] = 2
+                    stack[top] = (y + 1) * (wb + 2) + x + 1
+                    top += 1
+                elif reach[y, x] and l32 <= rm[y, x] <= h32:
+                    st[y + 1, x + 1] = 1
+        while top:
+            top -= 1
+            y, x = divmod(stack[top], wb + 2)
+            for v in range(y - 1, y + 2):
+                for u in range(x - 1, x + 2):
+                    if st[v, u] == 1:
+                        st[v, u] = 2
+                        stack[top] = v * (wb + 2) + u
+                        top += 1
+        for y in range(hb):
+            for x in range(wb):
+                drop[y, x] = 255 if st[y + 1, x + 1] == 2 else 0
+    out = fg.copy()
+    for y in range(hb):
+        for x in range(wb):
+            if drop[y, x]:
+                out[ys0 + y, xs0 + x] = 0
+    return out, True
+
+
 def _shadow_photometry_numpy(
     img: NDArray[np.uint8], bg: NDArray[np.uint8], fg: NDArray[np.uint8], lo, hi, chroma
 ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
@@ -1362,7 +1527,7 @@ class BackgroundSubtractor:
         if self._close is not None:
             fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, self._close)
         if c.shadow_removal and self.frames_seen > 0:
-            fg = self._remove_shadows(fg, small[roi], self._background()[roi])
+            fg = self._remove_shadows(fg, small, roi)
         if self._bridge_se is not None:
             fg = self._bridge(fg)
         n, labels = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
@@ -1437,6 +1602,35 @@ class BackgroundSubtractor:
         )
 
     def _remove_shadows(
+        self, fg: NDArray[np.uint8], small: NDArray[np.uint8], roi: tuple[slice, slice]
+    ) -> NDArray[np.uint8]:
+        """`_remove_shadows_opencv` of the `roi` crop fg of the processing-scale frame
+        `small`, in one compiled call (`_shadows`) and the final opening: the same crop."""
+        c = self.cfg
+        bg = self._background()
+        h = small.shape[0]
+        out, due = _shadows(
+            np.ascontiguousarray(fg),
+            small.reshape(h, -1),
+            bg.reshape(h, -1),
+            roi[0].start or 0,
+            roi[1].start or 0,
+            c.shadow_min_ratio,
+            c.shadow_max_ratio,
+            c.shadow_chroma,
+            c.shadow_texture,
+            c.shadow_band,
+            c.shadow_leg_spread,
+            c.shadow_same_ratio,
+        )
+        if not due or self._open is None:
+            return out
+        _, top, _, fh = cv2.boundingRect(fg)
+        y0 = max(int(np.ceil(top + fh - c.shadow_band * fh)), 0)
+        out[y0:] = cv2.morphologyEx(out[y0:], cv2.MORPH_OPEN, self._open)
+        return out
+
+    def _remove_shadows_opencv(
         self, fg: NDArray[np.uint8], img: NDArray[np.uint8], bg: NDArray[np.uint8]
     ) -> NDArray[np.uint8]:
         """Drop the cast shadow from a foreground crop, keeping clothing of the same hue.

@@ -797,3 +797,28 @@ def test_detect_kernel_equals_its_opencv_formulation() -> None:
         for a, b in zip(got, ref):
             np.testing.assert_array_equal(a.reshape(b.shape), b)
         assert 0 < np.count_nonzero(ref[2]) < h * w
+
+
+def test_shadow_kernel_equals_its_opencv_formulation(monkeypatch) -> None:
+    """The compiled shadow removal (`_shadows`: the band, the photometry and texture
+    kernels, the enclosure flood, the legs' reach, the shadow's ratio and its growth in one
+    call) gives the crop of its OpenCV formulation (`_remove_shadows_opencv`) on every
+    frame of scenes with a cast shadow beside and between the feet."""
+    calls = []
+    sub = BackgroundSubtractor()
+    new = BackgroundSubtractor._remove_shadows
+
+    def both(self, fg, small, roi):
+        out = new(self, fg, small, roi)
+        ref = self._remove_shadows_opencv(fg, small[roi], self._background()[roi])
+        calls.append((np.array_equal(out, ref), np.count_nonzero(fg) - np.count_nonzero(out)))
+        return out
+
+    monkeypatch.setattr(BackgroundSubtractor, "_remove_shadows", both)
+    for dx in (45.0, 0.0):
+        frames, _, _ = _same_hue_frames(shadow=True, shadow_dx=dx)
+        sub.reset()
+        for f in frames:
+            sub.apply(f)
+    assert len(calls) > 40 and all(same for same, _ in calls)
+    assert sum(removed > 50 for _, removed in calls) > 20  # shadows were dropped
