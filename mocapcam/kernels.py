@@ -1638,3 +1638,33 @@ def twin_mixture(weights, means, variances, b, src, sign, vsrc, from_mean):  # p
             else:
                 v[K + k, p] = variances[k, vsrc[p]]
     return w, mu, v
+
+
+@njit(
+    "float64[::1](float32[:, :, ::1], int16[::1], int64, boolean, int64[::1], float64[::1])",
+    **_OPTS,
+)
+def smoothed_pose(states, labels, j, mode, src, sign):  # pragma: no cover - compiled
+    """CondensationTracker._smoothed_pose for axis-aligned rigs: candidate j of a frame's
+    stored particles states (M, order, P) float32 (j >= M: the twin of particle j - M):
+    the particle itself, or (mode) the mean of the stored particles with its label
+    (float64, summed in particle order like NumPy's mean over axis 0), twinned for
+    j >= M (twin_gather's src, sign)."""
+    M, P = states.shape[0], states.shape[2]
+    i = j % M
+    x = np.zeros((1, P))
+    if mode:
+        c = 0
+        for r in range(M):
+            if labels[r] == labels[i]:
+                c += 1
+                for p in range(P):
+                    x[0, p] += np.float64(states[r, 0, p])
+        for p in range(P):
+            x[0, p] = x[0, p] / c
+    else:
+        for p in range(P):
+            x[0, p] = np.float64(states[i, 0, p])
+    if j >= M:
+        return twin_gather(x, src, sign)[0]
+    return x[0]

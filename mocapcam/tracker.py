@@ -1524,7 +1524,19 @@ class CondensationTracker:
     def _smoothed_pose(self, rec: TrackRecord, j: int) -> NDArray[np.float64] | None:
         """Candidate j's pose (j >= M: the twin of stored particle j - M): itself
         ("particle"), or the mean of the stored particles in its density component ("mode";
-        the twin of that mean for a twin). None when the frame's particles are gone."""
+        the twin of that mean for a twin). None when the frame's particles are gone. One
+        compiled call (kernels.smoothed_pose) for axis-aligned rigs."""
+        if rec.states is None:
+            return None
+        gather = self.space._twin_gather() if self.space is not None else None
+        if gather is not None and rec.labels is not None:  # one compiled call
+            return kernels.smoothed_pose(
+                rec.states, rec.labels, int(j), self.cfg.smooth_output == "mode", *gather
+            )
+        return self._smoothed_pose_numpy(rec, j)
+
+    def _smoothed_pose_numpy(self, rec: TrackRecord, j: int) -> NDArray[np.float64] | None:
+        """`_smoothed_pose` by NumPy array operations: the reference formulation."""
         if rec.states is None:
             return None
         m = rec.states.shape[0]

@@ -380,6 +380,15 @@ def test_turn_and_smoother_steps_equal_numpy(model, clip):
                 assert np.array_equal(a, b)
                 assert np.allclose(da, db, rtol=1e-12, atol=1e-8)
         prev = cand
+    # the smoothed pose of a candidate (a particle or its twin; the particle or its mode)
+    import dataclasses
+
+    for output in ("mode", "particle"):
+        tracker.cfg = dataclasses.replace(cfg, smooth_output=output)
+        for rec in recs[::3]:
+            for j in (0, 5, 31, 32, 40, 63):
+                a, b = tracker._smoothed_pose(rec, j), tracker._smoothed_pose_numpy(rec, j)
+                assert np.allclose(a, b, rtol=0, atol=1e-15)
 
 
 def test_front_back_and_record_equal_numpy(model, clip, monkeypatch):
@@ -514,6 +523,9 @@ def test_tracker_same_seed_same_track_as_numpy(model, clip, monkeypatch):
     monkeypatch.setattr(CondensationTracker, "_front_back", CondensationTracker._front_back_numpy)
     monkeypatch.setattr(kernels, "record_subset", record_subset)
     monkeypatch.setattr(CondensationTracker, "_observation", CondensationTracker._observation_numpy)
+    monkeypatch.setattr(
+        CondensationTracker, "_smoothed_pose", CondensationTracker._smoothed_pose_numpy
+    )
     ref, ref_smooth = run()
     tracked = np.isfinite(ref[:, 0])
     assert tracked.sum() > 40
