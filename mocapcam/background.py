@@ -1010,6 +1010,30 @@ def _detect_opencv(
     return small, diff, cv2.compare(diff, thresh, cv2.CMP_GT)
 
 
+@njit("float64(uint8[:, ::1], float32[:, ::1])", **_NJIT)
+def _grid_gain(img, ref):  # pragma: no cover - compiled
+    """`BackgroundSubtractor._alpha`'s gain in one call: the median (NumPy's: the mean of
+    the two middle values, in float32) of (frame + 1) / ref over the grid of every 8th
+    pixel from (2, 2) of img (h, 3w) BGR rows, all channels; ref (gh, 3 gw) the reference
+    grid (+ 1); clipped to [0.5, 2]."""
+    gh, gw3 = ref.shape
+    v = np.empty(gh * gw3, np.float32)
+    one = np.float32(1.0)
+    for i in range(gh):
+        row, rr = img[2 + 8 * i], ref[i]
+        for j in range(gw3 // 3):
+            for c in range(3):
+                k = 3 * j + c
+                v[i * gw3 + k] = (np.float32(row[3 * (2 + 8 * j) + c]) + one) / rr[k]
+    n = v.shape[0]
+    if n % 2:
+        m = np.partition(v, n // 2)[n // 2]
+    else:
+        part = np.partition(v, (n // 2 - 1, n // 2))
+        m = (part[n // 2 - 1] + part[n // 2]) / np.float32(2.0)
+    return min(max(np.float64(m), 0.5), 2.0)
+
+
 def _ghost_energies_opencv(
     img: NDArray[np.uint8],
     bg: NDArray[np.uint8],
@@ -1295,13 +1319,18 @@ class BackgroundSubtractor:
             self._ref = small[2::8, 2::8].astype(np.float32) + 1.0
             return 1.0
         if measure:
-            grid = small[2::8, 2::8].astype(np.float32)
-            grid += 1.0
-            grid /= self._ref
-            self.gain = float(np.clip(np.median(grid), 0.5, 2.0))
+            h = small.shape[0]
+            self.gain = _grid_gain(small.reshape(h, -1), self._ref.reshape(self._ref.shape[0], -1))
         if abs(self.gain - 1.0) < 0.01:
             return 1.0
         return 1.0 / self.gain
+
+    def _gain_numpy(self, small: NDArray[np.uint8]) -> float:
+        """The NumPy formulation of `_grid_gain` (its reference in the tests)."""
+        grid = small[2::8, 2::8].astype(np.float32)
+        grid += 1.0
+        grid /= self._ref
+        return float(np.clip(np.median(grid), 0.5, 2.0))
 
     def prime(self, frames: Iterable[NDArray[np.uint8]]) -> None:
         """Estimate the background from frames spread over the whole stream, before the run.

@@ -822,3 +822,24 @@ def test_shadow_kernel_equals_its_opencv_formulation(monkeypatch) -> None:
             sub.apply(f)
     assert len(calls) > 40 and all(same for same, _ in calls)
     assert sum(removed > 50 for _, removed in calls) > 20  # shadows were dropped
+
+
+def test_gain_kernel_equals_its_numpy_formulation() -> None:
+    """The compiled gain (`_grid_gain`: the median ratio over the grid of every 8th pixel,
+    clipped) is NumPy's median to the bit, at grids of even and odd size, clipped both
+    ways."""
+    rng = np.random.default_rng(10)
+    for h, w, gain in (
+        (180, 320, 1.0),
+        (181, 330, 0.83),
+        (90, 161, 1.2),
+        (60, 96, 0.3),
+        (60, 96, 3),
+    ):
+        sub = BackgroundSubtractor()
+        ref = rng.integers(20, 200 / max(gain, 1.0), (h, w, 3)).astype(np.uint8)
+        sub._alpha(ref)  # the first frame: the reference
+        img = np.clip(ref * gain + rng.normal(0, 3, ref.shape), 0, 255).astype(np.uint8)
+        sub._alpha(img)
+        assert sub.gain == sub._gain_numpy(img)
+        assert (sub.gain == 2.0) == (gain == 3) and (sub.gain == 0.5) == (gain == 0.3)
