@@ -397,6 +397,14 @@ def _add_eval_directions(sub: argparse._SubParsersAction) -> None:
         help="reuse the observations cached beside the clips even if the model or the "
         "configuration changed since (compare trackers on the same observations)",
     )
+    ed.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=(),
+        help="track the same observations once per tracker seed and print the means over "
+        "them (the clips are rendered with --seed)",
+    )
     ed.add_argument("--out", type=Path, default=None, help="also write the figures as JSON")
     _common(ed)
 

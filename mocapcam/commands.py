@@ -396,6 +396,7 @@ def cmd_eval_directions(args: argparse.Namespace) -> int:
         only=args.only,
         reuse_observations="any" if args.reuse_cached else True,
         suite=args.suite,
+        tracker_seeds=args.seeds,
     )
     print(format_directions(report))
     if args.out is not None:

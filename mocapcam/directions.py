@@ -570,11 +570,15 @@ def evaluate_directions(
     only: Sequence[str] = (),
     reuse_observations: bool | str = True,
     suite: str = "main",
+    tracker_seeds: Sequence[int] = (),
 ) -> dict[str, Any]:
     """Build (or reuse) the suite in `folder`, observe (or reuse the observations cached
     beside the clips by an earlier run with the same model, configuration and clip; "any":
     whatever is cached, e.g. to compare trackers on the same observations after the
-    pipeline changed), track, score. only: clip names. suite: a key of SUITES."""
+    pipeline changed), track, score. only: clip names. suite: a key of SUITES.
+    tracker_seeds: track each clip's observations once per seed and report the figures'
+    means over the seeds (`mean_over_seeds`; empty: the tracker seed is `seed`, the seed
+    the clips are rendered with)."""
     model = PoseModel.load(model_path)
     space = model.pose_space
     if space is None or model.dynamics is None:
@@ -590,7 +594,7 @@ def evaluate_directions(
             "(see mocapcam.directions.SUITES)"
         )
     videos = build_suite(folder, mocap_dir, space, seed, clips)
-    rows: dict[str, dict[str, Any]] = {}
+    per_seed: dict[int, dict[str, dict[str, Any]]] = {}
     for clip, mp4 in zip(clips, videos, strict=True):
         if only and clip.name not in only:
             continue
@@ -603,15 +607,46 @@ def evaluate_directions(
         if obs is None:
             obs = observe(mp4, model, cfg, n)
             save_observations(obs, cache, key)
-        res = track(obs, model, cfg, mod, seed)
-        rows[clip.name] = score_clip(mp4.with_suffix(".npz"), res, obs, space)
-    return {
-        "tracker": str(tracker_from) if tracker_from else "mocapcam.tracker",
-        "suite": suite,
-        "folder": str(folder),
-        "clips": rows,
-        "overall": pooled(rows, clips),
-    }
+        for s in tracker_seeds or (seed,):
+            res = track(obs, model, cfg, mod, s)
+            per_seed.setdefault(s, {})[clip.name] = score_clip(
+                mp4.with_suffix(".npz"), res, obs, space
+            )
+    reports = [
+        {
+            "tracker": str(tracker_from) if tracker_from else "mocapcam.tracker",
+            "suite": suite,
+            "folder": str(folder),
+            "clips": rows,
+            "overall": pooled(rows, clips),
+        }
+        for rows in per_seed.values()
+    ]
+    if not tracker_seeds:
+        return reports[0]
+    out = mean_over_seeds(reports)
+    out["seeds"] = list(per_seed)
+    return out
+
+
+def mean_over_seeds(reports: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The reports of one suite tracked with several seeds -> one report whose numbers
+    (per clip and overall) are the means over the seeds (None where a seed has none), and
+    "per_seed": each seed's overall tracker flip %."""
+
+    def mean(values: list[Any]) -> Any:
+        if isinstance(values[0], dict):
+            return {k: mean([v.get(k) for v in values]) for k in values[0]}
+        if all(v == values[0] for v in values):
+            return values[0]  # the same in every seed (frames, passes, ...): kept as is
+        nums = [v for v in values if isinstance(v, int | float) and not isinstance(v, bool)]
+        return float(np.mean(nums)) if len(nums) == len(values) else None
+
+    out = dict(reports[0])
+    out["clips"] = mean([r["clips"] for r in reports])
+    out["overall"] = mean([r["overall"] for r in reports])
+    out["per_seed"] = [r["overall"]["tracker"]["flip_pct"] for r in reports]
+    return out
 
 
 def _observation_key(model_path: Path | None, cfg: Config, mp4: Path) -> str:
@@ -635,8 +670,8 @@ def format_directions(r: dict[str, Any]) -> str:
     """The table: per clip and overall; trk = causal tracker, lag = fixed-lag smoother (the
     live output), smo = offline smoother, top = per-frame top mode."""
 
-    def f(v: Any, fmt: str = "{:.1f}") -> str:
-        return "-" if v is None else fmt.format(v)
+    def f(v: Any, fmt: str = "{:.1f}") -> str:  # counts as they are, means as fmt
+        return "-" if v is None else str(v) if isinstance(v, int) else fmt.format(v)
 
     names = ("tracker", "fixed_lag", "smoothed", "top_mode")
     head = (
@@ -660,8 +695,8 @@ def format_directions(r: dict[str, Any]) -> str:
             + "".join(f"{f(x.get('flip_pct')):>6}" for x in d[1:])
             + f"{f(d[0].get('err_mm'), '{:.0f}'):>11}"
             + "".join(f"{f(x.get('err_mm'), '{:.0f}'):>5}" for x in d[1:])
-            + f"{c['switches']:>7}{d[0].get('jumps', 0):>10}"
-            + "".join(f"{x.get('jumps', 0):>5}" for x in d[1:])
+            + f"{f(c['switches'], '{:.1f}'):>7}{f(d[0].get('jumps', 0), '{:.0f}'):>10}"
+            + "".join(f"{f(x.get('jumps', 0), '{:.0f}'):>5}" for x in d[1:])
             + f"{f(d[0].get('stride_ratio'), '{:.2f}'):>11}"
             + "".join(f"{f(x.get('stride_ratio'), '{:.2f}'):>5}" for x in d[1:])
         )
@@ -670,6 +705,11 @@ def format_directions(r: dict[str, Any]) -> str:
         lines.append(row(name, str(c["frames"]), c))
     o = r["overall"]
     lines.append(row("overall", "", o))
+    if "per_seed" in r:
+        lines.append(
+            f"means over tracker seeds {' '.join(str(s) for s in r.get('seeds', []))}; overall "
+            "flip% trk per seed: " + " ".join(f(v) for v in r["per_seed"])
+        )
     lines += [
         "",
         (

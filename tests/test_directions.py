@@ -221,3 +221,30 @@ def test_fresh_clip_render_is_deterministic(tmp_path) -> None:
     assert (tmp_path / "0.mp4").read_bytes() == (tmp_path / "1.mp4").read_bytes()
     for key in ("channels", "presence", "visible_fraction", "pelvis_cam"):
         np.testing.assert_array_equal(truths[0][key], truths[1][key])
+
+
+def test_means_over_tracker_seeds() -> None:
+    """--seeds: the figures of the seeds' reports averaged per clip and overall; counts
+    that agree stay counts; each seed's overall tracker flip % listed under the table."""
+    from mocapcam.directions import mean_over_seeds
+
+    def report(flip: float, jumps: int) -> dict:
+        out = {"flips": round(flip / 10), "flip_pct": flip, "err_mm": 90.0, "err_sum": 900.0}
+        out |= {"jumps": jumps, "stride_ratio": 0.9}
+        row = {n: dict(out) for n in ("tracker", "fixed_lag", "smoothed", "top_mode")}
+        rows = {"towards": {"frames": 12, "present": 10, "scored": 10, "switches": 2, **row}}
+        return {
+            "tracker": "t",
+            "suite": "main",
+            "folder": "f",
+            "clips": rows,
+            "overall": pooled(rows),
+        }
+
+    m = mean_over_seeds([report(10.0, 3), report(20.0, 4)])
+    assert m["clips"]["towards"]["tracker"]["flip_pct"] == 15.0
+    assert m["clips"]["towards"]["tracker"]["jumps"] == 3.5
+    assert m["clips"]["towards"]["frames"] == 12 and isinstance(m["overall"]["passes"], int)
+    assert m["per_seed"] == [10.0, 20.0]
+    text = format_directions(m | {"seeds": [0, 1]})
+    assert "per seed: 10.0 20.0" in text and "15.0" in text
