@@ -42,6 +42,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
@@ -426,8 +427,14 @@ def ground_position(
         if cut_width <= 0:
             return nan
         u = x + w - 0.5 * cut_width * h if left else x + 0.5 * cut_width * h
-    f = 0.5 * img_h / np.tan(np.radians(fov_deg) / 2)
+    f = 0.5 * img_h / _half_tan(fov_deg)
     return np.array([(u - 0.5 * img_w) / h, f / h])
+
+
+@lru_cache(maxsize=16)
+def _half_tan(fov_deg: float) -> float:
+    """tan(fov / 2) of a field of view in degrees (asked per frame: cached)."""
+    return float(np.tan(np.radians(fov_deg) / 2))
 
 
 def _image_size(silhouette: Silhouette) -> tuple[float, float]:
@@ -759,7 +766,7 @@ class CondensationTracker:
         s = self.cfg.presence_switch
         b = self.presence_posterior
         prior = b * (1 - s) + (1 - b) * s
-        p = float(np.clip(presence, 1e-3, 1 - 1e-3))
+        p = min(max(float(presence), 1e-3), 1 - 1e-3)  # np.clip's value, without its cost
         post = prior * p / (prior * p + (1 - prior) * (1 - p))
         self.presence_posterior = post
         return post
