@@ -28,12 +28,14 @@ from .config import Config, replace
 from .containers import DensityBatch
 from .errors import InputError
 from .model import PoseModel
+from .refine import FALLBACK_OFF
 
 SPLIT_LABELS = {"test_a": "A", "test_b": "B", "c": "C", "test_d": "D", "test_e": "E"}
 #: table names of the model.REGRESSORS entries
 REGRESSOR_LABELS = {"refined": "refined", "mixture": "paper mixture"}
-#: [refine] settings of issue 10.6 (per-frame accuracy: the top answer below kernel ridge on
-#: every set), not the default: the tracker does worse on them (see refine.RefineConfig)
+#: [refine] settings of issue 10.6 (per-frame accuracy: the point answer below kernel ridge on
+#: every set), not the default: on the direction suites the tracker does worse on the modes
+#: of this fit, and it costs +0.16 ms per frame (see refine.RefineConfig)
 REFINE_PER_FRAME = {"max_basis": 6000, "alpha": 2e-3, "fallback": "auto", "correction": "auto"}
 _REFINE_PER_FRAME_TEXT = "max_basis 6000, alpha 2e-3, fallback auto"
 PAPER = {"A": (62, 28, 10, 6.14, 4.84), "B": (65, 28, 6, 7.40, 5.37), "C": (72, 23, 5, 6.14, 4.55)}
@@ -155,6 +157,19 @@ def _top_hyps(batch: DensityBatch, k: int = 4) -> tuple[NDArray, NDArray]:
     return Hk, Wk
 
 
+def _answer_hyps(regressor: Any, Z: NDArray[np.float64], k: int = 4) -> tuple[NDArray, NDArray]:
+    """_top_hyps of regressor.estimate(Z) with the first hypothesis the regressor's point
+    answer where it has one (`estimate_and_point`: the refined model's top mode after its
+    fallback toward the regression, issue 10.6), then the density's modes 2..k."""
+    both = getattr(regressor, "estimate_and_point", None)
+    if both is None:
+        return _top_hyps(regressor.estimate(Z), k)
+    batch, point = both(Z)
+    H, W = _top_hyps(batch, k)
+    H[:, 0] = point
+    return H, W
+
+
 def _mixture_hyps(mixture: Any, Phi: NDArray[np.float64], k: int = 4) -> tuple[NDArray, NDArray]:
     """_top_hyps of a MixtureOfRegressors on KPCA features Phi (the ablations)."""
     w, means, var = mixture.predict_arrays(Phi)
@@ -257,11 +272,15 @@ def evaluate_model(
             methods[name][lab] = r
 
     name = model.regressor.name
+    label = REGRESSOR_LABELS.get(name, name)
     run(
-        f"{REGRESSOR_LABELS.get(name, name)} (model)",
-        lambda s: _top_hyps(model.estimate_batch(Z[s])),
+        f"{label} (model)",
+        lambda s: _answer_hyps(model.regressor, model.check_descriptors(Z[s])),
         True,
     )
+    if _fallback_name(getattr(model.regressor, "fallback_", FALLBACK_OFF)) != NO_FALLBACK:
+        # the density as the tracker gets it: top = its most probable mode
+        run(f"{label} (model), modes", lambda s: _top_hyps(model.estimate_batch(Z[s])), True)
     # The other regressors, fitted here on the same training descriptors, so that the
     # paper's model and the new default always stand in one table.
     for other in REGRESSORS:
@@ -271,7 +290,7 @@ def evaluate_model(
             )
             run(
                 f"{REGRESSOR_LABELS.get(other, other)} (fitted)",
-                lambda s, reg=reg: _top_hyps(reg.estimate(Z[s])),
+                lambda s, reg=reg: _answer_hyps(reg, Z[s]),
                 True,
             )
     nn = NearestNeighbour(n_neighbors=4).fit(Z["train"], Xtr)
@@ -322,9 +341,9 @@ def evaluate_small_sets(
     """Trained from descriptors alone on a small set, as on the authors' data (`train
     --descriptors`: ~2,000 rows of 100-D histograms, 3D joint positions as targets): rows
     drawn from the training split, targets the pelvis-relative camera-frame joints (J*3,
-    mm); tested on n_test rows of each test split. Mean 3D joint error (mm) of the top and
+    mm); tested on n_test rows of each test split. Mean 3D joint error (mm) of the top (point) and
     best-of-4 answers for the refined model (cross-validated correction, the old fixed 0.7,
-    and REFINE_PER_FRAME: the top mode's fallback toward the regression), the paper's
+    and REFINE_PER_FRAME: the point answer's fallback toward the regression), the paper's
     mixture, nearest neighbours and kernel ridge."""
     from .baselines import KernelRidge, NearestNeighbour
     from .model import make_regressor
@@ -362,7 +381,7 @@ def evaluate_small_sets(
         Xt = d.joints_cam[t].reshape(len(t), -1).astype(np.float64)
         res = {}
         for name, reg in fitted.items():
-            H, _ = _top_hyps(reg.estimate(Z[s][t]))
+            H, _ = _answer_hyps(reg, Z[s][t])
             e = err(np.nan_to_num(H, nan=1e9), Xt)
             res[name] = (float(e[:, 0].mean()), float(e.min(axis=1).mean()))
         e = err(nn.kneighbors(Z[s][t], 4)[0], Xt)
@@ -377,12 +396,16 @@ def evaluate_small_sets(
     return out
 
 
+#: _fallback_name of a point answer that is the top mode itself
+NO_FALLBACK = "none (the mode)"
+
+
 def _fallback_name(coef: NDArray[np.float64]) -> str:
-    """The refined model's fitted top-mode fallback in words."""
-    from .refine import FALLBACK_OFF, FALLBACK_REGRESSION
+    """The refined model's fitted point-answer fallback in words."""
+    from .refine import FALLBACK_REGRESSION
 
     if tuple(coef) == FALLBACK_OFF:
-        return "none (the mode)"
+        return NO_FALLBACK
     if tuple(coef) == FALLBACK_REGRESSION:
         return "the regression"
     return f"beta = sigmoid({coef[0]:.2f} + {coef[1]:.2f} log(d1 / d_ref))"
@@ -438,7 +461,9 @@ def format_table(report: dict[str, Any]) -> str:
             "averaging "
             "(per-angle RMS over frames, averaged over angles); geo = mean per-joint geodesic "
             "error (deg); "
-            "mm = mean 3D joint error; top = most probable / first answer, b4 = best of the top 4; "
+            "mm = mean 3D joint error; top = the point answer (refined: its top mode's fallback "
+            "toward the regression; `, modes`: the density's most probable mode, what the "
+            "tracker weighs) / most probable / first answer, b4 = best of the top 4; "
             "ECE = expected calibration error of the mode probabilities; ms = inference per "
             "silhouette."
         ),
@@ -500,7 +525,7 @@ def _format_small(sm: dict[str, Any] | None) -> list[str]:
             f"targets; {sm['n_test']} test rows per set): mean 3D joint error (mm) top / best of "
             "4; "
             f"cross-validated correction chosen: {sm['correction_chosen']:.2f}; 10.6 config "
-            f"(refine {_REFINE_PER_FRAME_TEXT}) top-mode fallback: "
+            f"(refine {_REFINE_PER_FRAME_TEXT}) point answer's fallback: "
             f"{sm.get('fallback_chosen', '-')}"
         ),
     ]

@@ -20,13 +20,16 @@ inference -- and is more accurate:
 4. The most probable mode is moved toward the weighted geometric median of all samples
    (the Bayes-optimal point under the per-frame RMS error), by at most median_step radii,
    so it hedges toward the other modes but stays inside its own.
-   It then falls back toward the regression: top = r(z) + beta (mode - r(z)) with
+   The point answer (`point_estimate`, the single pose a per-frame evaluation scores) falls
+   back from that mode toward the regression: r(z) + beta (mode - r(z)) with
    beta = sigmoid(a + b log(d1 / d_ref)), b <= 0, fitted on the held-out calibration queries
-   (other clips' neighbours) to minimise the top answer's error (issue 10.6), or simply
-   beta = 0 (the regression) or 1 (the mode) unless the fit clearly beats both there. The
-   neighbour modes memorise the training motions; where they do not beat the regressor on
-   held-out clips (novel motion, e.g. CMU clips for a Bandai-trained model) or far from the
-   training descriptors, the top answer is the regressor's own estimate.
+   (other clips' neighbours) to minimise its error (issue 10.6), or simply beta = 0 (the
+   regression) or 1 (the mode) unless the fit clearly beats both there. The neighbour modes
+   memorise the training motions; where they do not beat the regressor on held-out clips
+   (novel motion, e.g. CMU clips for a Bandai-trained model) the point answer is the
+   regressor's own estimate. The density (`estimate`: what the tracker weighs its particles
+   by) keeps the modes as found: a fallen-back top mode is a blend of the branches (legs
+   pulled together, the tracker's stride shrinks), not a pose of either.
 5. Presence: a logistic in the Hellinger distance to the nearest training descriptor,
    calibrated on held-out folds (or against descriptors of non-human blobs).
 
@@ -69,12 +72,14 @@ class RefineConfig:
     degree: Bhattacharyya polynomial kernel exponent (paper §3: 6).
     max_basis: kernel ridge basis size (a seeded random subset of the training set).
     alpha: kernel ridge weight, scale-free as baselines.KernelRidgeConfig.alpha.
-    (Issue 10.6, per-frame accuracy: max_basis 6000, alpha 2e-3, fallback "auto" put the top
-    answer below kernel ridge on every `mocapcam eval` set, D included (the 15k-row synth
-    set: held-out-clip error 23.07 -> 22.96 deg from 3000 to 4500 basis functions, alpha
-    2e-3 the best of 1e-3, 2e-3, 4e-3), but the tracker does worse on those estimates
-    (eval-directions joint error +5 mm on both suites) and the model costs +0.1 ms/frame:
-    not the default.)
+    (Issue 10.6, per-frame accuracy: max_basis 6000, alpha 2e-3, fallback "auto" put the
+    point answer below kernel ridge on every `mocapcam eval` set, D included (the 15k-row
+    synth set: held-out-clip error 23.07 -> 22.96 deg from 3000 to 4500 basis functions,
+    alpha 2e-3 the best of 1e-3, 2e-3, 4e-3), but it is not the default: it loses to this
+    config per frame on sets B and E, the model costs +0.16 ms per descriptor, and the
+    tracker does worse on its modes (eval-directions, mean of seeds 0-3, causal tracker:
+    held-out suite 129.0 -> 132.1 mm, flips 5.2 -> 6.8%; main suite 126.3 -> 126.5 mm with
+    the density's modes as found, 127.6 mm while the fallback still moved its top mode).)
     n_neighbors: training neighbours that vote for the modes of one query.
     weight_scale: neighbour weight exp(-d^2 / 2h^2) with h = weight_scale * the distance to
       the 5th neighbour (adaptive bandwidth) for the mode probabilities.
@@ -85,11 +90,11 @@ class RefineConfig:
     mode_radius: pose-space mean-shift radius, as a fraction of the RMS norm of the training
       residuals (so it is unit-free: angles, 6-D rotations or mm).
     n_modes: modes returned per query (n_classes_).
-    fallback: "auto" = the top mode is r(z) + beta(d1) (mode - r(z)), beta a logistic in
-      log d1 (non-increasing) fitted on held-out calibration queries, or 0 or 1 when the
-      fit does not clearly beat them, so the top answer is the regressor's where the
-      neighbour modes do not pay on held-out clips; "off" = the top mode as found (beta = 1;
-      the default: the tracker wants the modes as found, see above).
+    fallback: "auto" = the point answer (point_estimate) is r(z) + beta(d1) (mode - r(z)),
+      beta a logistic in log d1 (non-increasing) fitted on held-out calibration queries, or
+      0 or 1 when the fit does not clearly beat them, so it is the regressor's where the
+      neighbour modes do not pay on held-out clips; "off" = the top mode as found (beta = 1,
+      the default). Either way the density (estimate) keeps the modes as found.
     residuals: "in_sample" (x_i - r(z_i) under the final regressor: the samples are the
       neighbours' poses moved by r(z) - r(z_i), so the regressor's own estimation noise
       cancels) or "out_of_fold" (x_i - r_oof(z_i), honest test-time errors).
@@ -387,7 +392,7 @@ class RefinedMixture:
     square-rooted descriptors, residuals_ (N', P) float16 (x_i - correction_ r(z_i)),
     correction_, temperature_, temperature_slope_, noise_ (K, P), presence_coef_ (4,),
     presence_dual_ (B,), residual_scale_, distance_ref_, u_range_ (2,), fallback_ (2,) (the
-    top mode's fallback toward r(z): beta = sigmoid(a + b log(d1 / distance_ref_))).
+    point answer's fallback toward r(z): beta = sigmoid(a + b log(d1 / distance_ref_))).
     """
 
     name = "refined"
@@ -443,7 +448,7 @@ class RefinedMixture:
         d, idx = self._calibration_neighbours(S[plan.cal], mem_S, s2, plan, gid)
         self.distance_ref_ = float(max(np.median(d[:, 0]), 1e-12))
         # 4. the neighbour correction (cross-validated when "auto"), the queries' modes
-        #    under it with the top mode's fallback toward r(z), and which mode was right
+        #    under it, which mode was right, and the point answer's fallback toward r(z)
         calib = _Calibration(X[plan.keep], r_mem, idx, plan.fold[plan.cal], r_cal, d, X[plan.cal])
         self.correction_ = self._choose_correction(calib, error_fn)
         Hc, mass, best, self.fallback_ = self._calibration_modes(
@@ -517,17 +522,17 @@ class RefinedMixture:
     def _calibration_modes(
         self, c: _Calibration, lam: float, error_fn: ErrorFn | None, fallback: bool = False
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
-        """The calibration queries' modes (C, K, P), raw masses (C, K), best mode (C,) and
-        the top mode's fallback coefficients (2,) under the neighbour correction lam; the
-        fallback is fitted and applied only when `fallback` (else FALLBACK_OFF: the
-        correction is chosen on the modes as found, once, not per fallback fit)."""
+        """The calibration queries' modes as found (C, K, P), raw masses (C, K), best mode
+        (C,) and the point answer's fallback coefficients (2,) under the neighbour
+        correction lam; the fallback is fitted only when `fallback` (else FALLBACK_OFF: the
+        correction is chosen on the modes, once, not per fallback fit). The masses, best
+        modes and (in fit) the temperature and per-rank noise are the density's, which
+        keeps the modes as found: the fallback moves the point answer only."""
         res_nb = _neighbour_residuals(c.X_mem, c.r_mem, c.idx, c.query_fold, lam)
-        H, mass, _, _ = self._modes(lam * c.r_cal, res_nb, c.d, c.r_cal, np.ones(len(c.d)))
+        H, mass, _, _ = self._modes(lam * c.r_cal, res_nb, c.d, c.r_cal)
         coef = np.array(FALLBACK_OFF)
         if fallback:
             coef = self._fit_fallback(H[:, 0], c.r_cal, c.X_cal, c.d[:, 0], error_fn)
-            beta = _fallback_weight(coef, c.d[:, 0], self.distance_ref_)
-            H[:, 0] = c.r_cal + beta[:, None] * (H[:, 0] - c.r_cal)
         return H, mass, _best_modes(H, c.X_cal, error_fn), coef
 
     def _fit_fallback(
@@ -710,13 +715,11 @@ class RefinedMixture:
         res: NDArray[np.float64],
         d: NDArray[np.float64],
         fallback: NDArray[np.float64],
-        beta: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
         """Modes of the samples r (M, P) + res (M, k, P) (r = correction * r(z), res =
         x_i - correction * r(z_i)), neighbour distances d (M, k): means (M, K, P) (unfound
         modes at `fallback` (M, P), the regression), raw mass (M, K), found, the samples'
-        geometric median (M, P). The top mode is then fallback + beta (top - fallback),
-        beta (M,) by default the fitted fallback weight of d[:, 0]."""
+        geometric median (M, P)."""
         cfg = self.cfg
         samples = r[:, None, :] + res
         gram = sample_gram(res)  # = the samples' Gram: distances do not see the shift r
@@ -737,26 +740,18 @@ class RefinedMixture:
         lim = cfg.median_step * radius
         norm = np.sqrt((step * step).sum(axis=1, keepdims=True))
         means[:, 0] += step * np.minimum(1.0, lim / np.maximum(norm, 1e-12))
-        self._fall_back(means[:, 0], fallback, d[:, 0], beta)
         return means, mass, found, gm
 
     def _fall_back(
-        self,
-        top: NDArray[np.float64],
-        r: NDArray[np.float64],
-        d1: NDArray[np.float64],
-        beta: NDArray[np.float64] | None = None,
-    ) -> None:
-        """top (M, P) <- r + beta (top - r) in place: the top modes' fallback toward the
-        regressions r (M, P), beta (M,) by default the fitted weight of the nearest
-        distances d1 (M,)."""
-        if beta is None:
-            if self.fallback_[0] >= FALLBACK_OFF[0] and self.fallback_[1] == 0.0:
-                return  # beta = 1: the modes as found, bit for bit (and no cost)
-            beta = _fallback_weight(self.fallback_, d1, self.distance_ref_)
-        top -= r
-        top *= beta[:, None]
-        top += r
+        self, top: NDArray[np.float64], r: NDArray[np.float64], d1: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """The point answers (M, P) r + beta (top - r) of top modes top (M, P), regressions r
+        (M, P) and nearest distances d1 (M,), beta (M,) the fitted fallback weight (top
+        itself when beta = 1: fallback "off", or a model saved before the fallback)."""
+        if self.fallback_[0] >= FALLBACK_OFF[0] and self.fallback_[1] == 0.0:
+            return top.copy()
+        beta = _fallback_weight(self.fallback_, d1, self.distance_ref_)
+        return r + beta[:, None] * (top - r)
 
     def _features(self, Z: object) -> NDArray[np.float64]:
         self._check_fitted()
@@ -789,10 +784,24 @@ class RefinedMixture:
     def estimate(self, Z: NDArray[np.float64]) -> DensityBatch:
         """p(x | z) and presence for descriptors Z (M, D) (or one (D,)), one neighbour
         search per query: weights (M, K) (rows sum to 1, most massive mode first), means
-        (M, K, P), variances (K, P), presence (M,). The modes in one compiled loop
+        (M, K, P), variances (K, P), presence (M,); the modes as found (the point answer's
+        fallback is `point_estimate`'s). The modes in one compiled loop
         (kernels.refined_modes; `estimate_numpy` is the NumPy formulation); one row (a
         frame's descriptor) with its checks, features and kernel row in one more
         (kernels.refined_head)."""
+        return self._estimate(Z)[0]
+
+    def estimate_and_point(
+        self, Z: NDArray[np.float64]
+    ) -> tuple[DensityBatch, NDArray[np.float64]]:
+        """estimate(Z) and point_estimate(Z) from one pass."""
+        b, r, d1 = self._estimate(Z)
+        return b, self._fall_back(b.means[:, 0], r, d1)
+
+    def _estimate(
+        self, Z: NDArray[np.float64]
+    ) -> tuple[DensityBatch, NDArray[np.float64], NDArray[np.float64]]:
+        """estimate(Z), the regressions r(z) (M, P) and the nearest distances d1 (M,)."""
         self._check_fitted()
         Z1 = np.asarray(Z)
         D = self.basis_.shape[1]
@@ -816,7 +825,6 @@ class RefinedMixture:
             cfg.n_modes,
             2,
         )
-        self._fall_back(means[:, 0], r, d[:, 0])
         w, presence = kernels.refined_tail(
             mass,
             kernels.arg(d[:, 0], np.float64),
@@ -828,7 +836,7 @@ class RefinedMixture:
             float(self.u_range_[1]),
             kernels.arg(self.presence_coef_, np.float64),
         )
-        return DensityBatch(w, means, self.noise_, presence)
+        return DensityBatch(w, means, self.noise_, presence), r, d[:, 0]
 
     def _head_one(
         self, z: NDArray[np.float64]
@@ -852,6 +860,13 @@ class RefinedMixture:
         means, mass, _, _ = self._modes(self.correction_ * r, self._res[idx], d, r)
         w = _temper(mass, self._temperature(d[:, 0]))
         return DensityBatch(w, means, self.noise_, self._presence(score, d[:, 0]))
+
+    def point_estimate(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The point answer (M, P) for descriptors Z (M, D): the density's most probable mode
+        moved toward the regression, r(z) + beta (mode - r(z)), beta the fallback fitted on
+        held-out clips (fallback "auto", issue 10.6; the mode itself with "off"). The single
+        pose to report per frame; the tracker weighs its particles by `estimate`'s modes."""
+        return self.estimate_and_point(Z)[1]
 
     def predict_arrays(
         self, Z: NDArray[np.float64]

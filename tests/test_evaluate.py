@@ -55,7 +55,7 @@ def test_eval_table_on_a_small_dataset(small_model_path, small_dataset, small_co
     small = report["small_sets"]["sets"]
     assert set(small) == labels
     assert all("refined, 10.6 config" in res for res in small.values())
-    assert "top-mode fallback: " + report["small_sets"]["fallback_chosen"] in text
+    assert "point answer's fallback: " + report["small_sets"]["fallback_chosen"] in text
     for res in small.values():
         for top, best in res.values():
             assert 0 <= best <= top + 1e-9

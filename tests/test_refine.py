@@ -310,10 +310,11 @@ def noisy_neighbours(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndar
     return histograms(t, rng), X, branch(t)
 
 
-def test_top_mode_falls_back_to_the_regression_where_neighbours_do_not_pay() -> None:
+def test_point_answer_falls_back_to_the_regression_where_neighbours_do_not_pay() -> None:
     """Issue 10.6: where the neighbour modes lose to r(z) on held-out rows, the fitted
-    fallback keeps the top answer at the regression (never worse than it, beyond noise);
-    fallback "off" keeps the mode as found, which is worse here."""
+    fallback keeps the point answer at the regression (never worse than it, beyond noise);
+    fallback "off" keeps the mode as found, which is worse here. The density (estimate, what
+    the tracker weighs) is the same either way: the modes as found."""
     from dataclasses import replace
 
     from mocapcam.refine import FALLBACK_OFF
@@ -321,22 +322,23 @@ def test_top_mode_falls_back_to_the_regression_where_neighbours_do_not_pay() -> 
     Z, X, _ = noisy_neighbours(1500, 3)
     Zq, _, clean = noisy_neighbours(400, 4)
     auto = RefinedMixture(replace(SMALL, fallback="auto")).fit(Z, X)
-    off = RefinedMixture(SMALL).fit(Z, X)
-    assert SMALL.fallback == "off"  # the default
+    off = RefinedMixture(replace(SMALL, fallback="off")).fit(Z, X)
+    assert RefineConfig().fallback == "off"  # the default
     assert off.fallback_.tolist() == list(FALLBACK_OFF)
     assert auto.fallback_.tolist() != list(FALLBACK_OFF)
     r = auto.regress(Zq)
-    top_auto = auto.estimate(Zq).means[:, 0]
-    top_off = off.estimate(Zq).means[:, 0]
     e_r = np.linalg.norm(r - clean, axis=1).mean()
-    e_auto = np.linalg.norm(top_auto - clean, axis=1).mean()
-    e_off = np.linalg.norm(top_off - clean, axis=1).mean()
+    e_auto = np.linalg.norm(auto.point_estimate(Zq) - clean, axis=1).mean()
+    e_off = np.linalg.norm(off.point_estimate(Zq) - clean, axis=1).mean()
     assert e_auto < e_off
     assert e_auto < 1.05 * e_r
-    # the other modes are untouched
-    np.testing.assert_allclose(
-        auto.estimate(Zq).means[:, 1:], off.estimate(Zq).means[:, 1:], atol=1e-9
-    )
+    # "off": the point answer is the top mode; the densities are identical
+    ba, bo = auto.estimate(Zq), off.estimate(Zq)
+    np.testing.assert_array_equal(off.point_estimate(Zq), bo.means[:, 0])
+    np.testing.assert_array_equal(ba.means, bo.means)
+    np.testing.assert_array_equal(ba.weights, bo.weights)
+    np.testing.assert_array_equal(ba.variances, bo.variances)
+    assert np.linalg.norm(auto.point_estimate(Zq) - ba.means[:, 0], axis=1).mean() > 0.1 * e_r
 
 
 def test_no_fallback_where_the_modes_pay(fitted) -> None:
