@@ -1557,15 +1557,31 @@ class BackgroundSubtractor:
             fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, self._close)
         if c.shadow_removal and self.frames_seen > 0:
             fg = self._remove_shadows(fg, small, roi)
+        labels = None
         if self._bridge_se is not None:
-            fg = self._bridge(fg)
-        n, labels = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
+            fg, n, labels = self._bridge_labelled(fg)
+        if labels is None:
+            n, labels = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
         if n <= 1:
             return None
-        if n == 2:  # one blob (the common case): its stats without a second labelling
-            stats = np.array([[0, 0, 0, 0, 0], [*cv2.boundingRect(fg), cv2.countNonZero(fg)]])
-        else:
-            n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, 8, cv2.CV_32S)
+        if n == 2:  # one blob (the common case): scalar tests, no second labelling
+            _, _, bw1, bh1 = cv2.boundingRect(fg)
+            area1, bw1, bh1 = float(cv2.countNonZero(fg)), float(bw1), float(bh1)
+            aspect1 = bh1 / max(bw1, 1.0)
+            ok1 = (
+                c.min_area_fraction * h * w <= area1 <= c.max_area_fraction * h * w
+                and bh1 >= c.min_height_fraction * h
+                and c.min_aspect <= aspect1 <= c.max_aspect
+            )
+            if ghosts and c.ghost_ratio > 0 and ok1:
+                ok1 = not self._ghosts(small, fg, labels, np.array([False, True]), roi)[1]
+            if not ok1:
+                return None
+            person = fg.copy()
+            if c.fill_holes != "none":
+                person = self._fill(person, area1)
+            return person, x0, y0
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, 8, cv2.CV_32S)
         st = stats[1:]
         area = st[:, cv2.CC_STAT_AREA].astype(np.float64)
         bw = st[:, cv2.CC_STAT_WIDTH].astype(np.float64)
@@ -1762,15 +1778,23 @@ class BackgroundSubtractor:
         fg is a bridge (a limb cut across) and is kept, others (concavities of one part,
         e.g. between the legs) are not. Returns the new (h, w) uint8 mask.
         """
+        return self._bridge_labelled(fg)[0]
+
+    def _bridge_labelled(
+        self, fg: NDArray[np.uint8]
+    ) -> tuple[NDArray[np.uint8], int, NDArray[np.int32] | None]:
+        """`_bridge`, and when it leaves fg as it is (a single part), fg's labelling
+        (n labels, labels (h, w) int32, 8-connected) for the blob selection to reuse;
+        else (the new mask, 0, None)."""
         ns, lab_s = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
         if ns <= 2:  # a single part: nothing to join
-            return fg
+            return fg, ns, lab_s
         big = cv2.morphologyEx(
             fg, cv2.MORPH_CLOSE, self._bridge_se, borderType=cv2.BORDER_CONSTANT, borderValue=0
         )
         add = cv2.subtract(big, fg)
         if not cv2.countNonZero(add):
-            return fg
+            return fg, ns, lab_s
         nd, lab_d = cv2.connectedComponents(add, connectivity=8, ltype=cv2.CV_32S)
         # (part, piece) label pairs of 8-neighbours: shift the piece labels by each offset
         pd = np.pad(lab_d, 1)
@@ -1788,7 +1812,7 @@ class BackgroundSubtractor:
         n_parts = np.bincount(uniq % nd, minlength=nd)  # distinct parts touching each piece
         bridge = (n_parts >= 2).astype(np.uint8) * 255
         bridge[0] = 0
-        return cv2.bitwise_or(fg, bridge[lab_d])
+        return cv2.bitwise_or(fg, bridge[lab_d]), 0, None
 
     def _fill(self, person: NDArray[np.uint8], blob_area: float) -> NDArray[np.uint8]:
         """Fill the holes of a 0/255 mask (in place; `fill_holes`); returns it."""
