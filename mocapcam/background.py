@@ -733,6 +733,55 @@ def _shadows(fg, img, bg, oy, ox, lo, hi, chroma, texture, band, spread, same): 
     return out, True
 
 
+@njit("uint8[:, ::1](uint8[:, ::1], uint8[:, ::1], int32[:, ::1])", **_NJIT)
+def _bridges(fg, big, parts):  # pragma: no cover - compiled
+    """`BackgroundSubtractor._bridge`'s selection in one call (its formulation:
+    `_bridge_opencv`): the pixels the closing `big` adds to fg (h, w), split into
+    8-connected pieces (a flood fill), and those pieces 8-adjacent to two or more of
+    fg's parts (labels `parts`) joined to fg; returns the new (h, w) mask."""
+    h, w = fg.shape
+    piece = np.zeros((h, w), np.int32)  # 0: not added, -1: added, unlabelled; k > 0
+    for y in range(h):
+        for x in range(w):
+            if big[y, x] and not fg[y, x]:
+                piece[y, x] = -1
+    stack = np.empty(h * w, np.int64)
+    first = np.zeros(h * w + 1, np.int32)  # a part touching each piece
+    multi = np.zeros(h * w + 1, np.bool_)  # and another one
+    k = 0
+    for y in range(h):
+        for x in range(w):
+            if piece[y, x] != -1:
+                continue
+            k += 1
+            piece[y, x] = k
+            stack[0] = y * w + x
+            top = 1
+            while top:
+                top -= 1
+                v0, u0 = divmod(stack[top], w)
+                for v in range(max(v0 - 1, 0), min(v0 + 2, h)):
+                    for u in range(max(u0 - 1, 0), min(u0 + 2, w)):
+                        q = piece[v, u]
+                        if q == -1:
+                            piece[v, u] = k
+                            stack[top] = v * w + u
+                            top += 1
+                        lab = parts[v, u]
+                        if lab > 0:
+                            if first[k] == 0:
+                                first[k] = lab
+                            elif first[k] != lab:
+                                multi[k] = True
+    out = fg.copy()
+    for y in range(h):
+        for x in range(w):
+            q = piece[y, x]
+            if q > 0 and multi[q]:
+                out[y, x] = 255
+    return out
+
+
 def _shadow_photometry_numpy(
     img: NDArray[np.uint8], bg: NDArray[np.uint8], fg: NDArray[np.uint8], lo, hi, chroma
 ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
@@ -1792,9 +1841,20 @@ class BackgroundSubtractor:
         big = cv2.morphologyEx(
             fg, cv2.MORPH_CLOSE, self._bridge_se, borderType=cv2.BORDER_CONSTANT, borderValue=0
         )
+        return _bridges(fg, big, lab_s), 0, None
+
+    def _bridge_opencv(self, fg: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """The OpenCV / NumPy formulation of `_bridge` (`_bridges`; its reference in the
+        tests)."""
+        ns, lab_s = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
+        if ns <= 2:
+            return fg
+        big = cv2.morphologyEx(
+            fg, cv2.MORPH_CLOSE, self._bridge_se, borderType=cv2.BORDER_CONSTANT, borderValue=0
+        )
         add = cv2.subtract(big, fg)
         if not cv2.countNonZero(add):
-            return fg, ns, lab_s
+            return fg
         nd, lab_d = cv2.connectedComponents(add, connectivity=8, ltype=cv2.CV_32S)
         # (part, piece) label pairs of 8-neighbours: shift the piece labels by each offset
         pd = np.pad(lab_d, 1)
@@ -1812,7 +1872,7 @@ class BackgroundSubtractor:
         n_parts = np.bincount(uniq % nd, minlength=nd)  # distinct parts touching each piece
         bridge = (n_parts >= 2).astype(np.uint8) * 255
         bridge[0] = 0
-        return cv2.bitwise_or(fg, bridge[lab_d]), 0, None
+        return cv2.bitwise_or(fg, bridge[lab_d])
 
     def _fill(self, person: NDArray[np.uint8], blob_area: float) -> NDArray[np.uint8]:
         """Fill the holes of a 0/255 mask (in place; `fill_holes`); returns it."""

@@ -843,3 +843,26 @@ def test_gain_kernel_equals_its_numpy_formulation() -> None:
         sub._alpha(img)
         assert sub.gain == sub._gain_numpy(img)
         assert (sub.gain == 2.0) == (gain == 3) and (sub.gain == 0.5) == (gain == 0.3)
+
+
+def test_bridge_kernel_equals_its_opencv_formulation() -> None:
+    """The compiled bridge selection (`_bridges`: the closing's added pieces by a flood
+    fill, the parts each touches) gives the masks of its OpenCV / NumPy formulation
+    (connectedComponents, shifted label pairs, unique, bincount) on masks of several
+    parts, at the crop's borders too."""
+    sub = BackgroundSubtractor()
+    rng = np.random.default_rng(11)
+    changed = 0
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(10, 70, 2))
+        fg = np.zeros((h, w), np.uint8)
+        for _ in range(int(rng.integers(2, 7))):
+            c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+            cv2.ellipse(
+                fg, c, (int(rng.integers(1, 9)), int(rng.integers(1, 15))), 0, 0, 360, 255, -1
+            )
+        fg[rng.random((h, w)) > 0.97] = 255
+        out = sub._bridge(fg)
+        np.testing.assert_array_equal(out, sub._bridge_opencv(fg))
+        changed += int(not np.array_equal(out, fg))
+    assert changed > 10
