@@ -1668,3 +1668,20 @@ def smoothed_pose(states, labels, j, mode, src, sign):  # pragma: no cover - com
     if j >= M:
         return twin_gather(x, src, sign)[0]
     return x[0]
+
+
+@njit(
+    "float64[::1](float64[:, ::1], float64[:, ::1], float64[::1], float64[:, ::1], float64, "
+    "float64[::1], float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64, "
+    "float64)",
+    **_OPTS,
+)
+def fresh_correction_all(
+    mu, x, dinv, u, logdet, counts, pm, pv, one, log_q, eps, f
+):  # pragma: no cover
+    """CondensationTracker._fresh_correction in one call: the transition terms
+    log_transition(mu, x) (U, m), the pose prior log J(x) (diag_gauss_mixture with the
+    prior pm, pv (1, P) and weight one (1,)), then fresh_correction."""
+    lt = log_transition(mu, x, dinv, u, logdet, 1.0)
+    log_j = diag_gauss_mixture(x, pm, pv, one)[:, 0].copy()
+    return fresh_correction(lt, counts, log_j, log_q, eps, f)

@@ -1178,12 +1178,18 @@ class CondensationTracker:
         log_q: (m,) log p(x | z).
         """
         eps, f = self.cfg.jump_probability, self.cfg.reinit_fraction
-        lt = self.dynamics.log_transition_from_mean(prior_mean, x)  # (U, m)
-        n_prior = lt.shape[0]
-        return kernels.fresh_correction(
-            lt,
+        dyn = self.dynamics
+        n_prior = prior_mean.shape[0]
+        # one compiled call (kernels.fresh_correction_all: the transition terms, the pose
+        # prior and the correction)
+        return kernels.fresh_correction_all(
+            _c(prior_mean),
+            _c(x),
+            dyn._dinv,
+            dyn._u,
+            dyn._logdet,
             np.ones(n_prior) if counts is None else counts.astype(np.float64),
-            _c(self.dynamics.log_pose_prior(x)),
+            *dyn._prior_args,
             _c(log_q),
             float(eps),
             float(f),
