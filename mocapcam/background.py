@@ -1059,10 +1059,37 @@ def _detect_opencv(
     return small, diff, cv2.compare(diff, thresh, cv2.CMP_GT)
 
 
+@njit(**_NJIT)
+def _select(v, k):  # pragma: no cover - compiled
+    """The k-th smallest of v (1-D), partitioning v in place around it (Hoare's
+    quickselect, middle pivot): v[:k] <= v[k] <= v[k + 1:]. (np.partition compiles ~10x
+    slower.)"""
+    lo, hi = 0, v.shape[0] - 1
+    while lo < hi:
+        pivot = v[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while v[i] < pivot:
+                i += 1
+            while v[j] > pivot:
+                j -= 1
+            if i <= j:
+                v[i], v[j] = v[j], v[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return v[k]
+
+
 @njit("float64(uint8[:, ::1], float32[:, ::1])", **_NJIT)
 def _grid_gain(img, ref):  # pragma: no cover - compiled
     """`BackgroundSubtractor._alpha`'s gain in one call: the median (NumPy's: the mean of
-    the two middle values, in float32) of (frame + 1) / ref over the grid of every 8th
+    the two middle values, in float32; `_select`) of (frame + 1) / ref over the grid of every 8th
     pixel from (2, 2) of img (h, 3w) BGR rows, all channels; ref (gh, 3 gw) the reference
     grid (+ 1); clipped to [0.5, 2]."""
     gh, gw3 = ref.shape
@@ -1075,11 +1102,10 @@ def _grid_gain(img, ref):  # pragma: no cover - compiled
                 k = 3 * j + c
                 v[i * gw3 + k] = (np.float32(row[3 * (2 + 8 * j) + c]) + one) / rr[k]
     n = v.shape[0]
-    if n % 2:
-        m = np.partition(v, n // 2)[n // 2]
-    else:
-        part = np.partition(v, (n // 2 - 1, n // 2))
-        m = (part[n // 2 - 1] + part[n // 2]) / np.float32(2.0)
+    k = (n - 1) // 2
+    m = _select(v, k)  # v[:k] <= v[k] <= v[k + 1:]
+    if n % 2 == 0:
+        m = (m + v[k + 1 :].min()) / np.float32(2.0)
     return min(max(np.float64(m), 0.5), 2.0)
 
 

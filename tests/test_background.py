@@ -843,6 +843,15 @@ def test_gain_kernel_equals_its_numpy_formulation() -> None:
         sub._alpha(img)
         assert sub.gain == sub._gain_numpy(img)
         assert (sub.gain == 2.0) == (gain == 3) and (sub.gain == 0.5) == (gain == 0.3)
+    from mocapcam.background import _select
+
+    for n in (1, 2, 3, 8, 51, 920):  # its selection, with ties
+        for v in (rng.random(n), rng.integers(0, 4, n)):
+            v = v.astype(np.float32)
+            for k in {0, (n - 1) // 2, n - 1}:
+                part = v.copy()
+                m = _select(part, k)
+                assert m == np.sort(v)[k] and (part[:k] <= m).all() and (part[k + 1 :] >= m).all()
 
 
 def test_bridge_kernel_equals_its_opencv_formulation() -> None:
