@@ -1244,6 +1244,16 @@ class _RunningGaussian:
         self._refresh()
 
 
+def _kernel_ready(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """The frame as the compiled kernels take it: itself when it is a writeable
+    C-contiguous array (the decoders' frames), else a copy (a read-only frame, e.g. from a
+    memory-mapped or cached clip, or a strided view), where numba raises "No matching
+    definition" on a read-only or strided array."""
+    if image.flags.c_contiguous and image.flags.writeable:
+        return image
+    return np.require(image, np.uint8, ("C", "W"))
+
+
 class BackgroundSubtractor:
     """Stateful background stage: feed frames in order with `apply`.
 
@@ -1333,6 +1343,7 @@ class BackgroundSubtractor:
         full-frame pixels.
         """
         self._check(image)
+        image = _kernel_ready(image)
         c = self.cfg
         selective = self.frames_seen >= c.warmup_frames and c.person_learning_factor < 1.0
         # "gaussian": after the warm-up the model learns on every `update_every`-th frame

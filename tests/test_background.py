@@ -875,3 +875,27 @@ def test_bridge_kernel_equals_its_opencv_formulation() -> None:
         np.testing.assert_array_equal(out, sub._bridge_opencv(fg))
         changed += int(not np.array_equal(out, fg))
     assert changed > 10
+
+
+@pytest.mark.parametrize("process_width", [0, 80])
+def test_read_only_and_strided_frames_give_the_same_silhouettes(seq, process_width) -> None:
+    """Frames that are read-only (a memory-mapped or cached clip) or strided views reach
+    the compiled kernels as copies: the same silhouettes as from plain arrays."""
+    frames = seq[0][20:110]
+    runs = []
+    for kind in ("plain", "read-only", "strided"):
+        sub = BackgroundSubtractor(BackgroundConfig(process_width=process_width))
+        out = []
+        for f in frames:
+            if kind == "read-only":
+                f = f.copy()
+                f.flags.writeable = False
+            elif kind == "strided":
+                f = np.pad(f, ((0, 0), (0, 0), (0, 1)))[:, :, :3]
+            out.append(sub.apply(f))
+        runs.append(out)
+    assert sum(s.present for s in runs[0]) > 40
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other, strict=True):
+            assert a.present == b.present and a.bbox == b.bbox
+            assert np.array_equal(a.mask, b.mask)
