@@ -343,7 +343,9 @@ def _grad_crop(img, oy, ox, h, w):  # pragma: no cover - compiled
         for x in range(w):
             gy[x + 1] = _grey(row[3 * x], row[3 * x + 1], row[3 * x + 2])
         gy[0], gy[w + 1] = gy[_r101(-1, w) + 1], gy[_r101(w, w) + 1]
-    g[0], g[h + 1] = g[_r101(-1, h) + 1], g[_r101(h, h) + 1]
+    ya, yb = _r101(-1, h) + 1, _r101(h, h) + 1
+    for x in range(w + 2):  # (loops, not slice assignments: those compile slowly)
+        g[0, x], g[h + 1, x] = g[ya, x], g[yb, x]
     m = np.zeros((h + 2, w + 2), np.int32)  # 0 around: no effect on the dilation's max
     for y in range(h):
         a, b, c, o = g[y], g[y + 1], g[y + 2], m[y + 1]
@@ -382,7 +384,8 @@ def _ghost_energies(img, bg, oy, ox, fg, labels, cand):  # pragma: no cover - co
     # boundary: fg pixels with a 0 among their 3x3 neighbours in the crop (255 around)
     f = np.full((h + 2, w + 2), 255, np.uint8)
     for y in range(h):
-        f[y + 1, 1 : w + 1] = fg[y]
+        for x in range(w):
+            f[y + 1, x + 1] = fg[y, x]
     lo = np.empty((h, w), np.uint8)
     for y in range(h):
         a, b, c, o = f[y], f[y + 1], f[y + 2], lo[y]
@@ -491,7 +494,9 @@ def _hysteresis(fg, diff, thresh, y0, x0, h, w, ratio):  # pragma: no cover - co
             ly[x] = lut[trow[x]]
             dy[x] = drow[x]
         d[y + 1, 0], d[y + 1, w + 1] = d[y + 1, _r101(-1, w) + 1], d[y + 1, _r101(w, w) + 1]
-    d[0], d[h + 1] = d[_r101(-1, h) + 1], d[_r101(h, h) + 1]
+    ya, yb = _r101(-1, h) + 1, _r101(h, h) + 1
+    for x in range(w + 2):  # (loops, not slice assignments: those compile slowly)
+        d[0, x], d[h + 1, x] = d[ya, x], d[yb, x]
     # state bits: 1 weak, 2 fg; 0 around the crop
     st = np.zeros((h + 2, w + 2), np.uint8)
     for y in range(h):
@@ -566,6 +571,33 @@ def _hysteresis_opencv(
     # leaves around the person (the added regions that matter are parts of clothing)
     added = cv2.morphologyEx(cv2.subtract(keep[lab], fg), cv2.MORPH_OPEN, _SQUARE3)
     return cv2.bitwise_or(fg, added)
+
+
+@njit(**_NJIT)
+def _select(v, k):  # pragma: no cover - compiled
+    """The k-th smallest of v (1-D), partitioning v in place around it (Hoare's
+    quickselect, middle pivot): v[:k] <= v[k] <= v[k + 1:]. (np.partition compiles ~10x
+    slower.)"""
+    lo, hi = 0, v.shape[0] - 1
+    while lo < hi:
+        pivot = v[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while v[i] < pivot:
+                i += 1
+            while v[j] > pivot:
+                j -= 1
+            if i <= j:
+                v[i], v[j] = v[j], v[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return v[k]
 
 
 @njit(
@@ -697,11 +729,11 @@ def _shadows(fg, img, bg, oy, ox, lo, hi, chroma, texture, band, spread, same): 
                 if drop[y, x]:
                     vals[i] = rm[y, x]
                     i += 1
-        vals.sort()
-        if nd % 2:
-            rs = np.float64(vals[nd // 2])
-        else:
-            rs = np.float64((vals[nd // 2 - 1] + vals[nd // 2]) / np.float32(2.0))
+        # NumPy's median (float32; sorting would compile seconds longer)
+        m = _select(vals, (nd - 1) // 2)
+        if nd % 2 == 0:
+            m = (m + vals[(nd - 1) // 2 + 1 :].min()) / np.float32(2.0)
+        rs = np.float64(m)
         l32, h32 = np.float32(rs - same), np.float32(rs + same)
         # like (1): reach pixels of the shadow's ratio; the flood from drop (2) through them
         st = np.zeros((hb + 2, wb + 2), np.uint8)
@@ -1057,33 +1089,6 @@ def _detect_opencv(
     b, g, r = cv2.split(cv2.absdiff(small, mean))
     diff = cv2.max(cv2.max(b, g), r)
     return small, diff, cv2.compare(diff, thresh, cv2.CMP_GT)
-
-
-@njit(**_NJIT)
-def _select(v, k):  # pragma: no cover - compiled
-    """The k-th smallest of v (1-D), partitioning v in place around it (Hoare's
-    quickselect, middle pivot): v[:k] <= v[k] <= v[k + 1:]. (np.partition compiles ~10x
-    slower.)"""
-    lo, hi = 0, v.shape[0] - 1
-    while lo < hi:
-        pivot = v[(lo + hi) // 2]
-        i, j = lo, hi
-        while i <= j:
-            while v[i] < pivot:
-                i += 1
-            while v[j] > pivot:
-                j -= 1
-            if i <= j:
-                v[i], v[j] = v[j], v[i]
-                i += 1
-                j -= 1
-        if k <= j:
-            hi = j
-        elif k >= i:
-            lo = i
-        else:
-            break
-    return v[k]
 
 
 @njit("float64(uint8[:, ::1], float32[:, ::1])", **_NJIT)
