@@ -43,11 +43,15 @@ van der Heijden 2006), at a reduced processing resolution for speed:
 
 The evaluation (IoU against rendered ground truth, the condition suite) is in
 `mocapcam.conditions`. Speed (issue 11.1): the steps after the resize work on small crops,
-where the ~2-10 us cost of each OpenCV / NumPy call, not the pixels, sets the time; the
-shadow removal's per-pixel tests and the full-res refinement are compiled (numba,
-`_shadow_photometry`, `_shadow_texture`, `_refine_mask`, equal to their NumPy / OpenCV
-formulations), and calls that cannot change the result are skipped (no bridging closing
-for one part, no second labelling for one blob).
+where the ~2-10 us cost of each OpenCV / NumPy call, not the pixels, sets the time, so
+chains of them are fused into compiled kernels (numba, explicit signatures, cached):
+detection with the gain (`_detect`, `_grid_gain`), hysteresis (`_hysteresis`), shadow
+removal (`_shadows`), the bridges' selection (`_bridges`), the ghost check
+(`_ghost_energies`) and the full-res refinement (`_refine_mask`), each equal to its
+OpenCV / NumPy formulation (`*_opencv`, `*_numpy`: the tests' references). Their loops
+run along contiguous rows without branches where they can (vectorised); a (h, w, 3) image
+is passed as (h, 3w) rows. Calls that cannot change the result are skipped (no bridging
+closing for one part, one labelling and scalar tests for one blob).
 
 Empty scene -> ``present=False`` with an all-zero mask; a frame that is almost all
 foreground (a sudden light change, a camera knock) is not a person either.
