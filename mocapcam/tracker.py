@@ -117,7 +117,12 @@ class TrackerConfig:
     twin by more than this (log-odds; hysteresis against flip-flopping on sideways walks).
     fixed_lag: frames of delay of the fixed-lag smoother (`fixed_lag()`, the per-frame
     output for live streams; at least travel_window // 2; 0: the smoother's forward pass
-    runs only in smooth(), at the end). seed: default seed.
+    runs only in smooth(), at the end). split_legs (with a pose space): the "mode" outputs
+    (pose_from and smooth_output) average only the particles whose leg order (which foot
+    is ahead along the pelvis's forward axis, `leg_order`) is the heavier one in
+    their density component: one component's particles hold both orders in about half the
+    walking frames, and their mean puts the feet together (issue 10: tracker stride 0.50
+    of the truth's, below the top mode's 0.54, main direction suite). seed: default seed.
     """
 
     n_particles: int = 200
@@ -149,6 +154,7 @@ class TrackerConfig:
     cut_width: float = 0.4
     height_drop: float = 0.12
     fixed_lag: int = 30
+    split_legs: bool = True
     seed: int = 0
 
     constraints: ClassVar[dict[str, Rule]] = {
@@ -400,6 +406,46 @@ def _normalise(logw: NDArray[np.float64]) -> NDArray[np.float64]:
     kernels.particle_weights)."""
     w = np.exp(logw - logw.max())
     return w / w.sum()
+
+
+# ---------------------------------------------------------- leg order (split_legs)
+def leg_order(space: PoseSpace, x: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """x (N, P) -> (N,) whether the skeleton's first foot (with a mirrored twin foot) is
+    ahead of its mirror along the pelvis's forward axis on the ground plane: the body's
+    own leg order, whatever the heading. All False for a skeleton without such feet."""
+    feet = _foot_joints(space)
+    if feet is None or x.shape[0] == 0:
+        return np.zeros(x.shape[0], bool)
+    fl, fr = feet
+    j = space.joints_camera(x)
+    h = space.heading(x)
+    d = j[:, fl] - j[:, fr]
+    return d[:, 0] * np.sin(h) + d[:, 2] * np.cos(h) > 0.0
+
+
+def leg_order_mean(
+    x: NDArray[np.float64], w: NDArray[np.float64], ahead: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """The weighted mean (P,) of the particles x (N, P) (weights w (N,)) that share the
+    heavier leg order (ahead (N,), `leg_order`): averaging a left-foot-ahead and a
+    right-foot-ahead pose puts the feet together, so the other order's particles are
+    left out."""
+    side = ahead if w[ahead].sum() >= w[~ahead].sum() else ~ahead
+    return w[side] @ x[side] / w[side].sum()
+
+
+@lru_cache(maxsize=8)
+def _foot_joints(space: PoseSpace) -> tuple[int, int] | None:
+    """Indices (in joint_names) of the first foot joint with a mirror, and of its mirror
+    (None: no such joint)."""
+    from .pose import mirror_name
+
+    names = list(space.joint_names)
+    for i, n in enumerate(names):
+        m = mirror_name(n, names)
+        if "foot" in n.lower() and m != n:
+            return i, names.index(m)
+    return None
 
 
 # ------------------------------------------------------------ front/back evidence
@@ -700,9 +746,10 @@ class CondensationTracker:
         # w ~ exp(likelihood_power * lobs + log_corr + log_front), normalised (one call)
         w = kernels.particle_weights(prop.lobs, prop.log_corr, log_front, self.cfg.likelihood_power)
         modes, mode_w, mode_comp = self._modes(prop.states[:, 0], w, prop.comp)
-        pose = self._pose(prop, w, modes, mode_comp, density)
+        ahead = self._leg_order(prop)
+        pose = self._pose(prop, w, modes, mode_comp, density, ahead)
         # 8. history (for smooth()) and resampling
-        self._append(self._record(prop, w, pose, ground))
+        self._append(self._record(prop, w, pose, ground, ahead))
         if self.cfg.resampler == "systematic":
             idx = self._systematic(w, w.shape[0])
         else:
@@ -1078,9 +1125,14 @@ class CondensationTracker:
         modes: NDArray[np.float64],
         mode_comp: NDArray[np.intp],
         density: PoseDensity,
+        ahead: NDArray[np.bool_] | None = None,
     ) -> NDArray[np.float64]:
         if self.cfg.pose_from == "mode":
-            return modes[0].copy()
+            if ahead is None:
+                return modes[0].copy()
+            # the top mode's particles with its heavier leg order (see split_legs)
+            sel = np.flatnonzero(np.argmax(prop.comp, axis=1) == mode_comp[0])
+            return leg_order_mean(prop.states[sel, 0], w[sel], ahead[sel])
         if self.cfg.pose_from == "observation":
             # The tracker as a selector among the observation's own hypotheses: the mean of
             # the density component that holds most of the particle mass (time decides which
@@ -1088,15 +1140,27 @@ class CondensationTracker:
             return density.means[mode_comp[0]].copy()
         return prop.states[int(np.argmax(w)), 0].copy()
 
+    def _leg_order(self, prop: _Proposal) -> NDArray[np.bool_] | None:
+        """Each particle's leg order (`leg_order`, (N,)) when split_legs applies (a pose
+        space and a "mode" output), else None."""
+        cfg = self.cfg
+        if not (cfg.split_legs and self.space is not None):
+            return None
+        if cfg.pose_from != "mode" and (cfg.smooth_output != "mode" or cfg.history_frames == 0):
+            return None
+        return leg_order(self.space, prop.states[:, 0])
+
     def _record(
         self,
         prop: _Proposal,
         w: NDArray[np.float64],
         pose: NDArray[np.float64],
         ground: NDArray[np.float64],
+        ahead: NDArray[np.bool_] | None = None,
     ) -> TrackRecord:
         """History: a systematic subset of the weighted particles (equally weighted
-        posterior draws) with their emissions, twin emissions, headings and labels."""
+        posterior draws) with their emissions, twin emissions, headings and labels (with
+        ahead, the particles' leg orders: labels 2 k + order, see split_legs)."""
         cfg = self.cfg
         if cfg.history_frames == 0:
             return TrackRecord(True, prop.fresh, pose, None, None, ground=ground)
@@ -1105,6 +1169,9 @@ class CondensationTracker:
         st32, em32, labels = kernels.record_subset(
             _c(prop.states), _c(prop.lpdf), _c(prop.comp), sub
         )
+        if ahead is not None and cfg.smooth_output == "mode":
+            # a density component's stored particles per leg order (see split_legs)
+            labels = (labels * 2 + ahead[sub]).astype(np.int16)
         twin_em = heading = None
         if self.resolves_twins:
             if cfg.twin_weight == 0.5:  # _twin_log_ratio is 0

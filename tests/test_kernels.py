@@ -418,14 +418,17 @@ def test_front_back_and_record_equal_numpy(model, clip, monkeypatch):
         seen["swaps"] += int(np.any(prop.states != before))
         return out
 
-    def record(prop, w, pose, ground):
+    def record(prop, w, pose, ground, ahead=None):
         state = tracker.rng.bit_generator.state
-        rec = fast_rec(prop, w, pose, ground)
+        rec = fast_rec(prop, w, pose, ground, ahead)
         tracker.rng.bit_generator.state = state
         sub = T.systematic_resample(w, tracker.rng, n=cfg.history_particles)
         assert np.array_equal(rec.states, prop.states[sub].astype(np.float32))
         assert np.array_equal(rec.emission, prop.lpdf[sub].astype(np.float32))
-        assert np.array_equal(rec.labels, np.argmax(prop.comp[sub], axis=1).astype(np.int16))
+        labels = np.argmax(prop.comp[sub], axis=1)
+        if ahead is not None:  # split_legs: a component's particles per leg order
+            labels = 2 * labels + ahead[sub]
+        assert np.array_equal(rec.labels, labels.astype(np.int16))
         assert np.array_equal(rec.emission_twin, rec.emission)  # twin_weight 0.5
         return rec
 

@@ -604,3 +604,53 @@ def test_boxes_that_are_not_the_persons_height_place_nobody():
     assert [place(0, 20 + 5 * k, h) for k, h in enumerate(heights)] == [False] * 6 + [True] * 2
     assert place(600, 40, 120)  # x + w = 640: cut at the right border, steady height
     assert not place(0, 640, 120)  # both borders
+
+
+def test_mode_output_keeps_the_stride_of_particles_with_both_leg_orders():
+    """Particles of one mode holding both leg orders (60% a wide stride with one foot
+    ahead, 40% half a gait cycle later, the other foot ahead): their plain mean puts the
+    feet together; the split_legs mean keeps the heavier order's stride (issue 10)."""
+    from conftest import BANDAI
+
+    from mocapcam.model import PoseModel
+    from mocapcam.motion import load_motion
+    from mocapcam.tracker import _foot_joints, leg_order, leg_order_mean
+
+    space = PoseModel.load().pose_space
+    x = space.encode(load_motion(BANDAI / "dataset-1_walk_normal_001.bvh"), np.eye(3))
+    fl, fr = _foot_joints(space)
+    j = space.joints_camera(x)
+    stride = np.linalg.norm(j[:, fl] - j[:, fr], axis=-1)
+    order = leg_order(space, x)
+    a = int(np.argmax(stride[:60]))  # a wide stride
+    later = np.flatnonzero((np.arange(len(x)) > a) & (order != order[a]))
+    b = int(later[np.argmax(stride[later[:40]])])  # the next wide stride, other foot ahead
+    assert stride[a] > 500 and stride[b] > 500
+    rng = np.random.default_rng(0)
+    particles = np.concatenate([np.repeat(x[a : a + 1], 60, 0), np.repeat(x[b : b + 1], 40, 0)])
+    particles += rng.normal(0, 0.01, particles.shape)
+    w = rng.uniform(0.5, 1.5, len(particles))
+    w /= w.sum()
+    assert order[a] != order[b]
+    assert (leg_order(space, particles) == np.where(np.arange(100) < 60, order[a], order[b])).all()
+
+    def stride_of(y):
+        jj = space.joints_camera(y[None])[0]
+        return np.linalg.norm(jj[fl] - jj[fr])
+
+    assert stride_of(w @ particles) < 0.6 * stride[a]  # the plain mean: feet together
+    assert (
+        abs(stride_of(leg_order_mean(particles, w, leg_order(space, particles))) - stride[a])
+        < 0.05 * stride[a]
+    )
+    # in the tracker: a tight observation at the wide stride gives particles of one leg
+    # order, and the split mean is the plain top mode (with split_legs on or off)
+    model = PoseModel.load()
+    dens = PoseDensity(np.ones(1), x[a : a + 1], np.full((1, space.dim), 0.01**2))
+    for split in (False, True):
+        tr = CondensationTracker(
+            model.dynamics, TrackerConfig(split_legs=split), seed=0, space=space
+        )
+        st = tr.update(PoseEstimate(dens, 0.95, np.zeros(1)))
+        assert st.tracked and np.allclose(st.pose, st.modes[0])
+        assert abs(stride_of(st.pose) - stride[a]) < 0.1 * stride[a]
