@@ -113,6 +113,14 @@ class TrackerConfig:
     than this fraction lower than the highest of the last 3 places nobody (the mask lost
     the feet or the legs; the height is not the person's), nor does a box cut at the side
     that is more than this fraction higher than the lowest of the last 3 (still coming in).
+    depth_cue: weight of the depth-only travel cue of boxes cut by the bottom border (a
+    walker near the camera, feet out of the image: no ground position, so no travel
+    direction): their depth from the head top's image row (bottom_cut_depth; the camera's
+    horizon and height from the whole boxes seen before, _horizon) grows walking away and shrinks
+    walking towards, so its trend over travel_window frames says front/back (the twin's
+    question) while the ground positions say nothing; its confidence times depth_cue weighs
+    the front/back step only (no heading jumps: it does not know the lateral direction);
+    0 disables it.
     swap_margin: a particle is replaced by its twin once its front/back belief favours the
     twin by more than this (log-odds; hysteresis against flip-flopping on sideways walks).
     fixed_lag: frames of delay of the fixed-lag smoother (`fixed_lag()`, the per-frame
@@ -153,6 +161,7 @@ class TrackerConfig:
     focal_fov_deg: float = 50.0
     cut_width: float = 0.4
     height_drop: float = 0.12
+    depth_cue: float = 1.0
     fixed_lag: int = 30
     split_legs: bool = True
     seed: int = 0
@@ -182,6 +191,7 @@ class TrackerConfig:
         "focal_fov_deg": Interval(5.0, 150.0),
         "cut_width": Interval(0.0, 2.0),
         "height_drop": Interval(0.0, 1.0, "right"),
+        "depth_cue": Interval(0.0, 1.0),
         "fixed_lag": Interval(0, 100_000),
         "seed": Interval(0, 2**63 - 1),
     }
@@ -483,6 +493,28 @@ def _half_tan(fov_deg: float) -> float:
     return float(np.tan(np.radians(fov_deg) / 2))
 
 
+def bottom_cut_depth(
+    silhouette: Silhouette | None, fov_deg: float, horizon: tuple[float, float] | None
+) -> float:
+    """The depth (body heights) of a person whose box is cut by the bottom image border
+    only (feet out of the image: the box height is not the person's) from the head top's
+    image row y and the camera's horizon = (horizon row y_h, camera height c in body
+    heights; see _horizon): a point at a fixed height closes in on the horizon row as it
+    recedes, the head top at y - y_h = f (1 - c) / z, so z = f |1 - c| / |y - y_h|
+    (walking away the head top closes in on the horizon, walking towards it moves off it,
+    whether the camera is below the head or above it). Only its trend is used
+    (_depth_travel). NaN for any other box, without a horizon, and within 5% of the image
+    height of the horizon row (no cue there)."""
+    if silhouette is None or not silhouette.present or horizon is None:
+        return float("nan")
+    _, y, _, h = silhouette.bbox
+    img_h, _ = _image_size(silhouette)
+    d = abs(y - horizon[0])
+    if h < 8 or y <= 1 or y + h < img_h - 2 or any(_side_cut(silhouette)) or d < 0.05 * img_h:
+        return float("nan")
+    return abs(1.0 - horizon[1]) * 0.5 * img_h / _half_tan(fov_deg) / d
+
+
 def _image_size(silhouette: Silhouette) -> tuple[float, float]:
     """(height, width) of the image the silhouette's box lives in (pixels)."""
     return silhouette.mask.shape[0] / silhouette.scale, silhouette.mask.shape[1] / silhouette.scale
@@ -703,6 +735,11 @@ class CondensationTracker:
         self._stored: deque[int] = deque()  # frame numbers whose records hold particles
         self._ground: deque[NDArray[np.float64]] = deque(maxlen=self.cfg.travel_window)
         self._heights: deque[int] = deque(maxlen=3)  # the last box heights (pixels)
+        #: depths of the last frames' bottom-cut boxes (NaN for others): _depth_travel
+        self._depth: deque[float] = deque(maxlen=self.cfg.travel_window)
+        #: n, sum h, sum y_b, sum h^2, sum h y_b of the whole boxes (_horizon)
+        self._horizon_sums = np.zeros(5)
+        self._travel_seen = False  # a travel direction was known since the person came
         #: (frame, (theta, conf)) of the last frames' causal travel directions
         self._travel_log: deque[tuple[int, tuple[float, float]]] = deque(
             maxlen=self.cfg.travel_window // 2 + 2
@@ -776,6 +813,7 @@ class CondensationTracker:
         g = ground_position(silhouette, self.cfg.focal_fov_deg, self.cfg.cut_width)
         if silhouette is None or not silhouette.present:
             self._heights.clear()
+            self._travel_seen = False  # the next pass starts
         else:
             h, last, drop = silhouette.bbox[3], self._heights, self.cfg.height_drop
             if last and h < (1 - drop) * max(last):
@@ -784,7 +822,27 @@ class CondensationTracker:
                 g = np.full(2, np.nan)  # coming in at the side: not all of the height yet
             last.append(h)
         self._ground.append(g)
+        if self.cfg.depth_cue > 0:
+            if np.isfinite(g[0]):  # a whole person standing on the ground: the horizon
+                h, y_b = float(silhouette.bbox[3]), float(silhouette.bbox[1] + silhouette.bbox[3])
+                self._horizon_sums += (1.0, h, y_b, h * h, h * y_b)
+            z = bottom_cut_depth(silhouette, self.cfg.focal_fov_deg, self._horizon())
+            self._depth.append(z)
         return g
+
+    def _horizon(self) -> tuple[float, float] | None:
+        """The camera's horizon row y_h and height c (body heights) from the whole boxes
+        seen so far (each with feet row y_b = y_h + c h, h the box height: the least-squares
+        line of y_b on h); None until 30 of them spread over 10% in height (a camera's tilt
+        moves the horizon off the image centre: bottom_cut_depth's cue needs it)."""
+        n, sh, sy, shh, shy = self._horizon_sums
+        if n < 30:
+            return None
+        var = shh / n - (sh / n) ** 2
+        if var < (0.1 * sh / n) ** 2:
+            return None
+        c = (shy / n - sh * sy / n**2) / var
+        return sy / n - c * sh / n, c
 
     def _switch(self, estimate: PoseEstimate | None) -> bool:
         """On/off decision; True when the tracker switches on this frame.
@@ -1041,7 +1099,7 @@ class CondensationTracker:
         in_place = all(kernels.arg(a, np.float64) is a for a in arrays)
         if gather is None or not in_place:
             return self._front_back_numpy(prop)
-        theta, conf = self._travel_steady()
+        theta, conf = self._front_back_travel()
         d_obs = self._twin_log_ratio(prop.comp)  # log p(z | twin x) - log p(z | x)
         with_h = conf > 0 and cfg.heading_kappa > 0
         sp._mirror()  # type: ignore[union-attr]  # sets the forward axis
@@ -1067,7 +1125,7 @@ class CondensationTracker:
         """`_front_back` by NumPy array operations and the per-step kernels: the reference
         formulation."""
         cfg = self.cfg
-        theta, conf = self._travel_steady()
+        theta, conf = self._front_back_travel()
         lp = cfg.likelihood_power
         d_obs = self._twin_log_ratio(prop.comp)  # log p(z | twin x) - log p(z | x)
         h = None
@@ -1453,6 +1511,33 @@ class CondensationTracker:
             conf = self._steady_conf(theta, conf)
         self._steady = (t, (theta, conf))
         return theta, conf
+
+    def _front_back_travel(self) -> tuple[float, float]:
+        """The travel direction the front/back step weighs: _travel_steady, or while that
+        has known nothing since the person came into view (no ground positions: a pass that
+        starts with the feet out of the image) the depth trend of the bottom-cut boxes
+        (_depth_travel). Not after a travel direction was known: at the end of a pass
+        towards the camera the particles' front/back beliefs already hold it, and the
+        walker near the camera, leaving, is where the head-top cue is least reliable."""
+        theta, conf = self._travel_steady()
+        if conf > 0:
+            self._travel_seen = True
+        if conf > 0 or self.cfg.depth_cue == 0 or self._travel_seen:
+            return theta, conf
+        return self._depth_travel()
+
+    def _depth_travel(self) -> tuple[float, float]:
+        """Front/back from the depths of the last travel_window frames' bottom-cut boxes:
+        their least-squares trend as a travel direction straight away from (0) or towards
+        (pi) the camera, confidence (_travel_fit's) times depth_cue. Only the sign of the
+        depth rate matters to the twins (heading_evidence: the twin of heading h faces
+        pi - h, so cos(h - 0) and cos(h - pi) flip sign with it)."""
+        z = np.array(self._depth)
+        if len(z) < 3:
+            return 0.0, 0.0
+        ground = np.stack([np.zeros_like(z), z], axis=1)
+        theta, conf = _travel_fit(ground, self.dynamics.fps, self.cfg.travel_speed)
+        return (0.0 if abs(theta) < np.pi / 2 else np.pi), conf * self.cfg.depth_cue
 
     def _steady_conf(self, theta: float, conf: float) -> float:
         """_travel_steady's cap on the latest confidence conf (> 0) at direction theta."""

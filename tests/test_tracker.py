@@ -654,3 +654,105 @@ def test_mode_output_keeps_the_stride_of_particles_with_both_leg_orders():
         st = tr.update(PoseEstimate(dens, 0.95, np.zeros(1)))
         assert st.tracked and np.allclose(st.pose, st.modes[0])
         assert abs(stride_of(st.pose) - stride[a]) < 0.1 * stride[a]
+
+
+def _walk_in_depth(space, depth, away: bool, horizon: float = 60.0, height: float = 0.9):
+    """A Bandai walk straight away from (or towards) a camera tilted down (horizon row
+    `horizon` of 640x360, f = 386 px; camera `height` body heights up) at depths `depth`
+    (mm, T): truth x (T, P), per frame a PoseEstimate with the truth and its depth-mirror
+    twin (the twin likelier, 0.6) and the box of a 1.7 m person there (feet row horizon +
+    height * h), cut by the bottom border where the feet are below it."""
+    from conftest import BANDAI
+
+    from mocapcam.containers import Silhouette
+    from mocapcam.motion import load_motion
+
+    walk = load_motion(BANDAI / "dataset-1_walk_normal_001.bvh")
+    pel = walk.joint_positions()[:, walk.skeleton.index(space.pelvis)]
+    d = pel[-1] - pel[0]
+    yaw = np.arctan2(d[0], d[2]) + (np.pi if away else 0.0)
+    c, s = np.cos(yaw), np.sin(yaw)
+    r_cw = np.diag([1.0, -1.0, -1.0]) @ np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
+    x = space.encode(walk, r_cw)[: len(depth)]
+    rng = np.random.default_rng(0)
+    estimates, silhouettes = [], []
+    for t in range(len(depth)):
+        means = np.stack([x[t], space.twin(x[t])]) + rng.normal(0, 0.03, (2, space.dim))
+        dens = PoseDensity(np.array([0.6, 0.4]), means[::-1], np.full((2, space.dim), 0.03**2))
+        estimates.append(PoseEstimate(dens, 0.95, np.zeros(2)))
+        h = 386.0 * 1700.0 / depth[t] * (1 + rng.normal(0, 0.01))
+        top = horizon + (height - 1.0) * h
+        bottom = min(horizon + height * h, 360.0)
+        bbox = (round(320 - 0.15 * h), round(top), round(0.3 * h), round(bottom - top))
+        silhouettes.append(
+            Silhouette(
+                np.zeros((360, 640), np.uint8), 1.0, np.zeros((0, 2), np.float32), bbox, True
+            )
+        )
+    return x, estimates, silhouettes
+
+
+def test_a_pass_that_starts_with_the_feet_cut_off_gets_its_front_back_from_the_head_row():
+    """Issue 10.2: a walker leaving from near the camera has the feet out of the picture
+    (no ground position, no travel direction: front/back a coin flip, the twin likelier
+    here); the head top closing in on the horizon (learnt from the whole boxes of an
+    earlier pass on a camera tilted down) says away, so the twin loses within the cut
+    frames; without the cue (depth_cue 0) the restart keeps whichever branch it drew."""
+    from mocapcam.model import PoseModel
+
+    model = PoseModel.load()
+    space = model.pose_space
+    _, e1, s1 = _walk_in_depth(space, np.linspace(9000.0, 4000.0, 90), away=False)
+    x2, e2, s2 = _walk_in_depth(space, np.linspace(1300.0, 3500.0, 90), away=True)
+    assert all(s.bbox[1] + s.bbox[3] < 358 for s in s1)  # pass 1: whole boxes
+    cut = [i for i, s in enumerate(s2) if s.bbox[1] + s.bbox[3] >= 358]
+    assert cut == list(range(len(cut))) and len(cut) >= 20  # pass 2 starts cut
+    gap = 10  # nobody in the picture between the passes
+    estimates, silhouettes = [*e1, *[None] * gap, *e2], [*s1, *[None] * gap, *s2]
+    start = len(e1) + gap
+    late_cut = start + np.arange(10, len(cut))  # depth trend window half full
+    for seed in (0, 7):  # of seeds 0-7, the two whose restart picks the twin without the cue
+        flips, cues = {}, {}
+        for depth_cue in (TrackerConfig().depth_cue, 0.0):
+            cfg = TrackerConfig(depth_cue=depth_cue)
+            tracker = CondensationTracker(model.dynamics, cfg, seed=seed, space=space)
+            pose = np.full((len(estimates), space.dim), np.nan)
+            for t, (e, s) in enumerate(zip(estimates, silhouettes, strict=True)):
+                st = tracker.update(e, s)
+                if st.tracked:
+                    pose[t] = st.pose
+                if t == late_cut[-1]:
+                    cues[depth_cue] = (*tracker._front_back_travel(), tracker._travel_steady())
+            truth = x2[late_cut - start]
+            flips[depth_cue] = _flipped(space, pose[late_cut], truth).mean()
+        theta, conf, steady = cues[TrackerConfig().depth_cue]
+        assert steady[1] == 0.0 and theta == 0.0 and conf > 0.3  # the depth trend: away
+        assert cues[0.0][1] == 0.0
+        assert flips[TrackerConfig().depth_cue] <= 0.1 and flips[0.0] >= 0.9
+
+
+def test_bottom_cut_depth_from_the_head_row_and_the_horizon():
+    """bottom_cut_depth: z = f |1 - c| / |y - y_h| for a box cut by the bottom border only,
+    NaN for other boxes and without a horizon; _horizon fits y_h and c from whole boxes."""
+    from mocapcam.containers import Silhouette
+    from mocapcam.model import PoseModel
+    from mocapcam.tracker import bottom_cut_depth
+
+    def sil(box):
+        return Silhouette(
+            np.zeros((360, 640), np.uint8), 1.0, np.zeros((0, 2), np.float32), box, True
+        )
+
+    f = 180.0 / np.tan(np.radians(25.0))
+    assert np.isclose(bottom_cut_depth(sil((300, 40, 100, 320)), 50.0, (100.0, 0.8)), f * 0.2 / 60)
+    assert np.isclose(bottom_cut_depth(sil((300, 150, 60, 210)), 50.0, (100.0, 1.3)), f * 0.3 / 50)
+    assert np.isnan(bottom_cut_depth(sil((300, 40, 100, 200)), 50.0, (100.0, 0.8)))  # whole box
+    assert np.isnan(bottom_cut_depth(sil((0, 40, 100, 320)), 50.0, (100.0, 0.8)))  # side cut
+    assert np.isnan(bottom_cut_depth(sil((300, 40, 100, 320)), 50.0, None))
+    assert np.isnan(bottom_cut_depth(sil((300, 95, 100, 265)), 50.0, (100.0, 0.8)))  # at y_h
+    model = PoseModel.load()
+    tracker = CondensationTracker(model.dynamics, TrackerConfig(), space=model.pose_space)
+    for h in np.linspace(60, 160, 40):
+        tracker._observe_ground(sil((300, round(70 - 0.3 * h), 40, round(h))))
+    y_h, c = tracker._horizon()
+    assert abs(y_h - 70) < 1.5 and abs(c - 0.7) < 0.02
