@@ -130,7 +130,11 @@ class TrackerConfig:
     is ahead along the pelvis's forward axis, `leg_order`) is the heavier one in
     their density component: one component's particles hold both orders in about half the
     walking frames, and their mean puts the feet together (issue 10: tracker stride 0.50
-    of the truth's, below the top mode's 0.54, main direction suite). seed: default seed.
+    of the truth's, below the top mode's 0.54, main direction suite). leg_switch: the
+    causal output's leg order changes only when the other order holds more than this
+    share of the top mode's particle weight (0.5: the heavier order every frame;
+    hysteresis against jumps between a left- and a right-foot-ahead stride when the
+    weight is split). seed: default seed.
     """
 
     n_particles: int = 200
@@ -164,6 +168,7 @@ class TrackerConfig:
     depth_cue: float = 1.0
     fixed_lag: int = 30
     split_legs: bool = True
+    leg_switch: float = 0.7
     seed: int = 0
 
     constraints: ClassVar[dict[str, Rule]] = {
@@ -193,6 +198,7 @@ class TrackerConfig:
         "height_drop": Interval(0.0, 1.0, "right"),
         "depth_cue": Interval(0.0, 1.0),
         "fixed_lag": Interval(0, 100_000),
+        "leg_switch": Interval(0.5, 1.0, "left"),
         "seed": Interval(0, 2**63 - 1),
     }
     #: Stored smoothing history (history_particles x history_frames poses): memory bound.
@@ -434,13 +440,18 @@ def leg_order(space: PoseSpace, x: NDArray[np.float64]) -> NDArray[np.bool_]:
 
 
 def leg_order_mean(
-    x: NDArray[np.float64], w: NDArray[np.float64], ahead: NDArray[np.bool_]
+    x: NDArray[np.float64],
+    w: NDArray[np.float64],
+    ahead: NDArray[np.bool_],
+    order: bool | None = None,
 ) -> NDArray[np.float64]:
-    """The weighted mean (P,) of the particles x (N, P) (weights w (N,)) that share the
-    heavier leg order (ahead (N,), `leg_order`): averaging a left-foot-ahead and a
-    right-foot-ahead pose puts the feet together, so the other order's particles are
-    left out."""
-    side = ahead if w[ahead].sum() >= w[~ahead].sum() else ~ahead
+    """The weighted mean (P,) of the particles x (N, P) (weights w (N,)) whose leg order
+    (ahead (N,), `leg_order`) is `order` (None: the heavier order): averaging a
+    left-foot-ahead and a right-foot-ahead pose puts the feet together, so the other
+    order's particles are left out."""
+    if order is None:
+        order = bool(w[ahead].sum() >= w[~ahead].sum())
+    side = ahead if order else ~ahead
     return w[side] @ x[side] / w[side].sum()
 
 
@@ -726,6 +737,7 @@ class CondensationTracker:
         self.switches = 0  # on/off changes so far
         self._lost_count = 0
         self._off_count = 0
+        self._leg_side: bool | None = None  # the causal output's leg order (leg_switch)
         self._records: list[TrackRecord] = []
         self._fwd = _Forward()  # the smoother's forward pass (fixed lag / smooth())
         self._next_fwd = 0  # first frame not yet in the forward pass
@@ -1190,7 +1202,17 @@ class CondensationTracker:
                 return modes[0].copy()
             # the top mode's particles with its heavier leg order (see split_legs)
             sel = np.flatnonzero(np.argmax(prop.comp, axis=1) == mode_comp[0])
-            return leg_order_mean(prop.states[sel, 0], w[sel], ahead[sel])
+            ws, a = w[sel], ahead[sel]
+            share = ws[a].sum() / ws.sum()  # of the order `ahead`
+            prev = None if prop.fresh else self._leg_side
+            if prev is None:
+                side = bool(share >= 0.5)
+            else:  # hysteresis: keep the last order unless the other holds > leg_switch
+                side = bool(
+                    share >= 1.0 - self.cfg.leg_switch if prev else share > self.cfg.leg_switch
+                )
+            self._leg_side = side
+            return leg_order_mean(prop.states[sel, 0], ws, a, side)
         if self.cfg.pose_from == "observation":
             # The tracker as a selector among the observation's own hypotheses: the mean of
             # the density component that holds most of the particle mass (time decides which

@@ -654,6 +654,29 @@ def test_mode_output_keeps_the_stride_of_particles_with_both_leg_orders():
         st = tr.update(PoseEstimate(dens, 0.95, np.zeros(1)))
         assert st.tracked and np.allclose(st.pose, st.modes[0])
         assert abs(stride_of(st.pose) - stride[a]) < 0.1 * stride[a]
+    # leg_switch: the causal output keeps its last leg order until the other one holds
+    # more than leg_switch (0.7) of the mode's weight; a fresh start takes the heavier
+    from types import SimpleNamespace
+
+    ahead = leg_order(space, particles)
+    prop = SimpleNamespace(states=particles[:, None], comp=np.zeros((100, 1)), fresh=False)
+    comp0 = np.zeros(1, np.intp)
+    even = np.full(100, 0.01)  # order a holds 0.6
+    tilted = np.where(np.arange(100) < 60, 0.8 / 60, 0.2 / 40)  # order a holds 0.8
+
+    def output_order(weights, last, fresh=False):
+        tr._leg_side, prop.fresh = last, fresh
+        pose = tr._pose(prop, weights, particles[:1], comp0, dens, ahead)
+        assert tr._leg_side == leg_order(space, pose[None])[0]
+        return tr._leg_side
+
+    assert output_order(even, order[b]) == order[b]  # 0.6 < 0.7: kept
+    assert output_order(even, order[a]) == order[a]
+    assert output_order(tilted, order[b]) == order[a]  # 0.8 > 0.7: switched
+    assert output_order(even, order[b], fresh=True) == order[a]  # fresh: the heavier
+    assert output_order(even, None) == order[a]
+    with pytest.raises(ConfigError):
+        TrackerConfig(leg_switch=1.0)
 
 
 def _walk_in_depth(space, depth, away: bool, horizon: float = 60.0, height: float = 0.9):
