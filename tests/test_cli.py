@@ -269,3 +269,19 @@ def test_the_command_skips_the_teardown_yet_leaves_every_output_complete(tmp_pat
     bad = run_cli("run", "video", str(tmp_path / "nope.mp4"), "--no-rerun")
     assert bad.returncode == 3 and bad.stderr.strip().startswith("mocapcam: error:")
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_stdout_stream_whose_reader_closes_early_is_one_line():
+    """`--stdout | head -c 1000`: the reader closes the pipe; one line and the output
+    error's exit code, not Rerun's RuntimeError ("File-writer thread shut down
+    prematurely") and its traceback."""
+    cmd = [sys.executable, "-m", "mocapcam.cli", "run", "video", "--max-frames", "30"]
+    cmd += ["--stdout", "--quiet"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert len(p.stdout.read(1000)) == 1000
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    code = p.wait(timeout=600)
+    assert code == 4, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mocapcam: error: standard output"), err

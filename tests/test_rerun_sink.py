@@ -354,7 +354,10 @@ def test_bad_parents() -> None:
 
 
 WRITER = textwrap.dedent("""
-    import sys, time
+    import signal, sys, time
+    # Ctrl-C raises KeyboardInterrupt even when started from a shell that ignores SIGINT
+    # for background jobs (Python then installs no handler of its own)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     sys.path[:0] = [{root!r}, {tests!r}]
     from test_rerun_sink import JOINTS, PARENTS, synthetic_frames, synthetic_results
     from mocapcam.sinks.rerun_sink import RerunSink, open_recording

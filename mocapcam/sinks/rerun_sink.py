@@ -652,6 +652,12 @@ class RerunSink(SinkBase):
             self._send()
             self.rec.flush()
             self._serve_until_interrupted()
+        except RuntimeError:
+            if not getattr(self.rec, "mocapcam_stdout", False):
+                raise
+            # `--stdout` could not be written to the end (its reader closed the pipe, e.g.
+            # `| head`, or a redirected file's disk is full): Rerun's writer thread ended;
+            # _finish says so in one line
         finally:
             self._finish()
 
@@ -683,8 +689,13 @@ class RerunSink(SinkBase):
             self.rec.flush()
             self.rec.disconnect()
         except RuntimeError as e:  # a viewer that went away: one line, not a traceback
-            from ..errors import ViewerError
+            from ..errors import OutputError, ViewerError
 
+            if getattr(self.rec, "mocapcam_stdout", False):
+                raise OutputError(
+                    "standard output: the Rerun stream could not be written to the end "
+                    "(the reader closed the pipe, or the disk is full)"
+                ) from None
             if not getattr(self.rec, "mocapcam_viewer", False):
                 raise  # a file that cannot be written: the caller names it
 
@@ -923,6 +934,7 @@ def open_recording(
     rec = rr.RecordingStream(app_id, recording_id=recording_id)
     rec.mocapcam_serving = None  # type: ignore[attr-defined]
     rec.mocapcam_viewer = url is not None  # type: ignore[attr-defined]
+    rec.mocapcam_stdout = stdout  # type: ignore[attr-defined]
     if stdout:
         sys.stdout.flush()
         rec.stdout()
