@@ -130,7 +130,10 @@ class TrackerConfig:
     is ahead along the pelvis's forward axis, `leg_order`) is the heavier one in
     their density component: one component's particles hold both orders in about half the
     walking frames, and their mean puts the feet together (issue 10: tracker stride 0.50
-    of the truth's, below the top mode's 0.54, main direction suite). leg_switch: the
+    of the truth's, below the top mode's 0.54, main direction suite). Off by default: it
+    brings the stride to the top mode's (0.50 -> 0.54) but adds joint jumps > 200 mm (main
+    suite, seeds 0-3: tracker 59 -> 71, smoothed 39 -> 54) and ~0.28 ms/frame of forward
+    kinematics; the smoothed track's continuity is what exports show. leg_switch: the
     causal output's leg order changes only when the other order holds more than this
     share of the top mode's particle weight (0.5: the heavier order every frame;
     hysteresis against jumps between a left- and a right-foot-ahead stride when the
@@ -167,7 +170,7 @@ class TrackerConfig:
     height_drop: float = 0.12
     depth_cue: float = 1.0
     fixed_lag: int = 30
-    split_legs: bool = True
+    split_legs: bool = False
     leg_switch: float = 0.7
     seed: int = 0
 
