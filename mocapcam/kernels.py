@@ -514,21 +514,11 @@ def _full_d2(S, s2, q, n):  # pragma: no cover - compiled
     return s2[n] - np.float32(2.0) * ((a0 + a1) + (a2 + a3))
 
 
-@njit(
-    "Tuple((float64[::1], int64[::1]))(float32[::1], float32[::1], float32[:, ::1], "
-    "float32[:, ::1], float32[::1], float32[:, ::1], float32[::1], int64)",
-    **_OPTS,
-)
-def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - compiled
-    """numerics.ProjectedKnn's exact single query in one loop: the PCA lower bound of every
-    row's squared distance (ext2 - 2 qe . ext), an upper bound tau on the k-th distance
-    from the full distances of the rows of smallest bound in 4k blocks (the k-th smallest
-    of those), the full distances of the rows whose bound is <= tau only, and their k
-    smallest, sorted by (distance, row). float32 like the NumPy formulation (sums in
-    another order: distances equal to float32 rounding). Returns distances (k,) float64 and
-    rows (k,); rows[0] = -1 when the bound's rounding left fewer than k candidates (the
-    caller then searches all rows)."""
-    N, D = S.shape
+@njit(**_OPTS)
+def _query_projection(q, mu, axes):  # pragma: no cover - compiled
+    """The query's PCA coordinates (qe: nd axes + the residual's norm, float32), |qe|^2
+    (float64) and |q|^2 (float32): the projected kNN's first pass (both kernels)."""
+    D = q.shape[0]
     nd = axes.shape[0]
     c = np.empty(D, np.float32)
     cc = np.float32(0.0)
@@ -547,14 +537,14 @@ def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - com
         pp += s * s
     qe[nd] = np.float32(np.sqrt(max(np.float64(cc) - np.float64(pp), 0.0)))
     qq = np.float64(pp) + np.float64(qe[nd]) * np.float64(qe[nd])
-    bound = np.empty(N, np.float32)
-    for n in range(N):
-        bound[n] = ext2[n]
-    for a in range(nd + 1):
-        f = np.float32(-2.0) * qe[a]
-        for n in range(N):
-            bound[n] += f * ext_t[a, n]
-    # seeds: the row of smallest bound in each of 4k blocks; tau from their full distances
+    return qe, qq, q2
+
+
+@njit(**_OPTS)
+def _seed_bound(bound, S, s2, q, k):  # pragma: no cover - compiled
+    """Seeds: the row of smallest bound in each of 4k blocks; the k-th smallest of their
+    full squared distances (without |q|^2), an upper bound on the k-th neighbour's."""
+    N = bound.shape[0]
     nb = min(4 * k, N)
     size = N // nb
     seed_d = np.empty(nb, np.float32)
@@ -568,100 +558,16 @@ def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - com
                 bv = bound[n]
                 bi = n
         seed_d[b] = _full_d2(S, s2, q, bi)
-    tau = np.float64(_kth_smallest(seed_d, k)) + np.float64(q2)
-    lim = np.float32(tau - qq + 1e-4 + 1e-5 * abs(tau))
+    return _kth_smallest(seed_d, k)
+
+
+@njit(**_OPTS)
+def _nearest_candidates(bound, lim, S, s2, q, q2, k):  # pragma: no cover - compiled
+    """The k nearest of the rows whose bound is <= lim, sorted by (distance, row): full
+    float32 distances of the candidates only, those <= the k-th smallest in row order,
+    insertion-sorted (stable). rows[0] = -1 when fewer than k rows are candidates."""
+    N = bound.shape[0]
     cand = np.empty(N, np.int64)
-    nc = 0
-    for n in range(N):  # branch-free compaction
-        cand[nc] = n
-        nc += np.int64(bound[n] <= lim)
-    dist = np.empty(k)
-    rows = np.empty(k, np.int64)
-    if nc < k:
-        rows[0] = -1
-        return dist, rows
-    d2 = np.empty(nc, np.float32)
-    for i in range(nc):
-        d2[i] = _full_d2(S, s2, q, cand[i])
-    # the k smallest, sorted by (distance, row): those <= the k-th smallest, in row order,
-    # insertion-sorted (stable)
-    kth = _kth_smallest(d2, k)
-    o = np.empty(nc, np.int64)
-    no = 0
-    for i in range(nc):
-        o[no] = i
-        no += np.int64(d2[i] <= kth)
-    for i in range(1, no):
-        c = o[i]
-        v = d2[c]
-        pos = i
-        while pos > 0 and d2[o[pos - 1]] > v:
-            o[pos] = o[pos - 1]
-            pos -= 1
-        o[pos] = c
-    for i in range(k):
-        v = np.float64(d2[o[i]]) + np.float64(q2)
-        dist[i] = np.sqrt(max(0.0, v))
-        rows[i] = cand[o[i]]
-    return dist, rows
-
-
-@njit(
-    "Tuple((float64[::1], int64[::1]))(float32[::1], float32[::1], float32[:, ::1], "
-    "int16[:, ::1], float32[::1], float32[::1], float64, float32[:, ::1], float32[::1], int64)",
-    **_OPTS,
-)
-def projected_knn_q(q, mu, axes, ext_q, scale, ext2, delta, S, s2, k):  # pragma: no cover
-    """projected_knn with the rows' projections stored as int16 (ext_q (d + 1, N), value
-    ext_q * scale per component: half the bytes of the pass that reads all N rows, the
-    stage's cost when the caches are cold). The bound then holds for the quantised
-    projections ext', within delta (the largest |ext - ext'|, a row's rounding) of the
-    exact ones: |qe - ext'| <= |qe - ext| + delta <= sqrt(tau) + delta keeps every true
-    neighbour among the candidates; their full distances are the same float32 ones as
-    projected_knn's, so is the answer (ext2: |ext'|^2 per row)."""
-    N, D = S.shape
-    nd = axes.shape[0]
-    c = np.empty(D, np.float32)
-    cc = np.float32(0.0)
-    q2 = np.float32(0.0)
-    for j in range(D):
-        c[j] = q[j] - mu[j]
-        cc += c[j] * c[j]
-        q2 += q[j] * q[j]
-    qe = np.empty(nd + 1, np.float32)
-    pp = np.float32(0.0)
-    for a in range(nd):
-        s = np.float32(0.0)
-        for j in range(D):
-            s += axes[a, j] * c[j]
-        qe[a] = s
-        pp += s * s
-    qe[nd] = np.float32(np.sqrt(max(np.float64(cc) - np.float64(pp), 0.0)))
-    qq = np.float64(pp) + np.float64(qe[nd]) * np.float64(qe[nd])
-    bound = np.empty(N, np.float32)
-    for n in range(N):
-        bound[n] = ext2[n]
-    for a in range(nd + 1):
-        f = np.float32(-2.0) * qe[a] * scale[a]
-        for n in range(N):
-            bound[n] += f * np.float32(ext_q[a, n])
-    nb = min(4 * k, N)
-    size = N // nb
-    seed_d = np.empty(nb, np.float32)
-    for b in range(nb):
-        lo = b * size
-        hi = lo + size if b < nb - 1 else N
-        bi = lo
-        bv = bound[lo]
-        for n in range(lo + 1, hi):
-            if bound[n] < bv:
-                bv = bound[n]
-                bi = n
-        seed_d[b] = _full_d2(S, s2, q, bi)
-    tau = np.float64(_kth_smallest(seed_d, k)) + np.float64(q2)
-    reach = np.sqrt(max(tau, 0.0)) + delta
-    lim = np.float32(reach * reach - qq + 1e-4 + 1e-5 * abs(tau))
-    cand = np.empty(N, np.int32)
     nc = 0
     for n in range(N):  # branch-free compaction
         cand[nc] = n
@@ -693,6 +599,65 @@ def projected_knn_q(q, mu, axes, ext_q, scale, ext2, delta, S, s2, k):  # pragma
         dist[i] = np.sqrt(max(0.0, v))
         rows[i] = cand[o[i]]
     return dist, rows
+
+
+@njit(
+    "Tuple((float64[::1], int64[::1]))(float32[::1], float32[::1], float32[:, ::1], "
+    "float32[:, ::1], float32[::1], float32[:, ::1], float32[::1], int64)",
+    **_OPTS,
+)
+def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - compiled
+    """numerics.ProjectedKnn's exact single query in one loop: the PCA lower bound of every
+    row's squared distance (ext2 - 2 qe . ext), an upper bound tau on the k-th distance
+    from the full distances of the rows of smallest bound in 4k blocks (the k-th smallest
+    of those), the full distances of the rows whose bound is <= tau only, and their k
+    smallest, sorted by (distance, row). float32 like the NumPy formulation (sums in
+    another order: distances equal to float32 rounding). Returns distances (k,) float64 and
+    rows (k,); rows[0] = -1 when the bound's rounding left fewer than k candidates (the
+    caller then searches all rows)."""
+    N = S.shape[0]
+    nd = axes.shape[0]
+    qe, qq, q2 = _query_projection(q, mu, axes)
+    bound = np.empty(N, np.float32)
+    for n in range(N):
+        bound[n] = ext2[n]
+    for a in range(nd + 1):
+        f = np.float32(-2.0) * qe[a]
+        for n in range(N):
+            bound[n] += f * ext_t[a, n]
+    # seeds: the row of smallest bound in each of 4k blocks; tau from their full distances
+    tau = np.float64(_seed_bound(bound, S, s2, q, k)) + np.float64(q2)
+    lim = np.float32(tau - qq + 1e-4 + 1e-5 * abs(tau))
+    return _nearest_candidates(bound, lim, S, s2, q, q2, k)
+
+
+@njit(
+    "Tuple((float64[::1], int64[::1]))(float32[::1], float32[::1], float32[:, ::1], "
+    "int16[:, ::1], float32[::1], float32[::1], float64, float32[:, ::1], float32[::1], int64)",
+    **_OPTS,
+)
+def projected_knn_q(q, mu, axes, ext_q, scale, ext2, delta, S, s2, k):  # pragma: no cover
+    """projected_knn with the rows' projections stored as int16 (ext_q (d + 1, N), value
+    ext_q * scale per component: half the bytes of the pass that reads all N rows, the
+    stage's cost when the caches are cold). The bound then holds for the quantised
+    projections ext', within delta (the largest |ext - ext'|, a row's rounding) of the
+    exact ones: |qe - ext'| <= |qe - ext| + delta <= sqrt(tau) + delta keeps every true
+    neighbour among the candidates; their full distances are the same float32 ones as
+    projected_knn's, so is the answer (ext2: |ext'|^2 per row)."""
+    N = S.shape[0]
+    nd = axes.shape[0]
+    qe, qq, q2 = _query_projection(q, mu, axes)
+    bound = np.empty(N, np.float32)
+    for n in range(N):
+        bound[n] = ext2[n]
+    for a in range(nd + 1):
+        f = np.float32(-2.0) * qe[a] * scale[a]
+        for n in range(N):
+            bound[n] += f * np.float32(ext_q[a, n])
+    tau = np.float64(_seed_bound(bound, S, s2, q, k)) + np.float64(q2)
+    reach = np.sqrt(max(tau, 0.0)) + delta
+    lim = np.float32(reach * reach - qq + 1e-4 + 1e-5 * abs(tau))
+    return _nearest_candidates(bound, lim, S, s2, q, q2, k)
 
 
 # ---------------------------------------------------------------------- joints (pose.py)
