@@ -259,14 +259,7 @@ def _make_from_motions(
     from .motion import load_motion, resample
     from .render import as_layout
     from .retarget import retarget
-    from .synth import (
-        _open_writer,
-        build_scene,
-        plan_passes,
-        render_frames,
-        video_camera,
-        video_truth,
-    )
+    from .synth import build_scene, plan_passes, video_camera, write_video
 
     motions = []
     for k, (stem, p) in enumerate(zip(clip.clips, paths, strict=True)):
@@ -285,17 +278,8 @@ def _make_from_motions(
     cam = video_camera(cfg, body)
     plan = plan_passes(motions, cfg, cam, body, sk.names.index(space.pelvis), rng)
     scene = build_scene(cfg, cam, body, as_layout(sk), rng)
-    masks = np.zeros((plan.n_frames, cfg.height, cfg.width), np.uint8)
-    visible = np.zeros(plan.n_frames)
-    writer = _open_writer(mp4, cfg.fps, (cfg.width, cfg.height))
-    try:
-        for f, (frame, mask, vis) in enumerate(render_frames(plan, scene, cfg, rng)):
-            writer.write(frame)
-            masks[f], visible[f] = mask, vis
-    finally:
-        writer.release()
     meta = {"seed": seed, "mocap": [str(p) for p in paths], "bends": list(clip.bends)}
-    np.savez_compressed(npz, **video_truth(plan, masks, visible, scene, space, sk, cfg, meta))
+    write_video(plan, scene, space, sk, cfg, rng, Path(mp4), Path(npz), meta)
 
 
 # ------------------------------------------------------------------------------ 2. observe

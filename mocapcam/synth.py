@@ -1439,6 +1439,32 @@ def make_synth_video(
     out_mp4, out_truth_npz = Path(out_mp4), Path(out_truth_npz)
     out_mp4.parent.mkdir(parents=True, exist_ok=True)
     out_truth_npz.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"seed": seed, "mocap": [str(p) for p in mocap_paths]}
+    truth = write_video(plan, scene, space, sk, cfg, rng, out_mp4, out_truth_npz, meta)
+    return {
+        "frames": F,
+        "present": int(truth["presence"].sum()),
+        "seconds": F / cfg.fps,
+        "mp4_bytes": out_mp4.stat().st_size,
+        "truth_bytes": out_truth_npz.stat().st_size,
+    }
+
+
+def write_video(
+    plan: VideoPlan,
+    scene: VideoScene,
+    space: PoseSpace,
+    sk: Skeleton,
+    cfg: SynthVideoConfig,
+    rng: np.random.Generator,
+    out_mp4: Path,
+    out_truth_npz: Path,
+    meta: Mapping[str, Any],
+) -> dict[str, NDArray]:
+    """Phases 3-4 of `make_synth_video` for a prepared plan and scene: `render_frames` into
+    the mp4 (the masks and visible fractions kept), `video_truth` into the npz (with `meta`);
+    returns the truth arrays. (`directions` renders its bent walks through it too.)"""
+    F = plan.n_frames
     masks = np.zeros((F, cfg.height, cfg.width), np.uint8)
     visible = np.zeros(F)
     writer = _open_writer(out_mp4, cfg.fps, (cfg.width, cfg.height))
@@ -1448,16 +1474,9 @@ def make_synth_video(
             masks[f], visible[f] = mask, vis
     finally:
         writer.release()
-    meta = {"seed": seed, "mocap": [str(p) for p in mocap_paths]}
     truth = video_truth(plan, masks, visible, scene, space, sk, cfg, meta)
     np.savez_compressed(out_truth_npz, **truth)
-    return {
-        "frames": F,
-        "present": int(truth["presence"].sum()),
-        "seconds": F / cfg.fps,
-        "mp4_bytes": out_mp4.stat().st_size,
-        "truth_bytes": out_truth_npz.stat().st_size,
-    }
+    return truth
 
 
 def truth_pose_vectors(truth: Mapping[str, NDArray], space: PoseSpace) -> NDArray[np.float64]:
