@@ -34,6 +34,21 @@ def arg(a, dtype) -> np.ndarray:
     return np.require(a, dtype, ("C", "W"))
 
 
+@njit(**_OPTS)
+def _lse(v):  # pragma: no cover - compiled
+    """numerics.logsumexp of a 1-D array: max-shifted (shift 0 for a non-finite max),
+    sequential sum (the kernels' one formulation of it)."""
+    m = v[0]
+    for i in range(1, v.shape[0]):
+        m = max(m, v[i])
+    if not np.isfinite(m):
+        m = 0.0
+    s = 0.0
+    for i in range(v.shape[0]):
+        s += np.exp(v[i] - m)
+    return np.log(s) + m
+
+
 # ---------------------------------------------------------------------- descriptor
 @njit("float64[:, ::1](float64[:, ::1], int64)", **_OPTS)
 def sample_contour(c, n):  # pragma: no cover - compiled
@@ -820,15 +835,7 @@ def optimal_draws(prior_mean, q, means, variances, weights, parents, u, e):  # p
     lse = np.empty(U)
     resp = np.empty((U, K))
     for j in range(U):
-        m = pred[j, 0]
-        for k in range(1, K):
-            m = max(m, pred[j, k])
-        if not np.isfinite(m):
-            m = 0.0
-        s = 0.0
-        for k in range(K):
-            s += np.exp(pred[j, k] - m)
-        lse[j] = np.log(s) + m
+        lse[j] = _lse(pred[j])
         for k in range(K):
             resp[j, k] = np.exp(pred[j, k] - lse[j])
     gain = np.empty((K, P))
@@ -878,13 +885,7 @@ def log_expected_density(means, variances, weights):  # pragma: no cover - compi
                 d = means[j, p] - means[k, p]
                 s += d * d / v + np.log(2 * np.pi * v)
             terms[j * K + k] = -0.5 * s + lw[j] + lw[k]
-    m = terms.max()
-    if not np.isfinite(m):
-        m = 0.0
-    s = 0.0
-    for t in range(K * K):
-        s += np.exp(terms[t] - m)
-    return np.log(s) + m
+    return _lse(terms)
 
 
 @njit("float64[::1](float64[:, ::1], float64[::1])", **_OPTS)
@@ -1220,22 +1221,6 @@ def particle_modes(x, w, comp, n_modes):  # pragma: no cover - compiled
 
 
 # ------------------------------------------------------------- tracker, fused steps
-@njit(**_OPTS)
-def _row_lse(a, i):  # pragma: no cover - compiled
-    """numerics.logsumexp of row i of a (N, K): max-shifted (shift 0 for a non-finite
-    max), sequential sum."""
-    K = a.shape[1]
-    m = a[i, 0]
-    for k in range(1, K):
-        m = max(m, a[i, k])
-    if not np.isfinite(m):
-        m = 0.0
-    s = 0.0
-    for k in range(K):
-        s += np.exp(a[i, k] - m)
-    return np.log(s) + m
-
-
 @njit(
     "Tuple((float64[:, ::1], float64[::1]))(float64[:, ::1], float64[:, ::1], float64[:, ::1], "
     "float64[::1])",
@@ -1248,7 +1233,7 @@ def mixture_terms(x, means, variances, weights):  # pragma: no cover - compiled
     N = x.shape[0]
     lse = np.empty(N)
     for i in range(N):
-        lse[i] = _row_lse(comp, i)
+        lse[i] = _lse(comp[i])
     return comp, lse
 
 
@@ -1311,16 +1296,7 @@ def optimal_step(prior, q, means, variances, weights, rows, u, e, where, fresh):
 @njit("float64(float64[::1])", **_OPTS)
 def mean_log(v):  # pragma: no cover - compiled
     """tracker._mean_log: log mean exp(v) (max-shifted, sequential sum)."""
-    n = v.shape[0]
-    m = v[0]
-    for i in range(1, n):
-        m = max(m, v[i])
-    if not np.isfinite(m):
-        m = 0.0
-    s = 0.0
-    for i in range(n):
-        s += np.exp(v[i] - m)
-    return np.log(s) + m - np.log(n)
+    return _lse(v) - np.log(v.shape[0])
 
 
 @njit("float64[::1](float64[::1], float64[::1], float64[::1], float64)", **_OPTS)
