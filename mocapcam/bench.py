@@ -150,12 +150,15 @@ class _Clock:
         return time.perf_counter() - self.w0, time.process_time() - self.c0
 
 
-def _decode_only(path: Path, frames: int) -> Measure:
-    from .sources import open_source
+def _decode_only(path: Path, frames: int, decoder: str = "opencv") -> Measure:
+    """Decode only: "opencv" (cv2.VideoCapture.read, BGR conversion included: the ratios'
+    denominator, the rate issue 11.1 measured) or "pyav" (what `mocapcam run` decodes
+    with: no conversion)."""
+    from .sources import VideoSource
 
     n = 0
     clock = _Clock()
-    for _ in open_source("video", str(path), max_frames=frames):
+    for _ in VideoSource(path, max_frames=frames, decoder=decoder):
         n += 1
     return Measure(n, *clock.stop())
 
@@ -370,6 +373,7 @@ def run_bench(
         for label, path in (("720p", video), ("480p", v480)):
             rrd = Path(tmp) / f"{label}.rrd"
             dec = _decode_only(path, frames)
+            dec_av = _decode_only(path, frames, "pyav")
             bare = _pipeline(path, model, cfg, frames, None)
             full = _pipeline(path, model, cfg, frames, rrd)
             cmd = _whole_command(path, frames, Path(tmp) / f"{label}-cmd.rrd")
@@ -386,6 +390,10 @@ def run_bench(
                     f"{label:<6} {clock:<5} {d:>7.0f} {p:>8.0f} {f:>7.0f} {c:>8.0f} "
                     f"{p / d:>6.2f} {f / d:>6.2f} {c / d:>6.2f}"
                 )
+            stage_lines.append(
+                f"{label} decode only, CPU ms/frame: OpenCV (BGR) {1000 / dec.cpu_fps:.2f}, "
+                f"PyAV (no conversion, what the pipeline decodes with) {1000 / dec_av.cpu_fps:.2f}"
+            )
             size = rrd.stat().st_size
             st = ", ".join(f"{k} {v:.2f}" for k, v in full.stages.items())
             stage_lines.append(f"{label} +rerun, CPU ms/frame: {st}")
@@ -406,7 +414,8 @@ def run_bench(
     lines.extend(_training_side(model))
     lines.append("")
     lines += [
-        "decode = decode only; pipeline = decode -> background -> descriptor -> model -> tracker",
+        "decode = decode only with OpenCV (BGR conversion included; the pipeline decodes with",
+        "PyAV, its rows below); pipeline = decode -> background -> descriptor -> model -> tracker",
         "(no sink, no joints); +rerun = pipeline + forward kinematics (joints) + the Rerun sink",
         "(log, smoothed trajectory, close); command = `mocapcam run video PATH --out X.rrd",
         "--max-frames N` in a child process (start-up and model load included).",

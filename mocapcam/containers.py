@@ -8,6 +8,7 @@ Each validates itself in __post_init__ with a message naming the field and shape
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,22 +34,104 @@ def _shape(name: str, arr: np.ndarray, ndim: int, last: int | None = None) -> No
         raise ShapeError(f"{name} must be an array of shape {want}, got {got}")
 
 
-@dataclass(frozen=True)
 class Frame:
     """One camera frame.
 
     index: 0-based frame number in the source. time_ns: presentation / log time in ns.
     image: BGR uint8 array of shape (H, W, 3).
+
+    A decoder that holds the picture in another layout (PyAV's YUV planes,
+    `sources.VideoSource`) passes `picture` instead of `image`: an object with `shape`
+    ((H, W)), `bgr()` (the (H, W, 3) BGR frame), `small(size, interpolation)` (BGR at
+    another (w, h), or None) and `guide()` ((luma rows, lut) or None); `image` is then
+    converted on first access and kept (a full 720p conversion costs ~0.5 ms, and the
+    stages that run on every frame do not need it: the background stage reads `small` and
+    `guide`, the Rerun sink of a file references the video). Read-only after construction.
     """
 
-    index: int
-    time_ns: int
-    image: NDArray[np.uint8]
+    __slots__ = ("_image", "_picture", "index", "time_ns")
 
-    def __post_init__(self) -> None:
-        _shape("Frame.image", self.image, 3, 3)
-        if self.image.dtype != np.uint8:
-            raise ShapeError(f"Frame.image must be uint8, got {self.image.dtype}")
+    def __init__(
+        self,
+        index: int,
+        time_ns: int,
+        image: NDArray[np.uint8] | None = None,
+        *,
+        picture: Picture | None = None,
+    ) -> None:
+        if image is None and picture is None:
+            raise ShapeError("Frame needs an image or a picture")
+        if image is not None:
+            _check_image(image)
+        object.__setattr__(self, "index", index)
+        object.__setattr__(self, "time_ns", time_ns)
+        object.__setattr__(self, "_image", image)
+        object.__setattr__(self, "_picture", picture)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"Frame is read-only (cannot set {name})")
+
+    def __repr__(self) -> str:
+        h, w = self.shape
+        return f"Frame(index={self.index}, time_ns={self.time_ns}, {w}x{h})"
+
+    @property
+    def image(self) -> NDArray[np.uint8]:
+        """The (H, W, 3) uint8 BGR frame (converted from the picture on first access)."""
+        if self._image is None:
+            img = self._picture.bgr()  # type: ignore[union-attr]
+            _check_image(img)
+            object.__setattr__(self, "_image", img)
+        return self._image  # type: ignore[return-value]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) without converting anything."""
+        if self._image is not None:
+            return (int(self._image.shape[0]), int(self._image.shape[1]))
+        return self._picture.shape  # type: ignore[union-attr]
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height)."""
+        h, w = self.shape
+        return (w, h)
+
+    def small(self, size: tuple[int, int], interpolation: str) -> NDArray[np.uint8] | None:
+        """The frame in BGR at (w, h) = `size` straight from the decoder's planes
+        (interpolation "area", "linear" or "nearest"), or None when the frame has no such
+        path (then resize `image`)."""
+        if self._picture is None:
+            return None
+        return self._picture.small(size, interpolation)
+
+    def guide(self) -> tuple[NDArray[np.uint8], NDArray[np.uint8]] | None:
+        """(rows, lut): the full-res luma rows ((H, >= W) uint8, C-contiguous) and the
+        (256,) uint8 table taking a luma value to the grey (cv2.COLOR_BGR2GRAY) of its BGR
+        pixel, so that lut[rows[:, :W]] is the grey frame without a BGR conversion; None
+        without a picture that has one."""
+        if self._picture is None:
+            return None
+        return self._picture.guide()
+
+
+class Picture(Protocol):
+    """A decoded picture in the decoder's own layout (see `Frame`)."""
+
+    @property
+    def shape(self) -> tuple[int, int]: ...
+
+    def bgr(self) -> NDArray[np.uint8]: ...
+
+    def small(self, size: tuple[int, int], interpolation: str) -> NDArray[np.uint8] | None: ...
+
+    def guide(self) -> tuple[NDArray[np.uint8], NDArray[np.uint8]] | None: ...
+
+
+def _check_image(image: NDArray[np.uint8]) -> None:
+    _shape("Frame.image", image, 3, 3)
+    if image.dtype != np.uint8:
+        raise ShapeError(f"Frame.image must be uint8, got {image.dtype}")
 
 
 @dataclass(frozen=True)

@@ -100,7 +100,7 @@ class PosesWriter(SinkBase):
         bbox, foot = frame_geometry(r.silhouette)
         self.rows["bbox"].append(bbox)
         self.rows["foot"].append(foot)
-        self.image_size = (r.frame.image.shape[1], r.frame.image.shape[0])
+        self.image_size = r.frame.size  # (w, h) without converting the frame
 
     def _joints_so_far(self, pose: NDArray[np.float32]) -> NDArray[np.float32]:
         """(N, J, 3) joints of every row, computing only the rows added since the last call."""

@@ -27,6 +27,7 @@ from __future__ import annotations
 import base64
 import binascii
 import json
+import os
 import re
 import time
 from collections.abc import Iterator
@@ -55,8 +56,9 @@ class _SizeGuard:
         self.what = what
         self.size: tuple[int, int] | None = None
 
-    def check(self, image: NDArray[np.uint8], index: int) -> None:
-        h, w = image.shape[:2]
+    def check(self, image: NDArray[np.uint8] | tuple[int, int], index: int) -> None:
+        """image: the frame, or its (H, W)."""
+        h, w = image[:2] if isinstance(image, tuple) else image.shape[:2]
         if self.size is None:
             self.size = (w, h)
         elif self.size != (w, h):
@@ -69,24 +71,166 @@ class _SizeGuard:
 # --------------------------------------------------------------------------- video / camera
 
 
+#: What `VideoSource` decodes with: "auto" = PyAV when it opens the file, else OpenCV.
+VIDEO_DECODERS = ("auto", "pyav", "opencv")
+
+#: cv2 interpolation flags by `BackgroundConfig.resize_interpolation` name.
+_CV2_INTERP = {"area": cv2.INTER_AREA, "linear": cv2.INTER_LINEAR, "nearest": cv2.INTER_NEAREST}
+
+
+def _import_av() -> Any:
+    """PyAV, with FFmpeg's log level of its own libraries set as OpenCV's FFmpeg backend
+    reads it (OPENCV_FFMPEG_LOGLEVEL, which `mocapcam --verbose` sets; else quiet): a damaged
+    frame is counted in `skipped`, not printed."""
+    import av
+
+    global _AV_LEVEL
+    try:
+        level = int(os.environ.get("OPENCV_FFMPEG_LOGLEVEL", "-8"))
+    except ValueError:
+        level = -8
+    if level != _AV_LEVEL:
+        av.logging.set_libav_level(level)
+        _AV_LEVEL = level
+    return av
+
+
+_AV_LEVEL: int | None = None
+
+
+class _AvPicture:
+    """One PyAV frame as a `containers.Picture`: BGR on demand (swscale, the same
+    conversion as OpenCV's FFmpeg backend: equal bytes on the shared clip), and for yuv420p
+    (limited range, what H.264 cameras and encoders write) the processing-scale BGR from
+    the planes (each plane resized by OpenCV, then one small I420 -> BGR conversion:
+    ~0.2 ms at 720p -> 320 wide instead of 0.5 ms for the full conversion + 0.27 ms for
+    the resize; equal to resizing the BGR frame up to rounding, mean |difference| ~1 grey
+    level) and the luma plane with the grey table of the stream (`_AvStream.lut`)."""
+
+    __slots__ = ("_frame", "_stream", "shape")
+
+    def __init__(self, frame: Any, stream: _AvStream) -> None:
+        self._frame = frame
+        self._stream = stream
+        self.shape = (int(frame.height), int(frame.width))
+
+    def bgr(self) -> NDArray[np.uint8]:
+        return self._frame.to_ndarray(format="bgr24")
+
+    def _planes(self) -> list[NDArray[np.uint8]]:
+        out = []
+        for pl in self._frame.planes:
+            rows = np.frombuffer(pl, np.uint8, count=pl.height * pl.line_size)
+            out.append(rows.reshape(pl.height, pl.line_size))
+        return out
+
+    def small(self, size: tuple[int, int], interpolation: str) -> NDArray[np.uint8] | None:
+        w, h = size
+        if not self._stream.planar or w % 2 or h % 2:
+            return None
+        H, W = self.shape
+        Y, U, V = self._planes()
+        flag = _CV2_INTERP[interpolation]
+        i420 = np.empty((h * 3 // 2, w), np.uint8)
+        cv2.resize(Y[:, :W], (w, h), dst=i420[:h], interpolation=flag)
+        cw, ch = (W + 1) // 2, (H + 1) // 2
+        q = h // 2 * w // 2  # each chroma plane: (h/2, w/2), packed after the luma
+        chroma = i420[h:].reshape(-1)
+        cv2.resize(
+            U[:ch, :cw],
+            (w // 2, h // 2),
+            dst=chroma[:q].reshape(h // 2, w // 2),
+            interpolation=flag,
+        )
+        cv2.resize(
+            V[:ch, :cw],
+            (w // 2, h // 2),
+            dst=chroma[q:].reshape(h // 2, w // 2),
+            interpolation=flag,
+        )
+        return cv2.cvtColor(i420, cv2.COLOR_YUV2BGR_I420)
+
+    def guide(self) -> tuple[NDArray[np.uint8], NDArray[np.uint8]] | None:
+        if not self._stream.planar:
+            return None
+        return self._planes()[0], self._stream.lut(self._frame)
+
+
+class _AvStream:
+    """What the pictures of one PyAV stream share: whether the fast paths apply (yuv420p,
+    limited range) and the grey table, made once from the stream's own conversion."""
+
+    def __init__(self) -> None:
+        self.planar = False
+        self._lut: NDArray[np.uint8] | None = None
+        self._format: str | None = None
+
+    def check(self, frame: Any) -> None:
+        fmt = frame.format.name
+        if fmt != self._format:
+            self._format = fmt
+            # color_range 2 = JPEG (full range): OpenCV's I420 conversion is limited range
+            self.planar = fmt == "yuv420p" and int(frame.color_range) != 2
+            self._lut = None
+
+    def lut(self, frame: Any) -> NDArray[np.uint8]:
+        """(256,) uint8: the grey (cv2.COLOR_BGR2GRAY) of the BGR pixel that luma Y with
+        neutral chroma converts to, through the same conversion as the frame's `bgr()` (a
+        256 x 2 picture with the frame's colour tags). Grey is linear in B, G, R and the
+        chroma terms cancel in it, so this is the grey of any pixel to rounding (<= 3
+        levels, ~1 on average: measured on the shared clip) except where a channel clips."""
+        if self._lut is None:
+            g = _import_av().VideoFrame(256, 2, "yuv420p")
+            for i, pl in enumerate(g.planes):
+                rows = np.frombuffer(pl, np.uint8).reshape(pl.height, pl.line_size)
+                rows[:] = np.arange(pl.line_size, dtype=np.uint8)[None, :] if i == 0 else 128
+            g.colorspace, g.color_range = frame.colorspace, frame.color_range
+            bgr = g.to_ndarray(format="bgr24")
+            self._lut = np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)[0, :256])
+        return self._lut
+
+
 class VideoSource:
-    """Frames of a video file, decoded by OpenCV (cv2.VideoCapture, FFmpeg backend).
+    """Frames of a video file, decoded by PyAV (FFmpeg's libraries without OpenCV's
+    per-frame BGR conversion: `Frame.image` is converted on first access, the background
+    stage reads the processing-scale frame and the luma plane instead) or, when PyAV
+    cannot open the file or `decoder="opencv"`, by OpenCV (cv2.VideoCapture, FFmpeg
+    backend).
 
     Attributes: fps (float), frame_count (int, as the container states it; may be 0),
-    size ((width, height)), skipped (frames that could not be decoded, counted while
-    iterating), yielded (frames delivered by the last iteration), truncated (the last
-    iteration ended by itself before the frame count the container announces: a cut or
-    damaged file; `shortfall()` says it in words). `max_frames` stops after that many
-    frames. Iterating twice re-opens the file.
+    size ((width, height)), decoder ("pyav" or "opencv"), skipped (frames that could not
+    be decoded, counted while iterating), yielded (frames delivered by the last
+    iteration), truncated (the last iteration ended by itself before the frame count the
+    container announces: a cut or damaged file; `shortfall()` says it in words).
+    `max_frames` stops after that many frames. Iterating twice re-opens the file.
+    Time: the frame's presentation time from the stream's start, or index / fps when the
+    container gives none.
     """
 
-    def __init__(self, path: str | Path, *, max_frames: int | None = None) -> None:
+    def __init__(
+        self, path: str | Path, *, max_frames: int | None = None, decoder: str = "auto"
+    ) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError(f"video file not found: {self.path}")
         if max_frames is not None and max_frames < 0:
             raise InputError(f"max_frames must be >= 0, got {max_frames}")
+        if decoder not in VIDEO_DECODERS:
+            raise InputError(
+                f"unknown video decoder {decoder!r} (expected one of {', '.join(VIDEO_DECODERS)})"
+            )
         self.max_frames = max_frames
+        self.skipped = 0
+        self.yielded = 0
+        self.truncated = False
+        probed = self._probe_av() if decoder in ("auto", "pyav") else None
+        if probed is None and decoder == "pyav":
+            raise InputError(f"not a readable video: {self.path}")
+        if probed is not None:
+            self.decoder = "pyav"
+            self.fps, self.frame_count, self.size = probed
+            return
+        self.decoder = "opencv"
         cap = self._open()
         ok, first = cap.read()
         if not ok or first is None or first.ndim != 3:
@@ -95,9 +239,6 @@ class VideoSource:
         self.fps = float(cap.get(cv2.CAP_PROP_FPS)) or 30.0
         self.frame_count = max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
         self.size = (int(first.shape[1]), int(first.shape[0]))
-        self.skipped = 0
-        self.yielded = 0
-        self.truncated = False
         cap.release()
 
     def shortfall(self) -> str | None:
@@ -110,6 +251,110 @@ class VideoSource:
             "announces could be read (the file is truncated or damaged)"
         )
 
+    # -- PyAV
+    def _open_av(self) -> tuple[Any, Any]:
+        av = _import_av()
+        container = av.open(str(self.path))
+        try:
+            stream = container.streams.video[0]
+        except IndexError:
+            container.close()
+            raise
+        return container, stream
+
+    def _probe_av(self) -> tuple[float, int, tuple[int, int]] | None:
+        """(fps, frame count, size) when PyAV opens the file and decodes a first frame,
+        else None (OpenCV tries then). Frame count as OpenCV states it: the container's
+        count, else duration x fps."""
+        try:
+            av = _import_av()
+        except ImportError:
+            return None
+        try:
+            container, stream = self._open_av()
+        except (av.FFmpegError, IndexError, OSError):
+            return None
+        try:
+            first = next(self._av_frames(container, stream, [0]), None)
+            if first is None:
+                return None
+            rate = stream.guessed_rate or stream.average_rate
+            fps = float(rate) if rate else 30.0
+            count = int(stream.frames or 0)
+            if count <= 0:
+                dur = container.duration  # microseconds
+                if stream.duration and stream.time_base:
+                    count = round(float(stream.duration * stream.time_base) * fps)
+                elif dur:
+                    count = round(dur / 1e6 * fps)
+            return fps, max(count, 0), (int(first.width), int(first.height))
+        except (av.FFmpegError, OSError):
+            return None
+        finally:
+            container.close()
+
+    @staticmethod
+    def _av_frames(container: Any, stream: Any, bad: list[int]) -> Iterator[Any]:
+        """The decoded frames of `stream`; a packet that does not decode adds 1 to bad[0]
+        (reset to 0 by the next frame that does); damage in the container ends the stream."""
+        av = _import_av()
+
+        packets = container.demux(stream)
+        while True:
+            try:
+                packet = next(packets)
+            except StopIteration:
+                return
+            except (av.FFmpegError, OSError):
+                break  # a damaged container: the frames the decoder still holds, then the end
+            try:
+                frames = packet.decode()
+            except av.FFmpegError:
+                bad[0] += 1
+                if bad[0] >= MAX_CONSECUTIVE_BAD:
+                    return
+                continue
+            yield from frames
+        try:
+            yield from stream.codec_context.decode(None)
+        except av.FFmpegError:
+            return
+
+    def _iter_av(self) -> Iterator[Frame]:
+        container, stream = self._open_av()
+        shared = _AvStream()
+        guard = _SizeGuard(f"video {self.path}")
+        base = stream.start_time or 0
+        tb = float(stream.time_base) if stream.time_base else 0.0
+        index, last_ns, bad = 0, -1, [0]
+        try:
+            if self.max_frames == 0:
+                return
+            for f in self._av_frames(container, stream, bad):
+                # failed packets before this frame were corrupt frames (trailing ones: the end)
+                self.skipped += bad[0]
+                index += bad[0]
+                bad[0] = 0
+                h, w = int(f.height), int(f.width)
+                guard.check((h, w), index)
+                shared.check(f)
+                pts = f.pts
+                t_ns = round((pts - base) * tb * 1e9) if pts is not None and tb else -1
+                if t_ns <= last_ns:  # no usable presentation time: index / fps
+                    t_ns = max(round(index / self.fps * 1e9), last_ns + 1)
+                last_ns = t_ns
+                self.yielded += 1
+                yield Frame(index=index, time_ns=t_ns, picture=_AvPicture(f, shared))
+                index += 1
+                if self.max_frames is not None and self.yielded >= self.max_frames:
+                    return  # stopped at max_frames
+            self.truncated = bool(self.frame_count) and self.yielded + self.skipped < (
+                self.frame_count
+            )
+        finally:
+            container.close()
+
+    # -- OpenCV
     def _open(self) -> cv2.VideoCapture:
         cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
         if not cap.isOpened():
@@ -118,10 +363,15 @@ class VideoSource:
         return cap
 
     def __iter__(self) -> Iterator[Frame]:
-        cap = self._open()
-        guard = _SizeGuard(f"video {self.path}")
         self.skipped = self.yielded = 0
         self.truncated = False
+        if self.decoder == "pyav":
+            return self._iter_av()
+        return self._iter_cv2()
+
+    def _iter_cv2(self) -> Iterator[Frame]:
+        cap = self._open()
+        guard = _SizeGuard(f"video {self.path}")
         index, bad, last_ns = 0, 0, -1
         try:
             while self.max_frames is None or self.yielded < self.max_frames:

@@ -214,3 +214,66 @@ def test_iter_sample_frames_is_sample_frames_one_at_a_time() -> None:
     got = list(lazy)
     assert len(got) == len(listed) == 7
     assert all(np.array_equal(a, b) for a, b in zip(got, listed, strict=True))
+
+
+# ------------------------------------------------------------------ PyAV decoder
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_pyav_frames_equal_opencv_frames() -> None:
+    """PyAV (the default) and OpenCV give the same frames: indices, presentation times and
+    BGR bytes (the same swscale conversion), the image converted only when read."""
+    av_src = VideoSource(VIDEO, max_frames=30)
+    cv_src = VideoSource(VIDEO, max_frames=30, decoder="opencv")
+    assert av_src.decoder == "pyav" and cv_src.decoder == "opencv"
+    for k in ("fps", "frame_count", "size"):
+        assert getattr(av_src, k) == getattr(cv_src, k)
+    a, b = list(av_src), list(cv_src)
+    assert len(a) == len(b) == 30 and av_src.yielded == 30 and not av_src.truncated
+    assert [f.index for f in a] == [f.index for f in b]
+    assert [f.time_ns for f in a] == [f.time_ns for f in b]
+    assert a[3]._image is None and a[3].shape == (720, 1280) and a[3].size == (1280, 720)
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x.image, y.image)
+    assert a[3].image is a[3].image  # converted once, kept
+
+
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_pyav_small_frame_and_luma_guide_match_the_bgr_path() -> None:
+    """Frame.small (planes resized, one small I420 -> BGR) is the resized BGR frame to
+    rounding; Frame.guide's table takes the luma plane to the BGR frame's grey."""
+    frames = list(VideoSource(VIDEO, max_frames=5))
+    for f in frames:
+        ref = cv2.resize(f.image, (320, 180), interpolation=cv2.INTER_AREA).astype(int)
+        small = f.small((320, 180), "area")
+        assert small is not None and small.shape == (180, 320, 3) and small.dtype == np.uint8
+        d = np.abs(small.astype(int) - ref)
+        assert d.mean() < 1.5 and np.percentile(d, 99) <= 4
+        rows, lut = f.guide()
+        assert rows.flags.c_contiguous and rows.shape[0] == 720 and rows.shape[1] >= 1280
+        assert lut.shape == (256,) and lut.dtype == np.uint8 and lut[16] == 0 and lut[235] == 255
+        grey = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY).astype(int)
+        g = np.abs(lut[rows[:, :1280]].astype(int) - grey)
+        assert g.mean() < 1.5 and g.max() <= 4
+    assert frames[0].small((321, 180), "area") is None  # odd size: no plane path
+
+
+def test_frames_of_an_array_have_no_decoder_paths() -> None:
+    from mocapcam.containers import Frame
+    from mocapcam.errors import ShapeError
+
+    f = Frame(0, 0, np.zeros((20, 30, 3), np.uint8))
+    assert f.shape == (20, 30) and f.small((16, 10), "area") is None and f.guide() is None
+    with pytest.raises(ShapeError, match="an image or a picture"):
+        Frame(0, 0)
+    with pytest.raises(AttributeError, match="read-only"):
+        f.index = 3  # type: ignore[misc]
+
+
+def test_opencv_decoder_and_unknown_decoder(tmp_path: Path) -> None:
+    avi = _mjpeg_avi(tmp_path / "ok.avi")
+    src = VideoSource(avi, decoder="opencv")
+    assert src.decoder == "opencv" and len(list(src)) == 20
+    with pytest.raises(InputError, match="unknown video decoder 'vlc'"):
+        VideoSource(avi, decoder="vlc")
+    (tmp_path / "t.mp4").write_text("not a video")
+    with pytest.raises(InputError, match="not a readable video"):
+        VideoSource(tmp_path / "t.mp4", decoder="pyav")

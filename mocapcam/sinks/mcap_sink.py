@@ -302,7 +302,7 @@ class McapSink(SinkBase):
             check_joints(result, len(self._side))
         fr = result.frame
         if self._size is None:
-            self._set_size((fr.image.shape[1], fr.image.shape[0]))
+            self._set_size(fr.size)
         t, stamp = int(fr.time_ns), _stamp(fr.time_ns)
         if self.with_image:
             self._write_camera(result, t, stamp)
@@ -317,10 +317,16 @@ class McapSink(SinkBase):
 
     def _write_camera(self, result: FrameResult, t: int, stamp: Timestamp) -> None:
         """JPEG image, its calibration and the world -> camera transform."""
-        img, s = result.frame.image, self._img_scale
+        fr, s = result.frame, self._img_scale
         if s < 1.0:
-            size = (round(img.shape[1] * s), round(img.shape[0] * s))
-            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+            W, H = fr.size
+            size = (round(W * s), round(H * s))
+            # the decoder's planes resized (PyAV), else the BGR frame
+            img = fr.small(size, "area")
+            if img is None:
+                img = cv2.resize(fr.image, size, interpolation=cv2.INTER_AREA)
+        else:
+            img = fr.image
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if ok:
             msg = CompressedImage(
