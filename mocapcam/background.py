@@ -65,12 +65,12 @@ from typing import ClassVar, Literal
 
 import cv2
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from .config import Interval, Odd, Options, Rule, validate
 from .containers import Silhouette
 from .errors import InputError, ShapeError
+from .jit import njit
 
 __all__ = ["BackgroundConfig", "BackgroundSubtractor"]
 

@@ -8,16 +8,19 @@ same summation order where a result is compared with a threshold), so its output
 the NumPy ones to float rounding; tests/test_kernels.py checks each against it on real
 model inputs.
 
-All kernels are compiled ahead of their first call from explicit signatures, with
-``cache=True`` (the machine code is stored beside this file, or in numba's user cache
-directory when that is not writable): the first import on a machine compiles (a few
-seconds, once), later imports load the cache (tens of milliseconds).
+All kernels have explicit signatures, with ``cache=True`` (the machine code is stored
+beside this file, or in numba's user cache directory when that is not writable), and are
+compiled for exactly those signatures on their first use (`mocapcam.jit.njit`: a command
+loads only the kernels it calls, ~6 ms each from the cache, instead of all of them at
+import): the first run on a machine compiles (tens of seconds, once), later runs load
+the cache.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from .jit import njit
 
 __all__ = ["arg", "sample_contour", "shape_context_counts", "soft_vote"]
 

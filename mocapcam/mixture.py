@@ -27,8 +27,6 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.special import expit
 
 from .config import Interval, Options, Rule, validate
@@ -152,6 +150,10 @@ def _radius_components(
     Built in row chunks; after each chunk the components found so far are carried as
     edges i -> representative(i), so memory stays O(chunk_elems + n).
     """
+    # scipy.sparse only for training (~60 ms of imports a run does not need)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     n = X.shape[0]
     labels = np.arange(n)
     if n <= 1:

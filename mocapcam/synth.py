@@ -21,7 +21,6 @@ from typing import Any, ClassVar, Literal
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from tqdm import tqdm
 
 from . import __version__
 from .augment import AugmentConfig, augment_masks
@@ -502,6 +501,8 @@ def build_dataset(
             f"synth: every clip in {mocap_dir} matches held_out_clips {cfg.held_out_clips}"
         )
     cross = cross_corpus_folder(mocap_dir, cfg)
+    from tqdm import tqdm  # training only: not imported by `mocapcam run` (config sections)
+
     bar = tqdm(total=len(files), desc="synth: loading mocap", disable=not progress, unit="clip")
     motions: dict[str, Motion] = {}
     for f in train_files + held_files:
