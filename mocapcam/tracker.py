@@ -120,7 +120,13 @@ class TrackerConfig:
     walking towards, so its trend over travel_window frames says front/back (the twin's
     question) while the ground positions say nothing; its confidence times depth_cue weighs
     the front/back step only (no heading jumps: it does not know the lateral direction);
-    0 disables it.
+    0 disables it. width_cue: the same for a stream's first pass, while no horizon is fitted
+    yet (the head row says nothing without it): the bottom-cut boxes' depth from their
+    width (bottom_cut_width_depth; the width shrinks walking away and grows walking towards
+    whatever the camera's height and tilt, but the swinging arms make it noisier than the
+    head row, so the head row takes over once the horizon is known); its confidence times
+    width_cue weighs the front/back step only; 0: such a pass has no cue until its feet
+    appear (a coin flip).
     swap_margin: a particle is replaced by its twin once its front/back belief favours the
     twin by more than this (log-odds; hysteresis against flip-flopping on sideways walks).
     fixed_lag: frames of delay of the fixed-lag smoother (`fixed_lag()`, the per-frame
@@ -169,6 +175,7 @@ class TrackerConfig:
     cut_width: float = 0.4
     height_drop: float = 0.12
     depth_cue: float = 1.0
+    width_cue: float = 1.0
     fixed_lag: int = 30
     split_legs: bool = False
     leg_switch: float = 0.7
@@ -200,6 +207,7 @@ class TrackerConfig:
         "cut_width": Interval(0.0, 2.0),
         "height_drop": Interval(0.0, 1.0, "right"),
         "depth_cue": Interval(0.0, 1.0),
+        "width_cue": Interval(0.0, 1.0),
         "fixed_lag": Interval(0, 100_000),
         "leg_switch": Interval(0.5, 1.0, "left"),
         "seed": Interval(0, 2**63 - 1),
@@ -529,6 +537,28 @@ def bottom_cut_depth(
     return abs(1.0 - horizon[1]) * 0.5 * img_h / _half_tan(fov_deg) / d
 
 
+#: The body's box width / height (median 0.41 on the main direction suite, see cut_width):
+#: the scale of bottom_cut_width_depth (its trend's speed in body heights per second).
+BODY_ASPECT = 0.4
+
+
+def bottom_cut_width_depth(silhouette: Silhouette | None, fov_deg: float) -> float:
+    """The depth (body heights) of a person whose box is cut by the bottom image border
+    only, from the box width w (pixels): z = BODY_ASPECT f / w, the width of a body at
+    depth z being about BODY_ASPECT body heights. Unlike bottom_cut_depth it needs no
+    horizon and no camera height (a width shrinks with depth whether the camera looks down
+    or up), so a stream's first pass has a front/back cue before any whole box was seen;
+    the arms' and legs' swing make it noisier. Only its trend is used (_depth_travel). NaN
+    for any other box."""
+    if silhouette is None or not silhouette.present:
+        return float("nan")
+    _, y, w, h = silhouette.bbox
+    img_h, _ = _image_size(silhouette)
+    if h < 8 or w < 4 or y <= 1 or y + h < img_h - 2 or any(_side_cut(silhouette)):
+        return float("nan")
+    return BODY_ASPECT * 0.5 * img_h / _half_tan(fov_deg) / w
+
+
 def _image_size(silhouette: Silhouette) -> tuple[float, float]:
     """(height, width) of the image the silhouette's box lives in (pixels)."""
     return silhouette.mask.shape[0] / silhouette.scale, silhouette.mask.shape[1] / silhouette.scale
@@ -750,8 +780,10 @@ class CondensationTracker:
         self._stored: deque[int] = deque()  # frame numbers whose records hold particles
         self._ground: deque[NDArray[np.float64]] = deque(maxlen=self.cfg.travel_window)
         self._heights: deque[int] = deque(maxlen=3)  # the last box heights (pixels)
-        #: depths of the last frames' bottom-cut boxes (NaN for others): _depth_travel
+        #: depths of the last frames' bottom-cut boxes (NaN for others): _depth_travel;
+        #: from the head row (bottom_cut_depth) and from the width (bottom_cut_width_depth)
         self._depth: deque[float] = deque(maxlen=self.cfg.travel_window)
+        self._width_depth: deque[float] = deque(maxlen=self.cfg.travel_window)
         #: n, sum h, sum y_b, sum h^2, sum h y_b of the whole boxes (_horizon)
         self._horizon_sums = np.zeros(5)
         self._travel_seen = False  # a travel direction was known since the person came
@@ -837,12 +869,16 @@ class CondensationTracker:
                 g = np.full(2, np.nan)  # coming in at the side: not all of the height yet
             last.append(h)
         self._ground.append(g)
+        if (self.cfg.depth_cue > 0 or self.cfg.width_cue > 0) and np.isfinite(g[0]):
+            # a whole person standing on the ground: the horizon (the head-row cue needs
+            # it; the width cue serves until it is known)
+            h, y_b = float(silhouette.bbox[3]), float(silhouette.bbox[1] + silhouette.bbox[3])
+            self._horizon_sums += (1.0, h, y_b, h * h, h * y_b)
         if self.cfg.depth_cue > 0:
-            if np.isfinite(g[0]):  # a whole person standing on the ground: the horizon
-                h, y_b = float(silhouette.bbox[3]), float(silhouette.bbox[1] + silhouette.bbox[3])
-                self._horizon_sums += (1.0, h, y_b, h * h, h * y_b)
             z = bottom_cut_depth(silhouette, self.cfg.focal_fov_deg, self._horizon())
             self._depth.append(z)
+        if self.cfg.width_cue > 0:
+            self._width_depth.append(bottom_cut_width_depth(silhouette, self.cfg.focal_fov_deg))
         return g
 
     def _horizon(self) -> tuple[float, float] | None:
@@ -1547,22 +1583,28 @@ class CondensationTracker:
         theta, conf = self._travel_steady()
         if conf > 0:
             self._travel_seen = True
-        if conf > 0 or self.cfg.depth_cue == 0 or self._travel_seen:
+        if conf > 0 or self._travel_seen:
             return theta, conf
         return self._depth_travel()
 
     def _depth_travel(self) -> tuple[float, float]:
         """Front/back from the depths of the last travel_window frames' bottom-cut boxes:
         their least-squares trend as a travel direction straight away from (0) or towards
-        (pi) the camera, confidence (_travel_fit's) times depth_cue. Only the sign of the
-        depth rate matters to the twins (heading_evidence: the twin of heading h faces
-        pi - h, so cos(h - 0) and cos(h - pi) flip sign with it)."""
-        z = np.array(self._depth)
-        if len(z) < 3:
+        (pi) the camera, confidence (_travel_fit's) times depth_cue, or, while no horizon
+        is fitted (a stream's first pass), the trend of the depths from the box widths
+        times width_cue. Only the sign of the depth rate matters to the twins
+        (heading_evidence: the twin of heading h faces pi - h, so cos(h - 0) and
+        cos(h - pi) flip sign with it)."""
+        if self._horizon() is None:
+            depths, weight = self._width_depth, self.cfg.width_cue
+        else:
+            depths, weight = self._depth, self.cfg.depth_cue
+        if weight == 0 or len(depths) < 3:
             return 0.0, 0.0
+        z = np.array(depths)
         ground = np.stack([np.zeros_like(z), z], axis=1)
         theta, conf = _travel_fit(ground, self.dynamics.fps, self.cfg.travel_speed)
-        return (0.0 if abs(theta) < np.pi / 2 else np.pi), conf * self.cfg.depth_cue
+        return (0.0 if abs(theta) < np.pi / 2 else np.pi), conf * weight
 
     def _steady_conf(self, theta: float, conf: float) -> float:
         """_travel_steady's cap on the latest confidence conf (> 0) at direction theta."""

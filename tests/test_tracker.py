@@ -754,6 +754,59 @@ def test_a_pass_that_starts_with_the_feet_cut_off_gets_its_front_back_from_the_h
         assert flips[TrackerConfig().depth_cue] <= 0.1 and flips[0.0] >= 0.9
 
 
+def test_a_first_pass_with_the_feet_cut_off_gets_its_front_back_from_the_box_width():
+    """Issue 10.2: a stream whose first pass starts with the walker near the camera, feet
+    out of the picture, has no whole box yet, hence no horizon and no head-row cue; the
+    box width shrinking says away (width_cue), so the late cut frames are right; without
+    it (width_cue 0) the restart keeps the twin it drew (seed 5: of seeds 0-7 the one
+    whose restart picks the twin without a cue)."""
+    from mocapcam.model import PoseModel
+
+    model = PoseModel.load()
+    space = model.pose_space
+    x, estimates, silhouettes = _walk_in_depth(space, np.linspace(1300.0, 3500.0, 90), away=True)
+    cut = [i for i, s in enumerate(silhouettes) if s.bbox[1] + s.bbox[3] >= 358]
+    assert cut == list(range(len(cut))) and len(cut) >= 20  # the stream starts cut
+    late_cut = np.arange(10, len(cut))  # the width trend's window half full
+    flips, cues = {}, {}
+    for width_cue in (TrackerConfig().width_cue, 0.0):
+        cfg = TrackerConfig(width_cue=width_cue)
+        tracker = CondensationTracker(model.dynamics, cfg, seed=5, space=space)
+        pose = np.full((len(estimates), space.dim), np.nan)
+        for t, (e, s) in enumerate(zip(estimates, silhouettes, strict=True)):
+            st = tracker.update(e, s)
+            if st.tracked:
+                pose[t] = st.pose
+            if t == late_cut[-1]:
+                assert tracker._horizon() is None  # no whole box seen: no head-row cue
+                cues[width_cue] = tracker._front_back_travel()
+        flips[width_cue] = _flipped(space, pose[late_cut], x[late_cut]).mean()
+    theta, conf = cues[TrackerConfig().width_cue]
+    assert theta == 0.0 and conf > 0.3  # the width trend: away
+    assert cues[0.0][1] == 0.0
+    assert flips[TrackerConfig().width_cue] == 0.0 and flips[0.0] == 1.0
+
+
+def test_bottom_cut_width_depth():
+    """bottom_cut_width_depth: z = BODY_ASPECT f / w for a box cut by the bottom border
+    only (no horizon needed), NaN for other boxes."""
+    from mocapcam.containers import Silhouette
+    from mocapcam.tracker import BODY_ASPECT, bottom_cut_width_depth
+
+    def sil(box):
+        return Silhouette(
+            np.zeros((360, 640), np.uint8), 1.0, np.zeros((0, 2), np.float32), box, True
+        )
+
+    f = 180.0 / np.tan(np.radians(25.0))
+    assert np.isclose(bottom_cut_width_depth(sil((300, 40, 100, 320)), 50.0), BODY_ASPECT * f / 100)
+    assert np.isclose(bottom_cut_width_depth(sil((300, 150, 50, 210)), 50.0), BODY_ASPECT * f / 50)
+    assert np.isnan(bottom_cut_width_depth(sil((300, 40, 100, 200)), 50.0))  # whole box
+    assert np.isnan(bottom_cut_width_depth(sil((0, 40, 100, 320)), 50.0))  # side cut
+    assert np.isnan(bottom_cut_width_depth(sil((300, 0, 100, 360)), 50.0))  # top cut too
+    assert np.isnan(bottom_cut_width_depth(None, 50.0))
+
+
 def test_bottom_cut_depth_from_the_head_row_and_the_horizon():
     """bottom_cut_depth: z = f |1 - c| / |y - y_h| for a box cut by the bottom border only,
     NaN for other boxes and without a horizon; _horizon fits y_h and c from whole boxes."""
