@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .config import Config
+from .jit import load_stats
 from .model import PoseModel
 
 SHARED_VIDEO = (
@@ -366,7 +367,10 @@ def run_bench(
         lines.insert(1, f"inputs: 720p = {_codec(video)}, 480p = {_codec(v480)} (transcoded once)")
         # one-time costs of the first recording in a process (Rerun's threads and encoders
         # starting, first calls): paid once per run of `mocapcam run`, not per frame
+        # and since the kernels load on first use (mocapcam.jit), their loads too
+        k0, s0 = load_stats()
         warm = _pipeline(video, model, cfg, WARMUP_FRAMES, Path(tmp) / "warm.rrd")
+        k1, s1 = load_stats()
         steady = _pipeline(video, model, cfg, WARMUP_FRAMES, Path(tmp) / "warm2.rrd")
         once = max(warm.cpu_s - steady.cpu_s, 0.0)
         commands = []
@@ -406,7 +410,7 @@ def run_bench(
     lines.append(
         f"first recording in a process: +{once:.2f} s CPU once ({WARMUP_FRAMES}-frame run "
         f"{warm.cpu_s:.2f} s, the same run again {steady.cpu_s:.2f} s; warmed up before the "
-        "rows above)"
+        f"rows above), of which {k1 - k0} kernels loaded on first use {s1 - s0:.2f} s"
     )
     if commands:
         lines += ["", _command_table(commands)]

@@ -16,12 +16,25 @@ Kernels without a signature are numba's lazy dispatchers already and are returne
 
 from __future__ import annotations
 
+import time
+
 from numba import njit as _numba_njit
 from numba.core import typeinfer
 from numba.core.compiler_lock import global_compiler_lock
 from numba.core.registry import CPUDispatcher
 
-__all__ = ["LazyDispatcher", "njit"]
+__all__ = ["LazyDispatcher", "load_stats", "njit"]
+
+#: kernels loaded in this process and the CPU seconds of their loads (`load_stats`).
+_LOADS = {"kernels": 0, "seconds": 0.0}
+
+
+def load_stats() -> tuple[int, float]:
+    """(kernels loaded so far in this process, CPU seconds of the loading threads spent on
+    it): the cache loads, the first one with numba's target set-up (~0.25 s: its typing
+    and lowering registries, scipy.linalg for BLAS), or compilations where the cache is
+    stale. `mocapcam bench` reports it within the first recording's one-time cost."""
+    return int(_LOADS["kernels"]), float(_LOADS["seconds"])
 
 
 class LazyDispatcher(CPUDispatcher):
@@ -37,11 +50,14 @@ class LazyDispatcher(CPUDispatcher):
             sigs = self._pending
             if sigs is None:
                 return
+            t0 = time.thread_time()
             with typeinfer.register_dispatcher(self):
                 for sig in sigs:
                     self.compile(sig)
             self._pending = None
             self.disable_compile()
+            _LOADS["kernels"] += 1
+            _LOADS["seconds"] += time.thread_time() - t0
 
     def _compile_for_args(self, *args, **kws):
         # numba's C dispatcher found no overload for a call from Python (only possible

@@ -12,7 +12,7 @@ import pytest
 from numba import njit as numba_njit
 
 from mocapcam import jit
-from mocapcam.jit import LazyDispatcher, njit
+from mocapcam.jit import LazyDispatcher, load_stats, njit
 
 SIG = "float32(float32[::1], float32)"
 
@@ -41,6 +41,16 @@ def test_nothing_is_compiled_until_first_use_then_the_declared_signature_only():
     assert f(a, np.float32(0.5)) == eager_sum(a, np.float32(0.5))
     assert f._pending is None and not f._can_compile
     assert [str(s) for s in f.signatures] == [str(s) for s in eager_sum.signatures]
+
+
+def test_loads_are_counted_once():
+    f = njit(SIG)(_scaled_sum)
+    n0, s0 = load_stats()
+    a = np.arange(3, dtype=np.float32)
+    f(a, np.float32(1.0))
+    f(a, np.float32(2.0))
+    n1, s1 = load_stats()
+    assert n1 == n0 + 1 and s1 > s0
 
 
 def test_arguments_convert_and_fail_as_with_the_eager_dispatcher():
@@ -85,4 +95,4 @@ def test_importing_the_kernels_loads_none_of_them():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     n, loaded = map(int, out.stdout.split())
     assert n >= 40 and loaded == 0
-    assert jit.__all__ == ["LazyDispatcher", "njit"]
+    assert jit.__all__ == ["LazyDispatcher", "load_stats", "njit"]
