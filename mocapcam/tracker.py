@@ -41,7 +41,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import TYPE_CHECKING, ClassVar, Literal
 
@@ -102,7 +102,10 @@ class TrackerConfig:
     a heading the observation keeps missing is never among the particles);
     flip_probability: the per-frame hazard that the front/back branch changes (each
     particle's belief about it leaks towards 1/2 by this much per frame); travel_window:
-    frames of image trajectory for the travel direction;
+    frames of image trajectory for the travel direction, at TRAVEL_FPS (30) frames/s: a
+    stream at another rate uses the same time span (`travel_frames`; 21 frames = 0.7 s, most
+    of a gait cycle, so that the foot point's bob over each step averages out: at 15 the
+    direction swung by tens of degrees on the shared real clip);
     travel_speed: ground speed (body heights per second) at which the travel direction's
     confidence is 1/2; focal_fov_deg: the vertical field of view assumed to place the
     person on the ground plane (the depth axis' scale; its sign does not depend on it).
@@ -169,7 +172,7 @@ class TrackerConfig:
     heading_jump: float = 0.05
     flip_probability: float = 0.02
     swap_margin: float = 3.0
-    travel_window: int = 15
+    travel_window: int = 21
     travel_speed: float = 0.25
     focal_fov_deg: float = 50.0
     cut_width: float = 0.4
@@ -597,6 +600,19 @@ def _travel_fit_numpy(
     return float(np.arctan2(v[0], v[1])), speed2 / (speed2 + speed0**2 + 4.0 * se2)
 
 
+#: the frame rate at which TrackerConfig.travel_window is given
+TRAVEL_FPS = 30.0
+
+
+def travel_frames(window: int, fps: float) -> int:
+    """travel_window (frames at TRAVEL_FPS) as frames at fps: the same time span, odd (a
+    window centred on its frame), at least 3."""
+    if abs(fps - TRAVEL_FPS) < 1e-6:
+        return window
+    n = max(3, round(window * fps / TRAVEL_FPS))
+    return n if n % 2 else n + 1
+
+
 def travel_direction(
     ground: NDArray[np.float64], fps: float, cfg: TrackerConfig
 ) -> tuple[float, float]:
@@ -746,6 +762,10 @@ class CondensationTracker:
     ) -> None:
         self.dynamics = dynamics
         self.cfg = cfg if cfg is not None else TrackerConfig()
+        window = travel_frames(self.cfg.travel_window, dynamics.fps)
+        if window != self.cfg.travel_window:  # the same time span at the stream's rate
+            lag = self.cfg.fixed_lag and max(self.cfg.fixed_lag, window // 2)
+            self.cfg = replace(self.cfg, travel_window=window, fixed_lag=lag)
         self.seed = self.cfg.seed if seed is None else int(seed)
         self.rng = np.random.default_rng(self.seed)
         if space is not None and space.dim != dynamics.dim:
@@ -861,6 +881,9 @@ class CondensationTracker:
         if silhouette is None or not silhouette.present:
             self._heights.clear()
             self._travel_seen = False  # the next pass starts
+            # ... and its travel direction is not fitted on where the last one walked
+            self._ground.clear()
+            self._depth.clear()
         else:
             h, last, drop = silhouette.bbox[3], self._heights, self.cfg.height_drop
             if last and h < (1 - drop) * max(last):

@@ -15,6 +15,7 @@ from mocapcam.tracker import (
     log_expected_density,
     mode_flip_frames,
     stack_states,
+    travel_frames,
 )
 
 P = 12
@@ -465,7 +466,8 @@ def test_sideways_walk_turns_to_its_travel_direction():
     """Issue 10.2, sideways: the observation's likelier mode faces 115 degrees off and the
     particles never reach the right heading by the dynamics' small steps; the heading jump
     (particles turned to face the travel direction) puts it among them, and the weights
-    keep it. Without the jump the tracker stays on the wrong heading."""
+    keep it. Without the jump the tracker stays on the wrong heading (at a 15-frame travel
+    window: with the default 21 the travel evidence alone already turns 4/5 of the frames)."""
     from mocapcam.model import PoseModel
 
     model = PoseModel.load()
@@ -477,7 +479,7 @@ def test_sideways_walk_turns_to_its_travel_direction():
     out = {}
     for jump in (0.0, TrackerConfig().heading_jump):
         tracker = CondensationTracker(
-            model.dynamics, TrackerConfig(heading_jump=jump), seed=0, space=space
+            model.dynamics, TrackerConfig(heading_jump=jump, travel_window=15), seed=0, space=space
         )
         states = [tracker.update(e, s) for e, s in zip(estimates, silhouettes, strict=True)]
         assert all(s.tracked for s in states[2:]) and tracker.switches == 1
@@ -832,3 +834,24 @@ def test_bottom_cut_depth_from_the_head_row_and_the_horizon():
         tracker._observe_ground(sil((300, round(70 - 0.3 * h), 40, round(h))))
     y_h, c = tracker._horizon()
     assert abs(y_h - 70) < 1.5 and abs(c - 0.7) < 0.02
+
+
+def test_the_travel_window_spans_the_same_time_at_other_frame_rates(dynamics):
+    """travel_window is frames at 30 frames/s: a 60 fps stream averages its foot points over
+    the same 0.7 s (not over 0.35 s, where the gait's bob swings the direction), and the
+    fixed lag stays at least half the window."""
+    assert travel_frames(21, 30.0) == 21
+    assert travel_frames(21, 60.0) == 43  # 42 frames, made odd (centred on its frame)
+    assert travel_frames(21, 25.0) == 19
+    assert travel_frames(3, 5.0) == 3
+    cfg = TrackerConfig(travel_window=21, fixed_lag=10)
+    assert CondensationTracker(dynamics, cfg).cfg is cfg  # 30 fps: as configured
+    rng = np.random.default_rng(2)
+    seqs = [
+        _path(np.arange(300) + 100.0 * i, 0.5 * i) + rng.normal(0, 0.01, (300, P)) for i in range(4)
+    ]
+    trk = CondensationTracker(Dynamics.fit(seqs, order=2, fps=60.0), cfg)
+    assert trk.cfg.travel_window == 43 and trk.cfg.fixed_lag == 21
+    assert trk._ground.maxlen == 43 and trk._depth.maxlen == 43
+    no_lag = CondensationTracker(Dynamics.fit(seqs, order=2, fps=60.0), TrackerConfig(fixed_lag=0))
+    assert no_lag.cfg.fixed_lag == 0  # 0 keeps meaning "no fixed-lag output"
