@@ -68,7 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import Interval, Odd, Options, Rule, validate
-from .containers import Silhouette
+from .containers import Frame, Silhouette
 from .errors import InputError, ShapeError
 from .jit import njit
 
@@ -905,29 +905,35 @@ def _box_sum(q, r, c):  # pragma: no cover - compiled
 
 @njit(
     "Tuple((uint8[:, ::1], int64, int64, int64, int64, int64, int64, int64))"
-    "(uint8[:, ::1], int64, int64, uint8[:, ::1], uint8[:, ::1], float64, int64, float64,"
-    " float64)",
+    "(uint8[:, ::1], int64, int64, uint8[:, ::1], uint8[:, ::1], int64, int64, uint8[::1],"
+    " float64, int64, float64, float64)",
     **_NJIT,
 )
-def _refine_mask(crop, ox, oy, small, image, s, r, eps, thr):  # pragma: no cover - compiled
+def _refine_mask(crop, ox, oy, small, image, W, C, lut, s, r, eps, thr):  # pragma: no cover
     """`BackgroundSubtractor._refined`'s mask in one call (its OpenCV formulation:
     `_refine_mask_opencv`): the guided-filter coefficients of the person crop (ch, cw)
-    uint8 0/255 at (ox, oy) against the grey processing-scale BGR frame `small` (h, 3w)
+    uint8 0/255 at (ox, oy) against the grey processing-scale frame `small` (h, C w)
     (window sums in int32, exact; coefficients in float64), bilinearly upsampled
     (separably: along the rows onto the full-res columns, then between two rows;
     replicated borders) onto the full-res box around the person and applied to the grey
-    full-res BGR frame `image` (H, 3W) (both images as 2-D rows of B, G, R bytes: ~3x
-    faster to read than (h, w, 3) arrays in compiled loops); s = processing / full scale.
+    full-res frame `image` of width W: with C = 3 both are BGR frames, (H, 3W) and (h,
+    3w) (2-D rows of B, G, R bytes: ~3x faster to read than (h, w, 3) arrays in compiled
+    loops), with C = 1 the decoder's luma at both scales (full-res rows (H, >= W)) and
+    `lut` taking luma to grey (`Frame.guide`: no full-frame BGR conversion; lut unused
+    with C = 3); s = processing / full scale.
     Returns (person (Y1 - Y0, X1 - X0) uint8 0/255, X0, Y0, and the person's bounding box
     rx, ry, rw, rh in the box and its pixel count); the crop must hold a foreground pixel."""
     ch, cw = crop.shape
-    H, W = image.shape[0], image.shape[1] // 3
+    H = image.shape[0]
     # I, P, I * P, I * I interleaved: their window sums in one pass
     Q = np.empty((ch, 4 * cw), np.int32)
     for y in range(ch):
-        row, src, qy = crop[y], small[oy + y, 3 * ox : 3 * (ox + cw)], Q[y]
+        row, src, qy = crop[y], small[oy + y, C * ox : C * (ox + cw)], Q[y]
         for x in range(cw):
-            i = _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2])
+            if C == 3:
+                i = _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2])
+            else:
+                i = np.int32(lut[src[x]])
             p = np.int32(255) if row[x] else np.int32(0)
             qy[4 * x], qy[4 * x + 1], qy[4 * x + 2], qy[4 * x + 3] = i, p, i * p, i * i
     S = _box_sum(Q, r, 4)
@@ -989,9 +995,13 @@ def _refine_mask(crop, ox, oy, small, image, s, r, eps, thr):  # pragma: no cove
         fy = np.float32(v - f)
         gy = np.float32(1.0) - fy
         a0, a1, b0, b1 = hA[r0], hA[r1], hB[r0], hB[r1]
-        src, out = image[Y0 + y, 3 * X0 : 3 * X1], person[y]
-        for x in range(bw):
-            g[x] = _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2])
+        src, out = image[Y0 + y, C * X0 : C * X1], person[y]
+        if C == 3:
+            for x in range(bw):
+                g[x] = _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2])
+        else:
+            for x in range(bw):
+                g[x] = lut[src[x]]
         cnt = 0
         for x in range(bw):
             q = np.float32(g[x]) * (a0[x] * gy + a1[x] * fy) + (b0[x] * gy + b1[x] * fy)
@@ -1263,6 +1273,45 @@ def _kernel_ready(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return np.require(image, np.uint8, ("C", "W"))
 
 
+#: `_refine_mask`'s table argument when it reads a BGR frame (unused there).
+_NO_LUT = np.arange(256, dtype=np.uint8)
+
+
+class _Input:
+    """One frame as the stage reads it: a BGR array, or a `Frame` whose decoder gives the
+    processing-scale frame (`Frame.small`) and the full-res luma guide (`Frame.guide`)
+    without the full-frame BGR conversion; `image()` converts (once) only when a path
+    needs the BGR frame (a frame without those paths, a processing scale of 1)."""
+
+    __slots__ = ("_frame", "_image")
+
+    def __init__(self, frame: NDArray[np.uint8] | Frame) -> None:
+        if isinstance(frame, Frame):
+            self._frame: Frame | None = frame
+            self._image: NDArray[np.uint8] | None = None
+        else:
+            self._frame, self._image = None, frame
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        if self._frame is not None:
+            return self._frame.shape
+        return (int(self._image.shape[0]), int(self._image.shape[1]))  # type: ignore[union-attr]
+
+    def image(self) -> NDArray[np.uint8]:
+        if self._image is None:
+            self._image = self._frame.image  # type: ignore[union-attr]
+        return self._image
+
+    def small(self, size: tuple[int, int], interpolation: str) -> NDArray[np.uint8] | None:
+        return None if self._frame is None else self._frame.small(size, interpolation)
+
+    def guide(
+        self, size: tuple[int, int], interpolation: str
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]] | None:
+        return None if self._frame is None else self._frame.guide(size, interpolation)
+
+
 class BackgroundSubtractor:
     """Stateful background stage: feed frames in order with `apply`.
 
@@ -1315,6 +1364,17 @@ class BackgroundSubtractor:
         return self._model
 
     # ------------------------------------------------------------------ checks
+    def _input(self, frame: NDArray[np.uint8] | Frame) -> _Input:
+        """Check one frame (a BGR array or a `Frame`) and wrap it for the stage."""
+        if not isinstance(frame, Frame):
+            self._check(frame)
+            return _Input(_kernel_ready(frame))
+        h, w = frame.shape
+        if h < 16 or w < 16:
+            raise ShapeError(f"frame must be at least 16x16 pixels, got {(h, w, 3)}")
+        self._size((h, w))
+        return _Input(frame)
+
     def _check(self, image: np.ndarray) -> None:
         if not isinstance(image, np.ndarray):
             raise ShapeError(
@@ -1326,7 +1386,10 @@ class BackgroundSubtractor:
             raise ShapeError(f"frame must be uint8, got {image.dtype}")
         if image.shape[0] < 16 or image.shape[1] < 16:
             raise ShapeError(f"frame must be at least 16x16 pixels, got {image.shape}")
-        hw = (int(image.shape[0]), int(image.shape[1]))
+        self._size((int(image.shape[0]), int(image.shape[1])))
+
+    def _size(self, hw: tuple[int, int]) -> None:
+        """The stream's frame size: set by the first frame, then the same for every frame."""
         if self._shape is None:
             self._shape = hw
             h, w = hw
@@ -1343,22 +1406,24 @@ class BackgroundSubtractor:
             )
 
     # ------------------------------------------------------------------ main
-    def apply(self, image: NDArray[np.uint8]) -> Silhouette:
-        """Segment one BGR frame of shape (H, W, 3), uint8; returns its `Silhouette`.
+    def apply(self, image: NDArray[np.uint8] | Frame) -> Silhouette:
+        """Segment one BGR frame of shape (H, W, 3), uint8, or a `Frame`; returns its
+        `Silhouette`.
 
         The mask is (h, w) at the processing scale (`Silhouette.scale` = w / W), or (H, W)
         with scale 1.0 when the boundary is refined (`refine` and a reduced processing
         size; then for every frame, present or not); contour (N, 2) float32 and bbox are in
-        full-frame pixels.
+        full-frame pixels. A `Frame` from a decoder with planes (PyAV) is read at the
+        processing scale and through its luma (`Frame.small`, `Frame.guide`): its BGR
+        `image` is never converted here.
         """
-        self._check(image)
-        image = _kernel_ready(image)
+        frame = self._input(image)
         c = self.cfg
         selective = self.frames_seen >= c.warmup_frames and c.person_learning_factor < 1.0
         # "gaussian": after the warm-up the model learns on every `update_every`-th frame
         k = self._update_every if selective else 1
         learns = (self.frames_seen - c.warmup_frames) % k == 0
-        unlit = self._resize(image)
+        unlit = self._processing_frame(frame)
         if self._gauss is not None:
             alpha = self._alpha(unlit, measure=learns) if c.gain_compensation else 1.0
             small, raw = self._gauss.detect_scaled(unlit, alpha)
@@ -1369,7 +1434,7 @@ class BackgroundSubtractor:
                 self._learned()
             self.frames_seen += 1
             if blob is not None and c.refine and self._scale != 1.0:
-                return self._refined(blob, unlit, image)
+                return self._refined(blob, unlit, frame)
             return self._silhouette(blob)
         small = self._compensate(unlit, measure=learns) if c.gain_compensation else unlit
         lr = c.learning_rate
@@ -1384,8 +1449,17 @@ class BackgroundSubtractor:
             self._update(small, blob)
         self.frames_seen += 1
         if blob is not None and c.refine and self._scale != 1.0:
-            return self._refined(blob, unlit, image)
+            return self._refined(blob, unlit, frame)
         return self._silhouette(blob)
+
+    def _processing_frame(self, frame: _Input) -> NDArray[np.uint8]:
+        """The frame at the processing scale: from the decoder's planes when the frame
+        has them (`Frame.small`, the same interpolation), else `_resize` of the BGR frame."""
+        if self._scale != 1.0:
+            small = frame.small(self._small, self.cfg.resize_interpolation)
+            if small is not None:
+                return small
+        return self._resize(frame.image())
 
     def _resize(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """The frame at the processing scale (the frame itself at scale 1)."""
@@ -1441,11 +1515,7 @@ class BackgroundSubtractor:
         primed: the model learns from the first frames and the ghost check removes what a
         person standing there at the start leaves behind once they move.
         """
-        imgs = []
-        for f in frames:
-            img = getattr(f, "image", f)
-            self._check(img)
-            imgs.append(self._resize(img))
+        imgs = [self._processing_frame(self._input(f)) for f in frames]
         if not imgs:
             return
         stack = np.stack(imgs)
@@ -1964,7 +2034,7 @@ class BackgroundSubtractor:
         self,
         blob: tuple[NDArray[np.uint8], int, int],
         small: NDArray[np.uint8],
-        image: NDArray[np.uint8],
+        frame: _Input,
     ) -> Silhouette:
         """Silhouette with the boundary refined at full resolution (mask (H, W), scale 1).
 
@@ -1975,19 +2045,28 @@ class BackgroundSubtractor:
         small = (full + 0.5) * scale - 0.5) and applied to the full-res grey frame `image`;
         the person is where the result exceeds `refine_threshold`. Only that box is
         processed at full resolution, in one compiled call (`_refine_mask`; ~20 OpenCV
-        calls in its formulation `_refine_mask_opencv`).
+        calls in its formulation `_refine_mask_opencv`). The full-res grey is the BGR
+        frame's, or the decoder's luma through its grey table (`Frame.guide`).
         """
         c = self.cfg
         crop, ox, oy = blob
         H, W = self._shape  # type: ignore[misc]
         r = c.refine_radius if c.refine_radius > 0 else 2
-        H3, h3 = (H, 3 * W), (small.shape[0], 3 * small.shape[1])
+        guide = frame.guide(self._small, c.resize_interpolation)
+        if guide is not None:  # the decoder's luma at both scales
+            rows, sg, lut, C = guide[0], guide[1], guide[2], 1
+        else:
+            rows, lut, C = frame.image().reshape(H, 3 * W), _NO_LUT, 3
+            sg = small.reshape(small.shape[0], 3 * small.shape[1])
         person, X0, Y0, rx, ry, rw, rh, area = _refine_mask(
             crop,
             ox,
             oy,
-            small.reshape(h3),
-            image.reshape(H3),
+            sg,
+            rows,
+            W,
+            C,
+            lut,
             self._scale,
             r,
             c.refine_eps,

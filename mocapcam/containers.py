@@ -43,7 +43,8 @@ class Frame:
     A decoder that holds the picture in another layout (PyAV's YUV planes,
     `sources.VideoSource`) passes `picture` instead of `image`: an object with `shape`
     ((H, W)), `bgr()` (the (H, W, 3) BGR frame), `small(size, interpolation)` (BGR at
-    another (w, h), or None) and `guide()` ((luma rows, lut) or None); `image` is then
+    another (w, h), or None) and `guide(size, interpolation)` (luma at both scales and
+    its grey table, or None); `image` is then
     converted on first access and kept (a full 720p conversion costs ~0.5 ms, and the
     stages that run on every frame do not need it: the background stage reads `small` and
     `guide`, the Rerun sink of a file references the video). Read-only after construction.
@@ -105,14 +106,17 @@ class Frame:
             return None
         return self._picture.small(size, interpolation)
 
-    def guide(self) -> tuple[NDArray[np.uint8], NDArray[np.uint8]] | None:
-        """(rows, lut): the full-res luma rows ((H, >= W) uint8, C-contiguous) and the
-        (256,) uint8 table taking a luma value to the grey (cv2.COLOR_BGR2GRAY) of its BGR
-        pixel, so that lut[rows[:, :W]] is the grey frame without a BGR conversion; None
+    def guide(
+        self, size: tuple[int, int], interpolation: str
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]] | None:
+        """(rows, small, lut): the full-res luma rows ((H, >= W) uint8, C-contiguous), the
+        luma at (w, h) = `size` ((h, w) uint8, the luma plane `small` resizes) and the (256,)
+        uint8 table taking luma to the grey (cv2.COLOR_BGR2GRAY) of its BGR pixel at
+        neutral chroma: a grey guide at both scales without a BGR conversion; None
         without a picture that has one."""
         if self._picture is None:
             return None
-        return self._picture.guide()
+        return self._picture.guide(size, interpolation)
 
 
 class Picture(Protocol):
@@ -125,7 +129,9 @@ class Picture(Protocol):
 
     def small(self, size: tuple[int, int], interpolation: str) -> NDArray[np.uint8] | None: ...
 
-    def guide(self) -> tuple[NDArray[np.uint8], NDArray[np.uint8]] | None: ...
+    def guide(
+        self, size: tuple[int, int], interpolation: str
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]] | None: ...
 
 
 def _check_image(image: NDArray[np.uint8]) -> None:

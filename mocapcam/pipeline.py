@@ -131,7 +131,7 @@ class Pipeline:
     def step(self, frame: Frame) -> FrameResult:
         clock = self.clock
         t0 = clock()
-        sil = self.background.apply(frame.image)
+        sil = self.background.apply(frame)  # a Frame: its decoder's small frame and luma
         t1 = clock()
         self.times.add("background", t1 - t0)
         estimate = None

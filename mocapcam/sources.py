@@ -100,93 +100,128 @@ _AV_LEVEL: int | None = None
 
 class _AvPicture:
     """One PyAV frame as a `containers.Picture`: BGR on demand (swscale, the same
-    conversion as OpenCV's FFmpeg backend: equal bytes on the shared clip), and for yuv420p
-    (limited range, what H.264 cameras and encoders write) the processing-scale BGR from
-    the planes (each plane resized by OpenCV, then one small I420 -> BGR conversion:
-    ~0.2 ms at 720p -> 320 wide instead of 0.5 ms for the full conversion + 0.27 ms for
-    the resize; equal to resizing the BGR frame up to rounding, mean |difference| ~1 grey
-    level) and the luma plane with the grey table of the stream (`_AvStream.lut`)."""
+    conversion as OpenCV's FFmpeg backend: equal bytes on the shared clip) and, for 8-bit
+    planar YUV (what H.264 cameras and encoders write), the processing-scale frame from the
+    planes: each plane resized by OpenCV to the target size (luma and chroma, so the
+    chroma keeps the resolution it has in the resized BGR frame), then the stream's own
+    YUV -> BGR conversion as one affine map (`_AvStream.matrix`, cv2.transform) on the
+    small frame only: ~0.2 ms at 720p -> 320 wide against 0.5 ms for the full conversion +
+    0.17 ms for the resize, and the resized BGR frame to rounding. The luma at both scales
+    is the refinement's guide (`guide`)."""
 
-    __slots__ = ("_frame", "_stream", "shape")
+    __slots__ = ("_frame", "_small_luma", "_stream", "shape")
 
     def __init__(self, frame: Any, stream: _AvStream) -> None:
         self._frame = frame
         self._stream = stream
         self.shape = (int(frame.height), int(frame.width))
+        self._small_luma: tuple[tuple[int, int], str, NDArray[np.uint8]] | None = None
 
     def bgr(self) -> NDArray[np.uint8]:
         return self._frame.to_ndarray(format="bgr24")
 
     def _planes(self) -> list[NDArray[np.uint8]]:
+        """The Y, U, V planes as (height, width) views of the frame's buffers."""
         out = []
         for pl in self._frame.planes:
             rows = np.frombuffer(pl, np.uint8, count=pl.height * pl.line_size)
-            out.append(rows.reshape(pl.height, pl.line_size))
+            out.append(rows.reshape(pl.height, pl.line_size)[:, : pl.width])
         return out
 
-    def small(self, size: tuple[int, int], interpolation: str) -> NDArray[np.uint8] | None:
-        w, h = size
-        if not self._stream.planar or w % 2 or h % 2:
-            return None
-        H, W = self.shape
-        Y, U, V = self._planes()
-        flag = _CV2_INTERP[interpolation]
-        i420 = np.empty((h * 3 // 2, w), np.uint8)
-        cv2.resize(Y[:, :W], (w, h), dst=i420[:h], interpolation=flag)
-        cw, ch = (W + 1) // 2, (H + 1) // 2
-        q = h // 2 * w // 2  # each chroma plane: (h/2, w/2), packed after the luma
-        chroma = i420[h:].reshape(-1)
-        cv2.resize(
-            U[:ch, :cw],
-            (w // 2, h // 2),
-            dst=chroma[:q].reshape(h // 2, w // 2),
-            interpolation=flag,
-        )
-        cv2.resize(
-            V[:ch, :cw],
-            (w // 2, h // 2),
-            dst=chroma[q:].reshape(h // 2, w // 2),
-            interpolation=flag,
-        )
-        return cv2.cvtColor(i420, cv2.COLOR_YUV2BGR_I420)
+    def _luma_at(self, Y: NDArray[np.uint8], size: tuple[int, int], interpolation: str):
+        hit = self._small_luma
+        if hit is not None and hit[0] == size and hit[1] == interpolation:
+            return hit[2]
+        y = cv2.resize(Y, size, interpolation=_CV2_INTERP[interpolation])
+        self._small_luma = (size, interpolation, y)
+        return y
 
-    def guide(self) -> tuple[NDArray[np.uint8], NDArray[np.uint8]] | None:
+    def small(self, size: tuple[int, int], interpolation: str) -> NDArray[np.uint8] | None:
         if not self._stream.planar:
             return None
-        return self._planes()[0], self._stream.lut(self._frame)
+        Y, U, V = self._planes()
+        flag = _CV2_INTERP[interpolation]
+        y = self._luma_at(Y, size, interpolation)
+        u = cv2.resize(U, size, interpolation=flag)
+        v = cv2.resize(V, size, interpolation=flag)
+        return cv2.transform(cv2.merge((y, u, v)), self._stream.matrix(self._frame))
+
+    def guide(
+        self, size: tuple[int, int], interpolation: str
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]] | None:
+        if not self._stream.planar:
+            return None
+        pl = self._frame.planes[0]
+        rows = np.frombuffer(pl, np.uint8, count=pl.height * pl.line_size)
+        rows = rows.reshape(pl.height, pl.line_size)
+        small = self._luma_at(rows[:, : pl.width], size, interpolation)
+        return rows, small, self._stream.lut(self._frame)
+
+
+#: 8-bit planar YUV formats whose planes `_AvPicture.small` resizes (others: `bgr()`).
+_PLANAR_YUV = ("yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p")
 
 
 class _AvStream:
-    """What the pictures of one PyAV stream share: whether the fast paths apply (yuv420p,
-    limited range) and the grey table, made once from the stream's own conversion."""
+    """What the pictures of one PyAV stream share: whether the plane paths apply (8-bit
+    planar YUV) and the stream's conversion, measured once from swscale itself on a
+    synthetic picture with the frame's format and colour tags (BT.601 / BT.709, limited
+    or full range: whatever `bgr()` applies)."""
 
     def __init__(self) -> None:
         self.planar = False
+        self._key: tuple[Any, ...] | None = None
+        self._matrix: NDArray[np.float32] | None = None
         self._lut: NDArray[np.uint8] | None = None
-        self._format: str | None = None
 
     def check(self, frame: Any) -> None:
-        fmt = frame.format.name
-        if fmt != self._format:
-            self._format = fmt
-            # color_range 2 = JPEG (full range): OpenCV's I420 conversion is limited range
-            self.planar = fmt == "yuv420p" and int(frame.color_range) != 2
-            self._lut = None
+        key = (frame.format.name, int(frame.colorspace), int(frame.color_range))
+        if key != self._key:
+            self._key = key
+            self.planar = key[0] in _PLANAR_YUV
+            self._matrix = self._lut = None
+
+    @staticmethod
+    def _shapes(frame: Any) -> list[tuple[int, int]]:
+        """(height, width) of each plane of a 64 x 64 picture of the frame's format."""
+        g = _import_av().VideoFrame(64, 64, frame.format.name)
+        return [(int(pl.height), int(pl.width)) for pl in g.planes]
+
+    def _convert(self, frame: Any, planes: list[NDArray[np.uint8]]) -> NDArray[np.uint8]:
+        """BGR of a synthetic picture of the frame's format and tags, 64 x 64, with the
+        given plane contents."""
+        g = _import_av().VideoFrame(64, 64, frame.format.name)
+        for pl, src in zip(g.planes, planes, strict=True):
+            rows = np.frombuffer(pl, np.uint8, count=pl.height * pl.line_size)
+            rows.reshape(pl.height, pl.line_size)[:, : pl.width] = src
+        g.colorspace, g.color_range = frame.colorspace, frame.color_range
+        return g.to_ndarray(format="bgr24")
+
+    def matrix(self, frame: Any) -> NDArray[np.float32]:
+        """(3, 4) float32: B, G, R = M @ (Y, U, V, 1), the least-squares fit of the stream's
+        conversion over a seeded random synthetic picture (pixels that clip left out;
+        residual <= 1.4 levels, the conversion's own rounding)."""
+        if self._matrix is None:
+            rng = np.random.default_rng(0)
+            shapes = self._shapes(frame)
+            planes = [rng.integers(16, 236, shp, dtype=np.uint8) for shp in shapes]
+            bgr = self._convert(frame, planes).reshape(-1, 3).astype(np.float64)
+            full = [cv2.resize(p, (64, 64), interpolation=cv2.INTER_NEAREST) for p in planes]
+            A = np.stack([p.reshape(-1).astype(np.float64) for p in full] + [np.ones(64 * 64)], 1)
+            ok = ((bgr > 0) & (bgr < 255)).all(axis=1)
+            m = np.linalg.lstsq(A[ok], bgr[ok], rcond=None)[0].T
+            self._matrix = np.ascontiguousarray(m, np.float32)
+        return self._matrix
 
     def lut(self, frame: Any) -> NDArray[np.uint8]:
-        """(256,) uint8: the grey (cv2.COLOR_BGR2GRAY) of the BGR pixel that luma Y with
-        neutral chroma converts to, through the same conversion as the frame's `bgr()` (a
-        256 x 2 picture with the frame's colour tags). Grey is linear in B, G, R and the
-        chroma terms cancel in it, so this is the grey of any pixel to rounding (<= 3
-        levels, ~1 on average: measured on the shared clip) except where a channel clips."""
+        """(256,) uint8: luma -> the grey (cv2.COLOR_BGR2GRAY) of the BGR pixel that luma
+        with neutral chroma converts to (the refinement's guide at both scales)."""
         if self._lut is None:
-            g = _import_av().VideoFrame(256, 2, "yuv420p")
-            for i, pl in enumerate(g.planes):
-                rows = np.frombuffer(pl, np.uint8).reshape(pl.height, pl.line_size)
-                rows[:] = np.arange(pl.line_size, dtype=np.uint8)[None, :] if i == 0 else 128
-            g.colorspace, g.color_range = frame.colorspace, frame.color_range
-            bgr = g.to_ndarray(format="bgr24")
-            self._lut = np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)[0, :256])
+            shapes = self._shapes(frame)
+            y = np.arange(64 * 64, dtype=np.int64).reshape(64, 64) % 256
+            planes = [y.astype(np.uint8)] + [np.full(shp, 128, np.uint8) for shp in shapes[1:]]
+            grey = cv2.cvtColor(self._convert(frame, planes), cv2.COLOR_BGR2GRAY)
+            self._lut = np.ascontiguousarray(grey.reshape(-1)[:256])
         return self._lut
 
 

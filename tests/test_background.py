@@ -706,9 +706,18 @@ def test_refine_kernel_equals_its_opencv_formulation() -> None:
         crop[rng.random((ch, cw)) > 0.9] ^= 255  # ragged edges and holes
         s = w / W_
         args = (s, 2, 0.003, 0.65)
+        lut = np.arange(256, dtype=np.uint8)
         person, X0, Y0, rx, ry, rw, rh, area = _refine_mask(
-            crop, ox, oy, small.reshape(h, -1), image.reshape(H_, -1), *args
+            crop, ox, oy, small.reshape(h, -1), image.reshape(H_, -1), W_, 3, lut, *args
         )
+        # the decoder's luma path (C = 1): luma at both scales (full-res rows wider than
+        # the frame), through a table: here the inverted grey frames, inverted back
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        rows = np.zeros((H_, W_ + 64), np.uint8)
+        rows[:, :W_] = 255 - grey
+        sg = 255 - cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+        luma = _refine_mask(crop, ox, oy, sg, rows, W_, 1, lut[::-1].copy(), *args)
+        assert np.array_equal(luma[0], person) and luma[1:] == (X0, Y0, rx, ry, rw, rh, area)
         ref, X0r, Y0r, q = _refine_mask_opencv(crop, ox, oy, small, image, *args)
         assert (X0, Y0) == (X0r, Y0r) and person.shape == ref.shape
         differ = person != ref
@@ -899,3 +908,51 @@ def test_read_only_and_strided_frames_give_the_same_silhouettes(seq, process_wid
         for a, b in zip(runs[0], other, strict=True):
             assert a.present == b.present and a.bbox == b.bbox
             assert np.array_equal(a.mask, b.mask)
+
+
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_decoder_frames_give_the_masks_of_bgr_frames_without_converting() -> None:
+    """PyAV Frames give the masks of their BGR arrays, primed the same way, and the stage
+    never converts them to BGR: through the luma guide alone to rounding (mean IoU
+    > 0.995); with the processing-scale frame from the YUV planes too (it differs from the
+    resized BGR frame by rounding, mean 0.4 levels) as closely as the BGR frames with
+    seeded {0, 1} noise added do (mean IoU 0.977 on this clip: the stage's own
+    sensitivity)."""
+    from mocapcam.containers import Frame
+    from mocapcam.sources import VideoSource
+
+    class LumaOnly:  # the decoder's picture without its small frame
+        def __init__(self, f: Frame) -> None:
+            self.f, self.shape = f, f.shape
+
+        def bgr(self):
+            return self.f.image
+
+        def small(self, size, interpolation):
+            return None
+
+        def guide(self, size, interpolation):
+            return self.f.guide(size, interpolation)
+
+    frames = list(VideoSource(VIDEO, max_frames=120))
+    images = [f.image for f in frames]
+    fresh = list(VideoSource(VIDEO, max_frames=120))
+    luma = [Frame(f.index, f.time_ns, picture=LumaOnly(f)) for f in frames]
+
+    def masks(seq):
+        sub = BackgroundSubtractor()
+        sub.prime(seq[::3])
+        return [sub.apply(f) for f in seq]
+
+    ref = masks(images)
+    for seq, mean, low in ((luma, 0.995, 0.99), (fresh, 0.96, 0.85)):
+        out = masks(seq)
+        assert [s.present for s in out] == [s.present for s in ref]
+        ious = [
+            mask_iou(a.mask > 0, b.mask > 0) for a, b in zip(ref, out, strict=True) if a.present
+        ]
+        assert len(ious) > 60 and np.mean(ious) > mean and min(ious) > low, (
+            np.mean(ious),
+            min(ious),
+        )
+    assert all(f._image is None for f in fresh)

@@ -238,22 +238,26 @@ def test_pyav_frames_equal_opencv_frames() -> None:
 
 @pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
 def test_pyav_small_frame_and_luma_guide_match_the_bgr_path() -> None:
-    """Frame.small (planes resized, one small I420 -> BGR) is the resized BGR frame to
-    rounding; Frame.guide's table takes the luma plane to the BGR frame's grey."""
+    """Frame.small (planes resized, the stream's conversion fitted from swscale on the
+    small frame) is the resized BGR frame to rounding; Frame.guide gives the luma at both
+    scales and a table to the grey of its BGR pixel."""
     frames = list(VideoSource(VIDEO, max_frames=5))
     for f in frames:
-        ref = cv2.resize(f.image, (320, 180), interpolation=cv2.INTER_AREA).astype(int)
-        small = f.small((320, 180), "area")
-        assert small is not None and small.shape == (180, 320, 3) and small.dtype == np.uint8
-        d = np.abs(small.astype(int) - ref)
-        assert d.mean() < 1.5 and np.percentile(d, 99) <= 4
-        rows, lut = f.guide()
+        for interp, flag in (("linear", cv2.INTER_LINEAR), ("area", cv2.INTER_AREA)):
+            for size in ((320, 180), (321, 181)):
+                ref = cv2.resize(f.image, size, interpolation=flag).astype(int)
+                small = f.small(size, interp)
+                assert small.shape == (size[1], size[0], 3) and small.dtype == np.uint8
+                d = np.abs(small.astype(int) - ref)
+                assert d.mean() < 0.7 and d.max() <= 6, (interp, size, d.mean(), d.max())
+        rows, sg, lut = f.guide((320, 180), "linear")
         assert rows.flags.c_contiguous and rows.shape[0] == 720 and rows.shape[1] >= 1280
         assert lut.shape == (256,) and lut.dtype == np.uint8 and lut[16] == 0 and lut[235] == 255
+        assert np.all(np.diff(lut.astype(int)) >= 0)
+        assert np.array_equal(sg, cv2.resize(rows[:, :1280], (320, 180)))
         grey = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY).astype(int)
         g = np.abs(lut[rows[:, :1280]].astype(int) - grey)
-        assert g.mean() < 1.5 and g.max() <= 4
-    assert frames[0].small((321, 180), "area") is None  # odd size: no plane path
+        assert g.mean() < 1.5  # the clip's colours are muted: chroma adds little to grey
 
 
 def test_frames_of_an_array_have_no_decoder_paths() -> None:
@@ -261,7 +265,8 @@ def test_frames_of_an_array_have_no_decoder_paths() -> None:
     from mocapcam.errors import ShapeError
 
     f = Frame(0, 0, np.zeros((20, 30, 3), np.uint8))
-    assert f.shape == (20, 30) and f.small((16, 10), "area") is None and f.guide() is None
+    assert f.shape == (20, 30) and f.small((16, 10), "area") is None
+    assert f.guide((16, 10), "area") is None
     with pytest.raises(ShapeError, match="an image or a picture"):
         Frame(0, 0)
     with pytest.raises(AttributeError, match="read-only"):
