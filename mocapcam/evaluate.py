@@ -50,6 +50,19 @@ class Scorer:
     def angles(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         return self.space.euler(x) if self.space is not None else x
 
+    def feet_apart(self, x: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """Distance (N,) in mm between the two feet (the first foot joint with a mirrored
+        twin and its twin) of poses x (N, P); None without such feet. The stride figure:
+        its mean over the top answers / over the truth (issue 10.2: a mean of both leg
+        orders puts the feet together)."""
+        from .tracker import _foot_joints
+
+        feet = _foot_joints(self.space) if self.space is not None else None
+        if feet is None:
+            return None
+        j = self.space.joints_camera(x)
+        return np.linalg.norm(j[:, feet[0]] - j[:, feet[1]], axis=1)
+
     def score(
         self,
         H: NDArray[np.float64],
@@ -100,6 +113,9 @@ class Scorer:
                 out["mm_best"] = float(
                     np.mean(joint_error_mm(self.space.joints_camera(x_best), j_true))
                 )
+            truth = self.feet_apart(x_true)
+            if truth is not None and truth.mean() > 0:
+                out["stride_top"] = float(self.feet_apart(x_top).mean() / truth.mean())
         if probabilistic:
             m = np.sum(W > 0.1, axis=1)
             out["m1"] = float(100 * np.mean(m <= 1))
@@ -278,8 +294,10 @@ def evaluate_model(
         lambda s: _answer_hyps(model.regressor, model.check_descriptors(Z[s])),
         True,
     )
-    if _fallback_name(getattr(model.regressor, "fallback_", FALLBACK_OFF)) != NO_FALLBACK:
-        # the density as the tracker gets it: top = its most probable mode
+    fallback = _fallback_name(getattr(model.regressor, "fallback_", FALLBACK_OFF))
+    if fallback != NO_FALLBACK or getattr(model.regressor, "has_leg_orders", False):
+        # the density as the tracker gets it: top = its most probable mode (the point
+        # answer differs: its fallback, or its step toward both leg orders' median)
         run(f"{label} (model), modes", lambda s: _top_hyps(model.estimate_batch(Z[s])), True)
     # The other regressors, fitted here on the same training descriptors, so that the
     # paper's model and the new default always stand in one table.
@@ -462,8 +480,10 @@ def format_table(report: dict[str, Any]) -> str:
             "(per-angle RMS over frames, averaged over angles); geo = mean per-joint geodesic "
             "error (deg); "
             "mm = mean 3D joint error; top = the point answer (refined: its top mode's fallback "
-            "toward the regression; `, modes`: the density's most probable mode, what the "
+            "toward the regression and, with leg orders, its step toward both orders' median; "
+            "`, modes`: the density's most probable mode, what the "
             "tracker weighs) / most probable / first answer, b4 = best of the top 4; "
+            "stride = mean distance between the feet of top / the truth's; "
             "ECE = expected calibration error of the mode probabilities; ms = inference per "
             "silhouette."
         ),
@@ -472,7 +492,7 @@ def format_table(report: dict[str, Any]) -> str:
     hdr = (
         f"{'method':<32}{'set':>4}{'m=1':>6}{'m=2':>6}{'m>=3':>6}{'RMS top':>9}{'RMS best4':>10}"
         f"{'pa top':>8}{'pa b4':>8}"
-        f"{'geo top':>8}{'geo b4':>8}{'mm top':>8}{'mm b4':>8}{'ECE':>6}{'ms':>7}"
+        f"{'geo top':>8}{'geo b4':>8}{'mm top':>8}{'mm b4':>8}{'stride':>7}{'ECE':>6}{'ms':>7}"
     )
     lines += [hdr, "-" * len(hdr)]
     for lab, row in PAPER.items():
@@ -492,7 +512,8 @@ def format_table(report: dict[str, Any]) -> str:
                 f"{f('rms_top', '{:.2f}', 9)}{f('rms_best', '{:.2f}', 10)}"
                 f"{f('pa_top')}{f('pa_best')}"
                 f"{f('geo_top')}{f('geo_best')}"
-                f"{f('mm_top', '{:.0f}')}{f('mm_best', '{:.0f}')}{f('ece', '{:.2f}', 6)}"
+                f"{f('mm_top', '{:.0f}')}{f('mm_best', '{:.0f}')}"
+                f"{f('stride_top', '{:.2f}', 7)}{f('ece', '{:.2f}', 6)}"
                 f"{f('ms_per_frame', '{:.3f}', 7)}"
             )
     lines += _format_presence(report.get("presence"), report.get("presence_masks", ""))

@@ -293,25 +293,45 @@ def _gram_sqdist(gram, diag, a, ga, out):  # pragma: no cover - compiled
 
 
 @njit(
-    "Tuple((float64[:, :, ::1], float64[:, ::1]))(float64[:, ::1], float64[:, ::1], "
-    "int64[:, ::1], float64[:, ::1], float64[:, ::1], float64, float64, float64, float64, "
-    "int64, int64)",
+    "Tuple((float64[:, :, ::1], float64[:, ::1], float64[:, ::1]))(float64[:, ::1], "
+    "float64[:, ::1], int8[::1], int64[:, ::1], float64[:, ::1], float64[:, ::1], float64, "
+    "float64, float64, float64, int64, int64)",
     **_OPTS,
 )
 def refined_modes(
-    r, residuals, idx, d, fallback, radius, weight_scale, median_scale, median_step, n_modes, iters
+    r,
+    residuals,
+    legs,
+    idx,
+    d,
+    fallback,
+    radius,
+    weight_scale,
+    median_scale,
+    median_step,
+    n_modes,
+    iters,
 ):  # pragma: no cover - compiled
-    """refine.RefinedMixture._modes for M queries, from the memory's residuals (N, P) and
-    each query's neighbour indices idx (M, k) and distances d (M, k): the samples r + res
-    (r (M, P) = correction * r(z)), greedy weighted mean-shift modes on their centred Gram
-    matrix (gram_modes), the weighted geometric median (gram_geometric_median) and the top
-    mode's step toward it. Returns means (M, n_modes, P) (unfound modes at fallback (M,
-    P)) and the raw mass (M, n_modes), most massive first (stable order). float64 like the
-    NumPy formulation; sums run in another order (results equal to ~1e-12)."""
+    """refine.RefinedMixture._modes for M queries, from the memory's residuals (N, P), leg
+    orders legs (N,) (-1, 0 = either, +1: refine.gram_modes) and each query's neighbour
+    indices idx (M, k) and distances d (M, k): the samples r + res (r (M, P) = correction *
+    r(z)), greedy weighted mean-shift modes of one leg order each on their centred Gram
+    matrix (gram_modes), the weighted geometric medians (gram_geometric_median) of the top
+    mode's order and of all samples, and the top mode's steps toward each. Returns means
+    (M, n_modes, P) (unfound modes at fallback (M, P); the top one stepped toward its
+    order's median), the raw mass (M, n_modes), most massive first (stable order), and the
+    point answers (M, P) (the top mode stepped toward the median of all samples; the top
+    mode itself when the samples hold one leg order). float64 like the NumPy formulation;
+    sums run in another order (results equal to ~1e-12)."""
     M, k = idx.shape
     P = residuals.shape[1]
     means = np.empty((M, n_modes, P))
     mass_out = np.zeros((M, n_modes))
+    point = np.empty((M, P))
+    lab = np.empty(k, np.int8)
+    compat = np.empty(k, np.bool_)
+    order_of = np.zeros(n_modes, np.int8)
+    wmed = np.empty(k)
     res = np.empty((k, P))
     cen_t = np.empty((P, k))
     mu = np.empty(P)
@@ -338,8 +358,11 @@ def refined_modes(
     im = -(median_scale**2)
     for m in range(M):
         # the samples' residuals, centred, and their Gram matrix
+        split = False
         for j in range(k):
             row = idx[m, j]
+            lab[j] = legs[row]
+            split |= lab[j] != 0
             for p in range(P):
                 res[j, p] = residuals[row, p]
         for p in range(P):
@@ -403,6 +426,24 @@ def refined_modes(
                 if seed < 0 or s > best:
                     seed = i
                     best = s
+            # the mode's leg order: the seed's, or (seed in the dead zone) the heavier order
+            # among the seed's kernel weights; its samples: that order's and the dead zone's
+            o = lab[seed]
+            if o == 0:
+                plus = 0.0
+                minus = 0.0
+                for j in range(k):
+                    g = G[seed, j] * wa[j]
+                    if lab[j] > 0:
+                        plus += g
+                    elif lab[j] < 0:
+                        minus += g
+                o = np.int8(1) if plus >= minus else np.int8(-1)
+            order_of[q] = o
+            for j in range(k):
+                compat[j] = lab[j] == 0 or lab[j] == o
+                if not compat[j]:
+                    wa[j] = 0.0
             s = 0.0
             for j in range(k):
                 a[j] = G[seed, j] * wa[j]
@@ -422,7 +463,7 @@ def refined_modes(
             _gram_sqdist(gram, diag, a, ga, d2)
             s = 0.0
             for j in range(k):
-                member[j] = (d2[j] < r4 or j == seed) and alive[j]
+                member[j] = ((d2[j] < r4 and compat[j]) or j == seed) and alive[j]
                 if member[j]:
                     s += w[j]
                     alive[j] = False
@@ -440,21 +481,6 @@ def refined_modes(
                 order[pos] = order[pos - 1]
                 pos -= 1
             order[pos] = o
-        # the weighted geometric median, from the top mode (or the plain mean)
-        if found[order[0]]:
-            for j in range(k):
-                a[j] = C[order[0], j]
-        else:
-            for j in range(k):
-                a[j] = 1.0 / k
-        for _ in range(10):
-            _gram_sqdist(gram, diag, a, ga, d2)
-            s = 0.0
-            for j in range(k):
-                d2[j] = wm[j] / (np.sqrt(d2[j]) + 1e-9)
-                s += d2[j]
-            for j in range(k):
-                a[j] = d2[j] / s
         # means: convex combinations of the samples r + res (innermost along p)
         for q in range(n_modes):
             o = order[q]
@@ -469,21 +495,42 @@ def refined_modes(
             else:
                 for p in range(P):
                     means[m, q, p] = fallback[m, p]
-        # the top mode moves toward the median by at most median_step radii
+        # the weighted geometric medians, from the top mode, and the top mode's steps
+        # toward them by at most median_step radii: pass 0 over all samples (the point
+        # answer), pass 1 over the top mode's leg order (the density's top mode; the point
+        # answer when the samples hold one order)
         for p in range(P):
-            step[p] = 0.0
-        for j in range(k):
-            c = a[j]
+            mu[p] = means[m, 0, p]  # the top mode before its step
+        for g_pass in range(2 if split else 1):
+            for j in range(k):
+                use = g_pass == 0 or lab[j] == 0 or lab[j] == order_of[order[0]]
+                wmed[j] = wm[j] if use else 0.0
+                a[j] = C[order[0], j] if found[order[0]] else 1.0 / k
+            for _ in range(10):
+                _gram_sqdist(gram, diag, a, ga, d2)
+                s = 0.0
+                for j in range(k):
+                    d2[j] = wmed[j] / (np.sqrt(d2[j]) + 1e-9)
+                    s += d2[j]
+                for j in range(k):
+                    a[j] = d2[j] / s
             for p in range(P):
-                step[p] += c * (r[m, p] + res[j, p])
-        nrm = 0.0
-        for p in range(P):
-            step[p] -= means[m, 0, p]
-            nrm += step[p] * step[p]
-        f = min(1.0, median_step * radius / max(np.sqrt(nrm), 1e-12))
-        for p in range(P):
-            means[m, 0, p] += step[p] * f
-    return means, mass_out
+                step[p] = 0.0
+            for j in range(k):
+                c = a[j]
+                for p in range(P):
+                    step[p] += c * (r[m, p] + res[j, p])
+            nrm = 0.0
+            for p in range(P):
+                step[p] -= mu[p]
+                nrm += step[p] * step[p]
+            f = min(1.0, median_step * radius / max(np.sqrt(nrm), 1e-12))
+            for p in range(P):
+                means[m, 0, p] = mu[p] + step[p] * f
+            if g_pass == 0:
+                for p in range(P):
+                    point[m, p] = means[m, 0, p]
+    return means, mass_out, point
 
 
 # ---------------------------------------------------------------------- nearest neighbours

@@ -14,12 +14,19 @@ inference -- and is more accurate:
    split into clusters (e.g. left/right or front/back swaps), whose means are the modes.
 3. Modes are found by weighted mean-shift in pose space, greedily: the densest sample seeds
    a mode, two mean-shift steps refine it, its members (within 2 radii) are removed, and so
-   on up to n_modes. A mode's probability is its members' share of the neighbour weights,
+   on up to n_modes. With leg orders (`legs = "split"`, issue 10.2/10.6), each mode holds
+   the samples of one leg order only (which foot is ahead along the pelvis's forward axis;
+   feet together, the dead zone, join either): a silhouette seen from the side does not
+   tell the orders apart, and a mean over both puts the feet together, so the other order
+   becomes its own mode with its own probability. A mode's probability is its members'
+   share of the neighbour weights,
    tempered by a temperature that grows with the distance to the nearest training
    descriptor (log T = a + b log(d1 / d_ref)), fitted on held-out training folds.
 4. The most probable mode is moved toward the weighted geometric median of all samples
    (the Bayes-optimal point under the per-frame RMS error), by at most median_step radii,
-   so it hedges toward the other modes but stays inside its own.
+   so it hedges toward the other modes but stays inside its own. With leg orders that
+   hedge is the point answer's only: the density's top mode moves toward the median of
+   its own order's samples (the median of all would pull the feet together again).
    The point answer (`point_estimate`, the single pose a per-frame evaluation scores) falls
    back from that mode toward the regression: r(z) + beta (mode - r(z)) with
    beta = sigmoid(a + b log(d1 / d_ref)), b <= 0, fitted on the held-out calibration queries
@@ -60,7 +67,7 @@ from .kpca import bhattacharyya_kernel, check_histograms, sqrt_histograms
 from .numerics import ProjectedKnn, knn
 from .state import config_from_json, read_state, write_state
 
-__all__ = ["RefineConfig", "RefinedMixture"]
+__all__ = ["RefineConfig", "RefinedMixture", "leg_labels", "leg_offsets"]
 
 ErrorFn = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
 
@@ -108,6 +115,23 @@ class RefineConfig:
     presence_quantile, presence_at_median: presence is 0.5 at this quantile of the held-out
       nearest-neighbour distances and presence_at_median at their median.
     seed: seed of the basis, folds and memory subsets.
+    legs: "split" = leg-order consistent modes (issue 10.2/10.6): a mode's mean-shift members
+      and the density's top-mode median are the samples of one leg order (the sign of the
+      left-minus-right foot offset along the pelvis's forward axis, `leg_offsets`, stored
+      per memory row; a model fitted without them has none and behaves as "off"), so the
+      modes keep the stride; the point answer still hedges toward the median of all
+      samples. "off" = modes over both orders (their means put the feet together), the
+      default: "split" (the bundled model with `fit_leg_orders`) raises the stride of the
+      density's top mode on the `mocapcam eval` sets A/B/D 0.68/0.55/0.47 -> 0.88/0.80/0.65
+      of the truth's with the point answer's top-1 unchanged (21.56/23.95/34.41 ->
+      21.58/23.94/34.41 deg), and on the main direction suite (seeds 0-3) the tracker's
+      0.50 -> 0.58 and the top mode's 0.54 -> 0.80, but the tracker does worse there:
+      3D error 125 -> 128 mm, joint jumps > 200 mm 59 -> 67 (held-out suite: 129 -> 130
+      mm, flips 3.7 -> 4.2%, jumps 50 -> 67). A committed leg order is wrong on part of
+      the side views, and the tracker follows its top mode; refitting the calibration
+      with the orders (temperature, per-rank noise) did not change that (main: 129 mm).
+    leg_dead_zone: feet closer than this fraction of the median |offset| of the memory rows
+      (along the forward axis) are "together": such samples join a mode of either order.
     """
 
     degree: int = 6
@@ -128,6 +152,8 @@ class RefineConfig:
     presence_quantile: float = 0.99
     presence_at_median: float = 0.99
     seed: int = 0
+    legs: Literal["split", "off"] = "off"
+    leg_dead_zone: float = 0.1
 
     constraints: ClassVar[dict[str, Rule]] = {
         "degree": Interval(1, 64),
@@ -146,6 +172,7 @@ class RefineConfig:
         "presence_quantile": Interval(0.5, 1.0, "neither"),
         "presence_at_median": Interval(0.5, 1.0, "neither"),
         "seed": Interval(0, 2**63 - 1),
+        "leg_dead_zone": Interval(0.0, 10.0),
     }
 
     def __post_init__(self) -> None:
@@ -197,16 +224,18 @@ def neighbour_modes(
     radius: float,
     n_modes: int,
     iters: int = 2,
+    legs: NDArray[np.integer] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
     """Greedy weighted mean-shift modes of per-query sample sets.
 
     samples (M, k, P), weights w (M, k) >= 0. Mode q: the sample of highest kernel density
     sum_j w_j exp(-|x_i - x_j|^2 / 2 r^2) among the unclaimed ones seeds it, `iters`
     mean-shift steps move it, the unclaimed samples within 2 r are its members and are
-    removed. Returns means (M, n_modes, P), raw mass (M, n_modes) = members' weight sum
-    (0 for a mode that found no samples), found (M, n_modes).
+    removed. With leg orders legs (M, k) (-1, +1; 0 = either), the mode's samples are those
+    of the seed's order (see gram_modes). Returns means (M, n_modes, P), raw mass (M,
+    n_modes) = members' weight sum (0 for a mode that found no samples), found (M, n_modes).
     """
-    C, mass, found = gram_modes(sample_gram(samples), w, radius, n_modes, iters)
+    C, mass, found, _ = gram_modes(sample_gram(samples), w, radius, n_modes, iters, legs)
     return C @ samples, mass, found
 
 
@@ -236,13 +265,20 @@ def gram_modes(
     radius: float,
     n_modes: int,
     iters: int = 2,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    legs: NDArray[np.integer] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.int8]]:
     """neighbour_modes on the samples' Gram matrices (M, k, k): every mode mean is a convex
     combination of the samples, so the mean-shift runs on the k combination weights and
-    never touches the P pose dimensions. Returns the weights C (M, n_modes, k) (mode q's
-    mean = C[:, q] @ samples; a row of zeros for a mode that found nothing), the raw mass
-    (M, n_modes) and found (M, n_modes)."""
+    never touches the P pose dimensions. Leg orders legs (M, k) (-1, +1, 0 = feet together;
+    None: all 0): a mode's order is its seed's or, for a seed with the feet together, the
+    heavier order among the seed's kernel weights; its mean-shift weights and members are
+    the samples of that order and of the dead zone, so samples of the other order are left
+    for a mode of their own instead of being averaged in (which puts the feet together).
+    Returns the weights C (M, n_modes, k) (mode q's mean = C[:, q] @ samples; a row of
+    zeros for a mode that found nothing), the raw mass (M, n_modes), found (M, n_modes) and
+    each mode's leg order (M, n_modes) (+1 or -1)."""
     M, k, _ = gram.shape
+    lab = np.zeros((M, k), np.int8) if legs is None else np.asarray(legs, np.int8)
     diag = np.ascontiguousarray(np.diagonal(gram, axis1=1, axis2=2))
     inv = -0.5 / radius**2
     G = np.exp(inv * np.maximum(diag[:, :, None] + diag[:, None, :] - 2.0 * gram, 0.0))
@@ -250,6 +286,7 @@ def gram_modes(
     C = np.zeros((M, n_modes, k))
     mass = np.zeros((M, n_modes))
     found = np.zeros((M, n_modes), dtype=bool)
+    orders = np.ones((M, n_modes), np.int8)
     rows = np.arange(M)
     for q in range(n_modes):
         ok = alive.any(axis=1)
@@ -260,20 +297,26 @@ def gram_modes(
         dens[~alive] = -1.0
         seed = dens.argmax(axis=1)
         g = G[rows, seed] * wa
+        heavier = np.where((g * (lab > 0)).sum(axis=1) >= (g * (lab < 0)).sum(axis=1), 1, -1)
+        o = np.where(lab[rows, seed] != 0, lab[rows, seed], heavier).astype(np.int8)
+        compat = (lab == 0) | (lab == o[:, None])
+        wa = wa * compat
+        g = G[rows, seed] * wa
         a = g / np.maximum(g.sum(axis=1, keepdims=True), 1e-300)
         for _ in range(iters):
             gg = np.exp(inv * _gram_sqdist(gram, diag, a))
             gg *= wa
             s = gg.sum(axis=1, keepdims=True)
             a = np.where(s > 1e-300, gg / np.maximum(s, 1e-300), a)
-        member = _gram_sqdist(gram, diag, a) < 4.0 * radius**2
+        member = (_gram_sqdist(gram, diag, a) < 4.0 * radius**2) & compat
         member[rows, seed] = True
         member &= alive
         C[:, q] = a * ok[:, None]
         mass[:, q] = (w * member).sum(axis=1)  # 0 where no sample was left (ok False)
         found[:, q] = ok
+        orders[:, q] = o
         alive &= ~member
-    return C, mass, found
+    return C, mass, found, orders
 
 
 def geometric_median(
@@ -309,6 +352,44 @@ def gram_geometric_median(
         np.divide(w, b, out=b)
         a = b / b.sum(axis=1, keepdims=True)
     return a
+
+
+def leg_offsets(space: Any, X: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Signed leg-order offsets (N,) in mm of poses X (N, P) in the pose space `space`: the
+    first foot joint with a mirrored twin minus its twin, along the pelvis's forward axis on
+    the ground plane (the body's own leg order, whatever the heading; the tracker's
+    `leg_order` is its sign). Zeros for a skeleton without such feet."""
+    from .tracker import _foot_joints
+
+    X = np.asarray(X, dtype=np.float64)
+    feet = _foot_joints(space)
+    if feet is None or X.shape[0] == 0:
+        return np.zeros(X.shape[0])
+    j = space.joints_camera(X)
+    h = space.heading(X)
+    d = j[:, feet[0]] - j[:, feet[1]]
+    return d[:, 0] * np.sin(h) + d[:, 2] * np.cos(h)
+
+
+def leg_labels(offsets: NDArray[np.float64], dead_zone: float) -> NDArray[np.int8]:
+    """Leg orders (N,) int8 of signed offsets (N,) (`leg_offsets`): +1 / -1 by their sign, 0
+    (feet together: either order) within dead_zone times the median |offset| of the nonzero
+    ones. All 0 when every offset is 0 (no leg orders known)."""
+    a = np.abs(offsets)
+    if not np.any(a > 0):
+        return np.zeros(offsets.shape, np.int8)
+    lab = np.sign(offsets).astype(np.int8)
+    lab[a < dead_zone * float(np.median(a[a > 0]))] = 0
+    return lab
+
+
+def _step_toward(
+    top: NDArray[np.float64], target: NDArray[np.float64], limit: float
+) -> NDArray[np.float64]:
+    """top (M, P) moved toward target (M, P) by at most `limit` (Euclidean)."""
+    step = target - top
+    norm = np.sqrt((step * step).sum(axis=1, keepdims=True))
+    return top + step * np.minimum(1.0, limit / np.maximum(norm, 1e-12))
 
 
 def _temper(mass: NDArray[np.float64], T: float | NDArray[np.float64]) -> NDArray[np.float64]:
@@ -415,6 +496,7 @@ class RefinedMixture:
         groups: NDArray[Any] | None = None,
         error_fn: ErrorFn | None = None,
         Z_negative: NDArray[np.float64] | None = None,
+        leg_offsets: NDArray[np.float64] | None = None,
     ) -> RefinedMixture:
         """Fit on histograms Z (N, D) and poses X (N, P). Returns self.
 
@@ -427,11 +509,17 @@ class RefinedMixture:
         Z_negative (M, D), optional: descriptors of non-human blobs; presence() is then a
         class-balanced logistic regression on the nearest-neighbour distance (held-out
         humans vs these) instead of the quantile rule.
+        leg_offsets (N,), optional: each pose's signed leg-order offset (module function
+        `leg_offsets(space, X)`); the modes are then leg-order consistent (legs = "split"),
+        in the calibration too. Without it the model has no leg orders (as legs = "off";
+        `fit_leg_orders(space)` adds them afterwards).
         """
         cfg = self.cfg
         Z, X, gid = _check_fit_inputs(Z, X, groups, cfg.n_folds)
         S = sqrt_histograms(Z, True)
         plan = self._plan(Z.shape[0])
+        self.leg_offsets_ = _check_leg_offsets(leg_offsets, Z.shape[0])[plan.keep]
+        self._legs = self._leg_orders()
         # 1. the conditional mean r(z): kernel ridge on every row
         self.basis_, self.dual_coef_, self.x_mean_ = _fit_kernel_ridge(
             S, X, plan.basis, cfg.degree, cfg.alpha
@@ -523,16 +611,17 @@ class RefinedMixture:
         self, c: _Calibration, lam: float, error_fn: ErrorFn | None, fallback: bool = False
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
         """The calibration queries' modes as found (C, K, P), raw masses (C, K), best mode
-        (C,) and the point answer's fallback coefficients (2,) under the neighbour
+        (C,) and the point answer's fallback coefficients (2,) (fitted on the point answers:
+        the top mode moved toward all samples' median, see _modes) under the neighbour
         correction lam; the fallback is fitted only when `fallback` (else FALLBACK_OFF: the
         correction is chosen on the modes, once, not per fallback fit). The masses, best
         modes and (in fit) the temperature and per-rank noise are the density's, which
         keeps the modes as found: the fallback moves the point answer only."""
         res_nb = _neighbour_residuals(c.X_mem, c.r_mem, c.idx, c.query_fold, lam)
-        H, mass, _, _ = self._modes(lam * c.r_cal, res_nb, c.d, c.r_cal)
+        H, mass, _, point = self._modes(lam * c.r_cal, res_nb, c.d, c.r_cal, self._legs_at(c.idx))
         coef = np.array(FALLBACK_OFF)
         if fallback:
-            coef = self._fit_fallback(H[:, 0], c.r_cal, c.X_cal, c.d[:, 0], error_fn)
+            coef = self._fit_fallback(point, c.r_cal, c.X_cal, c.d[:, 0], error_fn)
         return H, mass, _best_modes(H, c.X_cal, error_fn), coef
 
     def _fit_fallback(
@@ -664,6 +753,32 @@ class RefinedMixture:
         fn = _presence_features(Kn[~hn] @ self.presence_dual_, dn[~hn])
         self.presence_coef_ = _balanced_logistic(fp, fn)
 
+    def fit_leg_orders(self, space: Any) -> RefinedMixture:
+        """Leg orders for a model fitted without them (e.g. saved before they existed): the
+        memory rows' offsets `leg_offsets(space, x_i)` from their poses, rebuilt as
+        x_i = residual_i + correction_ r(z_i) (exact up to float16 rounding for in-sample
+        residuals, the default; out-of-fold residuals give the poses the final regressor
+        would have given). The calibration (temperature, per-rank noise) stays as fitted.
+        Returns self."""
+        self._check_fitted()
+        X = self.residuals_.astype(np.float64) + self.correction_ * self.regress_rows(
+            self.memory_.astype(np.float64)
+        )
+        self.leg_offsets_ = leg_offsets(space, X)
+        self._prepare()
+        return self
+
+    def _leg_orders(self) -> NDArray[np.int8]:
+        """The memory rows' leg orders (N',) int8 (`leg_labels`; all 0 with legs = "off" or
+        without offsets)."""
+        if self.cfg.legs == "off":
+            return np.zeros(self.leg_offsets_.shape, np.int8)
+        return np.ascontiguousarray(leg_labels(self.leg_offsets_, self.cfg.leg_dead_zone))
+
+    def _legs_at(self, idx: NDArray[np.int64]) -> NDArray[np.int8] | None:
+        """Leg orders (M, k) of the memory rows idx (M, k); None when there are none."""
+        return self._legs[idx] if self._legs.any() else None
+
     def _temperature(self, d1: NDArray[np.float64]) -> NDArray[np.float64]:
         """Per-query temperature (M,) from the nearest-neighbour distances d1 (M,)."""
         u = np.clip(np.log(np.maximum(d1, 1e-12) / self.distance_ref_), *self.u_range_)
@@ -675,6 +790,7 @@ class RefinedMixture:
         index, and the kernel basis and the regression and presence coefficients as float32,
         one matrix product for both (float32 changes r(z) by ~1e-5 of its scale)."""
         self._mem = self.memory_.astype(np.float32)
+        self._legs = self._leg_orders()
         self._index = ProjectedKnn(self._mem)
         self._mem2 = self._index.s2
         self._res = self.residuals_.astype(np.float64)
@@ -698,6 +814,12 @@ class RefinedMixture:
     n_classes_ = n_modes
 
     @property
+    def has_leg_orders(self) -> bool:
+        """Are the modes leg-order consistent (legs = "split" and offsets stored)?"""
+        self._check_fitted()
+        return bool(self._legs.any())
+
+    @property
     def n_features(self) -> int:
         """Descriptor length D."""
         self._check_fitted()
@@ -715,32 +837,42 @@ class RefinedMixture:
         res: NDArray[np.float64],
         d: NDArray[np.float64],
         fallback: NDArray[np.float64],
+        legs: NDArray[np.int8] | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
         """Modes of the samples r (M, P) + res (M, k, P) (r = correction * r(z), res =
-        x_i - correction * r(z_i)), neighbour distances d (M, k): means (M, K, P) (unfound
-        modes at `fallback` (M, P), the regression), raw mass (M, K), found, the samples'
-        geometric median (M, P)."""
+        x_i - correction * r(z_i)), neighbour distances d (M, k), the samples' leg orders
+        legs (M, k) (None: none known): means (M, K, P) (unfound modes at `fallback` (M,
+        P), the regression; the top one moved toward the geometric median of its order's
+        samples), raw mass (M, K), found, and the point answers (M, P) (the top mode moved
+        toward the median of all samples: the top mode itself without leg orders)."""
         cfg = self.cfg
         samples = r[:, None, :] + res
         gram = sample_gram(res)  # = the samples' Gram: distances do not see the shift r
         radius = cfg.mode_radius * self.residual_scale_
         u = _bandwidth_units(d)
-        C, mass, found = gram_modes(gram, np.exp(u / -(cfg.weight_scale**2)), radius, cfg.n_modes)
+        w = np.exp(u / -(cfg.weight_scale**2))
+        C, mass, found, orders = gram_modes(gram, w, radius, cfg.n_modes, legs=legs)
         order = np.argsort(-mass, axis=1, kind="stable")  # most massive mode first
         rows = np.arange(len(order))[:, None]
         C, mass, found = C[rows, order], mass[rows, order], found[rows, order]
         start = np.where(found[:, :1], C[:, 0], 1.0 / C.shape[2])
-        median = gram_geometric_median(gram, np.exp(u / -(cfg.median_scale**2)), start)
+        wm = np.exp(u / -(cfg.median_scale**2))
+        median = gram_geometric_median(gram, wm, start)
         both = np.matmul(np.concatenate([C, median[:, None]], axis=1), samples)  # (M, K+1, P)
         means = np.where(found[:, :, None], both[:, :-1], fallback[:, None, :])
-        gm = both[:, -1]
         # Mode 0 moves toward the geometric median by at most median_step radii, so it stays
         # a point of the most probable mode when the modes are equally heavy.
-        step = gm - means[:, 0]
         lim = cfg.median_step * radius
-        norm = np.sqrt((step * step).sum(axis=1, keepdims=True))
-        means[:, 0] += step * np.minimum(1.0, lim / np.maximum(norm, 1e-12))
-        return means, mass, found, gm
+        top = means[:, 0].copy()
+        point = _step_toward(top, both[:, -1], lim)
+        means[:, 0] = point
+        if legs is not None and np.any(legs != 0):
+            # the density's top mode: toward the median of its own order's samples only
+            o = orders[rows[:, 0], order[:, 0]]
+            wo = wm * ((legs == 0) | (legs == o[:, None]))
+            own = gram_geometric_median(gram, wo, start)
+            means[:, 0] = _step_toward(top, np.matmul(own[:, None], samples)[:, 0], lim)
+        return means, mass, found, point
 
     def _fall_back(
         self, top: NDArray[np.float64], r: NDArray[np.float64], d1: NDArray[np.float64]
@@ -795,13 +927,15 @@ class RefinedMixture:
         self, Z: NDArray[np.float64]
     ) -> tuple[DensityBatch, NDArray[np.float64]]:
         """estimate(Z) and point_estimate(Z) from one pass."""
-        b, r, d1 = self._estimate(Z)
-        return b, self._fall_back(b.means[:, 0], r, d1)
+        b, r, d1, point = self._estimate(Z)
+        return b, self._fall_back(point, r, d1)
 
     def _estimate(
         self, Z: NDArray[np.float64]
-    ) -> tuple[DensityBatch, NDArray[np.float64], NDArray[np.float64]]:
-        """estimate(Z), the regressions r(z) (M, P) and the nearest distances d1 (M,)."""
+    ) -> tuple[DensityBatch, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """estimate(Z), the regressions r(z) (M, P), the nearest distances d1 (M,) and the
+        top modes moved toward all samples' median (M, P) (the point answers before the
+        fallback; the density's top modes without leg orders)."""
         self._check_fitted()
         Z1 = np.asarray(Z)
         D = self.basis_.shape[1]
@@ -812,9 +946,10 @@ class RefinedMixture:
             r, score = self._kernel_outputs(S)
         d, idx = self._nearest(S, self.cfg.n_neighbors)
         cfg = self.cfg
-        means, mass = kernels.refined_modes(
+        means, mass, point = kernels.refined_modes(
             self.correction_ * r,
             self._res,
+            self._legs,
             kernels.arg(idx, np.int64),
             kernels.arg(d, np.float64),
             r,
@@ -836,7 +971,7 @@ class RefinedMixture:
             float(self.u_range_[1]),
             kernels.arg(self.presence_coef_, np.float64),
         )
-        return DensityBatch(w, means, self.noise_, presence), r, d[:, 0]
+        return DensityBatch(w, means, self.noise_, presence), r, d[:, 0], point
 
     def _head_one(
         self, z: NDArray[np.float64]
@@ -857,7 +992,9 @@ class RefinedMixture:
         S = self._features(Z)
         r, score = self._kernel_outputs(S)
         d, idx = self._nearest(S, self.cfg.n_neighbors)
-        means, mass, _, _ = self._modes(self.correction_ * r, self._res[idx], d, r)
+        means, mass, _, _ = self._modes(
+            self.correction_ * r, self._res[idx], d, r, self._legs_at(idx)
+        )
         w = _temper(mass, self._temperature(d[:, 0]))
         return DensityBatch(w, means, self.noise_, self._presence(score, d[:, 0]))
 
@@ -906,6 +1043,7 @@ class RefinedMixture:
         "presence_coef_",
         "presence_dual_",
         "fallback_",
+        "leg_offsets_",
     )
     _SCALARS = (
         "correction_",
@@ -929,6 +1067,9 @@ class RefinedMixture:
         arrays = dict(arrays)
         # a model saved before the top mode's fallback existed: none (its behaviour then)
         arrays.setdefault(prefix + "fallback", np.array(FALLBACK_OFF))
+        # a model saved before leg orders existed: none (its behaviour then, see legs)
+        if prefix + "memory" in arrays:
+            arrays.setdefault(prefix + "leg_offsets", np.zeros(len(arrays[prefix + "memory"])))
         st = read_state(arrays, prefix, (*cls._ARRAYS, *cls._SCALARS, "config"), "refined model")
         self = cls(config_from_json(RefineConfig, st.pop("config"), "refined model"))
         for k in cls._ARRAYS:
@@ -957,6 +1098,7 @@ class RefinedMixture:
             "presence_coef": (self.presence_coef_, (4,)),
             "presence_dual": (self.presence_dual_, (B,)),
             "fallback": (self.fallback_, (2,)),
+            "leg_offsets": (self.leg_offsets_, (self.memory_.shape[0],)),
         }
         for name, (a, shape) in want.items():
             if a.shape != shape:
@@ -985,6 +1127,18 @@ def _check_fit_inputs(
     if g.shape != (n,):
         raise ShapeError(f"groups must be an array of shape ({n},), got {g.shape}")
     return Z, X, np.unique(g, return_inverse=True)[1].ravel()
+
+
+def _check_leg_offsets(offsets: object, n: int) -> NDArray[np.float64]:
+    """Validated leg-order offsets (n,) (zeros: none given)."""
+    if offsets is None:
+        return np.zeros(n)
+    a = np.asarray(offsets, dtype=np.float64)
+    if a.shape != (n,):
+        raise ShapeError(f"leg_offsets must be an array of shape ({n},), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ShapeError(f"leg_offsets {a.shape} holds NaN or inf entries")
+    return a
 
 
 def _neighbour_residuals(

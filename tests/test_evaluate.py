@@ -46,8 +46,10 @@ def test_eval_table_on_a_small_dataset(small_model_path, small_dataset, small_co
             assert r["mm_best"] <= r["mm_top"] + 1e-9
     nn = methods["nearest neighbour"]["C"]  # C is a subset of train: NN finds itself
     assert nn["rms_top"] < 1e-6
+    assert abs(nn["stride_top"] - 1.0) < 1e-6  # its feet as far apart as the truth's
+    assert all(0.0 < r["stride_top"] < 3.0 for per in methods.values() for r in per.values())
     text = format_table(report)
-    assert "paper (its own data)" in text and "kernel ridge" in text
+    assert "paper (its own data)" in text and "kernel ridge" in text and "stride" in text
     pr = report["presence"]
     assert 0.0 <= pr["auc"] <= 1.0 and 0.0 <= pr["tpr_at_fpr5"] <= 1.0
     assert {"whole", "cut by a border", "non-human blobs"} <= set(pr["mean_presence"])

@@ -256,9 +256,11 @@ def test_presence_rejects_fragments_near_the_human_manifold() -> None:
     assert np.mean(m.presence(fragments(Zq)) < 0.5) > 0.9
 
 
-def _direct_modes(samples, w, radius, n_modes, iters=2):
-    """neighbour_modes written in pose space (the definition), one query at a time."""
+def _direct_modes(samples, w, radius, n_modes, iters=2, legs=None):
+    """neighbour_modes written in pose space (the definition), one query at a time; with
+    leg orders legs (k,), a mode's samples are those of its order and the dead zone (0)."""
     k, P = samples.shape
+    legs = np.zeros(k, int) if legs is None else legs
     alive = np.ones(k, bool)
     means, mass = np.zeros((n_modes, P)), np.zeros(n_modes)
     for q in range(n_modes):
@@ -269,11 +271,14 @@ def _direct_modes(samples, w, radius, n_modes, iters=2):
         dens = np.where(alive, G @ (w * alive), -1.0)
         seed = int(np.argmax(dens))
         g = G[seed] * w * alive
+        order = legs[seed] or (1 if g[legs > 0].sum() >= g[legs < 0].sum() else -1)
+        own = alive & ((legs == 0) | (legs == order))
+        g = G[seed] * w * own
         mu = g @ samples / g.sum()
         for _ in range(iters):
-            gg = np.exp(-0.5 * np.sum((samples - mu) ** 2, axis=1) / radius**2) * w * alive
+            gg = np.exp(-0.5 * np.sum((samples - mu) ** 2, axis=1) / radius**2) * w * own
             mu = gg @ samples / gg.sum()
-        member = (np.sum((samples - mu) ** 2, axis=1) < 4 * radius**2) & alive
+        member = (np.sum((samples - mu) ** 2, axis=1) < 4 * radius**2) & own
         member[seed] = True
         means[q], mass[q] = mu, w[member].sum()
         alive &= ~member
@@ -361,3 +366,124 @@ def test_model_saved_before_the_fallback_loads_without_it(fitted) -> None:
 
     assert old.fallback_.tolist() == list(FALLBACK_OFF)
     assert old.estimate(Z[:5]).means.shape == m.estimate(Z[:5]).means.shape
+
+
+def _opposite_orders(M: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per query, 40 samples in 6-D: two groups of opposite leg order (stride coordinate 0
+    at +1 or -1: left or right foot ahead) closer than two mode radii (2), so a mean-shift
+    over both merges them; a few feet-together samples (order 0) near the middle."""
+    rng = np.random.default_rng(seed)
+    legs = rng.choice(np.array([-1, 1], np.int8), (M, 40), p=[0.4, 0.6])
+    legs[:, :3] = 0
+    samples = 0.1 * rng.normal(size=(M, 40, 6))
+    samples[..., 0] += legs
+    samples += 5.0
+    return samples, rng.uniform(0.5, 1.0, (M, 40)), legs
+
+
+def test_opposite_leg_orders_give_two_modes_with_the_full_stride() -> None:
+    """Issue 10.2/10.6: neighbours of both leg orders averaged put the feet together; with
+    leg orders each order is its own mode, at its full stride, with its own mass."""
+    samples, w, legs = _opposite_orders(8, 20)
+    mixed, mass0, _ = neighbour_modes(samples, w, 2.0, 4)
+    assert np.all(np.abs(mixed[:, 0, 0] - 5.0) < 0.6)  # one mode, the strides averaged
+    assert np.all(mass0[:, 0] > 0.95 * w.sum(axis=1))
+    means, mass, found = neighbour_modes(samples, w, 2.0, 4, legs=legs)
+    top2 = means[:, :2, 0] - 5.0  # the stride coordinate of the two heaviest modes
+    assert np.all(np.abs(top2) > 0.8) and np.all(np.abs(top2) < 1.1)  # (the dead zone: 0)
+    assert np.all(np.sign(top2[:, 0]) == -np.sign(top2[:, 1]))
+    for m in range(8):
+        order = np.sign(top2[m]).astype(int)
+        for q in range(2):
+            share = w[m, legs[m] == order[q]].sum()
+            assert share - 1e-9 <= mass[m, q] <= share + w[m, legs[m] == 0].sum() + 1e-9
+        ref_means, ref_mass = _direct_modes(samples[m], w[m], 2.0, 4, legs=legs[m])
+        np.testing.assert_allclose(mass[m], ref_mass, rtol=1e-9)
+        np.testing.assert_allclose(means[m][found[m]], ref_means[found[m]], atol=1e-9)
+
+
+def _leg_data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A pose (n, 3) = x(t) + s 0.35 V with an order s = +-1 (feet ahead) that the
+    descriptor of t does not show: the two orders are closer than two mode radii."""
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(-1, 1, (n, 2))
+    s = rng.choice([-1.0, 1.0], n)
+    X = branch(t) + 0.35 * s[:, None] * V + 0.03 * rng.standard_normal((n, 3))
+    return histograms(t, rng), X, s * 0.35 * np.linalg.norm(V), branch(t)
+
+
+def test_fitted_leg_orders_keep_the_stride_in_the_density() -> None:
+    from dataclasses import replace
+
+    Z, X, offsets, _ = _leg_data(1500, 21)
+    Zq, _, _, base = _leg_data(300, 22)
+    assert RefineConfig().legs == "off"  # the default (see RefineConfig)
+    cfg = replace(SMALL, mode_radius=4.0, median_step=0.0, legs="split")  # the orders merge
+    legs = RefinedMixture(cfg).fit(Z, X, leg_offsets=offsets)
+    none = RefinedMixture(cfg).fit(Z, X)
+    assert legs.has_leg_orders and not none.has_leg_orders
+    u = V / np.linalg.norm(V)
+    full = 0.35 * np.linalg.norm(V)
+    b, b0 = legs.estimate(Zq), none.estimate(Zq)
+    along = np.abs((b.means[:, :2] - base[:, None]) @ u)  # the two top modes' "stride"
+    assert np.all(np.median(along, axis=0) > 0.8 * full)
+    assert np.median(np.abs((b0.means[:, 0] - base) @ u)) < 0.3 * full  # averaged
+    assert np.mean(b.weights[:, 1] > 0.2) > 0.8  # the other order: a mode of its own
+    # the point answer moves toward all samples' median, the density's top mode toward its
+    # order's; the compiled modes equal the NumPy formulation, with and without leg orders
+    for m in (legs, none):
+        m.cfg = replace(m.cfg, median_step=2.0)
+        fast, ref = m.estimate(Zq), m.estimate_numpy(Zq)
+        np.testing.assert_allclose(fast.means, ref.means, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(fast.weights, ref.weights, rtol=0, atol=1e-12)
+        S = m._features(Zq)
+        r = m._kernel_outputs(S)[0]
+        d, idx = m._nearest(S, m.cfg.n_neighbors)
+        point = m._modes(m.correction_ * r, m._res[idx], d, r, m._legs_at(idx))[3]
+        np.testing.assert_allclose(m.point_estimate(Zq), point, rtol=0, atol=1e-9)
+    assert np.abs(legs.point_estimate(Zq) - legs.estimate(Zq).means[:, 0]).max() > 0.05
+    np.testing.assert_array_equal(none.point_estimate(Zq), none.estimate(Zq).means[:, 0])
+    # legs = "off" on the same fit: no leg orders
+    off = RefinedMixture.from_arrays(legs.to_arrays("r."), "r.")
+    off.cfg = replace(off.cfg, legs="off")
+    off._prepare()
+    assert not off.has_leg_orders
+    zeroed = RefinedMixture.from_arrays(legs.to_arrays("r."), "r.")
+    zeroed.leg_offsets_ = np.zeros_like(zeroed.leg_offsets_)
+    zeroed._prepare()
+    np.testing.assert_array_equal(off.estimate(Zq).means, zeroed.estimate(Zq).means)
+    # saved and loaded: the same answers; a model saved before leg orders has none
+    back = RefinedMixture.from_arrays(legs.to_arrays("r."), "r.")
+    np.testing.assert_allclose(back.estimate(Zq).means, legs.estimate(Zq).means, atol=1e-4)
+    old = {k: v for k, v in legs.to_arrays("r.").items() if k != "r.leg_offsets"}
+    assert not RefinedMixture.from_arrays(old, "r.").has_leg_orders
+    with pytest.raises(ShapeError, match="leg_offsets"):
+        RefinedMixture(cfg).fit(Z, X, leg_offsets=offsets[:-1])
+
+
+def test_leg_labels_dead_zone() -> None:
+    from mocapcam.refine import leg_labels
+
+    lab = leg_labels(np.array([-300.0, -10.0, 0.0, 5.0, 200.0, 250.0]), 0.1)
+    assert lab.tolist() == [-1, 0, 0, 0, 1, 1]
+    assert leg_labels(np.zeros(4), 0.1).tolist() == [0, 0, 0, 0]
+    with pytest.raises(ConfigError):
+        RefineConfig(legs="both")
+
+
+def test_leg_offsets_sign_is_the_trackers_leg_order() -> None:
+    from mocapcam.model import PoseModel
+    from mocapcam.refine import leg_offsets
+    from mocapcam.tracker import leg_order
+
+    model = PoseModel.load()
+    reg = model.regressor
+    rows = np.arange(0, len(reg.memory_), 50)  # across the training clips
+    X = reg.residuals_[rows].astype(np.float64) + reg.correction_ * reg.regress_rows(
+        reg.memory_[rows].astype(np.float64)
+    )
+    off = leg_offsets(model.pose_space, X)
+    assert np.all(np.abs(off) < 1500) and np.quantile(np.abs(off), 0.5) > 30  # mm
+    np.testing.assert_array_equal(off > 0, leg_order(model.pose_space, X))
+    if reg.has_leg_orders:  # the bundled model's stored offsets are these poses'
+        np.testing.assert_allclose(reg.leg_offsets_[rows], off, atol=1.0)
