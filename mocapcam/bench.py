@@ -231,6 +231,21 @@ def _rerun_sink(rrd: Path, model: PoseModel, cfg: Config, video: Path, size):
     )
 
 
+def _prime_cpu(path: Path, model: PoseModel, cfg: Config, frames: int) -> float:
+    """CPU seconds of `Pipeline.prime` for a run of the first `frames` frames of `path`
+    (what `mocapcam run video --max-frames frames` primes from), kernels already loaded:
+    a fixed cost of the N-frame command that its 1-frame run, which primes from its one
+    frame, does not show."""
+    from .pipeline import Pipeline
+    from .sources import open_source
+
+    source = open_source("video", str(path), max_frames=frames)
+    pipe = Pipeline(model, cfg, seed=0)
+    t0 = time.process_time()
+    pipe.prime(source)
+    return time.process_time() - t0
+
+
 def _whole_command(path: Path, frames: int, out: Path) -> Measure:
     """`mocapcam run video PATH --out OUT --max-frames N` in a child process on this core:
     wall time and the child's CPU time, start-up (imports, model load) included."""
@@ -374,6 +389,7 @@ def run_bench(
         steady = _pipeline(video, model, cfg, WARMUP_FRAMES, Path(tmp) / "warm2.rrd")
         once = max(warm.cpu_s - steady.cpu_s, 0.0)
         commands = []
+        primes: dict[str, float] = {}
         for label, path in (("720p", video), ("480p", v480)):
             rrd = Path(tmp) / f"{label}.rrd"
             dec = _decode_only(path, frames)
@@ -388,6 +404,7 @@ def run_bench(
                 many = _whole_command(looped, command_frames, Path(tmp) / f"{label}-many.rrd")
                 dec_long = _decode_only(looped, command_frames)
                 commands.append((label, one, many, dec_long))
+                primes[label] = _prime_cpu(looped, model, cfg, command_frames)
             for clock, get in (("wall", "fps"), ("cpu", "cpu_fps")):
                 d, p, f, c = (getattr(m, get) for m in (dec, bare, full, cmd))
                 lines.append(
@@ -414,6 +431,11 @@ def run_bench(
     )
     if commands:
         lines += ["", _command_table(commands)]
+        lines.append(
+            f"priming in the {command_frames}-frame command (in-process, kernels loaded): "
+            + ", ".join(f"{k} {v:.2f} s CPU" for k, v in primes.items())
+            + " (up to 20 s of the clip decoded once more): fixed, but counted in 'steady'"
+        )
     lines.append("")
     lines.extend(_training_side(model))
     lines.append("")
