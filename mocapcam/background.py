@@ -1146,6 +1146,123 @@ def _ghost_energies_opencv(
     return ef, eb
 
 
+@njit("Tuple((float32[:, ::1], float32[:, ::1]))(uint8[:, :, ::1], int64)", **_NJIT)
+def _lasting(stack, tol):  # pragma: no cover - compiled
+    """`_RunningGaussian.prime`'s background in one pass (its NumPy formulation:
+    `_lasting_numpy`, equal to the bit): stack (k, h, 3w) BGR rows of the k samples ->
+    (mean (h, 3w) float32 BGR rows, mean deviation (h, w) float32). Per pixel each pair's
+    agreement (largest channel difference <= tol) is computed once (it is symmetric:
+    k (k - 1) / 2 comparisons instead of the formulation's k^2 full-image passes), with
+    each sample's first and last agreeing sample and its support on the way."""
+    k, h, w3 = stack.shape
+    w = w3 // 3
+    mean = np.empty((h, w3), np.float32)
+    dev = np.empty((h, w), np.float32)
+    P = np.empty((k, 3, w), np.int32)  # one row of every sample, planar
+    first = np.empty((k, w), np.int32)
+    last = np.empty((k, w), np.int32)
+    support = np.empty((k, w), np.int32)
+    half = k // 2
+    t = np.int32(tol)
+    for y in range(h):
+        for i in range(k):
+            row = stack[i, y]
+            for x in range(w):
+                P[i, 0, x], P[i, 1, x], P[i, 2, x] = row[3 * x], row[3 * x + 1], row[3 * x + 2]
+                first[i, x], last[i, x], support[i, x] = i, i, 1
+        # each pair once, along the row (vectorised): i ascends, so the first agreeing i
+        # of j is the smallest; j ascends, so the last agreeing j of i is the largest
+        for i in range(k):
+            bi, gi, ri = P[i, 0], P[i, 1], P[i, 2]
+            si, li = support[i], last[i]
+            for j in range(i + 1, k):
+                bj, gj, rj = P[j, 0], P[j, 1], P[j, 2]
+                sj, fj = support[j], first[j]
+                miss = np.int32(i + k)
+                for x in range(w):
+                    d = max(abs(bj[x] - bi[x]), abs(gj[x] - gi[x]), abs(rj[x] - ri[x]))
+                    ok = np.int32(d <= t)
+                    si[x] += ok
+                    sj[x] += ok
+                    li[x] = max(li[x], ok * np.int32(j))
+                    fj[x] = min(fj[x], miss - ok * np.int32(k))
+        for x in range(w):
+            # the winner: the longest steady span (ties: the largest support, then the
+            # first sample)
+            top, choice = -1, 0
+            for i in range(k):
+                span = last[i, x] - first[i, x]
+                score = span * (k + 1) + support[i, x]
+                if 2 * support[i, x] < span + 1:
+                    score = -1
+                if score > top:
+                    top, choice = score, i
+            # the first sample wherever its value is seen in the second half (or none won)
+            late = False
+            for j in range(half, k):
+                d = max(
+                    abs(P[j, 0, x] - P[0, 0, x]),
+                    abs(P[j, 1, x] - P[0, 1, x]),
+                    abs(P[j, 2, x] - P[0, 2, x]),
+                )
+                late = late or d <= t
+            if late or top < 0:
+                choice = 0
+            sb = sg = sr = sd = n = 0
+            mb, mg, mr = P[choice, 0, x], P[choice, 1, x], P[choice, 2, x]
+            for j in range(k):
+                pb, pg, pr = P[j, 0, x], P[j, 1, x], P[j, 2, x]
+                d = max(abs(pb - mb), abs(pg - mg), abs(pr - mr))
+                if d <= t:
+                    sb += pb
+                    sg += pg
+                    sr += pr
+                    sd += d
+                    n += 1
+            n = max(n, 1)
+            mean[y, 3 * x] = np.float32(sb / n)
+            mean[y, 3 * x + 1] = np.float32(sg / n)
+            mean[y, 3 * x + 2] = np.float32(sr / n)
+            dev[y, x] = np.float32(sd / n)
+    return mean, dev
+
+
+def _lasting_numpy(
+    stack: NDArray[np.uint8], tol: int
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """The NumPy formulation of `_lasting` (its reference in the tests): stack (k, h, w, 3)
+    -> (mean (h, w, 3) float32, dev (h, w) float32)."""
+    S = stack.astype(np.int16)
+    k = len(S)
+    best = np.full(S.shape[1:3], -1, np.int32)
+    pick = np.zeros(S.shape[1:3], np.int16)
+    agree = np.empty((k, *S.shape[1:3]), bool)
+    for i in range(k):
+        for j in range(k):  # (k, h, w); sample i agrees with itself
+            agree[j] = _agrees(stack[i], stack[j], tol)
+        first = agree.argmax(axis=0).astype(np.int32)
+        last = (k - 1) - agree[::-1].argmax(axis=0).astype(np.int32)
+        support = np.count_nonzero(agree, axis=0).astype(np.int32)
+        score = (last - first) * (k + 1) + support
+        # only a steady value (agreeing in at least half of its time span) can be the
+        # scene: a person walking through gives shifting values
+        score[2 * support < last - first + 1] = -1
+        better = score > best
+        best[better] = score[better]
+        pick[better] = i
+    # the first sample is the scene wherever its value is still seen in the second half
+    # of the clip (an empty start); elsewhere something stood there only at the start
+    first_seen_late = (np.abs(S[k // 2 :] - S[0]).max(axis=3) <= tol).any(axis=0)
+    pick[first_seen_late | (best < 0)] = 0
+    mode = np.take_along_axis(S, pick[None, :, :, None].astype(np.intp), axis=0)[0]
+    d = np.abs(S - mode).max(axis=3)
+    close = d <= tol
+    n = np.maximum(close.sum(axis=0), 1)[:, :, None]
+    mean = ((S * close[..., None]).sum(axis=0) / n).astype(np.float32)
+    dev = ((d * close).sum(axis=0) / n[:, :, 0]).astype(np.float32)
+    return mean, dev
+
+
 class _RunningGaussian:
     """One Gaussian per pixel: mean (h, w, 3) and mean absolute deviation (h, w) of the
     largest channel difference, float32, learned by exponential forgetting
@@ -1179,34 +1296,12 @@ class _RunningGaussian:
         the scene (an empty start; a walk towards the camera covers the middle of the
         picture in most samples, which would defeat a median or a mode).
         """
-        S = stack.astype(np.int16)
-        k = len(S)
-        best = np.full(S.shape[1:3], -1, np.int32)
-        pick = np.zeros(S.shape[1:3], np.int16)
-        agree = np.empty((k, *S.shape[1:3]), bool)
-        for i in range(k):
-            for j in range(k):  # (k, h, w); sample i agrees with itself
-                agree[j] = _agrees(stack[i], stack[j], tol)
-            first = agree.argmax(axis=0).astype(np.int32)
-            last = (k - 1) - agree[::-1].argmax(axis=0).astype(np.int32)
-            support = np.count_nonzero(agree, axis=0).astype(np.int32)
-            score = (last - first) * (k + 1) + support
-            # only a steady value (agreeing in at least half of its time span) can be the
-            # scene: a person walking through gives shifting values
-            score[2 * support < last - first + 1] = -1
-            better = score > best
-            best[better] = score[better]
-            pick[better] = i
-        # the first sample is the scene wherever its value is still seen in the second half
-        # of the clip (an empty start); elsewhere something stood there only at the start
-        first_seen_late = (np.abs(S[k // 2 :] - S[0]).max(axis=3) <= tol).any(axis=0)
-        pick[first_seen_late | (best < 0)] = 0
-        mode = np.take_along_axis(S, pick[None, :, :, None].astype(np.intp), axis=0)[0]
-        d = np.abs(S - mode).max(axis=3)
-        close = d <= tol
-        n = np.maximum(close.sum(axis=0), 1)[:, :, None]
-        self.mean = ((S * close[..., None]).sum(axis=0) / n).astype(np.float32)
-        self.dev = ((d * close).sum(axis=0) / n[:, :, 0]).astype(np.float32)
+        k, h, w = stack.shape[:3]
+        # compiled (`_lasting`): 40 samples at 320 x 180 cost ~0.45 s CPU in the NumPy
+        # formulation (`_lasting_numpy`), the bulk of a file's priming
+        mean, dev = _lasting(np.ascontiguousarray(stack).reshape(k, h, -1), int(tol))
+        self.mean = mean.reshape(h, w, 3)
+        self.dev = dev
         self._refresh()
 
     def detect(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
@@ -1519,8 +1614,10 @@ class BackgroundSubtractor:
         if not imgs:
             return
         stack = np.stack(imgs)
-        med = np.median(stack, axis=0).astype(np.uint8)
-        self._ref = med[2::8, 2::8].astype(np.float32) + 1.0
+        # the reference grid of the gain compensation: the median on the grid's pixels
+        # only ("gaussian": nothing else uses it; 40 samples at 320 x 180: 0.6 ms, not 40)
+        grid = np.median(stack[:, 2::8, 2::8], axis=0).astype(np.uint8)
+        self._ref = grid.astype(np.float32) + 1.0
         if self._gauss is not None:
             if self.cfg.gain_compensation:
                 stack = np.stack([self._compensate(im) for im in imgs])
@@ -1531,6 +1628,7 @@ class BackgroundSubtractor:
             self.gain = 1.0
             self.frames_seen = max(self.frames_seen, self.cfg.warmup_frames, len(imgs))
             return
+        med = np.median(stack, axis=0).astype(np.uint8)
         grow = _ellipse(7)
         for k, im in enumerate(imgs):
             if self.cfg.gain_compensation:

@@ -441,38 +441,91 @@ class VideoSource:
             cap.release()
 
     def sample_frames(self, n: int, span_s: float = 20.0) -> list[NDArray[np.uint8]]:
-        """Up to `n` frames spread evenly over the first `span_s` seconds of the file (all
-        of it when shorter; `max_frames` respected), for a background estimated before the
-        run (`BackgroundSubtractor.prime`). Decodes that span once, sequentially (cheaper
-        than seeking n times in H.264, which decodes from the previous keyframe each time).
-        `iter_sample_frames` yields the same frames one at a time (bounded memory).
-        """
-        return list(self.iter_sample_frames(n, span_s))
+        """Up to `n` BGR frames spread evenly over the first `span_s` seconds of the file
+        (all of it when shorter; `max_frames` respected), for a background estimated before
+        the run (`BackgroundSubtractor.prime`): the images of `iter_sample_frames`."""
+        return [f.image for f in self.iter_sample_frames(n, span_s)]
 
-    def iter_sample_frames(self, n: int, span_s: float = 20.0) -> Iterator[NDArray[np.uint8]]:
-        """`sample_frames` as a generator: a consumer that reduces each frame as it comes
-        (the background's priming resizes it to its processing scale) never holds n
-        full-size frames (40 at 720p = 110 MB)."""
+    def _sample_indices(self, n: int, span_s: float) -> list[int]:
         span = round(span_s * self.fps)
         total = self.frame_count or span
         if self.max_frames is not None:
             total = min(total, self.max_frames)
         total = min(total, span)
         if n <= 0 or total <= 0:
+            return []
+        return sorted(set(np.linspace(0, total - 1, min(n, total)).round().astype(int).tolist()))
+
+    def iter_sample_frames(self, n: int, span_s: float = 20.0) -> Iterator[Frame]:
+        """`sample_frames` as a generator of `Frame`s: a consumer that reduces each frame as
+        it comes (the background's priming takes it at its processing scale, from the YUV
+        planes with PyAV) never holds n full-size frames (40 at 720p = 110 MB). Decodes the
+        span once, sequentially (cheaper than seeking n times in H.264, which decodes from
+        the previous keyframe each time). With PyAV the frames nothing refers to are not
+        decoded unless wanted (FFmpeg's skip_frame "NONREF", set per packet: 274 of the
+        shared clip's 401 frames are decoded, 0.56 -> 0.35 s CPU against OpenCV's grab of
+        every frame): the same frames as a full decode."""
+        want = self._sample_indices(n, span_s)
+        if not want:
             return
-        want = set(np.linspace(0, total - 1, min(n, total)).round().astype(int).tolist())
-        last = max(want)
+        if self.decoder == "pyav":
+            yield from self._av_samples(want)
+            return
+        wanted, last = set(want), want[-1]
         cap = self._open()
         try:
             for i in range(last + 1):
                 if not cap.grab():  # grab: decoded, but not converted to BGR
                     break
-                if i in want:
+                if i in wanted:
                     ok, image = cap.retrieve()
                     if ok and image is not None and image.shape[:2] == self.size[::-1]:
-                        yield image
+                        yield Frame(index=i, time_ns=round(i / self.fps * 1e9), image=image)
         finally:
             cap.release()
+
+    def _av_samples(self, want: list[int]) -> Iterator[Frame]:
+        """The frames at the indices `want` (sorted), decoding of the others only what the
+        wanted ones need: each packet's position comes from its presentation time before
+        it is decoded, and a packet that is not wanted is decoded with FFmpeg's skip_frame
+        "NONREF" (a frame nothing refers to is not decoded at all; the reference frames
+        are, fully, so every wanted frame is the one a full decode gives)."""
+        av = _import_av()
+        container, stream = self._open_av()
+        ctx = stream.codec_context
+        shared = _AvStream()
+        base = stream.start_time or 0
+        tb = float(stream.time_base) if stream.time_base else 0.0
+        size = (self.size[1], self.size[0])
+        wanted, last, found, count = set(want), want[-1], 0, 0
+
+        def position(pts: int | None, fallback: int) -> int:
+            return round((pts - base) * tb * self.fps) if pts is not None and tb else fallback
+
+        try:
+            for packet in container.demux(stream):
+                if packet.size and packet.pts is not None and tb:
+                    ctx.skip_frame = "DEFAULT" if position(packet.pts, 0) in wanted else "NONREF"
+                else:  # no position known (or the flush at the end): decode it
+                    ctx.skip_frame = "DEFAULT"
+                try:
+                    decoded = packet.decode()
+                except av.FFmpegError:
+                    continue  # a damaged frame: not a sample
+                for f in decoded:
+                    i = position(f.pts, count)
+                    count += 1
+                    if i in wanted and (int(f.height), int(f.width)) == size:
+                        shared.check(f)
+                        t_ns = round(i / self.fps * 1e9)
+                        yield Frame(index=i, time_ns=t_ns, picture=_AvPicture(f, shared))
+                        found += 1
+                    if found == len(wanted) or i > last:
+                        return
+        except (av.FFmpegError, OSError):
+            return  # a damaged container: the samples before the damage
+        finally:
+            container.close()
 
 
 class CameraSource:

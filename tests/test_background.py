@@ -956,3 +956,38 @@ def test_decoder_frames_give_the_masks_of_bgr_frames_without_converting() -> Non
             min(ious),
         )
     assert all(f._image is None for f in fresh)
+
+
+def test_lasting_kernel_equals_its_numpy_formulation() -> None:
+    """The compiled background of the priming (`_lasting`: each pair's agreement once)
+    equals its NumPy formulation (k^2 full-image passes) to the bit: mean and deviation,
+    on samples with persistent values, passers-by and noise, ties included."""
+    from mocapcam.background import _lasting, _lasting_numpy
+
+    rng = np.random.default_rng(11)
+    for k, (h, w) in ((40, (30, 50)), (7, (12, 9)), (1, (4, 4)), (2, (5, 6))):
+        scene = rng.integers(0, 256, (h, w, 3))
+        stack = np.repeat(scene[None], k, axis=0) + rng.integers(-12, 13, (k, h, w, 3))
+        people = rng.random((k, h, w)) < 0.3  # something else passing at random pixels
+        stack[people] = rng.integers(0, 256, (int(people.sum()), 3))
+        stack = stack.clip(0, 255).astype(np.uint8)
+        for tol in (0, 12, 25):
+            mean, dev = _lasting(np.ascontiguousarray(stack).reshape(k, h, -1), tol)
+            ref_mean, ref_dev = _lasting_numpy(stack, tol)
+            assert mean.dtype == dev.dtype == np.float32
+            assert np.array_equal(mean.reshape(h, w, 3), ref_mean), (k, tol)
+            assert np.array_equal(dev, ref_dev), (k, tol)
+
+
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_priming_on_the_shared_clip_equals_the_numpy_choice() -> None:
+    from mocapcam.background import _lasting, _lasting_numpy
+    from mocapcam.sources import VideoSource
+
+    sub = BackgroundSubtractor()
+    frames = VideoSource(VIDEO).iter_sample_frames(40)
+    stack = np.stack([sub._processing_frame(sub._input(f)) for f in frames])
+    k, h = stack.shape[:2]
+    mean, dev = _lasting(stack.reshape(k, h, -1), 25)
+    ref_mean, ref_dev = _lasting_numpy(stack, 25)
+    assert np.array_equal(mean.reshape(ref_mean.shape), ref_mean) and np.array_equal(dev, ref_dev)

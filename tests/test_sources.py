@@ -213,7 +213,7 @@ def test_iter_sample_frames_is_sample_frames_one_at_a_time() -> None:
     assert not isinstance(lazy, list)
     got = list(lazy)
     assert len(got) == len(listed) == 7
-    assert all(np.array_equal(a, b) for a, b in zip(got, listed, strict=True))
+    assert all(np.array_equal(a.image, b) for a, b in zip(got, listed, strict=True))
 
 
 # ------------------------------------------------------------------ PyAV decoder
@@ -282,3 +282,22 @@ def test_opencv_decoder_and_unknown_decoder(tmp_path: Path) -> None:
     (tmp_path / "t.mp4").write_text("not a video")
     with pytest.raises(InputError, match="not a readable video"):
         VideoSource(tmp_path / "t.mp4", decoder="pyav")
+
+
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_priming_samples_skip_the_frames_nothing_needs() -> None:
+    """PyAV's priming samples are the frames at the wanted positions, equal to a full
+    decode's (and to OpenCV's), although the frames nothing refers to and nobody wants
+    are not decoded; the samples are not converted to BGR until asked."""
+    av_src, cv_src = VideoSource(VIDEO), VideoSource(VIDEO, decoder="opencv")
+    want = av_src._sample_indices(40, 20.0)
+    got = list(av_src.iter_sample_frames(40))
+    assert [f.index for f in got] == want and len(want) == 40
+    assert all(f._image is None for f in got) and got[0].shape == (720, 1280)
+    full = {f.index: f for f in VideoSource(VIDEO, max_frames=want[-1] + 1)}
+    cv_got = list(cv_src.iter_sample_frames(40))
+    assert [f.index for f in cv_got] == want
+    for a, b in zip(got, cv_got, strict=True):
+        assert np.array_equal(a.image, full[a.index].image) and np.array_equal(a.image, b.image)
+    short = VideoSource(VIDEO, max_frames=30)
+    assert [f.index for f in short.iter_sample_frames(7)] == short._sample_indices(7, 20.0)
