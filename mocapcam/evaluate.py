@@ -63,6 +63,22 @@ class Scorer:
         j = self.space.joints_camera(x)
         return np.linalg.norm(j[:, feet[0]] - j[:, feet[1]], axis=1)
 
+    def leg_order_right(
+        self, x: NDArray[np.float64], x_true: NDArray[np.float64], apart_mm: float = 100.0
+    ) -> dict[str, float]:
+        """{"order_top": % of the frames whose true feet are more than apart_mm apart along
+        the pelvis's forward axis where the answers x (N, P) put the same foot ahead}
+        (refine.leg_offsets; {} without such frames): whether a stride is the right one,
+        not just as long (a side view does not tell the leg orders apart)."""
+        from .refine import leg_offsets
+
+        t = leg_offsets(self.space, x_true)
+        clear = np.abs(t) > apart_mm
+        if not clear.any():
+            return {}
+        same = np.sign(leg_offsets(self.space, x[clear])) == np.sign(t[clear])
+        return {"order_top": float(100 * same.mean())}
+
     def score(
         self,
         H: NDArray[np.float64],
@@ -116,6 +132,7 @@ class Scorer:
             truth = self.feet_apart(x_true)
             if truth is not None and truth.mean() > 0:
                 out["stride_top"] = float(self.feet_apart(x_top).mean() / truth.mean())
+                out.update(self.leg_order_right(x_top, x_true))
         if probabilistic:
             m = np.sum(W > 0.1, axis=1)
             out["m1"] = float(100 * np.mean(m <= 1))
@@ -483,7 +500,9 @@ def format_table(report: dict[str, Any]) -> str:
             "toward the regression and, with leg orders, its step toward both orders' median; "
             "`, modes`: the density's most probable mode, what the "
             "tracker weighs) / most probable / first answer, b4 = best of the top 4; "
-            "stride = mean distance between the feet of top / the truth's; "
+            "stride = mean distance between the feet of top / the truth's; order = % of the "
+            "frames with the true feet > 100 mm apart along the walk where top has the same "
+            "foot ahead; "
             "ECE = expected calibration error of the mode probabilities; ms = inference per "
             "silhouette."
         ),
@@ -492,7 +511,8 @@ def format_table(report: dict[str, Any]) -> str:
     hdr = (
         f"{'method':<32}{'set':>4}{'m=1':>6}{'m=2':>6}{'m>=3':>6}{'RMS top':>9}{'RMS best4':>10}"
         f"{'pa top':>8}{'pa b4':>8}"
-        f"{'geo top':>8}{'geo b4':>8}{'mm top':>8}{'mm b4':>8}{'stride':>7}{'ECE':>6}{'ms':>7}"
+        f"{'geo top':>8}{'geo b4':>8}{'mm top':>8}{'mm b4':>8}{'stride':>7}{'order':>6}"
+        f"{'ECE':>6}{'ms':>7}"
     )
     lines += [hdr, "-" * len(hdr)]
     for lab, row in PAPER.items():
@@ -513,7 +533,8 @@ def format_table(report: dict[str, Any]) -> str:
                 f"{f('pa_top')}{f('pa_best')}"
                 f"{f('geo_top')}{f('geo_best')}"
                 f"{f('mm_top', '{:.0f}')}{f('mm_best', '{:.0f}')}"
-                f"{f('stride_top', '{:.2f}', 7)}{f('ece', '{:.2f}', 6)}"
+                f"{f('stride_top', '{:.2f}', 7)}{f('order_top', '{:.0f}', 6)}"
+                f"{f('ece', '{:.2f}', 6)}"
                 f"{f('ms_per_frame', '{:.3f}', 7)}"
             )
     lines += _format_presence(report.get("presence"), report.get("presence_masks", ""))

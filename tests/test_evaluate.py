@@ -47,6 +47,8 @@ def test_eval_table_on_a_small_dataset(small_model_path, small_dataset, small_co
     nn = methods["nearest neighbour"]["C"]  # C is a subset of train: NN finds itself
     assert nn["rms_top"] < 1e-6
     assert abs(nn["stride_top"] - 1.0) < 1e-6  # its feet as far apart as the truth's
+    assert nn["order_top"] == 100.0  # and the same foot ahead
+    assert all(0.0 <= r["order_top"] <= 100.0 for per in methods.values() for r in per.values())
     assert all(0.0 < r["stride_top"] < 3.0 for per in methods.values() for r in per.values())
     text = format_table(report)
     assert "paper (its own data)" in text and "kernel ridge" in text and "stride" in text
