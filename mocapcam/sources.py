@@ -1070,34 +1070,46 @@ _END = object()
 
 class Prefetched:
     """Frames of `frames` read ahead by a thread beside the processing (`depth` at most),
-    started when it is made: decoding (OpenCV releases the GIL) overlaps with the pipeline
-    (and with the background priming) on a second core, so the wall time per frame tends
-    to max(decode, processing) instead of their sum; the CPU time stays the same (plus a
-    little queue traffic). An error of the source is raised in the consumer after the
-    frames before it. `close()` (or leaving its `with` block) stops the thread."""
+    started when it is made: decoding (PyAV and OpenCV release the GIL) overlaps with the
+    pipeline (and with the background priming) on a second core, so the wall time per
+    frame tends to max(decode, processing) instead of their sum. The reader refills in
+    bursts: once the buffer is full it waits until the consumer has taken it down to
+    half, so the two threads hand over the GIL about twice per `depth / 2` frames instead
+    of twice per frame (on one core each hand-over is a thread switch; a queue.Queue per
+    frame cost ~0.2 s CPU per 400 frames). A frame is handed over as soon as it is
+    decoded (no latency for live sources). An error of the source is raised in the
+    consumer after the frames before it. `close()` (or leaving its `with` block) stops
+    the thread."""
 
-    def __init__(self, frames: Any, depth: int = 4) -> None:
-        import queue
+    def __init__(self, frames: Any, depth: int = 8) -> None:
+        import collections
         import threading
 
-        self._q: queue.Queue = queue.Queue(max(int(depth), 1))
-        self._stop = threading.Event()
+        self._depth = max(int(depth), 1)
+        self._low = self._depth // 2
+        self._buf: collections.deque = collections.deque()
+        self._cond = threading.Condition(threading.Lock())
+        self._stop = False
         self._done = False
+        self._reader_waits = self._consumer_waits = False
         self._thread = threading.Thread(
             target=self._read, args=(frames,), name="mocapcam-decode", daemon=True
         )
         self._thread.start()
 
     def _put(self, item: object) -> bool:
-        import queue
-
-        while not self._stop.is_set():
-            try:
-                self._q.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
+        with self._cond:
+            if self._stop:
+                return False
+            self._buf.append(item)
+            if self._consumer_waits:
+                self._cond.notify()
+            if len(self._buf) >= self._depth:
+                self._reader_waits = True
+                while not self._stop and len(self._buf) > self._low:
+                    self._cond.wait()
+                self._reader_waits = False
+            return not self._stop
 
     def _read(self, frames: Any) -> None:
         try:
@@ -1114,7 +1126,14 @@ class Prefetched:
     def __next__(self) -> Frame:
         if self._done:
             raise StopIteration
-        item = self._q.get()
+        with self._cond:
+            while not self._buf:
+                self._consumer_waits = True
+                self._cond.wait()
+                self._consumer_waits = False
+            item = self._buf.popleft()
+            if self._reader_waits and len(self._buf) <= self._low:
+                self._cond.notify()
         if item is _END:
             self._done = True
             raise StopIteration
@@ -1125,7 +1144,9 @@ class Prefetched:
 
     def close(self) -> None:
         self._done = True
-        self._stop.set()
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
         self._thread.join(timeout=5.0)
 
     def __enter__(self) -> Self:
