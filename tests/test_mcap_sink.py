@@ -210,3 +210,37 @@ def test_display_contour_stays_on_the_silhouette_boundary() -> None:
             for x, y in xy]  # fmt: skip
     assert max(dist) <= CONTOUR_TOLERANCE_PX + 1e-3
     assert display_contour(xy[:2]).shape == (2, 2)
+
+
+def test_camera_image_of_decoder_frames_from_their_planes(tmp_path: Path, monkeypatch) -> None:
+    """A PyAV Frame's camera image (the shared 720p clip -> image_max_width 640) comes from
+    its YUV planes (`Frame.small`), without the full BGR conversion (only run.py's first
+    frame is converted), and is the resized BGR frame to JPEG accuracy."""
+    import cv2
+    from conftest import VIDEO
+
+    from mocapcam.config import load_config
+    from mocapcam.run import RunOutputs, run_stream
+    from mocapcam.sources import VideoSource, _AvPicture
+
+    if not VIDEO.exists():
+        pytest.skip("shared video missing")
+    converted = []
+    bgr = _AvPicture.bgr
+
+    def counted(self):
+        converted.append(1)
+        return bgr(self)
+
+    monkeypatch.setattr(_AvPicture, "bgr", counted)
+    out = tmp_path / "v.mcap"
+    cfg = load_config(None)
+    s = run_stream("video", VIDEO, model=None, cfg=cfg, seed=0, max_frames=4,
+                   outputs=RunOutputs(mcap=out, rerun=False))  # fmt: skip
+    assert s.frames == 4 and len(converted) <= 1
+    got = [f.image for f in McapSource(out, topic=TOPIC_IMAGE)]
+    want = [f.image for f in VideoSource(VIDEO, max_frames=4)]
+    assert len(got) == 4
+    for g, w in zip(got, want, strict=True):
+        ref = cv2.resize(w, (640, 360), interpolation=cv2.INTER_AREA).astype(int)
+        assert g.shape == (360, 640, 3) and np.abs(g.astype(int) - ref).mean() < 3.0
