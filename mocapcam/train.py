@@ -409,6 +409,8 @@ def train_from_dataset(
         groups=ds.clip,
         error_fn=angle_error_fn(ds.pose_space),
     )
+    if cfg.refine.legs == "split" and hasattr(regressor, "fit_leg_orders"):
+        regressor.fit_leg_orders(ds.pose_space)  # the memory rows' leg orders (refine.py)
     t3 = time.perf_counter()
     mocap_dir = Path(ds.metadata.get("mocap_dir", ""))
     clips = [mocap_dir / c for c in ds.metadata.get("clips", [])]

@@ -487,3 +487,16 @@ def test_leg_offsets_sign_is_the_trackers_leg_order() -> None:
     np.testing.assert_array_equal(off > 0, leg_order(model.pose_space, X))
     if reg.has_leg_orders:  # the bundled model's stored offsets are these poses'
         np.testing.assert_allclose(reg.leg_offsets_[rows], off, atol=1.0)
+
+
+def test_training_with_split_legs_gives_the_model_its_leg_orders(small_dataset, small_config):
+    """`[refine] legs = "split"`: train_from_dataset fits the memory rows' leg orders (else
+    the split would find none and behave as "off")."""
+    from mocapcam.train import train_from_dataset
+
+    model = train_from_dataset(
+        small_dataset, small_config.with_section("refine", legs="split"), seed=0, progress=False
+    )
+    reg = model.regressor
+    assert reg.leg_offsets_ is not None and len(reg.leg_offsets_) == len(reg.memory_)
+    assert (reg.leg_offsets_ > 0).any() and (reg.leg_offsets_ < 0).any()  # both orders
