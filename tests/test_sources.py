@@ -301,3 +301,48 @@ def test_priming_samples_skip_the_frames_nothing_needs() -> None:
         assert np.array_equal(a.image, full[a.index].image) and np.array_equal(a.image, b.image)
     short = VideoSource(VIDEO, max_frames=30)
     assert [f.index for f in short.iter_sample_frames(7)] == short._sample_indices(7, 20.0)
+
+
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+@pytest.mark.parametrize(
+    ("name", "args", "planar"),
+    [
+        ("yuv444p-odd", ["-c:v", "libx264", "-pix_fmt", "yuv444p", "-vf", "scale=853:479"], True),
+        ("yuv422p", ["-c:v", "libx264", "-pix_fmt", "yuv422p"], True),
+        ("full-range", ["-c:v", "libx264", "-pix_fmt", "yuv420p", "-color_range", "pc"], True),
+        (
+            "bt601",
+            ["-c:v", "libx264", "-pix_fmt", "yuv420p", "-vf", "scale=854:480"]
+            + ["-colorspace", "smpte170m", "-color_primaries", "smpte170m"],
+            True,
+        ),
+        ("mjpeg", ["-c:v", "mjpeg", "-q:v", "3"], True),
+        ("10-bit", ["-c:v", "libx264", "-pix_fmt", "yuv420p10le"], False),
+    ],
+)
+def test_plane_paths_follow_each_format_and_colour_space(
+    tmp_path: Path, name: str, args: list[str], planar: bool
+) -> None:
+    """Frame.small and Frame.guide follow the stream's own conversion (fitted from it) for
+    other 8-bit YUV layouts, ranges and colour spaces, odd sizes too; a format without a
+    plane path (10-bit) falls back to the BGR frame."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    out = tmp_path / f"{name}.{'avi' if name == 'mjpeg' else 'mp4'}"
+    cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-y", "-i", str(VIDEO)]
+    subprocess.run([*cmd, "-frames:v", "6", *args, str(out)], check=True)
+    f = list(VideoSource(out))[4]
+    H, W = f.shape
+    size = (320, round(H * 320 / W))
+    small, guide = f.small(size, "linear"), f.guide(size, "linear")
+    assert (small is not None) == (guide is not None) == planar
+    if not planar:
+        return
+    ref = cv2.resize(f.image, size, interpolation=cv2.INTER_LINEAR).astype(int)
+    d = np.abs(small.astype(int) - ref)
+    assert d.mean() < 0.6 and d.max() <= 6, (d.mean(), d.max())
+    rows, _, lut = guide
+    g = np.abs(lut[rows[:, :W]].astype(int) - cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY))
+    assert g.mean() < 1.5 and g.max() <= 6, (g.mean(), g.max())
