@@ -385,11 +385,12 @@ def _add_eval_directions(sub: argparse._SubParsersAction) -> None:
     ed.add_argument("--only", nargs="+", default=(), help="clip names to run (default: all)")
     ed.add_argument(
         "--suite",
-        choices=("main", "heldout", "fresh"),
+        choices=("main", "tilt", "heldout", "fresh"),
         default="main",
-        help="main: the 9 clips tuned on; heldout: other directions, characters, camera "
-        "heights and a running clip, never tuned on; fresh: a third suite (other "
-        "characters, CMU and held-out Bandai clips, bent turning walks) (default: main)",
+        help="main: the 9 clips tuned on; tilt: 5 of main's clips under a camera tilted 15 "
+        "degrees down, tuned on; heldout: other directions, characters, camera heights and "
+        "a running clip, never tuned on; fresh: a third suite (other characters, CMU and "
+        "held-out Bandai clips, bent turning walks) (default: main)",
     )
     ed.add_argument(
         "--reuse-cached",

@@ -146,8 +146,27 @@ FRESH: tuple[DirectionClip, ...] = (
     ),
 )
 
+#: The tilt suite (tuned on, like main): five of the main suite's clips (the same
+#: directions, mocap clips and characters, deliberately) under a camera tilted 15 degrees
+#: down instead of 4. A heading jump that turns the body about the camera's vertical leans
+#: it by up to 2 tau sin(delta / 2) under a camera tilted tau (issue 10.2, cause 1): main's
+#: 4 degrees barely show it, held out's 12-15 degree clips are not to be tuned on. (The
+#: cached clips were rendered with --seed 1.)
+TILT: tuple[DirectionClip, ...] = (
+    DirectionClip("turning-tilt", (0.0, 180.0), _TURNS, "hana", 15.0),
+    DirectionClip("away-tilt", (-90.0,), _WALKS, "gus", 15.0),
+    DirectionClip("towards-tilt", (90.0,), _WALKS, "hana", 15.0),
+    DirectionClip("diag-towards-right-tilt", (45.0,), _WALKS, "gus", 15.0),
+    DirectionClip("diag-away-left-tilt", (-135.0,), _WALKS, "gus", 15.0),
+)
+
 #: The suites by name (`mocapcam eval-directions --suite`).
-SUITES: dict[str, tuple[DirectionClip, ...]] = {"main": SUITE, "heldout": HELDOUT, "fresh": FRESH}
+SUITES: dict[str, tuple[DirectionClip, ...]] = {
+    "main": SUITE,
+    "tilt": TILT,
+    "heldout": HELDOUT,
+    "fresh": FRESH,
+}
 
 #: A joint moving more than this between consecutive frames is a jump (mm).
 JUMP_MM = 200.0
@@ -658,8 +677,9 @@ def format_directions(r: dict[str, Any]) -> str:
         return "-" if v is None else str(v) if isinstance(v, int) else fmt.format(v)
 
     names = ("tracker", "fixed_lag", "smoothed", "top_mode")
+    w = max([20] + [len(n) + 1 for n in r["clips"]])  # the label column
     head = (
-        f"{'direction':<20}{'frames':>7}{'scored':>7}"
+        f"{'direction':<{w}}{'frames':>7}{'scored':>7}"
         f"{'flip% trk':>10}{'lag':>6}{'smo':>6}{'top':>6}"
         f"{'err mm trk':>11}{'lag':>5}{'smo':>5}{'top':>5}"
         f"{'on/off':>7}{'jumps trk':>10}{'lag':>5}{'smo':>5}{'top':>5}"
@@ -674,7 +694,7 @@ def format_directions(r: dict[str, Any]) -> str:
     def row(label: str, frames: str, c: dict[str, Any]) -> str:
         d = [c.get(n, {}) for n in names]
         return (
-            f"{label:<20}{frames:>7}{c['scored']:>7}"
+            f"{label:<{w}}{frames:>7}{c['scored']:>7}"
             f"{f(d[0].get('flip_pct')):>10}"
             + "".join(f"{f(x.get('flip_pct')):>6}" for x in d[1:])
             + f"{f(d[0].get('err_mm'), '{:.0f}'):>11}"

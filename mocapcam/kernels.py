@@ -1676,3 +1676,57 @@ def fresh_correction_all(
     lt = log_transition(mu, x, dinv, u, logdet, 1.0)
     log_j = diag_gauss_mixture(x, pm, pv, one)[:, 0].copy()
     return fresh_correction(lt, counts, log_j, log_q, eps, f)
+
+
+@njit("float64[:, :, ::1](float64[:, :, ::1], float64, float64[::1], float64[::1])", **_OPTS)
+def turn_upright(states, theta, f, up):  # pragma: no cover - compiled
+    """tracker.turn_upright: states (J, order, P) with the root turned about the pelvis's
+    own up axis (up, pelvis frame; f the forward axis) of the first time slice so that
+    PoseSpace.heading becomes theta (every time slice by the same rotation)."""
+    J, O, P = states.shape
+    out = states.copy()
+    R = np.empty((3, 3))
+    K = np.empty((3, 3))
+    x0 = np.empty((1, P))
+    v, u, vp, w = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    n0, n2 = np.cos(theta), -np.sin(theta)
+    m0, m2 = np.sin(theta), np.cos(theta)
+    for j in range(J):
+        for p in range(P):
+            x0[0, p] = states[j, 0, p]
+        _rotation_6d(x0, 0, 0, R)
+        for i in range(3):
+            v[i] = R[i, 0] * f[0] + R[i, 1] * f[1] + R[i, 2] * f[2]
+            u[i] = R[i, 0] * up[0] + R[i, 1] * up[1] + R[i, 2] * up[2]
+        vu = v[0] * u[0] + v[1] * u[1] + v[2] * u[2]
+        for i in range(3):
+            vp[i] = v[i] - vu * u[i]
+        w[0] = u[1] * vp[2] - u[2] * vp[1]
+        w[1] = u[2] * vp[0] - u[0] * vp[2]
+        w[2] = u[0] * vp[1] - u[1] * vp[0]
+        a = vu * u[0] * n0 + vu * u[2] * n2
+        b = vp[0] * n0 + vp[2] * n2
+        c = w[0] * n0 + w[2] * n2
+        phi = np.arctan2(c, b)
+        ratio = -a / max(np.sqrt(b * b + c * c), 1e-12)
+        alpha = np.arccos(min(1.0, max(-1.0, ratio)))
+        pm = vu * u[0] * m0 + vu * u[2] * m2
+        bm = vp[0] * m0 + vp[2] * m2
+        cm = w[0] * m0 + w[2] * m2
+        d = phi + alpha
+        d2 = phi - alpha
+        if pm + np.cos(d2) * bm + np.sin(d2) * cm > pm + np.cos(d) * bm + np.sin(d) * cm:
+            d = d2
+        s, c1 = np.sin(d), 1.0 - np.cos(d)
+        K[0, 0], K[0, 1], K[0, 2] = 0.0, -u[2], u[1]
+        K[1, 0], K[1, 1], K[1, 2] = u[2], 0.0, -u[0]
+        K[2, 0], K[2, 1], K[2, 2] = -u[1], u[0], 0.0
+        for o in range(O):
+            for k in (0, 3):
+                for i in range(3):
+                    acc = states[j, o, k + i]
+                    for q in range(3):
+                        kk = K[i, 0] * K[0, q] + K[i, 1] * K[1, q] + K[i, 2] * K[2, q]
+                        acc += (s * K[i, q] + c1 * kk) * states[j, o, k + q]
+                    out[j, o, k + i] = acc
+    return out

@@ -22,8 +22,8 @@ Self-(re)initialisation:
 Heading (with a pose space): each particle carries its front/back belief (the
 depth-mirror twin), the travel direction on the ground plane weighs the heading (walkers
 face where they go), and the dynamics include a jump that turns the pose to face the
-travel direction (`heading_jump`), so that a heading the observation misses for seconds
-(sideways walks) is still proposed.
+travel direction (`heading_jump`, about the pelvis's own up axis: `turn_upright`), so that
+a heading the observation misses for seconds (sideways walks) is still proposed.
 
 Proposal: plain Condensation ("prior": propagate, weight by p(z | x)) or, the default, the
 "optimal" proposal for a Gaussian-mixture observation (each particle drawn from its
@@ -99,7 +99,12 @@ class TrackerConfig:
     _travel_steady); heading_jump: the dynamics' per-frame probability, at full travel confidence,
     that a particle's pose turns (root yaw) to face the travel direction (the proposal
     draws such jumps at the same rate, so the weights stay exact; 0 disables them: then
-    a heading the observation keeps missing is never among the particles);
+    a heading the observation keeps missing is never among the particles); jump_turn: the
+    axis such a jump turns the root about: "upright", the pelvis's own up axis (a walker
+    turns about the vertical, which the pelvis's up axis follows: the body stays as upright
+    as it was), or "camera", the camera's y axis (leans the body by up to 2 tau
+    sin(delta / 2) under a camera tilted tau: 30 degrees for a half turn under 15; tilt
+    suite, seeds 0-7, tracker err 142 -> 133 mm);
     flip_probability: the per-frame hazard that the front/back branch changes (each
     particle's belief about it leaks towards 1/2 by this much per frame); travel_window:
     frames of image trajectory for the travel direction, at TRAVEL_FPS (30) frames/s: a
@@ -170,6 +175,7 @@ class TrackerConfig:
     twin_weight: float = 0.5
     heading_kappa: float = 6.0
     heading_jump: float = 0.05
+    jump_turn: Literal["upright", "camera"] = "upright"
     flip_probability: float = 0.02
     swap_margin: float = 3.0
     travel_window: int = 21
@@ -652,6 +658,59 @@ def turn_heading(x: NDArray[np.float64], delta: NDArray[np.float64]) -> NDArray[
     return out
 
 
+def body_up_axis(space: PoseSpace) -> NDArray[np.float64]:
+    """The pelvis's up axis in the pelvis frame (3,), towards the head: forward x left
+    (PoseSpace's forward axis is left x up, the left axis the one the pelvis mirror flips),
+    so unit and orthogonal to the forward axis."""
+    _, _, b = space._mirror()  # sets the forward axis; b[0] = E_pelvis^T
+    e = b[0].T
+    _, evecs = np.linalg.eigh(0.5 * (e + e.T))
+    up = np.cross(space._forward_axis, evecs[:, 0])  # the sign of the left axis is free here
+    return up / np.linalg.norm(up)
+
+
+def turn_upright(
+    states: NDArray[np.float64],
+    theta: float,
+    forward: NDArray[np.float64],
+    up: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """states (J, order, P) with the root turned about the pelvis's own up axis (up, in
+    the pelvis frame, of the first time slice; every slice by the same rotation) so that
+    PoseSpace.heading becomes theta. A walker turns about the world's vertical, which its
+    pelvis's up axis follows; turning about the camera's y axis instead (turn_heading)
+    leans a body seen by a camera tilted tau by up to 2 tau sin(delta / 2) for a turn by
+    delta (30 degrees for a half turn under 15 degrees). Closed form: the forward axis v
+    about the unit axis u after an angle d is v_par + cos d v_perp + sin d (u x v_perp);
+    its heading is theta where it is orthogonal to n = (cos theta, 0, -sin theta) and
+    points along (sin theta, 0, cos theta): B cos d + C sin d = -A, two roots, the one
+    facing theta kept (a forward axis too close to u to reach theta gets the nearest)."""
+    from .pose import rotation_from_6d
+
+    r = rotation_from_6d(states[:, 0, :6])  # (J, 3, 3)
+    v, u = r @ forward, r @ up  # (J, 3) camera frame
+    v_par = np.sum(v * u, axis=1, keepdims=True) * u
+    v_perp = v - v_par
+    w = np.cross(u, v_perp)
+    n = np.array([math.cos(theta), 0.0, -math.sin(theta)])
+    m = np.array([math.sin(theta), 0.0, math.cos(theta)])
+    a, b, c = v_par @ n, v_perp @ n, w @ n
+    phi = np.arctan2(c, b)
+    alpha = np.arccos(np.clip(-a / np.maximum(np.hypot(b, c), 1e-12), -1.0, 1.0))
+    d = np.stack([phi + alpha, phi - alpha])  # (2, J)
+    facing = v_par @ m + np.cos(d) * (v_perp @ m) + np.sin(d) * (w @ m)
+    d = d[np.argmax(facing, axis=0), np.arange(len(u))]
+    # Rodrigues: rot = I + sin d K + (1 - cos d) K^2, K the cross-product matrix of u
+    k = np.zeros((len(u), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -u[:, 2], u[:, 1], -u[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = u[:, 2], -u[:, 1], u[:, 0]
+    rot = np.eye(3) + np.sin(d)[:, None, None] * k + (1 - np.cos(d))[:, None, None] * (k @ k)
+    out = np.array(states, dtype=np.float64, copy=True)
+    for o in (0, 3):
+        out[:, :, o : o + 3] = np.einsum("jab,jkb->jka", rot, states[:, :, o : o + 3])
+    return out
+
+
 def heading_evidence(
     heading: NDArray[np.float64], theta: float, kappa: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -771,6 +830,7 @@ class CondensationTracker:
         if space is not None and space.dim != dynamics.dim:
             raise ShapeError(f"space must have P={dynamics.dim} like the dynamics, got {space.dim}")
         self.space = space
+        self._up: NDArray[np.float64] | None = None  # body_up_axis(space), on first use
         # kept buffers: diag(Q) as the kernels take it (the dynamics' copy is read-only),
         # and the proposal's N x P normals
         self._noise_var = np.array(dynamics.noise_var, dtype=np.float64)
@@ -1082,8 +1142,9 @@ class CondensationTracker:
         self, prior_mean: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64], NDArray[np.intp], NDArray[np.intp]]:
         """The dynamics' re-orientation jump: with probability heading_jump x the travel
-        confidence per particle and frame, the previous pose is turned (root yaw, every
-        time slice of the state) to face the travel direction before the AR step. The
+        confidence per particle and frame, the previous pose is turned (about the pelvis's
+        up axis by default, jump_turn; every time slice of the state) to face the travel
+        direction before the AR step. The
         proposal draws the jumps with the prior's own probability, so the importance
         weights need no correction; the observation and the heading evidence then weigh
         the turned particles against the others. So a heading the observation keeps
@@ -1120,19 +1181,33 @@ class CondensationTracker:
         return prev, means, rows, jump
 
     def _turn(self, states: NDArray[np.float64], theta: float) -> NDArray[np.float64]:
-        """states (J, order, P) turned to face theta (turn_heading by theta minus their
-        heading); one compiled call (kernels.turn_to_heading) when the space's forward
-        axis is known."""
+        """states (J, order, P) turned to face theta: about the pelvis's own up axis
+        (jump_turn "upright": turn_upright) or the camera's y axis (turn_heading by theta
+        minus their heading); one compiled call (kernels.turn_upright, turn_to_heading)
+        when the space's forward axis is known."""
         sp = self.space
         if sp is not None and sp.dim >= 6:
             sp._mirror()  # sets the forward axis
             f = kernels.arg(sp._forward_axis, np.float64)
+            if self.cfg.jump_turn == "upright":
+                up = kernels.arg(self._up_axis(), np.float64)
+                return kernels.turn_upright(_c(states), float(theta), f, up)
             return kernels.turn_to_heading(_c(states), float(theta), f)
         return turn_heading(states, theta - sp.heading(states[:, 0]))  # type: ignore[union-attr]
 
     def _turn_numpy(self, states: NDArray[np.float64], theta: float) -> NDArray[np.float64]:
-        """`_turn` by turn_heading and PoseSpace.heading: the reference formulation."""
-        return turn_heading(states, theta - self.space.heading(states[:, 0]))  # type: ignore[union-attr]
+        """`_turn` by turn_upright or by turn_heading and PoseSpace.heading: the reference
+        formulation."""
+        sp = self.space
+        if self.cfg.jump_turn == "upright":
+            return turn_upright(states, theta, sp._forward_axis, self._up_axis())  # type: ignore[union-attr]
+        return turn_heading(states, theta - sp.heading(states[:, 0]))  # type: ignore[union-attr]
+
+    def _up_axis(self) -> NDArray[np.float64]:
+        """body_up_axis of the space, computed once."""
+        if self._up is None:
+            self._up = body_up_axis(self.space)  # type: ignore[arg-type]
+        return self._up
 
     def _lost_test(self, prop: _Proposal, density: PoseDensity) -> float:
         """Mean particle likelihood (log); counts frames whose per-dimension log ratio to

@@ -115,6 +115,21 @@ def test_suites_are_disjoint_in_what_they_hold_out() -> None:
     assert any(c.elevation != 4.0 for c in HELDOUT)
 
 
+def test_tilt_suite_is_main_under_a_tilted_camera() -> None:
+    """The tilt suite (tuned on) shares main's directions, mocap clips and characters on
+    purpose: it is main's walks seen by a camera tilted 15 degrees down (issue 10.2, cause
+    1). So it shares no (direction, character) with the held-out suite either."""
+    from mocapcam.directions import HELDOUT, SUITES, TILT
+
+    assert SUITES["tilt"] is TILT
+    for c in TILT:
+        twin = next(m for m in SUITE if m.name == c.name.removesuffix("-tilt"))
+        assert (c.directions, c.clips, c.character) == (twin.directions, twin.clips, twin.character)
+        assert c.elevation == 15.0 and twin.elevation == 4.0
+    held = {(d, c.character) for c in HELDOUT for d in c.directions}
+    assert not {(d, c.character) for c in TILT for d in c.directions} & held
+
+
 def test_observation_key_follows_what_the_observations_depend_on(tmp_path) -> None:
     """The cache key changes with the background's configuration, not with the tracker's,
     the training sections or a disabled [synthesis] section."""

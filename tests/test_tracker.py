@@ -490,6 +490,49 @@ def test_sideways_walk_turns_to_its_travel_direction():
         assert _flipped(space, y[settled], x[settled]).mean() <= 0.05
 
 
+def test_heading_jump_keeps_the_body_upright_under_a_tilted_camera():
+    """Issue 10.2, cause 1: a heading jump turns the root about the pelvis's own up axis.
+    Under a camera tilted 15 degrees down, a half turn about the camera's y axis (the old
+    jump) leans the walker by up to 2 x 15 degrees; turned about its own up axis its angle
+    to the world's vertical stays what it was, and it faces the travel direction."""
+    from conftest import BANDAI
+
+    from mocapcam.model import PoseModel
+    from mocapcam.motion import load_motion
+    from mocapcam.pose import rotation_from_6d
+    from mocapcam.tracker import body_up_axis
+
+    model = PoseModel.load()
+    space = model.pose_space
+    walk = load_motion(BANDAI / "dataset-1_walk_normal_001.bvh")
+    tau = np.radians(15.0)
+    c, s = np.cos(tau), np.sin(tau)
+    tilt = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    r_cw = tilt @ np.diag([1.0, -1.0, -1.0])  # world y up; the camera looks 15 deg down
+    x = space.encode(walk, r_cw)[:200:5]
+    vertical = r_cw @ np.array([0.0, 1.0, 0.0])
+    up = body_up_axis(space)
+    assert abs(up @ space._forward_axis) < 1e-9 and np.isclose(np.linalg.norm(up), 1.0)
+
+    def lean_deg(y: np.ndarray) -> np.ndarray:  # the pelvis's up axis from the vertical
+        return np.degrees(np.arccos(np.abs(rotation_from_6d(y[:, :6]) @ up @ vertical)))
+
+    assert lean_deg(x).max() < 15.0  # the walker is upright
+    states = np.repeat(x[:, None], model.dynamics.order, axis=1)
+    theta = float(np.angle(np.exp(1j * (space.heading(x[:1])[0] + np.pi))))  # a half turn
+    turned = {}
+    for axis, cfg in (("default", TrackerConfig()), ("camera", TrackerConfig(jump_turn="camera"))):
+        tracker = CondensationTracker(model.dynamics, cfg, seed=0, space=space)
+        turned[axis] = tracker._turn(states, theta)[:, 0]
+        np.testing.assert_allclose(
+            np.angle(np.exp(1j * (space.heading(turned[axis]) - theta))), 0.0, atol=1e-9
+        )
+        assert np.allclose(tracker._turn_numpy(states, theta)[:, 0], turned[axis], atol=1e-12)
+    np.testing.assert_allclose(lean_deg(turned["default"]), lean_deg(x), atol=1e-6)
+    # the old turn: leaned by about 2 tau
+    assert np.mean(lean_deg(turned["camera"]) - lean_deg(x)) > 20.0
+
+
 def test_on_off_does_not_flicker_on_presence_dips(dynamics):
     """A clean walk whose presence drops to 0.12 on a fifth of the frames (issue 10.5):
     one switch on, none off."""
