@@ -1395,7 +1395,8 @@ class _Input:
 
     def image(self) -> NDArray[np.uint8]:
         if self._image is None:
-            self._image = self._frame.image  # type: ignore[union-attr]
+            # a decoder's BGR frame can be strided (PyAV pads its rows) or read-only
+            self._image = _kernel_ready(self._frame.image)  # type: ignore[union-attr]
         return self._image
 
     def small(self, size: tuple[int, int], interpolation: str) -> NDArray[np.uint8] | None:

@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .background import BackgroundConfig, BackgroundSubtractor
-from .containers import Silhouette
+from .containers import Frame, Silhouette
 from .errors import InputError, ShapeError
 from .synth import SynthVideoConfig, _open_writer, prepare_video, render_frames
 
@@ -278,23 +278,13 @@ def _encode(
         writer.release()
 
 
-def _decode(path: Path) -> Iterator[NDArray[np.uint8]]:
-    from .sources import open_source  # the I/O module owns cv2.VideoCapture
+def _decode(path: Path) -> list[Frame]:
+    """The clip's frames as `mocapcam run video` hands them to the background stage (the
+    video source's `Frame`s: PyAV's planes, read at the processing scale), so that the
+    condition suite scores the stage on the path a run takes."""
+    from .sources import open_source  # the I/O module owns the decoders
 
-    return (fr.image for fr in open_source("video", path))
-
-
-def _h264_round_trip(
-    frames: Iterable[NDArray[np.uint8]],
-    size: tuple[int, int],
-    fps: float,
-    tmp: Path,
-    crf: int = 23,
-) -> Iterator[NDArray[np.uint8]]:
-    """Encode frames as the synth-video mp4 does and decode them again (codec artefacts)."""
-    path = tmp / "clip.mp4"
-    _encode(frames, size, fps, path, crf)
-    return _decode(path)
+    return list(open_source("video", path))
 
 
 def _cache_key(cond: Condition, seed: int | None, encode: bool) -> str:
@@ -310,8 +300,9 @@ def _cache_key(cond: Condition, seed: int | None, encode: bool) -> str:
 
 def _rendered(
     cond: Condition, mocap_dir: str | Path, seed: int | None, encode: bool, cache: Path | None
-) -> tuple[NDArray[np.uint8], NDArray[np.bool_], NDArray[np.float64]]:
-    """(frames (T, H, W, 3) as the stage sees them, truth (T, H, W) bool, visible (T,)).
+) -> tuple[Sequence[Frame] | NDArray[np.uint8], NDArray[np.bool_], NDArray[np.float64]]:
+    """(frames as the stage sees them: the decoded mp4's `Frame`s, or (T, H, W, 3) BGR
+    without `encode`; truth (T, H, W) bool; visible (T,)).
 
     cache: a folder keeping each rendered clip (the mp4 after the round trip and an npz of
     packbits truth masks; uncompressed frames (.npy) without `encode`): a second call with
@@ -329,25 +320,26 @@ def _rendered(
             with np.load(paths[1], allow_pickle=False) as z:
                 truth = np.unpackbits(z["truth"], axis=1, count=H * W).reshape(-1, H, W) > 0
                 visible = z["visible"]
-            frames = (
-                np.stack(list(_decode(paths[0]))) if encode else np.load(paths[0], mmap_mode="r")
+            frames: Sequence[Frame] | NDArray[np.uint8] = (
+                _decode(paths[0]) if encode else np.asarray(np.load(paths[0], mmap_mode="r"))
             )
             if len(frames) != len(truth):
                 raise InputError(
                     f"{paths[0]}: cached clip has {len(frames)} frames, its truth {len(truth)}"
                 )
-            return np.asarray(frames), truth, visible
+            return frames, truth, visible
     it, n = render_condition(cond, mocap_dir, seed)
     truth = np.zeros((n, H, W), bool)
     visible = np.zeros(n)
-    frames = np.zeros((n, H, W, 3), np.uint8)
+    rendered = np.zeros((n, H, W, 3), np.uint8)
     for t, (img, mask, vis) in enumerate(it):
-        frames[t], truth[t], visible[t] = img, mask > 0, vis
+        rendered[t], truth[t], visible[t] = img, mask > 0, vis
+    frames = rendered
     with tempfile.TemporaryDirectory(prefix="mocapcam-cond-") as tmp:
         if encode:
             mp4 = Path(tmp) / "clip.mp4"
-            _encode(frames, (W, H), vcfg.fps, mp4, cond.crf)
-            frames = np.stack(list(_decode(mp4)))
+            _encode(rendered, (W, H), vcfg.fps, mp4, cond.crf)
+            frames = _decode(mp4)
             if len(frames) != n:
                 raise InputError(f"condition {cond.name}: decoded {len(frames)} of {n} frames")
         if paths is not None:  # written beside the target, renamed when complete
@@ -356,7 +348,7 @@ def _rendered(
                 shutil.copyfile(mp4, part)
             else:
                 with part.open("wb") as fh:
-                    np.save(fh, frames)
+                    np.save(fh, rendered)
             partz = paths[1].with_name(paths[1].name + ".partial.npz")
             np.savez(partz, truth=np.packbits(truth.reshape(n, -1), axis=1), visible=visible)
             part.replace(paths[0])
@@ -365,14 +357,24 @@ def _rendered(
 
 
 def prime_like_a_file(
-    sub: BackgroundSubtractor, frames: NDArray[np.uint8], fps: float = 30.0, span_s: float = 20.0
+    sub: BackgroundSubtractor,
+    frames: Sequence[Frame] | NDArray[np.uint8],
+    fps: float = 30.0,
+    span_s: float = 20.0,
 ) -> None:
     """Prime `sub` as `mocapcam run video` does for a file (`VideoSource.sample_frames`):
     `prime_frames` frames spread evenly over the first `span_s` seconds."""
     total = min(len(frames), round(span_s * fps))
     k = min(sub.cfg.prime_frames, total)
     if k > 0:
-        sub.prime(frames[np.linspace(0, total - 1, k).round().astype(int)])
+        sub.prime([frames[i] for i in np.linspace(0, total - 1, k).round().astype(int)])
+
+
+def _images(frames: Sequence[Frame] | NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """(T, H, W, 3) BGR of the frames (a Frame converts on this first access)."""
+    if isinstance(frames, np.ndarray):
+        return frames
+    return np.stack([f.image for f in frames])
 
 
 @dataclass(frozen=True)
@@ -437,7 +439,7 @@ def condition_masks(
     presence = truth.reshape(n, -1).any(1)
     return ConditionClip(
         name=cond.name,
-        frames=frames if keep_frames else None,
+        frames=_images(frames) if keep_frames else None,
         truth=truth,
         pipeline=pipeline,
         presence=presence,
@@ -491,15 +493,18 @@ def clip_scores(clip: ConditionClip) -> dict[str, float]:
     }
 
 
-def _frames(video: str | Path | Iterable[np.ndarray]) -> Iterable[np.ndarray]:
+def _frames(
+    video: str | Path | Iterable[np.ndarray | Frame],
+) -> Iterable[np.ndarray | Frame]:
+    """A video file's `Frame`s (as `run video` reads them), or the given frames / arrays."""
     if isinstance(video, (str, Path)):
         p = Path(video)
         if not p.is_file():
             raise InputError(f"{p}: video file not found")
-        from .sources import open_source  # the I/O module owns cv2.VideoCapture
+        from .sources import open_source  # the I/O module owns the decoders
 
-        return (f.image for f in open_source("video", p))
-    return (getattr(f, "image", f) for f in video)
+        return iter(open_source("video", p))
+    return video
 
 
 def evaluate_background(

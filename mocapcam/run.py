@@ -171,7 +171,7 @@ def run_stream(
             cfg=cfg,
             pipeline=pipeline,
             source=source,
-            frame_size=(first.image.shape[1], first.image.shape[0]),
+            frame_size=first.size,
             stem=stem,
             video_path=str(spec_path) if source_kind == "video" else None,
             truth=gt is not None,

@@ -991,3 +991,23 @@ def test_priming_on_the_shared_clip_equals_the_numpy_choice() -> None:
     mean, dev = _lasting(stack.reshape(k, h, -1), 25)
     ref_mean, ref_dev = _lasting_numpy(stack, 25)
     assert np.array_equal(mean.reshape(ref_mean.shape), ref_mean) and np.array_equal(dev, ref_dev)
+
+
+def test_frames_of_a_small_video_with_padded_rows_prime_and_segment(tmp_path):
+    """A video no wider than the processing width (scale 1) whose rows PyAV pads (150 px:
+    450 bytes a row): the stage reads the frames' BGR, strided, and must copy it for the
+    compiled kernels (it raised numba's "No matching definition" TypeError in priming)."""
+    from mocapcam.sources import open_source
+
+    path = tmp_path / "small.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30, (150, 100))
+    for i in range(40):
+        img = np.full((100, 150, 3), 200, np.uint8)
+        cv2.rectangle(img, (10 + 3 * i, 20), (30 + 3 * i, 90), (30, 30, 30), -1)
+        writer.write(img)
+    writer.release()
+    frames = list(open_source("video", path))
+    sub = BackgroundSubtractor(BackgroundConfig())
+    sub.prime(frames[::4])
+    sils = [sub.apply(f) for f in frames]
+    assert sum(s.present for s in sils) >= 30
