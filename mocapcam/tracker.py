@@ -134,7 +134,13 @@ class TrackerConfig:
     whatever the camera's height and tilt, but the swinging arms make it noisier than the
     head row, so the head row takes over once the horizon is known); its confidence times
     width_cue weighs the front/back step only; 0: such a pass has no cue until its feet
-    appear (a coin flip).
+    appear (a coin flip). head_row_min: the head row's cue needs the camera at least this
+    far (body heights) above or below the head top (|1 - c|, c the fitted camera height):
+    the head top's row moves by f |1 - c| dz / z^2 for a depth step dz, so with the camera
+    near the head's height (a camera tilted 15 degrees down from 3.3 m: c = 1.14) the
+    gait's bob outweighs it (walking away read as towards for 10 frames); there the width
+    cue serves instead (tilt suite, seeds 0-3: flips 3.6/1.8/1.9 -> 2.8/1.5/1.6; main's
+    cameras, c 0.66-0.75, keep the head row: at 0.35 main's flips grew 2.1 -> 2.9).
     swap_margin: a particle is replaced by its twin once its front/back belief favours the
     twin by more than this (log-odds; hysteresis against flip-flopping on sideways walks).
     fixed_lag: frames of delay of the fixed-lag smoother (`fixed_lag()`, the per-frame
@@ -185,6 +191,7 @@ class TrackerConfig:
     height_drop: float = 0.12
     depth_cue: float = 1.0
     width_cue: float = 1.0
+    head_row_min: float = 0.2
     fixed_lag: int = 30
     split_legs: bool = False
     leg_switch: float = 0.7
@@ -217,6 +224,7 @@ class TrackerConfig:
         "height_drop": Interval(0.0, 1.0, "right"),
         "depth_cue": Interval(0.0, 1.0),
         "width_cue": Interval(0.0, 1.0),
+        "head_row_min": Interval(0.0, 10.0),
         "fixed_lag": Interval(0, 100_000),
         "leg_switch": Interval(0.5, 1.0, "left"),
         "seed": Interval(0, 2**63 - 1),
@@ -944,6 +952,7 @@ class CondensationTracker:
             # ... and its travel direction is not fitted on where the last one walked
             self._ground.clear()
             self._depth.clear()
+            self._width_depth.clear()
         else:
             h, last, drop = silhouette.bbox[3], self._heights, self.cfg.height_drop
             if last and h < (1 - drop) * max(last):
@@ -1689,11 +1698,12 @@ class CondensationTracker:
         """Front/back from the depths of the last travel_window frames' bottom-cut boxes:
         their least-squares trend as a travel direction straight away from (0) or towards
         (pi) the camera, confidence (_travel_fit's) times depth_cue, or, while no horizon
-        is fitted (a stream's first pass), the trend of the depths from the box widths
-        times width_cue. Only the sign of the depth rate matters to the twins
-        (heading_evidence: the twin of heading h faces pi - h, so cos(h - 0) and
-        cos(h - pi) flip sign with it)."""
-        if self._horizon() is None:
+        is fitted (a stream's first pass) or the camera is within head_row_min of the
+        head's height, the trend of the depths from the box widths times width_cue. Only
+        the sign of the depth rate matters to the twins (heading_evidence: the twin of
+        heading h faces pi - h, so cos(h - 0) and cos(h - pi) flip sign with it)."""
+        hz = self._horizon()
+        if hz is None or abs(1.0 - hz[1]) < self.cfg.head_row_min:
             depths, weight = self._width_depth, self.cfg.width_cue
         else:
             depths, weight = self._depth, self.cfg.depth_cue

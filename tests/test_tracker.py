@@ -533,6 +533,30 @@ def test_heading_jump_keeps_the_body_upright_under_a_tilted_camera():
     assert np.mean(lean_deg(turned["camera"]) - lean_deg(x)) > 20.0
 
 
+def test_a_camera_at_head_height_reads_front_back_from_the_width(dynamics):
+    """A bottom-cut walker under a camera near the head's height (fitted c = 1.14 body
+    heights, a camera tilted 15 degrees down from 3.3 m): the head top's row barely moves
+    with depth and the gait's bob reads as walking towards; the box widths, walking away,
+    decide instead (head_row_min). Without it the head row's trend wins."""
+    h = np.linspace(100.0, 200.0, 40)
+    y_b = 76.0 + 1.14 * h  # whole boxes: feet row = horizon row + c h
+    sums = np.array([len(h), h.sum(), y_b.sum(), (h * h).sum(), (h * y_b).sum()])
+    t = np.arange(21)
+    head_row = 1.6 - 0.01 * t + 0.03 * np.sin(2 * np.pi * t / 16)  # bob, no real trend
+    width = 1.1 + 0.035 * t  # receding
+    out = {}
+    for lo in (TrackerConfig().head_row_min, 0.0):
+        tracker = CondensationTracker(dynamics, TrackerConfig(head_row_min=lo), seed=0)
+        tracker._horizon_sums = sums.copy()
+        assert np.isclose(tracker._horizon()[1], 1.14)
+        tracker._depth.extend(head_row)
+        tracker._width_depth.extend(width)
+        out[lo] = tracker._depth_travel()
+    assert out[TrackerConfig().head_row_min][0] == 0.0  # away
+    assert out[TrackerConfig().head_row_min][1] > 0.5
+    assert out[0.0][0] == np.pi  # the head row's bob: towards
+
+
 def test_on_off_does_not_flicker_on_presence_dips(dynamics):
     """A clean walk whose presence drops to 0.12 on a fifth of the frames (issue 10.5):
     one switch on, none off."""
@@ -764,14 +788,15 @@ def test_a_pass_that_starts_with_the_feet_cut_off_gets_its_front_back_from_the_h
     """Issue 10.2: a walker leaving from near the camera has the feet out of the picture
     (no ground position, no travel direction: front/back a coin flip, the twin likelier
     here); the head top closing in on the horizon (learnt from the whole boxes of an
-    earlier pass on a camera tilted down) says away, so the twin loses within the cut
+    earlier pass on a camera tilted down, 1.25 body heights up: far enough from the head's
+    height for the head row, head_row_min) says away, so the twin loses within the cut
     frames; without the cue (depth_cue 0) the restart keeps whichever branch it drew."""
     from mocapcam.model import PoseModel
 
     model = PoseModel.load()
     space = model.pose_space
-    _, e1, s1 = _walk_in_depth(space, np.linspace(9000.0, 4000.0, 90), away=False)
-    x2, e2, s2 = _walk_in_depth(space, np.linspace(1300.0, 3500.0, 90), away=True)
+    _, e1, s1 = _walk_in_depth(space, np.linspace(9000.0, 4000.0, 90), False, height=1.25)
+    x2, e2, s2 = _walk_in_depth(space, np.linspace(1300.0, 3500.0, 90), True, height=1.25)
     assert all(s.bbox[1] + s.bbox[3] < 358 for s in s1)  # pass 1: whole boxes
     cut = [i for i, s in enumerate(s2) if s.bbox[1] + s.bbox[3] >= 358]
     assert cut == list(range(len(cut))) and len(cut) >= 20  # pass 2 starts cut
