@@ -492,6 +492,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # ------------------------------------------------------------------------------ main
+class _StderrHandler(logging.StreamHandler):
+    """A StreamHandler on whatever sys.stderr is when a line is written (not the stream of
+    the first setup_logging call: the API and tests replace sys.stderr between calls)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+
+    @property  # type: ignore[override]
+    def stream(self) -> object:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value: object) -> None:  # the base class sets it: always sys.stderr
+        pass
+
+
 def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
     """`mocapcam` log lines on stderr (INFO; DEBUG with --verbose; errors only with --quiet);
     OpenCV's, FFmpeg's and Rerun's own log lines only with --verbose. Must run before cv2
@@ -500,7 +516,7 @@ def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
     logger = logging.getLogger("mocapcam")
     logger.setLevel(level)
     if not any(getattr(h, "_mocapcam", False) for h in logger.handlers):
-        h = logging.StreamHandler(sys.stderr)
+        h = _StderrHandler()
         h.setFormatter(logging.Formatter("%(message)s"))
         h._mocapcam = True  # type: ignore[attr-defined]
         logger.addHandler(h)

@@ -27,6 +27,7 @@ from __future__ import annotations
 import base64
 import binascii
 import json
+import logging
 import os
 import re
 import time
@@ -91,6 +92,15 @@ def _import_av() -> Any:
         level = -8
     if level != _AV_LEVEL:
         av.logging.set_libav_level(level)
+        # PyAV hands libav's lines to Python's logging only when its own level is set:
+        # shown (as "FFmpeg <component>: ...") at AV_LOG_WARNING (24) and up, else dropped
+        av.logging.set_level(av.logging.WARNING if level >= 24 else None)
+        log = logging.getLogger("libav")
+        if level >= 24 and not log.handlers:
+            h = logging.StreamHandler()
+            h.setFormatter(logging.Formatter("FFmpeg %(name)s: %(message)s"))
+            log.addHandler(h)
+            log.propagate = False
         _AV_LEVEL = level
     return av
 

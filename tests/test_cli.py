@@ -202,12 +202,13 @@ def test_opencv_and_ffmpeg_messages_only_with_verbose(tmp_path):
         data[i] ^= 0xFF
     bad = tmp_path / "bad.mp4"
     bad.write_bytes(bytes(data))
-    args = ["run", "video", str(bad), "--no-rerun", "--max-frames", "60"]
+    args = ["run", "video", str(bad), "--no-rerun"]
     quiet, verbose = run_cli(*args), run_cli(*args, "--verbose")
     assert quiet.returncode == 0 and verbose.returncode == 0, quiet.stderr
-    assert "FFMPEG" not in quiet.stdout + quiet.stderr
-    assert "FFMPEG" in verbose.stdout + verbose.stderr  # the damage is real
-    assert quiet.stderr.strip().splitlines()[-1].startswith("mocapcam: 60 frames in ")
+    # OpenCV's backend prints "FFMPEG", PyAV's lines come as "FFmpeg h264: ..."
+    assert "ffmpeg" not in (quiet.stdout + quiet.stderr).lower()
+    assert "ffmpeg" in (verbose.stdout + verbose.stderr).lower()  # the damage is real
+    assert quiet.stderr.strip().splitlines()[-1].startswith("mocapcam: ")
 
 
 def test_truncated_video_says_how_many_frames_it_yielded(tmp_path):

@@ -155,7 +155,12 @@ def test_damaged_mcap_is_one_line_error(small_model_path, tmp_path, capsys, dama
 
 
 def test_interrupt_leaves_a_recording_that_opens(small_model_path, tmp_path):
+    from mocapcam.bench import looped_video
+
     rrd, poses = tmp_path / "int.rrd", tmp_path / "int.npz"
+    # the demo clip 4 times over: long enough that the signal comes before the run ends
+    video = tmp_path / "long.mp4"
+    looped_video(DEMO_VIDEO, video, 4 * 360)
     p = subprocess.Popen(
         [
             sys.executable,
@@ -163,6 +168,7 @@ def test_interrupt_leaves_a_recording_that_opens(small_model_path, tmp_path):
             "mocapcam.cli",
             "run",
             "video",
+            str(video),
             "--model",
             str(small_model_path),
             "--out",
@@ -180,7 +186,7 @@ def test_interrupt_leaves_a_recording_that_opens(small_model_path, tmp_path):
     part = tmp_path / "int.partial.rrd"  # written under this name until the run succeeds
     # past the video asset (logged once when the Rerun sink opens) and a few batches of
     # frames, so that every sink (the poses writer too) is open when the signal comes
-    enough = DEMO_VIDEO.stat().st_size + 200_000
+    enough = video.stat().st_size + 200_000
     while time.time() < deadline and (not part.exists() or part.stat().st_size < enough):
         time.sleep(0.2)
     p.send_signal(signal.SIGINT)
