@@ -784,6 +784,20 @@ def _walk_in_depth(space, depth, away: bool, horizon: float = 60.0, height: floa
     return x, estimates, silhouettes
 
 
+def _track_and_probe(tracker, estimates, silhouettes, at, probe):
+    """Run the tracker over the frames: the tracked poses (T, P; NaN where off) and
+    probe(tracker) just after frame `at`."""
+    pose = np.full((len(estimates), tracker.dynamics.dim), np.nan)
+    seen = None
+    for t, (e, s) in enumerate(zip(estimates, silhouettes, strict=True)):
+        st = tracker.update(e, s)
+        if st.tracked:
+            pose[t] = st.pose
+        if t == at:
+            seen = probe(tracker)
+    return pose, seen
+
+
 def test_a_pass_that_starts_with_the_feet_cut_off_gets_its_front_back_from_the_head_row():
     """Issue 10.2: a walker leaving from near the camera has the feet out of the picture
     (no ground position, no travel direction: front/back a coin flip, the twin likelier
@@ -809,13 +823,13 @@ def test_a_pass_that_starts_with_the_feet_cut_off_gets_its_front_back_from_the_h
         for depth_cue in (TrackerConfig().depth_cue, 0.0):
             cfg = TrackerConfig(depth_cue=depth_cue)
             tracker = CondensationTracker(model.dynamics, cfg, seed=seed, space=space)
-            pose = np.full((len(estimates), space.dim), np.nan)
-            for t, (e, s) in enumerate(zip(estimates, silhouettes, strict=True)):
-                st = tracker.update(e, s)
-                if st.tracked:
-                    pose[t] = st.pose
-                if t == late_cut[-1]:
-                    cues[depth_cue] = (*tracker._front_back_travel(), tracker._travel_steady())
+            pose, cues[depth_cue] = _track_and_probe(
+                tracker,
+                estimates,
+                silhouettes,
+                late_cut[-1],
+                lambda tr: (*tr._front_back_travel(), tr._travel_steady()),
+            )
             truth = x2[late_cut - start]
             flips[depth_cue] = _flipped(space, pose[late_cut], truth).mean()
         theta, conf, steady = cues[TrackerConfig().depth_cue]
@@ -842,14 +856,14 @@ def test_a_first_pass_with_the_feet_cut_off_gets_its_front_back_from_the_box_wid
     for width_cue in (TrackerConfig().width_cue, 0.0):
         cfg = TrackerConfig(width_cue=width_cue)
         tracker = CondensationTracker(model.dynamics, cfg, seed=5, space=space)
-        pose = np.full((len(estimates), space.dim), np.nan)
-        for t, (e, s) in enumerate(zip(estimates, silhouettes, strict=True)):
-            st = tracker.update(e, s)
-            if st.tracked:
-                pose[t] = st.pose
-            if t == late_cut[-1]:
-                assert tracker._horizon() is None  # no whole box seen: no head-row cue
-                cues[width_cue] = tracker._front_back_travel()
+        pose, (horizon, cues[width_cue]) = _track_and_probe(
+            tracker,
+            estimates,
+            silhouettes,
+            late_cut[-1],
+            lambda tr: (tr._horizon(), tr._front_back_travel()),
+        )
+        assert horizon is None  # no whole box seen by then: no head-row cue
         flips[width_cue] = _flipped(space, pose[late_cut], x[late_cut]).mean()
     theta, conf = cues[TrackerConfig().width_cue]
     assert theta == 0.0 and conf > 0.3  # the width trend: away
