@@ -559,6 +559,16 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mocapcam: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except SystemError as e:
+        # Ctrl-C while a compiled kernel was calling back into Python (numba unpickling
+        # a constant on a kernel's first call): numba reports the KeyboardInterrupt as
+        # a SystemError "returned a result with an exception set", caused by it
+        if isinstance(e.__cause__, KeyboardInterrupt) or isinstance(
+            e.__context__, KeyboardInterrupt
+        ):
+            print("mocapcam: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        raise
     except BrokenPipeError:
         return 1
 

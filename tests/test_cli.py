@@ -286,3 +286,28 @@ def test_stdout_stream_whose_reader_closes_early_is_one_line():
     assert code == 4, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("mocapcam: error: standard output"), err
+
+
+def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt(monkeypatch, capsys):
+    """Ctrl-C while a numba kernel calls back into Python reaches us as a SystemError
+    caused by the KeyboardInterrupt (seen in CI, on a kernel's first call): exit 130 with
+    one line, as any Ctrl-C; another SystemError stays an error."""
+    from mocapcam import commands
+    from mocapcam.cli import main
+
+    def interrupted(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as e:
+            raise SystemError("returned a result with an exception set") from e
+
+    monkeypatch.setattr(commands, "cmd_run", interrupted)
+    assert main(["run", "video", "--no-rerun"]) == 130
+    assert capsys.readouterr().err.strip() == "mocapcam: interrupted"
+
+    def broken(args):
+        raise SystemError("something else")
+
+    monkeypatch.setattr(commands, "cmd_run", broken)
+    with pytest.raises(SystemError):
+        main(["run", "video", "--no-rerun"])
