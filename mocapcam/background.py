@@ -524,15 +524,7 @@ def _hysteresis(fg, diff, thresh, y0, x0, h, w, ratio):  # pragma: no cover - co
                     b[x] = 5
                     stack[top] = y * (w + 2) + x
                     top += 1
-    while top:
-        top -= 1
-        y, x = divmod(stack[top], w + 2)
-        for v in range(y - 1, y + 2):
-            for u in range(x - 1, x + 2):
-                if st[v, u] == 1:
-                    st[v, u] = 5
-                    stack[top] = v * (w + 2) + u
-                    top += 1
+    _flood8(st, stack, top, 5)
     # the joined pixels opened 3x3: erosion (outside the crop counts as set), dilation
     add = np.ones((h + 2, w + 2), np.uint8)
     for y in range(h):
@@ -575,6 +567,23 @@ def _hysteresis_opencv(
     # leaves around the person (the added regions that matter are parts of clothing)
     added = cv2.morphologyEx(cv2.subtract(keep[lab], fg), cv2.MORPH_OPEN, _SQUARE3)
     return cv2.bitwise_or(fg, added)
+
+
+@njit(**_NJIT)
+def _flood8(st, stack, top, into):  # pragma: no cover - compiled
+    """The 8-connected flood of a state grid st (rows of st.shape[1], a border row and
+    column all round that is never 1): pop the flat indices stack[:top], set each of
+    their neighbours in state 1 to `into` and push it, until the stack is empty."""
+    w = st.shape[1]
+    while top:
+        top -= 1
+        y, x = divmod(stack[top], w)
+        for v in range(y - 1, y + 2):
+            for u in range(x - 1, x + 2):
+                if st[v, u] == 1:
+                    st[v, u] = into
+                    stack[top] = v * w + u
+                    top += 1
 
 
 @njit(**_NJIT)
@@ -749,15 +758,7 @@ def _shadows(fg, img, bg, oy, ox, lo, hi, chroma, texture, band, spread, same): 
                     top += 1
                 elif reach[y, x] and l32 <= rm[y, x] <= h32:
                     st[y + 1, x + 1] = 1
-        while top:
-            top -= 1
-            y, x = divmod(stack[top], wb + 2)
-            for v in range(y - 1, y + 2):
-                for u in range(x - 1, x + 2):
-                    if st[v, u] == 1:
-                        st[v, u] = 2
-                        stack[top] = v * (wb + 2) + u
-                        top += 1
+        _flood8(st, stack, top, 2)
         for y in range(hb):
             for x in range(wb):
                 drop[y, x] = 255 if st[y + 1, x + 1] == 2 else 0

@@ -496,9 +496,6 @@ class _StderrHandler(logging.StreamHandler):
     """A StreamHandler on whatever sys.stderr is when a line is written (not the stream of
     the first setup_logging call: the API and tests replace sys.stderr between calls)."""
 
-    def __init__(self) -> None:
-        super().__init__()
-
     @property  # type: ignore[override]
     def stream(self) -> object:
         return sys.stderr

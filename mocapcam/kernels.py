@@ -606,6 +606,22 @@ def _query_projection(q, mu, axes):  # pragma: no cover - compiled
 
 
 @njit(**_OPTS)
+def _projection_bound(ext2, ext, coef):  # pragma: no cover - compiled
+    """The PCA lower bound of every row's squared distance, float32: ext2[n] + sum_a
+    coef[a] ext[a, n] over the rows' projections ext (d + 1, N; float32, or int16 with
+    the quantisation scale folded into coef = -2 qe scale)."""
+    N = ext2.shape[0]
+    bound = np.empty(N, np.float32)
+    for n in range(N):
+        bound[n] = ext2[n]
+    for a in range(coef.shape[0]):
+        f = coef[a]
+        for n in range(N):
+            bound[n] += f * np.float32(ext[a, n])
+    return bound
+
+
+@njit(**_OPTS)
 def _seed_bound(bound, S, s2, q, k):  # pragma: no cover - compiled
     """Seeds: the row of smallest bound in each of 4k blocks; the k-th smallest of their
     full squared distances (without |q|^2), an upper bound on the k-th neighbour's."""
@@ -680,16 +696,12 @@ def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - com
     another order: distances equal to float32 rounding). Returns distances (k,) float64 and
     rows (k,); rows[0] = -1 when the bound's rounding left fewer than k candidates (the
     caller then searches all rows)."""
-    N = S.shape[0]
     nd = axes.shape[0]
     qe, qq, q2 = _query_projection(q, mu, axes)
-    bound = np.empty(N, np.float32)
-    for n in range(N):
-        bound[n] = ext2[n]
+    coef = np.empty(nd + 1, np.float32)
     for a in range(nd + 1):
-        f = np.float32(-2.0) * qe[a]
-        for n in range(N):
-            bound[n] += f * ext_t[a, n]
+        coef[a] = np.float32(-2.0) * qe[a]
+    bound = _projection_bound(ext2, ext_t, coef)
     # seeds: the row of smallest bound in each of 4k blocks; tau from their full distances
     tau = np.float64(_seed_bound(bound, S, s2, q, k)) + np.float64(q2)
     lim = np.float32(tau - qq + 1e-4 + 1e-5 * abs(tau))
@@ -709,16 +721,12 @@ def projected_knn_q(q, mu, axes, ext_q, scale, ext2, delta, S, s2, k):  # pragma
     exact ones: |qe - ext'| <= |qe - ext| + delta <= sqrt(tau) + delta keeps every true
     neighbour among the candidates; their full distances are the same float32 ones as
     projected_knn's, so is the answer (ext2: |ext'|^2 per row)."""
-    N = S.shape[0]
     nd = axes.shape[0]
     qe, qq, q2 = _query_projection(q, mu, axes)
-    bound = np.empty(N, np.float32)
-    for n in range(N):
-        bound[n] = ext2[n]
+    coef = np.empty(nd + 1, np.float32)
     for a in range(nd + 1):
-        f = np.float32(-2.0) * qe[a] * scale[a]
-        for n in range(N):
-            bound[n] += f * np.float32(ext_q[a, n])
+        coef[a] = np.float32(-2.0) * qe[a] * scale[a]
+    bound = _projection_bound(ext2, ext_q, coef)
     tau = np.float64(_seed_bound(bound, S, s2, q, k)) + np.float64(q2)
     reach = np.sqrt(max(tau, 0.0)) + delta
     lim = np.float32(reach * reach - qq + 1e-4 + 1e-5 * abs(tau))
