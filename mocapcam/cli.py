@@ -560,14 +560,24 @@ def main(argv: list[str] | None = None) -> int:
         # Ctrl-C while a compiled kernel was calling back into Python (numba unpickling
         # a constant on a kernel's first call): numba reports the KeyboardInterrupt as
         # a SystemError "returned a result with an exception set", caused by it
-        if isinstance(e.__cause__, KeyboardInterrupt) or isinstance(
-            e.__context__, KeyboardInterrupt
-        ):
+        # (one SystemError per compiled frame between the callback and us: walk the chain)
+        if _caused_by_interrupt(e):
             print("mocapcam: interrupted", file=sys.stderr)
             return EXIT_INTERRUPTED
         raise
     except BrokenPipeError:
         return 1
+
+
+def _caused_by_interrupt(error: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is somewhere in `error`'s cause/context chain."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False
 
 
 def entry() -> None:

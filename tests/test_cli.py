@@ -295,15 +295,20 @@ def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt(monkeypatch, capsys):
     from mocapcam import commands
     from mocapcam.cli import main
 
-    def interrupted(args):
+    def interrupted(args, depth):
+        # numba wraps it once per compiled frame between the callback and the caller
+        # (CI saw two: the unpickle callback, then the kernel's dispatcher)
         try:
-            raise KeyboardInterrupt
-        except KeyboardInterrupt as e:
+            if depth == 1:
+                raise KeyboardInterrupt
+            interrupted(args, depth - 1)
+        except (KeyboardInterrupt, SystemError) as e:
             raise SystemError("returned a result with an exception set") from e
 
-    monkeypatch.setattr(commands, "cmd_run", interrupted)
-    assert main(["run", "video", "--no-rerun"]) == 130
-    assert capsys.readouterr().err.strip() == "mocapcam: interrupted"
+    for depth in (1, 2, 3):
+        monkeypatch.setattr(commands, "cmd_run", lambda args: interrupted(args, depth))
+        assert main(["run", "video", "--no-rerun"]) == 130
+        assert capsys.readouterr().err.strip() == "mocapcam: interrupted"
 
     def broken(args):
         raise SystemError("something else")
