@@ -306,7 +306,7 @@ def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt(monkeypatch, capsys):
             raise SystemError("returned a result with an exception set") from e
 
     for depth in (1, 2, 3):
-        monkeypatch.setattr(commands, "cmd_run", lambda args: interrupted(args, depth))
+        monkeypatch.setattr(commands, "cmd_run", lambda args, d=depth: interrupted(args, d))
         assert main(["run", "video", "--no-rerun"]) == 130
         assert capsys.readouterr().err.strip() == "mocapcam: interrupted"
 
