@@ -75,6 +75,11 @@ class _SizeGuard:
 #: What `VideoSource` decodes with: "auto" = PyAV when it opens the file, else OpenCV.
 VIDEO_DECODERS = ("auto", "pyav", "opencv")
 
+#: `VideoSource(deblock=...)`: on which frames the H.264 / HEVC decoder runs its in-loop
+#: deblocking filter (FFmpeg's skip_loop_filter: "all" = every frame, the standard decode;
+#: "ref" = only the frames others refer to; "none" = no frame).
+DEBLOCK_MODES = {"all": "default", "ref": "noref", "none": "all"}
+
 #: cv2 interpolation flags by `BackgroundConfig.resize_interpolation` name.
 _CV2_INTERP = {"area": cv2.INTER_AREA, "linear": cv2.INTER_LINEAR, "nearest": cv2.INTER_NEAREST}
 
@@ -250,10 +255,27 @@ class VideoSource:
     `max_frames` stops after that many frames. Iterating twice re-opens the file.
     Time: the frame's presentation time from the stream's start, or index / fps when the
     container gives none.
+
+    deblock (PyAV; `DEBLOCK_MODES`): on which frames the H.264 / HEVC decoder runs its
+    in-loop deblocking filter. "ref" (default): only on the frames other frames are
+    predicted from, so the error of skipping it never propagates (a non-reference frame
+    differs from the standard decode by ~0.005 levels of luma on average, max 16; the
+    other frames are equal); 720p decode 1.20 -> 1.09 ms CPU per frame, 480p 0.66 ->
+    0.59; the condition suite's masks (`mocapcam eval-background`, held-out too) within
+    0.005 IoU of the standard decode's, the shared clip tracked on as many frames (318
+    of 401). "all": the standard decode, byte-equal to OpenCV's. "none": no frame
+    (-0.31 ms at 720p, but the error propagates from frame to frame until the next
+    keyframe: mean |dY| 0.7-2.2 levels, masks' min IoU down to 0.31 on the low-bitrate
+    clip): not for the background stage.
     """
 
     def __init__(
-        self, path: str | Path, *, max_frames: int | None = None, decoder: str = "auto"
+        self,
+        path: str | Path,
+        *,
+        max_frames: int | None = None,
+        decoder: str = "auto",
+        deblock: str = "ref",
     ) -> None:
         self.path = Path(path)
         if not self.path.is_file():
@@ -264,6 +286,11 @@ class VideoSource:
             raise InputError(
                 f"unknown video decoder {decoder!r} (expected one of {', '.join(VIDEO_DECODERS)})"
             )
+        if deblock not in DEBLOCK_MODES:
+            raise InputError(
+                f"unknown deblock mode {deblock!r} (expected one of {', '.join(DEBLOCK_MODES)})"
+            )
+        self.deblock = deblock
         self.max_frames = max_frames
         self.skipped = 0
         self.yielded = 0
@@ -305,6 +332,8 @@ class VideoSource:
         except IndexError:
             container.close()
             raise
+        if self.deblock != "all":
+            stream.codec_context.options = {"skip_loop_filter": DEBLOCK_MODES[self.deblock]}
         return container, stream
 
     def _probe_av(self) -> tuple[float, int, tuple[int, int]] | None:

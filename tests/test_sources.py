@@ -220,8 +220,9 @@ def test_iter_sample_frames_is_sample_frames_one_at_a_time() -> None:
 @pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
 def test_pyav_frames_equal_opencv_frames() -> None:
     """PyAV (the default) and OpenCV give the same frames: indices, presentation times and
-    BGR bytes (the same swscale conversion), the image converted only when read."""
-    av_src = VideoSource(VIDEO, max_frames=30)
+    BGR bytes (the same swscale conversion, with the standard decode's deblocking of every
+    frame), the image converted only when read."""
+    av_src = VideoSource(VIDEO, max_frames=30, deblock="all")
     cv_src = VideoSource(VIDEO, max_frames=30, decoder="opencv")
     assert av_src.decoder == "pyav" and cv_src.decoder == "opencv"
     for k in ("fps", "frame_count", "size"):
@@ -260,6 +261,25 @@ def test_pyav_small_frame_and_luma_guide_match_the_bgr_path() -> None:
         assert g.mean() < 1.5  # the clip's colours are muted: chroma adds little to grey
 
 
+@pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
+def test_deblock_modes() -> None:
+    """deblock="ref" (the default) skips the in-loop filter only on the frames nothing
+    refers to: those differ from the standard decode by a little (nothing propagates),
+    the others are equal; "none" drifts further (every frame's error is carried on)."""
+    n = 60
+    ref, full, none = (
+        [f._picture._planes()[0].astype(int) for f in VideoSource(VIDEO, max_frames=n, deblock=d)]
+        for d in ("ref", "all", "none")
+    )
+    diff_ref = np.array([np.abs(a - b).mean() for a, b in zip(ref, full, strict=True)])
+    diff_none = np.array([np.abs(a - b).mean() for a, b in zip(none, full, strict=True)])
+    assert len(diff_ref) == n
+    assert (diff_ref == 0).sum() >= n // 3 and (diff_ref > 0).any()
+    assert diff_ref.max() < 0.1 and diff_none.mean() > 5 * diff_ref.mean()
+    with pytest.raises(InputError, match="unknown deblock mode 'some'"):
+        VideoSource(VIDEO, deblock="some")
+
+
 def test_frames_of_an_array_have_no_decoder_paths() -> None:
     from mocapcam.containers import Frame
     from mocapcam.errors import ShapeError
@@ -287,18 +307,23 @@ def test_opencv_decoder_and_unknown_decoder(tmp_path: Path) -> None:
 @pytest.mark.skipif(not VIDEO.exists(), reason="shared video missing")
 def test_priming_samples_skip_the_frames_nothing_needs() -> None:
     """PyAV's priming samples are the frames at the wanted positions, equal to a full
-    decode's (and to OpenCV's), although the frames nothing refers to and nobody wants
-    are not decoded; the samples are not converted to BGR until asked."""
-    av_src, cv_src = VideoSource(VIDEO), VideoSource(VIDEO, decoder="opencv")
-    want = av_src._sample_indices(40, 20.0)
-    got = list(av_src.iter_sample_frames(40))
-    assert [f.index for f in got] == want and len(want) == 40
-    assert all(f._image is None for f in got) and got[0].shape == (720, 1280)
-    full = {f.index: f for f in VideoSource(VIDEO, max_frames=want[-1] + 1)}
+    decode's (and, deblocking every frame, to OpenCV's), although the frames nothing
+    refers to and nobody wants are not decoded; the samples are not converted to BGR until
+    asked."""
+    cv_src = VideoSource(VIDEO, decoder="opencv")
+    for deblock in ("ref", "all"):
+        av_src = VideoSource(VIDEO, deblock=deblock)
+        want = av_src._sample_indices(40, 20.0)
+        got = list(av_src.iter_sample_frames(40))
+        assert [f.index for f in got] == want and len(want) == 40
+        assert all(f._image is None for f in got) and got[0].shape == (720, 1280)
+        full = {f.index: f for f in VideoSource(VIDEO, max_frames=want[-1] + 1, deblock=deblock)}
+        for a in got:
+            assert np.array_equal(a.image, full[a.index].image)
     cv_got = list(cv_src.iter_sample_frames(40))
     assert [f.index for f in cv_got] == want
     for a, b in zip(got, cv_got, strict=True):
-        assert np.array_equal(a.image, full[a.index].image) and np.array_equal(a.image, b.image)
+        assert np.array_equal(a.image, b.image)
     short = VideoSource(VIDEO, max_frames=30)
     assert [f.index for f in short.iter_sample_frames(7)] == short._sample_indices(7, 20.0)
 
