@@ -1051,6 +1051,110 @@ def refined_tail(mass, d1, score, t0, slope, d_ref, u_lo, u_hi, coef):  # pragma
 
 
 @njit(
+    "Tuple((int64, float64))(float64[::1], float32[:, ::1], float32[:, ::1], int64, "
+    "float64[::1], float32[::1], float32[:, ::1], int16[:, ::1], float32[::1], float32[::1], "
+    "float64, float32[:, ::1], float32[::1], int64, float64[:, ::1], int8[::1], float64[::1], "
+    "int64, float64[::1], float64[:, ::1], float64[::1], float64[:, ::1], float64[:, ::1])",
+    **_OPTS,
+)
+def refined_one(
+    z,
+    basis_t,
+    coef,
+    degree,
+    x_mean,
+    mu,
+    axes,
+    ext_q,
+    scale,
+    ext2,
+    delta,
+    S,
+    s2,
+    k,
+    residuals,
+    legs,
+    par,
+    iters,
+    presence_coef,
+    noise,
+    out_w,
+    out_means,
+    out_var,
+):  # pragma: no cover - compiled
+    """RefinedMixture's whole answer for one descriptor z (D,) in one call (a frame's model
+    stage, issue 11.1): refined_head (checks, kernel row), projected_knn_q on the float32
+    square-rooted histogram (the memory's exact k nearest), refined_modes and refined_tail
+    on that one row, then DensityBatch.estimates' stable sort by weight (most probable
+    first) with the weights renormalised as NumPy sums 1-D arrays shorter than 8 (in
+    order). The same kernels on the same values as RefinedMixture._estimate: the same
+    results bit for bit, without the five calls' Python glue and their boxed arrays.
+    par: correction, mode radius, weight_scale, median_scale, median_step, temperature,
+    its slope, distance_ref, u_lo, u_hi. Writes the sorted weights out_w (K,), means
+    out_means (K, P) and the variances out_var (K, P) (noise's rows in that order); returns
+    (status, presence): status 1 / 2 a NaN-or-inf / negative entry (the caller raises),
+    3 the projected search's rounding fallback (the caller runs the general path), 4 more
+    than 7 modes (the caller renormalises; out_w as refined_tail gives it, sorted)."""
+    status, s, out = refined_head(z, basis_t, coef, degree)
+    if status:
+        return status, 0.0
+    P = x_mean.shape[0]
+    D = s.shape[0]
+    q = np.empty(D, np.float32)
+    for d in range(D):
+        q[d] = np.float32(s[d])
+    dist, rows = projected_knn_q(q, mu, axes, ext_q, scale, ext2, delta, S, s2, k)
+    if rows[0] < 0:
+        return 3, 0.0
+    r = np.empty((1, P))
+    cr = np.empty((1, P))
+    for p in range(P):
+        r[0, p] = out[p] + x_mean[p]
+        cr[0, p] = par[0] * r[0, p]
+    K = out_w.shape[0]
+    means, mass, _ = refined_modes(
+        cr,
+        residuals,
+        legs,
+        rows.reshape((1, k)),
+        dist.reshape((1, k)),
+        r,
+        par[1],
+        par[2],
+        par[3],
+        par[4],
+        K,
+        iters,
+    )
+    d1 = np.empty(1)
+    d1[0] = dist[0]
+    score = np.empty(1)
+    score[0] = out[P]
+    w, pres = refined_tail(mass, d1, score, par[5], par[6], par[7], par[8], par[9], presence_coef)
+    order = np.empty(K, np.int64)
+    for i in range(K):  # stable, descending (argsort(-w, kind="stable"))
+        o = i
+        pos = i
+        while pos > 0 and w[0, order[pos - 1]] < w[0, o]:
+            order[pos] = order[pos - 1]
+            pos -= 1
+        order[pos] = o
+    tot = 0.0
+    for i in range(K):
+        out_w[i] = w[0, order[i]]
+        tot += out_w[i]
+    if K < 8:
+        for i in range(K):
+            out_w[i] = out_w[i] / tot
+    for i in range(K):
+        o = order[i]
+        for p in range(P):
+            out_means[i, p] = means[0, o, p]
+            out_var[i, p] = noise[o, p]
+    return (4 if K >= 8 else 0), pres[0]
+
+
+@njit(
     "float64[:, ::1](float64[:, ::1], float64[:, ::1], float64[::1], float64[:, ::1], float64, "
     "float64)",
     **_OPTS,

@@ -58,6 +58,8 @@ class PoseRegressor(Protocol):
     estimate(Z (M, D)) -> DensityBatch: weights (M, K), means (M, K, P), variances (K, P),
       presence (M,).
     n_modes (K), n_features (D), pose_dim (P); to_arrays(prefix) / from_arrays(arrays, prefix).
+    Optional: estimate_one(z (D,) float64) -> PoseEstimate | None, the value of
+      estimate(z[None]).estimates()[0] by a faster route (None: take the general one).
     """
 
     name: ClassVar[str]
@@ -172,7 +174,22 @@ class PoseModel:
         return self.regressor.estimate(self.check_descriptors(Z))
 
     def estimate_descriptors(self, Z: NDArray[Any], top_k: int | None = None) -> list[PoseEstimate]:
-        """PoseEstimate for each row of Z (M, D), modes sorted by probability."""
+        """PoseEstimate for each row of Z (M, D), modes sorted by probability.
+
+        One float64 row (a frame's descriptor) goes to the regressor's `estimate_one` when it
+        has one (the same values from one compiled call, issue 11.1); it answers None for a
+        row the checks below must judge, which then takes the general path."""
+        one = getattr(self.regressor, "estimate_one", None)
+        if (
+            one is not None
+            and top_k is None
+            and type(Z) is np.ndarray
+            and Z.dtype == np.float64
+            and Z.shape == (1, self.descriptor_dim)
+        ):
+            est = one(Z[0])
+            if est is not None:
+                return [est]
         return self.estimate_batch(Z).estimates(top_k)
 
     def estimate(self, silhouette: Silhouette, top_k: int | None = None) -> PoseEstimate | None:

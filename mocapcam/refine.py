@@ -61,7 +61,7 @@ from scipy.special import expit
 
 from . import kernels
 from .config import Interval, Options, Rule, validate
-from .containers import DensityBatch, PoseDensity
+from .containers import DensityBatch, PoseDensity, PoseEstimate
 from .errors import ModelError, NotFittedError, ShapeError
 from .kpca import bhattacharyya_kernel, check_histograms, sqrt_histograms
 from .numerics import ProjectedKnn, knn
@@ -972,6 +972,65 @@ class RefinedMixture:
             kernels.arg(self.presence_coef_, np.float64),
         )
         return DensityBatch(w, means, self.noise_, presence), r, d[:, 0], point
+
+    def estimate_one(self, z: NDArray[np.float64]) -> PoseEstimate | None:
+        """`estimate(z[None]).estimates()[0]` for one descriptor z (D,) float64, the same
+        values bit for bit from one compiled call (kernels.refined_one: a frame's model
+        stage without the five kernels' glue, issue 11.1). None when z is not a clean
+        histogram (NaN, inf or negative entries: the caller's checks raise) or in the
+        projected search's rounding fallback: the caller then takes the general path."""
+        self._check_fitted()
+        cfg = self.cfg
+        K, P = self.noise_.shape
+        par = np.array(
+            [
+                self.correction_,
+                cfg.mode_radius * self.residual_scale_,
+                cfg.weight_scale,
+                cfg.median_scale,
+                cfg.median_step,
+                self.temperature_,
+                self.temperature_slope_,
+                self.distance_ref_,
+                self.u_range_[0],
+                self.u_range_[1],
+            ]
+        )
+        idx = self._index
+        k = min(cfg.n_neighbors, idx.S.shape[0])
+        if 2 * k >= idx.S.shape[0] or cfg.n_modes != K:  # the general path's search / error
+            return None
+        w, means, var = np.empty(K), np.empty((K, P)), np.empty((K, P))
+        status, presence = kernels.refined_one(
+            kernels.arg(z, np.float64),
+            self._basis32_t,
+            self._coef32,
+            cfg.degree,
+            kernels.arg(self.x_mean_, np.float64),
+            idx.mu,
+            idx.axes,
+            idx.ext_q,
+            idx.ext_scale,
+            idx.ext2_q,
+            idx.ext_delta,
+            idx.S,
+            idx.s2,
+            k,
+            self._res,
+            self._legs,
+            par,
+            2,
+            kernels.arg(self.presence_coef_, np.float64),
+            kernels.arg(self.noise_, np.float64),
+            w,
+            means,
+            var,
+        )
+        if status == 4:  # 8 or more modes: NumPy's pairwise sum renormalises
+            w = w / w.sum()
+        elif status:
+            return None
+        return PoseEstimate(PoseDensity(weights=w, means=means, variances=var), float(presence))
 
     def _head_one(
         self, z: NDArray[np.float64]

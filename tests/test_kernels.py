@@ -128,6 +128,28 @@ def test_estimate_equals_numpy(model, descriptors):
         assert np.allclose(one.presence, ref.presence, rtol=0, atol=1e-4)  # its score: 3e-5
 
 
+def test_one_row_estimate_is_the_batch_one_bit_for_bit(model, descriptors):
+    """A frame's descriptor through kernels.refined_one (PoseModel.estimate_descriptors'
+    one-row path) gives exactly what the general path (estimate_batch, estimates) gives."""
+    reg = model.regressor
+    for z in descriptors:
+        fast = model.estimate_descriptors(z[None])[0]
+        ref = model.estimate_batch(z[None]).estimates()[0]
+        assert np.array_equal(fast.density.weights, ref.density.weights)
+        assert np.array_equal(fast.density.means, ref.density.means)
+        assert np.array_equal(fast.density.variances, ref.density.variances)
+        assert fast.presence == ref.presence
+    assert reg.estimate_one(descriptors[0]) is not None  # the fast path ran
+    bad = descriptors[0].copy()
+    bad[5] = np.inf
+    assert reg.estimate_one(bad) is None
+    with pytest.raises(ShapeError, match="finite non-negative"):
+        model.estimate_descriptors(bad[None])
+    bad[5] = -0.5
+    with pytest.raises(ShapeError, match="finite non-negative"):
+        model.estimate_descriptors(bad[None])
+
+
 def test_kernel_row_is_closer_to_float64_than_blas_float32(model, descriptors):
     reg = model.regressor
     S = reg._features(descriptors)
