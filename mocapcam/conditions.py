@@ -175,6 +175,29 @@ CONDITIONS: tuple[Condition, ...] = (
         {"width": 1280, "height": 720, **_GREY, "directions": (-45.0, 135.0), "duration_s": 6.0},
         seed=14,
     ),
+    # low bitrates (issue 10.1: web and phone footage is often heavily compressed): x264's
+    # 8x8 / 16x16 blocks, smeared chroma and ringing at edges at crf 32-36
+    Condition(
+        "lowbit-textured",
+        "own clothes, textured wall, H.264 at crf 35",
+        {"directions": (45.0, -135.0)},
+        seed=15,
+        crf=35,
+    ),
+    Condition(
+        "lowbit-shadows",
+        "cast floor shadows, grey clothes, textured light grey wall, H.264 at crf 33",
+        {**_GREY, "shadow_strength": 0.5, "directions": (0.0, 180.0)},
+        seed=16,
+        crf=33,
+    ),
+    Condition(
+        "lowbit-plain-shadows",
+        "cast floor shadows, own clothes, plain wall, diagonal walks, H.264 at crf 36",
+        {"shadow_strength": 0.45, "wall": "plain", "directions": (-45.0, 135.0)},
+        seed=17,
+        crf=36,
+    ),
 )
 
 
