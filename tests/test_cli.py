@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -286,6 +287,33 @@ def test_stdout_stream_whose_reader_closes_early_is_one_line():
     assert code == 4, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("mocapcam: error: standard output"), err
+
+
+def test_stdout_stream_through_a_pipe_is_a_recording(tmp_path):
+    """`--stdout | rerun -`: what comes through the pipe is a whole RRD stream."""
+    from test_rerun_sink import rrd_verify
+
+    cmd = [sys.executable, "-m", "mocapcam.cli", "run", "video", "--max-frames", "12"]
+    p = subprocess.run(cmd + ["--stdout", "--quiet"], capture_output=True, timeout=300, check=False)
+    assert p.returncode == 0 and not p.stderr, p.stderr
+    (tmp_path / "piped.rrd").write_bytes(p.stdout)
+    assert rrd_verify(tmp_path / "piped.rrd").returncode == 0
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+def test_stdout_on_a_full_disk_is_one_line():
+    """`--stdout > /dev/full` (every write fails with ENOSPC): one line and the output
+    error's exit code. Rerun's own stdout sink hung there for ever (its writer thread
+    died on the first write and the call waited for it)."""
+    cmd = [sys.executable, "-m", "mocapcam.cli", "run", "video", "--max-frames", "30"]
+    with open("/dev/full", "wb") as full:
+        p = subprocess.run(
+            cmd + ["--stdout"], stdout=full, stderr=subprocess.PIPE, timeout=300, check=False
+        )
+    err = p.stderr.decode().strip()
+    assert p.returncode == 4, err
+    want = "mocapcam: error: standard output: cannot be written (No space left on device"
+    assert len(err.splitlines()) == 1 and err.startswith(want), err
 
 
 def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt(monkeypatch, capsys):

@@ -892,6 +892,29 @@ def _serve(bind: str, grpc_port: int, web_port: int, memory_limit: str) -> tuple
     return server, f"http://{host}:{web_port}/?url={quote(grpc_url, safe='')}"
 
 
+def _to_stdout(rec: rr.RecordingStream) -> None:
+    """The RRD stream to standard output.
+
+    Through a file sink on the process's own descriptor (/dev/fd/1) where the system has
+    one: `rec.stdout()` hangs for ever when its first write fails (stdout redirected to a
+    full disk or /dev/full: rerun-sdk 0.41's writer thread dies, the call waits for it),
+    while the file sink reports the failed write at once (a RuntimeError, turned into one
+    line here). The bytes are the same RRD stream (`rerun rrd verify` passes, through a
+    pipe too)."""
+    from ..errors import OutputError
+
+    fd_path = Path("/dev/fd/1")
+    if not fd_path.exists():  # no /dev/fd (Windows): Rerun's own stdout sink
+        rec.stdout()
+        return
+    try:
+        rec.set_sinks(rr.FileSink(str(fd_path)))
+    except RuntimeError as e:
+        # "Failed to encode LogMsg: Failed to write: No space left on device (os error 28)"
+        reason = str(e).strip().splitlines()[0].rsplit(": ", 1)[-1] if str(e).strip() else ""
+        raise OutputError(f"standard output: cannot be written ({reason or repr(e)})") from None
+
+
 def open_recording(
     app_id: str,
     out_path: str | Path | None = None,
@@ -937,7 +960,7 @@ def open_recording(
     rec.mocapcam_stdout = stdout  # type: ignore[attr-defined]
     if stdout:
         sys.stdout.flush()
-        rec.stdout()
+        _to_stdout(rec)
         return rec
     sinks: list = []
     if out_path is None and not (connect or spawn or serve):
