@@ -438,8 +438,46 @@ class ShapeContextDescriptor:
 
     def transform_contour(self, contour: NDArray) -> NDArray[np.float64]:
         """Descriptor of a contour (N, 2) (any coordinates: full-frame or mask pixels);
-        (n_centres,)."""
-        return self._vote(self.contexts(contour))
+        (n_centres,). A float32 or float64 contour with n_angular divisible by 4 (a frame's
+        silhouette) in one compiled call (kernels.describe_contour: sampling, contexts and
+        votes, the same values as the three steps below)."""
+        c = np.asarray(contour)
+        cfg = self.cfg
+        if (
+            c.dtype not in (np.float32, np.float64)
+            or cfg.n_angular % 4
+            or self.centres_ is None
+            or c.ndim != 2
+            or c.shape[1] != 2
+            or c.shape[0] < cfg.min_contour_points
+        ):
+            return self._vote(self.contexts(contour))  # the errors and the other cases
+        slopes, lut, lut_rev = _angle_tables(cfg.n_angular)
+        out = np.empty(cfg.n_centres)
+        status = kernels.describe_contour(
+            kernels.arg(c, c.dtype),
+            cfg.n_points,
+            cfg.n_radial,
+            cfg.n_angular,
+            _radial_factors(cfg.n_radial, float(cfg.r_inner), float(cfg.r_outer)),
+            slopes,
+            lut,
+            lut_rev,
+            self._centres32_t,
+            self._c2,
+            cfg.soft_neighbours,
+            np.float32(-0.5 / self.sigma_**2),
+            out,
+        )
+        if status:
+            raise ShapeError(
+                (
+                    "contour has non-finite coordinates",
+                    "contour has zero length (all points coincide)",
+                    "points have zero spread (all coincide)",
+                )[status - 1]
+            )
+        return out
 
     def transform_mask(self, mask: NDArray) -> NDArray[np.float64]:
         """Descriptor of a binary mask (h, w), from its largest outer contour; (n_centres,)."""

@@ -1154,6 +1154,46 @@ def refined_one(
     return (4 if K >= 8 else 0), pres[0]
 
 
+_DESCRIBE = (
+    "int64({}[:, ::1], int64, int64, int64, float64[::1], float32[::1], int16[::1], int16[::1], "
+    "float32[:, ::1], float32[::1], int64, float32, float64[::1])"
+)
+
+
+@njit([_DESCRIBE.format("float32"), _DESCRIBE.format("float64")], **_OPTS)
+def describe_contour(
+    contour, n, n_radial, n_angular, radial, slopes, lut, lut_rev, centres_t, c2, k, coef, out
+):  # pragma: no cover - compiled
+    """ShapeContextDescriptor.transform_contour in one call (a frame's descriptor stage,
+    issue 11.1): the finiteness check, sample_contour (on the contour's values as float64,
+    exactly), shape_context_counts on the float32 points, soft_vote into out (n_centres,):
+    the same kernels on the same values, so the same descriptor bit for bit, without the
+    three calls' Python glue. Returns 0, or the error the caller raises: 1 non-finite
+    coordinates, 2 zero length, 3 zero spread."""
+    m = contour.shape[0]
+    c = np.empty((m, 2))
+    for i in range(m):
+        for a in range(2):
+            v = np.float64(contour[i, a])
+            if not np.isfinite(v):
+                return 1
+            c[i, a] = v
+    pts = sample_contour(c, n)
+    if n and np.isnan(pts[0, 0]):
+        return 2
+    p = np.empty((n, 2), np.float32)
+    for i in range(n):
+        p[i, 0] = np.float32(pts[i, 0])
+        p[i, 1] = np.float32(pts[i, 1])
+    ctx = shape_context_counts(p, n_radial, n_angular, radial, slopes, lut, lut_rev)
+    if np.isnan(ctx[0, 0]):
+        return 3
+    h = soft_vote(ctx, centres_t, c2, k, coef)
+    for i in range(h.shape[0]):
+        out[i] = h[i]
+    return 0
+
+
 @njit(
     "float64[:, ::1](float64[:, ::1], float64[:, ::1], float64[::1], float64[:, ::1], float64, "
     "float64)",

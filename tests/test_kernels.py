@@ -82,6 +82,21 @@ def test_vote_equals_numpy_to_float32_rounding(model, contours):
     assert np.array_equal(hard._vote(ctx), hard._vote_numpy(ctx))
 
 
+def test_describe_contour_is_the_three_steps_bit_for_bit(model, contours):
+    """transform_contour's one compiled call (kernels.describe_contour) equals sampling,
+    contexts and votes as three calls, for float32 and float64 contours; the errors stay."""
+    d = model.descriptor
+    for c in contours:
+        for cc in (c, np.asarray(c, np.float64)):
+            assert np.array_equal(d.transform_contour(cc), d._vote(d.contexts(cc)))
+    bad = np.array(contours[0], np.float32)
+    bad[7, 1] = np.nan
+    with pytest.raises(ShapeError, match="non-finite"):
+        d.transform_contour(bad)
+    with pytest.raises(ShapeError, match="zero length"):
+        d.transform_contour(np.ones((40, 2), np.float32))
+
+
 # ---------------------------------------------------------------------- model
 @pytest.fixture(scope="module")
 def descriptors(model, contours):
