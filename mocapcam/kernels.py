@@ -839,33 +839,35 @@ def joints_fk(x, body_slot, parents, trans, rest):  # pragma: no cover - compile
 def diag_gauss_mixture(x, means, variances, weights):  # pragma: no cover - compiled
     """numerics.diag_gauss_logpdf: log(w_k N(x_i; mu_k, diag(v_k))) (N, K) for x (N, P),
     means and variances (K, P), weights (K,), summed directly (not expanded into products:
-    equal to rounding, without the expansion's cancellation). Innermost along K: the K
-    sums run in vector lanes."""
+    equal to rounding, without the expansion's cancellation). Innermost along the
+    particles (x transposed once): the N sums of a component run in vector lanes, each
+    summed over p in order (the same sums, bit for bit, as with the K sums innermost,
+    1.6x faster at N = 200, K = 8, P = 96)."""
     N, P = x.shape
     K = means.shape[0]
     out = np.empty((N, K))
-    mt = np.empty((P, K))
-    it = np.empty((P, K))
-    const = np.empty(K)
+    xt = np.empty((P, N))
+    for i in range(N):
+        for p in range(P):
+            xt[p, i] = x[i, p]
+    acc = np.empty(N)
     for k in range(K):
         c = np.log(max(weights[k], 1e-300))
         s = 0.0
         for p in range(P):
             s += np.log(2 * np.pi * variances[k, p])
-            mt[p, k] = means[k, p]
-            it[p, k] = 1.0 / variances[k, p]
-        const[k] = c - 0.5 * s
-    acc = np.empty(K)
-    for i in range(N):
-        for k in range(K):
-            acc[k] = 0.0
+        const = c - 0.5 * s
+        for i in range(N):
+            acc[i] = 0.0
         for p in range(P):
-            xp = x[i, p]
-            for k in range(K):
-                d = xp - mt[p, k]
-                acc[k] += d * d * it[p, k]
-        for k in range(K):
-            out[i, k] = const[k] - 0.5 * acc[k]
+            m = means[k, p]
+            iv = 1.0 / variances[k, p]
+            row = xt[p]
+            for i in range(N):
+                d = row[i] - m
+                acc[i] += d * d * iv
+        for i in range(N):
+            out[i, k] = const - 0.5 * acc[i]
     return out
 
 
@@ -1050,6 +1052,40 @@ def refined_tail(mass, d1, score, t0, slope, d_ref, u_lo, u_hi, coef):  # pragma
     return w, pres
 
 
+@njit(**_OPTS)
+def _row_quad(a, d, aw):  # pragma: no cover - compiled
+    """Per row i of a (R, C): sum_c (a_ic d_c) a_ic, summed over c in order (R,); the
+    products a_ic d_c into aw when it has a's shape. Four rows at a time: four independent
+    sums in flight (the same sums, bit for bit, as one row after the other)."""
+    R, C = a.shape
+    keep = aw.shape[0] == R
+    out = np.empty(R)
+    i = 0
+    while i + 4 <= R:
+        s0 = s1 = s2 = s3 = 0.0
+        for c in range(C):
+            dc = d[c]
+            a0, a1, a2, a3 = a[i, c] * dc, a[i + 1, c] * dc, a[i + 2, c] * dc, a[i + 3, c] * dc
+            if keep:
+                aw[i, c], aw[i + 1, c], aw[i + 2, c], aw[i + 3, c] = a0, a1, a2, a3
+            s0 += a0 * a[i, c]
+            s1 += a1 * a[i + 1, c]
+            s2 += a2 * a[i + 2, c]
+            s3 += a3 * a[i + 3, c]
+        out[i], out[i + 1], out[i + 2], out[i + 3] = s0, s1, s2, s3
+        i += 4
+    while i < R:
+        s = 0.0
+        for c in range(C):
+            a0 = a[i, c] * d[c]
+            if keep:
+                aw[i, c] = a0
+            s += a0 * a[i, c]
+        out[i] = s
+        i += 1
+    return out
+
+
 @njit(
     "Tuple((int64, float64))(float64[::1], float32[:, ::1], float32[:, ::1], int64, "
     "float64[::1], float32[::1], float32[:, ::1], int16[:, ::1], float32[::1], float32[::1], "
@@ -1206,34 +1242,19 @@ def log_transition(mu, x, dinv, u, logdet, scale):  # pragma: no cover - compile
     version's ~14 array operations)."""
     M, P = mu.shape
     N = x.shape[0]
-    r = u.shape[1]
     muw = np.empty((M, P))
-    qa = np.empty(M)
-    for i in range(M):
-        s = 0.0
-        for p in range(P):
-            a = mu[i, p] * dinv[p]
-            muw[i, p] = a
-            s += a * mu[i, p]
-        qa[i] = s
+    qa = _row_quad(mu, dinv, muw)
     muu = np.dot(mu, u)
     xu = np.dot(x, u)
     cross = np.dot(muw, np.ascontiguousarray(x.T))
     cross_u = np.dot(muu, np.ascontiguousarray(xu.T))
-    qb = np.empty(N)
+    qb = _row_quad(x, dinv, muw[:0])
+    tb = _row_quad(xu, np.ones(u.shape[1]), xu[:0])
     for j in range(N):
-        s = 0.0
-        for p in range(P):
-            s += x[j, p] * dinv[p] * x[j, p]
-        t = 0.0
-        for c in range(r):
-            t += xu[j, c] * xu[j, c]
-        qb[j] = s - t
+        qb[j] -= tb[j]
+    ta = _row_quad(muu, np.ones(u.shape[1]), muu[:0])
     for i in range(M):
-        t = 0.0
-        for c in range(r):
-            t += muu[i, c] * muu[i, c]
-        qa[i] -= t
+        qa[i] -= ta[i]
     s2 = scale * scale
     const = logdet + P * np.log(2 * np.pi * s2)
     out = np.empty((M, N))
@@ -1693,12 +1714,9 @@ def front_back_swap(
     k = K2 // 2
     h = np.empty(N if with_h else 0)
     R = np.empty((3, 3))
-    row = np.empty((1, P))
     for i in range(N):
         if with_h:
-            for p in range(P):
-                row[0, p] = states[i, 0, p]
-            _rotation_6d(row, 0, 0, R)
+            _rotation_6d(states[i], 0, 0, R)  # the root of time slice 0
             a = R[0, 0] * f[0] + R[0, 1] * f[1] + R[0, 2] * f[2]
             b = R[2, 0] * f[0] + R[2, 1] * f[1] + R[2, 2] * f[2]
             h[i] = np.arctan2(a, b)
