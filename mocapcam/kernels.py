@@ -938,13 +938,14 @@ def log_expected_density(means, variances, weights):  # pragma: no cover - compi
         lw[k] = np.log(max(weights[k], 1e-300))
     terms = np.empty(K * K)
     for j in range(K):
-        for k in range(K):
+        for k in range(j, K):  # the (k, j) sum is the (j, k) one, bit for bit
             s = 0.0
             for p in range(P):
                 v = variances[j, p] + variances[k, p]
                 d = means[j, p] - means[k, p]
                 s += d * d / v + np.log(2 * np.pi * v)
             terms[j * K + k] = -0.5 * s + lw[j] + lw[k]
+            terms[k * K + j] = -0.5 * s + lw[k] + lw[j]
     return _lse(terms)
 
 
@@ -1673,6 +1674,33 @@ def max_product(mu, x, dinv, u, logdet, scale, delta, em, mirrored):  # pragma: 
     m = C // 2
     arg = np.empty(C, np.int64)
     out = np.empty(C)
+    # the scores row by row (i outer: contiguous rows of lt, the C candidates in vector
+    # lanes), the first maximum per column by a strict >; a NaN anywhere sends its column
+    # to the loop below (np.argmax: the first NaN wins)
+    best = np.zeros(C)
+    nan = False
+    for i in range(Cp):
+        di = delta[i]
+        if mirrored and i >= m:
+            r = lt[i - m]
+            for j in range(C):
+                v = di + (r[j + m] if j < m else r[j - m])
+                nan |= np.isnan(v)
+                if i == 0 or v > best[j]:
+                    best[j] = v
+                    arg[j] = i
+        else:
+            r = lt[i]
+            for j in range(C):
+                v = di + r[j]
+                nan |= np.isnan(v)
+                if i == 0 or v > best[j]:
+                    best[j] = v
+                    arg[j] = i
+    if not nan:
+        for j in range(C):
+            out[j] = best[j] + em[j]
+        return arg, out
     for j in range(C):
         best = -1
         bv = 0.0

@@ -1,0 +1,90 @@
+"""The tracker kernels' rewritten loops (issue 11.1) against their plain formulations, bit
+for bit, on the edge cases the shared clip does not reach (NaN scores, ties, odd sizes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocapcam import kernels
+from mocapcam.containers import PoseDensity
+from mocapcam.numerics import diag_gauss_logpdf
+from mocapcam.tracker import log_expected_density, log_expected_density_numpy
+
+
+def _argmax_step(lt, delta, em, mirrored):
+    """max_product's arg-max after the transition terms lt, as np.argmax sees it."""
+    m = lt.shape[1] // 2
+    full = np.vstack([lt, np.hstack([lt[:, m:], lt[:, :m]])]) if mirrored else lt
+    score = delta[:, None] + full
+    arg = np.argmax(score, axis=0)
+    return arg, score[arg, np.arange(score.shape[1])] + em
+
+
+@pytest.mark.parametrize("mirrored", [False, True])
+@pytest.mark.parametrize("case", ["plain", "ties", "nan", "first-nan", "-inf"])
+def test_max_product_argmax_equals_numpy(mirrored, case):
+    rng = np.random.default_rng(3)
+    p, c = 7, 10
+    mu = rng.normal(size=(c // 2 if mirrored else c, p))
+    x = rng.normal(size=(c, p))
+    dinv = rng.uniform(0.5, 2.0, p)
+    u = rng.normal(size=(p, 2)) * 0.1
+    delta, em = rng.normal(size=c), rng.normal(size=c)
+    if case == "ties":
+        delta[:] = 1.0
+        x[:] = x[0]  # every score of a column equal: the first row wins
+    elif case == "nan":
+        delta[4] = np.nan
+    elif case == "first-nan":
+        delta[0] = np.nan
+    elif case == "-inf":
+        delta[:] = -np.inf
+    lt = kernels.log_transition(mu, x, dinv, u, 0.3, 2.0)
+    arg, out = kernels.max_product(mu, x, dinv, u, 0.3, 2.0, delta, em, mirrored)
+    ref_arg, ref_out = _argmax_step(lt, delta, em, mirrored)
+    assert np.array_equal(arg, ref_arg)
+    assert np.array_equal(out, ref_out, equal_nan=True)
+
+
+@pytest.mark.parametrize("rows", [1, 3, 4, 7, 11])
+def test_row_quad_equals_sequential_sums(rows):
+    """log_transition's row sums, four rows at a time with a remainder: each row's sum is
+    the one summed alone, in order (Python floats: the same IEEE operations)."""
+    rng = np.random.default_rng(rows)
+    a, d = rng.normal(size=(rows, 9)), rng.uniform(0.5, 2.0, 9)
+    aw = np.empty_like(a)
+    got = kernels._row_quad(a, d, aw)
+    for i in range(rows):
+        s = 0.0
+        for c in range(9):
+            s += float(a[i, c] * d[c]) * float(a[i, c])
+        assert got[i] == s
+    assert np.array_equal(aw, a * d)
+    assert np.array_equal(kernels._row_quad(a, d, aw[:0]), got)  # without the products
+
+
+@pytest.mark.parametrize("n", [1, 3, 8, 37])
+def test_diag_gauss_mixture_equals_numpy(n):
+    rng = np.random.default_rng(n)
+    k, p = 5, 13
+    x = rng.normal(size=(n, p))
+    means = rng.normal(size=(k, p))
+    var = rng.uniform(0.1, 2.0, (k, p))
+    w = rng.dirichlet(np.ones(k))
+    w[2] = 0.0  # a zero weight: log(1e-300)
+    got = kernels.diag_gauss_mixture(x, means, var, w)
+    assert np.allclose(got, diag_gauss_logpdf(x, means, var, np.maximum(w, 1e-300)), atol=1e-9)
+    # each row on its own: the sums do not depend on the other particles
+    for i in range(n):
+        assert np.array_equal(
+            kernels.diag_gauss_mixture(x[i : i + 1].copy(), means, var, w), got[i : i + 1]
+        )
+
+
+def test_log_expected_density_symmetric_pairs_equal_numpy():
+    rng = np.random.default_rng(5)
+    dens = PoseDensity(
+        rng.dirichlet(np.ones(4)), rng.normal(size=(4, 10)), rng.uniform(0.1, 1.0, (4, 10))
+    )
+    assert np.isclose(log_expected_density(dens), log_expected_density_numpy(dens), atol=1e-10)
