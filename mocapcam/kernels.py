@@ -580,6 +580,39 @@ def _full_d2(S, s2, q, n):  # pragma: no cover - compiled
 
 
 @njit(**_OPTS)
+def _full_d2_rows(S, s2, q, rows, nr, out):  # pragma: no cover - compiled
+    """_full_d2 of rows[:nr] into out[:nr], two rows at a time (their 8 partial sums
+    overlap the memory reads; each row's sums are _full_d2's, in its order)."""
+    D = S.shape[1]
+    i = 0
+    while i + 2 <= nr:
+        n = rows[i]
+        m = rows[i + 1]
+        a0 = a1 = a2 = a3 = np.float32(0.0)
+        b0 = b1 = b2 = b3 = np.float32(0.0)
+        j = 0
+        while j + 4 <= D:
+            a0 += S[n, j] * q[j]
+            b0 += S[m, j] * q[j]
+            a1 += S[n, j + 1] * q[j + 1]
+            b1 += S[m, j + 1] * q[j + 1]
+            a2 += S[n, j + 2] * q[j + 2]
+            b2 += S[m, j + 2] * q[j + 2]
+            a3 += S[n, j + 3] * q[j + 3]
+            b3 += S[m, j + 3] * q[j + 3]
+            j += 4
+        while j < D:
+            a0 += S[n, j] * q[j]
+            b0 += S[m, j] * q[j]
+            j += 1
+        out[i] = s2[n] - np.float32(2.0) * ((a0 + a1) + (a2 + a3))
+        out[i + 1] = s2[m] - np.float32(2.0) * ((b0 + b1) + (b2 + b3))
+        i += 2
+    if i < nr:
+        out[i] = _full_d2(S, s2, q, rows[i])
+
+
+@njit(**_OPTS)
 def _query_projection(q, mu, axes):  # pragma: no cover - compiled
     """The query's PCA coordinates (qe: nd axes + the residual's norm, float32), |qe|^2
     (float64) and |q|^2 (float32): the projected kNN's first pass (both kernels)."""
@@ -611,13 +644,24 @@ def _projection_bound(ext2, ext, coef):  # pragma: no cover - compiled
     coef[a] ext[a, n] over the rows' projections ext (d + 1, N; float32, or int16 with
     the quantisation scale folded into coef = -2 qe scale)."""
     N = ext2.shape[0]
+    A = coef.shape[0]
     bound = np.empty(N, np.float32)
     for n in range(N):
         bound[n] = ext2[n]
-    for a in range(coef.shape[0]):
-        f = coef[a]
+    a = 0
+    while a + 2 <= A:  # two components per pass over the bounds (the same sums, in order)
+        f0 = coef[a]
+        f1 = coef[a + 1]
+        e0 = ext[a]
+        e1 = ext[a + 1]
         for n in range(N):
-            bound[n] += f * np.float32(ext[a, n])
+            bound[n] = (bound[n] + f0 * np.float32(e0[n])) + f1 * np.float32(e1[n])
+        a += 2
+    if a < A:
+        f0 = coef[a]
+        e0 = ext[a]
+        for n in range(N):
+            bound[n] += f0 * np.float32(e0[n])
     return bound
 
 
@@ -629,6 +673,7 @@ def _seed_bound(bound, S, s2, q, k):  # pragma: no cover - compiled
     nb = min(4 * k, N)
     size = N // nb
     seed_d = np.empty(nb, np.float32)
+    seeds = np.empty(nb, np.int64)
     for b in range(nb):
         lo = b * size
         hi = lo + size if b < nb - 1 else N
@@ -638,7 +683,8 @@ def _seed_bound(bound, S, s2, q, k):  # pragma: no cover - compiled
             if bound[n] < bv:
                 bv = bound[n]
                 bi = n
-        seed_d[b] = _full_d2(S, s2, q, bi)
+        seeds[b] = bi
+    _full_d2_rows(S, s2, q, seeds, nb, seed_d)
     return _kth_smallest(seed_d, k)
 
 
@@ -659,8 +705,7 @@ def _nearest_candidates(bound, lim, S, s2, q, q2, k):  # pragma: no cover - comp
         rows[0] = -1
         return dist, rows
     d2 = np.empty(nc, np.float32)
-    for i in range(nc):
-        d2[i] = _full_d2(S, s2, q, cand[i])
+    _full_d2_rows(S, s2, q, cand, nc, d2)
     kth = _kth_smallest(d2, k)
     o = np.empty(nc, np.int64)
     no = 0
@@ -708,11 +753,13 @@ def projected_knn(q, mu, axes, ext_t, ext2, S, s2, k):  # pragma: no cover - com
     return _nearest_candidates(bound, lim, S, s2, q, q2, k)
 
 
-@njit(
+_KNN_Q = (
     "Tuple((float64[::1], int64[::1]))(float32[::1], float32[::1], float32[:, ::1], "
-    "int16[:, ::1], float32[::1], float32[::1], float64, float32[:, ::1], float32[::1], int64)",
-    **_OPTS,
+    "{}[:, ::1], float32[::1], float32[::1], float64, float32[:, ::1], float32[::1], int64)"
 )
+
+
+@njit([_KNN_Q.format("int16"), _KNN_Q.format("int8")], **_OPTS)
 def projected_knn_q(q, mu, axes, ext_q, scale, ext2, delta, S, s2, k):  # pragma: no cover
     """projected_knn with the rows' projections stored as int16 (ext_q (d + 1, N), value
     ext_q * scale per component: half the bytes of the pass that reads all N rows, the
@@ -720,7 +767,9 @@ def projected_knn_q(q, mu, axes, ext_q, scale, ext2, delta, S, s2, k):  # pragma
     projections ext', within delta (the largest |ext - ext'|, a row's rounding) of the
     exact ones: |qe - ext'| <= |qe - ext| + delta <= sqrt(tau) + delta keeps every true
     neighbour among the candidates; their full distances are the same float32 ones as
-    projected_knn's, so is the answer (ext2: |ext'|^2 per row)."""
+    projected_knn's, so is the answer (ext2: |ext'|^2 per row). int8 projections
+    (RefinedMixture's frame path): a quarter of the float32 bytes, a wider delta and ~10%
+    more candidates, the same answer."""
     nd = axes.shape[0]
     qe, qq, q2 = _query_projection(q, mu, axes)
     coef = np.empty(nd + 1, np.float32)
@@ -1089,7 +1138,7 @@ def _row_quad(a, d, aw):  # pragma: no cover - compiled
 
 @njit(
     "Tuple((int64, float64))(float64[::1], float32[:, ::1], float32[:, ::1], int64, "
-    "float64[::1], float32[::1], float32[:, ::1], int16[:, ::1], float32[::1], float32[::1], "
+    "float64[::1], float32[::1], float32[:, ::1], int8[:, ::1], float32[::1], float32[::1], "
     "float64, float32[:, ::1], float32[::1], int64, float64[:, ::1], int8[::1], float64[::1], "
     "int64, float64[::1], float64[:, ::1], float64[::1], float64[:, ::1], float64[:, ::1])",
     **_OPTS,
