@@ -509,18 +509,35 @@ def ground_position(
     edge, so u = that edge -+ cut_width / 2 * h (cut_width: the body's box width / height;
     0: such boxes are unusable). NaN when there is no silhouette, or its box touches the
     top or the bottom border or both sides (the height is not the person's)."""
-    nan = np.full(2, np.nan)
+    return _ground(_box(silhouette), fov_deg, cut_width)
+
+
+#: a present silhouette's box as the ground and depth cues read it: (x, y, w, h, image
+#: height, image width, cut at the left, cut at the right); None without a silhouette
+_Box = tuple[float, float, float, float, float, float, bool, bool]
+
+
+def _box(silhouette: Silhouette | None) -> _Box | None:
+    """The silhouette's box, image size and side cuts, computed once per frame (the ground
+    position and both bottom-cut depths read them)."""
     if silhouette is None or not silhouette.present:
-        return nan
+        return None
     x, y, w, h = silhouette.bbox
     img_h, img_w = _image_size(silhouette)
-    left, right = _side_cut(silhouette)
+    return x, y, w, h, img_h, img_w, x <= 1, x + w >= img_w - 2
+
+
+def _ground(box: _Box | None, fov_deg: float, cut_width: float) -> NDArray[np.float64]:
+    """ground_position of a box (`_box`)."""
+    if box is None:
+        return np.full(2, np.nan)
+    x, y, w, h, img_h, img_w, left, right = box
     if h < 8 or y <= 1 or y + h >= img_h - 2 or (left and right):
-        return nan
+        return np.full(2, np.nan)
     u = x + 0.5 * w
     if left or right:
         if cut_width <= 0:
-            return nan
+            return np.full(2, np.nan)
         u = x + w - 0.5 * cut_width * h if left else x + 0.5 * cut_width * h
     f = 0.5 * img_h / _half_tan(fov_deg)
     return np.array([(u - 0.5 * img_w) / h, f / h])
@@ -544,12 +561,16 @@ def bottom_cut_depth(
     whether the camera is below the head or above it). Only its trend is used
     (_depth_travel). NaN for any other box, without a horizon, and within 5% of the image
     height of the horizon row (no cue there)."""
-    if silhouette is None or not silhouette.present or horizon is None:
+    return _cut_depth(_box(silhouette), fov_deg, horizon)
+
+
+def _cut_depth(box: _Box | None, fov_deg: float, horizon: tuple[float, float] | None) -> float:
+    """bottom_cut_depth of a box (`_box`)."""
+    if box is None or horizon is None:
         return float("nan")
-    _, y, _, h = silhouette.bbox
-    img_h, _ = _image_size(silhouette)
+    _, y, _, h, img_h, _, left, right = box
     d = abs(y - horizon[0])
-    if h < 8 or y <= 1 or y + h < img_h - 2 or any(_side_cut(silhouette)) or d < 0.05 * img_h:
+    if h < 8 or y <= 1 or y + h < img_h - 2 or left or right or d < 0.05 * img_h:
         return float("nan")
     return abs(1.0 - horizon[1]) * 0.5 * img_h / _half_tan(fov_deg) / d
 
@@ -567,11 +588,15 @@ def bottom_cut_width_depth(silhouette: Silhouette | None, fov_deg: float) -> flo
     or up), so a stream's first pass has a front/back cue before any whole box was seen;
     the arms' and legs' swing make it noisier. Only its trend is used (_depth_travel). NaN
     for any other box."""
-    if silhouette is None or not silhouette.present:
+    return _cut_width_depth(_box(silhouette), fov_deg)
+
+
+def _cut_width_depth(box: _Box | None, fov_deg: float) -> float:
+    """bottom_cut_width_depth of a box (`_box`)."""
+    if box is None:
         return float("nan")
-    _, y, w, h = silhouette.bbox
-    img_h, _ = _image_size(silhouette)
-    if h < 8 or w < 4 or y <= 1 or y + h < img_h - 2 or any(_side_cut(silhouette)):
+    _, y, w, h, img_h, _, left, right = box
+    if h < 8 or w < 4 or y <= 1 or y + h < img_h - 2 or left or right:
         return float("nan")
     return BODY_ASPECT * 0.5 * img_h / _half_tan(fov_deg) / w
 
@@ -579,12 +604,6 @@ def bottom_cut_width_depth(silhouette: Silhouette | None, fov_deg: float) -> flo
 def _image_size(silhouette: Silhouette) -> tuple[float, float]:
     """(height, width) of the image the silhouette's box lives in (pixels)."""
     return silhouette.mask.shape[0] / silhouette.scale, silhouette.mask.shape[1] / silhouette.scale
-
-
-def _side_cut(silhouette: Silhouette) -> tuple[bool, bool]:
-    """Whether the silhouette's box touches the left / the right image border."""
-    x, _, w, _ = silhouette.bbox
-    return x <= 1, x + w >= _image_size(silhouette)[1] - 2
 
 
 def _travel_fit(ground: NDArray[np.float64], fps: float, speed0: float) -> tuple[float, float]:
@@ -874,6 +893,7 @@ class CondensationTracker:
         self._width_depth: deque[float] = deque(maxlen=self.cfg.travel_window)
         #: n, sum h, sum y_b, sum h^2, sum h y_b of the whole boxes (_horizon)
         self._horizon_sums = np.zeros(5)
+        self._hz: tuple[tuple[float, float] | None] | None = None  # (_horizon's fit,) cached
         self._travel_seen = False  # a travel direction was known since the person came
         #: (frame, (theta, conf)) of the last frames' causal travel directions
         self._travel_log: deque[tuple[int, tuple[float, float]]] = deque(
@@ -945,8 +965,9 @@ class CondensationTracker:
         box cut at the side that follows none or is more than height_drop higher than the
         lowest of the last 3 (a person coming in at the side shows a hand or a shoulder
         first: the height grows as the body comes in, a false step towards the camera)."""
-        g = ground_position(silhouette, self.cfg.focal_fov_deg, self.cfg.cut_width)
-        if silhouette is None or not silhouette.present:
+        box = _box(silhouette)  # once: the ground position and both depth cues read it
+        g = _ground(box, self.cfg.focal_fov_deg, self.cfg.cut_width)
+        if box is None:
             self._heights.clear()
             self._travel_seen = False  # the next pass starts
             # ... and its travel direction is not fitted on where the last one walked
@@ -957,20 +978,20 @@ class CondensationTracker:
             h, last, drop = silhouette.bbox[3], self._heights, self.cfg.height_drop
             if last and h < (1 - drop) * max(last):
                 g = np.full(2, np.nan)  # the mask lost the feet: not the person's height
-            elif any(_side_cut(silhouette)) and (not last or h > (1 + drop) * min(last)):
+            elif (box[6] or box[7]) and (not last or h > (1 + drop) * min(last)):
                 g = np.full(2, np.nan)  # coming in at the side: not all of the height yet
             last.append(h)
         self._ground.append(g)
-        if (self.cfg.depth_cue > 0 or self.cfg.width_cue > 0) and np.isfinite(g[0]):
+        if (self.cfg.depth_cue > 0 or self.cfg.width_cue > 0) and math.isfinite(g[0]):
             # a whole person standing on the ground: the horizon (the head-row cue needs
             # it; the width cue serves until it is known)
             h, y_b = float(silhouette.bbox[3]), float(silhouette.bbox[1] + silhouette.bbox[3])
             self._horizon_sums += (1.0, h, y_b, h * h, h * y_b)
+            self._hz = None  # _horizon: refitted on its next use
         if self.cfg.depth_cue > 0:
-            z = bottom_cut_depth(silhouette, self.cfg.focal_fov_deg, self._horizon())
-            self._depth.append(z)
+            self._depth.append(_cut_depth(box, self.cfg.focal_fov_deg, self._horizon()))
         if self.cfg.width_cue > 0:
-            self._width_depth.append(bottom_cut_width_depth(silhouette, self.cfg.focal_fov_deg))
+            self._width_depth.append(_cut_width_depth(box, self.cfg.focal_fov_deg))
         return g
 
     def _horizon(self) -> tuple[float, float] | None:
@@ -978,14 +999,17 @@ class CondensationTracker:
         seen so far (each with feet row y_b = y_h + c h, h the box height: the least-squares
         line of y_b on h); None until 30 of them spread over 10% in height (a camera's tilt
         moves the horizon off the image centre: bottom_cut_depth's cue needs it)."""
+        if self._hz is not None:  # fitted since the sums last changed
+            return self._hz[0]
         n, sh, sy, shh, shy = self._horizon_sums
-        if n < 30:
-            return None
-        var = shh / n - (sh / n) ** 2
-        if var < (0.1 * sh / n) ** 2:
-            return None
-        c = (shy / n - sh * sy / n**2) / var
-        return sy / n - c * sh / n, c
+        hz = None
+        if n >= 30:
+            var = shh / n - (sh / n) ** 2
+            if not var < (0.1 * sh / n) ** 2:  # (as a NaN passed before)
+                c = (shy / n - sh * sy / n**2) / var
+                hz = (sy / n - c * sh / n, c)
+        self._hz = (hz,)
+        return hz
 
     def _switch(self, estimate: PoseEstimate | None) -> bool:
         """On/off decision; True when the tracker switches on this frame.
@@ -1086,6 +1110,8 @@ class CondensationTracker:
         x = kernels.mixture_draws(
             _c(density.weights), _c(density.means), _c(density.variances), u, e
         )
+        if self.dynamics.order == 1:  # init_states' view, without its copy (x is new)
+            return x[:, None, :]
         return self.dynamics.init_states(x, self.rng)
 
     def _fresh_numpy(self, density: PoseDensity, n: int) -> NDArray[np.float64]:
@@ -1253,8 +1279,11 @@ class CondensationTracker:
             return np.zeros(n)
         sp, cfg = self.space, self.cfg
         gather = sp._twin_gather()  # type: ignore[union-attr]
-        arrays = (prop.states, prop.comp, prop.lpdf)
-        in_place = all(kernels.arg(a, np.float64) is a for a in arrays)
+        in_place = (  # the kernel swaps in place: the arrays must be its own layout
+            kernels.arg(prop.states, np.float64) is prop.states
+            and kernels.arg(prop.comp, np.float64) is prop.comp
+            and kernels.arg(prop.lpdf, np.float64) is prop.lpdf
+        )
         if gather is None or not in_place:
             return self._front_back_numpy(prop)
         theta, conf = self._front_back_travel()
@@ -1658,7 +1687,10 @@ class CondensationTracker:
         t = len(self._records)  # the frame being updated (its record is not appended yet)
         if self._travel_log and self._travel_log[-1][0] == t:
             return self._travel_log[-1][1]
-        tc = travel_direction(np.array(self._ground), self.dynamics.fps, self.cfg)
+        if len(self._ground) < 3:  # travel_direction's answer, without the array
+            tc = (0.0, 0.0)
+        else:
+            tc = _travel_fit(np.array(self._ground), self.dynamics.fps, self.cfg.travel_speed)
         self._travel_log.append((t, tc))
         return tc
 
