@@ -27,7 +27,10 @@ van der Heijden 2006), at a reduced processing resolution for speed:
    parts (a leg cut across by dark trousers on a dark floor), not where they fill a
    concavity of one part (between the legs, under an arm);
 4. connected components; keep the largest *plausible* blob (area, height, aspect limits);
-5. fill its holes (small ones, or all), take its outer contour in full-frame coordinates
+5. fill its holes (small ones, or all); ("gaussian") trim its rim (`_trim_rim`): boundary
+   pixels whose difference from the background is a small fraction of the person's
+   nearby are blends of the edge and the wall (the codec's blur, ringing and block
+   residue: low-bitrate video); take its outer contour in full-frame coordinates
    (steps 3b-6 run on a crop around the foreground's bounding box, with results identical
    to whole-image processing; a frame with no foreground stops after step 3);
 6. update the background model *selectively*: pixels under the (dilated) person mask
@@ -46,7 +49,7 @@ The evaluation (IoU against rendered ground truth, the condition suite) is in
 where the ~2-10 us cost of each OpenCV / NumPy call, not the pixels, sets the time, so
 chains of them are fused into compiled kernels (numba, explicit signatures, cached):
 detection with the gain (`_detect`, `_grid_gain`), hysteresis (`_hysteresis`), shadow
-removal (`_shadows`), the bridges' selection (`_bridges`), the ghost check
+removal (`_shadows`), the bridges' selection (`_bridges`), the rim (`_rim`), the ghost check
 (`_ghost_energies`) and the full-res refinement (`_refine_mask`), each equal to its
 OpenCV / NumPy formulation (`*_opencv`, `*_numpy`: the tests' references). Their loops
 run along contiguous rows without branches where they can (vectorised); a (h, w, 3) image
@@ -193,6 +196,12 @@ class BackgroundConfig:
     #: is not protected from learning, so it fades away. 0 disables. Active only with the
     #: selective update (after warm-up, person_learning_factor < 1).
     ghost_ratio: float = 0.7
+    #: ("gaussian") The person's rim: boundary pixels of the mask whose largest channel
+    #: difference from the background is below `rim_ratio` times the largest one of the
+    #: mask within `rim_radius` pixels are blends of the edge and the wall, not the person
+    #: (`_trim_rim`: codec blur, ringing and block residue at low bitrates). 0 = off.
+    rim_ratio: float = 0.25
+    rim_radius: int = 2
     #: Fill holes: "all", "small" (area < max_hole_fraction of the blob) or "none".
     fill_holes: Literal["all", "small", "none"] = "small"
     max_hole_fraction: float = 0.05
@@ -245,6 +254,8 @@ class BackgroundConfig:
         "merge_margin": Interval(0, 1000),
         "ghost_ratio": Interval(0.0, None),
         "max_hole_fraction": Interval(0.0, 1.0),
+        "rim_ratio": Interval(0.0, 1.0),
+        "rim_radius": Interval(1, 20),
         "refine_radius": Interval(0, 100),
         "refine_eps": Interval(0.0, None, "neither"),
         "refine_threshold": Interval(0.0, 1.0, "neither"),
@@ -817,6 +828,48 @@ def _bridges(fg, big, parts):  # pragma: no cover - compiled
             if q > 0 and multi[q]:
                 out[y, x] = 255
     return out
+
+
+@njit("int64(uint8[:, ::1], uint8[:, ::1], int64, int64, float64, int64)", **_NJIT)
+def _rim(person, diff, y0, x0, ratio, radius):  # pragma: no cover - compiled
+    """`BackgroundSubtractor._trim_rim` in one call (its OpenCV formulation:
+    `_trim_rim_opencv`): clear (in place) the pixels of person (h, w) uint8 0/255, the crop
+    at (y0, x0) of the processing-scale difference image diff, that have a 0 among their
+    8 neighbours (outside the crop counts as 0) and whose difference is below ratio times
+    the largest difference of person's pixels within the (2 radius + 1)^2 window (float32,
+    as the formulation); unless that would clear them all. Returns the pixels cleared."""
+    h, w = person.shape
+    r32 = np.float32(ratio)
+    drop = np.empty(h * w, np.int64)
+    # the mask with a 0 border: the 8-neighbour test without border branches
+    pad = np.zeros((h + 2, w + 2), np.uint8)
+    for y in range(h):
+        src, dst = person[y], pad[y + 1]
+        for x in range(w):
+            dst[x + 1] = src[x]
+    n = area = 0
+    for y in range(h):
+        a, b, c = pad[y], pad[y + 1], pad[y + 2]
+        for x in range(w):
+            if b[x + 1] == 0:
+                continue
+            area += 1
+            inner = a[x] & a[x + 1] & a[x + 2] & b[x] & b[x + 2] & c[x] & c[x + 1] & c[x + 2]
+            if inner:
+                continue
+            top = 0
+            for v in range(max(y - radius, 0), min(y + radius + 1, h)):
+                for u in range(max(x - radius, 0), min(x + radius + 1, w)):
+                    top = max(top, diff[y0 + v, x0 + u] & pad[v + 1, u + 1])
+            if np.float32(diff[y0 + y, x0 + x]) < np.float32(top) * r32:
+                drop[n] = y * w + x
+                n += 1
+    if n == area:
+        return 0
+    for i in range(n):
+        y, x = divmod(drop[i], w)
+        person[y, x] = 0
+    return n
 
 
 def _shadow_photometry_numpy(
@@ -1845,7 +1898,7 @@ class BackgroundSubtractor:
             person = fg.copy()
             if c.fill_holes != "none":
                 person = self._fill(person, area1)
-            return person, x0, y0
+            return self._trim_rim(person, x0, y0), x0, y0
         n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, 8, cv2.CV_32S)
         st = stats[1:]
         area = st[:, cv2.CC_STAT_AREA].astype(np.float64)
@@ -1884,7 +1937,46 @@ class BackgroundSubtractor:
         person = fg.copy() if keep[1:].all() else keep[labels]
         if c.fill_holes != "none":
             person = self._fill(person, area[best])
-        return person, x0, y0
+        return self._trim_rim(person, x0, y0), x0, y0
+
+    def _trim_rim(self, person: NDArray[np.uint8], x0: int, y0: int) -> NDArray[np.uint8]:
+        """Drop the blend pixels of the person's rim (in place; `rim_ratio`): boundary
+        pixels of the mask whose difference from the background is below `rim_ratio`
+        times the largest difference of the mask's pixels within `rim_radius`.
+
+        A rim pixel is a mix of the person's edge and the wall behind, and a low bitrate
+        makes more of them: x264 blurs an edge, rings around it and leaves blocks of the
+        person's colour where it has just left (the trailing edge of a walk), all a
+        fraction of the edge's own contrast, yet above the noise threshold next to a
+        strong edge. person: the (h, w) uint8 0/255 crop at (x0, y0) of the processing
+        image ("gaussian" only: the model's difference image); returns it.
+        """
+        c = self.cfg
+        g = self._gauss
+        if c.rim_ratio <= 0 or g is None or g._diff is None:
+            return person
+        # one compiled pass over the crop (~7 OpenCV calls in `_trim_rim_opencv`)
+        _rim(person, g._diff, y0, x0, c.rim_ratio, c.rim_radius)
+        return person
+
+    def _trim_rim_opencv(
+        self, person: NDArray[np.uint8], diff: NDArray[np.uint8]
+    ) -> NDArray[np.uint8]:
+        """The OpenCV formulation of `_trim_rim` (`_rim`; its reference in the tests):
+        person (h, w) uint8 0/255 and diff (h, w) the difference image on the same crop;
+        returns the new mask."""
+        c = self.cfg
+        k = 2 * c.rim_radius + 1
+        near = cv2.dilate(cv2.bitwise_and(diff, person), np.ones((k, k), np.uint8))
+        inner = cv2.erode(person, _SQUARE3, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        rim = cv2.subtract(person, inner)
+        blend = cv2.compare(
+            diff.astype(np.float32), near.astype(np.float32) * np.float32(c.rim_ratio), cv2.CMP_LT
+        )
+        drop = cv2.bitwise_and(rim, blend)
+        if cv2.countNonZero(drop) == cv2.countNonZero(person):  # never the whole blob
+            return person.copy()
+        return cv2.subtract(person, drop)
 
     def _hysteresis(self, fg: NDArray[np.uint8], roi: tuple[slice, slice]) -> NDArray[np.uint8]:
         """Grow the (opened) foreground crop into the weak pixels connected to it.

@@ -102,16 +102,19 @@ def test_synthetic_iou_and_false_positives(seq) -> None:
 
 
 def test_full_res_refinement_improves_boundary(seq) -> None:
-    """The guided-filter boundary refinement beats the upsampled processing-scale mask."""
+    """The guided-filter boundary refinement beats the upsampled processing-scale mask
+    (without the rim test, which tightens the latter); on these razor-sharp edges with no
+    codec the rim test costs the refined mask little (0.926 -> 0.922)."""
     frames, truth, presence = seq
-    r = {
-        refine: evaluate_background(
-            frames, truth, presence, BackgroundConfig(process_width=213, refine=refine)
-        )
-        for refine in (False, True)
-    }
+
+    def iou(**kw):
+        return evaluate_background(frames, truth, presence, BackgroundConfig(**kw))
+
+    r = {refine: iou(process_width=213, refine=refine, rim_ratio=0.0) for refine in (False, True)}
     assert r[True]["mean_iou"] > r[False]["mean_iou"] + 0.02, r
     assert r[True]["false_positive_rate"] == 0.0
+    rim = iou(process_width=213, refine=True)
+    assert rim["mean_iou"] > r[True]["mean_iou"] - 0.005 and rim["false_positive_rate"] == 0.0
 
 
 def test_bridge_joins_parts_but_not_concavities() -> None:

@@ -1,16 +1,26 @@
 """Tests of the background stage on low-bitrate video (issue 10.1): the tuned low-bitrate
 conditions render deterministically from a seed and go through a real low-bitrate H.264
-round trip."""
+round trip; the rim test (`_trim_rim`) equals its OpenCV formulation and trims what the
+codec leaves around the person."""
 
 from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 from conftest import BANDAI
 
-from mocapcam.conditions import CONDITIONS, _decode, _encode, render_condition
+from mocapcam.background import BackgroundConfig, BackgroundSubtractor, _rim
+from mocapcam.conditions import (
+    CONDITIONS,
+    _decode,
+    _encode,
+    clip_scores,
+    condition_masks,
+    render_condition,
+)
 
 LOWBIT = [c for c in CONDITIONS if c.name.startswith("lowbit-")]
 
@@ -55,3 +65,49 @@ def test_lowbit_round_trip_is_a_lower_bitrate(tmp_path) -> None:
         back = np.stack([f.image for f in _decode(path)])
         errs[crf] = np.abs(back.astype(int) - frames).mean()
     assert size[cond.crf] < 0.7 * size[23] and errs[cond.crf] > errs[23]
+
+
+def _blobs(rng, h, w):
+    """A 0/255 mask of a few filled ellipses (holes, borders, thin parts) and a
+    difference image that is strong inside and fades over a blurred rim."""
+    m = np.zeros((h, w), np.uint8)
+    for _ in range(3):
+        c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        ax = (int(rng.integers(2, w // 2)), int(rng.integers(2, h // 2)))
+        cv2.ellipse(m, c, ax, float(rng.uniform(0, 180)), 0, 360, 255, -1)
+    cv2.circle(m, (w // 2, h // 2), 3, 0, -1)
+    d = cv2.GaussianBlur(m.astype(np.float32) * rng.uniform(0.2, 0.8), (0, 0), 1.5)
+    d += rng.uniform(0, 30, (h, w)).astype(np.float32)
+    return m, np.clip(d, 0, 255).astype(np.uint8)
+
+
+def test_rim_kernel_equals_its_opencv_formulation() -> None:
+    rng = np.random.default_rng(7)
+    for ratio, radius in ((0.3, 2), (0.5, 1), (0.9, 3)):
+        sub = BackgroundSubtractor(BackgroundConfig(rim_ratio=ratio, rim_radius=radius))
+        for _ in range(20):
+            h, w = int(rng.integers(8, 60)), int(rng.integers(8, 60))
+            m, d = _blobs(rng, h, w)
+            big = np.zeros((h + 9, w + 5), np.uint8)  # the crop at (4, 2) of the image
+            big[4 : 4 + h, 2 : 2 + w] = d
+            got = m.copy()
+            _rim(got, big, 4, 2, ratio, radius)
+            assert np.array_equal(got, sub._trim_rim_opencv(m, d))
+    # a mask that is all rim, all blend: kept whole
+    m = np.zeros((6, 6), np.uint8)
+    m[2:4, 2:4] = 255
+    d = np.zeros((6, 6), np.uint8)
+    got = m.copy()
+    assert _rim(got, d, 0, 0, 1.0, 1) == 0 and np.array_equal(got, m)
+
+
+def test_low_bitrate_rim_is_trimmed(tmp_path) -> None:
+    """A short low-bitrate clip (lowbit-textured's settings, 3 s): x264's blur, ringing and
+    block residue at the person's edge read as foreground; with the rim test the masks
+    fit the truth better (mean IoU 0.933 without it, as on main before; 0.952 with it)."""
+    cond = dataclasses.replace(LOWBIT[0], video={**LOWBIT[0].video, "duration_s": 3.0})
+    ious = {}
+    for ratio in (0.0, BackgroundConfig().rim_ratio):
+        clip = condition_masks(cond, BANDAI, cfg=BackgroundConfig(rim_ratio=ratio), cache=tmp_path)
+        ious[ratio] = clip_scores(clip)["mean_iou"]
+    assert ious[0.0] < 0.94 and ious[BackgroundConfig().rim_ratio] > ious[0.0] + 0.012, ious
