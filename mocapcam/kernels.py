@@ -206,50 +206,59 @@ def soft_vote(ctx, centres_t, c2, k, coef):  # pragma: no cover - compiled
     squared distances |x|^2 + |c|^2 - 2 x.c (clipped at 0), each row's k nearest centres
     (ties: the lower index first, as k rounds of argmin), float32 Gaussian weights
     exp((d - d_min) * coef) normalised to 1, accumulated in float64 in row order, / n.
-    Equal to `_vote_numpy` to float32 rounding (its product is OpenCV's gemm)."""
+    Equal to `_vote_numpy` to float32 rounding (its product is OpenCV's gemm).
+    A context's zero bins add exact zeros to |x|^2 and x.c: only its nonzero bins (~18 of
+    60, listed branch-free) are summed, in the same order (the same sums)."""
     n, dim = ctx.shape
     m = centres_t.shape[1]
     h = np.zeros(m)
     x = np.empty(dim, np.float32)
+    nz = np.empty(dim + 1, np.int64)
     dot = np.empty(m, np.float32)
     dist = np.empty(m, np.float32)
+    dbits = dist.view(np.int32)  # distances >= +0: their bits order as they do
     cand = np.empty(m + 1, np.int64)
     size = m // k
     top = np.empty(k, np.float32)
     nn = np.empty(k, np.int64)
     w = np.empty(k, np.float32)
     for i in range(n):
-        x2 = np.float32(0.0)
-        for d in range(dim):
+        nnz = 0
+        for d in range(dim):  # branch-free list of the nonzero bins
             x[d] = np.float32(ctx[i, d])
-            x2 += x[d] * x[d]
+            nz[nnz] = d
+            nnz += np.int64(x[d] != 0)
+        x2 = np.float32(0.0)
+        for t in range(nnz):
+            xd = x[nz[t]]
+            x2 += xd * xd
         for c in range(m):
             dot[c] = 0.0
-        for d in range(dim):
+        for t in range(nnz):
+            d = nz[t]
             xd = x[d]
-            if xd != 0:
-                for c in range(m):
-                    dot[c] += xd * centres_t[d, c]
+            for c in range(m):
+                dot[c] += xd * centres_t[d, c]
         for c in range(m):  # branch-free: vectorises
             v = x2 + c2[c] - np.float32(2.0) * dot[c]
             dist[c] = v if v > 0 else np.float32(0.0)
         # the k smallest, sorted by (distance, index), without data-dependent branches
         # over all m (their mispredictions were the cost): the largest of the minima of k
-        # blocks bounds the k-th smallest from above; the few entries <= that bound are
-        # compacted branch-free, then insertion-sorted
-        bound = np.float32(-np.inf)
+        # blocks (integer minima of the bits: they vectorise) bounds the k-th smallest from
+        # above; the few entries <= that bound are compacted branch-free, then
+        # insertion-sorted
+        bound = np.int32(-2147483647)
         for b in range(k):
             lo = b * size
             hi = lo + size if b < k - 1 else m
-            bm = dist[lo]
+            bm = dbits[lo]
             for c in range(lo + 1, hi):
-                v = dist[c]
-                bm = min(bm, v)
+                bm = min(bm, dbits[c])
             bound = max(bound, bm)
         nc = 0
         for c in range(m):
             cand[nc] = c
-            nc += np.int64(dist[c] <= bound)
+            nc += np.int64(dbits[c] <= bound)
         for r in range(nc):
             c = cand[r]
             v = dist[c]
@@ -385,10 +394,11 @@ def refined_modes(
                     gram[i, j] += c * cen_t[p, j]
         for i in range(k):
             diag[i] = gram[i, i]
-        for i in range(k):
-            for j in range(k):
+        for i in range(k):  # gram is exactly symmetric (the same products, in order): so is G
+            for j in range(i, k):
                 v = diag[i] + diag[j] - 2.0 * gram[i, j]
                 G[i, j] = np.exp(inv * (max(0.0, v)))
+                G[j, i] = G[i, j]
         # neighbour weights (adaptive bandwidth: the 5th neighbour's distance)
         h = d[m, min(k - 1, 4)] + 1e-12
         for j in range(k):
