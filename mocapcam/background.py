@@ -840,35 +840,44 @@ def _rim(person, diff, y0, x0, ratio, radius):  # pragma: no cover - compiled
     as the formulation); unless that would clear them all. Returns the pixels cleared."""
     h, w = person.shape
     r32 = np.float32(ratio)
-    drop = np.empty(h * w, np.int64)
-    # the mask with a 0 border: the 8-neighbour test without border branches
+    # the mask with a 0 border (the 8-neighbour test without border branches), the
+    # masked differences with `radius` zero columns each side, and their row-wise window
+    # maxima: the window's maximum is then the column maximum of 2 radius + 1 of them
     pad = np.zeros((h + 2, w + 2), np.uint8)
+    md = np.zeros((h, w + 2 * radius), np.uint8)
+    rmax = np.empty((h, w), np.uint8)
     for y in range(h):
-        src, dst = person[y], pad[y + 1]
+        src, dst, d, m, o = person[y], pad[y + 1], diff[y0 + y, x0 : x0 + w], md[y], rmax[y]
         for x in range(w):
             dst[x + 1] = src[x]
+            m[x + radius] = d[x] & src[x]
+        for x in range(w):
+            o[x] = m[x]
+        for k in range(1, 2 * radius + 1):
+            for x in range(w):
+                o[x] = max(o[x], m[x + k])
     n = area = 0
     for y in range(h):
-        a, b, c = pad[y], pad[y + 1], pad[y + 2]
+        a, b, c, d, out = pad[y], pad[y + 1], pad[y + 2], diff[y0 + y, x0 : x0 + w], person[y]
+        v0, v1 = max(y - radius, 0), min(y + radius + 1, h)
         for x in range(w):
             if b[x + 1] == 0:
                 continue
             area += 1
-            inner = a[x] & a[x + 1] & a[x + 2] & b[x] & b[x + 2] & c[x] & c[x + 1] & c[x + 2]
-            if inner:
+            if a[x] & a[x + 1] & a[x + 2] & b[x] & b[x + 2] & c[x] & c[x + 1] & c[x + 2]:
                 continue
-            top = 0
-            for v in range(max(y - radius, 0), min(y + radius + 1, h)):
-                for u in range(max(x - radius, 0), min(x + radius + 1, w)):
-                    top = max(top, diff[y0 + v, x0 + u] & pad[v + 1, u + 1])
-            if np.float32(diff[y0 + y, x0 + x]) < np.float32(top) * r32:
-                drop[n] = y * w + x
+            top = rmax[v0, x]
+            for v in range(v0 + 1, v1):
+                top = max(top, rmax[v, x])
+            if np.float32(d[x]) < np.float32(top) * r32:
+                out[x] = 0  # the tests read pad, the mask as it was
                 n += 1
-    if n == area:
+    if n == area:  # never the whole blob
+        for y in range(h):
+            src, out = pad[y + 1], person[y]
+            for x in range(w):
+                out[x] = src[x + 1]
         return 0
-    for i in range(n):
-        y, x = divmod(drop[i], w)
-        person[y, x] = 0
     return n
 
 
