@@ -812,6 +812,36 @@ class _Proposal:
     heading: NDArray[np.float64] | None = None
 
 
+class _Window:
+    """The last n (2,) rows appended (a deque's maxlen window) as one C-contiguous (k, 2)
+    view of a kept (2 n, 2) buffer: no array built from a deque per frame."""
+
+    def __init__(self, n: int) -> None:
+        self.n = self.maxlen = n  # (maxlen: as a deque names it)
+        self.buf = np.empty((2 * n, 2))
+        self.lo = self.hi = 0
+
+    def append(self, row: NDArray[np.float64]) -> None:
+        if self.hi == self.buf.shape[0]:  # full: the window's last n - 1 rows to the front
+            keep = self.hi - self.lo - (self.hi - self.lo == self.n)
+            self.buf[:keep] = self.buf[self.hi - keep : self.hi]
+            self.lo, self.hi = 0, keep
+        self.buf[self.hi] = row
+        self.hi += 1
+        if self.hi - self.lo > self.n:
+            self.lo += 1
+
+    def clear(self) -> None:
+        self.lo = self.hi = 0
+
+    def __len__(self) -> int:
+        return self.hi - self.lo
+
+    def rows(self) -> NDArray[np.float64]:
+        """The window (k, 2), oldest first (a view: valid until the next append)."""
+        return self.buf[self.lo : self.hi]
+
+
 @dataclass
 class _Forward:
     """The smoother's forward (max-product) pass over the current segment: its frames,
@@ -885,7 +915,7 @@ class CondensationTracker:
         self._lagged: dict[int, NDArray[np.float64]] = {}  # fixed-lag outputs by frame
         self._last_lagged: tuple[int, NDArray[np.float64]] | None = None
         self._stored: deque[int] = deque()  # frame numbers whose records hold particles
-        self._ground: deque[NDArray[np.float64]] = deque(maxlen=self.cfg.travel_window)
+        self._ground = _Window(self.cfg.travel_window)  # the last ground positions
         self._heights: deque[int] = deque(maxlen=3)  # the last box heights (pixels)
         #: depths of the last frames' bottom-cut boxes (NaN for others): _depth_travel;
         #: from the head row (bottom_cut_depth) and from the width (bottom_cut_width_depth)
@@ -1690,7 +1720,7 @@ class CondensationTracker:
         if len(self._ground) < 3:  # travel_direction's answer, without the array
             tc = (0.0, 0.0)
         else:
-            tc = _travel_fit(np.array(self._ground), self.dynamics.fps, self.cfg.travel_speed)
+            tc = _travel_fit(self._ground.rows(), self.dynamics.fps, self.cfg.travel_speed)
         self._travel_log.append((t, tc))
         return tc
 

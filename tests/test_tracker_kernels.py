@@ -88,3 +88,24 @@ def test_log_expected_density_symmetric_pairs_equal_numpy():
         rng.dirichlet(np.ones(4)), rng.normal(size=(4, 10)), rng.uniform(0.1, 1.0, (4, 10))
     )
     assert np.isclose(log_expected_density(dens), log_expected_density_numpy(dens), atol=1e-10)
+
+
+@pytest.mark.parametrize("n", [1, 3, 21])
+def test_window_equals_a_maxlen_deque(n):
+    """The ground positions' window (_Window) holds what deque(maxlen=n) holds, in order,
+    through appends past its buffer and clears."""
+    from collections import deque
+
+    from mocapcam.tracker import _Window
+
+    rng = np.random.default_rng(n)
+    w, d = _Window(n), deque(maxlen=n)
+    for _ in range(300):
+        if rng.random() < 0.03:
+            w.clear()
+            d.clear()
+        g = rng.normal(size=2)
+        w.append(g)
+        d.append(g)
+        assert len(w) == len(d)
+        assert np.array_equal(w.rows(), np.array(d).reshape(-1, 2))

@@ -66,6 +66,10 @@ FUNCS = [
     "bottom_cut_width_depth",
     "log_expected_density",
     "_mixture_terms",
+    "_box",
+    "_ground",
+    "_cut_depth",
+    "_cut_width_depth",
 ]
 
 _stack: list[str] = []
@@ -133,8 +137,13 @@ def main(paths: list[str]) -> None:
             f"{Path(p).name}: {n} frames, {on} tracked; update + fixed_lag "
             f"{1e3 * best / n:.3f} ms/frame CPU (best of 3; {1e3 * best / on:.3f} per tracked)"
         )
-        saved = {m: getattr(trk.CondensationTracker, m) for m in METHODS}
-        saved_f = {f: getattr(trk, f) for f in FUNCS}
+        # (names an older tracker.py does not have are skipped)
+        saved = {
+            m: getattr(trk.CondensationTracker, m)
+            for m in METHODS
+            if hasattr(trk.CondensationTracker, m)
+        }
+        saved_f = {f: getattr(trk, f) for f in FUNCS if hasattr(trk, f)}
         saved_k = trk.kernels
         try:
             for m, f in saved.items():
