@@ -1025,22 +1025,27 @@ def heading(x, f):  # pragma: no cover - compiled
 
 # ---------------------------------------------------------------------- model, one row
 @njit(
-    "Tuple((int64, float64[::1], float64[::1]))(float64[::1], float32[:, ::1], float32[:, ::1], "
-    "int64)",
+    "Tuple((int64, float64[::1], float64[::1]))(float64[::1], uint16[:, ::1], float32[::1], "
+    "int16[:, ::1], float64[::1], int64)",
     **_OPTS,
 )
-def refined_head(z, basis_t, coef, degree):  # pragma: no cover - compiled
-    """RefinedMixture's per-query front for one descriptor z (D,): the histogram checks
-    (status 1: a NaN or inf entry, 2: a negative one; the caller raises), the square-rooted
-    unit-sum histogram s (D,), and the float32 kernel row k_b = (s . basis_b)^degree
-    against the basis (given transposed, (D, B)) times the coefficients (B, P + 1) (the
-    regression's dual coefficients and the presence classifier's): (P + 1,) float64.
-    float32 operands like the NumPy formulation, summed in float64 (BLAS's float32 sums
-    over the 3000 basis rows carry ~1e-5 relative error; these are closer to the float64
-    result)."""
+def refined_head_q(z, basis_q, bscale, coef_q, cscale, degree):  # pragma: no cover
+    """RefinedMixture's per-query front for one descriptor z (D,) (a frame; issue 11.1): the
+    histogram checks (status 1: a NaN or inf entry, 2: a negative one; the caller raises),
+    the square-rooted unit-sum histogram s (D,), and the kernel row k_b = (s . basis_b)^degree
+    against the basis times the coefficients (the regression's dual coefficients and the
+    presence classifier's): (P + 1,) float64. The operands in 16-bit fixed point
+    (refine._fixed_point_head): the basis transposed (D, B) as uint16 with one scale per
+    basis row (basis_b ~ basis_q[:, b] * bscale[b]), the coefficients (B, P + 1) as int16
+    with one scale per column (out[c] = cscale[c] sum_b k_b coef_q[b, c]), summed in
+    float32 (8 lanes): half the bytes of float32 operands (2.4 -> 1.2 MB per frame: the
+    stage's cost once other stages have evicted them) and twice the lanes of float64 sums.
+    r(z) moves by <= 1.5e-3 against the float64 formulation on the eval sets (the
+    per-dimension pose noise is ~0.13; the density's weights, from the neighbours'
+    distances, do not move), the presence by <= 1e-3."""
     D = z.shape[0]
-    B = basis_t.shape[1]
-    C = coef.shape[1]
+    B = basis_q.shape[1]
+    C = coef_q.shape[1]
     s = np.empty(D)
     out = np.zeros(C)
     tot = 0.0
@@ -1054,15 +1059,15 @@ def refined_head(z, basis_t, coef, degree):  # pragma: no cover - compiled
     inv = 1.0 / tot if tot > 0 else 1.0
     for d in range(D):
         s[d] = np.sqrt(z[d] * inv)
-    g = np.zeros(B)  # float64 sums of float32 products: no worse than BLAS's float32
+    g = np.zeros(B, np.float32)
     for d in range(D):  # innermost along the basis: vectorises
         sd = np.float32(s[d])
         if sd != 0:
             for b in range(B):
-                g[b] += sd * basis_t[d, b]
-    acc = np.zeros(C)
+                g[b] += sd * np.float32(basis_q[d, b])
+    acc = np.zeros(C, np.float32)
     for b in range(B):
-        base = np.float32(g[b])
+        base = g[b] * bscale[b]
         kb = np.float32(1.0)
         p = degree
         while p:  # kb = g^degree by repeated squaring
@@ -1070,11 +1075,10 @@ def refined_head(z, basis_t, coef, degree):  # pragma: no cover - compiled
                 kb *= base
             base *= base
             p >>= 1
-        kb64 = np.float64(kb)
         for c in range(C):
-            acc[c] += kb64 * coef[b, c]
+            acc[c] += kb * np.float32(coef_q[b, c])
     for c in range(C):
-        out[c] = acc[c]
+        out[c] = np.float64(acc[c]) * cscale[c]
     return 0, s, out
 
 
@@ -1147,7 +1151,8 @@ def _row_quad(a, d, aw):  # pragma: no cover - compiled
 
 
 @njit(
-    "Tuple((int64, float64))(float64[::1], float32[:, ::1], float32[:, ::1], int64, "
+    "Tuple((int64, float64))(float64[::1], uint16[:, ::1], float32[::1], int16[:, ::1], "
+    "float64[::1], int64, "
     "float64[::1], float32[::1], float32[:, ::1], int8[:, ::1], float32[::1], float32[::1], "
     "float64, float32[:, ::1], float32[::1], int64, float64[:, ::1], int8[::1], float64[::1], "
     "int64, float64[::1], float64[:, ::1], float64[::1], float64[:, ::1], float64[:, ::1])",
@@ -1155,8 +1160,10 @@ def _row_quad(a, d, aw):  # pragma: no cover - compiled
 )
 def refined_one(
     z,
-    basis_t,
-    coef,
+    basis_q,
+    bscale,
+    coef_q,
+    cscale,
     degree,
     x_mean,
     mu,
@@ -1179,7 +1186,7 @@ def refined_one(
     out_var,
 ):  # pragma: no cover - compiled
     """RefinedMixture's whole answer for one descriptor z (D,) in one call (a frame's model
-    stage, issue 11.1): refined_head (checks, kernel row), projected_knn_q on the float32
+    stage, issue 11.1): refined_head_q (checks, kernel row), projected_knn_q on the float32
     square-rooted histogram (the memory's exact k nearest), refined_modes and refined_tail
     on that one row, then DensityBatch.estimates' stable sort by weight (most probable
     first) with the weights renormalised as NumPy sums 1-D arrays shorter than 8 (in
@@ -1191,7 +1198,7 @@ def refined_one(
     (status, presence): status 1 / 2 a NaN-or-inf / negative entry (the caller raises),
     3 the projected search's rounding fallback (the caller runs the general path), 4 more
     than 7 modes (the caller renormalises; out_w as refined_tail gives it, sorted)."""
-    status, s, out = refined_head(z, basis_t, coef, degree)
+    status, s, out = refined_head_q(z, basis_q, bscale, coef_q, cscale, degree)
     if status:
         return status, 0.0
     P = x_mean.shape[0]

@@ -800,6 +800,7 @@ class RefinedMixture:
         self._coef32 = np.ascontiguousarray(
             np.column_stack([self.dual_coef_, self.presence_dual_]), dtype=np.float32
         )
+        self._head16 = _fixed_point_head(self._basis32_t, self._coef32)
 
     # ------------------------------------------------------------------ inference
     def _check_fitted(self) -> None:
@@ -921,7 +922,7 @@ class RefinedMixture:
         fallback is `point_estimate`'s). The modes in one compiled loop
         (kernels.refined_modes; `estimate_numpy` is the NumPy formulation); one row (a
         frame's descriptor) with its checks, features and kernel row in one more
-        (kernels.refined_head)."""
+        (kernels.refined_head_q: the kernel row in 16-bit fixed point)."""
         return self._estimate(Z)[0]
 
     def estimate_and_point(
@@ -1004,8 +1005,7 @@ class RefinedMixture:
         w, means, var = np.empty(K), np.empty((K, P)), np.empty((K, P))
         status, presence = kernels.refined_one(
             kernels.arg(z, np.float64),
-            self._basis32_t,
-            self._coef32,
+            *self._head16,
             cfg.degree,
             kernels.arg(self.x_mean_, np.float64),
             idx.mu,
@@ -1035,8 +1035,8 @@ class RefinedMixture:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """S (1, D), r(z) (1, P) and the presence score (1,) of one descriptor (D,) float64;
         the errors of check_histograms."""
-        status, s, out = kernels.refined_head(
-            kernels.arg(z, np.float64), self._basis32_t, self._coef32, self.cfg.degree
+        status, s, out = kernels.refined_head_q(
+            kernels.arg(z, np.float64), *self._head16, self.cfg.degree
         )
         if status:
             check_histograms(z, "Z", self.basis_.shape[1])  # raises the one-line error
@@ -1163,6 +1163,25 @@ class RefinedMixture:
                     f"refined model state: shapes disagree: {name} {a.shape}, expected "
                     f"{shape} (basis {self.basis_.shape}, memory {self.memory_.shape})"
                 )
+
+
+def _fixed_point_head(
+    basis_t: NDArray[np.float32], coef: NDArray[np.float32]
+) -> tuple[NDArray[np.uint16], NDArray[np.float32], NDArray[np.int16], NDArray[np.float64]]:
+    """The one-row kernel row's operands in 16-bit fixed point (kernels.refined_head_q): the
+    transposed basis (D, B), >= 0 (square-rooted histograms), as uint16 with one scale per
+    basis row, and the coefficients (B, C) as int16 with one scale per column. Half the
+    2.4 MB that a frame's model stage streams through; rounding errors of 1/65535 of a
+    basis row's largest entry and 1/32767 of a column's."""
+    b = basis_t.astype(np.float64)
+    top = b.max(axis=0)
+    bscale = np.where(top > 0, top / 65535.0, 1.0).astype(np.float32)
+    basis_q = np.clip(np.round(b / bscale.astype(np.float64)), 0, 65535).astype(np.uint16)
+    c = coef.astype(np.float64)
+    ctop = np.abs(c).max(axis=0)
+    cscale = np.where(ctop > 0, ctop / 32767.0, 1.0)
+    coef_q = np.clip(np.round(c / cscale), -32767, 32767).astype(np.int16)
+    return np.ascontiguousarray(basis_q), bscale, np.ascontiguousarray(coef_q), cscale
 
 
 def _int8_projections(

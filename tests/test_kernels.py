@@ -141,12 +141,13 @@ def test_estimate_equals_numpy(model, descriptors):
     assert np.allclose(fast.weights, ref.weights, rtol=0, atol=1e-12)
     assert np.allclose(fast.presence, ref.presence, rtol=0, atol=1e-12)
     assert np.array_equal(fast.variances, ref.variances)
-    # one row (a frame): also the kernel row, float32 operands summed in float64
+    # one row (a frame): also the kernel row, 16-bit fixed-point operands summed in float32
+    # (r(z) and the presence score move by ~1e-3; the weights come from the distances)
     for z in descriptors[::4]:
         one, ref = reg.estimate(z[None]), reg.estimate_numpy(z[None])
-        assert np.allclose(one.means, ref.means, rtol=0, atol=1e-4)
+        assert np.allclose(one.means, ref.means, rtol=0, atol=3e-3)
         assert np.allclose(one.weights, ref.weights, rtol=0, atol=1e-4)
-        assert np.allclose(one.presence, ref.presence, rtol=0, atol=1e-4)  # its score: 3e-5
+        assert np.allclose(one.presence, ref.presence, rtol=0, atol=3e-3)
 
 
 def test_one_row_estimate_is_the_batch_one_bit_for_bit(model, descriptors):
@@ -171,17 +172,22 @@ def test_one_row_estimate_is_the_batch_one_bit_for_bit(model, descriptors):
         model.estimate_descriptors(bad[None])
 
 
-def test_kernel_row_is_closer_to_float64_than_blas_float32(model, descriptors):
+def test_fixed_point_kernel_row_against_float64(model, descriptors):
+    """The one-row kernel row (kernels.refined_head_q, 16-bit fixed-point operands summed in
+    float32) within 3e-3 of the float64 formulation (the per-dimension pose noise is ~0.13);
+    its operands dequantise to within half a step of the float32 ones."""
     reg = model.regressor
     S = reg._features(descriptors)
     coef = np.column_stack([reg.dual_coef_, reg.presence_dual_])
     exact = bhattacharyya_kernel(S, reg.basis_, reg.cfg.degree) @ coef
-    r32, s32 = reg._kernel_outputs(S)
-    blas = np.column_stack([r32 - reg.x_mean_, s32])
     one = np.stack([np.append(*[a[0] for a in reg._head_one(z)[1:]]) for z in descriptors])
     one[:, :-1] -= reg.x_mean_
-    assert np.abs(one - exact).max() < 2e-5
-    assert np.abs(one - exact).max() <= np.abs(blas - exact).max()
+    assert 1e-6 < np.abs(one - exact).max() < 3e-3
+    basis_q, bscale, coef_q, cscale = reg._head16
+    assert basis_q.dtype == np.uint16 and coef_q.dtype == np.int16
+    back = basis_q.astype(np.float64) * bscale.astype(np.float64)
+    assert np.all(np.abs(back - reg._basis32_t) <= 0.5001 * bscale)
+    assert np.all(np.abs(coef_q * cscale - reg._coef32) <= 0.5001 * cscale)
     bad = descriptors[0].copy()
     bad[3] = np.nan
     with pytest.raises(ShapeError, match="NaN or inf"):
