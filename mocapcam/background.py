@@ -1434,6 +1434,9 @@ def _kernel_ready(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
 #: `_refine_mask`'s table argument when it reads a BGR frame (unused there).
 _NO_LUT = np.arange(256, dtype=np.uint8)
 
+#: The crop of an absent person's Silhouette (its mask is all zero; `Silhouette.from_crop`).
+_NO_PERSON = np.zeros((0, 0), np.uint8)
+
 
 class _Input:
     """One frame as the stage reads it: a BGR array, or a `Frame` whose decoder gives the
@@ -2223,14 +2226,6 @@ class BackgroundSubtractor:
                 person, [contours[i] for i in holes], -1, 255, thickness=cv2.FILLED, offset=offset
             )
 
-    def _full_mask(self, blob: tuple[NDArray[np.uint8], int, int]) -> NDArray[np.uint8]:
-        """The (h, w) processing-scale mask of a `_segment` result."""
-        crop, x0, y0 = blob
-        w, h = self._small
-        person = np.zeros((h, w), np.uint8)
-        person[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]] = crop
-        return person
-
     def _refined(
         self,
         blob: tuple[NDArray[np.uint8], int, int],
@@ -2292,10 +2287,11 @@ class BackgroundSubtractor:
             )
         outer = [contours[k] for k in np.flatnonzero(top)]
         big = max(outer, key=cv2.contourArea) if len(outer) > 1 else outer[0]
-        full = np.zeros((H, W), np.uint8)
-        full[Y0 : Y0 + person.shape[0], X0 : X0 + person.shape[1]] = person
-        return Silhouette(
-            mask=full,
+        # the (H, W) mask is made from the box only if it is read (Silhouette.from_crop)
+        return Silhouette.from_crop(
+            person,
+            (X0, Y0),
+            (H, W),
             scale=1.0,
             contour=big[:, 0, :].astype(np.float32),
             bbox=(X0 + rx, Y0 + ry, rw, rh),
@@ -2308,15 +2304,16 @@ class BackgroundSubtractor:
         if blob is None:
             refined = self.cfg.refine and self._scale != 1.0
             H, W = self._shape if refined else (h, w)  # type: ignore[misc]
-            return Silhouette(
-                mask=np.zeros((H, W), np.uint8),
+            return Silhouette.from_crop(
+                _NO_PERSON,
+                (0, 0),
+                (H, W),
                 scale=1.0 if refined else self._scale,
                 contour=np.zeros((0, 2), np.float32),
                 bbox=(0, 0, 0, 0),
                 present=False,
             )
         crop, ox, oy = blob
-        person = self._full_mask(blob)
         contours, _ = cv2.findContours(
             crop, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(ox, oy)
         )
@@ -2333,4 +2330,6 @@ class BackgroundSubtractor:
         H, W = self._shape  # type: ignore[misc]
         fx, fy = int(np.floor(x0)), int(np.floor(y0))
         bbox = (fx, fy, min(int(np.ceil(x1)), W) - fx, min(int(np.ceil(y1)), H) - fy)
-        return Silhouette(mask=person, scale=self._scale, contour=contour, bbox=bbox, present=True)
+        return Silhouette.from_crop(
+            crop, (ox, oy), (h, w), scale=self._scale, contour=contour, bbox=bbox, present=True
+        )

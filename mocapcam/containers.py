@@ -140,7 +140,6 @@ def _check_image(image: NDArray[np.uint8]) -> None:
         raise ShapeError(f"Frame.image must be uint8, got {image.dtype}")
 
 
-@dataclass(frozen=True)
 class Silhouette:
     """The person's silhouette in one frame.
 
@@ -149,17 +148,120 @@ class Silhouette:
     contour: float32 (N, 2) outer contour in full-frame pixel coordinates (x, y); (0, 2) if none.
     bbox: (x, y, w, h) in full-frame pixels; (0, 0, 0, 0) if none.
     present: a person-sized foreground blob was found.
+
+    `Silhouette(mask, scale, contour, bbox, present)` holds a whole mask;
+    `Silhouette.from_crop(crop, origin, shape, ...)` holds only the part of it that can be
+    nonzero (`crop`, its top-left corner `origin` = (x, y) in mask pixels; zero elsewhere
+    in the mask of (h, w) = `shape`) and builds `mask` on first access (kept): the
+    background stage's full-res (H, W) mask is a 0.9 MB memset and copy per 720p frame,
+    and the stages that run on every frame do not read it (the descriptor reads `contour`,
+    the tracker `bbox` and `shape`, the Rerun sink reduces `crop`). Read-only after
+    construction.
     """
 
-    mask: NDArray[np.uint8]
-    scale: float
-    contour: NDArray[np.float32]
-    bbox: tuple[int, int, int, int]
-    present: bool
+    __slots__ = ("_crop", "_mask", "_origin", "_shape", "bbox", "contour", "present", "scale")
 
-    def __post_init__(self) -> None:
-        _shape("Silhouette.mask", self.mask, 2)
-        _shape("Silhouette.contour", self.contour, 2, 2)
+    def __init__(
+        self,
+        mask: NDArray[np.uint8],
+        scale: float,
+        contour: NDArray[np.float32],
+        bbox: tuple[int, int, int, int],
+        present: bool,
+    ) -> None:
+        _shape("Silhouette.mask", mask, 2)
+        self._init(mask, mask, (0, 0), mask.shape, scale, contour, bbox, present)
+
+    @classmethod
+    def from_crop(
+        cls,
+        crop: NDArray[np.uint8],
+        origin: tuple[int, int],
+        shape: tuple[int, int],
+        scale: float,
+        contour: NDArray[np.float32],
+        bbox: tuple[int, int, int, int],
+        present: bool,
+    ) -> Silhouette:
+        """The silhouette whose (h, w) = `shape` mask is `crop` at `origin` = (x, y) and
+        zero elsewhere; the mask is built on first access of `mask`."""
+        _shape("Silhouette.crop", crop, 2)
+        h, w = int(shape[0]), int(shape[1])
+        x, y = int(origin[0]), int(origin[1])
+        ch, cw = crop.shape
+        if x < 0 or y < 0 or x + cw > w or y + ch > h:
+            raise ShapeError(
+                f"Silhouette.crop of shape {crop.shape} at {(x, y)} is not inside a mask of "
+                f"shape {(h, w)}"
+            )
+        sil = cls.__new__(cls)
+        sil._init(None, crop, (x, y), (h, w), scale, contour, bbox, present)
+        return sil
+
+    def _init(
+        self,
+        mask: NDArray[np.uint8] | None,
+        crop: NDArray[np.uint8],
+        origin: tuple[int, int],
+        shape: tuple[int, ...],
+        scale: float,
+        contour: NDArray[np.float32],
+        bbox: tuple[int, int, int, int],
+        present: bool,
+    ) -> None:
+        _shape("Silhouette.contour", contour, 2, 2)
+        for name, value in (
+            ("_mask", mask),
+            ("_crop", crop),
+            ("_origin", origin),
+            ("_shape", (int(shape[0]), int(shape[1]))),
+            ("scale", scale),
+            ("contour", contour),
+            ("bbox", bbox),
+            ("present", present),
+        ):
+            object.__setattr__(self, name, value)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"Silhouette is read-only (cannot set {name})")
+
+    def __repr__(self) -> str:
+        h, w = self._shape
+        return (
+            f"Silhouette({w}x{h}, scale={self.scale}, bbox={self.bbox}, "
+            f"present={self.present}, contour of {len(self.contour)} points)"
+        )
+
+    def __reduce__(self) -> tuple:
+        """Pickles as the crop (the mask is rebuilt where it is read)."""
+        return (
+            Silhouette.from_crop,
+            (self._crop, self._origin, self._shape, self.scale, self.contour, self.bbox,
+             self.present),
+        )  # fmt: skip
+
+    @property
+    def mask(self) -> NDArray[np.uint8]:
+        """The (h, w) uint8 mask (built from the crop on first access)."""
+        if self._mask is None:
+            x, y = self._origin
+            ch, cw = self._crop.shape
+            mask = np.zeros(self._shape, np.uint8)
+            mask[y : y + ch, x : x + cw] = self._crop
+            object.__setattr__(self, "_mask", mask)
+        return self._mask  # type: ignore[return-value]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(h, w) of `mask`, without building it."""
+        return self._shape
+
+    @property
+    def crop(self) -> tuple[NDArray[np.uint8], int, int]:
+        """(crop, x, y): a part of `mask` outside which the mask is zero, and its top-left
+        corner (the whole mask at (0, 0) for a silhouette made from one)."""
+        x, y = self._origin
+        return self._crop, x, y
 
 
 @dataclass(frozen=True)

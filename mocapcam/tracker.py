@@ -602,8 +602,10 @@ def _cut_width_depth(box: _Box | None, fov_deg: float) -> float:
 
 
 def _image_size(silhouette: Silhouette) -> tuple[float, float]:
-    """(height, width) of the image the silhouette's box lives in (pixels)."""
-    return silhouette.mask.shape[0] / silhouette.scale, silhouette.mask.shape[1] / silhouette.scale
+    """(height, width) of the image the silhouette's box lives in (pixels; from the mask's
+    shape, without building the mask)."""
+    h, w = silhouette.shape
+    return h / silhouette.scale, w / silhouette.scale
 
 
 def _travel_fit(ground: NDArray[np.float64], fps: float, speed0: float) -> tuple[float, float]:

@@ -562,6 +562,38 @@ def test_reduced_mask_samples_like_opencv_nearest(shape: tuple[int, int]) -> Non
     assert not reduce(empty)[0].any()
 
 
+@pytest.mark.parametrize("shape", [(480, 854), (720, 1280), (200, 321), (180, 320)])
+def test_reduced_mask_of_a_crop_equals_the_full_masks(shape: tuple[int, int]) -> None:
+    """A silhouette that holds only its box's crop (Silhouette.from_crop, as the background
+    stage makes them) reduces to the reduction of its full mask, the crop at the frame's
+    corners and edges or wider than the box, and without building the full mask."""
+    from mocapcam.sinks import MaskReducer
+    from mocapcam.sinks.rerun_sink import MASK_MAX_WIDTH as w2
+
+    h, w = shape
+    rng = np.random.default_rng(w)
+    reduce = MaskReducer(w2)
+    for x, y, cw, ch in ((0, 0, 40, 90), (w - 37, h - 61, 37, 61), (w // 3, 5, 75, h - 5)):
+        crop = (255 * (rng.random((ch, cw)) > 0.3)).astype(np.uint8)
+        crop[:, :3] = 0  # the person's box within the crop
+        crop[-2:] = 0
+        bx, by, bw, bh = cv2.boundingRect(crop)
+        box = (x + bx, y + by, bw, bh)
+        sil = Silhouette.from_crop(
+            crop, (x, y), (h, w), 1.0, np.zeros((0, 2), np.float32), box, True
+        )
+        small, scale = reduce(sil)
+        assert sil._mask is None
+        whole = Silhouette(sil.mask, 1.0, sil.contour, box, True)
+        ref, ref_scale = reduce(whole)
+        assert scale == ref_scale and np.array_equal(small, ref) and small.dtype == np.uint8
+        size = (min(w, w2), max(round(h * min(w, w2) / w), 1))
+        cv = cv2.resize(sil.mask, size, interpolation=cv2.INTER_NEAREST) > 0
+        assert np.array_equal(small, cv.astype(np.uint8))
+        small[:] = 7  # a new array each call (the MCAP sink scales it in place)
+        assert sil.crop[0].max() == 255 and not np.shares_memory(small, crop)
+
+
 def test_fixed_lag_poses_are_logged_at_their_own_frames(tmp_path: Path) -> None:
     """A fixed-lag pose arriving with frame t for frame t - lag is logged at frame t - lag,
     placed where that frame's skeleton was, also across a block boundary."""

@@ -21,6 +21,8 @@ imports neither rerun nor mcap. A new sink: a module here with a class that subc
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_left
 from collections.abc import Sequence
 from types import TracebackType
 from typing import Protocol, Self, runtime_checkable
@@ -216,40 +218,50 @@ def check_joints(result: FrameResult, n_joints: int) -> None:
 class MaskReducer:
     """A silhouette's person mask as 0/1 uint8 at most `max_width` pixels wide, for display.
 
-    `reducer(sil) -> (mask, scale)`: scale = mask pixels per frame pixel. A wider mask is
-    sampled as cv2.resize(INTER_NEAREST) would, but only inside the silhouette's box: the
-    rest of a full-frame mask is never read (a mostly untouched 1280x720 array costs more to
-    read than all the rest of a sink). The sampling grid is built once per frame shape."""
+    `reducer(sil) -> (mask, scale)`: scale = mask pixels per frame pixel; the mask is a new
+    array. A wider mask is sampled as cv2.resize(INTER_NEAREST) would, but only inside the
+    silhouette's box, from its crop (`Silhouette.crop`): the rest of a full-frame mask is
+    zero and never read, nor built (a mostly untouched 1280x720 array costs more to make
+    and read than all the rest of a sink). The sampling grid is built once per frame shape."""
 
     def __init__(self, max_width: int) -> None:
         self.max_width = int(max_width)
         self._index: dict[tuple[int, int], tuple] = {}
 
     def __call__(self, sil: Silhouette) -> tuple[NDArray[np.uint8], float]:
-        mask, scale = sil.mask, sil.scale
-        h, w = mask.shape[:2]
+        scale = sil.scale
+        h, w = sil.shape
+        crop, X0, Y0 = sil.crop
+        ch, cw = crop.shape
         if w <= self.max_width:
-            return np.greater(mask, 0).view(np.uint8), scale
-        rows, cols, step = self._index.get((h, w)) or self._sampling(h, w)
-        out = np.zeros((len(rows), len(cols)), np.uint8)
+            out = np.zeros((h, w), np.uint8)
+            np.greater(crop, 0, out=out[Y0 : Y0 + ch, X0 : X0 + cw].view(bool))
+            return out, scale
+        rows, cols, step, rl, cl = self._index.get((h, w)) or self._sampling(h, w)
+        out = np.zeros((len(rl), len(cl)), np.uint8)
         x, y, bw, bh = sil.bbox
         if sil.present and bw > 0 and bh > 0:
-            x0, y0 = int(np.floor(x * scale)) - 1, int(np.floor(y * scale)) - 1
-            x1, y1 = int(np.ceil((x + bw) * scale)) + 1, int(np.ceil((y + bh) * scale)) + 1
-            r0, r1 = np.searchsorted(rows, (y0, y1)).tolist()
-            c0, c1 = np.searchsorted(cols, (x0, x1)).tolist()
+            # the box (in mask pixels, a pixel's margin) within the crop's rows and columns
+            x0 = max(math.floor(x * scale) - 1, X0)
+            y0 = max(math.floor(y * scale) - 1, Y0)
+            x1 = min(math.ceil((x + bw) * scale) + 1, X0 + cw)
+            y1 = min(math.ceil((y + bh) * scale) + 1, Y0 + ch)
+            # (Python lists and bisect: a numpy call costs ~1-3 us, the whole reduction ~13)
+            r0, r1 = bisect_left(rl, y0), bisect_left(rl, y1)
+            c0, c1 = bisect_left(cl, x0), bisect_left(cl, x1)
             if r1 > r0 and c1 > c0:
                 if step is not None:  # an integer size ratio: a strided view
-                    crop = mask[rows[r0] : rows[r1 - 1] + 1 : step[0],
-                                cols[c0] : cols[c1 - 1] + 1 : step[1]]  # fmt: skip
+                    part = crop[rl[r0] - Y0 : rl[r1 - 1] - Y0 + 1 : step[0],
+                                cl[c0] - X0 : cl[c1 - 1] - X0 + 1 : step[1]]  # fmt: skip
                 else:
-                    crop = mask[rows[r0:r1]][:, cols[c0:c1]]
-                np.greater(crop, 0, out=out[r0:r1, c0:c1].view(bool))
-        return out, scale * len(cols) / w
+                    part = crop[rows[r0:r1] - Y0][:, cols[c0:c1] - X0]
+                np.greater(part, 0, out=out[r0:r1, c0:c1].view(bool))
+        return out, scale * len(cl) / w
 
-    def _sampling(self, h: int, w: int) -> tuple[NDArray, NDArray, tuple[int, int] | None]:
+    def _sampling(self, h: int, w: int) -> tuple:
         """Source rows and columns of the reduced mask (OpenCV's nearest rule:
-        floor(dst * src / dst_size)) and their steps when evenly spaced, once per shape."""
+        floor(dst * src / dst_size)) as arrays, their steps when evenly spaced and the
+        rows and columns as lists, once per shape."""
         w2 = self.max_width
         h2 = max(round(h * w2 / w), 1)
         rows = np.minimum(np.floor(np.arange(h2) * (h / h2)).astype(np.int64), h - 1)
@@ -257,5 +269,5 @@ class MaskReducer:
         dr, dc = np.diff(rows), np.diff(cols)
         even = dr.size and dc.size and np.all(dr == dr[0]) and np.all(dc == dc[0])
         step = (int(dr[0]), int(dc[0])) if even and dr[0] > 0 and dc[0] > 0 else None
-        self._index[(h, w)] = (rows, cols, step)
-        return rows, cols, step
+        self._index[(h, w)] = index = (rows, cols, step, rows.tolist(), cols.tolist())
+        return index
