@@ -329,7 +329,7 @@ def observe(video: Path, model: PoseModel, cfg: Config, n_frames: int) -> Observ
         s = r.silhouette
         small = np.zeros((1, 1), np.uint8)
         sil.append(
-            Silhouette(np.broadcast_to(small, s.mask.shape), s.scale, s.contour, s.bbox, s.present)
+            Silhouette(np.broadcast_to(small, s.shape), s.scale, s.contour, s.bbox, s.present)
             if s.present
             else None
         )
@@ -357,7 +357,7 @@ def save_observations(obs: Observations, path: Path, key: str) -> None:
             )
             pres[i], has[i] = e.presence, True
         if s is not None:
-            bbox[i], shape[i], scale[i] = s.bbox, s.mask.shape, s.scale
+            bbox[i], shape[i], scale[i] = s.bbox, s.shape, s.scale
     meta = np.array(json.dumps({"key": key}))
     atomic_savez(
         path,
