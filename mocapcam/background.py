@@ -141,6 +141,23 @@ class BackgroundConfig:
     #: candidates beyond the legs' reach) and joined to those are the same shadow, also
     #: where the legs' reach covers them (between the legs, under a coat). 0 = off.
     shadow_same_ratio: float = 0.06
+    #: The join also grows along the floor (a cast shadow lies on it): a candidate joins a
+    #: joined neighbour whose ratio is within `shadow_floor_ratio` of its own when its
+    #: background is within `shadow_floor_colour` levels, every channel, of the floor's
+    #: colour (the sure shadow's background, median per channel). Under a coat's hem or
+    #: between the legs the ratio drifts away from the sure shadow's (a low bitrate blurs
+    #: and blocks it) but changes smoothly across the floor; a coat in front of the wall is
+    #: not on the floor's colour, a trouser leg's ratio jumps at its edge. -1 = off.
+    shadow_floor_colour: int = 16
+    shadow_floor_ratio: float = 0.02
+    #: The steps go sideways or down, never up (a dark trouser leg on a dark floor, or its
+    #: reflection in a shiny one, continues the shadow's ratio smoothly), only in the
+    #: bottom `shadow_floor_rise` of the foreground's height (the feet's rows: the shadow
+    #: under a hem lies there, a leg rises above them), and only from a sure shadow of at
+    #: least `shadow_floor_seed` pixels (dark shoes alone beyond the legs' reach are not a
+    #: shadow to grow from).
+    shadow_floor_rise: float = 0.12
+    shadow_floor_seed: int = 50
     #: Divide each frame by its global brightness gain against the reference background
     #: (median ratio over a pixel grid) before the model sees it: slow lighting drift.
     gain_compensation: bool = True
@@ -234,6 +251,10 @@ class BackgroundConfig:
         "shadow_band": Interval(0.0, 1.0),
         "shadow_leg_spread": Interval(0, 100),
         "shadow_same_ratio": Interval(0.0, 1.0),
+        "shadow_floor_colour": Interval(-1, 255),
+        "shadow_floor_ratio": Interval(0.0, 1.0),
+        "shadow_floor_rise": Interval(0.0, 1.0),
+        "shadow_floor_seed": Interval(0, 100_000),
         "prime_frames": Interval(0, 1000),
         "learning_rate": (Interval(None, 0.0, "neither"), Interval(0.0, 1.0)),  # < 0: auto
         "person_learning_factor": Interval(0.0, 1.0),
@@ -598,6 +619,42 @@ def _flood8(st, stack, top, into):  # pragma: no cover - compiled
 
 
 @njit(**_NJIT)
+def _flood_floor(
+    st, stack, top, rm, bg, ground, lo, hi, step, floor, v0
+):  # pragma: no cover - compiled
+    """The same-ratio join's flood (its NumPy formulation:
+    `BackgroundSubtractor._floor_join_numpy`): st a state grid of rm's (h, w) crop with a
+    border all round (2 joined, 1 a candidate, 0 neither), stack[:top] the joined pixels'
+    flat indices. A candidate 8-adjacent to a joined pixel joins when its ratio rm lies in
+    [lo, hi] (the shadow's own), or when the step is along the floor: its ratio within
+    `step` of the joined pixel's and each channel of its background bg (h, w, 3) within
+    `floor` levels of ground (3,), the floor's colour (floor < 0: off), in st's rows from
+    v0 on (the feet's rows), sideways or down (never up: a dark leg above the feet, or its
+    reflection in a shiny floor, continues the shadow's ratio smoothly). The joined set is
+    what such steps reach, whatever the order of the stack."""
+    w = st.shape[1]
+    while top:
+        top -= 1
+        y, x = divmod(stack[top], w)
+        ry = rm[y - 1, x - 1]
+        for v in range(y - 1, y + 2):
+            for u in range(x - 1, x + 2):
+                if st[v, u] != 1:
+                    continue
+                r = rm[v - 1, u - 1]
+                ok = lo <= r <= hi
+                if not ok and floor >= 0 and v >= max(v0, y) and abs(r - ry) <= step:
+                    ok = True
+                    for c in range(3):
+                        if abs(np.float32(bg[v - 1, u - 1, c]) - ground[c]) > floor:
+                            ok = False
+                if ok:
+                    st[v, u] = 2
+                    stack[top] = v * w + u
+                    top += 1
+
+
+@njit(**_NJIT)
 def _select(v, k):  # pragma: no cover - compiled
     """The k-th smallest of v (1-D), partitioning v in place around it (Hoare's
     quickselect, middle pivot): v[:k] <= v[k] <= v[k + 1:]. (np.partition compiles ~10x
@@ -626,10 +683,12 @@ def _select(v, k):  # pragma: no cover - compiled
 
 @njit(
     "Tuple((uint8[:, ::1], boolean))(uint8[:, ::1], uint8[:, ::1], uint8[:, ::1], int64, int64,"
-    " float64, float64, float64, float64, float64, int64, float64)",
+    " float64, float64, float64, float64, float64, int64, float64, int64, float64, float64, int64)",
     **_NJIT,
 )
-def _shadows(fg, img, bg, oy, ox, lo, hi, chroma, texture, band, spread, same):  # pragma: no cover
+def _shadows(  # pragma: no cover - compiled
+    fg, img, bg, oy, ox, lo, hi, chroma, texture, band, spread, same, floor, fstep, rise, seed
+):
     """`BackgroundSubtractor._remove_shadows` but its final opening in one call (the
     OpenCV formulation: `BackgroundSubtractor._remove_shadows_opencv`): fg (h, w) the
     crop at (oy, ox) of the processing-scale frame img and background bg ((H, 3W) BGR
@@ -767,9 +826,21 @@ def _shadows(fg, img, bg, oy, ox, lo, hi, chroma, texture, band, spread, same): 
                     st[y + 1, x + 1] = 2
                     stack[top] = (y + 1) * (wb + 2) + x + 1
                     top += 1
-                elif reach[y, x] and l32 <= rm[y, x] <= h32:
+                elif reach[y, x]:
                     st[y + 1, x + 1] = 1
-        _flood8(st, stack, top, 2)
+        ground = np.empty(3, np.float32)  # the floor's colour: the sure shadow's background
+        for c in range(3):
+            i = 0
+            for y in range(hb):
+                for x in range(wb):
+                    if drop[y, x]:
+                        vals[i] = bb[y, x, c]
+                        i += 1
+            ground[c] = _select(vals, (nd - 1) // 2)
+        v0 = int(np.ceil(bot - rise * fh)) - ys0 + 1  # st's first row of the floor steps
+        if nd < seed:
+            v0 = hb + 2  # too small a sure shadow: no floor steps
+        _flood_floor(st, stack, top, rm, bb, ground, l32, h32, np.float32(fstep), floor, v0)
         for y in range(hb):
             for x in range(wb):
                 drop[y, x] = 255 if st[y + 1, x + 1] == 2 else 0
@@ -2036,6 +2107,10 @@ class BackgroundSubtractor:
             c.shadow_band,
             c.shadow_leg_spread,
             c.shadow_same_ratio,
+            c.shadow_floor_colour,
+            c.shadow_floor_ratio,
+            c.shadow_floor_rise,
+            c.shadow_floor_seed,
         )
         if not due or self._open is None:
             return out
@@ -2069,7 +2144,12 @@ class BackgroundSubtractor:
            and that is joined (8-connected, through such pixels) to those: the same
            shadow where the reach covers it (between the legs, under a coat's hem); a
            same-hue trouser leg beside it differs in ratio (it is not darkened by the
-           same amount everywhere) or is not joined to it.
+           same amount everywhere) or is not joined to it; and, with
+           `shadow_floor_colour` >= 0, a candidate reached by steps along the floor
+           (`_floor_join_numpy`: ratios within `shadow_floor_ratio` of the neighbour's,
+           the background of the floor's colour, in the feet's rows, sideways or down):
+           the shadow under a coat's hem whose
+           ratio a low bitrate drifted away from the sure shadow's.
         Only the band's rows are examined, and of the photometry and texture only the box
         of the band's foreground (with the 2 pixels of context its 3x3 filters read).
         Returns the new (h, w) uint8 crop.
@@ -2129,15 +2209,65 @@ class BackgroundSubtractor:
                     reach, cv2.inRange(rm, rs - c.shadow_same_ratio, rs + c.shadow_same_ratio)
                 )
                 like = cv2.bitwise_or(like, drop)
-                n, lab = cv2.connectedComponents(like, connectivity=8, ltype=cv2.CV_32S)
-                keep = np.zeros(n, np.uint8)
-                keep[lab[drop > 0]] = 255
-                keep[0] = 0
-                drop = keep[lab]
+                if c.shadow_floor_colour < 0 or cv2.countNonZero(drop) < c.shadow_floor_seed:
+                    n, lab = cv2.connectedComponents(like, connectivity=8, ltype=cv2.CV_32S)
+                    keep = np.zeros(n, np.uint8)
+                    keep[lab[drop > 0]] = 255
+                    keep[0] = 0
+                    drop = keep[lab]
+                else:
+                    bot = top + fh - 1  # the feet's rows: from row0 of the box on
+                    row0 = int(np.ceil(bot - c.shadow_floor_rise * fh)) - ys.start
+                    drop = self._floor_join_numpy(drop, reach, like, rm, bg[ys, xs], row0)
             out[ys, xs] = cv2.subtract(out[ys, xs], drop)
         if self._open is not None:  # speckle and thin rims left at the shadow's edge
             out[y0:] = cv2.morphologyEx(out[y0:], cv2.MORPH_OPEN, self._open)
         return out
+
+    def _floor_join_numpy(
+        self,
+        drop: NDArray[np.uint8],
+        reach: NDArray[np.uint8],
+        like: NDArray[np.uint8],
+        rm: NDArray[np.float32],
+        bg: NDArray[np.uint8],
+        row0: int,
+    ) -> NDArray[np.uint8]:
+        """The same-ratio join with steps along the floor (`_flood_floor`'s NumPy
+        formulation, its reference in the tests): the pixels of reach (h, w) joined to the
+        sure shadow drop (h, w) through 8-neighbour steps into a pixel of like (the
+        shadow's own ratio) or into one whose ratio rm is within `shadow_floor_ratio` of
+        the step's origin and whose background bg (h, w, 3) is within
+        `shadow_floor_colour` levels of the floor's colour in every channel (the lower
+        median of the sure shadow's background per channel), in the rows from row0 on
+        (`shadow_floor_rise`: the feet's), sideways or down from the step's origin; no
+        such steps from a sure shadow of fewer than `shadow_floor_seed` pixels."""
+        c = self.cfg
+        h, w = drop.shape
+        seeds = np.sort(bg[drop > 0].astype(np.float32), axis=0)
+        ground = seeds[(len(seeds) - 1) // 2]
+        on_floor = (np.abs(bg.astype(np.float32) - ground) <= c.shadow_floor_colour).all(2)
+        on_floor[: max(row0, 0)] = False
+        step = np.float32(c.shadow_floor_ratio)
+        joined = np.zeros((h + 2, w + 2), bool)
+        joined[1:-1, 1:-1] = drop > 0
+        open_ = (reach > 0) & ~joined[1:-1, 1:-1]
+        r = np.zeros((h + 2, w + 2), np.float32)
+        r[1:-1, 1:-1] = rm
+        while True:
+            new = np.zeros((h, w), bool)
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    src = joined[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx]
+                    near = np.abs(rm - r[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx]) <= step
+                    near &= dy <= 0  # sideways or down: never up from the joined pixel
+                    new |= src & ((like > 0) | (near & on_floor))
+            new &= open_
+            if not new.any():
+                break
+            joined[1:-1, 1:-1] |= new
+            open_ &= ~new
+        return joined[1:-1, 1:-1].astype(np.uint8) * 255
 
     def _bridge(self, fg: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """Add the pixels of a closing by `bridge_kernel` that join separate parts of fg.

@@ -111,3 +111,58 @@ def test_low_bitrate_rim_is_trimmed(tmp_path) -> None:
         clip = condition_masks(cond, BANDAI, cfg=BackgroundConfig(rim_ratio=ratio), cache=tmp_path)
         ious[ratio] = clip_scores(clip)["mean_iou"]
     assert ious[0.0] < 0.94 and ious[BackgroundConfig().rim_ratio] > ious[0.0] + 0.012, ious
+
+
+def _hem_scene():
+    """(fg, img, bg, shadow, person) of a 60 x 90 crop: a wall (light grey) above row 30,
+    a green floor below; a grey coat of the wall's chromaticity (ratio 0.5 on the wall)
+    over rows 5-46, dark red legs below it down to row 52; a cast shadow on the floor
+    under the coat's hem (rows 47-56, ratio 0.46) and beside the feet (rows 50-56, 0.70
+    from column 56), its ratio drifting 0.015 per pixel between them as a low bitrate
+    leaves it (only the part beside the feet, beyond the legs' reach, is sure shadow)."""
+    h, w = 60, 90
+    bg = np.empty((h, w, 3), np.uint8)
+    bg[:30] = (170, 172, 168)
+    bg[30:] = (56, 92, 74)
+    img = bg.copy()
+    person = np.zeros((h, w), bool)
+    shadow = np.zeros((h, w), bool)
+    ratio = np.full(w, 0.46)
+    ratio[40:56] = 0.46 + 0.015 * np.arange(1, 17)
+    ratio[56:] = 0.70
+    for x in range(24, 86):
+        for y in range(47 if x < 40 else 50, 57):
+            img[y, x] = np.round(ratio[x] * (bg[y, x].astype(float) + 1) - 1)
+            shadow[y, x] = True
+    img[5:47, 20:42] = np.round(0.5 * (bg[5, 20].astype(float) + 1) - 1)  # the coat
+    person[5:47, 20:42] = True
+    for x0 in (22, 36):  # the legs
+        img[47:53, x0 : x0 + 4] = (30, 30, 140)
+        person[47:53, x0 : x0 + 4] = True
+    shadow &= ~person
+    fg = ((person | shadow) * 255).astype(np.uint8)
+    return fg, img, bg, shadow, person
+
+
+def test_shadow_under_a_coats_hem_joins_along_the_floor() -> None:
+    """The join's steps along the floor (`shadow_floor_colour`, `shadow_floor_ratio`)
+    take out the shadow under a coat's hem whose ratio drifted away from the sure
+    shadow's, below the legs (the feet's rows; the steps never go up, so the part between
+    the legs above their ends stays), and keep the coat (of the shadow's ratio, in front
+    of the wall) and the legs; the compiled stage equals its OpenCV / NumPy formulation.
+    Without the steps (as on main before) a third of the shadow stays (0.33 -> 0.13)."""
+    fg, img, bg, shadow, person = _hem_scene()
+    kept, below = {}, {}
+    for floor in (-1, BackgroundConfig().shadow_floor_colour):
+        sub = BackgroundSubtractor(BackgroundConfig(shadow_floor_colour=floor))
+        sub._background = lambda: bg  # the learned background: the empty scene
+        out = sub._remove_shadows(fg, img, (slice(0, None), slice(0, None)))
+        assert np.array_equal(out, sub._remove_shadows_opencv(fg, img, bg))
+        assert np.count_nonzero(out[person] == 0) <= 0.02 * np.count_nonzero(person), floor
+        kept[floor] = np.count_nonzero(out[shadow]) / np.count_nonzero(shadow)
+        below[floor] = np.count_nonzero(out[53:][shadow[53:]])
+    new = BackgroundConfig().shadow_floor_colour
+    assert kept[-1] > 0.3 and kept[new] < 0.2 and below[-1] > 50 and below[new] == 0, (
+        kept,
+        below,
+    )
