@@ -48,7 +48,9 @@ def test_track_results(demo_track: Track) -> None:
     assert t.probabilities.shape == t.hypotheses.shape[:2]
     assert t.joints.shape == (n, len(t.joint_names), 3)
     on = t.tracked
-    assert not on[:30].any() and on[40:].all()  # empty scene first, then the person
+    # the scene is empty up to frame 22; 23-26 show less than half of the person at the
+    # border (boxes 31-92 px high of 186): not tracked; on once most of the body is in
+    assert not on[:27].any() and on[40:].all()
     assert np.all(np.isfinite(t.smoothed[on])) and np.all(np.isnan(t.smoothed[~on]))
     np.testing.assert_allclose(t.probabilities[on].sum(axis=1), 1.0, atol=1e-4)
     np.testing.assert_allclose(np.diff(t.time), 1 / 30.0, atol=1e-3)
@@ -58,7 +60,7 @@ def test_track_exports_and_reload(demo_track: Track, tmp_path: Path) -> None:
     s = demo_track.to_trc(tmp_path / "d.trc", gaps="split")
     names, _, markers = read_trc(tmp_path / "d.trc")
     assert s["takes"] and tuple(names) == demo_track.joint_names
-    assert np.isnan(markers[:30]).all() and np.isfinite(markers[45:]).all()
+    assert np.isnan(markers[:27]).all() and np.isfinite(markers[45:]).all()
     back = Track.load(demo_track.save(tmp_path / "d.npz"))
     assert len(back) == len(demo_track) and back.fps == demo_track.fps
     np.testing.assert_array_equal(back.smoothed, demo_track.smoothed)
