@@ -551,10 +551,10 @@ def main(argv: list[str] | None = None) -> int:
 
         return int(getattr(commands, "cmd_" + args.command.replace("-", "_"))(args) or 0)
     except MocapcamError as e:
-        print(f"mocapcam: error: {e}", file=sys.stderr)
+        _say(f"mocapcam: error: {e}")
         return e.exit_code
     except KeyboardInterrupt:
-        print("mocapcam: interrupted", file=sys.stderr)
+        _say("mocapcam: interrupted")
         return EXIT_INTERRUPTED
     except SystemError as e:
         # Ctrl-C while a compiled kernel was calling back into Python (numba unpickling
@@ -562,11 +562,23 @@ def main(argv: list[str] | None = None) -> int:
         # a SystemError "returned a result with an exception set", caused by it
         # (one SystemError per compiled frame between the callback and us: walk the chain)
         if _caused_by_interrupt(e):
-            print("mocapcam: interrupted", file=sys.stderr)
+            _say("mocapcam: interrupted")
             return EXIT_INTERRUPTED
         raise
     except BrokenPipeError:
         return 1
+
+
+def _say(line: str) -> None:
+    """The one line of an error or an interrupt, on standard error; nothing when that is
+    closed (`2>&-`: None, or writes fail), so that the exit code still tells. Never to
+    standard output (print's file=None would go there: a `--stdout` stream)."""
+    if sys.stderr is None:
+        return
+    try:
+        print(line, file=sys.stderr)
+    except (OSError, ValueError):
+        pass
 
 
 def _caused_by_interrupt(error: BaseException) -> bool:
@@ -595,6 +607,8 @@ def entry() -> None:
     code = main()
     logging.shutdown()
     for stream in (sys.stdout, sys.stderr):
+        if stream is None:  # closed when the process started (`>&-`)
+            continue
         try:
             stream.flush()
         except (OSError, ValueError):  # closed pipe: nothing more can be written

@@ -461,7 +461,7 @@ class _Progress:
 
     def __init__(self, total: int | None, stem: str, enabled: bool) -> None:
         self.total, self.stem, self.enabled = total, stem, enabled
-        self.tty = sys.stderr.isatty()
+        self.tty = sys.stderr is not None and sys.stderr.isatty()  # None: closed (`2>&-`)
         self.bar = None
         self.t0 = self.last = time.perf_counter()
 

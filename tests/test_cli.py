@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -298,6 +299,33 @@ def test_stdout_stream_through_a_pipe_is_a_recording(tmp_path):
     assert p.returncode == 0 and not p.stderr, p.stderr
     (tmp_path / "piped.rrd").write_bytes(p.stdout)
     assert rrd_verify(tmp_path / "piped.rrd").returncode == 0
+
+
+def _closing(fd: int):
+    """preexec_fn: the child starts with descriptor fd closed (`>&-`, `2>&-`)."""
+    return lambda: os.close(fd)
+
+
+def test_closed_standard_streams_keep_the_exit_codes(tmp_path):
+    """`--stdout >&-` is an output error in one line (the stream must not go to whatever
+    file later takes descriptor 1); with standard error closed, a bad input still exits 3
+    and a good run 0 (the error line has nowhere to go: it must not turn into exit 1)."""
+    base = [sys.executable, "-m", "mocapcam.cli", "run", "video"]
+    p = subprocess.run(
+        [*base, "--max-frames", "5", "--stdout"],
+        stderr=subprocess.PIPE, preexec_fn=_closing(1), timeout=300, check=False, cwd=tmp_path,
+    )  # fmt: skip
+    err = p.stderr.decode().strip()
+    assert (
+        p.returncode == 4
+        and err == "mocapcam: error: standard output: is closed (nothing to write the stream to)"
+    ), err
+    for args, code in (([str(tmp_path / "nope.mp4")], 3), (["--max-frames", "5", "--no-rerun"], 0)):
+        p = subprocess.run(
+            base + args, stdout=subprocess.DEVNULL, preexec_fn=_closing(2), timeout=300,
+            check=False, cwd=tmp_path,
+        )  # fmt: skip
+        assert p.returncode == code, args
 
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")

@@ -892,6 +892,22 @@ def _serve(bind: str, grpc_port: int, web_port: int, memory_limit: str) -> tuple
     return server, f"http://{host}:{web_port}/?url={quote(grpc_url, safe='')}"
 
 
+def _check_stdout() -> None:
+    """`--stdout` needs an open standard output that is not a terminal (one line each).
+
+    A standard output closed when the process started (`... --stdout >&-`) is None in
+    Python, and its descriptor 1 may since have been given to a file some library opened:
+    the stream must not go there."""
+    import sys
+
+    from ..errors import OutputError, UsageError
+
+    if sys.stdout is None:
+        raise OutputError("standard output: is closed (nothing to write the stream to)")
+    if sys.stdout.isatty():
+        raise UsageError("--stdout: standard output is a terminal; pipe it, e.g. `| rerun -`")
+
+
 def _to_stdout(rec: rr.RecordingStream) -> None:
     """The RRD stream to standard output.
 
@@ -947,8 +963,8 @@ def open_recording(
 
     if stdout and (out_path is not None or connect or spawn or serve):
         raise UsageError("--stdout cannot be combined with --out, --connect, --spawn or --serve")
-    if stdout and sys.stdout.isatty():
-        raise UsageError("--stdout: standard output is a terminal; pipe it, e.g. `| rerun -`")
+    if stdout:
+        _check_stdout()
     url = (connect if isinstance(connect, str) else None) or (
         f"rerun+http://127.0.0.1:{grpc_port}/proxy" if (connect or spawn) else None
     )
@@ -959,7 +975,8 @@ def open_recording(
     rec.mocapcam_viewer = url is not None  # type: ignore[attr-defined]
     rec.mocapcam_stdout = stdout  # type: ignore[attr-defined]
     if stdout:
-        sys.stdout.flush()
+        if sys.stdout is not None:
+            sys.stdout.flush()
         _to_stdout(rec)
         return rec
     sinks: list = []
