@@ -201,6 +201,24 @@ def diag_gauss_logpdf(
     return const[None, :] - 0.5 * quad
 
 
+def _quantised(
+    ext: NDArray[np.float64], dtype: type[np.signedinteger]
+) -> tuple[NDArray[np.signedinteger], NDArray[np.float32], NDArray[np.float32], float]:
+    """ProjectedKnn's row projections ext (N, d + 1) in the integer dtype, one scale per
+    column: (ext_q (d + 1, N) C-contiguous, scale (d + 1,) float32 with ext ~ ext_q.T *
+    scale, |ext_q.T * scale|^2 per row (N,) float32, delta: the largest row error
+    |ext - ext_q.T * scale|, by which the search widens its bound)."""
+    level = float(np.iinfo(dtype).max)
+    top = np.abs(ext).max(axis=0)
+    scale = np.where(top > 0, top / level, 1.0).astype(np.float32)
+    q = np.clip(np.round(ext / scale.astype(np.float64)), -level, level)
+    ext_q = np.ascontiguousarray(q.T, dtype=dtype)
+    qf = q * scale.astype(np.float64)
+    ext2 = np.sum(qf * qf, axis=1).astype(np.float32)
+    delta = float(np.sqrt(np.max(np.sum((ext - qf) ** 2, axis=1))))
+    return ext_q, scale, ext2, delta
+
+
 class ProjectedKnn:
     """Exact k nearest neighbours of single queries in a fixed set S (N, D), float32, with a
     PCA lower bound that prunes most rows before any full distance is computed.
@@ -235,13 +253,11 @@ class ProjectedKnn:
         self.ext2 = np.sum(ext * ext, axis=1).astype(np.float32)
         # the single query's pass over all rows reads them as int16 (half the bytes: the
         # search's cost when the caches are cold): ext' = ext_q * scale, within delta of ext
-        top = np.abs(ext).max(axis=0)
-        self.ext_scale = np.where(top > 0, top / 32767.0, 1.0).astype(np.float32)
-        ext_q = np.round(ext / self.ext_scale.astype(np.float64))
-        self.ext_q = np.ascontiguousarray(np.clip(ext_q, -32767, 32767).T, dtype=np.int16)
-        ext_qf = self.ext_q.T.astype(np.float64) * self.ext_scale.astype(np.float64)
-        self.ext2_q = np.sum(ext_qf * ext_qf, axis=1).astype(np.float32)
-        self.ext_delta = float(np.sqrt(np.max(np.sum((ext - ext_qf) ** 2, axis=1))))
+        self.ext_q, self.ext_scale, self.ext2_q, self.ext_delta = _quantised(ext, np.int16)
+        #: the same as int8 (a quarter of the bytes, ~10% more candidates than int16, the
+        #: same neighbours): the refined model's frame path (kernels.projected_knn_q's
+        #: int8 signature, through kernels.refined_one)
+        self.ext8 = _quantised(ext, np.int8)
 
     def query(self, Q: NDArray[np.floating], k: int) -> tuple[NDArray[np.float64], NDArray]:
         """Distances (M, k) float64 and indices (M, k) of the k nearest rows of S for each row

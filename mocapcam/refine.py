@@ -792,7 +792,6 @@ class RefinedMixture:
         self._mem = self.memory_.astype(np.float32)
         self._legs = self._leg_orders()
         self._index = ProjectedKnn(self._mem)
-        self._ext8 = _int8_projections(self._index)
         self._mem2 = self._index.s2
         self._res = self.residuals_.astype(np.float64)
         self._basis32 = np.ascontiguousarray(self.basis_, dtype=np.float32)
@@ -1010,7 +1009,7 @@ class RefinedMixture:
             kernels.arg(self.x_mean_, np.float64),
             idx.mu,
             idx.axes,
-            *self._ext8,
+            *idx.ext8,
             idx.S,
             idx.s2,
             k,
@@ -1182,32 +1181,6 @@ def _fixed_point_head(
     cscale = np.where(ctop > 0, ctop / 32767.0, 1.0)
     coef_q = np.clip(np.round(c / cscale), -32767, 32767).astype(np.int16)
     return np.ascontiguousarray(basis_q), bscale, np.ascontiguousarray(coef_q), cscale
-
-
-def _int8_projections(
-    index: ProjectedKnn,
-) -> tuple[NDArray[np.int8], NDArray[np.float32], NDArray[np.float32], float]:
-    """The memory rows' PCA projections (ProjectedKnn's ext: the top axes' coordinates and
-    the rest's norm, float64 from its rows, mean and float32 axes as it computes them)
-    quantised to int8 for the frame path's bound pass (kernels.projected_knn_q): ext_q
-    (d + 1, N) with ext ~ ext_q * scale, |ext_q * scale|^2 per row, and delta, the largest
-    row error |ext - ext_q * scale| that the search widens its bound by. A quarter of the
-    float32 bytes read per query (half of ProjectedKnn's int16; the pass over all rows is
-    memory-bound when other stages have evicted it), ~10% more candidates than int16 on
-    the shared clip, the same neighbours."""
-    S = index.S
-    C = S.astype(np.float64) - S.mean(axis=0, dtype=np.float64)
-    proj = C @ index.axes.T.astype(np.float64)
-    rest = np.sqrt(np.maximum(np.sum(C * C, axis=1) - np.sum(proj * proj, axis=1), 0.0))
-    ext = np.column_stack([proj, rest])
-    top = np.abs(ext).max(axis=0)
-    scale = np.where(top > 0, top / 127.0, 1.0).astype(np.float32)
-    q = np.clip(np.round(ext / scale.astype(np.float64)), -127, 127)
-    ext_q = np.ascontiguousarray(q.T, dtype=np.int8)
-    qf = q * scale.astype(np.float64)
-    ext2 = np.sum(qf * qf, axis=1).astype(np.float32)
-    delta = float(np.sqrt(np.max(np.sum((ext - qf) ** 2, axis=1))))
-    return ext_q, scale, ext2, delta
 
 
 def _check_fit_inputs(

@@ -121,12 +121,14 @@ def test_projected_knn_equals_numpy_to_float32_rounding(model, descriptors):
         )
         assert np.array_equal(i1, i4) and np.array_equal(d1, d4)
     assert 0 < index.ext_delta < 1e-3
-    # the frame path's int8 projections (RefinedMixture._ext8): the same neighbours
+    # the frame path's int8 projections (ProjectedKnn.ext8): the same neighbours
     for q in S[::3]:
-        d5, i5 = kernels.projected_knn_q(q, index.mu, index.axes, *reg._ext8, index.S, index.s2, 40)
+        d5, i5 = kernels.projected_knn_q(
+            q, index.mu, index.axes, *index.ext8, index.S, index.s2, 40
+        )
         d1, i1 = index._one(q, 40)
         assert np.array_equal(i1, i5) and np.array_equal(d1, d5)
-    assert index.ext_delta < reg._ext8[3] < 0.05
+    assert index.ext_delta < index.ext8[3] < 0.05
     # the kernel against the brute-force search
     d2, _ = index.query(S[:1], 40)
     d3, _ = knn(S[:1], index.S, 40, index.s2)
