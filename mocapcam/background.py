@@ -828,18 +828,18 @@ def _shadows(  # pragma: no cover - compiled
                     top += 1
                 elif reach[y, x]:
                     st[y + 1, x + 1] = 1
-        ground = np.empty(3, np.float32)  # the floor's colour: the sure shadow's background
-        for c in range(3):
-            i = 0
-            for y in range(hb):
-                for x in range(wb):
-                    if drop[y, x]:
-                        vals[i] = bb[y, x, c]
-                        i += 1
-            ground[c] = _select(vals, (nd - 1) // 2)
-        v0 = int(np.ceil(bot - rise * fh)) - ys0 + 1  # st's first row of the floor steps
-        if nd < seed:
-            v0 = hb + 2  # too small a sure shadow: no floor steps
+        ground = np.zeros(3, np.float32)  # the floor's colour: the sure shadow's background
+        v0 = hb + 2  # st's first row of the floor steps: none (off, or too small a shadow)
+        if floor >= 0 and nd >= seed:
+            for c in range(3):
+                i = 0
+                for y in range(hb):
+                    for x in range(wb):
+                        if drop[y, x]:
+                            vals[i] = bb[y, x, c]
+                            i += 1
+                ground[c] = _select(vals, (nd - 1) // 2)
+            v0 = int(np.ceil(bot - rise * fh)) - ys0 + 1
         _flood_floor(st, stack, top, rm, bb, ground, l32, h32, np.float32(fstep), floor, v0)
         for y in range(hb):
             for x in range(wb):
