@@ -1719,10 +1719,7 @@ class CondensationTracker:
         t = len(self._records)  # the frame being updated (its record is not appended yet)
         if self._travel_log and self._travel_log[-1][0] == t:
             return self._travel_log[-1][1]
-        if len(self._ground) < 3:  # travel_direction's answer, without the array
-            tc = (0.0, 0.0)
-        else:
-            tc = _travel_fit(self._ground.rows(), self.dynamics.fps, self.cfg.travel_speed)
+        tc = travel_direction(self._ground.rows(), self.dynamics.fps, self.cfg)
         self._travel_log.append((t, tc))
         return tc
 
