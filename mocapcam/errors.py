@@ -80,3 +80,10 @@ class ViewerError(MocapcamError):
     """A Rerun viewer could not be reached (`--connect`) or started (`--spawn`)."""
 
     exit_code = EXIT_VIEWER
+
+
+def first_line(error: BaseException) -> str:
+    """The first line of an exception's message (a library's multi-line error as one line),
+    or its type's name when the message is empty."""
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__

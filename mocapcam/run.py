@@ -31,7 +31,7 @@ import numpy as np
 from .atomic import OutputFile, check_outputs, os_error_reason
 from .config import Config
 from .containers import Frame, FrameResult
-from .errors import InputError, MocapcamError, OutputError, ViewerError
+from .errors import InputError, MocapcamError, OutputError, ViewerError, first_line
 from .model import PoseModel
 
 log = logging.getLogger("mocapcam")
@@ -321,7 +321,7 @@ def _viewer_errors(where: str, with_file: bool) -> Iterator[None]:
     try:
         yield
     except RuntimeError as e:
-        msg = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        msg = first_line(e)
         words = ("grpc", "connect", "spawn", "viewer", "display")
         if not with_file or any(w in msg.lower() for w in words):
             raise ViewerError(f"Rerun viewer ({where}): {msg}") from None

@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .containers import Frame
-from .errors import InputError
+from .errors import InputError, first_line
 
 #: File name suffixes ImageFolderSource picks up (case-insensitive).
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
@@ -113,6 +113,14 @@ def _import_av() -> Any:
 _AV_LEVEL: int | None = None
 
 
+def _plane_rows(pl: Any) -> NDArray[np.uint8]:
+    """A PyAV plane's buffer as (height, line_size) uint8 rows (a view: its rows padded
+    past the plane's width)."""
+    return np.frombuffer(pl, np.uint8, count=pl.height * pl.line_size).reshape(
+        pl.height, pl.line_size
+    )
+
+
 class _AvPicture:
     """One PyAV frame as a `containers.Picture`: BGR on demand (swscale, the same
     conversion as OpenCV's FFmpeg backend: equal bytes on the shared clip) and, for 8-bit
@@ -137,11 +145,7 @@ class _AvPicture:
 
     def _planes(self) -> list[NDArray[np.uint8]]:
         """The Y, U, V planes as (height, width) views of the frame's buffers."""
-        out = []
-        for pl in self._frame.planes:
-            rows = np.frombuffer(pl, np.uint8, count=pl.height * pl.line_size)
-            out.append(rows.reshape(pl.height, pl.line_size)[:, : pl.width])
-        return out
+        return [_plane_rows(pl)[:, : pl.width] for pl in self._frame.planes]
 
     def _luma_at(self, Y: NDArray[np.uint8], size: tuple[int, int], interpolation: str):
         hit = self._small_luma
@@ -167,8 +171,7 @@ class _AvPicture:
         if not self._stream.planar:
             return None
         pl = self._frame.planes[0]
-        rows = np.frombuffer(pl, np.uint8, count=pl.height * pl.line_size)
-        rows = rows.reshape(pl.height, pl.line_size)
+        rows = _plane_rows(pl)
         small = self._luma_at(rows[:, : pl.width], size, interpolation)
         return rows, small, self._stream.lut(self._frame)
 
@@ -207,8 +210,7 @@ class _AvStream:
         given plane contents."""
         g = _import_av().VideoFrame(64, 64, frame.format.name)
         for pl, src in zip(g.planes, planes, strict=True):
-            rows = np.frombuffer(pl, np.uint8, count=pl.height * pl.line_size)
-            rows.reshape(pl.height, pl.line_size)[:, : pl.width] = src
+            _plane_rows(pl)[:, : pl.width] = src
         g.colorspace, g.color_range = frame.colorspace, frame.color_range
         return g.to_ndarray(format="bgr24")
 
@@ -808,8 +810,7 @@ def rosbag2_files(folder: Path) -> list[Path]:
     try:
         doc = yaml.safe_load(meta.read_text(errors="replace"))
     except yaml.YAMLError as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise InputError(f"rosbag2 metadata {meta} is not valid YAML: {first}") from None
+        raise InputError(f"rosbag2 metadata {meta} is not valid YAML: {first_line(e)}") from None
     info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
     paths = info.get("relative_file_paths") if isinstance(info, dict) else None
     if not isinstance(paths, list):

@@ -68,7 +68,7 @@ from numpy.typing import NDArray
 from rerun.encodings import ImageFormat
 
 from ..containers import FrameResult, LaggedPose
-from ..errors import InputError
+from ..errors import InputError, first_line
 from . import (
     DEFAULT_FOV_DEG,
     DEFAULT_PLACE,
@@ -699,8 +699,7 @@ class RerunSink(SinkBase):
             if not getattr(self.rec, "mocapcam_viewer", False):
                 raise  # a file that cannot be written: the caller names it
 
-            msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            raise ViewerError(f"Rerun viewer: {msg}") from None
+            raise ViewerError(f"Rerun viewer: {first_line(e)}") from None
 
 
 def default_blueprint(frame_size: tuple[int, int], *, truth: bool = False) -> rrb.Blueprint:
@@ -927,8 +926,8 @@ def _to_stdout(rec: rr.RecordingStream) -> None:
         rec.set_sinks(rr.FileSink(str(fd_path)))
     except RuntimeError as e:
         # "Failed to encode LogMsg: Failed to write: No space left on device (os error 28)"
-        reason = str(e).strip().splitlines()[0].rsplit(": ", 1)[-1] if str(e).strip() else ""
-        raise OutputError(f"standard output: cannot be written ({reason or repr(e)})") from None
+        reason = first_line(e).rsplit(": ", 1)[-1]
+        raise OutputError(f"standard output: cannot be written ({reason})") from None
 
 
 def open_recording(
