@@ -173,7 +173,10 @@ def run_stream(
             source=source,
             frame_size=first.size,
             stem=stem,
-            video_path=str(spec_path) if source_kind == "video" else None,
+            # a turned video (portrait phone video) would be shown as stored: frames instead
+            video_path=str(spec_path)
+            if source_kind == "video" and not getattr(source, "rotation", 0)
+            else None,
             truth=gt is not None,
             source_name=f"{source_kind} {spec if spec is not None else ''}".strip(),
             model_name=str(model_path) if model_path is not None else "bundled default model",

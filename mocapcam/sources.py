@@ -176,6 +176,68 @@ class _AvPicture:
         return rows, small, self._stream.lut(self._frame)
 
 
+#: cv2.rotate code that turns a stored picture upright, by its display rotation (degrees
+#: counterclockwise, FFmpeg's / PyAV's `VideoFrame.rotation`: np.rot90(picture, k = r / 90)).
+_ROTATE_CODES = {
+    90: cv2.ROTATE_90_COUNTERCLOCKWISE,
+    180: cv2.ROTATE_180,
+    270: cv2.ROTATE_90_CLOCKWISE,
+}
+
+
+def display_rotation(degrees: float | None) -> int:
+    """A display matrix's rotation (degrees counterclockwise, any sign) as 0, 90, 180 or
+    270: the nearest quarter turn (phones and cameras write quarter turns only)."""
+    if degrees is None or not np.isfinite(degrees):
+        return 0
+    return round(float(degrees) / 90.0) % 4 * 90
+
+
+class _RotatedPicture:
+    """A picture stored sideways or upside down (a phone's portrait video: the sensor's
+    landscape frames plus a display matrix that tells players to turn them) as the
+    viewer sees it, upright: the stages get the turned frame, at full size and at the
+    processing scale. The stored picture's own paths do the work at its orientation
+    (planes resized, the small frame converted), then only their results are turned:
+    the small frame (a 320 x 180 copy) and, for the guide, the full-res luma plane (one
+    uint8 copy, ~0.1 ms at 720p); the BGR frame on demand."""
+
+    __slots__ = ("_code", "_inner", "_odd", "shape")
+
+    def __init__(self, inner: _AvPicture, rotation: int) -> None:
+        self._inner = inner
+        self._code = _ROTATE_CODES[rotation]
+        self._odd = rotation in (90, 270)
+        h, w = inner.shape
+        self.shape = (w, h) if self._odd else (h, w)
+
+    def _stored(self, size: tuple[int, int]) -> tuple[int, int]:
+        return (size[1], size[0]) if self._odd else size
+
+    def bgr(self) -> NDArray[np.uint8]:
+        return cv2.rotate(self._inner.bgr(), self._code)
+
+    def small(self, size: tuple[int, int], interpolation: str) -> NDArray[np.uint8] | None:
+        out = self._inner.small(self._stored(size), interpolation)
+        return None if out is None else cv2.rotate(out, self._code)
+
+    def guide(
+        self, size: tuple[int, int], interpolation: str
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]] | None:
+        g = self._inner.guide(self._stored(size), interpolation)
+        if g is None:
+            return None
+        rows, small, lut = g
+        w = self._inner.shape[1]
+        return cv2.rotate(rows[:, :w], self._code), cv2.rotate(small, self._code), lut
+
+
+def _picture(frame: Any, shared: _AvStream, rotation: int) -> _AvPicture | _RotatedPicture:
+    """The frame as a `containers.Picture`, turned upright when it is stored turned."""
+    pic = _AvPicture(frame, shared)
+    return _RotatedPicture(pic, rotation) if rotation else pic
+
+
 #: 8-bit planar YUV formats whose planes `_AvPicture.small` resizes (others: `bgr()`).
 _PLANAR_YUV = ("yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p")
 
@@ -258,6 +320,13 @@ class VideoSource:
     Time: the frame's presentation time from the stream's start, or index / fps when the
     container gives none.
 
+    rotation: the display rotation the file stores (0, 90, 180 or 270 degrees
+    counterclockwise: a phone's portrait video is coded as the sensor's landscape frames
+    plus a display matrix that turns them). Frames and `size` are as a player shows them,
+    upright (PyAV: `_RotatedPicture`; OpenCV turns them itself), so the person stands in
+    the picture the stages get; a video asset in a Rerun recording would be shown as
+    stored, so the Rerun sink logs such a video's frames as images instead.
+
     deblock (PyAV; `DEBLOCK_MODES`): on which frames the H.264 / HEVC decoder runs its
     in-loop deblocking filter. "ref" (default): only on the frames other frames are
     predicted from, so the error of skipping it never propagates (a non-reference frame
@@ -302,7 +371,7 @@ class VideoSource:
             raise InputError(f"not a readable video: {self.path}")
         if probed is not None:
             self.decoder = "pyav"
-            self.fps, self.frame_count, self.size = probed
+            self.fps, self.frame_count, self.size, self.rotation = probed
             return
         self.decoder = "opencv"
         cap = self._open()
@@ -312,7 +381,8 @@ class VideoSource:
             raise InputError(f"not a readable video: {self.path}")
         self.fps = float(cap.get(cv2.CAP_PROP_FPS)) or 30.0
         self.frame_count = max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
-        self.size = (int(first.shape[1]), int(first.shape[0]))
+        self.size = (int(first.shape[1]), int(first.shape[0]))  # turned upright by OpenCV
+        self.rotation = display_rotation(-cap.get(cv2.CAP_PROP_ORIENTATION_META))
         cap.release()
 
     def shortfall(self) -> str | None:
@@ -338,10 +408,10 @@ class VideoSource:
             stream.codec_context.options = {"skip_loop_filter": DEBLOCK_MODES[self.deblock]}
         return container, stream
 
-    def _probe_av(self) -> tuple[float, int, tuple[int, int]] | None:
-        """(fps, frame count, size) when PyAV opens the file and decodes a first frame,
-        else None (OpenCV tries then). Frame count as OpenCV states it: the container's
-        count, else duration x fps."""
+    def _probe_av(self) -> tuple[float, int, tuple[int, int], int] | None:
+        """(fps, frame count, size as displayed, display rotation) when PyAV opens the file
+        and decodes a first frame, else None (OpenCV tries then). Frame count as OpenCV
+        states it: the container's count, else duration x fps."""
         try:
             av = _import_av()
         except ImportError:
@@ -363,7 +433,9 @@ class VideoSource:
                     count = round(float(stream.duration * stream.time_base) * fps)
                 elif dur:
                     count = round(dur / 1e6 * fps)
-            return fps, max(count, 0), (int(first.width), int(first.height))
+            rotation = display_rotation(getattr(first, "rotation", 0))
+            size = (int(first.width), int(first.height))
+            return fps, max(count, 0), size[::-1] if rotation in (90, 270) else size, rotation
         except (av.FFmpegError, OSError):
             return None
         finally:
@@ -420,7 +492,7 @@ class VideoSource:
                     t_ns = max(round(index / self.fps * 1e9), last_ns + 1)
                 last_ns = t_ns
                 self.yielded += 1
-                yield Frame(index=index, time_ns=t_ns, picture=_AvPicture(f, shared))
+                yield Frame(index=index, time_ns=t_ns, picture=_picture(f, shared, self.rotation))
                 index += 1
                 if self.max_frames is not None and self.yielded >= self.max_frames:
                     return  # stopped at max_frames
@@ -537,7 +609,8 @@ class VideoSource:
         shared = _AvStream()
         base = stream.start_time or 0
         tb = float(stream.time_base) if stream.time_base else 0.0
-        size = (self.size[1], self.size[0])
+        w, h = self.size
+        size = (w, h) if self.rotation in (90, 270) else (h, w)  # (height, width) as stored
         wanted, last, found, count = set(want), want[-1], 0, 0
 
         def position(pts: int | None, fallback: int) -> int:
@@ -559,7 +632,9 @@ class VideoSource:
                     if i in wanted and (int(f.height), int(f.width)) == size:
                         shared.check(f)
                         t_ns = round(i / self.fps * 1e9)
-                        yield Frame(index=i, time_ns=t_ns, picture=_AvPicture(f, shared))
+                        yield Frame(
+                            index=i, time_ns=t_ns, picture=_picture(f, shared, self.rotation)
+                        )
                         found += 1
                     if found == len(wanted) or i > last:
                         return
