@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING, ClassVar, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from . import kernels
+from . import kernels, ziggurat
 from .config import Interval, Rule, check, validate
 from .containers import PoseDensity, PoseEstimate, Silhouette, TrackState
 from .dynamics import Dynamics
@@ -327,11 +327,63 @@ def _optimal_randoms(
     """The optimal proposal's random draws: N uniforms, then N x P standard normals (into
     out when it has that shape: drawing into a kept buffer spares a 150 kB allocation)."""
     n = prior_mean.shape[0] if parents is None else parents.shape[0]
-    u = rng.random(n)
     shape = (n, prior_mean.shape[1])
-    if out is not None and out.shape == shape:
-        return u, rng.standard_normal(out=out)
-    return u, rng.standard_normal(shape)
+    if out is None or out.shape != shape:
+        out = np.empty(shape)
+    return uniform_normal_draws(rng, n, out), out
+
+
+_MASK64 = (1 << 64) - 1
+
+
+def uniform_normal_draws(
+    rng: np.random.Generator, n_uniform: int, out: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """rng.random(n_uniform) (returned), then rng.standard_normal(out=out) (out: a
+    C-contiguous float64 array): the same values and the same generator state after.
+
+    For NumPy's default bit generator (PCG64) one compiled call (kernels.pcg64_normals:
+    NumPy's algorithms on the generator's state, ~4 ns per normal here against NumPy's
+    ~13; the tracker's proposal draws 19,200 per frame), when `pcg64_draws_match` (once
+    per process); else NumPy's own calls. The 32-bit buffer PCG64 keeps for bounded
+    integer draws (Generator.choice) is kept as it was, as NumPy's doubles leave it."""
+    bg = rng.bit_generator
+    if type(bg) is not np.random.PCG64 or not out.flags.c_contiguous or not pcg64_draws_match():
+        u = rng.random(n_uniform)
+        rng.standard_normal(out=out)
+        return u
+    st = bg.state
+    words = st["state"]
+    x, inc = words["state"], words["inc"]
+    w = np.array([x >> 64, x & _MASK64, inc >> 64, inc & _MASK64], dtype=np.uint64)
+    u = kernels.pcg64_normals(w, n_uniform, out.reshape(-1), ziggurat.KI, ziggurat.WI, ziggurat.FI)
+    words["state"] = (int(w[0]) << 64) | int(w[1])
+    bg.state = st
+    return u
+
+
+@lru_cache(maxsize=1)
+def pcg64_draws_match() -> bool:
+    """kernels.pcg64_normals draws what this NumPy's Generator draws (uniforms, then
+    200,000 standard normals: ~50 through the ziggurat's tail, ~1,400 through its wedges)
+    and leaves the same state: checked once per process, so that a NumPy whose ziggurat or
+    tables differ gets its own draws, not different tracks."""
+    ref, mine = np.random.default_rng(20261218), np.random.default_rng(20261218)
+    n = 200_000
+    u_ref = ref.random(7)
+    e_ref = ref.standard_normal(n)
+    bg = mine.bit_generator
+    words = bg.state["state"]
+    x, inc = words["state"], words["inc"]
+    w = np.array([x >> 64, x & _MASK64, inc >> 64, inc & _MASK64], dtype=np.uint64)
+    e = np.empty(n)
+    u = kernels.pcg64_normals(w, 7, e, ziggurat.KI, ziggurat.WI, ziggurat.FI)
+    after = (int(w[0]) << 64) | int(w[1])
+    return bool(
+        np.array_equal(u, u_ref)
+        and np.array_equal(e, e_ref)
+        and after == ref.bit_generator.state["state"]["state"]
+    )
 
 
 def optimal_proposal_numpy(
@@ -1137,8 +1189,8 @@ class CondensationTracker:
         """n states drawn from the density: PoseDensity.sample's random draws (the
         components as Generator.choice(K, p=...) picks them: n uniforms; then n x P
         normals) in one compiled loop (kernels.mixture_draws), the same values."""
-        u = self.rng.random(n)
-        e = self.rng.standard_normal((n, density.means.shape[1]))
+        e = np.empty((n, density.means.shape[1]))
+        u = uniform_normal_draws(self.rng, n, e)
         x = kernels.mixture_draws(
             _c(density.weights), _c(density.means), _c(density.variances), u, e
         )

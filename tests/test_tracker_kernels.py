@@ -9,7 +9,12 @@ import pytest
 from mocapcam import kernels
 from mocapcam.containers import PoseDensity
 from mocapcam.numerics import diag_gauss_logpdf
-from mocapcam.tracker import log_expected_density, log_expected_density_numpy
+from mocapcam.tracker import (
+    log_expected_density,
+    log_expected_density_numpy,
+    pcg64_draws_match,
+    uniform_normal_draws,
+)
 
 
 def _argmax_step(lt, delta, em, mirrored):
@@ -109,3 +114,36 @@ def test_window_equals_a_maxlen_deque(n):
         d.append(g)
         assert len(w) == len(d)
         assert np.array_equal(w.rows(), np.array(d).reshape(-1, 2))
+
+
+def test_pcg64_draws_equal_numpy_bit_for_bit():
+    """uniform_normal_draws (kernels.pcg64_normals) against Generator.random and
+    standard_normal: the tracker's per-frame sequence, with Generator.choice between the
+    calls (it leaves a buffered 32-bit half in PCG64's state, which must survive), and a
+    long run through the ziggurat's wedges and tail; the states after equal."""
+    assert pcg64_draws_match()
+    ref, mine = np.random.default_rng(11), np.random.default_rng(11)
+    out_ref, out = np.empty((200, 96)), np.empty((200, 96))
+    for _ in range(50):
+        u_ref = ref.random(200)
+        ref.standard_normal(out=out_ref)
+        u = uniform_normal_draws(mine, 200, out)
+        assert np.array_equal(u, u_ref) and np.array_equal(out, out_ref)
+        assert np.array_equal(
+            ref.choice(200, 10, replace=False), mine.choice(200, 10, replace=False)
+        )
+        assert np.array_equal(ref.random(10), uniform_normal_draws(mine, 10, np.empty((0, 96))))
+    big_ref = ref.standard_normal(1_000_000)
+    big = np.empty(1_000_000)
+    uniform_normal_draws(mine, 0, big)
+    assert np.array_equal(big, big_ref)
+    assert ref.bit_generator.state == mine.bit_generator.state
+    assert ref.integers(1 << 40, size=5).tolist() == mine.integers(1 << 40, size=5).tolist()
+
+
+def test_uniform_normal_draws_other_bit_generators_use_numpy():
+    """Another bit generator (no compiled PCG64 path) gets NumPy's own draws."""
+    ref, mine = np.random.Generator(np.random.SFC64(5)), np.random.Generator(np.random.SFC64(5))
+    out = np.empty((3, 4))
+    u = uniform_normal_draws(mine, 6, out)
+    assert np.array_equal(u, ref.random(6)) and np.array_equal(out, ref.standard_normal((3, 4)))
