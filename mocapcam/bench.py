@@ -246,9 +246,22 @@ def _prime_cpu(path: Path, model: PoseModel, cfg: Config, frames: int) -> float:
     return time.process_time() - t0
 
 
+def _command_env(pycache: Path) -> dict[str, str]:
+    """The child's environment: this checkout first on the path, and Python's bytecode
+    cache on, kept under `pycache` (PYTHONPYCACHEPREFIX: nothing written beside the
+    sources). An installed package has its .pyc files (pip compiles them at install);
+    with PYTHONDONTWRITEBYTECODE set, as on some CI machines, every command would compile
+    mocapcam's and its libraries' sources again (~0.5 s CPU) and time that instead."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPYCACHEPREFIX"] = str(pycache)
+    return env
+
+
 def _whole_command(path: Path, frames: int, out: Path) -> Measure:
     """`mocapcam run video PATH --out OUT --max-frames N` in a child process on this core:
-    wall time and the child's CPU time, start-up (imports, model load) included."""
+    wall time and the child's CPU time, start-up (imports, model load) included, the
+    bytecode cache warm (`_command_env`: a first, untimed run fills it)."""
     import resource
     import subprocess
     import sys
@@ -256,7 +269,11 @@ def _whole_command(path: Path, frames: int, out: Path) -> Measure:
     entry = "from mocapcam.cli import entry; entry()"  # what the installed `mocapcam` runs
     cmd = [sys.executable, "-c", entry, "run", "video", str(path), "--out", str(out)]
     cmd += ["--max-frames", str(frames), "--quiet"]
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    pycache = out.parent / "pycache"
+    env = _command_env(pycache)
+    if not pycache.is_dir():  # fill the bytecode cache (a 1-frame run), untimed
+        warm = [*cmd[:7], str(out.with_suffix(".warm.rrd")), "--max-frames", "1", "--quiet"]
+        subprocess.run(warm, env=env, capture_output=True, check=False)
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
@@ -444,7 +461,8 @@ def run_bench(
         "PyAV, its rows below); pipeline = decode -> background -> descriptor -> model -> tracker",
         "(no sink, no joints); +rerun = pipeline + forward kinematics (joints) + the Rerun sink",
         "(log, smoothed trajectory, close); command = `mocapcam run video PATH --out X.rrd",
-        "--max-frames N` in a child process (start-up and model load included).",
+        "--max-frames N` in a child process (start-up and model load included; Python's",
+        "bytecode cache on and warm, as in an installed package).",
         "ratio = fps / decode-only fps of the same file (goal for +rerun: >= 0.5 at 720p, >= 0.3",
         "at 480p). wall = elapsed time (shared machine: depends on the load); cpu = CPU time",
         "of the process, all threads (on one core: the time an idle core would take).",
