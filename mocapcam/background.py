@@ -351,17 +351,6 @@ def _r101(i, n):  # pragma: no cover - compiled
 
 
 @njit(inline="always", **_NJIT)
-def _sobel_mag(g, ym, y, yp, xm, x, xp):  # pragma: no cover - compiled
-    """|Sobel 3x3| of g at (y, x), float32, from its neighbours' rows and columns."""
-    a, b, c = np.float32(g[ym, xm]), np.float32(g[ym, x]), np.float32(g[ym, xp])
-    d, f = np.float32(g[y, xm]), np.float32(g[y, xp])
-    p, q, r = np.float32(g[yp, xm]), np.float32(g[yp, x]), np.float32(g[yp, xp])
-    gx = (c - a) + np.float32(2.0) * (f - d) + (r - p)
-    gy = (p - a) + np.float32(2.0) * (q - b) + (r - c)
-    return np.sqrt(gx * gx + gy * gy)
-
-
-@njit(inline="always", **_NJIT)
 def _grey(b, g, r):  # pragma: no cover - compiled
     """cv2.COLOR_BGR2GRAY of one uint8 pixel (OpenCV's 15-bit fixed point; equal)."""
     return (np.int32(b) * 3735 + np.int32(g) * 19235 + np.int32(r) * 9798 + 16384) >> 15
@@ -445,27 +434,49 @@ def _ghost_energies(img, bg, oy, ox, fg, labels, cand):  # pragma: no cover - co
 def _shadow_texture(gi, gb, rm, cand, texture):  # pragma: no cover - compiled
     """`_remove_shadows` condition 2 in one pass: clear cand (in place) where the 3x3 mean
     of rm * |grad gb| - |grad gi| (Sobel 3x3 magnitudes of the grey frame gi and background
-    gb, float32; OpenCV's reflect-101 borders) is >= texture (`_shadow_texture_numpy`)."""
+    gb, float32; OpenCV's reflect-101 borders) is >= texture (`_shadow_texture_numpy`).
+    The images and the difference are read from copies padded by reflection (loops along
+    rows without border tests: vectorised; the same float32 operations in the same order)."""
     h, w = cand.shape
-    lost = np.empty((h, w), np.float32)
-    for y in range(h):
-        ym, yp = _r101(y - 1, h), _r101(y + 1, h)
+    pi = np.empty((h + 2, w + 2), np.float32)
+    pb = np.empty((h + 2, w + 2), np.float32)
+    for y in range(h + 2):
+        si, sb, oi, ob = gi[_r101(y - 1, h)], gb[_r101(y - 1, h)], pi[y], pb[y]
         for x in range(w):
-            xm, xp = _r101(x - 1, w), _r101(x + 1, w)
-            lost[y, x] = rm[y, x] * _sobel_mag(gb, ym, y, yp, xm, x, xp) - _sobel_mag(
-                gi, ym, y, yp, xm, x, xp
-            )
+            oi[x + 1], ob[x + 1] = np.float32(si[x]), np.float32(sb[x])
+        xa, xb = _r101(-1, w), _r101(w, w)
+        oi[0], ob[0], oi[w + 1], ob[w + 1] = si[xa], sb[xa], si[xb], sb[xb]
+    lost = np.empty((h + 2, w + 2), np.float32)
+    two = np.float32(2.0)
+    for y in range(h):
+        ia, ib, ic, ba, bb, bc = pi[y], pi[y + 1], pi[y + 2], pb[y], pb[y + 1], pb[y + 2]
+        r, o = rm[y], lost[y + 1]
+        for x in range(w):
+            gx = (ba[x + 2] - ba[x]) + two * (bb[x + 2] - bb[x]) + (bc[x + 2] - bc[x])
+            gy = (bc[x] - ba[x]) + two * (bc[x + 1] - ba[x + 1]) + (bc[x + 2] - ba[x + 2])
+            mb = np.sqrt(gx * gx + gy * gy)
+            gx = (ia[x + 2] - ia[x]) + two * (ib[x + 2] - ib[x]) + (ic[x + 2] - ic[x])
+            gy = (ic[x] - ia[x]) + two * (ic[x + 1] - ia[x + 1]) + (ic[x + 2] - ia[x + 2])
+            o[x + 1] = r[x] * mb - np.sqrt(gx * gx + gy * gy)
+        xa, xb = _r101(-1, w) + 1, _r101(w, w) + 1
+        o[0], o[w + 1] = o[xa], o[xb]
+    ya, yb = _r101(-1, h) + 1, _r101(h, h) + 1
+    for x in range(w + 2):
+        lost[0, x], lost[h + 1, x] = lost[ya, x], lost[yb, x]
     ninth, t32 = np.float32(1.0 / 9.0), np.float32(texture)
     for y in range(h):
+        a, b, c, o = lost[y], lost[y + 1], lost[y + 2], cand[y]
         for x in range(w):
-            if cand[y, x] == 0:
-                continue
-            s = np.float32(0.0)
-            for v in range(y - 1, y + 2):
-                for u in range(x - 1, x + 2):
-                    s += lost[_r101(v, h), _r101(u, w)]
-            if s * ninth >= t32:
-                cand[y, x] = 0
+            s = np.float32(0.0) + a[x]
+            s = s + a[x + 1]
+            s = s + a[x + 2]
+            s = s + b[x]
+            s = s + b[x + 1]
+            s = s + b[x + 2]
+            s = s + c[x]
+            s = s + c[x + 1]
+            s = s + c[x + 2]
+            o[x] = o[x] if s * ninth < t32 else np.uint8(0)
 
 
 def _shadow_texture_numpy(
@@ -693,17 +704,22 @@ def _shadows(  # pragma: no cover - compiled
     OpenCV formulation: `BackgroundSubtractor._remove_shadows_opencv`): fg (h, w) the
     crop at (oy, ox) of the processing-scale frame img and background bg ((H, 3W) BGR
     rows). The photometry, texture and leg kernels as there; the enclosure test a 4-connected
-    flood from the crop's border through non-core pixels (cv2.floodFill), the same-ratio
+    flood from the crop's border through non-core pixels (cv2.floodFill; run in fg's
+    bounding box, beyond which every pixel is reached), the same-ratio
     growth a flood from the sure shadow through like pixels (8-connected: the components
     of cv2.connectedComponents that hold it). Returns (the new (h, w) crop, whether the
     opening is due: there were candidates; else the crop is fg itself)."""
     h, w = fg.shape
-    top, bot = h, -1
+    top, bot, left, right = h, -1, w, -1  # fg's bounding box
     for y in range(h):
         row = fg[y]
         for x in range(w):
             if row[x]:
-                top, bot = min(top, y), y
+                top, bot, left = min(top, y), y, min(left, x)
+                break
+        for x in range(w - 1, -1, -1):
+            if row[x]:
+                right = max(right, x)
                 break
     if bot < 0:
         return fg, False
@@ -741,9 +757,11 @@ def _shadows(  # pragma: no cover - compiled
         gi = np.empty((hb, wb), np.uint8)
         gb = np.empty((hb, wb), np.uint8)
         for y in range(hb):
+            ri, rb = img[oy + ys0 + y, 3 * (ox + xs0) :], bg[oy + ys0 + y, 3 * (ox + xs0) :]
+            oi, ob = gi[y], gb[y]
             for x in range(wb):
-                gi[y, x] = _grey(ib[y, x, 0], ib[y, x, 1], ib[y, x, 2])
-                gb[y, x] = _grey(bb[y, x, 0], bb[y, x, 1], bb[y, x, 2])
+                oi[x] = _grey(ri[3 * x], ri[3 * x + 1], ri[3 * x + 2])
+                ob[x] = _grey(rb[3 * x], rb[3 * x + 1], rb[3 * x + 2])
         _shadow_texture(gi, gb, rm, cand, texture)
         n = 0
         for y in range(hb):
@@ -751,47 +769,53 @@ def _shadows(  # pragma: no cover - compiled
                 n += cand[y, x] > 0
     if n == 0:
         return fg, False
-    # enclosure: non-core pixels (not fg, or a candidate) 4-connected to the crop's border
-    free = np.empty((h, w), np.uint8)  # 1 non-core, 2 reached from the border
-    for y in range(h):
-        for x in range(w):
-            free[y, x] = 0 if fg[y, x] else 1
-    for y in range(hb):
+    # enclosure: non-core pixels (not fg, or a candidate) 4-connected to the crop's border.
+    # Outside fg's bounding box every pixel is reached (a straight line of non-fg pixels
+    # joins it to the border), so the flood runs in the box, from its border's non-core
+    # pixels (a path from outside enters the box there): the same set, fewer pixels
+    fh_, fw_ = bot - top + 1, right - left + 1
+    free = np.empty((fh_, fw_), np.uint8)  # 1 non-core, 2 reached from the border
+    for y in range(fh_):
+        src, o = fg[top + y, left : right + 1], free[y]
+        for x in range(fw_):
+            o[x] = np.uint8(src[x] == 0)
+    for y in range(min(hb, bot + 1 - ys0)):
+        c_, o = cand[y], free[ys0 + y - top]
         for x in range(wb):
-            if cand[y, x]:
-                free[ys0 + y, xs0 + x] = 1
+            if c_[x]:
+                o[xs0 + x - left] = 1  # a candidate is in fg: in the box
     stack = np.empty(h * w, np.int64)
-    top = 0
-    for y in range(h):
-        for x in range(w):
-            if (y == 0 or y == h - 1 or x == 0 or x == w - 1) and free[y, x] == 1:
+    sp = 0
+    for y in range(fh_):
+        for x in range(fw_):
+            if (y == 0 or y == fh_ - 1 or x == 0 or x == fw_ - 1) and free[y, x] == 1:
                 free[y, x] = 2
-                stack[top] = y * w + x
-                top += 1
-    while top:
-        top -= 1
-        y, x = divmod(stack[top], w)
+                stack[sp] = y * fw_ + x
+                sp += 1
+    while sp:
+        sp -= 1
+        y, x = divmod(stack[sp], fw_)
         if y > 0 and free[y - 1, x] == 1:
             free[y - 1, x] = 2
-            stack[top] = (y - 1) * w + x
-            top += 1
-        if y < h - 1 and free[y + 1, x] == 1:
+            stack[sp] = (y - 1) * fw_ + x
+            sp += 1
+        if y < fh_ - 1 and free[y + 1, x] == 1:
             free[y + 1, x] = 2
-            stack[top] = (y + 1) * w + x
-            top += 1
+            stack[sp] = (y + 1) * fw_ + x
+            sp += 1
         if x > 0 and free[y, x - 1] == 1:
             free[y, x - 1] = 2
-            stack[top] = y * w + x - 1
-            top += 1
-        if x < w - 1 and free[y, x + 1] == 1:
+            stack[sp] = y * fw_ + x - 1
+            sp += 1
+        if x < fw_ - 1 and free[y, x + 1] == 1:
             free[y, x + 1] = 2
-            stack[top] = y * w + x + 1
-            top += 1
+            stack[sp] = y * fw_ + x + 1
+            sp += 1
     drop = np.zeros((hb, wb), np.uint8)
     nd = 0
-    for y in range(hb):
+    for y in range(min(hb, bot + 1 - ys0)):
         for x in range(wb):
-            if cand[y, x] and free[ys0 + y, xs0 + x] == 2:
+            if cand[y, x] and free[ys0 + y - top, xs0 + x - left] == 2:
                 drop[y, x] = 255
                 nd += 1
     if nd == 0:
@@ -824,8 +848,8 @@ def _shadows(  # pragma: no cover - compiled
             for x in range(wb):
                 if drop[y, x]:
                     st[y + 1, x + 1] = 2
-                    stack[top] = (y + 1) * (wb + 2) + x + 1
-                    top += 1
+                    stack[sp] = (y + 1) * (wb + 2) + x + 1
+                    sp += 1
                 elif reach[y, x]:
                     st[y + 1, x + 1] = 1
         ground = np.zeros(3, np.float32)  # the floor's colour: the sure shadow's background
@@ -840,7 +864,7 @@ def _shadows(  # pragma: no cover - compiled
                             i += 1
                 ground[c] = _select(vals, (nd - 1) // 2)
             v0 = int(np.ceil(bot - rise * fh)) - ys0 + 1
-        _flood_floor(st, stack, top, rm, bb, ground, l32, h32, np.float32(fstep), floor, v0)
+        _flood_floor(st, stack, sp, rm, bb, ground, l32, h32, np.float32(fstep), floor, v0)
         for y in range(hb):
             for x in range(wb):
                 drop[y, x] = 255 if st[y + 1, x + 1] == 2 else 0

@@ -1,14 +1,19 @@
 """A/B of the background stage: main's `mocapcam/background.py` vs this checkout's, interleaved.
 
     PYTHONPATH=$PWD python docs/results/background_ab.py [VIDEO] [--ref main] [--frames N]
+        [--input frame|image]
 
 Both `BackgroundSubtractor`s (default config) are primed from the clip as `mocapcam run
 video` does (`iter_sample_frames`), then fed the same decoded frames in one process pinned to
 one core (`mocapcam.bench.one_core`); each frame is given to both, in alternating order, and
-the CPU time (time.thread_time) of each `apply` is summed. The 480p input is the clip
-transcoded by `mocapcam.bench.transcode`. Also printed: the mean and min IoU of the two
-stages' masks (at full frame size) and the frames where they disagree on `present`, so a
-speed change that alters results shows.
+the CPU time (time.thread_time) of each `apply` is summed. Each stage is given the `Frame`
+as `mocapcam run` gives it (PyAV: read through the decoder's planes, `Frame.small` and
+`Frame.guide`; the picture's cached small luma is dropped before each stage, so both pay
+for it), or with `--input image` the BGR array. The first 30 frames are run through both
+once before (numba loads, or compiles, its kernels on their first call). The 480p input is
+the clip transcoded by `mocapcam.bench.transcode`. Also printed: the mean and min IoU of
+the two stages' masks (at full frame size) and the frames where they disagree on
+`present`, so a speed change that alters results shows.
 """
 
 from __future__ import annotations
@@ -54,7 +59,27 @@ def full_mask(sil, shape) -> np.ndarray:
     return cv2.resize(sil.mask, (W, H), interpolation=cv2.INTER_LINEAR) > 127
 
 
-def ab(path: Path, old_cls, frames: int) -> str:
+def _fresh(frame):
+    """The frame as a stage reads it, without what another stage cached in its picture."""
+    pic = getattr(frame, "_picture", None)
+    if pic is not None and hasattr(pic, "_small_luma"):
+        pic._small_luma = None
+    return frame
+
+
+def warm(path: Path, classes, frames: int = 30) -> None:
+    """Run each stage class over the clip's first frames (numba loads, or compiles, its
+    kernels on their first call: not part of the figures)."""
+    src = open_source("video", str(path), max_frames=frames)
+    for cls in classes:
+        s = cls()
+        s.prime(src.iter_sample_frames(s.cfg.prime_frames))
+        for frame in src:
+            s.apply(frame)
+
+
+def ab(path: Path, old_cls, frames: int, image: bool = False) -> str:
+    warm(path, (old_cls, BackgroundSubtractor))
     src = open_source("video", str(path), max_frames=frames)
     stages = {"old": old_cls(), "new": BackgroundSubtractor()}
     for s in stages.values():
@@ -65,17 +90,18 @@ def ab(path: Path, old_cls, frames: int) -> str:
         order = ("old", "new") if n % 2 == 0 else ("new", "old")
         out = {}
         for name in order:
+            x = frame.image if image else _fresh(frame)
             t = time.thread_time()
-            out[name] = stages[name].apply(frame.image)
+            out[name] = stages[name].apply(x)
             cpu[name] += time.thread_time() - t
         a, b = out["old"], out["new"]
         if a.present != b.present:
             flips += 1
         elif a.present:
-            ma, mb = (full_mask(s, frame.image.shape[:2]) for s in (a, b))
+            ma, mb = (full_mask(s, frame.shape) for s in (a, b))
             ious.append(np.count_nonzero(ma & mb) / max(np.count_nonzero(ma | mb), 1))
         n += 1
-    h, w = frame.image.shape[:2]
+    h, w = frame.shape
     iou = np.asarray(ious) if ious else np.ones(1)
     return (
         f"{w}x{h} {n:4d} frames  old {1000 * cpu['old'] / n:6.3f}  new {1000 * cpu['new'] / n:6.3f}"
@@ -89,6 +115,7 @@ def main() -> None:
     ap.add_argument("video", nargs="?", type=Path, default=SHARED_VIDEO)
     ap.add_argument("--ref", default="main", help="git ref of the old background.py")
     ap.add_argument("--frames", type=int, default=400)
+    ap.add_argument("--input", choices=("frame", "image"), default="frame")
     args = ap.parse_args()
     one_core()
     with tempfile.TemporaryDirectory() as tmp:
@@ -98,9 +125,12 @@ def main() -> None:
         transcode(args.video, v480, 480)
         load = " ".join(f"{x:.2f}" for x in os.getloadavg())
         print(f"# background A/B: old = {args.ref}:mocapcam/background.py, new = this checkout;")
-        print(f"# {args.video.name}, primed, one core, CPU ms/frame of apply; load {load}")
+        print(
+            f"# {args.video.name}, primed, one core, input {args.input}, CPU ms/frame of apply;"
+            f" load {load}"
+        )
         for p in (args.video, v480):
-            print(ab(p, old.BackgroundSubtractor, args.frames), flush=True)
+            print(ab(p, old.BackgroundSubtractor, args.frames, args.input == "image"), flush=True)
 
 
 if __name__ == "__main__":
