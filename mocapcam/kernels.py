@@ -2000,6 +2000,7 @@ def turn_upright(states, theta, f, up):  # pragma: no cover - compiled
 
 
 # ---------------------------------------------------------------------- random draws
+_M32 = np.uint64(0xFFFFFFFF)
 #: PCG64's 128-bit LCG multiplier (PCG_DEFAULT_MULTIPLIER_128)
 _PCG_MUL = 0x2360ED051FC65DA44385DF649FCCF645
 
@@ -2043,22 +2044,10 @@ def _to_double(r):  # pragma: no cover - compiled
     return np.float64(np.int64(r >> np.uint64(11))) * (1.0 / 9007199254740992.0)
 
 
-@njit(
-    "float64[::1](uint64[::1], int64, float64[::1], uint64[::1], float64[::1], float64[::1])",
-    **_OPTS,
-)
-def pcg64_normals(st, n_uniform, out, ki, wi, fi):  # pragma: no cover - compiled
-    """Generator.random(n_uniform) (returned), then Generator.standard_normal(out=out) on
-    a PCG64 stream whose state st (4,) uint64 (state high, low, increment high, low) is
-    advanced in place: NumPy's own algorithms (next_double; the 256-layer ziggurat,
-    random_standard_normal, with its tables ki, wi, fi: mocapcam.ziggurat), so the same
-    values bit for bit, at ~1/3 of NumPy's cost here (the generator inlined, its state in
-    registers, the sign applied without a branch)."""
-    hi, lo, ih, il = st[0], st[1], st[2], st[3]
-    u = np.empty(n_uniform)
-    for i in range(n_uniform):
-        r, hi, lo = _pcg64_next(hi, lo, ih, il)
-        u[i] = _to_double(r)
+@njit(**_OPTS)
+def _normals_into(hi, lo, ih, il, out, ki, wi, fi):  # pragma: no cover - compiled
+    """NumPy's random_standard_normal (the 256-layer ziggurat, tables ki, wi, fi) into
+    out (n,) from the PCG64 state (hi, lo) with increment (ih, il); the new (hi, lo)."""
     i = 0
     n = out.shape[0]
     while i < n:
@@ -2087,5 +2076,85 @@ def pcg64_normals(st, n_uniform, out, ki, wi, fi):  # pragma: no cover - compile
             if (fi[idx - 1] - fi[idx]) * _to_double(r) + fi[idx] < np.exp(-0.5 * x * x):
                 out[i] = x
                 i += 1
-    st[0], st[1] = hi, lo
-    return u
+    return hi, lo
+
+
+@njit(**_OPTS)
+def _uniforms(hi, lo, ih, il, n):  # pragma: no cover - compiled
+    """n doubles as Generator.random(n) draws them; (u, new hi, new lo)."""
+    u = np.empty(n)
+    for i in range(n):
+        r, hi, lo = _pcg64_next(hi, lo, ih, il)
+        u[i] = _to_double(r)
+    return u, hi, lo
+
+
+@njit(**_OPTS)
+def _bounded(hi, lo, ih, il, has, buf, rng):  # pragma: no cover - compiled
+    """NumPy's random_bounded_uint64(0, rng) for 0 < rng < 2^32 - 1 (Lemire's method on
+    PCG64's next_uint32: the low half of a 64-bit output, its high half kept for the next
+    call in (has, buf)); (value, hi, lo, has, buf)."""
+    if rng == 0:
+        return np.uint64(0), hi, lo, has, buf
+    rng_excl = rng + np.uint64(1)
+    if has:
+        v, has = buf, np.uint64(0)
+    else:
+        r, hi, lo = _pcg64_next(hi, lo, ih, il)
+        v, has, buf = r & _M32, np.uint64(1), r >> np.uint64(32)
+    m = v * rng_excl
+    leftover = m & _M32
+    if leftover < rng_excl:
+        threshold = (_M32 - rng) % rng_excl
+        while leftover < threshold:
+            if has:
+                v, has = buf, np.uint64(0)
+            else:
+                r, hi, lo = _pcg64_next(hi, lo, ih, il)
+                v, has, buf = r & _M32, np.uint64(1), r >> np.uint64(32)
+            m = v * rng_excl
+            leftover = m & _M32
+    return m >> np.uint64(32), hi, lo, has, buf
+
+
+@njit(
+    "Tuple((float64[::1], int64[::1], float64[::1]))(uint64[::1], int64, float64[::1], int64, "
+    "int64, int64, float64[::1], uint64[::1], float64[::1], float64[::1])",
+    **_OPTS,
+)
+def pcg64_draws(st, n_u, out, pop, n_choice, n_u2, out2, ki, wi, fi):  # pragma: no cover
+    """On a PCG64 stream, NumPy's Generator calls in this order: u = random(n_u), then
+    standard_normal(out=out), then where = choice(pop, n_choice, replace=False) (only
+    when n_choice > 0: Floyd's algorithm, then the shuffle), then u2 = random(n_u2), then
+    standard_normal(out=out2); returns (u, where, u2). st (6,) uint64: the state (high,
+    low words), the increment (high, low), has_uint32 and uinteger (the 32-bit half a
+    bounded draw left), advanced in place. NumPy's own algorithms (next_double; the
+    ziggurat, random_standard_normal, with its tables ki, wi, fi: mocapcam.ziggurat;
+    bounded integers by Lemire's method), so the same values bit for bit, at ~1/3 of
+    NumPy's cost here (the generator inlined, its state in registers, the normal's sign
+    applied without a branch, no Python between the calls)."""
+    hi, lo, ih, il, has, buf = st[0], st[1], st[2], st[3], st[4], st[5]
+    u, hi, lo = _uniforms(hi, lo, ih, il, n_u)
+    hi, lo = _normals_into(hi, lo, ih, il, out, ki, wi, fi)
+    where = np.empty(n_choice, dtype=np.int64)
+    if n_choice > 0:
+        # Floyd: for j = pop - n .. pop - 1, a uniform value in [0, j], or j if taken
+        for j in range(pop - n_choice, pop):
+            val, hi, lo, has, buf = _bounded(hi, lo, ih, il, has, buf, np.uint64(j))
+            v = np.int64(val)
+            for q in range(j - pop + n_choice):
+                if where[q] == v:
+                    v = j
+                    break
+            where[j - pop + n_choice] = v
+        # the shuffle (_shuffle_int(size, 1)): i = n - 1 .. 1 swapped with a draw in [0, i]
+        for i in range(n_choice - 1, 0, -1):
+            val, hi, lo, has, buf = _bounded(hi, lo, ih, il, has, buf, np.uint64(i))
+            k = np.int64(val)
+            t = where[k]
+            where[k] = where[i]
+            where[i] = t
+    u2, hi, lo = _uniforms(hi, lo, ih, il, n_u2)
+    hi, lo = _normals_into(hi, lo, ih, il, out2, ki, wi, fi)
+    st[0], st[1], st[4], st[5] = hi, lo, has, buf
+    return u, where, u2

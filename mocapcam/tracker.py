@@ -334,56 +334,112 @@ def _optimal_randoms(
 
 
 _MASK64 = (1 << 64) - 1
+_NONE = np.empty(0)
 
 
 def uniform_normal_draws(
     rng: np.random.Generator, n_uniform: int, out: NDArray[np.float64]
 ) -> NDArray[np.float64]:
     """rng.random(n_uniform) (returned), then rng.standard_normal(out=out) (out: a
-    C-contiguous float64 array): the same values and the same generator state after.
+    C-contiguous float64 array): the same values and the same generator state after
+    (`proposal_draws`)."""
+    return proposal_draws(rng, n_uniform, out)[0]
 
-    For NumPy's default bit generator (PCG64) one compiled call (kernels.pcg64_normals:
+
+def proposal_draws(
+    rng: np.random.Generator,
+    n_uniform: int,
+    out: NDArray[np.float64],
+    pop: int = 0,
+    n_choice: int = 0,
+    n_uniform2: int = 0,
+    out2: NDArray[np.float64] = _NONE,
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+    """These Generator calls in this order: u = rng.random(n_uniform),
+    rng.standard_normal(out=out), where = rng.choice(pop, n_choice, replace=False) (when
+    n_choice > 0), u2 = rng.random(n_uniform2), rng.standard_normal(out=out2) (out, out2:
+    C-contiguous float64 arrays); returns (u, where, u2), the same values and the same
+    generator state after as NumPy's calls.
+
+    For NumPy's default bit generator (PCG64) one compiled call (kernels.pcg64_draws:
     NumPy's algorithms on the generator's state, ~4 ns per normal here against NumPy's
-    ~13; the tracker's proposal draws 19,200 per frame), when `pcg64_draws_match` (once
-    per process); else NumPy's own calls. The 32-bit buffer PCG64 keeps for bounded
-    integer draws (Generator.choice) is kept as it was, as NumPy's doubles leave it."""
+    ~13, no per-call overhead; the tracker's proposal draws 19,200 normals per frame),
+    when `pcg64_draws_match` (once per process); else NumPy's own calls."""
     bg = rng.bit_generator
-    if type(bg) is not np.random.PCG64 or not out.flags.c_contiguous or not pcg64_draws_match():
-        u = rng.random(n_uniform)
-        rng.standard_normal(out=out)
-        return u
+    if (
+        type(bg) is not np.random.PCG64
+        or not (out.flags.c_contiguous and out2.flags.c_contiguous)
+        or not pcg64_draws_match()
+    ):
+        return _numpy_draws(rng, n_uniform, out, pop, n_choice, n_uniform2, out2)
     st = bg.state
     words = st["state"]
     x, inc = words["state"], words["inc"]
-    w = np.array([x >> 64, x & _MASK64, inc >> 64, inc & _MASK64], dtype=np.uint64)
-    u = kernels.pcg64_normals(w, n_uniform, out.reshape(-1), ziggurat.KI, ziggurat.WI, ziggurat.FI)
+    w = np.array(
+        [x >> 64, x & _MASK64, inc >> 64, inc & _MASK64, st["has_uint32"], st["uinteger"]],
+        dtype=np.uint64,
+    )
+    draws = kernels.pcg64_draws(
+        w, n_uniform, out.reshape(-1), pop, n_choice, n_uniform2, out2.reshape(-1), *_TABLES
+    )
     words["state"] = (int(w[0]) << 64) | int(w[1])
+    st["has_uint32"], st["uinteger"] = int(w[4]), int(w[5])
     bg.state = st
-    return u
+    return draws
+
+
+_TABLES = (ziggurat.KI, ziggurat.WI, ziggurat.FI)
+
+
+def _numpy_draws(
+    rng: np.random.Generator,
+    n_uniform: int,
+    out: NDArray[np.float64],
+    pop: int = 0,
+    n_choice: int = 0,
+    n_uniform2: int = 0,
+    out2: NDArray[np.float64] = _NONE,
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+    """`proposal_draws` by NumPy's Generator calls: the reference formulation."""
+    u = rng.random(n_uniform)
+    rng.standard_normal(out=out)
+    where = rng.choice(pop, size=n_choice, replace=False) if n_choice else np.zeros(0, np.int64)
+    u2 = rng.random(n_uniform2)
+    rng.standard_normal(out=out2)
+    return u, where, u2
 
 
 @lru_cache(maxsize=1)
 def pcg64_draws_match() -> bool:
-    """kernels.pcg64_normals draws what this NumPy's Generator draws (uniforms, then
-    200,000 standard normals: ~50 through the ziggurat's tail, ~1,400 through its wedges)
-    and leaves the same state: checked once per process, so that a NumPy whose ziggurat or
-    tables differ gets its own draws, not different tracks."""
+    """kernels.pcg64_draws draws what this NumPy's Generator draws and leaves the same
+    state: uniforms, 200,000 standard normals (~50 through the ziggurat's tail, ~1,400
+    through its wedges), choices without replacement of several sizes (after a bounded
+    draw's buffered 32-bit half, and without). Checked once per process, so that a NumPy
+    whose algorithms or tables differ gets its own draws, not different tracks."""
     ref, mine = np.random.default_rng(20261218), np.random.default_rng(20261218)
-    n = 200_000
-    u_ref = ref.random(7)
-    e_ref = ref.standard_normal(n)
-    bg = mine.bit_generator
-    words = bg.state["state"]
-    x, inc = words["state"], words["inc"]
-    w = np.array([x >> 64, x & _MASK64, inc >> 64, inc & _MASK64], dtype=np.uint64)
-    e = np.empty(n)
-    u = kernels.pcg64_normals(w, 7, e, ziggurat.KI, ziggurat.WI, ziggurat.FI)
-    after = (int(w[0]) << 64) | int(w[1])
-    return bool(
-        np.array_equal(u, u_ref)
-        and np.array_equal(e, e_ref)
-        and after == ref.bit_generator.state["state"]["state"]
-    )
+    e_ref, e = np.empty(200_000), np.empty(200_000)
+    cases = [(7, e_ref, e, 200, 10, 3), (0, _NONE, _NONE, 200, 11, 0), (5, _NONE, _NONE, 3, 3, 1)]
+    cases += [(1, np.empty(96), np.empty(96), 10_000, 1, 9), (2, _NONE, _NONE, 1, 1, 0)]
+    for n_u, o_ref, o, pop, k, n_u2 in cases:
+        f_ref, f = np.empty((n_u2, 4)), np.empty((n_u2, 4))
+        want = _numpy_draws(ref, n_u, o_ref, pop, k, n_u2, f_ref)
+        bg = mine.bit_generator
+        st = bg.state
+        x, inc = st["state"]["state"], st["state"]["inc"]
+        w = np.array(
+            [x >> 64, x & _MASK64, inc >> 64, inc & _MASK64, st["has_uint32"], st["uinteger"]],
+            dtype=np.uint64,
+        )
+        got = kernels.pcg64_draws(w, n_u, o, pop, k, n_u2, f.reshape(-1), *_TABLES)
+        st["state"]["state"] = (int(w[0]) << 64) | int(w[1])
+        st["has_uint32"], st["uinteger"] = int(w[4]), int(w[5])
+        bg.state = st
+        same = all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
+        if not (same and np.array_equal(o, o_ref) and np.array_equal(f, f_ref)):
+            return False
+        if ref.bit_generator.state != bg.state:
+            return False
+    return True
 
 
 def optimal_proposal_numpy(
@@ -946,6 +1002,8 @@ class CondensationTracker:
         # and the proposal's N x P normals
         self._noise_var = np.array(dynamics.noise_var, dtype=np.float64)
         self._normals = np.empty((self.cfg.n_particles, dynamics.dim))
+        m = round(self.cfg.reinit_fraction * self.cfg.n_particles)
+        self._fresh_normals = np.empty((m, dynamics.dim))  # _fresh's draws in _propose
         self._means = np.empty((2 * self.cfg.n_particles, dynamics.dim))
         self.reset()
 
@@ -1191,6 +1249,13 @@ class CondensationTracker:
         normals) in one compiled loop (kernels.mixture_draws), the same values."""
         e = np.empty((n, density.means.shape[1]))
         u = uniform_normal_draws(self.rng, n, e)
+        return self._fresh_states(density, u, e)
+
+    def _fresh_states(
+        self, density: PoseDensity, u: NDArray[np.float64], e: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """`_fresh`'s states from its draws: n uniforms u (the components) and n x P
+        normals e (order 2: init_states' velocity draws follow)."""
         x = kernels.mixture_draws(
             _c(density.weights), _c(density.means), _c(density.variances), u, e
         )
@@ -1217,9 +1282,15 @@ class CondensationTracker:
             # the random draws in the reference order (optimal_proposal's uniforms and
             # normals, the replaced particles, their fresh draws), then one compiled call
             # (kernels.optimal_step): the draws, the fresh rows, p(z | x) and its components
-            u, e = _optimal_randoms(means, self.rng, rows, self._normals)
-            where = self.rng.choice(n, size=m, replace=False) if m else np.zeros(0, np.intp)
-            fresh = self._fresh(density, m)
+            # (one call: the normals into kept buffers, Generator.choice, _fresh's draws)
+            e = self._normals
+            if e.shape != (rows.shape[0], means.shape[1]):
+                e = np.empty((rows.shape[0], means.shape[1]))
+            e_fresh = self._fresh_normals[:m]
+            if e_fresh.shape != (m, means.shape[1]):
+                e_fresh = np.empty((m, means.shape[1]))
+            u, where, u_fresh = proposal_draws(self.rng, rows.shape[0], e, n, m, m, e_fresh)
+            fresh = self._fresh_states(density, u_fresh, e_fresh)
             x, comp, lpdf, lobs = kernels.optimal_step(
                 _c(means),
                 self._noise_var,

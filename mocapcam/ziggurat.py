@@ -2,7 +2,7 @@
 ziggurat_constants.h: ki_double, wi_double, fi_double, 256 layers), as the little-endian
 bytes of the uint64 / float64 arrays NumPy's `Generator.standard_normal` uses.
 
-kernels.pcg64_normals runs the same algorithm on the same PCG64 stream, so it draws the
+kernels.pcg64_draws runs the same algorithm on the same PCG64 stream, so it draws the
 same normals bit for bit (issue 11.1: NumPy's ziggurat costs ~13 ns per normal on this
 machine, mostly a mispredicted branch on the sign and the bit generator's call per draw).
 The tables could not be recomputed in float64 to the bit (NumPy's were generated at a

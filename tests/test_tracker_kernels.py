@@ -10,9 +10,11 @@ from mocapcam import kernels
 from mocapcam.containers import PoseDensity
 from mocapcam.numerics import diag_gauss_logpdf
 from mocapcam.tracker import (
+    _numpy_draws,
     log_expected_density,
     log_expected_density_numpy,
     pcg64_draws_match,
+    proposal_draws,
     uniform_normal_draws,
 )
 
@@ -117,33 +119,37 @@ def test_window_equals_a_maxlen_deque(n):
 
 
 def test_pcg64_draws_equal_numpy_bit_for_bit():
-    """uniform_normal_draws (kernels.pcg64_normals) against Generator.random and
-    standard_normal: the tracker's per-frame sequence, with Generator.choice between the
-    calls (it leaves a buffered 32-bit half in PCG64's state, which must survive), and a
-    long run through the ziggurat's wedges and tail; the states after equal."""
+    """proposal_draws (kernels.pcg64_draws) against Generator.random, standard_normal and
+    choice(replace=False): the proposal's per-frame sequence, with and without a buffered
+    32-bit half in PCG64's state (choice leaves one; it must survive the doubles), choices
+    of other sizes, and a long run through the ziggurat's wedges and tail; the values and
+    the states after equal."""
     assert pcg64_draws_match()
     ref, mine = np.random.default_rng(11), np.random.default_rng(11)
     out_ref, out = np.empty((200, 96)), np.empty((200, 96))
-    for _ in range(50):
-        u_ref = ref.random(200)
-        ref.standard_normal(out=out_ref)
-        u = uniform_normal_draws(mine, 200, out)
-        assert np.array_equal(u, u_ref) and np.array_equal(out, out_ref)
-        assert np.array_equal(
-            ref.choice(200, 10, replace=False), mine.choice(200, 10, replace=False)
-        )
+    f_ref, f = np.empty((10, 96)), np.empty((10, 96))
+    for t in range(60):
+        pop, k = [(200, 10), (200, 0), (7, 7), (1000, 3), (200, 1)][t % 5]
+        want = _numpy_draws(ref, 200, out_ref, pop, k, 10, f_ref)
+        got = proposal_draws(mine, 200, out, pop, k, 10, f)
+        assert all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
+        assert np.array_equal(out, out_ref) and np.array_equal(f, f_ref)
+        assert ref.bit_generator.state == mine.bit_generator.state
+        if t % 3 == 0:  # NumPy's own bounded draws between: the buffer as NumPy leaves it
+            assert ref.integers(100, size=3).tolist() == mine.integers(100, size=3).tolist()
         assert np.array_equal(ref.random(10), uniform_normal_draws(mine, 10, np.empty((0, 96))))
     big_ref = ref.standard_normal(1_000_000)
     big = np.empty(1_000_000)
     uniform_normal_draws(mine, 0, big)
     assert np.array_equal(big, big_ref)
     assert ref.bit_generator.state == mine.bit_generator.state
-    assert ref.integers(1 << 40, size=5).tolist() == mine.integers(1 << 40, size=5).tolist()
 
 
-def test_uniform_normal_draws_other_bit_generators_use_numpy():
+def test_proposal_draws_other_bit_generators_use_numpy():
     """Another bit generator (no compiled PCG64 path) gets NumPy's own draws."""
     ref, mine = np.random.Generator(np.random.SFC64(5)), np.random.Generator(np.random.SFC64(5))
-    out = np.empty((3, 4))
-    u = uniform_normal_draws(mine, 6, out)
+    out, f = np.empty((3, 4)), np.empty((2, 4))
+    u, where, u2 = proposal_draws(mine, 6, out, 50, 4, 2, f)
     assert np.array_equal(u, ref.random(6)) and np.array_equal(out, ref.standard_normal((3, 4)))
+    assert np.array_equal(where, ref.choice(50, 4, replace=False))
+    assert np.array_equal(u2, ref.random(2)) and np.array_equal(f, ref.standard_normal((2, 4)))

@@ -9,7 +9,8 @@ save_observations, see tracker_speed.md). Pinned to one core, BLAS on one thread
 per clip: the plain update's CPU ms/frame (time.thread_time, the best of 3 passes), then
 each wrapped method's and kernel's inclusive and self CPU us per tracked frame (one
 instrumented pass; the wrappers' own cost, ~1 us per call, is inside the parents' self
-time: the calls column says how many per frame).
+time: the calls column says how many per frame; Dynamics.mean and the tracker's Generator
+draws are timed too).
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ METHODS = [
 ]
 FUNCS = [
     "_optimal_randoms",
+    "proposal_draws",
     "travel_direction",
     "ground_position",
     "bottom_cut_depth",
@@ -96,6 +98,16 @@ def _timed(name, fn):
     return wrapper
 
 
+class _RngProxy:
+    """A tracker's Generator with its draws timed (its bit generator passed through)."""
+
+    def __init__(self, rng):
+        self._rng = rng
+        self.bit_generator = rng.bit_generator
+        for name in ("random", "standard_normal", "choice", "normal", "integers"):
+            setattr(self, name, _timed("rng." + name, getattr(rng, name)))
+
+
 class _KernelProxy:
     """kernels as the tracker module sees it, each function timed."""
 
@@ -109,8 +121,10 @@ def _load(path: Path):
     return load_observations(path, key)
 
 
-def _run(model, cfg, obs, seed=0):
+def _run(model, cfg, obs, seed=0, timed_rng=False):
     tr = trk.CondensationTracker(model.dynamics, cfg.tracker, seed=seed, space=model.pose_space)
+    if timed_rng:
+        tr.rng = _RngProxy(tr.rng)
     t = 0.0
     on = 0
     for e, s in zip(obs.estimates, obs.silhouettes, strict=True):
@@ -145,7 +159,9 @@ def main(paths: list[str]) -> None:
         }
         saved_f = {f: getattr(trk, f) for f in FUNCS if hasattr(trk, f)}
         saved_k = trk.kernels
+        dyn_mean = trk.Dynamics.mean
         try:
+            trk.Dynamics.mean = _timed("Dynamics.mean", dyn_mean)
             for m, f in saved.items():
                 setattr(trk.CondensationTracker, m, _timed(m, f))
             for m, f in saved_f.items():
@@ -154,9 +170,10 @@ def main(paths: list[str]) -> None:
             _incl.clear(), _child.clear(), _calls.clear()
             upd = trk.CondensationTracker.update
             trk.CondensationTracker.update = _timed("update", upd)
-            total, _ = _run(model, cfg, obs)
+            total, _ = _run(model, cfg, obs, timed_rng=True)
             trk.CondensationTracker.update = upd
         finally:
+            trk.Dynamics.mean = dyn_mean
             for m, f in saved.items():
                 setattr(trk.CondensationTracker, m, f)
             for m, f in saved_f.items():
