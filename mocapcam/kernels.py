@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 from llvmlite import ir
-from numba import types
+from numba import carray, types
 from numba.extending import intrinsic
 
 from .jit import njit
@@ -2117,23 +2117,11 @@ def _bounded(hi, lo, ih, il, has, buf, rng):  # pragma: no cover - compiled
     return m >> np.uint64(32), hi, lo, has, buf
 
 
-@njit(
-    "Tuple((float64[::1], int64[::1], float64[::1]))(uint64[::1], int64, float64[::1], int64, "
-    "int64, int64, float64[::1], uint64[::1], float64[::1], float64[::1])",
-    **_OPTS,
-)
-def pcg64_draws(st, n_u, out, pop, n_choice, n_u2, out2, ki, wi, fi):  # pragma: no cover
-    """On a PCG64 stream, NumPy's Generator calls in this order: u = random(n_u), then
-    standard_normal(out=out), then where = choice(pop, n_choice, replace=False) (only
-    when n_choice > 0: Floyd's algorithm, then the shuffle), then u2 = random(n_u2), then
-    standard_normal(out=out2); returns (u, where, u2). st (6,) uint64: the state (high,
-    low words), the increment (high, low), has_uint32 and uinteger (the 32-bit half a
-    bounded draw left), advanced in place. NumPy's own algorithms (next_double; the
-    ziggurat, random_standard_normal, with its tables ki, wi, fi: mocapcam.ziggurat;
-    bounded integers by Lemire's method), so the same values bit for bit, at ~1/3 of
-    NumPy's cost here (the generator inlined, its state in registers, the normal's sign
-    applied without a branch, no Python between the calls)."""
-    hi, lo, ih, il, has, buf = st[0], st[1], st[2], st[3], st[4], st[5]
+@njit(**_OPTS)
+def _draws(
+    hi, lo, ih, il, has, buf, n_u, out, pop, n_choice, n_u2, out2, ki, wi, fi
+):  # pragma: no cover
+    """pcg64_draws on the state words; (u, where, u2, hi, lo, has, buf)."""
     u, hi, lo = _uniforms(hi, lo, ih, il, n_u)
     hi, lo = _normals_into(hi, lo, ih, il, out, ki, wi, fi)
     where = np.empty(n_choice, dtype=np.int64)
@@ -2156,5 +2144,58 @@ def pcg64_draws(st, n_u, out, pop, n_choice, n_u2, out2, ki, wi, fi):  # pragma:
             where[i] = t
     u2, hi, lo = _uniforms(hi, lo, ih, il, n_u2)
     hi, lo = _normals_into(hi, lo, ih, il, out2, ki, wi, fi)
+    return u, where, u2, hi, lo, has, buf
+
+
+_DRAWS = (
+    "Tuple((float64[::1], int64[::1], float64[::1]))({}, int64, float64[::1], int64, int64, "
+    "int64, float64[::1], uint64[::1], float64[::1], float64[::1])"
+)
+
+
+@njit(_DRAWS.format("uint64[::1]"), **_OPTS)
+def pcg64_draws(st, n_u, out, pop, n_choice, n_u2, out2, ki, wi, fi):  # pragma: no cover
+    """On a PCG64 stream, NumPy's Generator calls in this order: u = random(n_u), then
+    standard_normal(out=out), then where = choice(pop, n_choice, replace=False) (only
+    when n_choice > 0: Floyd's algorithm, then the shuffle), then u2 = random(n_u2), then
+    standard_normal(out=out2); returns (u, where, u2). st (6,) uint64: the state (high,
+    low words), the increment (high, low), has_uint32 and uinteger (the 32-bit half a
+    bounded draw left), advanced in place. NumPy's own algorithms (next_double; the
+    ziggurat, random_standard_normal, with its tables ki, wi, fi: mocapcam.ziggurat;
+    bounded integers by Lemire's method), so the same values bit for bit, at ~1/3 of
+    NumPy's cost here (the generator inlined, its state in registers, the normal's sign
+    applied without a branch, no Python between the calls)."""
+    u, where, u2, hi, lo, has, buf = _draws(
+        st[0], st[1], st[2], st[3], st[4], st[5], n_u, out, pop, n_choice, n_u2, out2, ki, wi, fi
+    )
     st[0], st[1], st[4], st[5] = hi, lo, has, buf
+    return u, where, u2
+
+
+@intrinsic
+def _u64_pointer(typingctx, addr):  # pragma: no cover - compiled
+    """The address addr (int64) as a uint64 pointer (for carray)."""
+    sig = types.CPointer(types.uint64)(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], ir.PointerType(ir.IntType(64)))
+
+    return sig, codegen
+
+
+@njit(_DRAWS.format("int64"), **_OPTS)
+def pcg64_draws_at(addr, n_u, out, pop, n_choice, n_u2, out2, ki, wi, fi):  # pragma: no cover
+    """pcg64_draws on the PCG64 bit generator's own state struct at addr
+    (PCG64.ctypes.state_address: NumPy's pcg64_state, a pointer to the 128-bit state and
+    increment, little-endian words, then has_uint32 and uinteger as two 32-bit fields),
+    read and written in place: no Python state dictionary built and parsed per call
+    (~10 us here). tracker.pcg64_draws_match checks the layout against PCG64.state."""
+    hdr = carray(_u64_pointer(addr), 2)
+    st = carray(_u64_pointer(np.int64(hdr[0])), 4)
+    u, where, u2, hi, lo, has, buf = _draws(
+        st[1], st[0], st[3], st[2], hdr[1] & _M32, hdr[1] >> np.uint64(32),
+        n_u, out, pop, n_choice, n_u2, out2, ki, wi, fi,
+    )  # fmt: skip
+    st[0], st[1] = lo, hi
+    hdr[1] = has | (buf << np.uint64(32))
     return u, where, u2

@@ -372,6 +372,18 @@ def proposal_draws(
         or not pcg64_draws_match()
     ):
         return _numpy_draws(rng, n_uniform, out, pop, n_choice, n_uniform2, out2)
+    if _pcg64_struct_matches():  # the bit generator's own state, in place
+        with bg.lock:
+            return kernels.pcg64_draws_at(
+                bg.ctypes.state_address,
+                n_uniform,
+                out.reshape(-1),
+                pop,
+                n_choice,
+                n_uniform2,
+                out2.reshape(-1),
+                *_TABLES,
+            )
     st = bg.state
     words = st["state"]
     x, inc = words["state"], words["inc"]
@@ -438,6 +450,30 @@ def pcg64_draws_match() -> bool:
         if not (same and np.array_equal(o, o_ref) and np.array_equal(f, f_ref)):
             return False
         if ref.bit_generator.state != bg.state:
+            return False
+    return True
+
+
+@lru_cache(maxsize=1)
+def _pcg64_struct_matches() -> bool:
+    """kernels.pcg64_draws_at reads and writes PCG64's state struct as PCG64.state has it
+    (the words' order, the 32-bit buffer's fields): checked once per process on draws
+    that leave a buffered half and use one; else proposal_draws goes through PCG64.state."""
+    ref, mine = np.random.default_rng(7), np.random.default_rng(7)
+    # (choice(200, 10) takes 19 bounded 32-bit draws: it leaves a buffered half, which
+    # the next case's first draw uses)
+    for pop, k in [(200, 10), (200, 9), (50, 0)]:
+        o_ref, o = np.empty((3, 5)), np.empty((3, 5))
+        want = _numpy_draws(ref, 4, o_ref, pop, k, 2, _NONE)
+        got = kernels.pcg64_draws_at(
+            mine.bit_generator.ctypes.state_address, 4, o.reshape(-1), pop, k, 2, _NONE, *_TABLES
+        )
+        same = all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
+        if not (
+            same
+            and np.array_equal(o, o_ref)
+            and ref.bit_generator.state == mine.bit_generator.state
+        ):
             return False
     return True
 

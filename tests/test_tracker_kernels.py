@@ -10,7 +10,9 @@ from mocapcam import kernels
 from mocapcam.containers import PoseDensity
 from mocapcam.numerics import diag_gauss_logpdf
 from mocapcam.tracker import (
+    _TABLES,
     _numpy_draws,
+    _pcg64_struct_matches,
     log_expected_density,
     log_expected_density_numpy,
     pcg64_draws_match,
@@ -135,7 +137,7 @@ def test_pcg64_draws_equal_numpy_bit_for_bit():
         assert all(np.array_equal(a, b) for a, b in zip(want, got, strict=True))
         assert np.array_equal(out, out_ref) and np.array_equal(f, f_ref)
         assert ref.bit_generator.state == mine.bit_generator.state
-        if t % 3 == 0:  # NumPy's own bounded draws between: the buffer as NumPy leaves it
+        if t % 3 == 0:  # NumPy's own draws between (integers: 64-bit draws, its own buffer)
             assert ref.integers(100, size=3).tolist() == mine.integers(100, size=3).tolist()
         assert np.array_equal(ref.random(10), uniform_normal_draws(mine, 10, np.empty((0, 96))))
     big_ref = ref.standard_normal(1_000_000)
@@ -143,6 +145,30 @@ def test_pcg64_draws_equal_numpy_bit_for_bit():
     uniform_normal_draws(mine, 0, big)
     assert np.array_equal(big, big_ref)
     assert ref.bit_generator.state == mine.bit_generator.state
+
+
+def test_pcg64_draws_at_the_state_struct_equal_the_state_dict_path():
+    """kernels.pcg64_draws_at (PCG64's state struct in place) and kernels.pcg64_draws
+    (PCG64.state's words) give the same draws and leave the same state."""
+    assert _pcg64_struct_matches()
+    a, b = np.random.default_rng(4), np.random.default_rng(4)
+    for pop, k in [(200, 10), (200, 10), (30, 7), (200, 0)]:
+        oa, ob = np.empty(500), np.empty(500)
+        got_a = kernels.pcg64_draws_at(
+            a.bit_generator.ctypes.state_address, 3, oa, pop, k, 1, np.empty(9), *_TABLES
+        )
+        st = b.bit_generator.state
+        x, inc = st["state"]["state"], st["state"]["inc"]
+        m = (1 << 64) - 1
+        w = np.array(
+            [x >> 64, x & m, inc >> 64, inc & m, st["has_uint32"], st["uinteger"]], np.uint64
+        )
+        got_b = kernels.pcg64_draws(w, 3, ob, pop, k, 1, np.empty(9), *_TABLES)
+        st["state"]["state"] = (int(w[0]) << 64) | int(w[1])
+        st["has_uint32"], st["uinteger"] = int(w[4]), int(w[5])
+        b.bit_generator.state = st
+        assert all(np.array_equal(p, q) for p, q in zip(got_a, got_b, strict=True))
+        assert np.array_equal(oa, ob) and a.bit_generator.state == b.bit_generator.state
 
 
 def test_proposal_draws_other_bit_generators_use_numpy():
