@@ -976,6 +976,73 @@ def _rim(person, diff, y0, x0, ratio, radius):  # pragma: no cover - compiled
     return n
 
 
+@njit("uint8[:, ::1](uint8[:, ::1], int64, int64, int64, int64, int64[::1])", **_NJIT)
+def _dilate_runs(crop, cy, cx, bh, bw, half):  # pragma: no cover - compiled
+    """cv2.dilate of the (bh, bw) box that holds `crop` at (cy, cx) and zeros elsewhere, by
+    a structuring element of k = len(half) rows whose row i is the run of columns
+    c - half[i] .. c + half[i] (c = k // 2: anchored at its centre; half[i] < 0: an empty
+    row), as `_ellipse`'s are; OpenCV's default border (the outside left out).
+
+    The box's rows are padded by R + 1 zero columns each side (R = max(half)) and laid end
+    to end: a maximum over 2 d + 1 neighbours of the flat array, d <= R, is then the row's
+    own at every box column, so each row maximum H_d (all rows at once) is one long pass
+    from H_(d - 1), and the box the maximum over the element's rows of H_half[i] shifted
+    by whole rows, one long pass each (the box's rows are short: loops along them would
+    run mostly in their unvectorised remainders)."""
+    k = half.shape[0]
+    c = k // 2
+    R = 0
+    for i in range(k):
+        R = max(R, half[i])
+    ch, cw = crop.shape
+    W = bw + 2 * R + 2
+    n = ch * W
+    H = np.zeros((R + 1, n), np.uint8)  # H[d]: the crop rows' maxima over 2 d + 1 columns
+    for y in range(ch):
+        src, o = crop[y], H[0, y * W + R + 1 + cx : y * W + R + 1 + cx + cw]
+        for x in range(cw):
+            o[x] = src[x]
+    for d in range(1, R + 1):
+        a, o = H[d - 1], H[d, 1 : n - 1]
+        lft, mid, rgt = a[0 : n - 2], a[1 : n - 1], a[2:n]
+        for j in range(n - 2):
+            o[j] = max(max(lft[j], mid[j]), rgt[j])
+    m = np.zeros(bh * W, np.uint8)  # the box, rows padded as H's
+    for i in range(k):
+        if half[i] < 0:
+            continue
+        # box row y reads crop row v = y + i - c - cy
+        y0, y1 = max(0, cy + c - i), min(bh, ch + cy + c - i)
+        if y1 <= y0:
+            continue
+        a = H[half[i], (y0 + i - c - cy) * W : (y1 + i - c - cy) * W]
+        o = m[y0 * W : y1 * W]
+        for j in range((y1 - y0) * W):
+            o[j] = max(o[j], a[j])
+    out = np.empty((bh, bw), np.uint8)
+    for y in range(bh):
+        src, o = m[y * W + R + 1 : y * W + R + 1 + bw], out[y]
+        for x in range(bw):
+            o[x] = src[x]
+    return out
+
+
+def _runs(se: NDArray[np.uint8]) -> NDArray[np.int64]:
+    """The half-widths of the rows of a structuring element whose rows are runs centred on
+    its middle column (`_ellipse`'s: `_dilate_runs`), -1 for an empty row."""
+    k = se.shape[1]
+    half = np.full(se.shape[0], -1, np.int64)
+    for i, row in enumerate(se > 0):
+        on = np.flatnonzero(row)
+        if on.size:
+            half[i] = k // 2 - on[0]
+            expect = np.zeros(k, bool)
+            expect[on[0] : k - on[0]] = True
+            if not np.array_equal(row, expect):
+                raise ValueError("structuring element rows must be centred runs")
+    return half
+
+
 def _shadow_photometry_numpy(
     img: NDArray[np.uint8], bg: NDArray[np.uint8], fg: NDArray[np.uint8], lo, hi, chroma
 ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
@@ -1590,6 +1657,7 @@ class BackgroundSubtractor:
         self._protect = (
             _ellipse(2 * self.cfg.protect_dilate + 1) if self.cfg.protect_dilate > 0 else None
         )
+        self._protect_runs = _runs(self._protect) if self._protect is not None else None
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -1901,10 +1969,11 @@ class BackgroundSubtractor:
         xs = slice(max(x0 - r, 0), min(x0 + crop.shape[1] + r, w))
         if r == 0:
             return crop, ys, xs
-        prot = np.zeros((ys.stop - ys.start, xs.stop - xs.start), np.uint8)
+        # cv2.dilate of the crop in a zero box by the ellipse, in one compiled call
         cy, cx = y0 - ys.start, x0 - xs.start
-        prot[cy : cy + crop.shape[0], cx : cx + crop.shape[1]] = crop
-        return cv2.dilate(prot, self._protect), ys, xs
+        bh, bw = ys.stop - ys.start, xs.stop - xs.start
+        prot = _dilate_runs(np.ascontiguousarray(crop), cy, cx, bh, bw, self._protect_runs)
+        return prot, ys, xs
 
     def _background(self) -> NDArray[np.uint8]:
         """The model's background image (h, w, 3), cached until the model next learns."""

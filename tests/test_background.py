@@ -1014,3 +1014,25 @@ def test_frames_of_a_small_video_with_padded_rows_prime_and_segment(tmp_path):
     sub.prime(frames[::4])
     sils = [sub.apply(f) for f in frames]
     assert sum(s.present for s in sils) >= 30
+
+
+def test_protect_dilation_kernel_equals_cv2_dilate() -> None:
+    """The protected box's dilation by the ellipse (`_dilate_runs`: the crop placed in a
+    zero box, rows' maxima on flat padded rows) equals cv2.dilate of that box, for every
+    ellipse size, crops of 1 pixel and up, boxes clipped at the image's edges."""
+    from mocapcam.background import _dilate_runs, _ellipse, _runs
+
+    rng = np.random.default_rng(7)
+    for k in (3, 5, 7, 9, 11, 13, 21):
+        se = _ellipse(k)
+        half = _runs(se)
+        for _ in range(25):
+            ch, cw = (int(v) for v in rng.integers(1, 40, 2))
+            crop = (rng.random((ch, cw)) > rng.uniform(0.5, 0.995)).astype(np.uint8) * 255
+            t, left, b, r = (int(v) for v in rng.integers(0, k // 2 + 1, 4))
+            box = np.zeros((ch + t + b, cw + left + r), np.uint8)
+            box[t : t + ch, left : left + cw] = crop
+            out = _dilate_runs(crop, t, left, box.shape[0], box.shape[1], half)
+            np.testing.assert_array_equal(out, cv2.dilate(box, se))
+    with pytest.raises(ValueError, match="centred runs"):
+        _runs(np.eye(3, dtype=np.uint8))
