@@ -68,6 +68,10 @@ from typing import ClassVar, Literal
 
 import cv2
 import numpy as np
+from llvmlite import ir as llvm_ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from .config import Interval, Odd, Options, Rule, validate
@@ -1128,6 +1132,39 @@ def _box_sum(q, r, c):  # pragma: no cover - compiled
     return out
 
 
+@intrinsic
+def _prefetch(typingctx, arr, i, j):  # pragma: no cover - compiled
+    """Ask the CPU to fetch the cache line of the 2-D array's element [i, j] (llvm.prefetch:
+    a read, kept close; no load, no fault, no effect on any value)."""
+    if not isinstance(arr, types.Array) or arr.ndim != 2:
+        return None
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        inds = [
+            context.cast(builder, v, t, types.intp) for v, t in zip(args[1:], signature.args[1:])
+        ]
+        ptr = cgutils.get_item_pointer2(
+            context,
+            builder,
+            data=ary.data,
+            shape=cgutils.unpack_tuple(builder, ary.shape),
+            strides=cgutils.unpack_tuple(builder, ary.strides),
+            layout=aryty.layout,
+            inds=inds,
+            wraparound=False,
+            boundscheck=False,
+        )
+        i8p, i32 = llvm_ir.IntType(8).as_pointer(), llvm_ir.IntType(32)
+        fnty = llvm_ir.FunctionType(llvm_ir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0i8")
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return types.void(arr, i, j), codegen
+
+
 @njit(
     "Tuple((uint8[:, ::1], int64, int64, int64, int64, int64, int64, int64))"
     "(uint8[:, ::1], int64, int64, uint8[:, ::1], uint8[:, ::1], int64, int64, uint8[::1],"
@@ -1150,6 +1187,27 @@ def _refine_mask(crop, ox, oy, small, image, W, C, lut, s, r, eps, thr):  # prag
     rx, ry, rw, rh in the box and its pixel count); the crop must hold a foreground pixel."""
     ch, cw = crop.shape
     H = image.shape[0]
+    # the person's box in the crop (rows and columns holding foreground)
+    by0, by1, bx0, bx1 = ch, -1, cw, -1
+    for y in range(ch):
+        row = crop[y]
+        for x in range(cw):
+            if row[x]:
+                by0, by1 = min(by0, y), y
+                bx0, bx1 = min(bx0, x), max(bx1, x)
+    inv = 1.0 / s
+    m = int(np.ceil(2 * inv)) + 1  # the upsampled mask reaches <= 1 small pixel out
+    X0 = max(int(np.floor((ox + bx0) * inv)) - m, 0)
+    Y0 = max(int(np.floor((oy + by0) * inv)) - m, 0)
+    X1 = min(int(np.ceil((ox + bx1 + 1) * inv)) + m, W)
+    Y1 = min(int(np.ceil((oy + by1 + 1) * inv)) + m, H)
+    bw, bh = X1 - X0, Y1 - Y0
+    # the full-res rows the box reads, fetched into the cache while the coefficients are
+    # computed (the decoder wrote the frame a while ago; ~15 us of stalls less per 720p call)
+    for y in range(Y0, Y1):
+        for x in range(C * X0, C * X1, 64):
+            _prefetch(image, y, x)
+        _prefetch(image, y, C * X1 - 1)
     # I, P, I * P, I * I interleaved: their window sums in one pass
     Q = np.empty((ch, 4 * cw), np.int32)
     for y in range(ch):
@@ -1173,21 +1231,6 @@ def _refine_mask(crop, ox, oy, small, image, W, C, lut, s, r, eps, thr):  # prag
             oy_[2 * x] = ay
             oy_[2 * x + 1] = mp - ay * mi
     mab = _box_sum(ab, r, 2)
-    # the person's box in the crop (rows and columns holding foreground)
-    by0, by1, bx0, bx1 = ch, -1, cw, -1
-    for y in range(ch):
-        row = crop[y]
-        for x in range(cw):
-            if row[x]:
-                by0, by1 = min(by0, y), y
-                bx0, bx1 = min(bx0, x), max(bx1, x)
-    inv = 1.0 / s
-    m = int(np.ceil(2 * inv)) + 1  # the upsampled mask reaches <= 1 small pixel out
-    X0 = max(int(np.floor((ox + bx0) * inv)) - m, 0)
-    Y0 = max(int(np.floor((oy + by0) * inv)) - m, 0)
-    X1 = min(int(np.ceil((ox + bx1 + 1) * inv)) + m, W)
-    Y1 = min(int(np.ceil((oy + by1 + 1) * inv)) + m, H)
-    bw, bh = X1 - X0, Y1 - Y0
     # along the rows: every crop row's coefficients at the box's columns (pixel centres:
     # small = (full + 0.5) * s - 0.5, in crop coordinates)
     c0 = np.empty(bw, np.int64)
@@ -1202,7 +1245,10 @@ def _refine_mask(crop, ox, oy, small, image, W, C, lut, s, r, eps, thr):  # prag
         w0[x] = n - w1[x]
     hA = np.empty((ch, bw), np.float32)
     hB = np.empty((ch, bw), np.float32)
-    for y in range(ch):
+    # (only the crop rows the box's rows read: from the first one's r0 to the last one's r1)
+    ra = min(max(int(np.floor((Y0 + 0.5) * s - 0.5 - oy)), 0), ch - 1)
+    rb = min(max(int(np.floor((Y1 - 0.5) * s - 0.5 - oy)) + 1, 0), ch - 1)
+    for y in range(ra, rb + 1):
         rab, oa, ob = mab[y], hA[y], hB[y]
         for x in range(bw):
             j0, j1 = 2 * c0[x], 2 * c1[x]
@@ -1211,7 +1257,12 @@ def _refine_mask(crop, ox, oy, small, image, W, C, lut, s, r, eps, thr):  # prag
     t = np.float32(255.0 * thr)
     person = np.empty((bh, bw), np.uint8)
     cols = np.zeros(bw, np.uint8)
-    g = np.empty(bw, np.int32)
+    g = np.empty(bw, np.float32)  # the row's grey, its coefficients A and B
+    A = np.empty(bw, np.float32)
+    B = np.empty(bw, np.float32)
+    lutf = np.empty(256, np.float32)
+    for i in range(256):
+        lutf[i] = np.float32(lut[i])
     ry0, ry1, area = bh, -1, 0
     for y in range(bh):
         v = (Y0 + y + 0.5) * s - 0.5 - oy
@@ -1223,16 +1274,19 @@ def _refine_mask(crop, ox, oy, small, image, W, C, lut, s, r, eps, thr):  # prag
         src, out = image[Y0 + y, C * X0 : C * X1], person[y]
         if C == 3:
             for x in range(bw):
-                g[x] = _grey(src[3 * x], src[3 * x + 1], src[3 * x + 2])
+                g[x] = np.float32(_grey(src[3 * x], src[3 * x + 1], src[3 * x + 2]))
         else:
             for x in range(bw):
-                g[x] = lut[src[x]]
+                g[x] = lutf[src[x]]
+        for x in range(bw):
+            A[x] = a0[x] * gy + a1[x] * fy
+        for x in range(bw):
+            B[x] = b0[x] * gy + b1[x] * fy
         cnt = 0
         for x in range(bw):
-            q = np.float32(g[x]) * (a0[x] * gy + a1[x] * fy) + (b0[x] * gy + b1[x] * fy)
-            o = np.uint8(q > t)
+            o = np.uint8(g[x] * A[x] + B[x] > t)
             out[x] = o * np.uint8(255)
-            cnt += o
+            cnt += np.int64(o)
         if cnt:
             area += cnt
             ry0, ry1 = min(ry0, y), y
