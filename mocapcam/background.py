@@ -360,38 +360,57 @@ def _grey(b, g, r):  # pragma: no cover - compiled
     return (np.int32(b) * 3735 + np.int32(g) * 19235 + np.int32(r) * 9798 + 16384) >> 15
 
 
+@njit(inline="always", **_NJIT)
+def _grey32(b, g, r):  # pragma: no cover - compiled
+    """`_grey` in float32 (exact: the weighted sum stays below 2^24, and 2^-15 is a power
+    of two): vectorised where numba's int64 arithmetic would not be."""
+    v = np.float32(b) * np.float32(3735.0) + np.float32(g) * np.float32(19235.0)
+    v = v + np.float32(r) * np.float32(9798.0) + np.float32(16384.0)
+    return np.floor(v * np.float32(1.0 / 32768.0))
+
+
 @njit(**_NJIT)
 def _grad_crop(img, oy, ox, h, w):  # pragma: no cover - compiled
     """`_gradient` of the (h, w) crop at (oy, ox) of the BGR image img (h, 3w rows):
     saturated |Sobel dx| + |Sobel dy| of the grey crop (reflect-101 at the crop's borders),
-    dilated 3x3 (within the crop); (h, w) int32. Padded copies keep the loops free of
-    border tests (vectorised)."""
-    g = np.empty((h + 2, w + 2), np.int32)
+    dilated 3x3 (within the crop); float32 (exact: small integers), as the crop with a
+    border of 1 all round, its
+    rows laid end to end ((h + 2) (w + 2),: pixel (y, x) at (y + 1) (w + 2) + x + 1). The
+    filters run as long passes over that flat array (a crop's rows are ~50 pixels: loops
+    along them would run mostly in their unvectorised remainders); what they compute at
+    the border columns is cleared or never read. In float32, not int32: numba widens
+    int32 arithmetic to int64, whose abs / min / max AVX2 has no vector instructions for
+    (the pass ran ~4x slower)."""
+    W2 = w + 2
+    n = (h + 2) * W2
+    g = np.empty(n, np.float32)  # the grey crop, reflect-101 border
     for y in range(h):
-        row, gy = img[oy + y, 3 * ox : 3 * (ox + w)], g[y + 1]
+        row, gy = img[oy + y, 3 * ox : 3 * (ox + w)], g[(y + 1) * W2 : (y + 2) * W2]
         for x in range(w):
-            gy[x + 1] = _grey(row[3 * x], row[3 * x + 1], row[3 * x + 2])
+            gy[x + 1] = _grey32(row[3 * x], row[3 * x + 1], row[3 * x + 2])
         gy[0], gy[w + 1] = gy[_r101(-1, w) + 1], gy[_r101(w, w) + 1]
     ya, yb = _r101(-1, h) + 1, _r101(h, h) + 1
-    for x in range(w + 2):  # (loops, not slice assignments: those compile slowly)
-        g[0, x], g[h + 1, x] = g[ya, x], g[yb, x]
-    m = np.zeros((h + 2, w + 2), np.int32)  # 0 around: no effect on the dilation's max
-    for y in range(h):
-        a, b, c, o = g[y], g[y + 1], g[y + 2], m[y + 1]
-        for x in range(w):
-            gx = a[x + 2] - a[x] + 2 * (b[x + 2] - b[x]) + c[x + 2] - c[x]
-            gy = c[x] - a[x] + 2 * (c[x + 1] - a[x + 1]) + c[x + 2] - a[x + 2]
-            o[x + 1] = min(min(abs(gx), 255) + min(abs(gy), 255), 255)
-    r = np.empty((h + 2, w), np.int32)
-    for y in range(h + 2):
-        a, o = m[y], r[y]
-        for x in range(w):
-            o[x] = max(max(a[x], a[x + 1]), a[x + 2])
-    out = np.empty((h, w), np.int32)
-    for y in range(h):
-        a, b, c, o = r[y], r[y + 1], r[y + 2], out[y]
-        for x in range(w):
-            o[x] = max(max(a[x], b[x]), c[x])
+    for x in range(W2):  # (loops, not slice assignments: those compile slowly)
+        g[x], g[(h + 1) * W2 + x] = g[ya * W2 + x], g[yb * W2 + x]
+    m = np.zeros(n, np.float32)  # 0 around: no effect on the dilation's max
+    j0, j1 = W2 + 1, (h + 1) * W2 - 1  # from pixel (0, 0) to (h - 1, w - 1)
+    a, c = g[j0 - W2 - 1 : j1 - W2 + 1], g[j0 + W2 - 1 : j1 + W2 + 1]  # rows above, below
+    b, o = g[j0 - 1 : j1 + 1], m[j0:j1]
+    two, top = np.float32(2.0), np.float32(255.0)
+    for i in range(j1 - j0):
+        gx = a[i + 2] - a[i] + two * (b[i + 2] - b[i]) + c[i + 2] - c[i]
+        gy = c[i] - a[i] + two * (c[i + 1] - a[i + 1]) + c[i + 2] - a[i + 2]
+        o[i] = min(min(abs(gx), top) + min(abs(gy), top), top)
+    for y in range(1, h + 1):  # the border columns back to 0
+        m[y * W2], m[y * W2 + w + 1] = 0.0, 0.0
+    r = np.zeros(n, np.float32)  # the rows' maxima of 3 (at the border columns: unread)
+    a, b, c, o = m[0 : n - 2], m[1 : n - 1], m[2:n], r[1 : n - 1]
+    for i in range(n - 2):
+        o[i] = max(max(a[i], b[i]), c[i])
+    out = np.zeros(n, np.float32)
+    a, b, c, o = r[j0 - W2 : j1 - W2], r[j0:j1], r[j0 + W2 : j1 + W2], out[j0:j1]
+    for i in range(j1 - j0):
+        o[i] = max(max(a[i], b[i]), c[i])
     return out
 
 
@@ -429,8 +448,9 @@ def _ghost_energies(img, bg, oy, ox, fg, labels, cand):  # pragma: no cover - co
         for x in range(w):
             lab = labels[y, x]
             if fg[y, x] and lo[y, x] == 0 and cand[lab]:
-                ef[lab] += gf[y, x]
-                eb[lab] += gb[y, x]
+                j = (y + 1) * (w + 2) + x + 1
+                ef[lab] += gf[j]
+                eb[lab] += gb[j]
     return ef, eb
 
 
