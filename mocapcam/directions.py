@@ -48,7 +48,10 @@ class DirectionClip:
     """One clip of the suite: name, walking azimuths (SynthVideoConfig.directions), mocap
     clip stems (one pass each: a Bandai BVH stem, or "cmu:NAME" for a CMU ASF/AMC clip
     retargeted to the model's skeleton) and character. bends: degrees each pass is turned
-    through over its length (pass i: bends[i % len]; `bend_motion`), empty = none."""
+    through over its length (pass i: bends[i % len]; `bend_motion`), empty = none.
+    fps: the video's frame rate (the mocap is resampled to it in time: slerp, `resample`).
+    seed: the clip's render seed offset (None: its index in the suite), so that one clip
+    rendered at several rates shows the same scene and passes."""
 
     name: str
     directions: tuple[float, ...]
@@ -57,6 +60,8 @@ class DirectionClip:
     elevation: float = 4.0
     distance: float = 3300.0
     bends: tuple[float, ...] = ()
+    fps: float = 30.0
+    seed: int | None = None
 
 
 _WALKS = ("dataset-1_walk_proud_001", "dataset-1_walk_proud_002")
@@ -160,12 +165,39 @@ TILT: tuple[DirectionClip, ...] = (
     DirectionClip("diag-away-left-tilt", (-135.0,), _WALKS, "gus", 15.0),
 )
 
+#: The frame rates of the rates suite: PAL and film, the learned rate (the reference),
+#: phones and action cameras.
+RATES: tuple[float, ...] = (24.0, 25.0, 30.0, 50.0, 60.0)
+
+_RATE_BASE: tuple[DirectionClip, ...] = (
+    DirectionClip("towards-105", (105.0,), _WALKS, "hana", seed=40),
+    DirectionClip("away-70", (-70.0,), _WALKS, "gus", seed=41),
+    DirectionClip("away-165", (-165.0,), _WALKS, "hana", seed=42),
+    DirectionClip("turning-15", (15.0, -165.0), _TURNS, "gus", seed=43),
+    # the CMU walk (120 Hz: at 60 and 30 fps real samples, not interpolated motion)
+    DirectionClip("cmu-towards-110", (110.0,), _CMU_WALK, "hana", seed=44),
+    DirectionClip("cmu-away-55", (-55.0,), _CMU_WALK, "gus", seed=45),
+)
+
+#: The rates suite (tuned on, for the frame rate question only): six main-like clips
+#: (directions, render seeds 40-45 that no other suite uses; test characters) each
+#: rendered at every rate of RATES with the same scene and passes, so that a rate's
+#: figures differ from the 30 fps reference's by the rate alone (and the noise the
+#: renderer draws per frame). Clip names end in the rate: "away-70@60". The Bandai clips
+#: are 30 fps mocap (at 50 and 60 fps the motion is interpolated: smoother than real
+#: motion at that rate); the two CMU walk clips (the fresh suite's mocap walk, with other
+#: characters, directions and seeds) are 120 Hz mocap: real motion at every rate.
+RATES_SUITE: tuple[DirectionClip, ...] = tuple(
+    replace(c, name=f"{c.name}@{r:g}", fps=r) for r in RATES for c in _RATE_BASE
+)
+
 #: The suites by name (`mocapcam eval-directions --suite`).
 SUITES: dict[str, tuple[DirectionClip, ...]] = {
     "main": SUITE,
     "tilt": TILT,
     "heldout": HELDOUT,
     "fresh": FRESH,
+    "rates": RATES_SUITE,
 }
 
 #: A joint moving more than this between consecutive frames is a jump (mm).
@@ -203,14 +235,14 @@ def build_suite(
                 start_empty=True,
                 elevation=clip.elevation,
                 distance=clip.distance,
+                fps=clip.fps,
             )
+            k = seed + (i if clip.seed is None else clip.seed)
             if any(s.startswith("cmu:") for s in clip.clips) or clip.bends:
-                _make_from_motions(clip, paths, mp4, npz, cfg, seed + i, space)
+                _make_from_motions(clip, paths, mp4, npz, cfg, k, space)
             else:
                 bodies = _all_bodies() if clip.character in _fresh_names() else None
-                make_synth_video(
-                    paths, mp4, npz, cfg=cfg, seed=seed + i, pose_space=space, bodies=bodies
-                )
+                make_synth_video(paths, mp4, npz, cfg=cfg, seed=k, pose_space=space, bodies=bodies)
         out.append(mp4)
     return out
 
@@ -441,11 +473,21 @@ class Tracked:
     lagged: NDArray[np.float64] | None = None
 
 
-def track(obs: Observations, model: PoseModel, cfg: Config, mod: ModuleType, seed: int) -> Tracked:
-    """Run a tracker implementation over stored observations."""
+def track(
+    obs: Observations,
+    model: PoseModel,
+    cfg: Config,
+    mod: ModuleType,
+    seed: int,
+    dynamics: Any = None,
+) -> Tracked:
+    """Run a tracker implementation over stored observations. dynamics: the tracker's
+    dynamics (None: the model's; a clip at another frame rate takes them resampled to its
+    rate, `api.model_at_fps`, as `mocapcam run` does)."""
     cls = mod.CondensationTracker
     kw = {"space": model.pose_space} if "space" in inspect.signature(cls).parameters else {}
-    tracker = cls(model.dynamics, _tracker_config(mod, cfg), seed=seed, **kw)
+    dyn = model.dynamics if dynamics is None else dynamics
+    tracker = cls(dyn, _tracker_config(mod, cfg), seed=seed, **kw)
     with_sil = "silhouette" in inspect.signature(tracker.update).parameters
     n, p = len(obs.estimates), model.dynamics.dim  # type: ignore[union-attr]
     tracked, poses = np.zeros(n, bool), np.full((n, p), np.nan)
@@ -476,11 +518,11 @@ def heading_error_deg(
     return np.degrees(np.abs(np.angle(np.exp(1j * d))))
 
 
-def _jumps(j: NDArray[np.float64], ok: NDArray[np.bool_]) -> int:
-    """Consecutive frames (both ok) where some joint moves more than JUMP_MM."""
+def _jumps(j: NDArray[np.float64], ok: NDArray[np.bool_], mm: float = JUMP_MM) -> int:
+    """Consecutive frames (both ok) where some joint moves more than mm (JUMP_MM)."""
     both = ok[1:] & ok[:-1]
     move = np.linalg.norm(j[1:] - j[:-1], axis=-1).max(axis=-1)
-    return int(np.sum(both & (move > JUMP_MM)))
+    return int(np.sum(both & (move > mm)))
 
 
 def _feet(space: PoseSpace) -> tuple[int, int]:
@@ -507,12 +549,14 @@ def score_clip(
             top[i] = e.density.means[0]
     ok = present & res.tracked & np.isfinite(top[:, 0]) & np.isfinite(res.smooth[:, 0])
     out: dict[str, Any] = {"frames": n, "present": int(present.sum()), "scored": int(ok.sum())}
+    out["fps"] = float(truth["fps"]) if "fps" in truth else 30.0
     out["tracked_while_present"] = int(np.sum(res.tracked & present))
     out["switches"] = int(np.sum(res.tracked[1:] != res.tracked[:-1]) + res.tracked[0])
     fl, fr = _feet(space)
     lagged = res.track if res.lagged is None else res.lagged
     ok &= np.isfinite(lagged[:, 0])
     out["scored"] = int(ok.sum())
+    out["seconds"] = out["scored"] / out["fps"]
     jt = space.joints_camera(x_true[ok]) if ok.any() else None
     outputs = (("tracker", res.track), ("fixed_lag", lagged), ("smoothed", res.smooth))
     for name, x in (*outputs, ("top_mode", top)):
@@ -529,10 +573,15 @@ def score_clip(
             "err_mm": float(err.mean()),
             "err_sum": float(err.sum()),
             "jumps": _jumps(j, np.ones(len(j), bool)) if len(j) > 1 else 0,
+            # the same speed at every rate: JUMP_MM per 30 fps frame (6 m/s)
+            "fast": _jumps(j, np.ones(len(j), bool), JUMP_MM * 30.0 / out["fps"])
+            if len(j) > 1
+            else 0,
             "stride_ratio": float(stride / np.linalg.norm(jt[:, fl] - jt[:, fr], axis=-1).mean()),
         }
     if jt is not None and len(jt) > 1:
         out["truth_jumps"] = _jumps(jt, np.ones(len(jt), bool))
+        out["truth_fast"] = _jumps(jt, np.ones(len(jt), bool), JUMP_MM * 30.0 / out["fps"])
     return out
 
 
@@ -543,10 +592,14 @@ def pooled(
     scored = sum(r["scored"] for r in rows.values())
     out: dict[str, Any] = {"scored": scored, "switches": sum(r["switches"] for r in rows.values())}
     out["passes"] = sum(len(c.clips) for c in suite if c.name in rows)
+    seconds = sum(r.get("seconds", r["scored"] / 30.0) for r in rows.values())
+    fast = sum(r.get("truth_fast", 0) for r in rows.values())
+    out["truth_fast_per_min"] = 60.0 * fast / seconds if seconds else None
     for name in ("tracker", "fixed_lag", "smoothed", "top_mode"):
         flips = sum(r[name]["flips"] for r in rows.values())
         err = sum(r[name]["err_sum"] for r in rows.values())
         jumps = sum(r[name].get("jumps", 0) for r in rows.values())
+        fast = sum(r[name].get("fast", 0) for r in rows.values())
         stride = [
             (r[name]["stride_ratio"], r["scored"])
             for r in rows.values()
@@ -556,6 +609,8 @@ def pooled(
             "flip_pct": 100.0 * flips / scored if scored else None,
             "err_mm": err / scored if scored else None,
             "jumps": jumps,
+            "jumps_per_min": 60.0 * jumps / seconds if seconds else None,
+            "fast_per_min": 60.0 * fast / seconds if seconds else None,
             "stride_ratio": (
                 sum(v * n for v, n in stride) / sum(n for _, n in stride) if stride else None
             ),
@@ -598,6 +653,7 @@ def evaluate_directions(
         )
     videos = build_suite(folder, mocap_dir, space, seed, clips)
     per_seed: dict[int, dict[str, dict[str, Any]]] = {}
+    dynamics: dict[float, Any] = {}  # the model's dynamics at each clip rate
     for clip, mp4 in zip(clips, videos, strict=True):
         if only and clip.name not in only:
             continue
@@ -610,8 +666,12 @@ def evaluate_directions(
         if obs is None:
             obs = observe(mp4, model, cfg, n)
             save_observations(obs, cache, key)
+        if clip.fps not in dynamics:
+            from .api import model_at_fps
+
+            dynamics[clip.fps] = model_at_fps(model, clip.fps).dynamics
         for s in tracker_seeds or (seed,):
-            res = track(obs, model, cfg, mod, s)
+            res = track(obs, model, cfg, mod, s, dynamics[clip.fps])
             per_seed.setdefault(s, {})[clip.name] = score_clip(
                 mp4.with_suffix(".npz"), res, obs, space
             )
@@ -622,6 +682,7 @@ def evaluate_directions(
             "folder": str(folder),
             "clips": rows,
             "overall": pooled(rows, clips),
+            **({"rates": by_rate(rows, clips)} if len({c.fps for c in clips}) > 1 else {}),
         }
         for rows in per_seed.values()
     ]
@@ -630,6 +691,18 @@ def evaluate_directions(
     out = mean_over_seeds(reports)
     out["seeds"] = list(per_seed)
     return out
+
+
+def by_rate(
+    rows: dict[str, dict[str, Any]], suite: Sequence[DirectionClip]
+) -> dict[str, dict[str, Any]]:
+    """`pooled` figures per frame rate of the suite's clips ("24": the 24 fps clips')."""
+    rates = sorted({c.fps for c in suite if c.name in rows})
+    return {
+        f"{r:g}": pooled({c.name: rows[c.name] for c in suite if c.fps == r and c.name in rows})
+        | {"passes": sum(len(c.clips) for c in suite if c.fps == r and c.name in rows)}
+        for r in rates
+    }
 
 
 def mean_over_seeds(reports: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -648,6 +721,8 @@ def mean_over_seeds(reports: Sequence[dict[str, Any]]) -> dict[str, Any]:
     out = dict(reports[0])
     out["clips"] = mean([r["clips"] for r in reports])
     out["overall"] = mean([r["overall"] for r in reports])
+    if "rates" in reports[0]:
+        out["rates"] = mean([r["rates"] for r in reports])
     out["per_seed"] = [r["overall"]["tracker"]["flip_pct"] for r in reports]
     return out
 
@@ -714,6 +789,8 @@ def format_directions(r: dict[str, Any]) -> str:
             f"means over tracker seeds {' '.join(str(s) for s in r.get('seeds', []))}; overall "
             "flip% trk per seed: " + " ".join(f(v) for v in r["per_seed"])
         )
+    if "rates" in r:
+        lines += ["", format_rates(r["rates"])]
     lines += [
         "",
         (
@@ -726,6 +803,44 @@ def format_directions(r: dict[str, Any]) -> str:
             f"distance between the feet / the truth's."
         ),
     ]
+    return "\n".join(lines)
+
+
+def format_rates(rates: dict[str, dict[str, Any]]) -> str:
+    """The per-rate table (`by_rate`): the overall figures of each frame rate's clips, with
+    the jumps per minute of scored time (jumps/min: > JUMP_MM between frames; a per-frame
+    threshold means another speed at another rate, so also fast/min: faster than JUMP_MM
+    per 30 fps frame, 6 m/s, at every rate; truth: the true poses' fast moves) and the
+    on/off switches per pass."""
+
+    def f(v: Any, fmt: str = "{:.1f}") -> str:
+        return "-" if v is None else fmt.format(v)
+
+    names = ("tracker", "fixed_lag", "smoothed", "top_mode")
+    head = (
+        f"{'rate':<8}{'scored':>7}{'flip% trk':>10}{'lag':>6}{'smo':>6}{'top':>6}"
+        f"{'err mm trk':>11}{'lag':>5}{'smo':>5}{'top':>5}{'on/off/pass':>12}"
+        f"{'jumps/min trk':>14}{'lag':>6}{'smo':>6}{'top':>7}"
+        f"{'fast/min trk':>13}{'lag':>6}{'smo':>6}{'top':>7}"
+        f"{'truth':>6}{'stride trk':>11}{'lag':>5}{'smo':>5}{'top':>5}"
+    )
+    lines = ["per frame rate (the 30 fps clips are the reference):", head]
+    for rate, o in rates.items():
+        d = [o[n] for n in names]
+        lines.append(
+            f"{rate + ' fps':<8}{f(o['scored'], '{:.0f}'):>7}{f(d[0]['flip_pct']):>10}"
+            + "".join(f"{f(x['flip_pct']):>6}" for x in d[1:])
+            + f"{f(d[0]['err_mm'], '{:.0f}'):>11}"
+            + "".join(f"{f(x['err_mm'], '{:.0f}'):>5}" for x in d[1:])
+            + f"{f(o['switches'] / max(o['passes'], 1), '{:.2f}'):>12}"
+            + f"{f(d[0]['jumps_per_min']):>14}"
+            + "".join(f"{f(x['jumps_per_min']):>{6 + (x is d[3])}}" for x in d[1:])
+            + f"{f(d[0]['fast_per_min']):>13}"
+            + "".join(f"{f(x['fast_per_min']):>{6 + (x is d[3])}}" for x in d[1:])
+            + f"{f(o.get('truth_fast_per_min')):>6}"
+            + f"{f(d[0]['stride_ratio'], '{:.2f}'):>11}"
+            + "".join(f"{f(x['stride_ratio'], '{:.2f}'):>5}" for x in d[1:])
+        )
     return "\n".join(lines)
 
 

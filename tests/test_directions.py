@@ -263,3 +263,49 @@ def test_means_over_tracker_seeds() -> None:
     assert m["per_seed"] == [10.0, 20.0]
     text = format_directions(m | {"seeds": [0, 1]})
     assert "per seed: 10.0 20.0" in text and "15.0" in text
+
+
+def test_rates_suite_is_one_scene_per_clip_at_every_rate() -> None:
+    """The rates suite (tuned on for the frame-rate question): each base clip at 24, 25,
+    30, 50 and 60 fps with one render seed, so rates differ by the rate alone; none of its
+    (direction, character) pairs or render seeds is held out's, fresh's or main's."""
+    from mocapcam.directions import FRESH, HELDOUT, RATES, SUITES
+
+    rates = SUITES["rates"]
+    assert RATES == (24.0, 25.0, 30.0, 50.0, 60.0)
+    base = {c.name.split("@")[0] for c in rates}
+    for name in base:
+        same = [c for c in rates if c.name.split("@")[0] == name]
+        assert sorted(c.fps for c in same) == list(RATES)
+        assert len({(c.seed, c.directions, c.clips, c.character) for c in same}) == 1
+        assert all(c.name == f"{name}@{c.fps:g}" for c in same)
+    pairs = {(d, c.character) for c in rates for d in c.directions}
+    for other in (SUITE, HELDOUT, FRESH):
+        assert not pairs & {(d, c.character) for c in other for d in c.directions}
+    assert min(c.seed for c in rates) >= len(max(SUITES.values(), key=len))
+    assert all(c.fps == 30.0 for s in ("main", "tilt", "heldout", "fresh") for c in SUITES[s])
+
+
+def test_rate_table_counts_jumps_per_minute_and_at_one_speed() -> None:
+    """by_rate pools each rate's clips; jumps per minute of scored time, and `fast`
+    jumps (> 200 mm per 30 fps frame: the same speed at every rate)."""
+    from mocapcam.directions import DirectionClip, by_rate, format_rates
+
+    def row(fps: float, scored: int, jumps: int, fast: int) -> dict:
+        out = {"flips": 0, "flip_pct": 0.0, "err_mm": 90.0, "err_sum": 90.0 * scored}
+        out |= {"jumps": jumps, "fast": fast, "stride_ratio": 0.9}
+        r = {n: dict(out) for n in ("tracker", "fixed_lag", "smoothed", "top_mode")}
+        base = {"frames": scored, "present": scored, "scored": scored, "switches": 2}
+        return base | {"fps": fps, "seconds": scored / fps, **r}
+
+    suite = (
+        DirectionClip("a@30", (0.0,), ("x",), "gus", fps=30.0),
+        DirectionClip("a@60", (0.0,), ("x",), "gus", fps=60.0),
+    )
+    rows = {"a@30": row(30.0, 600, 2, 2), "a@60": row(60.0, 1200, 2, 6)}
+    r = by_rate(rows, suite)
+    assert list(r) == ["30", "60"] and r["60"]["passes"] == 1
+    assert r["30"]["tracker"]["jumps_per_min"] == 6.0  # 2 in 20 s
+    assert r["60"]["tracker"]["jumps_per_min"] == 6.0 and r["60"]["tracker"]["fast_per_min"] == 18.0
+    text = format_rates(r)
+    assert "60 fps" in text and "fast/min" in text and "18.0" in text

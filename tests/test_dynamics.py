@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
@@ -214,8 +216,9 @@ def test_at_fps_warns_when_it_cannot() -> None:
     from mocapcam.errors import ConfigError
 
     d = Dynamics.fit([_ar1_walk(30.0, 60.0, np.random.default_rng(1))], order=2, fps=30.0)
-    with pytest.warns(ResampleWarning, match="above the learned rate"):
-        d.at_fps(60.0, n_frames=2000)
+    with warnings.catch_warnings():  # above the learned rate: tracked as well (rates suite)
+        warnings.simplefilter("error", ResampleWarning)
+        assert d.at_fps(60.0, n_frames=2000).fps == 60.0
     with pytest.warns(ResampleWarning, match="under a tenth"):
         d.at_fps(2.0, n_frames=2000)
     with pytest.raises(ConfigError, match="fps"):
