@@ -385,13 +385,14 @@ def _add_eval_directions(sub: argparse._SubParsersAction) -> None:
     ed.add_argument("--only", nargs="+", default=(), help="clip names to run (default: all)")
     ed.add_argument(
         "--suite",
-        choices=("main", "tilt", "heldout", "fresh", "rates"),
+        choices=("main", "tilt", "heldout", "fresh", "rates", "running"),
         default="main",
         help="main: the 9 clips tuned on; tilt: 5 of main's clips under a camera tilted 15 "
         "degrees down, tuned on; heldout: other directions, characters, camera heights and "
         "a running clip, never tuned on; fresh: a third suite (other characters, CMU and "
         "held-out Bandai clips, bent turning walks); rates: six main-like clips (four "
-        "Bandai, two CMU 120 Hz walks) at 24, 25, 30, 50 and 60 fps (default: main)",
+        "Bandai, two CMU 120 Hz walks) at 24, 25, 30, 50 and 60 fps; running: runs and "
+        "dashes towards and away, tuned on (default: main)",
     )
     ed.add_argument(
         "--reuse-cached",

@@ -191,6 +191,38 @@ RATES_SUITE: tuple[DirectionClip, ...] = tuple(
     replace(c, name=f"{c.name}@{r:g}", fps=r) for r in RATES for c in _RATE_BASE
 )
 
+#: The running suite (issue 10.2's failure mode: the clips over 5% flips were the held-out
+#: run towards / away and the fresh dash; tuned on): Bandai runs and dashes in other styles
+#: than the held-out "proud" (those styles' motions are in training, on other characters),
+#: the test characters gus and hana, directions near towards / away (+-70, +-90, +-110:
+#: neither held out's 80 / -100 nor fresh's 100 / -80) and two camera heights (elevation 4
+#: at 3.3 m, 10 at 4.2 m: neither held out's 12-15 at 4 m nor fresh's 8 at 4.5 m). A run's
+#: flight phases lift the box off the ground and its bob is bigger than a walk's.
+_RUN_ELEV, _RUN_DIST = 10.0, 4200.0
+RUNNING: tuple[DirectionClip, ...] = (
+    DirectionClip("run-towards-70", (70.0,), ("dataset-1_run_happy_001",), "hana"),
+    DirectionClip("run-away-110", (-110.0,), ("dataset-1_run_tired_001",), "gus"),
+    DirectionClip(
+        "run-towards-110", (110.0,), ("dataset-1_run_active_001",), "gus", _RUN_ELEV, _RUN_DIST
+    ),
+    DirectionClip(
+        "run-away-70", (-70.0,), ("dataset-1_run_masculinity_001",), "hana", _RUN_ELEV, _RUN_DIST
+    ),
+    DirectionClip("run-towards-90", (90.0,), ("dataset-1_run_tired_001",), "gus", _RUN_ELEV),
+    DirectionClip("dash-towards-90", (90.0,), ("dataset-1_dash_active_001",), "hana"),
+    DirectionClip(
+        "dash-away-90", (-90.0,), ("dataset-1_dash_tired_001",), "gus", _RUN_ELEV, _RUN_DIST
+    ),
+    DirectionClip(
+        "dash-there-back",
+        (70.0, -110.0),
+        ("dataset-1_dash_angry_001", "dataset-1_run_happy_001"),
+        "hana",
+        _RUN_ELEV,
+        _RUN_DIST,
+    ),
+)
+
 #: The suites by name (`mocapcam eval-directions --suite`).
 SUITES: dict[str, tuple[DirectionClip, ...]] = {
     "main": SUITE,
@@ -198,6 +230,7 @@ SUITES: dict[str, tuple[DirectionClip, ...]] = {
     "heldout": HELDOUT,
     "fresh": FRESH,
     "rates": RATES_SUITE,
+    "running": RUNNING,
 }
 
 #: A joint moving more than this between consecutive frames is a jump (mm).
