@@ -2199,3 +2199,49 @@ def pcg64_draws_at(addr, n_u, out, pop, n_choice, n_u2, out2, ki, wi, fi):  # pr
     st[0], st[1] = lo, hi
     hdr[1] = has | (buf << np.uint64(32))
     return u, where, u2
+
+
+@njit(
+    "Tuple((int64[::1], float64[::1]))(float64[:, ::1], float64[:, ::1], float64[::1], "
+    "float64[:, ::1], float64, float64, float64[::1], float64[::1], boolean, float64[::1], "
+    "float64[::1], float64)",
+    **_OPTS,
+)
+def max_product_turn(
+    mu, x, dinv, u, logdet, scale, delta, em, mirrored, hp, hc, kappa
+):  # pragma: no cover - compiled
+    """`max_product` with the smoother's heading-change term: score_ij = delta_i + T_ij +
+    kappa (cos(hp_i - hc_j) - 1), hp (C',) and hc (C,) the previous and current candidates'
+    headings (CondensationTracker._max_product; cos(a - b) as cos a cos b + sin a sin b).
+    The first argmax over i per candidate j (np.argmax: a NaN wins), the new scores
+    score[arg_j, j] + em_j."""
+    lt = log_transition(mu, x, dinv, u, logdet, scale)
+    C = x.shape[0]
+    Cp = delta.shape[0]
+    m = C // 2
+    cp, sp = np.cos(hp), np.sin(hp)
+    cc, sc = np.cos(hc), np.sin(hc)
+    arg = np.zeros(C, np.int64)
+    out = np.empty(C)
+    best = np.zeros(C)
+    done = np.zeros(C, np.bool_)  # a NaN was met: that column keeps it
+    for i in range(Cp):
+        di = delta[i]
+        for j in range(C):
+            if done[j]:
+                continue
+            if mirrored and i >= m:
+                t = lt[i - m, j + m] if j < m else lt[i - m, j - m]
+            else:
+                t = lt[i, j]
+            v = di + t + kappa * (cp[i] * cc[j] + sp[i] * sc[j] - 1.0)
+            if np.isnan(v):
+                best[j] = v
+                arg[j] = i
+                done[j] = True
+            elif i == 0 or v > best[j]:
+                best[j] = v
+                arg[j] = i
+    for j in range(C):
+        out[j] = best[j] + em[j]
+    return arg, out
