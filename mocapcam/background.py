@@ -1657,6 +1657,36 @@ class _RunningGaussian:
         self._refresh()
 
 
+@njit("uint8[:, ::1](uint8[:, :], int64, int64)", **_NJIT)
+def _quarter(img, oh, ow):  # pragma: no cover - compiled
+    """cv2.resize(INTER_LINEAR) of the (4 oh, 4 ow) plane img (any row stride: a decoder's
+    padded plane) to (oh, ow) (`linear_resize`): at an exact 4x reduction each output pixel
+    is the rounded mean (a + b + c + d + 2) >> 2 of the 2 x 2 pixels at rows and columns
+    4 i + 1 and 4 i + 2 (OpenCV's fixed point with both weights 1/2: 11-bit horizontal
+    weights of 1024, then ((S0 >> 4) * 1024 >> 16) + ((S1 >> 4) * 1024 >> 16) + 2 >> 2).
+    Reads only those 2 of every 4 rows, with constant strides (vectorised)."""
+    out = np.empty((oh, ow), np.uint8)
+    for y in range(oh):
+        a, b, o = img[4 * y + 1], img[4 * y + 2], out[y]
+        for x in range(ow):
+            s = np.int32(a[4 * x + 1]) + np.int32(a[4 * x + 2])
+            s += np.int32(b[4 * x + 1]) + np.int32(b[4 * x + 2])
+            o[x] = np.uint8((s + 2) >> 2)
+    return out
+
+
+def linear_resize(img: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.uint8]:
+    """cv2.resize(img, size, interpolation=INTER_LINEAR), the same bytes: by `_quarter`
+    for a writeable single-channel image reduced exactly 4x (the 720p luma to 320 x 180:
+    ~100 against ~180 us on a freshly decoded frame; OpenCV's generic path computes both
+    taps of every sample), else OpenCV's (its 2x path, the chroma's, is as fast as a
+    compiled loop). size: (w, h)."""
+    w, h = size
+    if img.ndim == 2 and img.shape == (4 * h, 4 * w) and img.flags.writeable and w and h:
+        return _quarter(img, h, w)
+    return cv2.resize(img, size, interpolation=cv2.INTER_LINEAR)
+
+
 def _kernel_ready(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """The frame as the compiled kernels take it: itself when it is a writeable
     C-contiguous array (the decoders' frames), else a copy (a read-only frame, e.g. from a
@@ -1864,7 +1894,9 @@ class BackgroundSubtractor:
         """The frame at the processing scale (the frame itself at scale 1)."""
         if self._scale == 1.0:
             return image
-        interp = {"area": cv2.INTER_AREA, "linear": cv2.INTER_LINEAR, "nearest": cv2.INTER_NEAREST}[
+        if self.cfg.resize_interpolation == "linear":
+            return linear_resize(image, self._small)
+        interp = {"area": cv2.INTER_AREA, "nearest": cv2.INTER_NEAREST}[
             self.cfg.resize_interpolation
         ]
         return cv2.resize(image, self._small, interpolation=interp)

@@ -121,6 +121,23 @@ def _plane_rows(pl: Any) -> NDArray[np.uint8]:
     )
 
 
+def _resize(plane: NDArray[np.uint8], size: tuple[int, int], interpolation: str):
+    """A plane resized to size (w, h): cv2.resize, or for "linear" the background stage's
+    `linear_resize` (the same bytes; an exact even reduction, e.g. the 720p luma and
+    chroma to 320 x 180, ~3x faster than OpenCV's generic path)."""
+    if interpolation == "linear":
+        global _linear_resize
+        if _linear_resize is None:  # (the background stage's module: numba, imported late)
+            from .background import linear_resize
+
+            _linear_resize = linear_resize
+        return _linear_resize(plane, size)
+    return cv2.resize(plane, size, interpolation=_CV2_INTERP[interpolation])
+
+
+_linear_resize: Any = None
+
+
 class _AvPicture:
     """One PyAV frame as a `containers.Picture`: BGR on demand (swscale, the same
     conversion as OpenCV's FFmpeg backend: equal bytes on the shared clip) and, for 8-bit
@@ -151,7 +168,7 @@ class _AvPicture:
         hit = self._small_luma
         if hit is not None and hit[0] == size and hit[1] == interpolation:
             return hit[2]
-        y = cv2.resize(Y, size, interpolation=_CV2_INTERP[interpolation])
+        y = _resize(Y, size, interpolation)
         self._small_luma = (size, interpolation, y)
         return y
 
@@ -159,10 +176,9 @@ class _AvPicture:
         if not self._stream.planar:
             return None
         Y, U, V = self._planes()
-        flag = _CV2_INTERP[interpolation]
         y = self._luma_at(Y, size, interpolation)
-        u = cv2.resize(U, size, interpolation=flag)
-        v = cv2.resize(V, size, interpolation=flag)
+        u = _resize(U, size, interpolation)
+        v = _resize(V, size, interpolation)
         return cv2.transform(cv2.merge((y, u, v)), self._stream.matrix(self._frame))
 
     def guide(

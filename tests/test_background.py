@@ -1036,3 +1036,23 @@ def test_protect_dilation_kernel_equals_cv2_dilate() -> None:
             np.testing.assert_array_equal(out, cv2.dilate(box, se))
     with pytest.raises(ValueError, match="centred runs"):
         _runs(np.eye(3, dtype=np.uint8))
+
+
+def test_linear_resize_equals_cv2_resize() -> None:
+    """`linear_resize` (the compiled exact 4x reduction, `_quarter`, for single-channel
+    planes; OpenCV's otherwise) gives cv2.resize INTER_LINEAR's bytes: every even and odd
+    factor, padded rows (a decoder's plane), 1-pixel outputs, colour frames."""
+    from mocapcam.background import linear_resize
+
+    rng = np.random.default_rng(5)
+    for k in (2, 3, 4, 6):
+        for h, w in ((1, 1), (3, 5), (45, 80), (180, 320)):
+            for shape in ((k * h, k * w), (k * h, k * w, 3)):
+                img = rng.integers(0, 256, shape, dtype=np.uint8)
+                pad = ((0, 0), (0, 7)) + ((0, 0),) * (img.ndim - 2)
+                for im in (img, np.pad(img, pad)[:, : k * w]):
+                    ref = cv2.resize(im, (w, h), interpolation=cv2.INTER_LINEAR)
+                    np.testing.assert_array_equal(linear_resize(im, (w, h)), ref)
+    odd = rng.integers(0, 256, (480, 854), dtype=np.uint8)  # no exact reduction
+    ref = cv2.resize(odd, (320, 180), interpolation=cv2.INTER_LINEAR)
+    np.testing.assert_array_equal(linear_resize(odd, (320, 180)), ref)
