@@ -789,8 +789,8 @@ def _travel_fit_numpy(
     return float(np.arctan2(v[0], v[1])), speed2 / (speed2 + speed0**2 + 4.0 * se2)
 
 
-#: A box lower by more than height_drop whose top and bottom rows both moved by at least
-#: this share of the drop is a person receding, not a mask that lost the feet (`_lost_feet`).
+#: A box lower by more than height_drop whose top row moved by at least this share of the
+#: drop is a person receding, not a mask that lost the feet (`_lost_feet`).
 RECEDE_TOP = 0.1
 
 #: the frame rate at which TrackerConfig.travel_window is given
@@ -1208,23 +1208,21 @@ class CondensationTracker:
 
     def _lost_feet(self, bbox: tuple[int, int, int, int]) -> bool:
         """A box more than height_drop lower than the last box of the last 3 frames that
-        placed the person, unless both its rows moved (each by RECEDE_TOP of the drop or
-        more): the mask lost the feet or the legs (the top row stays where it was, the
-        bottom rises) or the head. A person receding shrinks towards the horizon from both
-        ends (the top row moves by |1 - c| of the drop, the bottom by c, c the camera height
-        in body heights: 0.25-0.35 / 0.65-0.75 on the main suite's cameras, -0.14 / 1.14
-        under the tilt suite's). Against the last placed box, not the highest of the last 3
-        boxes as before: a runner leaving from near the camera shrinks by 4-7% a frame,
-        over 12% in 3 frames, and those boxes were dropped (running suite, run-away-70: no
-        travel direction for the pass's first 11 frames)."""
+        placed the person, unless its top row moved too (by RECEDE_TOP of the drop or more):
+        the mask lost the feet or the legs (the top stays where it was, the bottom rises).
+        A person receding shrinks towards the horizon from both ends (the top row moves by
+        |1 - c| of the drop, c the camera height in body heights: 0.25-0.35 on the direction
+        suites' cameras). Against the last placed box, not the highest of the last 3 boxes
+        as before: a runner leaving from near the camera shrinks by 4-5% a frame, over 12%
+        in 3 frames, and every one of those boxes was dropped (running suite, run-away-70:
+        no travel direction for the pass's first 11 frames)."""
         ref = next((b for b in reversed(self._placed) if b is not None), None)
         if ref is None:
             return False
         drop = ref[3] - bbox[3]
         if drop <= self.cfg.height_drop * ref[3]:
             return False
-        top, bottom = abs(bbox[1] - ref[1]), abs(bbox[1] + bbox[3] - ref[1] - ref[3])
-        return min(top, bottom) < RECEDE_TOP * drop
+        return abs(bbox[1] - ref[1]) < RECEDE_TOP * drop
 
     def _horizon(self) -> tuple[float, float] | None:
         """The camera's horizon row y_h and height c (body heights) from the whole boxes

@@ -647,9 +647,7 @@ def test_a_walker_coming_in_at_the_side_is_placed_on_the_ground_at_once():
                         assert abs(np.degrees(theta) - 90.0) < 25.0
             flips[cut_width] = _flipped(space, np.stack(pose)[after], x[after]).mean()
         assert confs[TrackerConfig().cut_width] > 0.5 and confs[0.0] == 0.0
-        # (cut_width 0: the fit waits for 5 whole boxes, 0.71 of those 7 frames flipped;
-        # 1.0 while the fit also counted the window's unplaced rows before the first one)
-        assert flips[TrackerConfig().cut_width] <= 0.15 and flips[0.0] >= 0.5
+        assert flips[TrackerConfig().cut_width] <= 0.15 and flips[0.0] >= 0.8
 
 
 def test_boxes_that_are_not_the_persons_height_place_nobody():
