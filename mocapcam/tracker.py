@@ -145,27 +145,19 @@ class TrackerConfig:
     twin by more than this (log-odds; hysteresis against flip-flopping on sideways walks).
     fixed_lag: frames of delay of the fixed-lag smoother (`fixed_lag()`, the per-frame
     output for live streams; at least travel_window // 2; 0: the smoother's forward pass
-    runs only in smooth(), at the end). turn_kappa (with a pose space): von Mises
-    concentration of the heading's change from frame to frame in the smoother's transition
-    (turn_kappa (cos dh - 1): 0.3 for 10 degrees, 6 for 45, 40 for a half turn at 20): the
-    observation's modes hedge the pelvis's horizontal axis (its 6-D column at a norm of
-    0.3-0.5 in the top mode on every direction suite), where a small step of the pose
-    vector turns the heading by 180 degrees at a cost of a few units of the dynamics'
-    Gaussian, so a path could switch branch through a turned particle in one frame and keep
-    the wrong branch before the switch against the travel evidence (running suite, seeds
-    0-3: fixed-lag / smoothed flips 3.6 -> 2.8%); 0 disables it. split_legs (with a pose
-    space): the "mode" outputs (pose_from and smooth_output) average only the particles
-    whose leg order (which foot is ahead along the pelvis's forward axis, `leg_order`) is
-    the heavier one in their density component: one component's particles hold both orders
-    in about half the walking frames, and their mean puts the feet together (issue 10:
-    tracker stride 0.50 of the truth's, below the top mode's 0.54, main direction suite).
-    Off by default: it brings the stride to the top mode's (0.50 -> 0.54) but adds joint
-    jumps > 200 mm (main suite, seeds 0-3: tracker 59 -> 71, smoothed 39 -> 54) and ~0.28
-    ms/frame of forward kinematics; the smoothed track's continuity is what exports show.
-    leg_switch: the causal output's leg order changes only when the other order holds more
-    than this share of the top mode's particle weight (0.5: the heavier order every frame;
-    hysteresis against jumps between a left- and a right-foot-ahead stride when the weight
-    is split). seed: default seed.
+    runs only in smooth(), at the end). split_legs (with a pose space): the "mode" outputs
+    (pose_from and smooth_output) average only the particles whose leg order (which foot
+    is ahead along the pelvis's forward axis, `leg_order`) is the heavier one in
+    their density component: one component's particles hold both orders in about half the
+    walking frames, and their mean puts the feet together (issue 10: tracker stride 0.50
+    of the truth's, below the top mode's 0.54, main direction suite). Off by default: it
+    brings the stride to the top mode's (0.50 -> 0.54) but adds joint jumps > 200 mm (main
+    suite, seeds 0-3: tracker 59 -> 71, smoothed 39 -> 54) and ~0.28 ms/frame of forward
+    kinematics; the smoothed track's continuity is what exports show. leg_switch: the
+    causal output's leg order changes only when the other order holds more than this
+    share of the top mode's particle weight (0.5: the heavier order every frame;
+    hysteresis against jumps between a left- and a right-foot-ahead stride when the
+    weight is split). seed: default seed.
     """
 
     n_particles: int = 200
@@ -201,7 +193,6 @@ class TrackerConfig:
     width_cue: float = 1.0
     head_row_min: float = 0.2
     fixed_lag: int = 30
-    turn_kappa: float = 20.0
     split_legs: bool = False
     leg_switch: float = 0.7
     seed: int = 0
@@ -235,7 +226,6 @@ class TrackerConfig:
         "width_cue": Interval(0.0, 1.0),
         "head_row_min": Interval(0.0, 10.0),
         "fixed_lag": Interval(0, 100_000),
-        "turn_kappa": Interval(0.0, 1000.0),
         "leg_switch": Interval(0.5, 1.0, "left"),
         "seed": Interval(0, 2**63 - 1),
     }
@@ -789,10 +779,6 @@ def _travel_fit_numpy(
     return float(np.arctan2(v[0], v[1])), speed2 / (speed2 + speed0**2 + 4.0 * se2)
 
 
-#: A box lower by more than height_drop whose top row moved by at least this share of the
-#: drop is a person receding, not a mask that lost the feet (`_lost_feet`).
-RECEDE_TOP = 0.1
-
 #: the frame rate at which TrackerConfig.travel_window is given
 TRAVEL_FPS = 30.0
 
@@ -806,26 +792,11 @@ def travel_frames(window: int, fps: float) -> int:
     return n if n % 2 else n + 1
 
 
-def _placed_span(ground: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The rows of a window of ground positions (W, 2) from its first to its last placed
-    (finite) row (a view; empty when none is placed). The fit needs half of its window's
-    rows placed: rows before the first placed one (the frames of a pass whose boxes were
-    cut by the image border or taller than the person, e.g. a runner leaving from near the
-    camera) would raise that bar without adding anything."""
-    ok = np.isfinite(ground[:, 0])
-    if not ok.any():
-        return ground[:0]
-    idx = np.flatnonzero(ok)
-    return ground[idx[0] : idx[-1] + 1]
-
-
 def travel_direction(
     ground: NDArray[np.float64], fps: float, cfg: TrackerConfig
 ) -> tuple[float, float]:
     """The latest travel direction from the recent ground positions (W, 2): (radians in the
-    heading convention of PoseSpace.heading, confidence in [0, 1)); fitted on the rows from
-    the first placed one on (`_placed_span`)."""
-    ground = _placed_span(ground)
+    heading convention of PoseSpace.heading, confidence in [0, 1))."""
     if len(ground) < 3:
         return 0.0, 0.0
     return _travel_fit(ground, fps, cfg.travel_speed)
@@ -1021,20 +992,18 @@ class _Window:
 class _Forward:
     """The smoother's forward (max-product) pass over the current segment: its frames,
     back-pointers (one (C,) array per frame after the first), the scores delta (C,) of the
-    latest frame's candidates cand (C, order, P) and their headings (with a pose space)."""
+    latest frame's candidates cand (C, order, P)."""
 
     frames: deque[int] = field(default_factory=deque)
     back: deque[NDArray[np.int16]] = field(default_factory=deque)
     delta: NDArray[np.float64] | None = None
     cand: NDArray[np.float64] | None = None
-    heading: NDArray[np.float64] | None = None  # the candidates' headings (C,), with twins
 
     def reset(self) -> None:
         self.frames, self.back, self.delta, self.cand = deque(), deque(), None, None
-        self.heading = None
 
     def copy(self) -> _Forward:
-        return _Forward(deque(self.frames), deque(self.back), self.delta, self.cand, self.heading)
+        return _Forward(deque(self.frames), deque(self.back), self.delta, self.cand)
 
 
 class CondensationTracker:
@@ -1096,8 +1065,6 @@ class CondensationTracker:
         self._stored: deque[int] = deque()  # frame numbers whose records hold particles
         self._ground = _Window(self.cfg.travel_window)  # the last ground positions
         self._heights: deque[int] = deque(maxlen=3)  # the last box heights (pixels)
-        #: the boxes of the last 3 frames that placed the person (None for the others)
-        self._placed: deque[tuple[int, int, int, int] | None] = deque(maxlen=3)
         #: depths of the last frames' bottom-cut boxes (NaN for others): _depth_travel;
         #: from the head row (bottom_cut_depth) and from the width (bottom_cut_width_depth)
         self._depth: deque[float] = deque(maxlen=self.cfg.travel_window)
@@ -1170,8 +1137,9 @@ class CondensationTracker:
 
     def _observe_ground(self, silhouette: Silhouette | None) -> NDArray[np.float64]:
         """The person's ground-plane position from the silhouette, kept for the travel
-        direction (see :func:`ground_position`); NaN when unusable, also when the mask
-        lost the feet or the legs (`_lost_feet`: a false step away from the camera), and for a
+        direction (see :func:`ground_position`); NaN when unusable, also when the box is
+        more than height_drop lower than the highest of the last 3 frames' boxes (feet or
+        legs lost by the mask: a false step towards or away from the camera), and for a
         box cut at the side that follows none or is more than height_drop higher than the
         lowest of the last 3 (a person coming in at the side shows a hand or a shoulder
         first: the height grows as the body comes in, a false step towards the camera)."""
@@ -1179,7 +1147,6 @@ class CondensationTracker:
         g = _ground(box, self.cfg.focal_fov_deg, self.cfg.cut_width)
         if box is None:
             self._heights.clear()
-            self._placed.clear()
             self._travel_seen = False  # the next pass starts
             # ... and its travel direction is not fitted on where the last one walked
             self._ground.clear()
@@ -1187,12 +1154,11 @@ class CondensationTracker:
             self._width_depth.clear()
         else:
             h, last, drop = silhouette.bbox[3], self._heights, self.cfg.height_drop
-            if self._lost_feet(silhouette.bbox):
+            if last and h < (1 - drop) * max(last):
                 g = np.full(2, np.nan)  # the mask lost the feet: not the person's height
             elif (box[6] or box[7]) and (not last or h > (1 + drop) * min(last)):
                 g = np.full(2, np.nan)  # coming in at the side: not all of the height yet
             last.append(h)
-        self._placed.append(silhouette.bbox if box is not None and math.isfinite(g[0]) else None)
         self._ground.append(g)
         if (self.cfg.depth_cue > 0 or self.cfg.width_cue > 0) and math.isfinite(g[0]):
             # a whole person standing on the ground: the horizon (the head-row cue needs
@@ -1205,24 +1171,6 @@ class CondensationTracker:
         if self.cfg.width_cue > 0:
             self._width_depth.append(_cut_width_depth(box, self.cfg.focal_fov_deg))
         return g
-
-    def _lost_feet(self, bbox: tuple[int, int, int, int]) -> bool:
-        """A box more than height_drop lower than the last box of the last 3 frames that
-        placed the person, unless its top row moved too (by RECEDE_TOP of the drop or more):
-        the mask lost the feet or the legs (the top stays where it was, the bottom rises).
-        A person receding shrinks towards the horizon from both ends (the top row moves by
-        |1 - c| of the drop, c the camera height in body heights: 0.25-0.35 on the direction
-        suites' cameras). Against the last placed box, not the highest of the last 3 boxes
-        as before: a runner leaving from near the camera shrinks by 4-5% a frame, over 12%
-        in 3 frames, and every one of those boxes was dropped (running suite, run-away-70:
-        no travel direction for the pass's first 11 frames)."""
-        ref = next((b for b in reversed(self._placed) if b is not None), None)
-        if ref is None:
-            return False
-        drop = ref[3] - bbox[3]
-        if drop <= self.cfg.height_drop * ref[3]:
-            return False
-        return abs(bbox[1] - ref[1]) < RECEDE_TOP * drop
 
     def _horizon(self) -> tuple[float, float] | None:
         """The camera's horizon row y_h and height c (body heights) from the whole boxes
@@ -1912,14 +1860,13 @@ class CondensationTracker:
             return
         theta, conf = self._travel_at(f)
         cand, em = self._candidates(rec, theta, conf)
-        heading = self._candidate_headings(rec, cand.shape[0])
         if fwd.frames:
-            arg, fwd.delta = self._max_product(fwd.cand, cand, fwd.delta, em, fwd.heading, heading)  # type: ignore[arg-type]
+            arg, fwd.delta = self._max_product(fwd.cand, cand, fwd.delta, em)  # type: ignore[arg-type]
             fwd.back.append(arg.astype(np.int16))
         else:
             fwd.delta = em
         fwd.frames.append(f)
-        fwd.cand, fwd.heading = cand, heading
+        fwd.cand = cand
         limit = max(self.cfg.history_frames, 1)
         while len(fwd.frames) > limit:  # bounded: the oldest frames keep their lagged pose
             fwd.frames.popleft()
@@ -2010,7 +1957,7 @@ class CondensationTracker:
                 if t == f + half:
                     return tc
         ground = np.stack([r.ground for r in self._records[lo:hi]])
-        return travel_direction(ground, self.dynamics.fps, self.cfg)
+        return _travel_fit(ground, self.dynamics.fps, self.cfg.travel_speed)
 
     def _backtrack(self, fwd: _Forward, out: NDArray[np.float64] | None) -> None:
         """Write the MAP path of the segment in fwd into out (or into self._final)."""
@@ -2038,51 +1985,23 @@ class CondensationTracker:
         pose = self._smoothed_pose(self._records[f], j)
         return self._records[f].pose.copy() if pose is None else pose
 
-    def _candidate_headings(self, rec: TrackRecord, n: int) -> NDArray[np.float64] | None:
-        """The headings (C,) of a frame's n smoother candidates (the stored particles', then
-        their twins', pi - h) when the smoother weighs heading changes (turn_kappa > 0 and
-        twins), else None."""
-        if self.cfg.turn_kappa == 0 or rec.heading is None or not self.resolves_twins:
-            return None
-        h = rec.heading.astype(np.float64)
-        return np.concatenate([h, np.pi - h]) if n == 2 * h.shape[0] else None
-
     def _max_product(
         self,
         prev: NDArray[np.float64],
         cur: NDArray[np.float64],
         delta: NDArray[np.float64],
         em: NDArray[np.float64],
-        h_prev: NDArray[np.float64] | None = None,
-        h_cur: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
         """One max-product step from the previous candidates prev (C', order, P) with scores
         delta (C',) to the current ones cur (C, order, P) with emissions em (C,): the best
         predecessor of each (C,) and the new scores (C,). The transition of
-        _smooth_transition (mirror-symmetric with twins), with both candidates' headings
-        (h_prev, h_cur) the heading-change term turn_kappa (cos(h_i - h_j) - 1), and the
-        arg-max in one compiled call (kernels.max_product, max_product_turn);
-        `_max_product_numpy` is the NumPy formulation."""
+        _smooth_transition (mirror-symmetric with twins) and the arg-max in one compiled
+        call (kernels.max_product); `_max_product_numpy` is the NumPy formulation."""
         dyn = self.dynamics
         mirrored = not (
             not self.resolves_twins or prev.shape[0] % 2 or cur.shape[0] != prev.shape[0]
         )
         mu = dyn.mean(prev[: prev.shape[0] // 2] if mirrored else prev)
-        if h_prev is not None and h_cur is not None and self.cfg.turn_kappa > 0:
-            return kernels.max_product_turn(
-                mu,
-                _c(cur[:, 0]),
-                dyn._dinv,
-                dyn._u,
-                dyn._logdet,
-                float(self.cfg.smooth_noise_scale),
-                delta,
-                em,
-                mirrored,
-                _c(h_prev),
-                _c(h_cur),
-                float(self.cfg.turn_kappa),
-            )
         return kernels.max_product(
             mu,
             _c(cur[:, 0]),
@@ -2101,13 +2020,9 @@ class CondensationTracker:
         cur: NDArray[np.float64],
         delta: NDArray[np.float64],
         em: NDArray[np.float64],
-        h_prev: NDArray[np.float64] | None = None,
-        h_cur: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
         """`_max_product` by NumPy array operations: the reference formulation."""
         score = delta[:, None] + self._smooth_transition(prev, cur, self.cfg.smooth_noise_scale)
-        if h_prev is not None and h_cur is not None and self.cfg.turn_kappa > 0:
-            score = score + self.cfg.turn_kappa * (np.cos(h_prev[:, None] - h_cur[None, :]) - 1.0)
         arg = np.argmax(score, axis=0)
         return arg, score[arg, np.arange(score.shape[1])] + em
 
