@@ -360,6 +360,11 @@ class Dynamics:
         self._logdet = float(np.sum(np.log(d)) + logdet_core)
         self._noise_var = np.sum(lf**2, axis=1) + d
         self._noise_var.flags.writeable = False
+        # mean_f32's coefficients (A and B side by side, (P, order P), float32), centre
+        # (the training poses' mean, each time slice) and offset c + (A + B) centre
+        self._coefs32 = np.ascontiguousarray(np.concatenate(list(self.coefs_), axis=1), np.float32)
+        self._centre32 = np.tile(self.pose_mean_, self.coefs_.shape[0])
+        self._offset32 = self.offset_ + self.coefs_.sum(axis=0) @ self.pose_mean_
         # log_pose_prior's kernel arguments: the prior as a one-component mixture
         self._prior_args = (
             np.array(self.pose_mean_[None], dtype=np.float64),
@@ -402,6 +407,31 @@ class Dynamics:
         out += self.offset_
         if self.order == 2:
             out += s[:, 1] @ self.coefs_[1].T
+        return out
+
+    def mean_f32(
+        self, states: NDArray[np.float64], out: NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
+        """:meth:`mean` with the products in float32 (one compiled call,
+        kernels.ar_mean_f32): the tracker's per-frame predictions (~100, ~8 and ~16-32
+        rows, P ~ 96), where OpenBLAS's float64 products cost ~1.5x (~3x for 8 rows).
+        The products are of the states' offsets from the training poses' mean (A (x - m)
+        + (c + A m), the latter in float64), so the float32 error scales with |x - m|: on
+        the tracker's particles (main/turning) at most 3.4e-7, 1.5e-5 of the noise's
+        standard deviation in any coordinate. Not bit for bit with :meth:`mean`; into out
+        (N, P) when given."""
+        s = self._check_states(states)
+        n = s.shape[0]
+        if out is None or not (out.flags.c_contiguous and out.dtype == np.float64):
+            res = np.empty((n, self.dim))
+            if out is None:
+                out = res
+        else:
+            res = out
+        x = kernels.arg(s.reshape(n, self.order * self.dim), np.float64)
+        kernels.ar_mean_f32(x, self._centre32, self._coefs32, self._offset32, res)
+        if res is not out:
+            out[...] = res
         return out
 
     def sample_noise(self, n: int, rng: np.random.Generator) -> NDArray[np.float64]:

@@ -2199,3 +2199,56 @@ def pcg64_draws_at(addr, n_u, out, pop, n_choice, n_u2, out2, ki, wi, fi):  # pr
     st[0], st[1] = lo, hi
     hdr[1] = has | (buf << np.uint64(32))
     return u, where, u2
+
+
+@njit(
+    "void(float64[:, ::1], float64[::1], float32[:, ::1], float64[::1], float64[:, ::1])",
+    cache=True,
+    fastmath={"reassoc", "contract"},
+    nogil=True,
+    boundscheck=False,
+)
+def ar_mean_f32(x, m, a, c, out):  # pragma: no cover - compiled
+    """The dynamics' mean out = (x - m) a^T + c with the products in float32
+    (Dynamics.mean_f32): x (N, K) float64, the states' time slices laid end to end (K =
+    order P); m (K,) float64 the centre (x - m in float64, then rounded: the float32
+    error scales with |x - m|, not |x|); a (P, K) float32, the coefficients side by
+    side; c (P,) float64 (the offset plus the centre's product); out (N, P) float64. Each
+    output is a dot product of a's row with x's row, in float32 and reassociated (the
+    sums in vector lanes: fastmath reassoc/contract, this kernel only), four rows of x
+    per pass over a's row. The tracker's products are small (~100 x 96 x 96, 32 x 96 x
+    96, 8 x 96 x 96), where OpenBLAS's dgemm costs ~10 us a call beyond its ~25
+    GFlop/s; this takes ~2/3 of its time for 100 rows, ~1/3 for 8. The float32 sums'
+    error is ~1e-7 of |a| |x - m|."""
+    n, k = x.shape
+    p = a.shape[0]
+    xs = np.empty((n, k), np.float32)
+    for i in range(n):
+        for j in range(k):
+            xs[i, j] = np.float32(x[i, j] - m[j])
+    i = 0
+    while i + 4 <= n:
+        x0, x1, x2, x3 = xs[i], xs[i + 1], xs[i + 2], xs[i + 3]
+        for j in range(p):
+            r = a[j]
+            s0 = s1 = s2 = s3 = np.float32(0.0)
+            for q in range(k):
+                rq = r[q]
+                s0 += rq * x0[q]
+                s1 += rq * x1[q]
+                s2 += rq * x2[q]
+                s3 += rq * x3[q]
+            out[i, j] = c[j] + s0
+            out[i + 1, j] = c[j] + s1
+            out[i + 2, j] = c[j] + s2
+            out[i + 3, j] = c[j] + s3
+        i += 4
+    while i < n:
+        x0 = xs[i]
+        for j in range(p):
+            r = a[j]
+            s0 = np.float32(0.0)
+            for q in range(k):
+                s0 += r[q] * x0[q]
+            out[i, j] = c[j] + s0
+        i += 1

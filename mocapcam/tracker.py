@@ -1311,7 +1311,7 @@ class CondensationTracker:
         # (U, P), one row per distinct particle, into the kept buffer's first rows (the
         # heading jumps' means follow them there)
         u = self._distinct.shape[0]  # type: ignore[union-attr]
-        prior_mean = dyn.mean(self._distinct, out=self._means[:u])
+        prior_mean = dyn.mean_f32(self._distinct, out=self._means[:u])
         prev, means, rows, jump = self._heading_jumps(prior_mean)
         m = round(cfg.reinit_fraction * n)
         if cfg.proposal == "optimal":
@@ -1399,9 +1399,9 @@ class CondensationTracker:
         u, j = prior_mean.shape[0], jump.size
         if prior_mean.base is self._means and u + j <= self._means.shape[0]:
             means = self._means[: u + j]  # prior_mean is its first u rows
-            self.dynamics.mean(turned, out=self._means[u : u + j])
+            self.dynamics.mean_f32(turned, out=self._means[u : u + j])
         else:
-            means = np.concatenate([prior_mean, self.dynamics.mean(turned)])
+            means = np.concatenate([prior_mean, self.dynamics.mean_f32(turned)])
         rows = parents.copy()  # type: ignore[union-attr]
         rows[jump] = prior_mean.shape[0] + np.arange(jump.size)
         return prev, means, rows, jump
@@ -2001,7 +2001,7 @@ class CondensationTracker:
         mirrored = not (
             not self.resolves_twins or prev.shape[0] % 2 or cur.shape[0] != prev.shape[0]
         )
-        mu = dyn.mean(prev[: prev.shape[0] // 2] if mirrored else prev)
+        mu = dyn.mean_f32(prev[: prev.shape[0] // 2] if mirrored else prev)
         return kernels.max_product(
             mu,
             _c(cur[:, 0]),

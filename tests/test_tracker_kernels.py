@@ -8,6 +8,8 @@ import pytest
 
 from mocapcam import kernels
 from mocapcam.containers import PoseDensity
+from mocapcam.dynamics import Dynamics
+from mocapcam.errors import ShapeError
 from mocapcam.numerics import diag_gauss_logpdf
 from mocapcam.tracker import (
     _TABLES,
@@ -179,3 +181,32 @@ def test_proposal_draws_other_bit_generators_use_numpy():
     assert np.array_equal(u, ref.random(6)) and np.array_equal(out, ref.standard_normal((3, 4)))
     assert np.array_equal(where, ref.choice(50, 4, replace=False))
     assert np.array_equal(u2, ref.random(2)) and np.array_equal(f, ref.standard_normal((2, 4)))
+
+
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("rows", [0, 1, 3, 4, 5, 9])
+def test_mean_f32_equals_mean_to_float32_rounding(order, rows):
+    """Dynamics.mean_f32 (kernels.ar_mean_f32: float32 products of the states' offsets from
+    the pose mean) against the float64 mean, blocks of four rows and the remainder, into a
+    strided out too; its error scales with |x - pose_mean|, not |x|."""
+    rng = np.random.default_rng(order * 10 + rows)
+    p = 13
+    coefs = rng.normal(size=(order, p, p)) / p
+    pose_mean = rng.normal(size=p) * 50.0  # far from 0: the centring keeps the error small
+    dyn = Dynamics(
+        coefs, rng.normal(size=p), rng.normal(size=(p, 2)) * 0.1, np.full(p, 0.01), 30.0,
+        pose_mean=pose_mean,
+    )  # fmt: skip
+    states = pose_mean + rng.normal(size=(rows, order, p))
+    ref = dyn.mean(states)
+    got = dyn.mean_f32(states)
+    assert got.shape == ref.shape == (rows, p) and got.dtype == np.float64
+    bound = 1e-6 * (
+        np.abs(coefs).sum(axis=(0, 2)) * np.abs(states - pose_mean).max(initial=0.0) + 1
+    )
+    assert np.all(np.abs(got - ref) <= bound)
+    into = np.zeros((rows, 2 * p))[:, ::2]  # not C-contiguous: computed, then copied in
+    assert dyn.mean_f32(states, out=into) is into
+    assert np.array_equal(into, got)
+    with pytest.raises(ShapeError):
+        dyn.mean_f32(states[:, :, :-1])

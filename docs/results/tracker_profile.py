@@ -9,8 +9,8 @@ save_observations, see tracker_speed.md). Pinned to one core, BLAS on one thread
 per clip: the plain update's CPU ms/frame (time.thread_time, the best of 3 passes), then
 each wrapped method's and kernel's inclusive and self CPU us per tracked frame (one
 instrumented pass; the wrappers' own cost, ~1 us per call, is inside the parents' self
-time: the calls column says how many per frame; Dynamics.mean and the tracker's Generator
-draws are timed too).
+time: the calls column says how many per frame; Dynamics.mean / mean_f32 and the
+tracker's Generator draws are timed too).
 """
 
 from __future__ import annotations
@@ -159,9 +159,10 @@ def main(paths: list[str]) -> None:
         }
         saved_f = {f: getattr(trk, f) for f in FUNCS if hasattr(trk, f)}
         saved_k = trk.kernels
-        dyn_mean = trk.Dynamics.mean
+        dyn_mean, dyn_mean32 = trk.Dynamics.mean, trk.Dynamics.mean_f32
         try:
             trk.Dynamics.mean = _timed("Dynamics.mean", dyn_mean)
+            trk.Dynamics.mean_f32 = _timed("Dynamics.mean_f32", dyn_mean32)
             for m, f in saved.items():
                 setattr(trk.CondensationTracker, m, _timed(m, f))
             for m, f in saved_f.items():
@@ -173,7 +174,7 @@ def main(paths: list[str]) -> None:
             total, _ = _run(model, cfg, obs, timed_rng=True)
             trk.CondensationTracker.update = upd
         finally:
-            trk.Dynamics.mean = dyn_mean
+            trk.Dynamics.mean, trk.Dynamics.mean_f32 = dyn_mean, dyn_mean32
             for m, f in saved.items():
                 setattr(trk.CondensationTracker, m, f)
             for m, f in saved_f.items():
