@@ -401,9 +401,13 @@ def test_resampling_kernels_equal_numpy(model, clip):
         tracker._systematic(np.zeros(5), 10)
 
 
-def test_turn_and_smoother_steps_equal_numpy(model, clip):
+def test_turn_and_smoother_steps_equal_numpy(model, clip, monkeypatch):
     """The heading jump's turn, the smoother's candidates and its max-product step against
-    their NumPy formulations, on the tracker's own records of the clip."""
+    their NumPy formulations, on the tracker's own records of the clip. The max-product
+    step predicts with the dynamics' float32 means (`Dynamics.mean_f32`, error <= 3.4e-7
+    per coordinate): with float64 means in both it equals NumPy to 1e-8; as it runs, its
+    scores are within 1e-7 of NumPy's, relative, and each chosen predecessor's score is
+    the best within that."""
     cfg = load_config(None).tracker
     tracker = CondensationTracker(model.dynamics, cfg, seed=0, space=model.pose_space)
     for r in clip:
@@ -426,8 +430,17 @@ def test_turn_and_smoother_steps_equal_numpy(model, clip):
         if prev is not None:
             delta = rng.normal(0, 50, prev.shape[0])
             for p, c in ((prev, cand), (prev[:-1], cand)):  # twin-mirrored, plain
-                a, da = tracker._max_product(p, c, delta[: len(p)], em)
                 b, db = tracker._max_product_numpy(p, c, delta[: len(p)], em)
+                a32, da32 = tracker._max_product(p, c, delta[: len(p)], em)
+                assert np.allclose(da32, db, rtol=1e-7, atol=0)
+                score = delta[: len(p), None] + tracker._smooth_transition(
+                    p, c, tracker.cfg.smooth_noise_scale
+                )
+                chosen = score[a32, np.arange(len(c))]
+                assert np.all(chosen >= score.max(axis=0) - 1e-7 * np.abs(score.max(axis=0)))
+                with monkeypatch.context() as m:
+                    m.setattr(tracker.dynamics, "mean_f32", tracker.dynamics.mean)
+                    a, da = tracker._max_product(p, c, delta[: len(p)], em)
                 assert np.array_equal(a, b)
                 assert np.allclose(da, db, rtol=1e-12, atol=1e-8)
         prev = cand
