@@ -114,6 +114,16 @@ class BackgroundConfig:
     #: (a coat's lit patch, a trouser leg on a floor of its grey) is found when the rest of
     #: the person is, while noise alone never starts a blob. 0 = one threshold.
     weak_ratio: float = 0.5
+    #: Weak pixels that are a faint shadow do not join: darker than the background in every
+    #: channel by a ratio in [weak_shadow_ratio, 1), with its chromaticity (the three ratios
+    #: within `shadow_chroma` of their mean). A soft shadow the person casts on the wall
+    #: beside them (lit from the front, ~5% darker: under the strong threshold, over the
+    #: weak one) otherwise grows out of the body as a block down to the floor line (the
+    #: shared real clip, most frames). Only regions that show the wall's texture through
+    #: them (`_faint_drop`): over a plain wall a faint region may be clothing of its hue, and
+    #: stays. 0 = off. (Decided on the shared real clip, whose block wall shows it; the
+    #: condition suite's masks stay within 0.006 IoU, the direction suites' within noise.)
+    weak_shadow_ratio: float = 0.85
     #: KNN: squared distance threshold of a background match.
     dist2_threshold: float = 400.0
     #: OpenCV's own shadow detector (marks 127, removed from the foreground). Off: it calls
@@ -246,6 +256,7 @@ class BackgroundConfig:
         "min_difference": Interval(0.0, 255.0),
         "max_difference": Interval("min_difference", 255.0),
         "weak_ratio": Interval(0.0, 1.0),
+        "weak_shadow_ratio": Interval(0.0, 1.0),
         "dist2_threshold": Interval(0.0, None, "neither"),
         "shadow_threshold": Interval(0.0, 1.0, "neither"),
         "shadow_min_ratio": Interval(0.0, 1.0, "neither"),
@@ -612,6 +623,104 @@ def _hysteresis(fg, diff, thresh, y0, x0, h, w, ratio):  # pragma: no cover - co
             m = a[x] | a[x + 1] | a[x + 2] | b[x] | b[x + 1] | b[x + 2] | c[x] | c[x + 1] | c[x + 2]
             o[x] = (m | np.uint8(f[x] > 0)) * np.uint8(255)
     return out
+
+
+@njit(**_NJIT)
+def _faint_drop(
+    diff, thresh, fg, img, bg, y0, x0, h, w, weak, lo_ratio, chroma, grad_min, tol, min_tex, keep
+):  # pragma: no cover - compiled
+    """`BackgroundSubtractor._faint_shadows_out` in one call on the (h, w) crop at (y0, x0):
+    (h, w) uint8, 1 where a weak-only pixel (diff over round(weak * thresh), not over
+    thresh, not fg) is a faint shadow: darker than bg in every channel by a ratio in
+    [lo_ratio, 1), the three within `chroma` of their mean, in an 8-connected region of
+    such pixels of which at least `min_tex` have background texture (|Sobel x| + |Sobel y|
+    of the channels' mean grey, times the ratio, >= grad_min) and at least `keep` of those
+    show it in the image (|grad I - ratio grad B| <= tol ratio grad B). img, bg: (H, 3W)
+    uint8 rows of the processing-scale frame and background; returns (mask, count)."""
+    H = diff.shape[0]
+    W = diff.shape[1]
+    cand = np.zeros((h + 2, w + 2), np.uint8)  # 1 candidate, 2 labelled; border 0
+    rat = np.zeros((h, w), np.float32)
+    n = 0
+    for y in range(h):
+        yy = y0 + y
+        for x in range(w):
+            xx = x0 + x
+            t = thresh[yy, xx]
+            d = diff[yy, xx]
+            if fg[yy, xx] != 0 or d > t or d <= min(int(np.rint(t * weak)), 255):
+                continue
+            r0 = (np.float32(img[yy, 3 * xx]) + 1) / (np.float32(bg[yy, 3 * xx]) + 1)
+            r1 = (np.float32(img[yy, 3 * xx + 1]) + 1) / (np.float32(bg[yy, 3 * xx + 1]) + 1)
+            r2 = (np.float32(img[yy, 3 * xx + 2]) + 1) / (np.float32(bg[yy, 3 * xx + 2]) + 1)
+            hi = max(r0, r1, r2)
+            low = min(r0, r1, r2)
+            m = (r0 + r1 + r2) / 3
+            if hi < 1 and low >= lo_ratio and max(hi - m, m - low) <= chroma:
+                cand[y + 1, x + 1] = 1
+                rat[y, x] = m
+                n += 1
+    out = np.zeros((h, w), np.uint8)
+    if n == 0:
+        return out, 0
+    stack = np.empty(n, np.int64)
+    region = np.empty(n, np.int64)
+    dropped = 0
+    for y in range(h):
+        for x in range(w):
+            if cand[y + 1, x + 1] != 1:
+                continue
+            cand[y + 1, x + 1] = 2
+            top, size, tex, seen = 1, 0, 0, 0
+            stack[0] = y * w + x
+            while top:
+                top -= 1
+                q = stack[top]
+                region[size] = q
+                size += 1
+                qy, qx = q // w, q % w
+                # texture at (qy, qx): Sobel of the mean grey, image and background
+                yy, xx = y0 + qy, x0 + qx
+                gxi = gyi = gxb = gyb = np.float32(0)
+                for dy in range(-1, 2):
+                    v = min(max(yy + dy, 0), H - 1)
+                    for dx in range(-1, 2):
+                        if dx == 0 and dy == 0:
+                            continue
+                        u = min(max(xx + dx, 0), W - 1)
+                        gi = (
+                            np.float32(
+                                np.int32(img[v, 3 * u]) + img[v, 3 * u + 1] + img[v, 3 * u + 2]
+                            )
+                            / 3
+                        )
+                        gb = (
+                            np.float32(np.int32(bg[v, 3 * u]) + bg[v, 3 * u + 1] + bg[v, 3 * u + 2])
+                            / 3
+                        )
+                        kx = dx * (2 - abs(dy))
+                        ky = dy * (2 - abs(dx))
+                        gxi += kx * gi
+                        gyi += ky * gi
+                        gxb += kx * gb
+                        gyb += ky * gb
+                gb_ = (abs(gxb) + abs(gyb)) * rat[qy, qx]
+                if gb_ >= grad_min:
+                    tex += 1
+                    if abs(abs(gxi) + abs(gyi) - gb_) <= tol * gb_:
+                        seen += 1
+                for dy in range(-1, 2):
+                    for dx in range(-1, 2):
+                        if cand[qy + 1 + dy, qx + 1 + dx] == 1:
+                            cand[qy + 1 + dy, qx + 1 + dx] = 2
+                            stack[top] = (qy + dy) * w + qx + dx
+                            top += 1
+            if tex >= min_tex and seen >= keep * tex:
+                for i in range(size):
+                    q = region[i]
+                    out[q // w, q % w] = 1
+                dropped += size
+    return out, dropped
 
 
 def _hysteresis_opencv(
@@ -2150,7 +2259,7 @@ class BackgroundSubtractor:
         x0, y0 = max(bx - pad, 0), max(by - pad, 0)
         roi = (slice(y0, min(by + bh_ + pad, h)), slice(x0, min(bx + bw_ + pad, w)))
         if self._gauss is not None and c.weak_ratio > 0:
-            fg = self._hysteresis(fg, roi)
+            fg = self._hysteresis(fg, roi, small)
         else:
             fg = fg[roi]
         if self._close is not None:
@@ -2260,7 +2369,12 @@ class BackgroundSubtractor:
             return person.copy()
         return cv2.subtract(person, drop)
 
-    def _hysteresis(self, fg: NDArray[np.uint8], roi: tuple[slice, slice]) -> NDArray[np.uint8]:
+    def _hysteresis(
+        self,
+        fg: NDArray[np.uint8],
+        roi: tuple[slice, slice],
+        small: NDArray[np.uint8] | None = None,
+    ) -> NDArray[np.uint8]:
         """Grow the (opened) foreground crop into the weak pixels connected to it.
 
         fg: (H, W) uint8 0/255, the opened foreground of the processing image; the `roi`
@@ -2274,9 +2388,12 @@ class BackgroundSubtractor:
         g = self._gauss
         assert g is not None and g._diff is not None and g._thresh is not None
         ys, xs = roi
+        diff = g._diff
+        if self.cfg.weak_shadow_ratio > 0 and small is not None:
+            diff = self._faint_shadows_out(fg, roi, small, diff, g._thresh)
         return _hysteresis(
             fg,
-            g._diff,
+            diff,
             g._thresh,
             ys.start,
             xs.start,
@@ -2284,6 +2401,57 @@ class BackgroundSubtractor:
             xs.stop - xs.start,
             self.cfg.weak_ratio,
         )
+
+    #: texture evidence of a faint shadow: background gradient (|Sobel x| + |Sobel y| of the
+    #: grey) at least this, the image's within this fraction of it times the darkening,
+    #: on at least `_FAINT_MIN_TEXTURED` pixels of a region and `_FAINT_PRESERVED` of them
+    _FAINT_GRAD = 24.0
+    _FAINT_TOL = 0.5
+    _FAINT_MIN_TEXTURED = 6
+    _FAINT_PRESERVED = 0.6
+
+    def _faint_shadows_out(
+        self,
+        fg: NDArray[np.uint8],
+        roi: tuple[slice, slice],
+        small: NDArray[np.uint8],
+        diff: NDArray[np.uint8],
+        thresh: NDArray[np.uint8],
+    ) -> NDArray[np.uint8]:
+        """diff with the faint shadows' weak pixels set to 0 (`weak_shadow_ratio`, one
+        compiled call: `_faint_drop`): the weak-only pixels of the crop (over the weak
+        threshold, not over the strong one, not foreground) darker than the background in
+        every channel by a ratio in [weak_shadow_ratio, 1) with its chromaticity, in regions
+        (8-connected) that show the background's texture through them darkened by their
+        ratio (`_FAINT_*`). A shadow keeps the wall's texture, clothing of the wall's hue
+        covers it, and a region over a plain background shows neither and stays a
+        candidate for the person (clothing of the wall's colour)."""
+        c = self.cfg
+        ys, xs = roi
+        h = small.shape[0]
+        drop, n = _faint_drop(
+            diff,
+            thresh,
+            fg,
+            small.reshape(h, -1),
+            self._background().reshape(h, -1),
+            ys.start or 0,
+            xs.start or 0,
+            ys.stop - (ys.start or 0),
+            xs.stop - (xs.start or 0),
+            c.weak_ratio,
+            c.weak_shadow_ratio,
+            c.shadow_chroma,
+            self._FAINT_GRAD,
+            self._FAINT_TOL,
+            self._FAINT_MIN_TEXTURED,
+            self._FAINT_PRESERVED,
+        )
+        if not n:
+            return diff
+        out = diff.copy()
+        out[roi][drop > 0] = 0
+        return out
 
     def _remove_shadows(
         self, fg: NDArray[np.uint8], small: NDArray[np.uint8], roi: tuple[slice, slice]
