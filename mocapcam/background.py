@@ -121,8 +121,9 @@ class BackgroundConfig:
     #: weak one) otherwise grows out of the body as a block down to the floor line (the
     #: shared real clip, most frames). Only regions that show the wall's texture through
     #: them (`_faint_drop`): over a plain wall a faint region may be clothing of its hue, and
-    #: stays. 0 = off. (Decided on the shared real clip, whose block wall shows it; the
-    #: condition suite's masks stay within 0.006 IoU, the direction suites' within noise.)
+    #: stays. 0 = off. (Decided on the shared real clip, whose block wall shows it:
+    #: docs/results/wall_shadow.txt; no region of the condition or direction suites'
+    #: renders passes the texture test, so their masks are unchanged.)
     weak_shadow_ratio: float = 0.85
     #: KNN: squared distance threshold of a background match.
     dist2_threshold: float = 400.0
@@ -631,12 +632,13 @@ def _faint_drop(
 ):  # pragma: no cover - compiled
     """`BackgroundSubtractor._faint_shadows_out` in one call on the (h, w) crop at (y0, x0):
     (h, w) uint8, 1 where a weak-only pixel (diff over round(weak * thresh), not over
-    thresh, not fg) is a faint shadow: darker than bg in every channel by a ratio in
-    [lo_ratio, 1), the three within `chroma` of their mean, in an 8-connected region of
-    such pixels of which at least `min_tex` have background texture (|Sobel x| + |Sobel y|
-    of the channels' mean grey, times the ratio, >= grad_min) and at least `keep` of those
-    show it in the image (|grad I - ratio grad B| <= tol ratio grad B). img, bg: (H, 3W)
-    uint8 rows of the processing-scale frame and background; returns (mask, count)."""
+    thresh, not fg, no fg within 2 pixels: not the person's blurred rim) is a faint
+    shadow: darker than bg in every channel by a ratio in [lo_ratio, 1), the three within
+    `chroma` of their mean, in an 8-connected region of such pixels of which at least
+    `min_tex` have background texture (|Sobel x| + |Sobel y| of the channels' mean grey,
+    times the ratio, >= grad_min) and at least `keep` of those show it in the image
+    (|grad I - ratio grad B| <= tol ratio grad B). img, bg: (H, 3W) uint8 rows of the
+    processing-scale frame and background; returns (mask, count)."""
     H = diff.shape[0]
     W = diff.shape[1]
     cand = np.zeros((h + 2, w + 2), np.uint8)  # 1 candidate, 2 labelled; border 0
@@ -657,6 +659,15 @@ def _faint_drop(
             low = min(r0, r1, r2)
             m = (r0 + r1 + r2) / 3
             if hi < 1 and low >= lo_ratio and max(hi - m, m - low) <= chroma:
+                # not the person's blurred rim: no foreground within 2 pixels (the rim
+                # would join the shadow to the outline and decide them together)
+                near = False
+                for v in range(max(yy - 2, 0), min(yy + 3, H)):
+                    for u in range(max(xx - 2, 0), min(xx + 3, W)):
+                        if fg[v, u] != 0:
+                            near = True
+                if near:
+                    continue
                 cand[y + 1, x + 1] = 1
                 rat[y, x] = m
                 n += 1
@@ -2404,10 +2415,13 @@ class BackgroundSubtractor:
 
     #: texture evidence of a faint shadow: background gradient (|Sobel x| + |Sobel y| of the
     #: grey) at least this, the image's within this fraction of it times the darkening,
-    #: on at least `_FAINT_MIN_TEXTURED` pixels of a region and `_FAINT_PRESERVED` of them
+    #: on at least `_FAINT_MIN_TEXTURED` pixels of a region and `_FAINT_PRESERVED` of them.
+    #: 12 pixels, not 6: with 6, small regions near the threshold flip with the decoder's
+    #: rounding (the shared clip's masks from the YUV planes against the BGR frames' min
+    #: IoU 0.835; 0.868 with 12, 0.883 without the rule)
     _FAINT_GRAD = 24.0
     _FAINT_TOL = 0.5
-    _FAINT_MIN_TEXTURED = 6
+    _FAINT_MIN_TEXTURED = 12
     _FAINT_PRESERVED = 0.6
 
     def _faint_shadows_out(
