@@ -32,7 +32,7 @@ def landmarks(video: str, out: str) -> None:
 
     cap = cv2.VideoCapture(video)
     pose = mp.solutions.pose.Pose(static_image_mode=False, model_complexity=1)
-    world, ok = [], []
+    world, image, ok = [], [], []
     while True:
         r, img = cap.read()
         if not r:
@@ -41,7 +41,14 @@ def landmarks(video: str, out: str) -> None:
         ok.append(res.pose_world_landmarks is not None)
         lm = res.pose_world_landmarks.landmark if ok[-1] else None
         world.append(np.array([[p.x, p.y, p.z] for p in lm]) if lm else np.full((33, 3), np.nan))
-    np.savez(out, ok=np.array(ok), world=np.array(world))
+        li = res.pose_landmarks.landmark if res.pose_landmarks is not None else None
+        h, w = img.shape[:2]  # image landmarks in pixels, and their visibility
+        image.append(
+            np.array([[p.x * w, p.y * h, p.visibility] for p in li])
+            if li
+            else np.full((33, 3), np.nan)
+        )
+    np.savez(out, ok=np.array(ok), world=np.array(world), image=np.array(image))
     print(f"{out}: {len(ok)} frames, a pose in {int(np.sum(ok))}")
 
 
