@@ -2090,6 +2090,16 @@ def _uniforms(hi, lo, ih, il, n):  # pragma: no cover - compiled
 
 
 @njit(**_OPTS)
+def _next_uint32(hi, lo, ih, il, has, buf):  # pragma: no cover - compiled
+    """PCG64's next_uint32: the high half of the last 64-bit output when one is kept in
+    (has, buf), else the low half of a new one (its high half kept); (v, hi, lo, has, buf)."""
+    if has:
+        return buf, hi, lo, np.uint64(0), buf
+    r, hi, lo = _pcg64_next(hi, lo, ih, il)
+    return r & _M32, hi, lo, np.uint64(1), r >> np.uint64(32)
+
+
+@njit(**_OPTS)
 def _bounded(hi, lo, ih, il, has, buf, rng):  # pragma: no cover - compiled
     """NumPy's random_bounded_uint64(0, rng) for 0 < rng < 2^32 - 1 (Lemire's method on
     PCG64's next_uint32: the low half of a 64-bit output, its high half kept for the next
@@ -2097,21 +2107,13 @@ def _bounded(hi, lo, ih, il, has, buf, rng):  # pragma: no cover - compiled
     if rng == 0:
         return np.uint64(0), hi, lo, has, buf
     rng_excl = rng + np.uint64(1)
-    if has:
-        v, has = buf, np.uint64(0)
-    else:
-        r, hi, lo = _pcg64_next(hi, lo, ih, il)
-        v, has, buf = r & _M32, np.uint64(1), r >> np.uint64(32)
+    v, hi, lo, has, buf = _next_uint32(hi, lo, ih, il, has, buf)
     m = v * rng_excl
     leftover = m & _M32
     if leftover < rng_excl:
         threshold = (_M32 - rng) % rng_excl
         while leftover < threshold:
-            if has:
-                v, has = buf, np.uint64(0)
-            else:
-                r, hi, lo = _pcg64_next(hi, lo, ih, il)
-                v, has, buf = r & _M32, np.uint64(1), r >> np.uint64(32)
+            v, hi, lo, has, buf = _next_uint32(hi, lo, ih, il, has, buf)
             m = v * rng_excl
             leftover = m & _M32
     return m >> np.uint64(32), hi, lo, has, buf
