@@ -173,6 +173,16 @@ class BackgroundConfig:
     #: shadow to grow from).
     shadow_floor_rise: float = 0.12
     shadow_floor_seed: int = 50
+    #: The floor's reflection or contact shadow under the feet (a glossy floor mirrors the
+    #: shoes and trousers, attenuated): lies within the legs' reach, so the rules above keep
+    #: it. The bottom rows of the band whose pixels are nearly all (`_REFLECTION_SHARE`)
+    #: shadow candidates (conditions 1-2) are dropped, their candidates, when the median
+    #: ratio of those candidates exceeds the median ratio of the band's pixels above them
+    #: by at least this (the reflection is lighter than the legs it mirrors; a same-hue
+    #: trouser leg, also all candidates, has the ratio of the leg above it); the top 2 of
+    #: those rows stay (the soles at the contact row). 0 = off.
+    #: (Decided on the shared real clip: docs/results/floor_reflection.txt.)
+    shadow_reflection_margin: float = 0.15
     #: Divide each frame by its global brightness gain against the reference background
     #: (median ratio over a pixel grid) before the model sees it: slow lighting drift.
     gain_compensation: bool = True
@@ -271,6 +281,7 @@ class BackgroundConfig:
         "shadow_floor_ratio": Interval(0.0, 1.0),
         "shadow_floor_rise": Interval(0.0, 1.0),
         "shadow_floor_seed": Interval(0, 100_000),
+        "shadow_reflection_margin": Interval(0.0, 1.0),
         "prime_frames": Interval(0, 1000),
         "learning_rate": (Interval(None, 0.0, "neither"), Interval(0.0, 1.0)),  # < 0: auto
         "person_learning_factor": Interval(0.0, 1.0),
@@ -836,13 +847,89 @@ def _select(v, k):  # pragma: no cover - compiled
     return v[k]
 
 
+#: the rows of a floor reflection (`shadow_reflection_margin`): at least this share of
+#: their pixels are shadow candidates; the top `_REFLECTION_KEEP` of them stay (the soles
+#: and toes at the contact row: with 0 the clip's toe landmarks off the mask went 139 ->
+#: 152, with 2 they stay 139; docs/results/floor_reflection.txt)
+_REFLECTION_SHARE = 0.9
+_REFLECTION_KEEP = 2
+
+
+@njit(
+    "int64(uint8[:, ::1], uint8[:, ::1], float32[:, ::1], int64, int64, float64, float64)", **_NJIT
+)
+def _reflection(out, cand, rm, ys0, xs0, margin, share):  # pragma: no cover - compiled
+    """The floor's reflection under the feet out of out (in place; its NumPy formulation:
+    `BackgroundSubtractor._reflection_numpy`): cand, rm (hb, wb) the shadow candidates
+    (conditions 1-2) and ratios of the band's box at (ys0, xs0) of out, the box's row 0 the
+    band's top. The bottom rows of out in the box whose pixels are candidates for at least
+    `share` of them (rows without pixels pass), up to but not including row 0, are the
+    reflection when the lower median ratio of their candidates is at least `margin` over
+    the lower median ratio of out's pixels in the box's rows above them; their candidates
+    are then dropped, but in the top `_REFLECTION_KEEP` rows of them (the contact row:
+    soles, toes). Needs 2 such rows and a row above. Returns the candidates of the rows."""
+    hb, wb = cand.shape
+    bot = -1
+    for y in range(hb - 1, -1, -1):
+        for x in range(wb):
+            if out[ys0 + y, xs0 + x]:
+                bot = y
+                break
+        if bot >= 0:
+            break
+    ya = bot + 1
+    while ya > 0:
+        n, c = 0, 0
+        for x in range(wb):
+            if out[ys0 + ya - 1, xs0 + x]:
+                n += 1
+                c += cand[ya - 1, x] > 0
+        if n and c < share * n:
+            break
+        ya -= 1
+    if ya == 0 or bot - ya + 1 < 2:
+        return 0
+    na, nb = 0, 0
+    for y in range(bot + 1):
+        for x in range(wb):
+            if out[ys0 + y, xs0 + x]:
+                if y < ya:
+                    na += 1
+                elif cand[y, x]:
+                    nb += 1
+    if na == 0 or nb == 0:
+        return 0
+    va = np.empty(na, np.float32)
+    vb = np.empty(nb, np.float32)
+    na, nb = 0, 0
+    for y in range(bot + 1):
+        for x in range(wb):
+            if out[ys0 + y, xs0 + x]:
+                if y < ya:
+                    va[na] = rm[y, x]
+                    na += 1
+                elif cand[y, x]:
+                    vb[nb] = rm[y, x]
+                    nb += 1
+    ra = np.float64(_select(va, (na - 1) // 2))
+    rb = np.float64(_select(vb, (nb - 1) // 2))
+    if rb < ra + margin:
+        return 0
+    for y in range(ya + _REFLECTION_KEEP, bot + 1):
+        for x in range(wb):
+            if cand[y, x]:
+                out[ys0 + y, xs0 + x] = 0
+    return nb
+
+
 @njit(
     "Tuple((uint8[:, ::1], boolean))(uint8[:, ::1], uint8[:, ::1], uint8[:, ::1], int64, int64,"
-    " float64, float64, float64, float64, float64, int64, float64, int64, float64, float64, int64)",
+    " float64, float64, float64, float64, float64, int64, float64, int64, float64, float64, int64,"
+    " float64)",
     **_NJIT,
 )
 def _shadows(  # pragma: no cover - compiled
-    fg, img, bg, oy, ox, lo, hi, chroma, texture, band, spread, same, floor, fstep, rise, seed
+    fg, img, bg, oy, ox, lo, hi, chroma, texture, band, spread, same, floor, fstep, rise, seed, refl
 ):
     """`BackgroundSubtractor._remove_shadows` but its final opening in one call (the
     OpenCV formulation: `BackgroundSubtractor._remove_shadows_opencv`): fg (h, w) the
@@ -963,7 +1050,10 @@ def _shadows(  # pragma: no cover - compiled
                 drop[y, x] = 255
                 nd += 1
     if nd == 0:
-        return fg.copy(), True
+        out = fg.copy()
+        if refl > 0:
+            _reflection(out, cand, rm, ys0, xs0, refl, _REFLECTION_SHARE)
+        return out, True
     legs = _descend(fg[y0:], spread)
     reach = drop.copy()
     nd = 0
@@ -1017,6 +1107,8 @@ def _shadows(  # pragma: no cover - compiled
         for x in range(wb):
             if drop[y, x]:
                 out[ys0 + y, xs0 + x] = 0
+    if refl > 0:
+        _reflection(out, cand, rm, ys0, xs0, refl, _REFLECTION_SHARE)
     return out, True
 
 
@@ -2492,6 +2584,7 @@ class BackgroundSubtractor:
             c.shadow_floor_ratio,
             c.shadow_floor_rise,
             c.shadow_floor_seed,
+            c.shadow_reflection_margin,
         )
         if not due or self._open is None:
             return out
@@ -2530,7 +2623,12 @@ class BackgroundSubtractor:
            (`_floor_join_numpy`: ratios within `shadow_floor_ratio` of the neighbour's,
            the background of the floor's colour, in the feet's rows, sideways or down):
            the shadow under a coat's hem whose
-           ratio a low bitrate drifted away from the sure shadow's.
+           ratio a low bitrate drifted away from the sure shadow's;
+        7. or, with `shadow_reflection_margin` > 0, a candidate of the floor's reflection
+           or contact shadow under the feet, which lies within the legs' reach
+           (`_reflection_numpy`): the bottom rows nearly all candidates, their ratio
+           clearly lighter than the band's pixels above them (the legs it mirrors), but
+           the top 2 of those rows (the soles at the contact row).
         Only the band's rows are examined, and of the photometry and texture only the box
         of the band's foreground (with the 2 pixels of context its 3x3 filters read).
         Returns the new (h, w) uint8 crop.
@@ -2601,9 +2699,45 @@ class BackgroundSubtractor:
                     row0 = int(np.ceil(bot - c.shadow_floor_rise * fh)) - ys.start
                     drop = self._floor_join_numpy(drop, reach, like, rm, bg[ys, xs], row0)
             out[ys, xs] = cv2.subtract(out[ys, xs], drop)
+        if c.shadow_reflection_margin > 0:
+            out[ys, xs] = self._reflection_numpy(out[ys, xs], cand, rm)
         if self._open is not None:  # speckle and thin rims left at the shadow's edge
             out[y0:] = cv2.morphologyEx(out[y0:], cv2.MORPH_OPEN, self._open)
         return out
+
+    def _reflection_numpy(
+        self, out: NDArray[np.uint8], cand: NDArray[np.uint8], rm: NDArray[np.float32]
+    ) -> NDArray[np.uint8]:
+        """Condition 7 (`shadow_reflection_margin`; `_reflection`'s NumPy formulation, its
+        reference in the tests): out (h, w) the band's box of the mask after conditions
+        1-6 (row 0 the band's top), cand and rm its shadow candidates (1-2) and ratios.
+        The bottom rows of out whose pixels are candidates for at least `_REFLECTION_SHARE`
+        of them (empty rows pass), not row 0, are the floor's reflection or contact shadow
+        when the lower median ratio of their candidates is `shadow_reflection_margin` or
+        more over the lower median ratio of out's pixels above them: their candidates are
+        dropped, but in their top `_REFLECTION_KEEP` rows (the contact row: soles, toes).
+        Returns the new (h, w) box."""
+        fg, cd = out > 0, cand > 0
+        rows = np.flatnonzero(fg.any(1))
+        if not len(rows):
+            return out
+        bot = int(rows[-1])
+        n, c = fg.sum(1), (fg & cd).sum(1)
+        ok = (n == 0) | (c >= _REFLECTION_SHARE * n)
+        ya = bot + 1
+        while ya > 0 and ok[ya - 1]:
+            ya -= 1
+        if ya == 0 or bot - ya + 1 < 2:
+            return out
+        va, vb = rm[:ya][fg[:ya]], rm[ya : bot + 1][(fg & cd)[ya : bot + 1]]
+        if not len(va) or not len(vb):
+            return out
+        ra, rb = (float(np.sort(v)[(len(v) - 1) // 2]) for v in (va, vb))
+        if rb < ra + self.cfg.shadow_reflection_margin:
+            return out
+        new = out.copy()
+        new[ya + _REFLECTION_KEEP : bot + 1][cd[ya + _REFLECTION_KEEP : bot + 1]] = 0
+        return new
 
     def _floor_join_numpy(
         self,
