@@ -180,9 +180,12 @@ class BackgroundConfig:
     #: ratio of those candidates exceeds the median ratio of the band's pixels above them
     #: by at least this (the reflection is lighter than the legs it mirrors; a same-hue
     #: trouser leg, also all candidates, has the ratio of the leg above it); the top 2 of
-    #: those rows stay (the soles at the contact row). 0 = off.
-    #: (Decided on the shared real clip: docs/results/floor_reflection.txt.)
-    shadow_reflection_margin: float = 0.15
+    #: those rows stay (the soles at the contact row). 0 = off, the default: on the shared
+    #: real clip 0.15 takes the mask's reach under the heels from 0.145 to 0.049 of the
+    #: height, but shoes of the floor's hue darker than a light floor under trousers too
+    #: dark for a shadow (ratio < shadow_min_ratio) pass for a reflection too and are cut
+    #: (a synthetic scene: 21% of the shoes kept); docs/results/floor_reflection.txt.
+    shadow_reflection_margin: float = 0.0
     #: Divide each frame by its global brightness gain against the reference background
     #: (median ratio over a pixel grid) before the model sees it: slow lighting drift.
     gain_compensation: bool = True

@@ -57,8 +57,7 @@ def test_reflection_under_the_feet_is_trimmed() -> None:
     """The reflection under the soles goes (but its top 2 rows, the contact row), the legs
     and soles stay; without the rule it is kept whole (within the legs' reach); the
     compiled stage equals its OpenCV / NumPy formulation."""
-    margin = BackgroundConfig().shadow_reflection_margin
-    assert margin > 0
+    margin = 0.15  # the value measured on the shared clip (the default is off)
     for seed in (0, 1, 2):
         fg, img, bg, person, below = _scene(glossy=True, seed=seed)
         off = _remove(fg, img, bg, 0.0)
@@ -71,7 +70,7 @@ def test_reflection_under_the_feet_is_trimmed() -> None:
 def test_same_hue_trousers_on_a_floor_of_their_grey_are_kept() -> None:
     """Trousers of the floor's grey, shadow-like all down the legs: the bottom rows are
     all candidates but of the legs' own ratio, not lighter than them: kept."""
-    margin = BackgroundConfig().shadow_reflection_margin
+    margin = 0.15
     for seed in (0, 1, 2):
         fg, img, bg, person, _ = _scene(glossy=False, seed=seed)
         off = _remove(fg, img, bg, 0.0)
