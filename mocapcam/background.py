@@ -180,12 +180,12 @@ class BackgroundConfig:
     #: ratio of those candidates exceeds the median ratio of the band's pixels above them
     #: by at least this (the reflection is lighter than the legs it mirrors; a same-hue
     #: trouser leg, also all candidates, has the ratio of the leg above it); the top 2 of
-    #: those rows stay (the soles at the contact row). 0 = off, the default: on the shared
-    #: real clip 0.15 takes the mask's reach under the heels from 0.145 to 0.049 of the
-    #: height, but shoes of the floor's hue darker than a light floor under trousers too
-    #: dark for a shadow (ratio < shadow_min_ratio) pass for a reflection too and are cut
-    #: (a synthetic scene: 21% of the shoes kept); docs/results/floor_reflection.txt.
-    shadow_reflection_margin: float = 0.0
+    #: those rows stay (the soles at the contact row); and only when the rows fade with
+    #: depth (`_REFLECTION_FADE`): a shoe of the floor's hue under trousers too dark for a
+    #: shadow candidate is lighter than the legs too, but uniform. 0 = off. (Decided on the
+    #: shared real clip: the mask's reach under the heels 0.145 -> 0.050 of the height;
+    #: docs/results/floor_reflection.txt.)
+    shadow_reflection_margin: float = 0.15
     #: Divide each frame by its global brightness gain against the reference background
     #: (median ratio over a pixel grid) before the model sees it: slow lighting drift.
     gain_compensation: bool = True
@@ -856,6 +856,11 @@ def _select(v, k):  # pragma: no cover - compiled
 #: 152, with 2 they stay 139; docs/results/floor_reflection.txt)
 _REFLECTION_SHARE = 0.9
 _REFLECTION_KEEP = 2
+#: ... and they fade with depth: the lower median ratio of the candidates of their bottom
+#: half at least this over that of their top half (a reflection or contact shadow lightens
+#: away from the contact row: on the shared clip 0.054 median, >= 0.02 in 93% of its
+#: blocks; a shoe of the floor's hue under trousers too dark for a shadow is uniform, ~0)
+_REFLECTION_FADE = 0.02
 
 
 @njit(
@@ -917,6 +922,34 @@ def _reflection(out, cand, rm, ys0, xs0, margin, share):  # pragma: no cover - c
     ra = np.float64(_select(va, (na - 1) // 2))
     rb = np.float64(_select(vb, (nb - 1) // 2))
     if rb < ra + margin:
+        return 0
+    # the fade: the bottom half of the rows against the top half (k // 2 rows each)
+    half = (bot - ya + 1) // 2
+    nt, nl = 0, 0
+    for y in range(ya, bot + 1):
+        for x in range(wb):
+            if out[ys0 + y, xs0 + x] and cand[y, x]:
+                if y < ya + half:
+                    nt += 1
+                elif y > bot - half:
+                    nl += 1
+    if nt == 0 or nl == 0:
+        return 0
+    vt = np.empty(nt, np.float32)
+    vl = np.empty(nl, np.float32)
+    nt, nl = 0, 0
+    for y in range(ya, bot + 1):
+        for x in range(wb):
+            if out[ys0 + y, xs0 + x] and cand[y, x]:
+                if y < ya + half:
+                    vt[nt] = rm[y, x]
+                    nt += 1
+                elif y > bot - half:
+                    vl[nl] = rm[y, x]
+                    nl += 1
+    rt = np.float64(_select(vt, (nt - 1) // 2))
+    rl = np.float64(_select(vl, (nl - 1) // 2))
+    if rl < rt + _REFLECTION_FADE:
         return 0
     for y in range(ya + _REFLECTION_KEEP, bot + 1):
         for x in range(wb):
@@ -2737,6 +2770,17 @@ class BackgroundSubtractor:
             return out
         ra, rb = (float(np.sort(v)[(len(v) - 1) // 2]) for v in (va, vb))
         if rb < ra + self.cfg.shadow_reflection_margin:
+            return out
+        half = (bot - ya + 1) // 2  # the fade: bottom half of the rows against the top half
+        fc = fg & cd
+        vt, vl = (
+            rm[ya : ya + half][fc[ya : ya + half]],
+            rm[bot - half + 1 : bot + 1][fc[bot - half + 1 : bot + 1]],
+        )
+        if not len(vt) or not len(vl):
+            return out
+        rt, rl = (float(np.sort(v)[(len(v) - 1) // 2]) for v in (vt, vl))
+        if rl < rt + _REFLECTION_FADE:
             return out
         new = out.copy()
         new[ya + _REFLECTION_KEEP : bot + 1][cd[ya + _REFLECTION_KEEP : bot + 1]] = 0

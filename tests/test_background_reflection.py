@@ -35,7 +35,9 @@ def _scene(glossy: bool, seed: int = 0):
         if glossy:
             img[63:65, x0 - 1 : x0 + 10] = (235, 235, 235)  # the soles
             person[63:65, x0 - 1 : x0 + 10] = True
-            img[65:75, x0 - 1 : x0 + 10] = 0.78 * bg[65:75, x0 - 1 : x0 + 10]
+            # the reflection fades away from the contact row: 0.70 -> 0.88 of the floor
+            fade = np.linspace(0.70, 0.88, 10)[:, None, None]
+            img[65:75, x0 - 1 : x0 + 10] = fade * bg[65:75, x0 - 1 : x0 + 10]
             below[65:75, x0 - 1 : x0 + 10] = True
     if not glossy:
         img[50:53, 14:24] = (30, 40, 160)  # a hand
@@ -77,3 +79,38 @@ def test_same_hue_trousers_on_a_floor_of_their_grey_are_kept() -> None:
         on = _remove(fg, img, bg, margin)
         assert np.array_equal(on, off), seed
         assert np.count_nonzero(on[person] == 0) <= 0.02 * np.count_nonzero(person), seed
+
+
+def _shoes(leg_ratio: float, shoe_ratio: float, seed: int):
+    """(fg, img, bg, shoes) of an 80 x 60 crop: a light plain floor (200) below row 40, legs
+    of ratio leg_ratio down to row 57 and shoes of the floor's hue, shoe_ratio of it, rows
+    58-64 (a uniform shoe, no reflection under it)."""
+    rng = np.random.default_rng(seed)
+    h, w = 80, 60
+    bg = np.empty((h, w, 3), np.float64)
+    bg[:40] = WALL
+    bg[40:] = (200, 201, 199)
+    img = bg.copy()
+    person = np.zeros((h, w), bool)
+    img[4:35, 18:42] = (40, 40, 150)
+    person[4:35, 18:42] = True
+    for x0 in (20, 32):
+        img[35:58, x0 : x0 + 8] = leg_ratio * bg[35:58, x0 : x0 + 8]
+        person[35:58, x0 : x0 + 8] = True
+        img[58:65, x0 - 1 : x0 + 10] = shoe_ratio * bg[58:65, x0 - 1 : x0 + 10]
+        person[58:65, x0 - 1 : x0 + 10] = True
+    img = np.clip(img + rng.normal(0, 1.5, img.shape), 0, 255).astype(np.uint8)
+    shoes = person.copy()
+    shoes[:58] = False
+    return (person * 255).astype(np.uint8), img, bg.astype(np.uint8), shoes
+
+
+def test_shoes_of_the_floors_hue_under_dark_trousers_are_kept() -> None:
+    """Black trousers on a light floor (too dark for a shadow candidate) over shoes of the
+    floor's hue darker than it: the shoes' rows are all candidates and lighter than the
+    legs, as a reflection's, but uniform, where a reflection fades away from the contact
+    row: kept (without the fade test 21% of their pixels were)."""
+    for leg, shoe, seed in ((0.15, 0.5, 0), (0.15, 0.8, 1), (0.2, 0.7, 2), (0.2, 0.9, 3)):
+        fg, img, bg, shoes = _shoes(leg, shoe, seed)
+        on = _remove(fg, img, bg, 0.15)
+        assert np.count_nonzero(on[shoes]) >= 0.95 * np.count_nonzero(shoes), (leg, shoe)
