@@ -56,7 +56,13 @@ class PosesWriter(SinkBase):
 
     # ------------------------------------------------------------------ sink protocol
     def log(self, r: FrameResult) -> None:
-        self.add(r)
+        n0 = len(self.rows["frame"])
+        try:
+            self.add(r)
+        except BaseException:  # Ctrl-C between two appends too: no half row is saved
+            for rows in self.rows.values():
+                del rows[n0:]
+            raise
         n = len(self.rows["frame"])
         if self.checkpoint_every and n % self.checkpoint_every == 0:
             self._save(complete=False)

@@ -353,6 +353,35 @@ def test_bad_parents() -> None:
         RerunSink(None, joint_names=JOINTS, parents=PARENTS[:-1], frame_size=(10, 10))  # type: ignore[arg-type]
 
 
+def test_a_frame_interrupted_mid_log_goes_whole(tmp_path: Path, monkeypatch) -> None:
+    """Ctrl-C between two of `log`'s appends (here: in `_add_poses`, after the frame's
+    silhouette was kept) leaves no half frame in the block: `abort` sends the frames before
+    it and the recording verifies (CI once failed here: the block's lists were 6 and 5
+    long, place_skeletons raised ValueError, the run exited 1 instead of 130)."""
+    out = tmp_path / "int.rrd"
+    results = synthetic_results(synthetic_frames(8))
+    rec = open_recording("mocapcam_test", out_path=out)
+    sink = RerunSink(rec, joint_names=JOINTS, parents=PARENTS, frame_size=(160, 120))
+    real = sink._add_poses
+
+    def poses(result):
+        if result.frame.index == 6:
+            raise KeyboardInterrupt
+        real(result)
+
+    monkeypatch.setattr(sink, "_add_poses", poses)
+    with pytest.raises(KeyboardInterrupt):
+        for r in results:
+            sink.log(r)
+    b = sink._block
+    lens = {len(getattr(b, k)) for k in ("frame", "time", "contour", "bbox", "track", "error")}
+    assert lens == {6} and all(row < 6 for row, _ in b.mask)
+    sink.abort()
+    assert rrd_verify(out).returncode == 0
+    rows, _, _ = entity_rows(out)
+    assert rows["/world/camera/image"] == 6
+
+
 WRITER = textwrap.dedent("""
     import signal, sys, time
     # Ctrl-C raises KeyboardInterrupt even when started from a shell that ignores SIGINT

@@ -182,6 +182,38 @@ def test_poses_checkpoint_survives_a_crash(tmp_path, small_model_path):
         assert f["joints"].shape[0] == 8
 
 
+def test_poses_row_interrupted_mid_add_goes_whole(tmp_path, small_model_path, monkeypatch):
+    """Ctrl-C in the middle of a frame's row (after some of its columns were appended):
+    the row goes whole, and `abort` saves the frames before it, every column as long."""
+    from mocapcam.config import load_config
+    from mocapcam.model import PoseModel
+    from mocapcam.output import PosesWriter, frame_geometry
+    from mocapcam.pipeline import Pipeline
+    from mocapcam.sources import open_source
+
+    model = PoseModel.load(small_model_path)
+    pipe = Pipeline(model, load_config())
+    w = PosesWriter(tmp_path / "p.npz", model, tracker=pipe.tracker, checkpoint_every=0)
+    calls = []
+
+    def geometry(sil):  # called after the row's first columns are in
+        calls.append(1)
+        if len(calls) == 6:
+            raise KeyboardInterrupt
+        return frame_geometry(sil)
+
+    monkeypatch.setattr("mocapcam.output.frame_geometry", geometry)
+    with pytest.raises(KeyboardInterrupt):
+        for r in pipe.process(open_source("video", str(DEMO_VIDEO), max_frames=10)):
+            w.log(r)
+    assert {len(v) for v in w.rows.values()} == {5}
+    w.abort()
+    with np.load(tmp_path / "p.npz") as f:
+        assert not f["complete"]
+        np.testing.assert_array_equal(f["frame"], [0, 1, 2, 3, 4])
+        assert len(f["pose"]) == len(f["bbox"]) == 5
+
+
 def test_disk_full_is_one_line_and_keeps_the_previous_file(tmp_path):
     """A file-size limit stands in for a full disk (same failure: a write that fails)."""
     for option, name in (("--out", "o.rrd"), ("--mcap-out", "o.mcap")):

@@ -216,6 +216,19 @@ class _Block:
     def __len__(self) -> int:
         return len(self.frame)
 
+    def truncate(self, n: int, n_lagged: int) -> None:
+        """Back to its first n frames (and n_lagged fixed-lag poses): what a `log` that
+        did not finish (an exception, Ctrl-C between two appends) had added goes, so that
+        every per-frame list has one entry per frame when the block is sent."""
+        for rows in (self.frame, self.time, self.contour, self.track, self.hyp, self.probs):
+            del rows[n:]
+        for rows in (self.bbox, self.presence, self.solutions, self.tracked, self.error):
+            del rows[n:]
+        for tagged in (self.jpeg, self.mask, self.mask_scale):
+            while tagged and tagged[-1][0] >= n:
+                tagged.pop()
+        del self.lagged[n_lagged:]
+
 
 def config_hash(cfg: Any) -> str:
     """12 hex digits identifying a run configuration (a dataclass tree, e.g. `Config`)."""
@@ -377,12 +390,18 @@ class RerunSink(SinkBase):
         t = int(fr.time_ns)
         if self._epoch is None:
             self._epoch = t > EPOCH_THRESHOLD_NS
-        b.frame.append(int(fr.index))
-        b.time.append(t)
-        if self._video_ts is None:
-            self._add_jpeg(result)
-        self._add_silhouette(result)
-        self._add_poses(result)
+        n0, nl0, last, scale = len(b), len(b.lagged), self._last_mask, self._mask_scale
+        try:
+            b.frame.append(int(fr.index))
+            b.time.append(t)
+            if self._video_ts is None:
+                self._add_jpeg(result)
+            self._add_silhouette(result)
+            self._add_poses(result)
+        except BaseException:  # Ctrl-C too: the frame goes whole, `abort` sends the rest
+            b.truncate(n0, nl0)
+            self._last_mask, self._mask_scale = last, scale
+            raise
         self.n_logged += 1
         if len(b) >= self.flush_every or (
             self.flush_seconds is not None
