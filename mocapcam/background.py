@@ -863,6 +863,28 @@ _REFLECTION_KEEP = 2
 _REFLECTION_FADE = 0.02
 
 
+@njit(**_NJIT)
+def _ratio_median(out, cand, rm, ys0, xs0, y0, y1, cand_only):  # pragma: no cover - compiled
+    """The lower median of rm over the box rows [y0, y1) where out (at (ys0, xs0)) is set,
+    and cand too when cand_only, and how many such pixels (0: the median is NaN)."""
+    wb = cand.shape[1]
+    n = 0
+    for y in range(y0, y1):
+        for x in range(wb):
+            if out[ys0 + y, xs0 + x] and (not cand_only or cand[y, x]):
+                n += 1
+    if n == 0:
+        return np.nan, 0
+    v = np.empty(n, np.float32)
+    n = 0
+    for y in range(y0, y1):
+        for x in range(wb):
+            if out[ys0 + y, xs0 + x] and (not cand_only or cand[y, x]):
+                v[n] = rm[y, x]
+                n += 1
+    return np.float64(_select(v, (n - 1) // 2)), n
+
+
 @njit(
     "int64(uint8[:, ::1], uint8[:, ::1], float32[:, ::1], int64, int64, float64, float64)", **_NJIT
 )
@@ -897,59 +919,15 @@ def _reflection(out, cand, rm, ys0, xs0, margin, share):  # pragma: no cover - c
         ya -= 1
     if ya == 0 or bot - ya + 1 < 2:
         return 0
-    na, nb = 0, 0
-    for y in range(bot + 1):
-        for x in range(wb):
-            if out[ys0 + y, xs0 + x]:
-                if y < ya:
-                    na += 1
-                elif cand[y, x]:
-                    nb += 1
-    if na == 0 or nb == 0:
-        return 0
-    va = np.empty(na, np.float32)
-    vb = np.empty(nb, np.float32)
-    na, nb = 0, 0
-    for y in range(bot + 1):
-        for x in range(wb):
-            if out[ys0 + y, xs0 + x]:
-                if y < ya:
-                    va[na] = rm[y, x]
-                    na += 1
-                elif cand[y, x]:
-                    vb[nb] = rm[y, x]
-                    nb += 1
-    ra = np.float64(_select(va, (na - 1) // 2))
-    rb = np.float64(_select(vb, (nb - 1) // 2))
-    if rb < ra + margin:
+    ra, na = _ratio_median(out, cand, rm, ys0, xs0, 0, ya, False)  # the legs above
+    rb, nb = _ratio_median(out, cand, rm, ys0, xs0, ya, bot + 1, True)  # the rows' candidates
+    if na == 0 or nb == 0 or rb < ra + margin:
         return 0
     # the fade: the bottom half of the rows against the top half (k // 2 rows each)
     half = (bot - ya + 1) // 2
-    nt, nl = 0, 0
-    for y in range(ya, bot + 1):
-        for x in range(wb):
-            if out[ys0 + y, xs0 + x] and cand[y, x]:
-                if y < ya + half:
-                    nt += 1
-                elif y > bot - half:
-                    nl += 1
-    if nt == 0 or nl == 0:
-        return 0
-    vt = np.empty(nt, np.float32)
-    vl = np.empty(nl, np.float32)
-    nt, nl = 0, 0
-    for y in range(ya, bot + 1):
-        for x in range(wb):
-            if out[ys0 + y, xs0 + x] and cand[y, x]:
-                if y < ya + half:
-                    vt[nt] = rm[y, x]
-                    nt += 1
-                elif y > bot - half:
-                    vl[nl] = rm[y, x]
-                    nl += 1
-    rt = np.float64(_select(vt, (nt - 1) // 2))
-    rl = np.float64(_select(vl, (nl - 1) // 2))
-    if rl < rt + _REFLECTION_FADE:
+    rt, nt = _ratio_median(out, cand, rm, ys0, xs0, ya, ya + half, True)
+    rl, nl = _ratio_median(out, cand, rm, ys0, xs0, bot - half + 1, bot + 1, True)
+    if nt == 0 or nl == 0 or rl < rt + _REFLECTION_FADE:
         return 0
     for y in range(ya + _REFLECTION_KEEP, bot + 1):
         for x in range(wb):
